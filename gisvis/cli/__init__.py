@@ -1,0 +1,1 @@
+"""The ``gisvis`` command-line program (one click group, one module per command)."""
