@@ -9,6 +9,7 @@ __all__ = [
     "GisvisError",
     "InputFormatError",
     "EmptyInputError",
+    "InputNotFoundError",
     "CRSError",
     "CoverageError",
     "NodataError",
@@ -17,6 +18,8 @@ __all__ = [
     "OutputExistsError",
     "OutputWriteError",
     "CheckpointError",
+    "EphemerisError",
+    "InsufficientSatellitesError",
     "GisvisWarning",
     "ClippedWarning",
     "NodataWarning",
@@ -33,6 +36,10 @@ class InputFormatError(GisvisError, ValueError):
 
 class EmptyInputError(InputFormatError):
     """An input holds no usable data (no points, no rows)."""
+
+
+class InputNotFoundError(InputFormatError, FileNotFoundError):
+    """An input file does not exist (or is not a regular file)."""
 
 
 class CRSError(GisvisError, ValueError):
@@ -65,6 +72,14 @@ class OutputWriteError(GisvisError, OSError):
 
 class CheckpointError(GisvisError, ValueError):
     """A resume checkpoint does not match the current parameters or inputs."""
+
+
+class EphemerisError(GisvisError, ValueError):
+    """An epoch/satellite has no valid ephemeris (orbit or clock)."""
+
+
+class InsufficientSatellitesError(GisvisError, ValueError):
+    """Too few usable satellites for a position solution."""
 
 
 class GisvisWarning(UserWarning):
