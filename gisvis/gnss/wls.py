@@ -1,0 +1,549 @@
+"""Weighted-least-squares position, clock, velocity and clock-drift solutions.
+
+Measurement model (one row per epoch x satellite x signal of the measurement
+table, see :mod:`gisvis.gnss`)::
+
+    pr_corr = pseudorange_m + sv_clock_m - iono_m - tropo_m
+            = |R(omega_E tau) s - x| + b_g + noise
+
+``sv_clock_m`` is *added* (convention of :mod:`gisvis.gnss.orbits`: it is
+``c * dt_sv``); ``iono_m`` and ``tropo_m`` are positive delays and are
+subtracted.  A missing correction column counts as 0, and so does a NaN
+correction (the first fix of a session is computed before the receiver
+position, hence the atmosphere, is known).  ``b_g`` is one receiver clock bias
+per clock group: by default one per constellation (the inter-system biases
+are estimated); ``clocks="signal"`` gives one per (constellation, signal) and
+``clocks="single"`` one for all (use it when inter-system biases have already
+been removed, e.g. with Google's ``IsrbMeters``).
+
+Sagnac: ``R(omega_E tau)`` rotates a satellite position given in the ECEF frame
+of the transmit time into the frame of the reception time (``tau`` = geometric
+travel time, recomputed each iteration).  ``sagnac="auto"`` applies it unless
+the table comes from :func:`gisvis.gnss.geometry.add_sv_states` (recognised by
+its ``tx_time_gps_s`` column), whose positions are already rotated.
+
+Weights (``weights=``):
+
+* ``"sigma"`` -- ``1 / pseudorange_sigma_m**2`` (Android: from
+  ReceivedSvTimeUncertaintyNanos), the paper's choice (section 3.2);
+* ``"cn0_el"`` -- ``1 / sigma**2`` with
+  ``sigma**2 = a**2 / sin(el)**2 + b**2 * 10**(-cn0/10)``, ``a = 3 m``,
+  ``b = 150 m sqrt(Hz)`` (``cn0_el_params=``), a standard elevation + C/N0
+  model (RTKLIB-like; 30 dB-Hz at 90 deg -> sigma ~ 5.6 m);
+* ``"equal"`` -- ordinary least squares.
+
+Each epoch is solved by Gauss-Newton from ``initial_ecef`` (default the
+Earth's centre, clocks 0) until the update norm is below ``tol_m``
+(default 1e-4 m) or ``max_iter`` is reached.  An epoch with fewer usable rows
+than unknowns (3 + number of clock groups present) is flagged
+``status="insufficient"`` and skipped; :class:`InsufficientSatellitesError` is
+raised only when no epoch at all can be solved.  DOPs come from the unweighted
+geometry: ``gdop = sqrt(trace Q)`` over all unknowns (all clocks included),
+``pdop`` over x, y, z, ``hdop``/``vdop`` in the local ENU frame.
+
+Velocity (:func:`solve_velocity`)::
+
+    prr_mps + sv_clock_drift_mps = (v_sv - v) . u + d + noise
+
+with ``u`` the unit vector receiver -> satellite and ``d`` the receiver clock
+drift (m/s), common to all constellations (one oscillator); a linear WLS
+per epoch, weights ``1 / prr_sigma_mps**2``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+
+from gisvis.errors import InsufficientSatellitesError, ParameterError
+from gisvis.gnss import _wls_kernels as K
+
+__all__ = [
+    "C_MPS",
+    "OMEGA_E",
+    "corrected_pseudorange",
+    "primary_signals",
+    "wls_epoch",
+    "solve_wls",
+    "solve_velocity",
+    "line_of_sight",
+    "session_mean",
+    "solve_two",
+    "ecef_to_geodetic",
+]
+
+C_MPS = K.C_MPS
+OMEGA_E = K.OMEGA_E
+_STATUS = {K.OK: "ok", K.INSUFFICIENT: "insufficient", K.NOT_CONVERGED: "not_converged",
+           K.SINGULAR: "singular"}
+_SV_POS = ("sv_x_m", "sv_y_m", "sv_z_m")
+_SV_VEL = ("sv_vx_mps", "sv_vy_mps", "sv_vz_mps")
+
+
+# --------------------------------------------------------------------------- helpers
+
+def ecef_to_geodetic(x_m, y_m, z_m):
+    """WGS 84 ECEF -> ``(lat_deg, lon_deg, h_m)``, closed form (Bowring, < 1 mm near Earth).
+
+    NaN in, NaN out.  Vectorised over arrays of any equal shape.
+    """
+    x, y, z = (np.asarray(v, dtype=np.float64) for v in (x_m, y_m, z_m))
+    a, e2 = K._WGS84_A, K._WGS84_E2
+    b = a * np.sqrt(1 - e2)
+    ep2 = e2 / (1 - e2)
+    p = np.hypot(x, y)
+    th = np.arctan2(z * a, p * b)
+    lat = np.arctan2(z + ep2 * b * np.sin(th) ** 3, p - e2 * a * np.cos(th) ** 3)
+    lon = np.arctan2(y, x)
+    n = a / np.sqrt(1 - e2 * np.sin(lat) ** 2)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        h = np.where(np.abs(np.cos(lat)) > 1e-9, p / np.cos(lat) - n, np.abs(z) - b)
+    return np.degrees(lat), np.degrees(lon), h
+
+
+def _col(obs, name, default=0.0):
+    if name in obs.columns:
+        return obs[name].to_numpy(np.float64)
+    return np.full(len(obs), default, dtype=np.float64)
+
+
+def _require(obs, cols, what):
+    if not isinstance(obs, pd.DataFrame):
+        raise ParameterError(f"{what} expects a pandas DataFrame measurement table, got {type(obs).__name__}")
+    missing = [c for c in cols if c not in obs.columns]
+    if missing:
+        raise ParameterError(f"{what}: measurement table lacks column(s) {missing}")
+
+
+def corrected_pseudorange(obs: pd.DataFrame) -> np.ndarray:
+    """``pseudorange_m + sv_clock_m - iono_m - tropo_m`` (missing/NaN corrections = 0)."""
+    _require(obs, ["pseudorange_m"], "corrected_pseudorange")
+    pr = obs["pseudorange_m"].to_numpy(np.float64)
+    clk, iono, tropo = (np.nan_to_num(_col(obs, c)) for c in ("sv_clock_m", "iono_m", "tropo_m"))
+    return pr + clk - iono - tropo
+
+
+def primary_signals(obs: pd.DataFrame) -> np.ndarray:
+    """Row mask keeping one signal per satellite: the one with most rows
+    (ties: highest carrier frequency, i.e. L1/E1/B1 before L5/E5a).
+
+    Satellites are judged per satellite (paper, section 2.5), so the
+    classification and the default position solution use one signal each.
+    """
+    _require(obs, ["sv"], "primary_signals")
+    if "signal" not in obs.columns:
+        return np.ones(len(obs), bool)
+    key = pd.DataFrame({"sv": obs["sv"].to_numpy(), "signal": obs["signal"].astype(str).to_numpy(),
+                        "f": _col(obs, "carrier_hz", 0.0)})
+    g = key.groupby(["sv", "signal"], sort=False).agg(n=("f", "size"), f=("f", "max")).reset_index()
+    g = g.sort_values(["sv", "n", "f"], ascending=[True, False, False]).drop_duplicates("sv")
+    keep = set(zip(g["sv"], g["signal"]))
+    return np.fromiter(((s, t) in keep for s, t in zip(key["sv"], key["signal"])), bool, len(key))
+
+
+def _sats_mask(obs, sats):
+    if sats is None:
+        return np.ones(len(obs), bool)
+    if isinstance(sats, (pd.Series, np.ndarray)) and np.asarray(sats).dtype == bool:
+        m = np.asarray(sats, bool)
+        if m.shape != (len(obs),):
+            raise ParameterError(f"sats mask has shape {m.shape}, expected ({len(obs)},)")
+        return m
+    if isinstance(sats, str):
+        sats = [sats]
+    names = set(map(str, sats))
+    return obs["sv"].astype(str).isin(names).to_numpy()
+
+
+def _weights(obs, mode, cn0_el_params):
+    n = len(obs)
+    if mode == "sigma":
+        if "pseudorange_sigma_m" not in obs.columns:
+            raise ParameterError("weights='sigma' needs a pseudorange_sigma_m column")
+        s = obs["pseudorange_sigma_m"].to_numpy(np.float64)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return np.where(s > 0, 1.0 / (s * s), np.nan)
+    if mode == "cn0_el":
+        a, b = cn0_el_params
+        if "cn0_dbhz" not in obs.columns or "el_deg" not in obs.columns:
+            raise ParameterError("weights='cn0_el' needs cn0_dbhz and el_deg columns")
+        el = np.radians(obs["el_deg"].to_numpy(np.float64))
+        sin_el = np.clip(np.sin(el), 0.05, 1.0)  # floor: 3 deg, avoids infinite variance
+        var = a * a / sin_el ** 2 + b * b * 10.0 ** (-obs["cn0_dbhz"].to_numpy(np.float64) / 10.0)
+        return 1.0 / var
+    if mode == "equal":
+        return np.ones(n)
+    raise ParameterError(f"weights must be 'sigma', 'cn0_el' or 'equal', got {mode!r}")
+
+
+def _groups(obs, clocks):
+    if clocks == "constellation":
+        if "constellation" in obs.columns:
+            key = obs["constellation"].astype(str).to_numpy()
+        else:
+            key = obs["sv"].astype(str).str[0].to_numpy()
+    elif clocks == "signal":
+        const = (obs["constellation"] if "constellation" in obs.columns else obs["sv"].astype(str).str[0])
+        sig = obs["signal"].astype(str) if "signal" in obs.columns else pd.Series("", index=obs.index)
+        key = (const.astype(str) + "_" + sig).to_numpy()
+    elif clocks == "single":
+        key = np.full(len(obs), "all", dtype=object)
+    else:
+        raise ParameterError(f"clocks must be 'constellation', 'signal' or 'single', got {clocks!r}")
+    names, idx = np.unique(key.astype(str), return_inverse=True)
+    return list(names), idx.astype(np.int64)
+
+
+def _sagnac_flag(obs, sagnac):
+    if sagnac == "auto":
+        return "tx_time_gps_s" not in obs.columns
+    if isinstance(sagnac, (bool, np.bool_)):
+        return bool(sagnac)
+    raise ParameterError(f"sagnac must be True, False or 'auto', got {sagnac!r}")
+
+
+# --------------------------------------------------------------------------- reference kernel
+
+def wls_epoch(sv_ecef_m, pr_m, weights=None, groups=None, *, x0=None, sagnac=True, max_iter=20, tol_m=1e-4):
+    """Plain-numpy Gauss-Newton WLS for one epoch (reference for the numba batch kernel).
+
+    Parameters
+    ----------
+    sv_ecef_m : ndarray, shape (M, 3)
+        Satellite ECEF positions (transmit-time frame if ``sagnac``).
+    pr_m : ndarray, shape (M,)
+        Corrected pseudoranges.
+    weights : ndarray, shape (M,), optional
+        Inverse variances (default all 1).
+    groups : ndarray of int, shape (M,), optional
+        Clock group of each row (default all 0: one clock).
+    x0 : array_like, shape (3,), optional
+        Initial position (default the Earth's centre).
+    sagnac : bool, default True
+    max_iter : int, default 20
+    tol_m : float, default 1e-4
+
+    Returns
+    -------
+    dict
+        ``x_ecef_m`` (3,), ``clock_m`` (dict group -> bias), ``residuals_m`` (M,),
+        ``dop`` (gdop, pdop, hdop, vdop), ``n_iter``, ``converged``.
+
+    Raises
+    ------
+    InsufficientSatellitesError
+        Fewer rows than unknowns.
+    """
+    S = np.asarray(sv_ecef_m, dtype=np.float64).reshape(-1, 3)
+    pr = np.asarray(pr_m, dtype=np.float64).ravel()
+    m = len(pr)
+    w = np.ones(m) if weights is None else np.asarray(weights, dtype=np.float64).ravel()
+    g = np.zeros(m, np.int64) if groups is None else np.asarray(groups).ravel()
+    ug, gi = np.unique(g, return_inverse=True)
+    nu = 3 + len(ug)
+    if m < nu:
+        raise InsufficientSatellitesError(f"{m} measurements for {nu} unknowns (3 + {len(ug)} clocks)")
+    x = np.zeros(nu)
+    if x0 is not None:
+        x[:3] = np.asarray(x0, dtype=np.float64)
+    onehot = np.zeros((m, len(ug)))
+    onehot[np.arange(m), gi] = 1.0
+
+    def model(x):
+        s = S
+        if sagnac:
+            tau = np.linalg.norm(S - x[:3], axis=1) / C_MPS
+            th = OMEGA_E * tau
+            c, sn = np.cos(th), np.sin(th)
+            s = np.column_stack([c * S[:, 0] + sn * S[:, 1], -sn * S[:, 0] + c * S[:, 1], S[:, 2]])
+        d = s - x[:3]
+        rho = np.linalg.norm(d, axis=1)
+        H = np.hstack([-d / rho[:, None], onehot])
+        return pr - (rho + onehot @ x[3:]), H
+
+    converged = False
+    it = 0
+    for it in range(1, max_iter + 1):
+        r, H = model(x)
+        Hw = H * w[:, None]
+        dx = np.linalg.solve(Hw.T @ H, Hw.T @ r)
+        x += dx
+        if np.linalg.norm(dx) < tol_m:
+            converged = True
+            break
+    r, H = model(x)
+    Q = np.linalg.inv(H.T @ H)
+    lat, lon, _ = ecef_to_geodetic(*x[:3])
+    la, lo = np.radians(lat), np.radians(lon)
+    R = np.array([[-np.sin(lo), np.cos(lo), 0],
+                  [-np.sin(la) * np.cos(lo), -np.sin(la) * np.sin(lo), np.cos(la)],
+                  [np.cos(la) * np.cos(lo), np.cos(la) * np.sin(lo), np.sin(la)]])
+    Qe = R @ Q[:3, :3] @ R.T
+    dop = (np.sqrt(np.trace(Q)), np.sqrt(np.trace(Q[:3, :3])), np.sqrt(Qe[0, 0] + Qe[1, 1]), np.sqrt(Qe[2, 2]))
+    return {"x_ecef_m": x[:3].copy(), "clock_m": {int(k) if np.issubdtype(type(k), np.integer) else k: x[3 + i]
+                                                   for i, k in enumerate(ug)},
+            "residuals_m": r, "dop": dop, "n_iter": it, "converged": converged}
+
+
+# --------------------------------------------------------------------------- table drivers
+
+def _pack(obs, use):
+    """Sort usable rows by epoch; returns (order, epochs, offsets)."""
+    t = obs["gps_time_ns"].to_numpy(np.int64)
+    idx = np.flatnonzero(use)
+    order = idx[np.argsort(t[idx], kind="stable")]
+    epochs_all = np.unique(t)
+    ts = t[order]
+    offsets = np.searchsorted(ts, epochs_all, side="left")
+    offsets = np.append(offsets, len(ts)).astype(np.int64)
+    return order, epochs_all, offsets
+
+
+def solve_wls(obs: pd.DataFrame, *, weights: str = "sigma", sats=None, signals: str = "primary",
+              clocks: str = "constellation", initial_ecef=None, sagnac="auto", max_iter: int = 20,
+              tol_m: float = 1e-4, cn0_el_params=(3.0, 150.0), residuals: bool = False):
+    """Per-epoch WLS position fixes of a measurement table (numba batch kernel).
+
+    Parameters
+    ----------
+    obs : pandas.DataFrame
+        Measurement table with ``gps_time_ns, sv, pseudorange_m, sv_x_m,
+        sv_y_m, sv_z_m`` and, as available, ``sv_clock_m, iono_m, tropo_m``,
+        ``constellation, signal, carrier_hz``, ``pseudorange_sigma_m`` (for
+        ``weights="sigma"``), ``cn0_dbhz, el_deg`` (for ``"cn0_el"``).
+    weights : {"sigma", "cn0_el", "equal"}, default "sigma"
+    sats : None, iterable of str, or ndarray of bool, shape (N,)
+        Satellite subset: names (``"G10"``) or a row mask; None = all.
+    signals : {"primary", "all"}, default "primary"
+        One signal per satellite (:func:`primary_signals`) or every row.
+    clocks : {"constellation", "signal", "single"}, default "constellation"
+        Receiver clock grouping (module docstring).
+    initial_ecef : array_like, shape (3,) or (E, 3), optional
+        Gauss-Newton start (default the Earth's centre).
+    sagnac : bool or "auto", default "auto"
+    max_iter : int, default 20
+    tol_m : float, default 1e-4
+    cn0_el_params : (float, float), default (3.0, 150.0)
+        ``(a_m, b)`` of the ``"cn0_el"`` model.
+    residuals : bool, default False
+        Also return post-fit residuals aligned with ``obs`` rows.
+
+    Returns
+    -------
+    fixes : pandas.DataFrame
+        One row per epoch of ``obs``: ``gps_time_ns, x_ecef_m, y_ecef_m,
+        z_ecef_m, lat_deg, lon_deg, h_m, clock_<group>_m ..., n_sats,
+        n_iter, gdop, pdop, hdop, vdop, rms_residual_m, converged, status``
+        (``"ok" | "insufficient" | "not_converged" | "singular"``); skipped
+        epochs hold NaN.  ``fixes.attrs``: ``n_epochs``, ``n_solved``,
+        ``n_skipped``, ``clock_groups``, ``weights``, ``sagnac``.
+    resid : pandas.Series, only if ``residuals``
+        Post-fit residual (m) per ``obs`` row, NaN for rows not used.
+
+    Raises
+    ------
+    ParameterError
+        Bad option or missing columns.
+    InsufficientSatellitesError
+        No epoch has enough usable measurements.
+    """
+    _require(obs, ["gps_time_ns", "sv", "pseudorange_m", *_SV_POS], "solve_wls")
+    if len(obs) == 0:
+        raise InsufficientSatellitesError("empty measurement table: no epoch can be solved")
+    if signals not in ("primary", "all"):
+        raise ParameterError(f"signals must be 'primary' or 'all', got {signals!r}")
+    if not (isinstance(max_iter, (int, np.integer)) and max_iter >= 1):
+        raise ParameterError(f"max_iter must be a positive integer, got {max_iter!r}")
+    if not tol_m > 0:
+        raise ParameterError(f"tol_m must be > 0, got {tol_m!r}")
+    obs = obs.reset_index(drop=True)
+    pr = corrected_pseudorange(obs)
+    S = obs[list(_SV_POS)].to_numpy(np.float64)
+    w = _weights(obs, weights, cn0_el_params)
+    names, grp = _groups(obs, clocks)
+    use = np.isfinite(pr) & np.isfinite(S).all(axis=1) & np.isfinite(w) & (w > 0) & _sats_mask(obs, sats)
+    if signals == "primary":
+        use &= primary_signals(obs)
+    order, epochs, offsets = _pack(obs, use)
+    E = len(epochs)
+    if initial_ecef is None:
+        x0 = np.zeros((E, 3))
+    else:
+        x0 = np.broadcast_to(np.asarray(initial_ecef, dtype=np.float64), (E, 3)).copy()
+    sg = _sagnac_flag(obs, sagnac)
+    pos, clk, dop, status, n_iter, n_used, res = K.wls_batch(
+        offsets, np.ascontiguousarray(S[order]), pr[order], w[order], grp[order], len(names), x0, sg,
+        int(max_iter), float(tol_m))
+    solved = (status == K.OK) | (status == K.NOT_CONVERGED)
+    if not solved.any():
+        raise InsufficientSatellitesError(
+            f"no epoch can be solved: {E} epoch(s), at most {int(n_used.max(initial=0))} usable "
+            f"measurement(s) per epoch; each needs >= 3 + number of clock groups")
+    lat, lon, h = ecef_to_geodetic(pos[:, 0], pos[:, 1], pos[:, 2])
+    out = {"gps_time_ns": epochs, "x_ecef_m": pos[:, 0], "y_ecef_m": pos[:, 1], "z_ecef_m": pos[:, 2],
+           "lat_deg": lat, "lon_deg": lon, "h_m": h}
+    for k, nm in enumerate(names):
+        out[f"clock_{nm}_m"] = clk[:, k]
+    epoch_of_row = np.repeat(np.arange(E), np.diff(offsets))
+    with np.errstate(invalid="ignore"):
+        ss = np.bincount(epoch_of_row, weights=np.nan_to_num(res) ** 2, minlength=E)
+        rms = np.where(solved, np.sqrt(ss / np.maximum(n_used, 1)), np.nan)
+    out.update(n_sats=n_used.astype(np.int64), n_iter=n_iter.astype(np.int64), gdop=dop[:, 0],
+               pdop=dop[:, 1], hdop=dop[:, 2], vdop=dop[:, 3], rms_residual_m=rms,
+               converged=status == K.OK, status=[_STATUS[int(s)] for s in status])
+    fixes = pd.DataFrame(out)
+    fixes.attrs.update(n_epochs=E, n_solved=int(solved.sum()), n_skipped=int(E - solved.sum()),
+                       clock_groups=names, weights=weights, sagnac=sg)
+    if residuals:
+        r = np.full(len(obs), np.nan)
+        r[order] = res
+        return fixes, pd.Series(r, index=obs.index, name="residual_m")
+    return fixes
+
+
+def _receiver_per_row(obs, receiver):
+    """Receiver ECEF per obs row from a (3,) point, an (N, 3) array or a fixes table."""
+    if isinstance(receiver, pd.DataFrame):
+        _require(receiver, ["gps_time_ns", "x_ecef_m", "y_ecef_m", "z_ecef_m"], "receiver fixes")
+        f = receiver.set_index("gps_time_ns")[["x_ecef_m", "y_ecef_m", "z_ecef_m"]]
+        return f.reindex(obs["gps_time_ns"].to_numpy()).to_numpy(np.float64)
+    r = np.asarray(receiver, dtype=np.float64)
+    if r.shape == (3,):
+        return np.broadcast_to(r, (len(obs), 3))
+    if r.shape == (len(obs), 3):
+        return r
+    raise ParameterError(f"receiver must be shape (3,), ({len(obs)}, 3) or a fixes DataFrame, got {r.shape}")
+
+
+def line_of_sight(obs: pd.DataFrame, receiver) -> np.ndarray:
+    """Unit vectors receiver -> satellite, shape (N, 3) (NaN where unknown)."""
+    rx = _receiver_per_row(obs, receiver)
+    d = obs[list(_SV_POS)].to_numpy(np.float64) - rx
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return d / np.linalg.norm(d, axis=1)[:, None]
+
+
+def solve_velocity(obs: pd.DataFrame, receiver, *, sats=None, signals: str = "primary", weights: str = "sigma",
+                   residuals: bool = False):
+    """Per-epoch receiver velocity and clock drift from pseudorange rates (linear WLS).
+
+    Parameters
+    ----------
+    obs : pandas.DataFrame
+        Needs ``gps_time_ns, sv, prr_mps, sv_x_m.. sv_z_m, sv_vx_mps..
+        sv_vz_mps``; uses ``sv_clock_drift_mps`` (added, NaN = 0) and
+        ``prr_sigma_mps`` (``weights="sigma"``).
+    receiver : array_like, shape (3,) or (N, 3), or DataFrame of fixes
+        Receiver ECEF position (a :func:`solve_wls` output works).
+    sats, signals : see :func:`solve_wls`
+    weights : {"sigma", "equal"}, default "sigma"
+    residuals : bool, default False
+        Also return residuals per ``obs`` row (prr minus the fitted model).
+
+    Returns
+    -------
+    vel : pandas.DataFrame
+        ``gps_time_ns, vx_mps, vy_mps, vz_mps, clock_drift_mps, n_sats, status``.
+    resid : pandas.Series, only if ``residuals``
+
+    Raises
+    ------
+    InsufficientSatellitesError
+        No epoch has 4 usable rates.
+    """
+    _require(obs, ["gps_time_ns", "sv", "prr_mps", *_SV_POS, *_SV_VEL], "solve_velocity")
+    obs = obs.reset_index(drop=True)
+    u = line_of_sight(obs, receiver)
+    vs = obs[list(_SV_VEL)].to_numpy(np.float64)
+    y = obs["prr_mps"].to_numpy(np.float64) + np.nan_to_num(_col(obs, "sv_clock_drift_mps")) \
+        - np.einsum("ij,ij->i", vs, u)
+    if weights == "sigma":
+        if "prr_sigma_mps" not in obs.columns:
+            raise ParameterError("weights='sigma' needs a prr_sigma_mps column")
+        s = obs["prr_sigma_mps"].to_numpy(np.float64)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            w = np.where(s > 0, 1 / s ** 2, np.nan)
+    elif weights == "equal":
+        w = np.ones(len(obs))
+    else:
+        raise ParameterError(f"weights must be 'sigma' or 'equal', got {weights!r}")
+    use = np.isfinite(y) & np.isfinite(u).all(axis=1) & np.isfinite(w) & (w > 0) & _sats_mask(obs, sats)
+    if signals == "primary":
+        use &= primary_signals(obs)
+    order, epochs, offsets = _pack(obs, use)
+    E = len(epochs)
+    v = np.full((E, 4), np.nan)
+    n = np.diff(offsets)
+    res = np.full(len(obs), np.nan)
+    for e in range(E):
+        rows = order[offsets[e]:offsets[e + 1]]
+        if len(rows) < 4:
+            continue
+        H = np.column_stack([-u[rows], np.ones(len(rows))])
+        Hw = H * w[rows, None]
+        try:
+            v[e] = np.linalg.solve(Hw.T @ H, Hw.T @ y[rows])
+        except np.linalg.LinAlgError:
+            continue
+        res[rows] = y[rows] - H @ v[e]
+    ok = np.isfinite(v[:, 0])
+    if not ok.any():
+        raise InsufficientSatellitesError("no epoch has 4 usable pseudorange rates for a velocity solution")
+    vel = pd.DataFrame({"gps_time_ns": epochs, "vx_mps": v[:, 0], "vy_mps": v[:, 1], "vz_mps": v[:, 2],
+                        "clock_drift_mps": v[:, 3], "n_sats": n.astype(np.int64),
+                        "status": np.where(ok, "ok", "insufficient")})
+    vel.attrs.update(n_epochs=E, n_solved=int(ok.sum()), n_skipped=int(E - ok.sum()))
+    if residuals:
+        return vel, pd.Series(res, index=obs.index, name="prr_residual_mps")
+    return vel
+
+
+def session_mean(fixes: pd.DataFrame) -> dict:
+    """Mean ECEF of the solved epochs of a static session, with its geodetic coordinates.
+
+    Returns
+    -------
+    dict
+        ``x_ecef_m, y_ecef_m, z_ecef_m, lat_deg, lon_deg, h_m, n_epochs`` (epochs averaged).
+    """
+    _require(fixes, ["x_ecef_m", "y_ecef_m", "z_ecef_m"], "session_mean")
+    f = fixes[np.isfinite(fixes["x_ecef_m"].to_numpy(np.float64))]
+    if len(f) == 0:
+        raise InsufficientSatellitesError("no solved epoch to average")
+    x, y, z = (float(f[c].mean()) for c in ("x_ecef_m", "y_ecef_m", "z_ecef_m"))
+    lat, lon, h = ecef_to_geodetic(x, y, z)
+    return {"x_ecef_m": x, "y_ecef_m": y, "z_ecef_m": z, "lat_deg": float(lat), "lon_deg": float(lon),
+            "h_m": float(h), "n_epochs": int(len(f))}
+
+
+def solve_two(obs: pd.DataFrame, selected, **kwargs) -> dict:
+    """The paper's two solutions: all received satellites and the selected ones.
+
+    Parameters
+    ----------
+    obs : pandas.DataFrame
+    selected : iterable of str, or DataFrame with columns ``sv`` and ``final``
+        Selected satellites (a :func:`gisvis.gnss.classify.combine_with_skymask`
+        table: rows with ``final == "selected"``).
+    **kwargs
+        Passed to :func:`solve_wls`.
+
+    Returns
+    -------
+    dict
+        ``{"wls_all": fixes, "selected": fixes}`` and their session means
+        under ``"wls_all_mean"`` / ``"selected_mean"``.  ``"selected"`` is None
+        (with its mean) when the selected satellites cannot give any fix.
+    """
+    if isinstance(selected, pd.DataFrame):
+        sv = selected["sv"] if "sv" in selected.columns else pd.Series(selected.index)
+        selected = sv[selected["final"].to_numpy() == "selected"].astype(str).tolist()
+    out = {"wls_all": solve_wls(obs, **kwargs)}
+    out["wls_all_mean"] = session_mean(out["wls_all"])
+    try:
+        out["selected"] = solve_wls(obs, sats=list(selected), **kwargs)
+        out["selected_mean"] = session_mean(out["selected"])
+    except InsufficientSatellitesError:
+        out["selected"] = None
+        out["selected_mean"] = None
+    return out

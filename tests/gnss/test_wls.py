@@ -1,0 +1,213 @@
+"""WLS position/velocity: truth round trips, numba vs numpy reference, real phone data."""
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from gisvis.errors import InsufficientSatellitesError, ParameterError
+from gisvis.gnss.wls import (ecef_to_geodetic, primary_signals, session_mean, solve_two, solve_velocity,
+                             solve_wls, wls_epoch)
+
+from gnss_synth import make_session
+
+POS = ["x_ecef_m", "y_ecef_m", "z_ecef_m"]
+
+
+@pytest.fixture(scope="module")
+def clean():
+    return make_session(n_epochs=4, n_per_const=20, consts=("G", "R", "E", "C", "J"))
+
+
+def test_noise_free_multiconstellation_truth_round_trip(clean):
+    obs, truth = clean
+    f = solve_wls(obs)
+    assert (f["status"] == "ok").all() and f["converged"].all()
+    err = np.linalg.norm(f[POS].to_numpy() - truth["rx"], axis=1)
+    assert err.max() < 1e-3
+    for c, b in truth["clocks"].items():
+        assert np.allclose(f[f"clock_{c}_m"], b, atol=1e-3)
+    assert f.attrs["clock_groups"] == sorted(truth["clocks"])
+    assert np.allclose(f["lat_deg"], 37.69, atol=1e-9) and np.allclose(f["h_m"], 20.0, atol=1e-3)
+
+
+def test_without_sagnac_the_fix_is_off_by_tens_of_metres(clean):
+    obs, truth = clean
+    f = solve_wls(obs, sagnac=False)
+    err = np.linalg.norm(f[POS].to_numpy() - truth["rx"], axis=1)
+    assert (err > 5).all()
+    # add_sv_states output (tx_time_gps_s column) is already rotated: auto -> no Sagnac
+    assert solve_wls(obs.assign(tx_time_gps_s=0.0)).attrs["sagnac"] is False
+
+
+def test_numba_batch_equals_numpy_reference_with_noise():
+    obs, truth = make_session(n_epochs=6, n_per_const=20, noise_m=5.0, seed=3)
+    f, res = solve_wls(obs, residuals=True)
+    for i, (t, o) in enumerate(obs.groupby("gps_time_ns")):
+        g = pd.factorize(o["constellation"], sort=True)[0]
+        r = wls_epoch(o[["sv_x_m", "sv_y_m", "sv_z_m"]].to_numpy(), o["pseudorange_m"].to_numpy(),
+                      1 / o["pseudorange_sigma_m"].to_numpy() ** 2, g)
+        row = f[f["gps_time_ns"] == t].iloc[0]
+        assert np.abs(r["x_ecef_m"] - row[POS].to_numpy(float)).max() < 1e-6
+        assert np.allclose(r["dop"], row[["gdop", "pdop", "hdop", "vdop"]].to_numpy(float), rtol=1e-9)
+        assert np.abs(r["residuals_m"] - res.loc[o.index].to_numpy()).max() < 1e-6
+        assert r["n_iter"] == row["n_iter"]
+    err = np.linalg.norm(f[POS].to_numpy() - truth["rx"], axis=1)
+    assert 0.01 < err.max() < 30  # noisy but sane
+
+
+def test_dop_matches_brute_force_geometry(clean):
+    obs, truth = clean
+    o = obs[obs["gps_time_ns"] == obs["gps_time_ns"].min()]
+    f = solve_wls(o)
+    # brute force: unit vectors from the true position (Sagnac-rotated sats), one clock column per system
+    from gnss_synth import OMEGA_E, C
+    S = o[["sv_x_m", "sv_y_m", "sv_z_m"]].to_numpy()
+    tau = np.linalg.norm(S - truth["rx"], axis=1) / C
+    th = OMEGA_E * tau
+    Sr = np.column_stack([np.cos(th) * S[:, 0] + np.sin(th) * S[:, 1], -np.sin(th) * S[:, 0] + np.cos(th) * S[:, 1],
+                          S[:, 2]])
+    u = (Sr - truth["rx"]) / np.linalg.norm(Sr - truth["rx"], axis=1)[:, None]
+    cols = pd.get_dummies(o["constellation"]).to_numpy(float)
+    Q = np.linalg.inv(np.hstack([-u, cols]).T @ np.hstack([-u, cols]))
+    assert f["gdop"].iloc[0] == pytest.approx(np.sqrt(np.trace(Q)), rel=1e-6)
+    assert f["pdop"].iloc[0] == pytest.approx(np.sqrt(np.trace(Q[:3, :3])), rel=1e-6)
+    up = truth["rx"] / np.linalg.norm(truth["rx"])  # geocentric up: VDOP within 1 %
+    assert f["vdop"].iloc[0] == pytest.approx(np.sqrt(up @ Q[:3, :3] @ up), rel=1e-2)
+
+
+def test_epoch_with_too_few_satellites_is_flagged_and_skipped(clean):
+    obs, truth = clean
+    t = np.sort(obs["gps_time_ns"].unique())
+    first = obs[obs["gps_time_ns"] == t[0]]
+    drop = first[first["constellation"] == "G"].index[1:]     # 1 GPS row left
+    thin = obs.drop(first.index[first["constellation"] != "G"]).drop(drop)   # epoch 0: 1 row
+    f = solve_wls(thin)
+    assert f.loc[0, "status"] == "insufficient" and np.isnan(f.loc[0, "x_ecef_m"])
+    assert f.attrs["n_skipped"] == 1 and f.attrs["n_solved"] == len(t) - 1
+    assert np.linalg.norm(f.loc[1:, POS].to_numpy() - truth["rx"], axis=1).max() < 1e-3
+
+
+def test_no_solvable_epoch_raises(clean):
+    obs, _ = clean
+    three = obs.groupby("gps_time_ns").head(3)
+    with pytest.raises(InsufficientSatellitesError):
+        solve_wls(three, clocks="single")
+    with pytest.raises(InsufficientSatellitesError):
+        solve_wls(obs.iloc[:0])
+    with pytest.raises(InsufficientSatellitesError):
+        solve_wls(obs, sats=["G1", "G2"])
+
+
+def test_bad_options_raise(clean):
+    obs, _ = clean
+    with pytest.raises(ParameterError):
+        solve_wls(obs, weights="magic")
+    with pytest.raises(ParameterError):
+        solve_wls(obs.drop(columns="sv_x_m"))
+    with pytest.raises(ParameterError):
+        solve_wls(obs, clocks="x")
+
+
+def test_subset_initial_guess_and_weights(clean):
+    obs, truth = clean
+    sub = sorted(obs["sv"].unique())[::2]
+    f = solve_wls(obs, sats=sub, initial_ecef=truth["rx"] + 100.0, weights="cn0_el")
+    assert np.linalg.norm(f[POS].to_numpy() - truth["rx"], axis=1).max() < 1e-3
+    assert (f["n_sats"] < obs.groupby("gps_time_ns").size().to_numpy()).all()
+    assert f["n_iter"].max() <= 4          # close start converges fast
+    m = session_mean(f)
+    assert np.linalg.norm([m["x_ecef_m"] - truth["rx"][0], m["y_ecef_m"] - truth["rx"][1],
+                           m["z_ecef_m"] - truth["rx"][2]]) < 1e-3
+
+
+def test_primary_signal_keeps_l1_over_l5():
+    obs, _ = make_session(n_epochs=2, n_per_const=20, consts=("G",))
+    l5 = obs.assign(signal="L5", carrier_hz=1176.45e6, pseudorange_m=obs["pseudorange_m"] + 7.0)
+    both = pd.concat([obs, l5], ignore_index=True)
+    m = primary_signals(both)
+    assert (both.loc[m, "signal"] == "L1").all() and m.sum() == len(obs)
+    f = solve_wls(both, signals="all", clocks="signal")     # separate L1/L5 clocks absorb the 7 m
+    assert np.allclose(f["clock_G_L5_m"] - f["clock_G_L1_m"], 7.0, atol=1e-3)
+
+
+def test_velocity_and_clock_drift_round_trip(clean):
+    obs, truth = clean
+    rx = truth["rx"]
+    v_true, d_true = np.array([0.3, -0.2, 0.1]), 123.4
+    S, V = obs[["sv_x_m", "sv_y_m", "sv_z_m"]].to_numpy(), obs[["sv_vx_mps", "sv_vy_mps", "sv_vz_mps"]].to_numpy()
+    u = (S - rx) / np.linalg.norm(S - rx, axis=1)[:, None]
+    o = obs.assign(prr_mps=np.einsum("ij,ij->i", V - v_true, u) + d_true - 0.5, sv_clock_drift_mps=0.5)
+    vel = solve_velocity(o, rx)
+    assert np.allclose(vel[["vx_mps", "vy_mps", "vz_mps"]].to_numpy(), v_true, atol=1e-6)
+    assert np.allclose(vel["clock_drift_mps"], d_true, atol=1e-6)
+
+
+def test_solve_two_selected_subset(clean):
+    obs, truth = clean
+    sel = pd.DataFrame({"sv": obs["sv"].unique()})
+    sel["final"] = np.where(np.arange(len(sel)) % 3 == 0, "excluded", "selected")
+    out = solve_two(obs, sel)
+    assert set(out) == {"wls_all", "selected", "wls_all_mean", "selected_mean"}
+    assert (out["selected"]["n_sats"] < out["wls_all"]["n_sats"]).all()
+    none = solve_two(obs, [])
+    assert none["selected"] is None and none["wls_all_mean"]["n_epochs"] == 4
+
+
+# --------------------------------------------------------------------------- GSDC 2023 (real phone)
+
+GSDC = "gnss/google_decimeter_2023/2023-09-07-18-59-us-ca/pixel7pro"
+_CONST = {1: "G", 3: "R", 4: "J", 5: "C", 6: "E"}
+
+
+@pytest.fixture(scope="module")
+def gsdc(shared_data):
+    d = pd.read_csv(shared_data / GSDC / "device_gnss.csv")
+    d = d[d["RawPseudorangeMeters"].notna()].reset_index(drop=True)
+    obs = pd.DataFrame({
+        "gps_time_ns": d["utcTimeMillis"].astype("int64") * 1_000_000,
+        "sv": [_CONST[c] + str(s) for c, s in zip(d["ConstellationType"], d["Svid"])],
+        "constellation": d["ConstellationType"].map(_CONST), "signal": d["SignalType"],
+        "carrier_hz": d["CarrierFrequencyHz"], "pseudorange_m": d["RawPseudorangeMeters"],
+        "pseudorange_sigma_m": d["RawPseudorangeUncertaintyMeters"],
+        "sv_x_m": d["SvPositionXEcefMeters"], "sv_y_m": d["SvPositionYEcefMeters"],
+        "sv_z_m": d["SvPositionZEcefMeters"],
+        # Google: pr_corr = raw + SvClockBias - Isrb - iono - tropo, one clock.
+        "sv_clock_m": d["SvClockBiasMeters"] - d["IsrbMeters"],
+        "iono_m": d["IonosphericDelayMeters"], "tropo_m": d["TroposphericDelayMeters"],
+        "el_deg": d["SvElevationDegrees"], "cn0_dbhz": d["Cn0DbHz"]})
+    gw = d.groupby("utcTimeMillis")[["WlsPositionXEcefMeters", "WlsPositionYEcefMeters",
+                                     "WlsPositionZEcefMeters"]].first().to_numpy()
+    gt = pd.read_csv(shared_data / GSDC / "ground_truth.csv")
+    from pyproj import Transformer
+    t = Transformer.from_crs("EPSG:4979", "EPSG:4978", always_xy=True)
+    truth = np.array(t.transform(gt["LongitudeDegrees"].to_numpy(), gt["LatitudeDegrees"].to_numpy(),
+                                 gt["AltitudeMeters"].to_numpy())).T
+    return obs, gw, truth
+
+
+def _h_err(p, truth):
+    lat, lon, _ = ecef_to_geodetic(*truth[0])
+    la, lo = np.radians(lat), np.radians(lon)
+    e_ = np.array([-np.sin(lo), np.cos(lo), 0])
+    n_ = np.array([-np.sin(la) * np.cos(lo), -np.sin(la) * np.sin(lo), np.cos(la)])
+    d = p - truth
+    return np.hypot(d @ e_, d @ n_)
+
+
+def test_gsdc_matches_google_wls_with_same_inputs(gsdc):
+    obs, google, truth = gsdc
+    f = solve_wls(obs, signals="all", clocks="single", weights="sigma")
+    p = f[POS].to_numpy()
+    assert np.linalg.norm(p - google, axis=1).max() <= 1.0     # measured: <= 0.18 m
+    g_err = _h_err(google, truth)
+    assert 2.4 < g_err.min() and g_err.max() < 4.85
+    ours = _h_err(p, truth)
+    assert g_err.min() - 0.1 <= ours.min() and ours.max() <= g_err.max() + 0.1
+
+
+def test_gsdc_default_per_constellation_clocks(gsdc):
+    obs, google, truth = gsdc
+    f = solve_wls(obs)                # primary signal, one clock per constellation
+    assert (f["status"] == "ok").all()
+    assert _h_err(f[POS].to_numpy(), truth).max() < 5.0      # measured 1.6-3.5 m
+    assert {"clock_G_m", "clock_R_m", "clock_E_m"} <= set(f.columns)
