@@ -7,6 +7,9 @@ Submodules load on first use, so ``import gisvis.gnss`` stays cheap:
 * :mod:`gisvis.gnss.rinex_obs` -- ``read_rinex_obs``: RINEX 3 observation files
   -> the same table schema.
 * :mod:`gisvis.gnss.signals` -- constellation / signal naming tables.
+* :mod:`gisvis.gnss.observables` -- ``compute_observables``: log + nav/SP3 ->
+  table with satellite states, clock, iono/tropo, el/az (``write_observables``).
+* :mod:`gisvis.gnss.predict` -- ``predict_visibility``: el/az vs a sky mask.
 """
 
 from importlib import import_module as _import_module
@@ -15,9 +18,18 @@ _LAZY_FUNCS = {
     "read_android": "gisvis.gnss.android",
     "AndroidLog": "gisvis.gnss.android",
     "read_rinex_obs": "gisvis.gnss.rinex_obs",
+    "read_nav": "gisvis.gnss.nav",
+    "add_sv_states": "gisvis.gnss.geometry",
+    "add_el_az": "gisvis.gnss.geometry",
+    "compute_observables": "gisvis.gnss.observables",
+    "write_observables": "gisvis.gnss.observables",
+    "read_observables": "gisvis.gnss.observables",
+    "Observables": "gisvis.gnss.observables",
+    "predict_visibility": "gisvis.gnss.predict",
 }
 _SUBMODULES = {
     "android", "rinex_obs", "signals", "nav", "sp3", "orbits", "geometry", "timesys",
+    "observables", "predict",
 }
 
 

@@ -1,0 +1,144 @@
+"""``gisvis gnss``: observables from a phone log, sky-mask visibility prediction.
+
+Thin wrappers over :func:`gisvis.gnss.observables.compute_observables` /
+:func:`~gisvis.gnss.observables.write_observables` and
+:func:`gisvis.gnss.predict.predict_visibility` /
+:func:`~gisvis.gnss.predict.write_visibility`; options carry the parameter
+names (``--nav`` -> ``nav``, ``--receiver`` -> ``receiver``,
+``--keep-invalid`` -> ``keep_invalid``, ``--interp`` -> ``interp``...).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+from .options import output_opt, overwrite_opt, quiet_opt
+
+
+@click.group("gnss")
+def gnss():
+    """Smartphone GNSS: observables and sky-mask visibility."""
+
+
+def _parse_receiver(text):
+    from ..errors import ParameterError
+
+    t = text.strip().lower()
+    if t == "auto":
+        return "auto"
+    if t == "none":
+        return None
+    try:
+        xyz = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        xyz = ()
+    if len(xyz) != 3:
+        raise ParameterError(f"--receiver must be 'auto', 'none' or X,Y,Z (ECEF metres), got {text!r}")
+    return xyz
+
+
+@gnss.command("observables")
+@click.argument("log", type=click.Path(dir_okay=False))
+@click.option("--nav", "nav", multiple=True, type=click.Path(dir_okay=False),
+              help="Broadcast navigation file (RINEX 2/3); repeat for several.")
+@click.option("--sp3", "sp3", multiple=True, type=click.Path(dir_okay=False),
+              help="Precise orbit file (SP3); repeat for several.")
+@click.option("--clk", "clk", multiple=True, type=click.Path(dir_okay=False),
+              help="Precise clock file (RINEX clock), with --sp3.")
+@click.option("--receiver", "receiver", default="auto", show_default=True,
+              help="Receiver ECEF 'X,Y,Z' in metres, 'auto' (Fix mean, else WLS) or 'none'.")
+@click.option("--keep-invalid", "keep_invalid", is_flag=True, default=False,
+              help="Keep rows rejected by the measurement checks (valid / reject_reason columns).")
+@output_opt
+@overwrite_opt
+@quiet_opt
+def observables(log, nav, sp3, clk, receiver, keep_invalid, output, overwrite, quiet):
+    """Satellite states, clock, iono/tropo and el/az for every measurement of LOG.
+
+    LOG is a GnssLogger raw log or a RINEX 3 observation file; OUTPUT is .csv
+    (with a .json provenance sidecar) or .parquet.
+    """
+    from ..errors import ParameterError
+    from ..gnss.observables import compute_observables, write_observables
+    from ..provenance import check_output
+
+    ext = Path(output).suffix.lower()
+    if ext not in (".csv", ".parquet"):
+        raise ParameterError(f"{output}: output must end in .csv or .parquet")
+    check_output(output, overwrite)
+    if ext == ".csv":
+        check_output(output + ".json", overwrite)
+    obs = compute_observables(log, nav=list(nav) or None, sp3=list(sp3) or None, clk=list(clk) or None,
+                              receiver=_parse_receiver(receiver), keep_invalid=keep_invalid)
+    write_observables(obs, output, overwrite=overwrite)
+    if not quiet:
+        _print_reports(obs, output)
+
+
+def _print_reports(obs, output):
+    rep = obs.filter_report
+    rejected = rep[rep["count"] > 0]
+    n_rej = int(rep["count"].sum())
+    click.echo(f"{obs.source}: {len(obs.table)} rows written to {output}")
+    click.echo(f"filter report: {n_rej} rows rejected" + (":" if n_rej else ""))
+    for r in rejected.itertuples():
+        click.echo(f"  {r.count:8d}  {r.reason}")
+    s = obs.ephemeris_summary()
+    click.echo(f"ephemeris: {s['n_rows'] - s['n_rows_missing']}/{s['n_rows']} rows, "
+               f"{s['n_sv'] - s['n_sv_missing']}/{s['n_sv']} satellites with a valid ephemeris; "
+               f"{s['n_epochs_missing']} of {s['n_epochs']} epochs without any")
+    miss = obs.ephemeris_report[obs.ephemeris_report["n_rows_missing"] > 0]
+    for reason, g in miss.groupby("reason", sort=False):
+        click.echo(f"  {reason}: {', '.join(g['sv'].astype(str))}")
+    if obs.receiver_ecef is not None:
+        x, y, z = obs.receiver_ecef
+        click.echo(f"receiver ECEF {x:.2f}, {y:.2f}, {z:.2f} m ({obs.receiver_source})")
+    else:
+        click.echo("receiver: none (no el/az, iono, tropo)")
+
+
+@gnss.command("predict")
+@click.argument("obs_table", metavar="OBS", type=click.Path(dir_okay=False))
+@click.option("--skymask", "skymask", required=True, type=click.Path(dir_okay=False),
+              help="Sky mask .gpkg or .csv (gisvis horizon output).")
+@click.option("--station-id", "station_id", default=None, help="Station of a multi-station GeoPackage.")
+@click.option("--interp", "interp", type=click.Choice(["linear", "nearest", "max"]), default="linear",
+              show_default=True, help="Mask interpolation between azimuth samples.")
+@click.option("--rule", "rule", type=click.Choice(["majority", "mean"]), default="majority",
+              show_default=True, help="Per-satellite class: majority of epochs or mean margin.")
+@click.option("--min-fraction", "min_fraction", type=float, default=0.5, show_default=True,
+              help="--rule majority: fraction of epochs that must be visible.")
+@click.option("--summary", "summary_path", type=click.Path(dir_okay=False), default=None,
+              help="Per-satellite summary CSV (default OUTPUT stem + '_sv.csv').")
+@output_opt
+@overwrite_opt
+@quiet_opt
+def predict(obs_table, skymask, station_id, interp, rule, min_fraction, summary_path, output, overwrite,
+            quiet):
+    """Per-epoch and per-satellite visibility predicted by a sky mask.
+
+    OBS is a table written by 'gisvis gnss observables' (.csv or .parquet).
+    """
+    from ..gnss.observables import read_observables
+    from ..gnss.predict import predict_visibility, write_visibility
+    from ..skymask import read_skymask
+
+    table = read_observables(obs_table)
+    mask = read_skymask(skymask, station_id=station_id)
+    per_epoch, per_sv = predict_visibility(table, mask, interp=interp, rule=rule, min_fraction=min_fraction)
+    written = write_visibility(per_epoch, output, per_sv=per_sv, summary_path=summary_path,
+                               overwrite=overwrite, params={"skymask": Path(skymask).name,
+                                                            "station_id": mask.station_id},
+                               inputs=[obs_table, skymask])
+    if not quiet:
+        vis = per_sv[per_sv["pred_class"] == "visible"]["sv"].astype(str).tolist()
+        inv = per_sv[per_sv["pred_class"] == "invisible"]["sv"].astype(str).tolist()
+        unk = per_sv[per_sv["pred_class"] == "unknown"]["sv"].astype(str).tolist()
+        click.echo(f"station {mask.station_id or '?'}: {len(vis)} visible, {len(inv)} invisible, "
+                   f"{len(unk)} unknown satellites; written {', '.join(map(str, written))}")
+        click.echo(f"  visible: {', '.join(vis) or '-'}")
+        click.echo(f"  invisible: {', '.join(inv) or '-'}")
+        if unk:
+            click.echo(f"  unknown (no el/az or mask): {', '.join(unk)}")
