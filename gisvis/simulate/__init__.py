@@ -1,0 +1,40 @@
+"""Physically grounded urban GNSS simulator (``gisvis simulate``).
+
+A smartphone-like receiver at a truth point (or along a track) on a DSM sees a
+synthetic (or real) five-constellation sky: direct signals are tested by exact
+ray casting through the DSM cells, blocked signals arrive by specular
+reflection off DSM walls (image method) or are lost, and a phone profile adds
+C/N0, noise, clock bias/drift and inter-system biases.  The result is written
+as an Android GnssLogger v3 log that :func:`gisvis.gnss.android.read_android`
+reads back, with the ephemeris (RINEX 3), the truth and per-signal labels.
+
+Submodules load on first use:
+
+* :mod:`gisvis.simulate.constellation` -- ``synthetic_nav``, ``write_rinex3_nav``.
+* :mod:`gisvis.simulate.propagation` -- LOS / reflection tracing and C/N0, noise models.
+* :mod:`gisvis.simulate.phone` -- ``PhoneProfile``, ``get_phone``, ``PHONES``.
+* :mod:`gisvis.simulate.logger` -- ``format_gnss_log``, ``read_log``.
+* :mod:`gisvis.simulate.scenario` -- ``simulate_session``, ``write_session``,
+  ``Session``, ``SCENARIOS``, ``scenario_session``.
+"""
+
+from importlib import import_module as _import_module
+
+_LAZY = {
+    "synthetic_nav": "constellation", "write_rinex3_nav": "constellation",
+    "PhoneProfile": "phone", "get_phone": "phone", "PHONES": "phone",
+    "read_log": "logger",
+    "simulate_session": "scenario", "write_session": "scenario", "Session": "scenario",
+    "SCENARIOS": "scenario", "scenario_session": "scenario", "read_session": "scenario",
+}
+_SUBMODULES = {"constellation", "propagation", "phone", "logger", "scenario"}
+
+__all__ = sorted(_LAZY)
+
+
+def __getattr__(name):
+    if name in _LAZY:
+        return getattr(_import_module(f"gisvis.simulate.{_LAZY[name]}"), name)
+    if name in _SUBMODULES:
+        return _import_module(f"gisvis.simulate.{name}")
+    raise AttributeError(f"module 'gisvis.simulate' has no attribute {name!r}")
