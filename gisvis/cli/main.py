@@ -22,6 +22,11 @@ COMMANDS = {
     "dem": "gisvis.cli.dem:dem",
     "horizon": "gisvis.cli.horizon:horizon",
     "demo": "gisvis.cli.demo:demo",
+    "simulate": "gisvis.cli.simulate:simulate",
+    "report": "gisvis.cli.report:report",
+    "shadow-match": "gisvis.cli.shadow:shadow_match",
+    "gnss": "gisvis.cli.gnss:gnss",
+    "position": "gisvis.cli.position:position",
 }
 
 

@@ -1,0 +1,106 @@
+"""Figure plumbing shared by the viz modules: OO matplotlib, atomic saving, class colours.
+
+Only the object-oriented API is used (``matplotlib.figure.Figure`` with an Agg
+canvas), so nothing here touches pyplot's global state or ``rcParams``.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from ..errors import ParameterError
+from ..provenance import atomic_output, check_output
+
+#: Final satellite classes (sky mask x signal classification), in legend order.
+SV_CLASSES = ("selected", "candidate accepted", "candidate rejected", "excluded by signal",
+              "below the mask", "visible", "unclassified")
+
+#: Class -> colour (colour-blind safe Okabe-Ito palette).
+CLASS_COLORS = {
+    "selected": "#009E73",            # green
+    "candidate accepted": "#0072B2",  # blue
+    "candidate rejected": "#E69F00",  # orange
+    "excluded by signal": "#D55E00",  # vermillion
+    "below the mask": "#7F7F7F",      # grey
+    "visible": "#009E73",             # above the mask, no signal classification
+    "unclassified": "#CC79A7",
+}
+
+#: Solution name -> colour for fixes and error vectors.
+SOLUTION_COLORS = {"wls_all": "#D55E00", "selected": "#0072B2", "sm": "#0072B2",
+                   "shadow": "#CC79A7", "truth": "#000000"}
+_EXTRA = ("#009E73", "#E69F00", "#56B4E9", "#F0E442")
+
+
+def solution_color(name: str, i: int = 0) -> str:
+    """Colour of a solution: fixed for the known names, cycling otherwise."""
+    return SOLUTION_COLORS.get(str(name), _EXTRA[i % len(_EXTRA)])
+
+
+def new_figure(figsize=(6.0, 6.0), dpi: float = 100.0, polar: bool = False):
+    """A fresh ``Figure`` with an Agg canvas and one axes (polar if asked)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=figsize, dpi=dpi)
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot(111, projection="polar" if polar else None)
+    return fig, ax
+
+
+def figure_rgba(fig):
+    """Render ``fig`` and return its pixels, ``(H, W, 4)`` uint8 (a copy)."""
+    import numpy as np
+
+    if fig.canvas is None or not hasattr(fig.canvas, "buffer_rgba"):
+        from matplotlib.backends.backend_agg import FigureCanvasAgg
+        FigureCanvasAgg(fig)
+    fig.canvas.draw()
+    return np.array(fig.canvas.buffer_rgba(), copy=True)
+
+
+def save_figure(fig, path_stem, *, overwrite: bool = False, dpi: float = 150.0,
+                formats=("png", "svg")) -> list:
+    """Write a figure as PNG and SVG, each atomically.
+
+    Parameters
+    ----------
+    fig : matplotlib.figure.Figure
+    path_stem : path-like
+        Output path without extension (an extension given is replaced).
+    overwrite : bool
+        Replace existing files (checked for all formats before writing any).
+    dpi : float
+        Resolution of the PNG.
+    formats : sequence of str
+        Extensions to write.
+
+    Returns
+    -------
+    list of pathlib.Path
+        The written files, in ``formats`` order.
+    """
+    stem = Path(path_stem)
+    if stem.suffix.lower() in (".png", ".svg", ".pdf"):
+        stem = stem.with_suffix("")
+    if not formats:
+        raise ParameterError("save_figure needs at least one format")
+    paths = [stem.with_name(f"{stem.name}.{ext}") for ext in formats]
+    for p in paths:
+        check_output(p, overwrite)
+    out = []
+    for p, ext in zip(paths, formats):
+        with atomic_output(p, overwrite) as tmp:
+            fig.savefig(tmp, format=ext, dpi=dpi, bbox_inches="tight",
+                        metadata={"Software": "gisvis"} if ext == "png" else None)
+        out.append(p)
+    return out
+
+
+def figure_png_bytes(fig, dpi: float = 110.0) -> bytes:
+    """The figure as PNG bytes (for embedding)."""
+    import io
+
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=dpi, bbox_inches="tight")
+    return buf.getvalue()
