@@ -1,0 +1,110 @@
+"""``gisvis position``: the two solutions, the accuracy report and the map layers of a session.
+
+A thin wrapper over :func:`gisvis.gnss.position.run_position`; options carry
+its parameter names (``--mask-deg`` -> ``mask_deg``, ``--corr-min`` ->
+``corr_min``, ``--height`` -> ``observer_height_m``...).
+"""
+
+from __future__ import annotations
+
+import click
+
+from .options import output_opt, overwrite_opt, progress_enabled, quiet_opt
+
+
+def _numbers(text, n, what):
+    from ..errors import ParameterError
+
+    try:
+        v = tuple(float(t) for t in text.split(","))
+    except ValueError:
+        v = ()
+    if len(v) not in n:
+        raise ParameterError(f"{what} must be {' or '.join('X,Y' if k == 2 else 'X,Y,Z' for k in n)}, "
+                             f"got {text!r}")
+    return v
+
+
+def _initial(text):
+    t = text.strip().lower()
+    if t in ("fix", "wls"):
+        return t
+    return _numbers(text, (2,), "--initial ('fix', 'wls' or X,Y)")
+
+
+@click.command("position")
+@click.argument("log", type=click.Path(dir_okay=False))
+@click.option("--nav", "nav", multiple=True, type=click.Path(dir_okay=False),
+              help="Broadcast navigation file (RINEX 2/3); repeat for several.")
+@click.option("--sp3", "sp3", multiple=True, type=click.Path(dir_okay=False), help="Precise orbits (SP3).")
+@click.option("--clk", "clk", multiple=True, type=click.Path(dir_okay=False), help="Precise clocks, with --sp3.")
+@click.option("--dsm", "dsm", type=click.Path(dir_okay=False), default=None,
+              help="Surface model GeoTIFF: enables the sky mask and the 'selected' solution.")
+@click.option("--initial", "initial", default="fix", show_default=True,
+              help="Initial position: 'fix' (phone Fix mean), 'wls' (WLS mean) or X,Y in --initial-crs.")
+@click.option("--initial-crs", "initial_crs", default=None, help="CRS of --initial X,Y (default the DSM's).")
+@click.option("--truth", "truth", default=None, help="Truth point X,Y[,Z] in --truth-crs.")
+@click.option("--truth-crs", "truth_crs", default=None, help="CRS of --truth (default the DSM's).")
+@click.option("--crs", "crs", default=None, help="Report CRS (default the DSM's, else the UTM zone).")
+@click.option("--mask-deg", "mask_deg", type=float, default=15.0, show_default=True,
+              help="Elevation mask of the signal classification (deg).")
+@click.option("--corr-min", "corr_min", type=float, default=0.4, show_default=True,
+              help="Mean Prc correlation that selects a candidate satellite.")
+@click.option("--height", "observer_height_m", type=float, default=1.5, show_default=True,
+              help="Phone height above the DSM surface (m).")
+@click.option("--step-deg", "step_deg", type=float, default=1.0, show_default=True, help="Sky-mask azimuth step.")
+@click.option("--max-distance", "max_distance_m", type=float, default=300.0, show_default=True,
+              help="Sky-mask range (m).")
+@click.option("--mode", "mode", type=click.Choice(["ray", "sector"]), default="sector", show_default=True,
+              help="Sky-mask sweep.")
+@click.option("--weights", "weights", type=click.Choice(["sigma", "cn0_el", "equal"]), default="sigma",
+              show_default=True, help="WLS weights.")
+@click.option("--drift", "drift", type=click.Choice(["median", "velocity", "none"]), default="median",
+              show_default=True, help="Clock-drift removal of the Prc series.")
+@output_opt
+@overwrite_opt
+@quiet_opt
+@click.pass_context
+def position(ctx, log, nav, sp3, clk, dsm, initial, initial_crs, truth, truth_crs, crs, mask_deg, corr_min,
+             observer_height_m, step_deg, max_distance_m, mode, weights, drift, output, overwrite, quiet):
+    """All-satellite WLS and shadow-matching solutions of the static session LOG.
+
+    Writes OUTPUT (.gpkg, layers in the DSM's CRS), a WGS 84 .geojson copy and a
+    .json summary beside it, all or nothing.
+    """
+    import warnings
+
+    from ..errors import GisvisWarning
+    from ..gnss.position import run_position
+
+    init = _initial(initial)
+    tr = _numbers(truth, (2, 3), "--truth") if truth else None
+    show = progress_enabled(ctx, quiet)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", GisvisWarning)
+        r = run_position(log, nav=list(nav) or None, sp3=list(sp3) or None, clk=list(clk) or None, dsm=dsm,
+                         initial=init, initial_crs=initial_crs, truth=tr, truth_crs=truth_crs, crs=crs,
+                         mask_deg=mask_deg, corr_min=corr_min, observer_height_m=observer_height_m,
+                         step_deg=step_deg, max_distance_m=max_distance_m, mode=mode, weights=weights,
+                         drift=drift, output=output, overwrite=overwrite, quiet=not show)
+    if quiet:
+        return
+    for w in caught:
+        if issubclass(w.category, GisvisWarning):
+            click.echo(f"Warning: {w.message}", err=True)
+    s = r.summary()
+    c = s["classification"]
+    click.echo(f"{s['station_id']}: {r.counts['n_epochs']} epochs, initial {r.initial['source']}; "
+               f"{c['n_signal_visible']}/{c['n_observed']} satellites signal-visible"
+               + (f", {c['n_selected']} selected ({c['n_common']} common)" if c["n_selected"] is not None else ""))
+    for name in ("wls_all", "selected"):
+        v = s["solutions"][name]
+        if v is None:
+            continue
+        line = f"  {name:8s} x {v['mean_x_m']:.3f}  y {v['mean_y_m']:.3f}  ({v['n_epochs']} epochs)"
+        if "dd_m" in v and v["dd_m"] is not None:
+            line += f"  dX {v['dx_m']:+.3f}  dY {v['dy_m']:+.3f}  dD {v['dd_m']:.3f} m"
+        click.echo(line)
+    if s["rate_of_improvement_pct"] is not None:
+        click.echo(f"  rate of improvement (Eq. 7): {s['rate_of_improvement_pct']:.0f}%")
+    click.echo(f"written {', '.join(str(p) for p in r.outputs.values())}")
