@@ -12,11 +12,11 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import CRSError, InputFormatError
+from .errors import CRSError, InputFormatError, ParameterError
 from .grid import Grid, to_crs
 from .provenance import atomic_output
 
-__all__ = ["write_raster", "read_raster", "open_raster_grid", "NODATA"]
+__all__ = ["write_raster", "raster_window_writer", "read_raster", "open_raster_grid", "NODATA"]
 
 NODATA = -9999.0
 
@@ -52,36 +52,12 @@ def write_raster(path, array, grid: Grid, *, nodata: float = NODATA, tags: dict 
     -------
     pathlib.Path
     """
-    import rasterio
-
-    if grid.crs is None:
-        raise CRSError("refusing to write a GeoTIFF without a CRS")
     array = np.asarray(array)
     if array.shape != grid.shape:
-        raise ValueError(f"array shape {array.shape} != grid shape {grid.shape}")
-    data = np.where(np.isfinite(array), array, nodata).astype(np.float32)
-    profile = dict(driver="GTiff", width=grid.width, height=grid.height, count=1,
-                   dtype="float32", crs=grid.crs.to_wkt(), transform=grid.transform,
-                   nodata=nodata, tiled=True, blockxsize=blocksize, blockysize=blocksize,
-                   compress=compress, predictor=3, BIGTIFF="IF_SAFER")
-    str_tags = {k: (v if isinstance(v, str) else json.dumps(v, default=str))
-                for k, v in (tags or {}).items()}
-    with atomic_output(path, overwrite) as tmp:
-        if not cog:
-            with rasterio.open(tmp, "w", **profile) as dst:
-                dst.write(data, 1)
-                dst.update_tags(**str_tags)
-        else:
-            from rasterio.shutil import copy as rio_copy
-            mem = tmp.with_name(tmp.name + ".src.tif")
-            try:
-                with rasterio.open(mem, "w", **profile) as dst:
-                    dst.write(data, 1)
-                    dst.update_tags(**str_tags)
-                rio_copy(mem, tmp, driver="COG", compress=compress.upper(),
-                         blocksize=blocksize, predictor="YES", overview_resampling="nearest")
-            finally:
-                mem.unlink(missing_ok=True)
+        raise ParameterError(f"array shape {array.shape} != grid shape {grid.shape}")
+    with raster_window_writer(path, grid, nodata=nodata, tags=tags, cog=cog, overwrite=overwrite,
+                              blocksize=blocksize, compress=compress) as dst:
+        dst.write_window(array, 0, 0)
     return Path(path)
 
 
@@ -151,3 +127,61 @@ def read_raster(path, window: tuple[int, int, int, int] | None = None) -> tuple[
         a[a == nodata] = np.nan
     a[~np.isfinite(a)] = np.nan
     return a, grid.window(r0, c0, h, w)
+
+
+class _WindowWriter:
+    """Handle yielded by :func:`raster_window_writer`."""
+
+    def __init__(self, dst, nodata):
+        self._dst = dst
+        self._nodata = nodata
+
+    def write_window(self, array, row_off: int, col_off: int) -> None:
+        """Write ``array`` (NaN = nodata) with its top-left cell at (row_off, col_off)."""
+        from rasterio.windows import Window
+
+        a = np.asarray(array)
+        data = np.where(np.isfinite(a), a, self._nodata).astype(np.float32)
+        self._dst.write(data, 1, window=Window(col_off, row_off, a.shape[1], a.shape[0]))
+
+
+def raster_window_writer(path, grid: Grid, *, nodata: float = NODATA, tags: dict | None = None,
+                         cog: bool = False, overwrite: bool = False, blocksize: int = 256,
+                         compress: str = "deflate"):
+    """Context manager writing a raster window by window, atomically.
+
+    Same file layout as :func:`write_raster` (tiled, compressed, CRS, nodata,
+    tags, optional COG), for rasters larger than memory.  Yields an object with
+    ``write_window(array, row_off, col_off)``; the file appears at ``path`` only
+    when the block exits without error.
+    """
+    import contextlib
+
+    import rasterio
+
+    if grid.crs is None:
+        raise CRSError("refusing to write a GeoTIFF without a CRS")
+    profile = dict(driver="GTiff", width=grid.width, height=grid.height, count=1,
+                   dtype="float32", crs=grid.crs.to_wkt(), transform=grid.transform,
+                   nodata=nodata, tiled=True, blockxsize=blocksize, blockysize=blocksize,
+                   compress=compress, predictor=3, BIGTIFF="IF_SAFER")
+    str_tags = {k: (v if isinstance(v, str) else json.dumps(v, default=str))
+                for k, v in (tags or {}).items()}
+
+    @contextlib.contextmanager
+    def _cm():
+        with atomic_output(path, overwrite) as tmp:
+            src = tmp.with_name(tmp.name + ".src.tif") if cog else tmp
+            try:
+                with rasterio.open(src, "w", **profile) as dst:
+                    dst.update_tags(**str_tags)
+                    yield _WindowWriter(dst, nodata)
+                if cog:
+                    from rasterio.shutil import copy as rio_copy
+                    rio_copy(src, tmp, driver="COG", compress=compress.upper(),
+                             blocksize=blocksize, predictor="YES", overview_resampling="nearest")
+            finally:
+                if cog:
+                    src.unlink(missing_ok=True)
+
+    return _cm()
