@@ -6,7 +6,9 @@ Submodules load on first use, so ``import gisvis.gnss`` stays cheap:
   (``Raw``/``Fix``/``Status`` records) -> per-signal pseudorange table.
 * :mod:`gisvis.gnss.rinex_obs` -- ``read_rinex_obs``: RINEX 3 observation files
   -> the same table schema.
-* :mod:`gisvis.gnss.signals` -- constellation / signal naming tables.
+* :mod:`gisvis.gnss.signals` -- constellation / signal naming tables and
+  ``normalize_sv``: the one satellite-naming convention ("G10", "R7", "J193").
+* :mod:`gisvis.gnss.constants` -- c, Earth rotation rates, GM (one definition each).
 * :mod:`gisvis.gnss.observables` -- ``compute_observables``: log + nav/SP3 ->
   table with satellite states, clock, iono/tropo, el/az (``write_observables``).
 * :mod:`gisvis.gnss.predict` -- ``predict_visibility``: el/az vs a sky mask.
@@ -26,10 +28,11 @@ _LAZY_FUNCS = {
     "read_observables": "gisvis.gnss.observables",
     "Observables": "gisvis.gnss.observables",
     "predict_visibility": "gisvis.gnss.predict",
+    "normalize_sv": "gisvis.gnss.signals",
 }
 _SUBMODULES = {
     "android", "rinex_obs", "signals", "nav", "sp3", "orbits", "geometry", "timesys",
-    "observables", "predict",
+    "observables", "predict", "constants",
 }
 
 

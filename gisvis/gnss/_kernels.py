@@ -11,6 +11,11 @@ import math
 import numpy as np
 from numba import njit, prange
 
+from gisvis.gnss.constants import GLO_AE_M as GLO_AE
+from gisvis.gnss.constants import GLO_GM as GLO_MU
+from gisvis.gnss.constants import GLO_J2
+from gisvis.gnss.constants import GLO_OMEGA_E as GLO_WE
+
 # Columns of the Keplerian parameter matrix built by orbits._kepler_params.
 K_TOE, K_TOC, K_AF0, K_AF1, K_AF2, K_CRS, K_DN, K_M0, K_CUC, K_E, K_CUS, K_SQA = range(12)
 K_CIC, K_OM0, K_CIS, K_I0, K_CRC, K_OMG, K_OMD, K_IDOT, K_TOESOW, K_MU, K_WE, K_F, K_GEO = range(12, 25)
@@ -22,11 +27,7 @@ N_GLONASS = 12
 _SIN5 = math.sin(math.radians(-5.0))
 _COS5 = math.cos(math.radians(-5.0))
 
-# GLONASS ICD (PZ-90) constants.
-GLO_MU = 3.9860044e14
-GLO_AE = 6378136.0
-GLO_J2 = 1.0826257e-3
-GLO_WE = 7.292115e-5
+# GLONASS ICD (PZ-90) constants: GLO_MU, GLO_AE, GLO_J2, GLO_WE (from gisvis.gnss.constants).
 GLO_STEP_S = 60.0
 
 

@@ -13,13 +13,32 @@ import math
 import numpy as np
 from numba import njit, prange
 
-C_MPS = 299792458.0
-OMEGA_E = 7.2921151467e-5
+from gisvis.gnss.constants import C_MPS, OMEGA_E
 _WGS84_A = 6378137.0
 _WGS84_E2 = 6.69437999014e-3
 
 #: Status codes per epoch.
 OK, INSUFFICIENT, NOT_CONVERGED, SINGULAR = 0, 1, 2, 3
+
+
+@njit(cache=True, inline="always")
+def _design_row(sv, i, x, k, sagnac, H):
+    """Fill row ``i`` of the design matrix (unit vector, clock column ``3 + k``); return the
+    geometric range.  With ``sagnac`` the Earth turns by omega_E * tau during the flight,
+    so the transmit-frame position is rotated into the receive-time frame first."""
+    sx, sy, sz = sv[i, 0], sv[i, 1], sv[i, 2]
+    if sagnac:
+        tau = math.sqrt((sx - x[0]) ** 2 + (sy - x[1]) ** 2 + (sz - x[2]) ** 2) / C_MPS
+        th = OMEGA_E * tau
+        c, s = math.cos(th), math.sin(th)
+        sx, sy = c * sx + s * sy, -s * sx + c * sy
+    dx, dy, dz = sx - x[0], sy - x[1], sz - x[2]
+    rho = math.sqrt(dx * dx + dy * dy + dz * dz)
+    H[i, 0] = -dx / rho
+    H[i, 1] = -dy / rho
+    H[i, 2] = -dz / rho
+    H[i, 3 + k] = 1.0
+    return rho
 
 
 @njit(cache=True)
@@ -87,22 +106,8 @@ def _epoch(sv, pr, w, grp, n_groups, x0, sagnac, max_iter, tol_m, pos_out, clk_o
     for it in range(1, max_iter + 1):
         H[:, :] = 0.0
         for i in range(m):
-            sx, sy, sz = sv[i, 0], sv[i, 1], sv[i, 2]
-            if sagnac:
-                # Earth turns by omega_E * tau during the flight: rotate the
-                # transmit-frame position into the receive-time frame.
-                tau = math.sqrt((sx - x[0]) ** 2 + (sy - x[1]) ** 2 + (sz - x[2]) ** 2) / C_MPS
-                th = OMEGA_E * tau
-                c, s = math.cos(th), math.sin(th)
-                sx, sy = c * sx + s * sy, -s * sv[i, 0] + c * sy
-            dx, dy, dz = sx - x[0], sy - x[1], sz - x[2]
-            rho = math.sqrt(dx * dx + dy * dy + dz * dz)
             k = col[grp[i]]
-            r[i] = pr[i] - (rho + x[3 + k])
-            H[i, 0] = -dx / rho
-            H[i, 1] = -dy / rho
-            H[i, 2] = -dz / rho
-            H[i, 3 + k] = 1.0
+            r[i] = pr[i] - (_design_row(sv, i, x, k, sagnac, H) + x[3 + k])
         N = np.zeros((nu, nu))
         b = np.zeros(nu)
         for i in range(m):
@@ -125,19 +130,8 @@ def _epoch(sv, pr, w, grp, n_groups, x0, sagnac, max_iter, tol_m, pos_out, clk_o
             break
     # Final residuals and design at the solution.
     for i in range(m):
-        sx, sy, sz = sv[i, 0], sv[i, 1], sv[i, 2]
-        if sagnac:
-            tau = math.sqrt((sx - x[0]) ** 2 + (sy - x[1]) ** 2 + (sz - x[2]) ** 2) / C_MPS
-            th = OMEGA_E * tau
-            c, s = math.cos(th), math.sin(th)
-            sx, sy = c * sx + s * sy, -s * sv[i, 0] + c * sy
-        dx, dy, dz = sx - x[0], sy - x[1], sz - x[2]
-        rho = math.sqrt(dx * dx + dy * dy + dz * dz)
         k = col[grp[i]]
-        res_out[i] = pr[i] - (rho + x[3 + k])
-        H[i, 0] = -dx / rho
-        H[i, 1] = -dy / rho
-        H[i, 2] = -dz / rho
+        res_out[i] = pr[i] - (_design_row(sv, i, x, k, sagnac, H) + x[3 + k])
     # DOP from the unweighted geometry (the usual definition).
     G = np.zeros((nu, nu))
     for i in range(m):

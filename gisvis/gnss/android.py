@@ -43,7 +43,11 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from gisvis.errors import EmptyInputError, InputFormatError, InputNotFoundError, ParameterError
+from gisvis.errors import EmptyInputError, InputFormatError, ParameterError
+from gisvis.gnss._io import read_bytes
+from gisvis.gnss.constants import C_MPS
+from gisvis.gnss.constants import DAY_NS as _DAY_NS
+from gisvis.gnss.constants import WEEK_NS as _WEEK_NS
 from gisvis.gnss.signals import constellation_letter, signal_from_carrier, sv_names
 
 __all__ = [
@@ -53,8 +57,6 @@ __all__ = [
     "FILTER_REASONS",
     "C_MPS",
 ]
-
-C_MPS = 299_792_458.0
 
 # android.location.GnssMeasurement.STATE_* bits.
 STATE_CODE_LOCK = 1
@@ -74,9 +76,6 @@ STATE_SBAS_SYNC = 8192
 STATE_TOW_KNOWN = 16384
 STATE_GLO_TOD_KNOWN = 32768
 STATE_2ND_CODE_LOCK = 65536
-
-_WEEK_NS = 604_800 * 1_000_000_000
-_DAY_NS = 86_400 * 1_000_000_000
 
 #: Per constellation: (code-lock bits, any one needed), (time bits, any one needed),
 #: period of ``ReceivedSvTimeNanos`` in ns.  Following the ``getReceivedSvTimeNanos``
@@ -261,7 +260,8 @@ def read_android(
     Parameters
     ----------
     path : str or os.PathLike
-        GnssLogger ``.txt`` log (or a GSDC ``gnss_log.txt``).
+        GnssLogger ``.txt`` log (or a GSDC ``gnss_log.txt``), plain or
+        gzip-compressed (``gnss_log.txt.gz``; recognised by content).
     keep_invalid : bool, default False
         False: ``raw`` holds only the rows that pass every check.  True: ``raw``
         holds every ``Raw`` record with a ``valid`` bool column and a
@@ -320,9 +320,7 @@ def read_android(
     if not 0 <= lo < hi:
         raise ParameterError(f"range_limits_m must satisfy 0 <= low < high, got {range_limits_m}")
     path = Path(path)
-    if not path.is_file():
-        raise InputNotFoundError(f"{path}: no such file")
-    lines = _Lines(path.read_bytes(), path)
+    lines = _Lines(read_bytes(path, what="GnssLogger log"), path)
     headers, version, hdr_info = _parse_header(lines.header_lines())
 
     rows, counts = lines.classify(("Raw", "Fix", "Status"))

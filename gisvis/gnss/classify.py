@@ -63,6 +63,7 @@ import pandas as pd
 
 from gisvis.errors import ParameterError
 from gisvis.gnss import wls as _wls
+from gisvis.gnss.signals import sv_sort_key
 
 __all__ = [
     "prc_series",
@@ -78,22 +79,14 @@ __all__ = [
 
 #: Constellation letter -> column of the paper's Tables 17, 19, 21 (B/Q: paper letters).
 CONSTELLATION_COLUMNS = {"G": "GPS", "R": "GLO", "J": "QZS", "Q": "QZS", "C": "BDS", "B": "BDS", "E": "GAL"}
-_ORDER = {"GPS": 0, "GLO": 1, "QZS": 2, "BDS": 3, "GAL": 4}
 
 
 def _const_of(sv):
     return pd.Series(sv, dtype=str).str[0].to_numpy()
 
 
-def _sv_sort_key(sv):
-    s = str(sv)
-    col = CONSTELLATION_COLUMNS.get(s[:1], "~")
-    digits = "".join(ch for ch in s[1:] if ch.isdigit())
-    return (_ORDER.get(col, 9), int(digits) if digits else 0, s)
-
-
 def _sorted(df):
-    key = df["sv"].map(_sv_sort_key)
+    key = df["sv"].map(sv_sort_key)
     return df.iloc[np.argsort(key.to_numpy(), kind="stable")].reset_index(drop=True)
 
 
@@ -334,35 +327,63 @@ def classify_signals(chars: pd.DataFrame, *, mask_deg: float | None = None, prc_
 # --------------------------------------------------------------------------- sky mask
 
 def predict_from_skymask(obs: pd.DataFrame, skymask, *, interp: str = "linear",
-                         min_fraction: float = 0.5) -> pd.DataFrame:
-    """Sky-mask prediction per satellite over the session.
+                         min_fraction: float = 0.5, rule: str = "majority",
+                         correct_north: bool = False) -> pd.DataFrame:
+    """Sky-mask prediction per satellite, in the columns :func:`combine_with_skymask` takes.
+
+    A thin adapter over :func:`gisvis.gnss.predict.predict_visibility` (the one
+    implementation): one prediction per (epoch, satellite), epochs whose
+    direction or mask is unknown are left out (not counted as invisible), and
+    a satellite without any predicted epoch is ``sky_visible`` NA (class
+    ``"unknown"``; :func:`combine_with_skymask` treats it as not predicted
+    visible, i.e. a candidate).
 
     Parameters
     ----------
     obs : pandas.DataFrame
-        With ``sv, az_deg, el_deg`` per row.
+        With ``sv, az_deg, el_deg`` per row; ``gps_time_ns`` groups the rows
+        of one epoch (without it every row is its own epoch).
     skymask : gisvis.skymask.SkyMask
         Anything with ``is_visible(az_deg, el_deg, interp=) -> (visible, margin_deg)``.
     interp : {"linear", "nearest", "max"}, default "linear"
     min_fraction : float, default 0.5
-        A satellite is predicted visible when at least this fraction of its
-        rows is above the mask.
+        ``rule="majority"``: a satellite is predicted visible when at least
+        this fraction of its predicted epochs is above the mask.
+    rule : {"majority", "mean"}, default "majority"
+        See :func:`~gisvis.gnss.predict.predict_visibility`.
+    correct_north : bool, default False
+        False: ``az_deg`` is already in the mask's north reference (the
+        callers of this function convert it, e.g. with
+        :func:`gisvis.shadow.horizon_azimuth`).  True: ``az_deg`` is a true
+        azimuth, turned into the mask's grid azimuth by the meridian
+        convergence (:func:`~gisvis.gnss.predict.true_north_grid_bearing_deg`).
 
     Returns
     -------
     pandas.DataFrame
-        ``sv, sky_visible_frac, sky_margin_med_deg, sky_visible``.
+        ``sv, sky_visible_frac`` (visible fraction of the predicted epochs),
+        ``sky_margin_med_deg`` (median margin ``el - mask``), ``sky_visible``
+        (nullable boolean), ``sky_class`` (``"visible" | "invisible" |
+        "unknown"``), ``n_predicted``; satellites ordered as the paper's tables.
     """
+    from gisvis.gnss.predict import predict_visibility
+
     _wls._require(obs, ["sv", "az_deg", "el_deg"], "predict_from_skymask")
-    if not 0 < min_fraction <= 1:
-        raise ParameterError(f"min_fraction must be in (0, 1], got {min_fraction!r}")
-    vis, margin = skymask.is_visible(obs["az_deg"].to_numpy(np.float64), obs["el_deg"].to_numpy(np.float64),
-                                     interp=interp)
-    df = pd.DataFrame({"sv": obs["sv"].astype(str).to_numpy(), "v": np.asarray(vis, float),
-                       "m": np.asarray(margin, float)})
-    g = df.groupby("sv").agg(sky_visible_frac=("v", "mean"), sky_margin_med_deg=("m", "median")).reset_index()
-    g["sky_visible"] = g["sky_visible_frac"].to_numpy() >= min_fraction
-    return _sorted(g)
+    if "gps_time_ns" not in obs.columns:
+        obs = obs.assign(gps_time_ns=np.arange(len(obs), dtype=np.int64))
+    _, per_sv = predict_visibility(obs, skymask, interp=interp, rule=rule, min_fraction=min_fraction,
+                                   correct_north=correct_north)
+    cls = per_sv["pred_class"].to_numpy()
+    out = pd.DataFrame({
+        "sv": per_sv["sv"].astype(str).to_numpy(),
+        "sky_visible_frac": per_sv["visible_fraction"].to_numpy(np.float64),
+        "sky_margin_med_deg": per_sv["margin_median_deg"].to_numpy(np.float64),
+        "sky_visible": pd.array(np.where(cls == "unknown", None, cls == "visible"), dtype="boolean"),
+        "sky_class": cls,
+        "n_predicted": per_sv["n_predicted"].to_numpy(np.int64),
+    })
+    out.attrs.update(per_sv.attrs)
+    return _sorted(out)
 
 
 # --------------------------------------------------------------------------- combination
@@ -468,6 +489,7 @@ def combine_with_skymask(classes: pd.DataFrame, predicted, *, corr_min: float = 
     sig = df["signal_visible"].astype("boolean").fillna(False).to_numpy(bool)
     obs_ = df["observed"].to_numpy(bool)
     skyv = sky.fillna(False).to_numpy(bool)
+    df["sky_visible"] = skyv  # unknown prediction = not predicted visible (a candidate)
     cat = np.where(~obs_, "not observed", np.where(~sig, "signal-invisible",
                                                    np.where(skyv, "common", "candidate")))
     df["category"] = cat

@@ -26,7 +26,7 @@ import numpy as np
 
 from gisvis.errors import EphemerisError, ParameterError
 from gisvis.gnss import orbits
-from gisvis.gnss.timesys import C_MPS, SECONDS_PER_WEEK
+from gisvis.gnss.constants import C_MPS, OMEGA_E, SECONDS_PER_WEEK
 
 __all__ = [
     "OMEGA_E",
@@ -43,7 +43,6 @@ __all__ = [
     "add_el_az",
 ]
 
-OMEGA_E = 7.2921151467e-5
 F_L1_HZ = 1575.42e6
 
 

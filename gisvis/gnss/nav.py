@@ -16,15 +16,16 @@ GLONASS km are turned into m.
 
 from __future__ import annotations
 
-import gzip
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
-from gisvis.errors import EmptyInputError, InputFormatError, InputNotFoundError
+from gisvis.errors import EmptyInputError, InputFormatError
 from gisvis.gnss import timesys as ts
+from gisvis.gnss._io import open_text
+from gisvis.gnss.signals import normalize_sv, sv_sort_key
 
 __all__ = ["NavData", "read_nav", "KEPLER_COLUMNS", "GLONASS_COLUMNS"]
 
@@ -72,9 +73,11 @@ class NavData:
     Attributes
     ----------
     records : pandas.DataFrame
-        One row per ephemeris record, all systems, sorted by ``sv`` and
-        ``toe_gps_s``.  Common columns: ``sv`` ("G05", "R07"...),
-        ``constellation`` (letter), ``prn``, ``toc_gps_s``, ``toe_gps_s``
+        One row per ephemeris record, all systems, sorted by system letter,
+        satellite number and ``toe_gps_s``.  Common columns: ``sv`` (canonical name, see
+        :func:`gisvis.gnss.signals.normalize_sv`: "G5", "R7", "J193"),
+        ``constellation`` (letter), ``prn`` (the file's RINEX satellite
+        number: 5, 7, 1 for J193), ``toc_gps_s``, ``toe_gps_s``
         (GPS seconds since the GPS epoch), ``health`` (0 = healthy),
         ``group_delay_s`` (delay of the reference single frequency: GPS/QZSS
         TGD for L1 C/A, Galileo BGD for E1 matching the record's clock
@@ -110,17 +113,8 @@ class NavData:
 
     @property
     def svs(self) -> list:
-        """Sorted satellite names with at least one record."""
-        return sorted(self.records["sv"].unique().tolist())
-
-
-def _open_lines(path: Path) -> list[str]:
-    if not path.is_file():
-        raise InputNotFoundError(f"navigation file not found: {path}")
-    raw = path.read_bytes()
-    if raw[:2] == b"\x1f\x8b":
-        raw = gzip.decompress(raw)
-    return raw.decode("ascii", errors="replace").splitlines()
+        """Satellite names with at least one record, by system then number ("G2" before "G10")."""
+        return sorted(self.records["sv"].unique().tolist(), key=sv_sort_key)
 
 
 def _num(s: str, path, lineno: int, what: str) -> float:
@@ -199,7 +193,7 @@ def _epoch(line: str, v3: bool, path, lineno: int):
 
 
 def _read_one(path: Path):
-    lines = _open_lines(path)
+    lines = open_text(path, what="navigation file").splitlines()
     if not lines:
         raise EmptyInputError(f"{path}: empty navigation file")
     hdr, body = _parse_header(lines, path)
@@ -302,7 +296,8 @@ def read_nav(paths) -> NavData:
     -------
     NavData
         Records of all files, duplicates (same ``sv``, ``toe_gps_s``,
-        ``toc_gps_s``, ``af0_s``) dropped, sorted by ``sv`` and ``toe_gps_s``.
+        ``toc_gps_s``, ``af0_s``) dropped, sorted by system, satellite number
+        and ``toe_gps_s``.
 
     Raises
     ------
@@ -331,12 +326,15 @@ def read_nav(paths) -> NavData:
         raise EmptyInputError(f"no usable navigation records in {', '.join(map(str, paths))}")
     parts = [_finish_kepler(pd.DataFrame(kep)), _finish_glonass(pd.DataFrame(glo))]
     rec = pd.concat([p for p in parts if not p.empty], ignore_index=True)
+    rec["sv"] = normalize_sv(rec["sv"].to_numpy())
     rec["ref_freq_hz"] = rec["constellation"].map(REF_FREQ_HZ).astype(np.float64)
     rec = rec.drop(columns=[c for c in rec.columns if c.startswith("_")] + ["epoch_s"])
     key = ["sv", "toe_gps_s", "toc_gps_s"] + (["af0_s"] if "af0_s" in rec else []) + (
         ["clock_bias_s"] if "clock_bias_s" in rec else []
     )
-    rec = rec.drop_duplicates(subset=key).sort_values(["sv", "toe_gps_s"], kind="stable").reset_index(drop=True)
+    # (system, RINEX number) is the numeric order of the names: G2 before G10.
+    rec = rec.drop_duplicates(subset=key).sort_values(["constellation", "prn", "toe_gps_s"],
+                                                      kind="stable").reset_index(drop=True)
     rec["health"] = rec["health"].fillna(0.0)
     if "gal_fnav" in rec:
         rec["gal_fnav"] = rec["gal_fnav"].fillna(False).astype(bool)

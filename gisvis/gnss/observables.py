@@ -4,7 +4,7 @@
 
 1. the log is read by content (``RINEX VERSION / TYPE`` on the first line:
    :func:`~gisvis.gnss.rinex_obs.read_rinex_obs`; ``# Raw,`` header / ``Raw,``
-   records: :func:`~gisvis.gnss.android.read_android`); an already read
+   records: :func:`~gisvis.gnss.android.read_android`; plain or gzip); an already read
    :class:`~gisvis.gnss.android.AndroidLog` or measurement DataFrame is accepted too;
 2. navigation (``nav``), precise orbit (``sp3``) and clock (``clk``) files are
    read (a path or a list of paths each; already read objects pass through);
@@ -14,12 +14,11 @@
    ``iono_m`` (Klobuchar, needs ``nav``) and ``tropo_m``, and
    :func:`~gisvis.gnss.geometry.add_el_az` the elevation and azimuth.
 
-Satellite names: the measurement table names satellites the Android way
-(``"G5"``, ``"J193"``, GLONASS by orbital slot ``"R7"``); navigation and SP3 files
-the RINEX way (``"G05"``, ``"J01"``, ``"R07"``).  The two are matched
-internally; the table keeps the Android names.  A GLONASS measurement whose
-slot is unknown (Android svid 93-106 = frequency channel + 100) cannot be
-matched to an ephemeris and is flagged.
+Satellite names: one convention everywhere (:func:`gisvis.gnss.signals.normalize_sv`):
+``"G5"``, ``"J193"``, GLONASS by orbital slot ``"R7"``.  The readers of logs,
+navigation and SP3 files all store these names, so they match directly.  A
+GLONASS measurement whose slot is unknown (Android svid 93-106 = frequency
+channel + 100) cannot be matched to an ephemeris and is flagged.
 
 No guessing: a row whose satellite has no valid ephemeris at that time (no
 record, the nearest record older than the per-system age limit of
@@ -64,7 +63,6 @@ __all__ = [
     "write_observables",
     "read_observables",
     "read_measurements",
-    "nav_sv_names",
     "GEOMETRY_COLUMNS",
 ]
 
@@ -149,44 +147,19 @@ class Observables:
         }
 
 
-# --------------------------------------------------------------------------- names
-
-def nav_sv_names(constellation, svid):
-    """Android satellite ids -> RINEX names used by navigation/SP3 files.
-
-    ``G5 -> "G05"``, QZSS ``193 -> "J01"``, SBAS ``131 -> "S31"``; GLONASS slots
-    1-24 -> ``"R01"``..; a GLONASS svid outside 1-24 (unknown slot) -> ``""``.
-
-    Parameters
-    ----------
-    constellation : array_like of str
-    svid : array_like of int
-
-    Returns
-    -------
-    ndarray of object
-    """
-    c = np.asarray(constellation).astype(str)
-    s = np.asarray(svid, dtype=np.int64)
-    prn = s - np.where(c == "J", 192, 0) - np.where(c == "S", 100, 0)
-    names = np.char.add(c, np.char.zfill(prn.astype(str), 2)).astype(object)
-    bad = (prn < 1) | (prn > 99) | ((c == "R") & (prn > 24))
-    names[bad] = ""
-    return names
-
-
 # --------------------------------------------------------------------------- readers
 
 def _sniff(path: Path) -> str:
-    """"rinex" or "android" by content; the extension only breaks a tie."""
-    with open(path, "rb") as f:
-        head = f.read(65536)
+    """"rinex" or "android" by content (gzip inflated); the extension only breaks a tie."""
+    from gisvis.gnss._io import head_bytes, logical_suffix
+
+    head = head_bytes(path, 65536)
     first = head.split(b"\n", 1)[0]
     if b"RINEX VERSION / TYPE" in first:
         return "rinex"
     if b"# Raw," in head or b"\nRaw," in head or head.startswith(b"Raw,"):
         return "android"
-    ext = path.suffix.lower()
+    ext = logical_suffix(path)
     if ext == ".rnx" or (len(ext) == 4 and ext[-1] == "o" and ext[1:3].isdigit()):
         return "rinex"
     if ext == ".txt":
@@ -252,26 +225,21 @@ def _load_products(nav, sp3, clk):
     from gisvis.gnss.sp3 import ClkData, SP3Data, read_clk, read_sp3
 
     files = []
-    if nav is not None and not isinstance(nav, NavData):
-        nav_paths = _as_list(nav)
-        if not nav_paths:
-            raise ParameterError("nav= is an empty list")
-        nav = read_nav(nav_paths)
-        files += [str(p) for p in nav_paths]
-    elif nav is not None:
-        files += list(nav.files)
-    if sp3 is not None and not isinstance(sp3, SP3Data):
-        p = _as_list(sp3)
-        sp3 = read_sp3(p)
-        files += [str(x) for x in p]
-    elif sp3 is not None:
-        files += list(sp3.files)
-    if clk is not None and not isinstance(clk, ClkData):
-        p = _as_list(clk)
-        clk = read_clk(p)
-        files += [str(x) for x in p]
-    elif clk is not None:
-        files += list(clk.files)
+
+    def load(obj, cls, reader, name):
+        """An already read product passes through; paths are read (and recorded)."""
+        if obj is None or isinstance(obj, cls):
+            files.extend([] if obj is None else obj.files)
+            return obj
+        paths = _as_list(obj)
+        if not paths:
+            raise ParameterError(f"{name}= is an empty list")
+        files.extend(str(p) for p in paths)
+        return reader(paths)
+
+    nav = load(nav, NavData, read_nav, "nav")
+    sp3 = load(sp3, SP3Data, read_sp3, "sp3")
+    clk = load(clk, ClkData, read_clk, "clk")
     if clk is not None and sp3 is None:
         raise ParameterError("clk= needs sp3= (precise clocks go with precise orbits)")
     if nav is None and sp3 is None:
@@ -438,7 +406,7 @@ def compute_observables(log, *, nav=None, sp3=None, clk=None, receiver="auto", k
         raise EmptyInputError(f"{source}: no measurement with a valid pseudorange "
                               f"({len(table)} rows, see the filter report)")
     t_ns = table["gps_time_ns"].to_numpy(np.int64)
-    nav_names = nav_sv_names(table["constellation"].to_numpy(), table["svid"].to_numpy())
+    nav_names = _product_names(table["constellation"].to_numpy(), table["svid"].to_numpy())
     work = pd.DataFrame({"gps_time_ns": t_ns, "pseudorange_m": np.where(has_pr, pr, np.nan)})
     work["sv"] = nav_names
     if "carrier_hz" in table:
@@ -501,6 +469,21 @@ def compute_observables(log, *, nav=None, sp3=None, clk=None, receiver="auto", k
                        receiver_source=rx_source, source=source, params=params, inputs=inputs)
 
 
+def _product_names(constellation, svid):
+    """Canonical names to look up in the products; ``""`` where no product can hold the satellite.
+
+    A GLONASS svid outside the slots 1-24 (93-106: frequency channel, slot
+    unknown) or a missing/non-positive svid gets ``""``.
+    """
+    from gisvis.gnss.signals import normalize_sv, sv_names
+
+    c = np.asarray(constellation).astype(str)
+    s = np.asarray(svid, dtype=np.int64)
+    names = normalize_sv(sv_names(c, s))
+    names[(s < 1) | ((c == "R") & (s > 24))] = ""
+    return names
+
+
 def _ephemeris_report(out, has_pr, nav_names, nav, sp3, no_clk):
     ok = out["eph_ok"].to_numpy(bool)
     prod_svs = set(sp3.svs if sp3 is not None else nav.svs)
@@ -543,18 +526,11 @@ def _ephemeris_report(out, has_pr, nav_names, nav, sp3, no_clk):
     return _sort_by_sv(rep)
 
 
-_SYSTEM_ORDER = {c: i for i, c in enumerate("GRJCEIS")}
-
-
-def _sv_key(sv):
-    s = str(sv)
-    digits = "".join(ch for ch in s[1:] if ch.isdigit())
-    return (_SYSTEM_ORDER.get(s[:1], 9), int(digits) if digits else 0, s)
-
-
 def _sort_by_sv(df):
     """Rows ordered GPS, GLONASS, QZSS, BeiDou, Galileo, then by number (the paper's tables)."""
-    keys = [_sv_key(s) for s in df["sv"]]
+    from gisvis.gnss.signals import sv_sort_key
+
+    keys = [sv_sort_key(s) for s in df["sv"]]
     order = sorted(range(len(keys)), key=keys.__getitem__)
     return df.iloc[order].reset_index(drop=True)
 
@@ -651,7 +627,9 @@ def read_observables(path):
     ----------
     path : path-like
         ``.csv`` (with its ``.json`` sidecar when present; without it pandas
-        infers the dtypes, ``gps_time_ns`` is still read as int64) or ``.parquet``.
+        infers the dtypes, ``gps_time_ns`` is still read as int64) or ``.parquet``;
+        either may be gzip-compressed (``x.csv.gz``, recognised by content; the
+        sidecar is ``x.csv.gz.json`` or ``x.csv.json``).
 
     Returns
     -------
@@ -662,17 +640,21 @@ def read_observables(path):
     ------
     InputNotFoundError, InputFormatError
     """
+    from gisvis.gnss._io import is_gzip_file, logical_suffix, read_bytes
+
     path = Path(path)
     if not path.is_file():
         raise InputNotFoundError(f"{path}: no such file")
-    ext = path.suffix.lower()
+    ext = logical_suffix(path)
+    gz = is_gzip_file(path)
     if ext == ".parquet":
         try:
+            import pyarrow as pa
             import pyarrow.parquet as pq
         except ImportError:  # pragma: no cover
             raise InputFormatError(f"{path}: reading .parquet needs pyarrow") from None
         try:
-            t = pq.read_table(path)
+            t = pq.read_table(pa.BufferReader(read_bytes(path)) if gz else path)
         except Exception as exc:
             raise InputFormatError(f"{path}: not a readable parquet file ({exc})") from None
         df = t.to_pandas()
@@ -682,6 +664,8 @@ def read_observables(path):
     if ext != ".csv":
         raise InputFormatError(f"{path}: observables are read from .csv or .parquet, not {ext!r}")
     side = Path(str(path) + ".json")
+    if not side.is_file() and path.suffix.lower() == ".gz":
+        side = Path(str(path.with_suffix("")) + ".json")  # x.csv.gz beside x.csv.json
     rec = {}
     if side.is_file():
         try:
@@ -700,6 +684,7 @@ def read_observables(path):
     na = {c: ([""] if c not in text or cols[c].get("empty_is_na") else []) for c in cols}
     kw = {} if int(pd.__version__.split(".")[0]) >= 3 else {"float_precision": "round_trip"}
     try:
+        kw["compression"] = "gzip" if gz else None
         if cols:
             df = pd.read_csv(path, dtype=dtype, keep_default_na=False, na_values=na, **kw)
         else:

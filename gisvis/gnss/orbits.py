@@ -28,8 +28,9 @@ import pandas as pd
 
 from gisvis.errors import EphemerisError, ParameterError
 from gisvis.gnss import _kernels as K
+from gisvis.gnss.constants import C_MPS, GM_BDS, GM_GAL, GM_GPS, OMEGA_E, OMEGA_E_BDS
 from gisvis.gnss.nav import NavData
-from gisvis.gnss.timesys import C_MPS
+from gisvis.gnss.signals import normalize_sv
 
 __all__ = ["sv_states", "select_ephemeris", "DEFAULT_MAX_AGE_S", "SYSTEM_CONSTANTS", "STATE_COLUMNS"]
 
@@ -38,10 +39,10 @@ DEFAULT_MAX_AGE_S = {"G": 7200.0, "J": 7200.0, "E": 14400.0, "C": 3600.0, "R": 1
 
 #: (mu [m^3/s^2], omega_E [rad/s]) per system, from each ICD.
 SYSTEM_CONSTANTS = {
-    "G": (3.986005e14, 7.2921151467e-5),
-    "J": (3.986005e14, 7.2921151467e-5),
-    "E": (3.986004418e14, 7.2921151467e-5),
-    "C": (3.986004418e14, 7.292115e-5),
+    "G": (GM_GPS, OMEGA_E),
+    "J": (GM_GPS, OMEGA_E),
+    "E": (GM_GAL, OMEGA_E),
+    "C": (GM_BDS, OMEGA_E_BDS),
 }
 
 STATE_COLUMNS = [
@@ -75,6 +76,9 @@ def select_ephemeris(nav: NavData, sv, gps_time_s, *, max_age_s=None, use_unheal
     ----------
     nav : NavData
     sv : array_like of str, shape (N,)
+        Satellite names in any spelling :func:`gisvis.gnss.signals.normalize_sv`
+        accepts ("G5" or "G05", "J193" or "J01", "C16" or "B16"); the
+        records' names are normalised too.
     gps_time_s : array_like of float, shape (N,)
     max_age_s : dict, optional
         Per system letter, the largest accepted ``|t - toe|`` (s); defaults to
@@ -89,14 +93,16 @@ def select_ephemeris(nav: NavData, sv, gps_time_s, *, max_age_s=None, use_unheal
     toe_age_s : float64 ndarray, shape (N,)
         ``t - toe`` of the chosen record (NaN where none).
     """
-    sv = np.asarray(sv)
+    sv = np.atleast_1d(np.asarray(sv, dtype=object))
     t = np.asarray(gps_time_s, dtype=np.float64)
     ages = dict(DEFAULT_MAX_AGE_S, **(max_age_s or {}))
     usable = _usable(nav, use_unhealthy)
     pos_in_nav = np.flatnonzero(nav.records.index.isin(usable.index))
-    qinv, quniq = pd.factorize(sv)  # hash once; the rest works on the few unique names
-    cats = pd.Index(sorted(set(usable["sv"]).union(np.asarray(quniq).tolist())))
-    rcode = cats.get_indexer(usable["sv"].to_numpy())
+    qinv, quniq = pd.factorize(sv, use_na_sentinel=False)  # hash once; the rest works on the few unique names
+    quniq = normalize_sv(np.asarray(quniq, dtype=object))
+    rec_sv = normalize_sv(usable["sv"].to_numpy())
+    cats = pd.Index(sorted(set(rec_sv).union(quniq.tolist())))
+    rcode = cats.get_indexer(rec_sv)
     qcode = cats.get_indexer(np.asarray(quniq))[qinv] if len(sv) else np.zeros(0, dtype=np.int64)
     toe = usable["toe_gps_s"].to_numpy(np.float64)
     base = np.nanmin(toe) if len(toe) else 0.0
@@ -219,7 +225,8 @@ def sv_states(nav: NavData, sv, gps_time_s, *, carrier_hz=None, max_age_s=None, 
     nav : NavData
         From :func:`gisvis.gnss.nav.read_nav`.
     sv : array_like of str, shape (N,)
-        Satellite names ("G05", "R07", "E21", "C16", "J02").
+        Satellite names, canonical ("G5", "R7", "E21", "C16", "J194") or any
+        spelling :func:`gisvis.gnss.signals.normalize_sv` accepts ("G05", "J02").
     gps_time_s : array_like of float, shape (N,)
         GPS time (seconds since 1980-01-06) at which to evaluate -- normally
         the signal transmit time.

@@ -21,7 +21,9 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from gisvis.errors import EmptyInputError, InputFormatError, InputNotFoundError
+from gisvis.errors import EmptyInputError, InputFormatError
+from gisvis.gnss._io import open_text
+from gisvis.gnss.constants import C_MPS
 from gisvis.gnss.signals import (
     carrier_frequency_hz,
     signal_from_rinex_code,
@@ -31,7 +33,6 @@ from gisvis.gnss.signals import (
 
 __all__ = ["read_rinex_obs"]
 
-C_MPS = 299_792_458.0
 _NS = 1_000_000_000
 _KNOWN_SYSTEMS = set("GRECJSI")
 # Time-system offsets to GPS time (s); GLO handled with leap seconds.
@@ -45,6 +46,7 @@ def read_rinex_obs(path):
     Parameters
     ----------
     path : str or os.PathLike
+        Plain or gzip-compressed (recognised by content) RINEX 3 observation file.
 
     Returns
     -------
@@ -72,12 +74,7 @@ def read_rinex_obs(path):
         No observation epochs.
     """
     path = Path(path)
-    if not path.is_file():
-        raise InputNotFoundError(f"{path}: no such file")
-    try:
-        text = path.read_text(encoding="ascii", errors="strict")
-    except UnicodeDecodeError as e:
-        raise InputFormatError(f"{path}: not an ASCII RINEX file ({e})") from None
+    text = open_text(path, what="RINEX observation file", errors="strict")
     lines = text.split("\n")
     hdr, body_start = _parse_header(path, lines)
     obs_types = hdr["obs_types"]

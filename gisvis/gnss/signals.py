@@ -9,8 +9,14 @@ Conventions used throughout :mod:`gisvis.gnss`:
   SBAS; the orbital slot (1-24), or frequency channel + 100 (93-106) when the
   slot is unknown, for GLONASS.
 * ``sv`` is ``constellation + str(svid)``, unpadded: ``"G10"``, ``"R7"``,
-  ``"E21"``, ``"C16"``, ``"J193"``, ``"S131"``.  RINEX names (``J01``, ``S31``) are
-  converted to this form by :func:`svid_from_rinex_prn`.
+  ``"E21"``, ``"C16"``, ``"J193"``, ``"S131"`` -- the project's one naming
+  convention (the paper's, with its aliases ``B16`` = ``C16`` and ``Q193`` =
+  ``J193``).  :func:`normalize_sv` turns any spelling (RINEX ``"G05"``,
+  ``"J01"``, ``"S31"``, SP3-a ``" 5"``, the paper's ``"B16"``/``"Q193"``) into
+  it; every reader stores canonical names and every state function normalises
+  its input, so names from a phone log, a navigation file and an SP3 file
+  match directly.  :func:`rinex_sv` gives the 3-character RINEX name back for
+  writing files.
 * ``signal`` is the civil signal name: GPS/QZSS/SBAS ``L1 L2 L5 L6``; Galileo
   ``E1 E5a E5b E5 E6``; BeiDou ``B1I B1C B2a B2I B2b B2 B3I``; GLONASS
   ``G1 G2`` (FDMA, 1602 + k*0.5625 MHz and 1246 + k*0.4375 MHz, k = -7..6),
@@ -20,6 +26,7 @@ Conventions used throughout :mod:`gisvis.gnss`:
 from __future__ import annotations
 
 import numpy as np
+import pandas as pd
 
 from gisvis.errors import InputFormatError
 
@@ -28,6 +35,9 @@ __all__ = [
     "CONSTELLATION_NAMES",
     "constellation_letter",
     "sv_names",
+    "normalize_sv",
+    "rinex_sv",
+    "sv_sort_key",
     "svid_from_rinex_prn",
     "signal_from_carrier",
     "signal_from_rinex_code",
@@ -96,6 +106,105 @@ def sv_names(constellation, svid):
     c = np.asarray(constellation, dtype=str)
     s = np.asarray(svid).astype(np.int64).astype(str)
     return np.char.add(c, s).astype(object)
+
+
+# Paper / legacy letters -> RINEX letters (BeiDou "B", QZSS "Q").
+_LETTER_ALIASES = {"B": "C", "Q": "J"}
+# RINEX satellite number -> Android svid offsets (QZSS J01 = PRN 193, SBAS S20 = PRN 120).
+_RINEX_OFFSET = {"J": (1, 10, 192), "S": (1, 99, 100)}
+
+
+def _normalize_one(name: str) -> str:
+    s = name.strip()
+    if not s:
+        return ""
+    if s[0].isdigit():
+        s = "G" + s  # SP3-a / RINEX 2 GPS files omit the letter
+    letter = s[0].upper()
+    letter = _LETTER_ALIASES.get(letter, letter)
+    num = s[1:].strip()
+    if not num.isdigit():
+        return name.strip()  # not a satellite name: kept, so it matches nothing
+    n = int(num)
+    lo, hi, off = _RINEX_OFFSET.get(letter, (1, 0, 0))
+    if lo <= n <= hi:
+        n += off
+    return f"{letter}{n}"
+
+
+def _rinex_one(name: str) -> str:
+    s = _normalize_one(name)
+    if len(s) < 2 or not s[1:].isdigit():
+        return s
+    letter, n = s[0], int(s[1:])
+    lo, hi, off = _RINEX_OFFSET.get(letter, (1, 0, 0))
+    if lo + off <= n <= hi + off:
+        n -= off
+    return f"{letter}{n:02d}"
+
+
+def _map_names(names, fn):
+    scalar = np.ndim(names) == 0
+    arr = np.atleast_1d(np.asarray(names, dtype=object))
+    flat = arr.ravel()
+    if flat.size == 0:
+        return np.empty(arr.shape, dtype=object)
+    codes, uniq = pd.factorize(flat, use_na_sentinel=True)
+    mapped = np.array([fn(str(u)) for u in uniq] + [""], dtype=object)  # NA -> ""
+    out = mapped[np.where(codes < 0, len(uniq), codes)].reshape(arr.shape)
+    return out[0] if scalar else out
+
+
+def normalize_sv(names):
+    """Satellite names in any common spelling -> the canonical ``"G10"``/``"J193"`` form.
+
+    Rules (applied to each name, vectorised over the unique names):
+
+    * zero padding is dropped: ``"G05"`` -> ``"G5"``, ``"R07"`` -> ``"R7"``;
+    * RINEX QZSS numbers 01-10 are the PRNs 193-202: ``"J01"`` -> ``"J193"``;
+      RINEX SBAS numbers are PRN - 100: ``"S31"`` -> ``"S131"``;
+    * the paper's letters are aliases: ``"B16"`` -> ``"C16"``, ``"Q193"`` -> ``"J193"``;
+    * a name without letter (SP3-a, RINEX 2 GPS) is GPS: ``" 5"`` -> ``"G5"``;
+    * surrounding blanks are stripped, the letter upper-cased; canonical names
+      are returned unchanged (the function is idempotent);
+    * a GLONASS frequency-channel svid (93-106, slot unknown) stays ``"R93"``
+      and matches no ephemeris; text that is no satellite name is returned
+      stripped, missing values (None/NaN) become ``""``.
+
+    Parameters
+    ----------
+    names : str or array_like of str
+
+    Returns
+    -------
+    str or ndarray of object (same shape)
+    """
+    return _map_names(names, _normalize_one)
+
+
+def rinex_sv(names):
+    """Satellite names (any spelling) -> RINEX 3 names (``"G05"``, ``"J01"``, ``"S31"``).
+
+    The inverse of :func:`normalize_sv` on RINEX names; used to write RINEX files.
+    """
+    return _map_names(names, _rinex_one)
+
+
+# The paper's table order: GPS, GLONASS, QZSS, BeiDou, Galileo, then NavIC, SBAS.
+_SYSTEM_ORDER = {c: i for i, c in enumerate("GRJCEIS")}
+
+
+def sv_sort_key(sv):
+    """Sort key: system in the paper's order (G R J C E I S; aliases B, Q as C, J), then number.
+
+    ``sorted(names, key=sv_sort_key)`` gives ``G2, G10, R7, J193, C16, E21``;
+    unknown systems come last.
+    """
+    s = str(sv)
+    letter = s[:1].upper()
+    letter = _LETTER_ALIASES.get(letter, letter)
+    digits = "".join(ch for ch in s[1:] if ch.isdigit())
+    return (_SYSTEM_ORDER.get(letter, 9), int(digits) if digits else 0, s)
 
 
 def svid_from_rinex_prn(constellation, prn):

@@ -17,17 +17,18 @@
 
 from __future__ import annotations
 
-import gzip
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
-from gisvis.errors import EmptyInputError, EphemerisError, InputFormatError, InputNotFoundError, ParameterError
+from gisvis.errors import EmptyInputError, EphemerisError, InputFormatError, ParameterError
 from gisvis.gnss import _kernels as K
 from gisvis.gnss import timesys as ts
+from gisvis.gnss._io import open_text
 from gisvis.gnss.orbits import STATE_COLUMNS
+from gisvis.gnss.signals import _normalize_one, normalize_sv, sv_sort_key
 
 __all__ = ["SP3Data", "ClkData", "read_sp3", "read_clk", "sp3_states", "clk_interp"]
 
@@ -42,6 +43,7 @@ class SP3Data:
         Sample epochs, GPS seconds since the GPS epoch (converted from the
         file's time system).
     svs : list of str, length S
+        Canonical names (:func:`gisvis.gnss.signals.normalize_sv`: "G5", "J193").
     pos_m : ndarray, shape (M, S, 3)
         ECEF positions (centre of mass), NaN where missing.
     clock_s : ndarray, shape (M, S)
@@ -65,7 +67,7 @@ class ClkData:
     Attributes
     ----------
     records : pandas.DataFrame
-        Columns ``sv``, ``gps_time_s``, ``clock_s``; sorted by sv then time.
+        Columns ``sv`` (canonical name), ``gps_time_s``, ``clock_s``; sorted by sv then time.
     time_system : str
     files : list of str
     """
@@ -75,13 +77,8 @@ class ClkData:
     files: list = field(default_factory=list)
 
 
-def _lines(path: Path) -> list[str]:
-    if not path.is_file():
-        raise InputNotFoundError(f"file not found: {path}")
-    raw = path.read_bytes()
-    if raw[:2] == b"\x1f\x8b":
-        raw = gzip.decompress(raw)
-    return raw.decode("ascii", errors="replace").splitlines()
+def _lines(path: Path, what: str) -> list[str]:
+    return open_text(path, what=what).splitlines()
 
 
 def _to_gps(t, system: str):
@@ -98,16 +95,15 @@ def _to_gps(t, system: str):
 
 
 def _sv_name(s: str) -> str:
-    s = s.strip()
-    if not s:
-        raise ValueError("empty satellite id")
-    if s[0].isdigit():
-        s = "G" + s  # SP3-a: GPS without letter
-    return f"{s[0]}{int(s[1:]):02d}"
+    """Canonical name of a file's satellite id (SP3-a ids without letter are GPS)."""
+    name = _normalize_one(s)
+    if len(name) < 2 or not name[1:].isdigit():
+        raise ValueError(f"bad satellite id {s!r}")
+    return name
 
 
 def _read_sp3_one(path: Path):
-    lines = _lines(path)
+    lines = _lines(path, "SP3 file")
     if not lines or not lines[0].startswith("#"):
         raise InputFormatError(f"{path}:1: not an SP3 file")
     system = "GPS"
@@ -164,7 +160,7 @@ def read_sp3(paths) -> SP3Data:
         parts.append(df)
     df = pd.concat(parts, ignore_index=True).drop_duplicates(subset=["t", "sv"], keep="first")
     epochs = np.unique(df["t"].to_numpy())
-    svs = sorted(df["sv"].unique())
+    svs = sorted(df["sv"].unique(), key=sv_sort_key)
     ie = np.searchsorted(epochs, df["t"].to_numpy())
     isv = pd.Index(svs).get_indexer(df["sv"])
     pos = np.full((len(epochs), len(svs), 3), np.nan)
@@ -187,7 +183,7 @@ def read_clk(paths) -> ClkData:
     paths = [Path(p) for p in ([paths] if isinstance(paths, (str, Path)) else paths)]
     rows, system = [], "GPS"
     for p in paths:
-        lines = _lines(p)
+        lines = _lines(p, "clock file")
         body = None
         for i, line in enumerate(lines):
             label = line[60:].strip()
@@ -241,11 +237,15 @@ def _interp_linear_grouped(keys_sv, keys_t, values, q_sv, q_t, max_gap_s):
 
 
 def clk_interp(clk: ClkData, sv, gps_time_s, *, max_gap_s=300.0):
-    """Linearly interpolated satellite clocks ``(clock_s, drift_sps)``, NaN where unknown."""
+    """Linearly interpolated satellite clocks ``(clock_s, drift_sps)``, NaN where unknown.
+
+    ``sv`` may be spelled any way :func:`gisvis.gnss.signals.normalize_sv` accepts.
+    """
     r = clk.records
     return _interp_linear_grouped(
-        r["sv"].to_numpy().astype(str), r["gps_time_s"].to_numpy(np.float64), r["clock_s"].to_numpy(np.float64),
-        np.asarray(sv).astype(str), np.asarray(gps_time_s, np.float64), max_gap_s,
+        normalize_sv(r["sv"].to_numpy()).astype(str), r["gps_time_s"].to_numpy(np.float64),
+        r["clock_s"].to_numpy(np.float64),
+        np.atleast_1d(normalize_sv(np.asarray(sv))).astype(str), np.asarray(gps_time_s, np.float64), max_gap_s,
     )
 
 
@@ -257,6 +257,8 @@ def sp3_states(sp3: SP3Data, sv, gps_time_s, *, clk: ClkData | None = None, orde
     ----------
     sp3 : SP3Data
     sv : array_like of str, shape (N,)
+        Satellite names, any spelling :func:`gisvis.gnss.signals.normalize_sv`
+        accepts ("G5", "G05", "J193", "J01").
     gps_time_s : array_like of float, shape (N,)
         GPS seconds at which to evaluate (the transmit time).
     clk : ClkData, optional
@@ -299,10 +301,11 @@ def sp3_states(sp3: SP3Data, sv, gps_time_s, *, clk: ClkData | None = None, orde
 
 def _sp3_states_rel(sp3, sv, t_ref, dt, clk=None, order=10, relativity=True, max_clock_gap_s=None):
     """Core of :func:`sp3_states` at ``t_ref + dt``; returns ``(out (N, 8), ok)``."""
-    sv = np.asarray(sv).astype(str)
+    sv = np.atleast_1d(normalize_sv(np.asarray(sv))).astype(str)
     dt = np.asarray(dt, dtype=np.float64)
     t = t_ref + dt
-    isv = pd.Index(sp3.svs).get_indexer(sv).astype(np.int64)
+    sp3_svs = normalize_sv(np.asarray(sp3.svs, dtype=object)).astype(str)
+    isv = pd.Index(sp3_svs).get_indexer(sv).astype(np.int64)
     res = K.lagrange_states(sp3.epochs_gps_s - t_ref, sp3.pos_m, isv, dt, int(order))
     ok = np.all(np.isfinite(res[:, :3]), axis=1)
     if len(sv) and not ok.any():
@@ -313,7 +316,7 @@ def _sp3_states_rel(sp3, sv, t_ref, dt, clk=None, order=10, relativity=True, max
         m, s = np.nonzero(np.isfinite(sp3.clock_s))
         step = np.median(np.diff(sp3.epochs_gps_s)) if len(sp3.epochs_gps_s) > 1 else 0.0
         c, drift = _interp_linear_grouped(
-            np.asarray(sp3.svs, dtype=str)[s], sp3.epochs_gps_s[m], sp3.clock_s[m, s], sv, t,
+            sp3_svs[s], sp3.epochs_gps_s[m], sp3.clock_s[m, s], sv, t,
             1.5 * step if max_clock_gap_s is None else max_clock_gap_s,
         ) if len(m) else (np.full(len(t), np.nan), np.full(len(t), np.nan))
     if relativity:

@@ -18,6 +18,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from gisvis.gnss.constants import C_MPS, SECONDS_PER_WEEK
+
 __all__ = [
     "C_MPS",
     "SECONDS_PER_WEEK",
@@ -35,8 +37,6 @@ __all__ = [
     "glonasst_to_gps_s",
 ]
 
-C_MPS = 299_792_458.0
-SECONDS_PER_WEEK = 604_800
 BDS_WEEK_OFFSET = 1356
 BDT_GPST_OFFSET_S = 14.0
 GLONASST_UTC_OFFSET_S = 3 * 3600.0

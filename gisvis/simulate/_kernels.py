@@ -26,6 +26,17 @@ N_FACET = 7
 _BIG = 1e300
 
 
+@njit(cache=True, inline="always")
+def _dda_axis(pos, cell, d, res):
+    """Grid-walk setup along one axis: (cell step, distance to the first cell edge,
+    distance between edges); ``d`` is the ray direction along that axis."""
+    if d > 0.0:
+        return 1, ((cell + 1) - pos) * res / d, res / d
+    if d < 0.0:
+        return -1, (pos - cell) * res / -d, res / -d
+    return 0, _BIG, _BIG
+
+
 @njit(cache=True)
 def ray_blocked(dsm, x0, y_top, res, ox, oy, oz, dx, dy, slope, max_s, zmax, skip_first):
     """True if the ray from ``(ox, oy, oz)`` is blocked within horizontal range ``max_s``.
@@ -42,30 +53,8 @@ def ray_blocked(dsm, x0, y_top, res, ox, oy, oz, dx, dy, slope, max_s, zmax, ski
     dv = -dy
     c = int(math.floor(u))
     r = int(math.floor(v))
-    if du > 0.0:
-        step_c = 1
-        t_c = ((c + 1) - u) * res / du
-        dt_c = res / du
-    elif du < 0.0:
-        step_c = -1
-        t_c = (u - c) * res / -du
-        dt_c = res / -du
-    else:
-        step_c = 0
-        t_c = _BIG
-        dt_c = _BIG
-    if dv > 0.0:
-        step_r = 1
-        t_r = ((r + 1) - v) * res / dv
-        dt_r = res / dv
-    elif dv < 0.0:
-        step_r = -1
-        t_r = (v - r) * res / -dv
-        dt_r = res / -dv
-    else:
-        step_r = 0
-        t_r = _BIG
-        dt_r = _BIG
+    step_c, t_c, dt_c = _dda_axis(u, c, du, res)
+    step_r, t_r, dt_r = _dda_axis(v, r, dv, res)
     t_in = 0.0
     first = True
     while True:

@@ -41,6 +41,7 @@ import pandas as pd
 
 from gisvis.errors import ParameterError
 from gisvis.gnss import timesys as ts
+from gisvis.gnss.constants import GLO_AE_M, GLO_GM, GLO_J2, GLO_OMEGA_E
 from gisvis.gnss.nav import KEPLER_COLUMNS, NavData, read_nav
 from gisvis.gnss.orbits import SYSTEM_CONSTANTS
 
@@ -70,7 +71,7 @@ _GPS_PRNS = [p for p in range(1, 33) if p != 21]  # 31 satellites
 _GAL_PRNS = [1, 2, 3, 4, 5, 7, 8, 9, 10, 11, 12, 13, 14, 15, 18, 19, 21, 24, 25, 26, 27, 30, 31, 33]
 _BDS_MEO_PRNS = [11, 12, 14, 19, 20, 21, 22, 23, 24, 25, 26, 27, 28, 29, 30, 32, 33, 34, 35, 36,
                  37, 41, 42, 43]
-_GLO_MU, _GLO_AE, _GLO_J2, _GLO_WE = 3.9860044e14, 6378136.0, 1.0826257e-3, 7.292115e-5
+_GLO_MU, _GLO_AE, _GLO_J2, _GLO_WE = GLO_GM, GLO_AE_M, GLO_J2, GLO_OMEGA_E
 _D5 = math.radians(5.0)
 
 
@@ -510,8 +511,12 @@ def write_rinex3_nav(nav: NavData, path, *, overwrite: bool = False) -> Path:
 
     from gisvis.provenance import atomic_output
 
+    from gisvis.gnss.signals import rinex_sv
+
     rows = []
-    for r in nav.records.to_dict("records"):
+    names = rinex_sv(nav.records["sv"].to_numpy())  # canonical "J193" -> the file's "J01"
+    for name, r in zip(names, nav.records.to_dict("records")):
+        r["sv"] = name
         sysc = r["constellation"]
         if sysc == "R":
             epoch = float(ts.gps_to_utc_s(r["toe_gps_s"]))

@@ -12,12 +12,11 @@ to float64 precision (~1e-8 m).
 
 from __future__ import annotations
 
-import gzip
-import os
-import tempfile
-from pathlib import Path
-
 import numpy as np
+
+from gisvis.gnss.constants import C_MPS as _C
+from gisvis.gnss.constants import DAY_NS as _DAY_NS
+from gisvis.gnss.constants import WEEK_NS as _WEEK_NS
 
 __all__ = [
     "RAW_COLUMNS",
@@ -26,7 +25,6 @@ __all__ = [
     "encode_received_sv_time",
     "format_gnss_log",
     "read_log",
-    "android_to_rinex_sv",
 ]
 
 RAW_COLUMNS = (
@@ -47,25 +45,6 @@ FIX_COLUMNS = ("Provider,LatitudeDegrees,LongitudeDegrees,AltitudeMeters,SpeedMp
 STATUS_COLUMNS = ("UnixTimeMillis,SignalCount,SignalIndex,ConstellationType,Svid,CarrierFrequencyHz,"
                   "Cn0DbHz,AzimuthDegrees,ElevationDegrees,UsedInFix,HasAlmanacData,HasEphemerisData,"
                   "BasebandCn0DbHz").split(",")
-
-_WEEK_NS = 604_800 * 1_000_000_000
-_DAY_NS = 86_400 * 1_000_000_000
-_C = 299_792_458.0
-
-
-def android_to_rinex_sv(sv):
-    """Android-style names (``"G5"``, ``"R7"``, ``"J193"``) -> RINEX (``"G05"``, ``"R07"``, ``"J01"``).
-
-    The log and :func:`gisvis.gnss.android.read_android` name QZSS by the
-    Android svid (193-202), navigation files by the PRN (1-10).
-    """
-    out = []
-    for s in np.asarray(sv).astype(str):
-        n = int(s[1:])
-        if s[0] == "J" and n > 192:
-            n -= 192
-        out.append(f"{s[0]}{n:02d}")
-    return np.array(out, dtype=object)
 
 
 def encode_received_sv_time(t_tag_int_ns, t_tag_frac_ns, pr_m, constellation, leap_s):
@@ -181,20 +160,10 @@ def format_gnss_log(epochs, raw, fixes=None, status=None, *, model="simulated", 
 
 
 def read_log(path, **kwargs):
-    """:func:`gisvis.gnss.android.read_android` that also opens gzip logs (``.txt.gz``).
+    """Alias of :func:`gisvis.gnss.android.read_android` (which opens gzip logs itself).
 
-    The shipped sample sessions are gzip-compressed; until the reader opens
-    them itself the log is inflated into a temporary file first.
+    Kept for callers of the simulator API; new code calls ``read_android``.
     """
     from gisvis.gnss.android import read_android
 
-    path = Path(path)
-    if path.is_file() and path.read_bytes()[:2] == b"\x1f\x8b":
-        fd, tmp = tempfile.mkstemp(suffix=".txt")
-        try:
-            with os.fdopen(fd, "wb") as f:
-                f.write(gzip.decompress(path.read_bytes()))
-            return read_android(tmp, **kwargs)
-        finally:
-            os.unlink(tmp)
     return read_android(path, **kwargs)

@@ -182,9 +182,12 @@ def _get_nav(nav, start_gps, duration_s, seed):
 
 
 def _usable_svs(nav):
+    """RINEX names ("G05", "J02") of the healthy satellites, sorted: the simulator's internal ids."""
+    from gisvis.gnss.signals import rinex_sv
+
     rec = nav.records
     rec = rec[(rec["health"] == 0) & rec["constellation"].isin(list(_CTYPE))]
-    return sorted(rec["sv"].unique().tolist())
+    return sorted(set(rinex_sv(rec["sv"].unique()).tolist()))
 
 
 def simulate_session(dsm, truth_xy=None, *, start_gps_s=None, start=DEFAULT_START, duration_s=300.0,
@@ -527,8 +530,10 @@ def _glonass_channels(nav):
     rec = nav.records
     if "freq_num" not in rec:
         return {}
+    from gisvis.gnss.signals import rinex_sv
+
     g = rec[rec["constellation"] == "R"]
-    return {sv: int(k) for sv, k in zip(g["sv"], g["freq_num"]) if np.isfinite(k)}
+    return {sv: int(k) for sv, k in zip(rinex_sv(g["sv"].to_numpy()), g["freq_num"]) if np.isfinite(k)}
 
 
 def _parse_text(text):
@@ -641,7 +646,7 @@ def read_session(session_dir):
         (NavData), ``truth``, ``labels`` (DataFrames), ``meta`` (dict).
     """
     from gisvis.errors import InputNotFoundError
-    from gisvis.simulate.logger import read_log
+    from gisvis.gnss.android import read_android
 
     d = Path(session_dir)
     pick = {}
@@ -652,7 +657,7 @@ def read_session(session_dir):
                 break
         else:
             raise InputNotFoundError(f"{d}: no {stem}[.gz]")
-    return {"log": read_log(pick["log"]), "nav": read_nav(pick["nav"]),
+    return {"log": read_android(pick["log"]), "nav": read_nav(pick["nav"]),
             "truth": pd.read_csv(d / "truth.csv"), "labels": pd.read_csv(pick["labels"]),
             "meta": json.loads((d / "session.json").read_text())}
 

@@ -169,6 +169,73 @@ def test_skymask_prediction_and_full_chain(session):
     assert sorted(s for col in tab for s in tab[col] if s) == sorted(comb.loc[comb["final"] == "selected", "sv"])
 
 
+def test_predict_from_skymask_is_predict_visibility():
+    """One implementation: the adapter's columns are predict_visibility's per-satellite
+    summary; epochs with an unknown mask are left out (not invisible), one vote per
+    epoch whatever the number of signals; an all-unknown satellite is NA -> candidate."""
+    from gisvis.gnss.predict import predict_visibility
+
+    az = np.arange(0, 360, 1.0)
+    el = np.where((az >= 180) & (az < 200), np.nan, 30.0)   # a sector with an unknown mask
+    n = len(az)
+    m = SkyMask(az_deg=az, el_deg=el, dist_m=np.full(n, 10.0), x_m=np.zeros(n), y_m=np.zeros(n),
+                z_m=np.zeros(n), edge=np.zeros(n, bool), observer=(0.0, 0.0, 0.0), crs=None)
+    rows = [  # (epoch, sv, el, az)
+        (0, "G1", 40.0, 10.0), (0, "G1", 40.0, 10.0), (1, "G1", 40.0, 10.0), (2, "G1", 40.0, 10.0),
+        (3, "G1", 20.0, 10.0),
+        (0, "G2", 50.0, 190.0), (1, "G2", 50.0, 190.0),
+        (0, "G3", 50.0, 185.0), (1, "G3", 50.0, 185.0), (2, "G3", 40.0, 10.0), (3, "G3", 20.0, 10.0),
+    ]
+    e, sv, el_r, az_r = zip(*rows)
+    obs = pd.DataFrame({"gps_time_ns": np.array(e, np.int64) * 10**9, "sv": list(sv),
+                        "el_deg": np.array(el_r), "az_deg": np.array(az_r)})
+    p = predict_from_skymask(obs, m).set_index("sv")
+    # Brute force over the epochs with a known mask (30 deg there): G1 3 of 4, G3 1 of 2.
+    assert p.loc["G1", "sky_visible_frac"] == 0.75 and bool(p.loc["G1", "sky_visible"])
+    assert p.loc["G1", "sky_margin_med_deg"] == 10.0
+    assert p.loc["G3", "sky_visible_frac"] == 0.5 and bool(p.loc["G3", "sky_visible"])  # tie: visible
+    assert p.loc["G3", "n_predicted"] == 2 and p.loc["G3", "sky_margin_med_deg"] == 0.0
+    assert pd.isna(p.loc["G2", "sky_visible"]) and p.loc["G2", "sky_class"] == "unknown"
+    _, ps = predict_visibility(obs, m, correct_north=False)
+    ps = ps.set_index("sv")
+    np.testing.assert_array_equal(p["sky_visible_frac"], ps.loc[p.index, "visible_fraction"])
+    np.testing.assert_array_equal(p["sky_margin_med_deg"], ps.loc[p.index, "margin_median_deg"])
+    assert p["sky_class"].tolist() == ps.loc[p.index, "pred_class"].tolist()
+    classes = pd.DataFrame({"sv": ["G1", "G2", "G3"], "signal_visible": True, "signal_reason": ""})
+    comb = combine_with_skymask(classes, predict_from_skymask(obs, m)).set_index("sv")
+    assert comb.loc["G2", "category"] == "candidate" and comb["sky_visible"].dtype == bool
+    assert comb.loc["G1", "category"] == "common" and comb.loc["G3", "category"] == "common"
+    # Without gps_time_ns every row is its own epoch (G1: 4 of 5 rows above).
+    p2 = predict_from_skymask(obs.drop(columns="gps_time_ns"), m).set_index("sv")
+    assert p2.loc["G1", "sky_visible_frac"] == 0.8
+
+
+def test_predict_from_skymask_true_north_option():
+    """correct_north=True turns true azimuths into the mask's grid azimuths by the meridian
+    convergence (grid azimuth = true - convergence); independent value: pyproj's analytic
+    convergence (the implementation projects a point north through WGS 84: < 1e-3 deg apart)."""
+    import pyproj
+
+    x0, y0 = 85000.0, 447500.0   # Delft, RD New: convergence about -0.8 deg
+    crs = pyproj.CRS("EPSG:28992")
+    lon, lat = pyproj.Transformer.from_crs(crs, "EPSG:4326", always_xy=True).transform(x0, y0)
+    conv = float(pyproj.Proj(crs).get_factors(lon, lat).meridian_convergence)
+    az = np.arange(0, 360, 1.0)
+    el = np.clip(az - 90.0, 0.0, 60.0)   # a ramp: the margin shows the azimuth shift
+    n = len(az)
+    m = SkyMask(az_deg=az, el_deg=el, dist_m=np.full(n, 10.0), x_m=np.zeros(n), y_m=np.zeros(n),
+                z_m=np.zeros(n), edge=np.zeros(n, bool), observer=(x0, y0, 1.5), crs="EPSG:28992")
+    obs = pd.DataFrame({"gps_time_ns": [0, 0], "sv": ["G1", "G2"], "el_deg": [70.0, 70.0],
+                        "az_deg": [120.0, 130.0]})
+    true = predict_from_skymask(obs, m, correct_north=True).set_index("sv")
+    grid = predict_from_skymask(obs.assign(az_deg=obs.az_deg - conv), m).set_index("sv")
+    np.testing.assert_allclose(true["sky_margin_med_deg"], grid["sky_margin_med_deg"], atol=1e-3)
+    # on the ramp (slope 1 deg/deg) the shift moves the margin by the convergence
+    np.testing.assert_allclose(true["sky_margin_med_deg"] - (70.0 - (obs.az_deg.to_numpy() - 90.0)), conv,
+                               atol=1e-3)
+    assert abs(conv) > 0.5
+
+
 def test_combine_excludes_unobserved_predicted():
     classes = pd.DataFrame({"sv": ["G1", "G2"], "signal_visible": [True, False], "signal_reason": ["", "EA"]})
     comb = combine_with_skymask(classes, ["G1", "G2", "G9"]).set_index("sv")

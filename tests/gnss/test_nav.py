@@ -60,7 +60,7 @@ def test_every_record_read_or_counted_as_skipped(nav_dir, name):
 def test_rinex2_fortran_d_fields_exact(nav_dir):
     # Values typed from the first record of brdc1190.21n (PRN 6, 2021-04-29 17:59:44).
     rec = read_nav(nav_dir / "brdc1190.21n").records
-    r = rec[(rec.sv == "G06")].iloc[0]
+    r = rec[(rec.sv == "G6")].iloc[0]
     assert r.af0_s == 0.112163834274e-04
     assert r.af1_sps == 0.329691829393e-11
     assert r.m0_rad == 0.291016870089e00
@@ -75,7 +75,7 @@ def test_rinex2_fortran_d_fields_exact(nav_dir):
 def test_glued_negative_fields_split_by_column(nav_dir):
     # Fields glued without spaces ("44.0-0.193258747458D-04-0.147792889038D-11") split by column.
     rec = read_nav(nav_dir / "brdc1190.21n").records
-    r = rec[rec.sv == "G08"].iloc[0]  # line " 8 21  4 29 17 59 44.0-0.193258747458D-04-0.147792889038D-11 ..."
+    r = rec[rec.sv == "G8"].iloc[0]  # line " 8 21  4 29 17 59 44.0-0.193258747458D-04-0.147792889038D-11 ..."
     assert r.af0_s == -0.193258747458e-04
     assert r.af1_sps == -0.147792889038e-11
 
@@ -95,7 +95,7 @@ def test_headers_iono_and_leap_seconds(nav_dir):
 
 def test_glonass_km_to_m_and_utc_to_gps(nav_dir):
     rec = read_nav(nav_dir / "brdc1370.20g").records
-    r = rec[rec.sv == "R01"].iloc[0]  # " 1 20  5 16  0 15  0.0 ..."
+    r = rec[rec.sv == "R1"].iloc[0]  # " 1 20  5 16  0 15  0.0 ..."
     assert r.x_m == pytest.approx(0.692037744141e04 * 1e3, abs=1e-6)
     assert r.vy_mps == pytest.approx(0.203045272827e01 * 1e3, abs=1e-9)
     assert r.clock_bias_s == 0.615818426013e-04
@@ -104,7 +104,7 @@ def test_glonass_km_to_m_and_utc_to_gps(nav_dir):
 
 def test_beidou_week_and_bdt_offset(nav_dir):
     rec = read_nav(nav_dir / "BRDM00DLR_S_20230730000_01D_MN.rnx").records
-    r = rec[rec.sv == "C01"].iloc[0]
+    r = rec[rec.sv == "C1"].iloc[0]
     assert r.week == 897  # BDT week in the file
     assert r.toe_gps_s == (897 + 1356) * 604800 + 172800 + 14
     assert r.toc_gps_s == ts.civil_to_seconds(2023, 3, 14) + 14

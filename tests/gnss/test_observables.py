@@ -10,6 +10,7 @@ whole pipeline; the truth is Google's per-row satellite position, velocity,
 clock, iono delay, elevation and azimuth of the same rows.
 """
 
+import gzip
 import json
 
 import numpy as np
@@ -17,8 +18,10 @@ import pandas as pd
 import pytest
 
 from gisvis.errors import (EphemerisError, InputFormatError, OutputExistsError, ParameterError)
-from gisvis.gnss.geometry import geodetic_to_ecef, sagnac_rotate
-from gisvis.gnss.observables import (GEOMETRY_COLUMNS, compute_observables, nav_sv_names,
+from gisvis.gnss.android import read_android
+from gisvis.gnss.geometry import add_sv_states, geodetic_to_ecef, sagnac_rotate
+from gisvis.gnss.nav import read_nav
+from gisvis.gnss.observables import (GEOMETRY_COLUMNS, _product_names, compute_observables,
                                      read_observables, write_observables)
 from gisvis.provenance import file_sha256
 
@@ -183,9 +186,46 @@ def test_content_sniffing_not_extension(gnss_dir, nav_path, tmp_path):
         compute_observables(junk, nav=nav_path)
 
 
-def test_nav_sv_names():
-    got = nav_sv_names(["G", "J", "S", "R", "R", "E", "C"], [5, 193, 131, 7, 93, 21, 16])
-    assert got.tolist() == ["G05", "J01", "S31", "R07", "", "E21", "C16"]
+def test_product_names_are_the_canonical_names():
+    got = _product_names(["G", "J", "S", "R", "R", "E", "C", "G"], [5, 193, 131, 7, 93, 21, 16, -1])
+    # GLONASS frequency-channel svid (slot unknown) and a missing svid match no product
+    assert got.tolist() == ["G5", "J193", "S131", "R7", "", "E21", "C16", ""]
+
+
+def test_read_android_then_add_sv_states_directly(gsdc_log, nav_path, google):
+    """No name conversion between the log reader and the ephemeris: read_android's "G5"
+    finds read_nav's records, and the states agree with Google's derived values."""
+    log = read_android(gsdc_log)
+    nav = read_nav(nav_path)
+    assert set(nav.svs) & set(log.raw.sv)  # the same spelling on both sides
+    rx = np.array(geodetic_to_ecef(*GT_LLH))
+    obs = add_sv_states(log.raw, nav=nav, receiver_ecef=rx)
+    gps = (obs.constellation == "G").to_numpy()
+    assert obs.eph_ok.to_numpy()[gps].all() and gps.sum() == 60
+    assert not obs.eph_ok.to_numpy()[~gps].any()  # brdc1190.21n is GPS only
+    m = obs[gps].merge(google, left_on=["utc_time_ms", "sv", "carrier_hz"],
+                       right_on=["utcTimeMillis", "sv", "CarrierFrequencyHz"], how="inner")
+    assert len(m) == 60
+    pos = m[["sv_x_m", "sv_y_m", "sv_z_m"]].to_numpy()
+    tau = np.linalg.norm(pos - rx, axis=1) / C
+    gpos = m[["SvPositionXEcefMeters", "SvPositionYEcefMeters", "SvPositionZEcefMeters"]].to_numpy()
+    assert np.linalg.norm(sagnac_rotate(pos, -tau) - gpos, axis=1).max() < 1e-3
+    assert np.abs(m.sv_clock_m - m.SvClockBiasMeters).max() < 1e-3
+    # RINEX spelling of the same satellites gives the same states (normalised at the entry)
+    rin = add_sv_states(log.raw.assign(sv=[f"{s[0]}{int(s[1:]):02d}" for s in log.raw.sv]), nav=nav,
+                        receiver_ecef=rx)
+    np.testing.assert_array_equal(rin.sv_x_m.to_numpy(), obs.sv_x_m.to_numpy())
+
+
+def test_gzip_log_reads_like_the_plain_one(gsdc_log, nav_path, obs_auto, tmp_path):
+    gz = tmp_path / "gnss_log.txt.gz"
+    gz.write_bytes(gzip.compress(gsdc_log.read_bytes()))
+    pd.testing.assert_frame_equal(read_android(gz).raw, read_android(gsdc_log).raw)
+    o = compute_observables(gz, nav=nav_path)  # content sniffing sees through gzip
+    pd.testing.assert_frame_equal(o.table, obs_auto.table)
+    odd = tmp_path / "renamed.bin"  # compression and format by content, not by name
+    odd.write_bytes(gz.read_bytes())
+    assert len(compute_observables(odd, nav=nav_path).table) == len(obs_auto.table)
 
 
 @pytest.mark.parametrize("ext", [".csv", ".parquet"])
@@ -212,6 +252,19 @@ def test_write_read_round_trip_with_provenance(obs_auto, nav_path, gsdc_log, tmp
     write_observables(obs_auto, p, overwrite=True)
     assert sorted(x.name for x in tmp_path.iterdir()) == sorted(
         ["obs.csv", "obs.csv.json"] if ext == ".csv" else ["obs.parquet"])
+
+
+@pytest.mark.parametrize("ext", [".csv", ".parquet"])
+def test_read_observables_gzip(obs_auto, tmp_path, ext):
+    if ext == ".parquet":
+        pytest.importorskip("pyarrow")
+    p = write_observables(obs_auto, tmp_path / f"obs{ext}")
+    gz = tmp_path / f"obs{ext}.gz"
+    gz.write_bytes(gzip.compress(p.read_bytes()))
+    gz_back = read_observables(gz)
+    # (.csv: the sidecar of the plain name serves the compressed copy and restores the dtypes)
+    assert gz_back.attrs["provenance"]["format"] == "gisvis-observables"
+    pd.testing.assert_frame_equal(gz_back, obs_auto.table, check_dtype=True)
 
 
 def test_csv_round_trip_keep_invalid_text_and_bool_columns(gsdc_log, nav_path, tmp_path):

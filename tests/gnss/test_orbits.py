@@ -66,7 +66,7 @@ def test_group_delay_scales_with_frequency(gsdc2022):
     t = np.full(2, nav.records.toe_gps_s.iloc[0] + 100.0)
     sv = np.array(["G06", "G06"])
     st = sv_states(nav, sv, t, carrier_hz=[F_L1, F_L5])
-    tgd = nav.records.loc[nav.records.sv == "G06", "tgd_s"].iloc[0]
+    tgd = nav.records.loc[nav.records.sv == "G6", "tgd_s"].iloc[0]
     diff = st.sv_clock_m[1] - st.sv_clock_m[0]
     assert diff == pytest.approx(-C_MPS * tgd * ((F_L1 / F_L5) ** 2 - 1.0), rel=1e-9)
 
@@ -105,7 +105,7 @@ def test_consecutive_records_agree_at_midpoint(gnss_dir, name):
 
 def test_beidou_geo_is_geostationary(gnss_dir):
     nav = read_nav(gnss_dir / "rinex" / "nav" / "BRDM00DLR_S_20230730000_01D_MN.rnx")
-    t = nav.records.loc[nav.records.sv == "C01", "toe_gps_s"].iloc[0] + np.array([0.0, 1800.0])
+    t = nav.records.loc[nav.records.sv == "C1", "toe_gps_s"].iloc[0] + np.array([0.0, 1800.0])
     st = sv_states(nav, ["C01", "C01"], t)
     p = st[["sv_x_m", "sv_y_m", "sv_z_m"]].to_numpy()
     r = np.linalg.norm(p, axis=1)
@@ -116,7 +116,7 @@ def test_beidou_geo_is_geostationary(gnss_dir):
     assert np.all(np.abs(lat) < 2.0) and np.all((lon > 139.0) & (lon < 146.0))
     assert np.all(np.linalg.norm(st[["sv_vx_mps", "sv_vy_mps", "sv_vz_mps"]].to_numpy(), axis=1) < 100.0)
     # Without the GEO rotation the same record lands far away.
-    sub = nav.records[nav.records.sv == "C01"].iloc[[0]]
+    sub = nav.records[nav.records.sv == "C1"].iloc[[0]]
     par = _kepler_params(sub, 0.0)
     par[:, K.K_GEO] = 0.0
     wrong = K.kepler_states(par, np.array([0]), np.array([t[0]]))
@@ -142,7 +142,7 @@ def test_velocity_and_drift_are_time_derivatives(gnss_dir, name):
 
 def test_missing_ephemeris_flagged_and_counted(gsdc2022):
     nav, _ = gsdc2022
-    t0 = nav.records.loc[nav.records.sv == "G06", "toe_gps_s"].iloc[0]
+    t0 = nav.records.loc[nav.records.sv == "G6", "toe_gps_s"].iloc[0]
     st = sv_states(nav, ["G06", "E11", "G06", "G06"], [t0, t0, t0 + 86400 * 3, t0 + 60])
     assert st.eph_ok.tolist() == [True, False, False, True]
     assert st.attrs["n_missing"] == 2
@@ -156,15 +156,15 @@ def test_missing_ephemeris_flagged_and_counted(gsdc2022):
 
 def test_age_limit_and_health(gsdc2022):
     nav, _ = gsdc2022
-    t0 = nav.records.loc[nav.records.sv == "G06", "toe_gps_s"].iloc[0]
+    t0 = nav.records.loc[nav.records.sv == "G6", "toe_gps_s"].iloc[0]
     st = sv_states(nav, ["G06", "G06"], [t0 - 3 * 3600, t0])  # 3 h before the first G06 record
     assert st.eph_ok.tolist() == [False, True]
     st = sv_states(nav, ["G06"], [t0 - 3 * 3600], max_age_s={"G": 4 * 3600})
     assert st.eph_ok[0] and st.toe_age_s[0] == -3 * 3600
     sick = copy.copy(nav)
     sick.records = nav.records.copy()
-    sick.records.loc[sick.records.sv == "G06", "health"] = 1
+    sick.records.loc[sick.records.sv == "G6", "health"] = 1
     st = sv_states(sick, ["G06", "G08"], [t0, t0])
     assert st.eph_ok.tolist() == [False, True]
     assert sv_states(sick, ["G06"], [t0], use_unhealthy=True).eph_ok[0]
-    assert nav.records.loc[nav.records.sv == "G06", "health"].eq(0).all()  # copy untouched
+    assert nav.records.loc[nav.records.sv == "G6", "health"].eq(0).all()  # copy untouched

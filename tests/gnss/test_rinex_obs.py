@@ -1,5 +1,6 @@
 """RINEX 3 observation reader: values against the file text, the Android log, georinex."""
 
+import gzip
 from pathlib import Path
 
 import numpy as np
@@ -155,3 +156,9 @@ def test_not_rinex3(tmp_path):
         read_rinex_obs(p)
     with pytest.raises(InputNotFoundError):
         read_rinex_obs(Path(tmp_path) / "missing.23o")
+
+
+def test_gzip_file_reads_the_same(pixel6_obs, shared_data, tmp_path):
+    gz = tmp_path / "pixel6.23o.gz"
+    gz.write_bytes(gzip.compress((shared_data / PIXEL6_OBS).read_bytes()))
+    pd.testing.assert_frame_equal(read_rinex_obs(gz), pixel6_obs)

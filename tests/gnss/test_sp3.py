@@ -1,6 +1,9 @@
 """Precise products: parsing, interpolation vs held-out samples, broadcast vs precise."""
 
+import gzip
+
 import numpy as np
+import pandas as pd
 import pytest
 
 from gisvis.errors import EphemerisError, InputFormatError, ParameterError
@@ -29,7 +32,7 @@ def test_read_sp3_epochs_and_units(gnss_dir):
     sp3 = read_sp3(gnss_dir / "sp3" / "COD0OPSRAP_20230730000_01D_05M_ORB.SP3")
     assert len(sp3.epochs_gps_s) == 3 and len(sp3.svs) == 78  # header: 78 satellites
     assert sp3.epochs_gps_s[0] == civil_to_seconds(2023, 3, 14)  # GPS time system
-    i = sp3.svs.index("G01")
+    i = sp3.svs.index("G1")
     # "PG01  21831.572967  14746.989380  -4963.026791    203.089254"
     np.testing.assert_allclose(sp3.pos_m[0, i], [21831572.967, 14746989.380, -4963026.791], atol=1e-6)
     assert sp3.clock_s[0, i] == pytest.approx(203.089254e-6, abs=1e-15)
@@ -62,18 +65,18 @@ def test_lagrange_recovers_held_out_samples(gnss_dir):
 
 def test_clk_linear_interpolation_and_sp3_consistency(gnss_dir):
     clk = read_clk(gnss_dir / "clk" / "COD0MGXFIN_20211180000_01D_30S_CLK.CLK")
-    r = clk.records[clk.records.sv == "G05"].iloc[:2]
+    r = clk.records[clk.records.sv == "G5"].iloc[:2]
     mid = r.gps_time_s.mean()
     c, drift = clk_interp(clk, ["G05"], [mid])
     assert c[0] == pytest.approx(r.clock_s.mean(), abs=1e-18)
     assert drift[0] == pytest.approx(np.diff(r.clock_s)[0] / 30.0, rel=1e-9)
     # The same analysis centre's SP3 clocks equal its CLK clocks at SP3 epochs.
     sp3 = read_sp3(gnss_dir / "sp3" / "COD0MGXFIN_20211180000_01D_05M_ORB.SP3")
-    g5 = clk.records[clk.records.sv == "G05"].gps_time_s
+    g5 = clk.records[clk.records.sv == "G5"].gps_time_s
     sel = (sp3.epochs_gps_s >= g5.min()) & (sp3.epochs_gps_s <= g5.max())  # CLK is trimmed to 1 h
     assert sel.sum() >= 10
     t = sp3.epochs_gps_s[sel]
-    i = sp3.svs.index("G05")
+    i = sp3.svs.index("G5")
     c, _ = clk_interp(clk, ["G05"] * len(t), t)
     np.testing.assert_allclose(c, sp3.clock_s[sel, i], atol=1e-10)  # ~3 cm: separate solutions
     gap, _ = clk_interp(clk, ["G05"], [mid], max_gap_s=10.0)
@@ -156,8 +159,34 @@ def test_sp3_bad_input(tmp_path, gnss_dir):
     with pytest.raises(ParameterError):
         sp3_states(sp3, ["G05"], [sp3.epochs_gps_s[0]], order=0)
     # The SP3 clock of an exact epoch is returned as is (+ relativity).
-    i = sp3.svs.index("G05")
+    i = sp3.svs.index("G5")
     assert st.sv_clock_m[0] == pytest.approx(
         C_MPS * sp3.clock_s[0, i] - 2 * np.dot(st.iloc[0, :3].to_numpy(float), st.iloc[0, 3:6].to_numpy(float)) / C_MPS,
         abs=1e-6,
     )
+
+
+def test_gzip_products_and_any_name_spelling(gnss_dir, tmp_path):
+    """gzip SP3/CLK read like the plain files; names are canonical (J193, C1) and any
+    spelling of the query finds them (RINEX J01 / C06, the paper's B6)."""
+    names = {}
+    for kind, src in (("sp3", gnss_dir / "sp3" / "COD0MGXFIN_20211180000_01D_05M_ORB.SP3"),
+                      ("clk", gnss_dir / "clk" / "COD0OPSRAP_20230730000_01D_30S_CLK.CLK")):
+        gz = tmp_path / (src.name + ".gz")
+        gz.write_bytes(gzip.compress(src.read_bytes()))
+        names[kind] = (src, gz)
+    sp3, sp3_gz = (read_sp3(p) for p in names["sp3"])
+    np.testing.assert_array_equal(sp3_gz.pos_m, sp3.pos_m)
+    assert sp3_gz.svs == sp3.svs
+    assert "J193" in sp3.svs and "C6" in sp3.svs and not any(s[1:].startswith("0") for s in sp3.svs)
+    clk, clk_gz = (read_clk(p) for p in names["clk"])
+    pd.testing.assert_frame_equal(clk_gz.records, clk.records)
+    t = sp3.epochs_gps_s[3] + 100.0
+    a = sp3_states(sp3, ["J193", "C6", "G5"], [t] * 3)
+    b = sp3_states(sp3, ["J01", "B06", "G05"], [t] * 3)
+    pd.testing.assert_frame_equal(a, b)
+    assert a.eph_ok.all()
+    t5 = clk.records.loc[clk.records.sv == "G5", "gps_time_s"].iloc[0]  # on a sample
+    c1, _ = clk_interp(clk, ["G5"], [t5])
+    c2, _ = clk_interp(clk, ["G05"], [t5])
+    assert np.isfinite(c1[0]) and c1[0] == c2[0]

@@ -4,7 +4,7 @@ from click.testing import CliRunner
 
 from gisvis.cli.main import cli
 from gisvis.sample import campus_stations
-from gisvis.simulate.logger import read_log
+from gisvis.gnss.android import read_android
 from gisvis.simulate.scenario import simulate_session
 
 
@@ -17,7 +17,7 @@ def test_cli_writes_the_api_session(sample_dir, tmp_path):
     assert r.exit_code == 0, r.output
     api = simulate_session(dsm, (st["x_m"], st["y_m"]), duration_s=3, seed=2)
     assert (tmp_path / "out" / "gnss_log.txt").read_text() == api.log_text
-    assert len(read_log(tmp_path / "out" / "gnss_log.txt").raw) == len(api.raw)
+    assert len(read_android(tmp_path / "out" / "gnss_log.txt").raw) == len(api.raw)
     # existing outputs: one-line error, exit 1
     r = CliRunner().invoke(cli, args)
     assert r.exit_code == 1 and "Error:" in r.output and "--overwrite" in r.output

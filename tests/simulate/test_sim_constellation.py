@@ -30,7 +30,7 @@ def test_counts_per_constellation(nav):
     svs = pd.Series(nav.svs)
     counts = svs.str[0].value_counts().to_dict()
     assert counts == {"G": 31, "R": 24, "E": 24, "C": 34, "J": 4}
-    assert {"C01", "C02", "C03", "C04", "C05"} <= set(svs)
+    assert {"C1", "C2", "C3", "C4", "C5"} <= set(svs)  # canonical names
     assert (nav.records.health == 0).all()
 
 
@@ -112,7 +112,7 @@ def test_sky_at_sample_site_is_plausible(nav):
         el, az = el_az(rx, st[["sv_x_m", "sv_y_m", "sv_z_m"]].to_numpy())
         n10 = int((el > 10).sum())
         assert 20 <= n10 <= 50, n10
-        geo = np.isin(nav.svs, ["C01", "C03", "C04"])  # east of 80 E: high in the south
+        geo = np.isin(nav.svs, ["C1", "C3", "C4"])  # east of 80 E: high in the south
         assert np.all((az[geo] > 120) & (az[geo] < 240) & (el[geo] > 25))
 
 

@@ -11,7 +11,6 @@ from gisvis.gnss.android import read_android
 from gisvis.gnss.geometry import add_sv_states
 from gisvis.horizon.sweep import load_dsm, meridian_convergence
 from gisvis.sample import campus_stations
-from gisvis.simulate.logger import android_to_rinex_sv, read_log
 from gisvis.simulate.scenario import read_session, scenario_session, simulate_session, write_session
 
 STATIONS = {s["station_id"]: s for s in campus_stations()}
@@ -76,8 +75,7 @@ def read_android_text(text, **kw):
 
 
 def test_ideal_phone_wls_recovers_truth_to_mm(ideal):
-    raw = ideal.raw.copy()
-    raw["sv"] = android_to_rinex_sv(raw.sv)
+    raw = ideal.raw.copy()  # read_android's names find the nav records directly
     truth = ideal.truth[["x_ecef_m", "y_ecef_m", "z_ecef_m"]].to_numpy()
     rx = truth[0] + 50.0  # start 87 m off; two iterations of the corrections
     for _ in range(3):
@@ -91,8 +89,7 @@ def test_ideal_phone_wls_recovers_truth_to_mm(ideal):
 
 def test_solve_wls_agrees(ideal):
     wls = pytest.importorskip("gisvis.gnss.wls")
-    raw = ideal.raw.copy()
-    raw["sv"] = android_to_rinex_sv(raw.sv)
+    raw = ideal.raw.copy()  # read_android's names find the nav records directly
     truth = ideal.truth[["x_ecef_m", "y_ecef_m", "z_ecef_m"]].to_numpy()
     obs = add_sv_states(raw, nav=ideal.nav, receiver_ecef=truth[0])
     fixes = wls.solve_wls(obs, clocks="signal", signals="all")
@@ -158,9 +155,34 @@ def test_write_session_files(hr1, tmp_path):
     assert back["meta"]["params"]["seed"] == 0
     gz = write_session(hr1, tmp_path / "z", compress=True)
     assert gzip.decompress(gz["log"].read_bytes()).decode() == paths["log"].read_text()
-    pd.testing.assert_frame_equal(read_log(gz["log"]).raw, hr1.raw, check_dtype=False)
+    pd.testing.assert_frame_equal(read_android(gz["log"]).raw, hr1.raw, check_dtype=False)
     t = pd.read_csv(paths["truth"])
     assert np.allclose(t[["x_m", "y_m"]].to_numpy(), hr1.truth[["x_m", "y_m"]].to_numpy(), atol=1e-4)
+
+
+@pytest.mark.parametrize("env", ["open_field", "tall_buildings"])
+def test_shipped_gzip_session_reads_directly(sample_dir, env):
+    """The shipped .gz sample sessions: read_android opens the log itself and its names find
+    read_nav's records with no conversion; the states' elevation/azimuth from the truth
+    position reproduce the simulator's labels (written to 0.1 deg)."""
+    from gisvis.gnss.geometry import add_el_az
+    from gisvis.gnss.nav import read_nav
+
+    d = sample_dir / "sessions" / env
+    log = read_android(d / "gnss_log.txt.gz")
+    nav = read_nav(d / "nav.rnx.gz")
+    truth = pd.read_csv(d / "truth.csv")
+    rx = truth[["x_ecef_m", "y_ecef_m", "z_ecef_m"]].to_numpy()[0]  # static session
+    obs = add_el_az(add_sv_states(log.raw, nav=nav, receiver_ecef=rx), rx)
+    assert obs.eph_ok.all()
+    assert set(obs.sv) <= set(nav.svs) and any(s.startswith("J19") for s in obs.sv)
+    lab = pd.read_csv(d / "labels.csv.gz")
+    m = obs.merge(lab, on=["gps_time_ns", "sv", "signal"], suffixes=("", "_lab"))
+    assert len(m) == len(obs)
+    assert np.abs(m.el_deg - m.el_deg_lab).max() < 0.06
+    assert np.abs((m.az_deg - m.az_deg_lab + 180) % 360 - 180).max() < 0.06
+    # read_session (the simulator's reader) gives the same table
+    pd.testing.assert_frame_equal(read_session(d)["log"].raw, log.raw)
 
 
 def test_walked_track(sample_dir):

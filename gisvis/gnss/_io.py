@@ -1,0 +1,91 @@
+"""Reading GNSS text files, plain or gzip-compressed (private).
+
+Compression is recognised by content (the gzip magic bytes ``1f 8b``), never
+by the file name, so ``gnss_log.txt.gz``, ``BRDC00IGS_R_...rnx.gz`` and a
+renamed file all read the same.
+"""
+
+from __future__ import annotations
+
+import gzip
+import zlib
+from pathlib import Path
+
+from gisvis.errors import InputFormatError, InputNotFoundError
+
+__all__ = ["is_gzip", "is_gzip_file", "read_bytes", "open_text", "head_bytes", "logical_suffix"]
+
+_GZIP_MAGIC = b"\x1f\x8b"
+
+
+def is_gzip(raw: bytes) -> bool:
+    """Whether ``raw`` starts with the gzip magic bytes."""
+    return raw[:2] == _GZIP_MAGIC
+
+
+def is_gzip_file(path) -> bool:
+    """Whether the file at ``path`` is gzip-compressed (by its first two bytes)."""
+    with open(path, "rb") as f:
+        return is_gzip(f.read(2))
+
+
+def _check(path, what):
+    path = Path(path)
+    if not path.is_file():
+        raise InputNotFoundError(f"{what} not found: {path}")
+    return path
+
+
+def read_bytes(path, *, what: str = "file") -> bytes:
+    """The whole content of ``path``, inflated when it is gzip.
+
+    Raises
+    ------
+    InputNotFoundError
+        ``path`` is not a file (the message starts with ``what``).
+    InputFormatError
+        A gzip file that cannot be inflated (truncated or corrupt).
+    """
+    path = _check(path, what)
+    raw = path.read_bytes()
+    if is_gzip(raw):
+        try:
+            raw = gzip.decompress(raw)
+        except (OSError, EOFError, zlib.error) as exc:
+            raise InputFormatError(f"{path}: corrupt or truncated gzip file ({exc})") from None
+    return raw
+
+
+def open_text(path, *, what: str = "file", encoding: str = "ascii", errors: str = "replace") -> str:
+    """The text of ``path`` (plain or gzip), decoded.
+
+    With ``errors="strict"`` an undecodable byte raises InputFormatError
+    naming the file, instead of UnicodeDecodeError.
+    """
+    raw = read_bytes(path, what=what)
+    try:
+        return raw.decode(encoding, errors=errors)
+    except UnicodeDecodeError as exc:
+        raise InputFormatError(f"{path}: not an {encoding.upper()} text file ({exc})") from None
+
+
+def head_bytes(path, n: int = 65536) -> bytes:
+    """Up to ``n`` leading bytes of the (inflated) content, for content sniffing."""
+    path = Path(path)
+    with open(path, "rb") as f:
+        head = f.read(max(n, 2))
+    if not is_gzip(head):
+        return head[:n]
+    try:
+        with gzip.open(path, "rb") as g:
+            return g.read(n)
+    except (OSError, EOFError, zlib.error) as exc:
+        raise InputFormatError(f"{path}: corrupt or truncated gzip file ({exc})") from None
+
+
+def logical_suffix(path) -> str:
+    """Lower-case extension with a trailing ``.gz`` removed (``x.txt.gz`` -> ``.txt``)."""
+    p = Path(path)
+    if p.suffix.lower() == ".gz":
+        p = p.with_suffix("")
+    return p.suffix.lower()
