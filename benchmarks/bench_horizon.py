@@ -1,0 +1,203 @@
+"""Benchmark of the horizon engine against the brute-force reference (and GRASS).
+
+Run:  python benchmarks/bench_horizon.py [--quick]
+
+Scenes: the sample scene (``sample_dem/campus_dsm.tif``) or, while it does not
+exist, a synthetic 600 x 600 0.5 m DSM with buildings; Göteborg (1 m) and a
+0.5 m Delft DSM built from AHN3 points (per-cell maximum), when
+``../shared/data`` is present.  Everything runs side by side in one process
+and is printed as a table with ratios.  360 azimuths, 300 m, ray mode unless
+noted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from gisvis.grid import Grid, aligned_grid, to_crs  # noqa: E402
+from gisvis.horizon import _reference as R  # noqa: E402
+from gisvis.horizon import compute_horizon, horizon_arrays, horizon_grid, load_dsm  # noqa: E402
+
+SHARED = ROOT.parent / "shared" / "data"
+
+
+def synthetic(seed=0, n=600, res=0.5):
+    rng = np.random.default_rng(seed)
+    dsm = rng.uniform(0.0, 0.2, (n, n))
+    for _ in range(150):
+        r, c = rng.integers(0, n - 40, 2)
+        dsm[r:r + rng.integers(10, 40), c:c + rng.integers(10, 40)] = rng.uniform(5, 30)
+    return dsm, Grid(0.0, n * res, res, n, n, to_crs("EPSG:28992"))
+
+
+def delft():
+    import laspy
+    from scipy import ndimage
+
+    las = laspy.read(SHARED / "lidar" / "ahn3_cropped_1.laz")
+    x, y, z = np.asarray(las.x), np.asarray(las.y), np.asarray(las.z)
+    g = aligned_grid(x.min(), y.min(), x.max(), y.max(), 0.5, "EPSG:28992")
+    col = ((x - g.x0) / g.res).astype(int)
+    row = ((g.y_top - y) / g.res).astype(int)
+    dsm = np.full(g.shape, -np.inf)
+    np.maximum.at(dsm, (row, col), z)
+    idx = ndimage.distance_transform_edt(np.isinf(dsm), return_distances=False,
+                                         return_indices=True)
+    return dsm[tuple(idx)], g
+
+
+def scenes():
+    """(name, (dsm, grid), GeoTIFF path or None, EPSG) of each available scene."""
+    out = []
+    campus = ROOT / "sample_dem" / "campus_dsm.tif"
+    if campus.exists():
+        out.append(("campus 0.5 m", load_dsm(campus), campus, "EPSG:5186"))
+    else:
+        out.append(("synthetic 600x600 0.5 m", synthetic(), None, None))
+    gbg = SHARED / "dsm" / "goteborg_DSM.tif"
+    if gbg.exists():
+        out.append(("Goteborg 1 m", load_dsm(gbg), gbg, "EPSG:3007"))
+    if (SHARED / "lidar" / "ahn3_cropped_1.laz").exists():
+        out.append(("Delft 0.5 m", delft(), None, None))
+    return out
+
+
+def grass_seconds(tif, epsg, x, y, step_deg=1.0, max_distance_m=300.0):
+    """Wall time of GRASS r.horizon point mode alone (import excluded), or None."""
+    grass = shutil.which("grass")
+    if grass is None or tif is None:
+        return None
+    import os
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as tmp:
+        script = os.path.join(tmp, "run.sh")
+        with open(script, "w") as fh:
+            fh.write("#!/bin/bash\nset -e\n"
+                     f"r.in.gdal input={tif} output=dsm -o --quiet\n"
+                     "g.region raster=dsm\n"
+                     "t0=$(date +%s.%N)\n"
+                     f"r.horizon -d -c elevation=dsm coordinates={x},{y} step={step_deg} "
+                     f"maxdistance={max_distance_m} file=- --quiet > /dev/null\n"
+                     "t1=$(date +%s.%N)\n"
+                     "echo SECONDS $t0 $t1\n")
+        os.chmod(script, 0o755)
+        out = subprocess.run([grass, "--tmp-location", epsg, "--exec", script],
+                             capture_output=True, text=True, timeout=600)
+    for ln in out.stdout.splitlines():
+        if ln.startswith("SECONDS"):
+            _, t0, t1 = ln.split()
+            return float(t1) - float(t0)
+    return None
+
+
+def street_points(dsm, grid, k, seed=1):
+    """Random ground-level points (lowest 40 % of the heights) away from the border."""
+    rng = np.random.default_rng(seed)
+    lo = np.nanpercentile(dsm, 40)
+    m = dsm <= lo
+    b = max(2, int(0.15 * min(dsm.shape)))
+    m[:b] = m[-b:] = False
+    m[:, :b] = m[:, -b:] = False
+    rr, cc = np.nonzero(m)
+    i = rng.choice(rr.size, k)
+    return (grid.x0 + (cc[i] + rng.uniform(0.05, 0.95, k)) * grid.res,
+            grid.y_top - (rr[i] + rng.uniform(0.05, 0.95, k)) * grid.res)
+
+
+def best_of(f, reps=3):
+    ts = []
+    for _ in range(reps):
+        t = time.perf_counter()
+        f()
+        ts.append(time.perf_counter() - t)
+    return min(ts)
+
+
+def cold_start():
+    code = ("import time; t=time.perf_counter(); import numpy as np; "
+            "from gisvis.grid import Grid, to_crs; from gisvis.horizon import compute_horizon; "
+            "d=np.zeros((50,50)); g=Grid(0.,25.,.5,50,50,to_crs('EPSG:28992')); "
+            "t1=time.perf_counter(); compute_horizon((d,g),12.3,12.4); t2=time.perf_counter(); "
+            "print(t1-t, t2-t1)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         cwd=ROOT, check=True).stdout.split()
+    return float(out[0]), float(out[1])
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="fewer stations / azimuths")
+    args = ap.parse_args(argv)
+    n_batch = 500 if args.quick else 2000
+    n_ref_az = 6 if args.quick else 18
+
+    imp, first = cold_start()
+    print(f"cold start (fresh process, numba cache warm): import {imp:.2f} s, "
+          f"first compute_horizon {first * 1e3:.0f} ms")
+    grass = shutil.which("grass")
+    print(f"GRASS r.horizon: {'found at ' + grass if grass else 'not installed (skipped)'}")
+    print()
+    rows = []
+    for name, (dsm, grid), tif, epsg in scenes():
+        xs, ys = street_points(dsm, grid, n_batch)
+        # warm up (compilation is cached on disk; this loads it)
+        compute_horizon((dsm, grid), xs[0], ys[0])
+        horizon_grid((dsm, grid), xs[0], ys[0], half_width_m=1)
+        # single station, exact ray mode
+        k = 20
+        t1 = best_of(lambda: [compute_horizon((dsm, grid), xs[i], ys[i]) for i in range(k)]) / k
+        # brute force: n_ref_az azimuths, scaled to 360
+        z0 = compute_horizon((dsm, grid), xs[0], ys[0]).observer[2]
+        azs = np.linspace(0, 360, n_ref_az, endpoint=False)
+        t = time.perf_counter()
+        R.ray_mask(dsm, grid, xs[0], ys[0], z0, azs, 300.0)
+        tref = (time.perf_counter() - t) * 360 / n_ref_az
+        # batch
+        tb = best_of(lambda: horizon_arrays((dsm, grid), xs, ys), reps=2)
+        # candidate grid +-30 m at 1 m (3721 nodes) and the same nodes per station
+        hg = None
+
+        def run_grid():
+            nonlocal hg
+            hg = horizon_grid((dsm, grid), xs[1], ys[1], half_width_m=30, spacing_m=1.0)
+
+        tg = best_of(run_grid, reps=2)
+        nodes = hg.valid.size
+        xx, yy = np.meshgrid(hg.xs, hg.ys)
+        tgs = best_of(lambda: horizon_arrays((dsm, grid), xx.ravel(), yy.ravel(),
+                                             errors="mask"), reps=1)
+        # sector mode, one station
+        ts = best_of(lambda: compute_horizon((dsm, grid), xs[2], ys[2], mode="sector"), reps=1)
+        tgr = grass_seconds(tif, epsg, xs[0], ys[0])
+        rows.append((name, t1, tref, n_batch / tb, nodes / tg, nodes / tgs, ts, tgr))
+
+    hdr = (f"{'scene':<26}{'1 station':>11}{'brute':>10}{'ratio':>8}{'batch':>11}"
+           f"{'grid':>11}{'grid/node':>11}{'ratio':>7}{'sector':>9}{'GRASS':>9}{'ratio':>8}")
+    print(hdr)
+    print(f"{'':<26}{'ms':>11}{'ms':>10}{'x':>8}{'st/s':>11}{'nodes/s':>11}{'nodes/s':>11}"
+          f"{'x':>7}{'s/st':>9}{'ms':>9}{'x':>8}")
+    print("-" * len(hdr))
+    for name, t1, tref, bs, gs, gss, ts, tgr in rows:
+        gcol = f"{tgr * 1e3:>9.0f}{tgr / t1:>8.0f}" if tgr else f"{'-':>9}{'-':>8}"
+        print(f"{name:<26}{t1 * 1e3:>11.2f}{tref * 1e3:>10.0f}{tref / t1:>8.0f}{bs:>11.0f}"
+              f"{gs:>11.0f}{gss:>11.0f}{gs / gss:>7.1f}{ts:>9.2f}" + gcol)
+    print("\n1 station: compute_horizon incl. validation; brute: _reference.ray_mask (numpy slab "
+          "test of every cell),\nextrapolated from a subset of azimuths; grid: horizon_grid +-30 m "
+          "at 1 m (3721 nodes);\ngrid/node: the same nodes through the per-station batch kernel; "
+          "GRASS: r.horizon point mode,\nstep 1 deg, maxdistance 300, same station (eye at "
+          "the DSM, nearest-cell sampling), import excluded.")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,34 @@
+"""Horizon engine: exact per-station sky masks from a DSM (paper section 2.4).
+
+Public functions live in :mod:`.sweep` (single stations and batches) and
+:mod:`.candidates` (dense candidate grids around a position).
+"""
+
+from .candidates import HorizonGrid, horizon_grid
+from .sweep import (
+    EDGE_POLICIES,
+    MODES,
+    NORTHS,
+    azimuths,
+    compute_horizon,
+    compute_horizons,
+    horizon_arrays,
+    load_dsm,
+    meridian_convergence,
+    observer_z,
+)
+
+__all__ = [
+    "EDGE_POLICIES",
+    "MODES",
+    "NORTHS",
+    "HorizonGrid",
+    "azimuths",
+    "compute_horizon",
+    "compute_horizons",
+    "horizon_arrays",
+    "horizon_grid",
+    "load_dsm",
+    "meridian_convergence",
+    "observer_z",
+]

@@ -1,0 +1,894 @@
+"""Numba kernels of the horizon engine (private; see :mod:`gisvis.horizon.sweep`).
+
+All kernels work in *cell units* of a north-up grid: ``u`` is the column
+coordinate (``u = (x - x0) / res``), ``v`` the row coordinate
+(``v = (y_top - y) / res``); cell ``(r, c)`` covers ``[c, c+1] x [r, r+1]``.
+A ray at azimuth ``az`` (clockwise from grid north) moves by
+``(du, dv) = (sin az, -cos az)`` per cell unit of horizontal distance.
+
+Elevations are carried as tangents and compared without division
+(``num > best_tan * d``), so the inner loops only divide when the maximum
+changes.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit, prange
+
+# Two cell-boundary crossings closer than this (cell units) are one corner.
+CORNER_EPS = 1e-8
+# Rays along a grid line (observer within LINE_EPS of it) are traced on both
+# sides, nudged by LINE_NUDGE cells.
+LINE_EPS = 1e-9
+LINE_NUDGE = 1e-9
+# Distances are clamped to this (metres) so an obstruction touching the
+# observer reads ~90 degrees instead of dividing by zero.
+MIN_DIST_M = 1e-9
+
+
+@njit(cache=True)
+def _target(h, z0, d_in, d_out, a):
+    """Best point of a flat cell top seen over distances [d_in, d_out].
+
+    Returns ``(num, d)`` with ``tan(el) = num / d``.  Above the eye the nearest
+    point wins; below it the farthest, unless Earth curvature (``a`` =
+    (1 - k) / 2R) makes an interior distance ``sqrt((z0 - h) / a)`` best.
+    """
+    dh = h - z0
+    if dh >= 0.0:
+        d = d_in
+    else:
+        d = d_out
+        if a > 0.0:
+            ds = math.sqrt(-dh / a)
+            if ds < d_out:
+                d = ds if ds > d_in else d_in
+    if d < MIN_DIST_M:
+        d = MIN_DIST_M
+    return dh - a * d * d, d
+
+
+@njit(cache=True)
+def _setup_axis(p0, dp, n):
+    """Amanatides-Woo set-up along one axis.
+
+    Returns (cell, step, t_max, t_delta, t_leave) for start ``p0``, direction
+    component ``dp`` and ``n`` cells along the axis.
+    """
+    cell = int(math.floor(p0))
+    if cell >= n:
+        cell = n - 1
+    if cell < 0:
+        cell = 0
+    if dp > 0.0:
+        return cell, 1, (cell + 1 - p0) / dp, 1.0 / dp, (n - p0) / dp
+    if dp < 0.0:
+        return cell, -1, (p0 - cell) / -dp, -1.0 / dp, p0 / -dp
+    return cell, 0, np.inf, np.inf, np.inf
+
+
+@njit(cache=True)
+def _nan_on_ray(u0, v0, du, dv, t_end, nan_r, nan_c, n):
+    """Does the ray (closed cells, observer's cells excluded) touch a listed cell?"""
+    for i in range(n):
+        c = nan_c[i]
+        r = nan_r[i]
+        if du == 0.0:
+            if u0 < c or u0 > c + 1:
+                continue
+            ta = -np.inf
+            tb = np.inf
+        else:
+            ta = (c - u0) / du
+            tb = (c + 1 - u0) / du
+            if ta > tb:
+                ta, tb = tb, ta
+        if dv == 0.0:
+            if v0 < r or v0 > r + 1:
+                continue
+        else:
+            sa = (r - v0) / dv
+            sb = (r + 1 - v0) / dv
+            if sa > sb:
+                sa, sb = sb, sa
+            ta = ta if ta > sa else sa
+            tb = tb if tb < sb else sb
+        if ta < 0.0:
+            ta = 0.0
+        if tb > t_end:
+            tb = t_end
+        if ta <= tb + CORNER_EPS and ta < t_end and ta > CORNER_EPS:
+            return True
+    return False
+
+
+@njit(cache=True)
+def near_nan_cells(nan_r, nan_c, u0, v0, t_max, out_r, out_c):
+    """Copy the nodata cells within ``t_max`` (cells) of the observer to ``out``.
+
+    Returns their number, or -1 if more than ``out`` holds.
+    """
+    m = 0
+    for i in range(nan_r.shape[0]):
+        r = nan_r[i]
+        c = nan_c[i]
+        dx = c - u0 if c > u0 else (u0 - c - 1 if u0 > c + 1 else 0.0)
+        dy = r - v0 if r > v0 else (v0 - r - 1 if v0 > r + 1 else 0.0)
+        if dx * dx + dy * dy >= t_max * t_max:
+            continue
+        if m >= out_r.shape[0]:
+            return -1
+        out_r[m] = r
+        out_c[m] = c
+        m += 1
+    return m
+
+
+@njit(cache=True)
+def trace_ray(dsm, u0, v0, z0, res, de, dn, t_max, dh_max, a, has_nan, nan_r, nan_c,
+              n_nan, bmax, bshift):
+    """Exact horizon of one ray by cell-by-cell traversal (Amanatides-Woo).
+
+    Parameters are in cell units except ``z0``/``dh_max`` (metres) and ``res``
+    (metres per cell).  ``de, dn`` are the east/north components of the unit
+    direction, ``t_max`` the range in cells, ``dh_max`` = (max DSM height -
+    z0) for the exact early exit, ``a`` the curvature coefficient (1/m).
+
+    Returns ``(tan_el, dist_m, h, edge)``; ``tan_el = -inf`` when no cell was
+    seen.  Cells containing the observer are skipped.  A ray through a cell
+    corner also touches the two side cells at the corner point.
+
+    With nodata in the DSM (``has_nan``), the rest of a ray stopped by the
+    early exit must still be checked for nodata (``edge``): against the list
+    ``nan_r[:n_nan], nan_c[:n_nan]`` of nodata cells in range when
+    ``n_nan >= 0``, else by scanning on.
+
+    With ``bshift > 0``, ``bmax`` holds the maximum height of each block of
+    ``2**bshift`` x ``2**bshift`` cells (+inf where it holds nodata): the ray
+    jumps over every block none of whose cells can rise above the current
+    maximum (exact, like the early exit).
+    """
+    nrow, ncol = dsm.shape
+    bsize = 1 << bshift
+    nbc = bmax.shape[1]
+    cur_b = -1
+    du = de
+    dv = -dn
+    c, sc, tmx, tdx, tlx = _setup_axis(u0, du, ncol)
+    r, sr, tmy, tdy, tly = _setup_axis(v0, dv, nrow)
+    t_leave = tlx if tlx < tly else tly
+    edge = t_leave < t_max
+    t_end = t_max if t_max < t_leave else t_leave
+    d_end = t_end * res
+    best = -np.inf
+    best_d = np.nan
+    best_h = np.nan
+    scan_only = False
+    t_in = 0.0
+    while True:
+        t_out = tmx if tmx < tmy else tmy
+        if bshift > 0 and not scan_only and t_in > CORNER_EPS:
+            br = r >> bshift
+            bc = c >> bshift
+            bid = br * nbc + bc
+            if bid != cur_b:
+                cur_b = bid
+                bm = bmax[br, bc] - z0
+                # When does the ray leave this block?
+                tex = np.inf
+                if sc > 0:
+                    tex = tmx + ((bc << bshift) + bsize - 1 - c) * tdx
+                elif sc < 0:
+                    tex = tmx + (c - (bc << bshift)) * tdx
+                tey = np.inf
+                if sr > 0:
+                    tey = tmy + ((br << bshift) + bsize - 1 - r) * tdy
+                elif sr < 0:
+                    tey = tmy + (r - (br << bshift)) * tdy
+                tb = tex if tex < tey else tey
+                if bm > 0.0:
+                    skip = bm <= best * (t_in * res)
+                else:
+                    skip = bm <= best * ((tb if tb < t_end else t_end) * res)
+                if skip:
+                    if tb >= t_end - CORNER_EPS:
+                        break  # the ray ends in this block
+                    # Jump to the block's last cell on the ray.
+                    lim = tb - CORNER_EPS
+                    kx = 0
+                    if tmx < lim:
+                        kx = int(math.ceil((lim - tmx) / tdx))
+                    ky = 0
+                    if tmy < lim:
+                        ky = int(math.ceil((lim - tmy) / tdy))
+                    if kx + ky > 0:
+                        lx = tmx + (kx - 1) * tdx if kx > 0 else 0.0
+                        ly = tmy + (ky - 1) * tdy if ky > 0 else 0.0
+                        if kx > 0:  # (0 * inf would be NaN)
+                            c += sc * kx
+                            tmx += kx * tdx
+                        if ky > 0:
+                            r += sr * ky
+                            tmy += ky * tdy
+                        t_in = lx if lx > ly else ly
+                        t_out = tmx if tmx < tmy else tmy
+        if t_in > CORNER_EPS:  # cells touching the observer are skipped
+            h = dsm[r, c]
+            if h != h:
+                edge = True
+                if scan_only:
+                    break
+            elif not scan_only:
+                # Exact early exit: no later cell can rise above the max so far.
+                d_in = t_in * res
+                bd = d_in if dh_max > 0.0 else d_end
+                if dh_max <= best * bd:
+                    if not has_nan:
+                        break
+                    if n_nan >= 0:
+                        if not edge:
+                            edge = _nan_on_ray(u0, v0, du, dv, t_end, nan_r, nan_c, n_nan)
+                        break
+                    scan_only = True
+                else:
+                    t_o = t_out if t_out < t_end else t_end
+                    num, d = _target(h, z0, d_in, t_o * res, a)
+                    if num > best * d:
+                        best = num / d
+                        best_d = d
+                        best_h = h
+        if t_out >= t_end:
+            break
+        if abs(tmx - tmy) <= CORNER_EPS and t_out > CORNER_EPS:
+            # Corner: the two side cells are touched at the corner point.
+            for k in range(2):
+                rr = r if k == 0 else r + sr
+                cc = c + sc if k == 0 else c
+                if rr < 0 or rr >= nrow or cc < 0 or cc >= ncol:
+                    continue
+                h = dsm[rr, cc]
+                if h != h:
+                    edge = True
+                elif not scan_only:
+                    dc = t_out * res
+                    num, d = _target(h, z0, dc, dc, a)
+                    if num > best * d:
+                        best = num / d
+                        best_d = d
+                        best_h = h
+        if abs(tmx - tmy) <= CORNER_EPS:
+            c += sc
+            r += sr
+            tmx += tdx
+            tmy += tdy
+        elif tmx < tmy:
+            c += sc
+            tmx += tdx
+        else:
+            r += sr
+            tmy += tdy
+        if r < 0 or r >= nrow or c < 0 or c >= ncol:
+            break
+        t_in = t_out
+    return best, best_d, best_h, edge
+
+
+@njit(cache=True)
+def trace(dsm, u0, v0, z0, res, de, dn, t_max, dh_max, a, has_nan, nan_r, nan_c, n_nan,
+          bmax, bshift):
+    """:func:`trace_ray` with closed cells also for rays along a grid line.
+
+    A ray running exactly along a cell edge touches the cells on both sides;
+    it is traced once nudged to each side (by 1e-9 cells) and the two merged.
+    """
+    if de == 0.0 and abs(u0 - math.floor(u0 + 0.5)) <= LINE_EPS:
+        p = trace_ray(dsm, u0 - LINE_NUDGE, v0, z0, res, de, dn, t_max, dh_max, a, has_nan,
+                       nan_r, nan_c, n_nan, bmax, bshift)
+        q = trace_ray(dsm, u0 + LINE_NUDGE, v0, z0, res, de, dn, t_max, dh_max, a, has_nan,
+                       nan_r, nan_c, n_nan, bmax, bshift)
+    elif dn == 0.0 and abs(v0 - math.floor(v0 + 0.5)) <= LINE_EPS:
+        p = trace_ray(dsm, u0, v0 - LINE_NUDGE, z0, res, de, dn, t_max, dh_max, a, has_nan,
+                       nan_r, nan_c, n_nan, bmax, bshift)
+        q = trace_ray(dsm, u0, v0 + LINE_NUDGE, z0, res, de, dn, t_max, dh_max, a, has_nan,
+                       nan_r, nan_c, n_nan, bmax, bshift)
+    else:
+        return trace_ray(dsm, u0, v0, z0, res, de, dn, t_max, dh_max, a, has_nan, nan_r,
+                         nan_c, n_nan, bmax, bshift)
+    edge = p[3] or q[3]
+    if q[0] > p[0] or (q[0] == p[0] and q[1] < p[1]):
+        return q[0], q[1], q[2], edge
+    return p[0], p[1], p[2], edge
+
+
+NAN_LIST_MAX = 256  # nodata cells in range checked per ray instead of scanning on
+
+
+@njit(cache=True)
+def _station_rays(dsm, u0, v0, z0, res, dir_e, dir_n, t_max, hmax, a, has_nan, nan_r, nan_c,
+                  bmax, bshift, o_tan, o_d, o_e, o_n, o_h, o_edge):
+    near_r = np.empty(NAN_LIST_MAX, np.int64)
+    near_c = np.empty(NAN_LIST_MAX, np.int64)
+    n_nan = -1
+    if has_nan:
+        n_nan = near_nan_cells(nan_r, nan_c, u0, v0, t_max + 2.0, near_r, near_c)
+    for k in range(dir_e.shape[0]):
+        de = dir_e[k]
+        dn = dir_n[k]
+        t, d, h, e = trace(dsm, u0, v0, z0, res, de, dn, t_max, hmax - z0, a, has_nan,
+                           near_r, near_c, n_nan, bmax, bshift)
+        o_tan[k] = t
+        o_d[k] = d
+        o_e[k] = de * d
+        o_n[k] = dn * d
+        o_h[k] = h
+        o_edge[k] = e
+
+
+@njit(cache=True, parallel=True)
+def batch_rays(dsm, us, vs, zs, res, dir_e, dir_n, dir_idx, t_max, hmax, a, has_nan,
+               nan_r, nan_c, bmax, bshift, o_tan, o_d, o_e, o_n, o_h, o_edge):
+    """Ray-mode horizons of many stations; stations run in parallel.
+
+    ``dir_e/dir_n`` have shape (m, n_az); station ``i`` uses row
+    ``dir_idx[i]``.  Stations with a NaN ``zs`` are left untouched.
+    """
+    for i in prange(us.shape[0]):
+        if zs[i] != zs[i]:
+            continue
+        j = dir_idx[i]
+        _station_rays(dsm, us[i], vs[i], zs[i], res, dir_e[j], dir_n[j], t_max, hmax, a,
+                      has_nan, nan_r, nan_c, bmax, bshift, o_tan[i], o_d[i], o_e[i], o_n[i],
+                      o_h[i], o_edge[i])
+
+
+@njit(cache=True)
+def batch_rays_serial(dsm, us, vs, zs, res, dir_e, dir_n, dir_idx, t_max, hmax, a,
+                      has_nan, nan_r, nan_c, bmax, bshift, o_tan, o_d, o_e, o_n, o_h, o_edge):
+    """Serial :func:`batch_rays`, for a handful of stations."""
+    for i in range(us.shape[0]):
+        if zs[i] != zs[i]:
+            continue
+        j = dir_idx[i]
+        _station_rays(dsm, us[i], vs[i], zs[i], res, dir_e[j], dir_n[j], t_max, hmax, a,
+                      has_nan, nan_r, nan_c, bmax, bshift, o_tan[i], o_d[i], o_e[i], o_n[i],
+                      o_h[i], o_edge[i])
+
+
+# --------------------------------------------------------------------------
+# Candidate grids: one offset table per azimuth, shared by all nodes that sit
+# at cell centres.
+# --------------------------------------------------------------------------
+
+@njit(cache=True)
+def build_offset_table(dir_e, dir_n, t_max):
+    """Cells crossed by rays from a cell centre, for every azimuth.
+
+    Returns ``(start, dcol, drow, t_in, t_out)``: the entries of azimuth ``k``
+    are ``start[k]:start[k+1]``, in traversal order, with the same corner
+    rule as :func:`trace_ray` (side cells get ``t_in == t_out``).
+    """
+    n_az = dir_e.shape[0]
+    cap = 16
+    for k in range(n_az):
+        cap += int(2.5 * t_max * (abs(dir_e[k]) + abs(dir_n[k]))) + 8
+    dcol = np.empty(cap, np.int32)
+    drow = np.empty(cap, np.int32)
+    tin = np.empty(cap, np.float64)
+    tout = np.empty(cap, np.float64)
+    start = np.zeros(n_az + 1, np.int64)
+    m = 0
+    big = 1 << 30
+    for k in range(n_az):
+        start[k] = m
+        du = dir_e[k]
+        dv = -dir_n[k]
+        # Origin at the centre of cell (0, 0) of an unbounded grid, shifted
+        # so that the set-up's clamping never bites.
+        c, sc, tmx, tdx, _ = _setup_axis(big + 0.5, du, 2 * big)
+        r, sr, tmy, tdy, _ = _setup_axis(big + 0.5, dv, 2 * big)
+        c -= big
+        r -= big
+        t_in = 0.0
+        first = True
+        while True:
+            t_out = tmx if tmx < tmy else tmy
+            if not first:
+                dcol[m] = c
+                drow[m] = r
+                tin[m] = t_in
+                tout[m] = t_out if t_out < t_max else t_max
+                m += 1
+            first = False
+            if t_out >= t_max:
+                break
+            if abs(tmx - tmy) <= CORNER_EPS:
+                dcol[m] = c + sc
+                drow[m] = r
+                tin[m] = t_out
+                tout[m] = t_out
+                dcol[m + 1] = c
+                drow[m + 1] = r + sr
+                tin[m + 1] = t_out
+                tout[m + 1] = t_out
+                m += 2
+                c += sc
+                r += sr
+                tmx += tdx
+                tmy += tdy
+            elif tmx < tmy:
+                c += sc
+                tmx += tdx
+            else:
+                r += sr
+                tmy += tdy
+            t_in = t_out
+    start[n_az] = m
+    return start, dcol[:m].copy(), drow[:m].copy(), tin[:m].copy(), tout[:m].copy()
+
+
+@njit(cache=True, parallel=True)
+def grid_rays(dsm, rows, cols, zs, res, dir_e, dir_n, start, dcol, drow, tin, tout,
+              t_max, hmax, a, has_nan, o_tan, o_d, o_e, o_n, o_h, o_edge):
+    """Ray-mode horizons of nodes at cell centres ``(rows[i], cols[i])``.
+
+    Each node's horizon is a gather over the shared offset table; the result
+    equals :func:`trace_ray` from the same cell centre.
+    """
+    nrow, ncol = dsm.shape
+    for i in prange(rows.shape[0]):
+        z0 = zs[i]
+        if z0 != z0:
+            continue
+        r0 = rows[i]
+        c0 = cols[i]
+        u0 = c0 + 0.5
+        v0 = r0 + 0.5
+        dh_max = hmax - z0
+        for k in range(dir_e.shape[0]):
+            de = dir_e[k]
+            dn = dir_n[k]
+            _, _, _, _, tlx = _setup_axis(u0, de, ncol)
+            _, _, _, _, tly = _setup_axis(v0, -dn, nrow)
+            t_leave = tlx if tlx < tly else tly
+            edge = t_leave < t_max
+            t_end = t_max if t_max < t_leave else t_leave
+            d_end = t_end * res
+            best = -np.inf
+            best_d = np.nan
+            best_h = np.nan
+            scan_only = False
+            for m in range(start[k], start[k + 1]):
+                t_i = tin[m]
+                if t_i >= t_end:
+                    break
+                if t_i <= CORNER_EPS:
+                    continue
+                r = r0 + drow[m]
+                c = c0 + dcol[m]
+                if r < 0 or r >= nrow or c < 0 or c >= ncol:
+                    continue
+                h = dsm[r, c]
+                if h != h:
+                    edge = True
+                    if scan_only:
+                        break
+                    continue
+                if scan_only:
+                    continue
+                d_in = t_i * res
+                bd = d_in if dh_max > 0.0 else d_end
+                if dh_max <= best * bd:
+                    if not has_nan:
+                        break
+                    scan_only = True
+                    continue
+                t_o = tout[m]
+                if t_o > t_end:
+                    t_o = t_end
+                num, d = _target(h, z0, d_in, t_o * res, a)
+                if num > best * d:
+                    best = num / d
+                    best_d = d
+                    best_h = h
+            o_tan[i, k] = best
+            o_d[i, k] = best_d
+            o_e[i, k] = de * best_d
+            o_n[i, k] = dn * best_d
+            o_h[i, k] = best_h
+            o_edge[i, k] = edge
+
+
+# --------------------------------------------------------------------------
+# Sector mode: every cell inside the radius, clipped by each sector's wedge.
+# --------------------------------------------------------------------------
+
+@njit(cache=True)
+def _clip(px, py, n, nx, ny, eps, qx, qy):
+    """Clip polygon ``(px, py)[:n]`` to the half-plane ``nx*x + ny*y >= -eps``.
+
+    Sutherland-Hodgman; writes the result to ``qx, qy`` and returns its size.
+    The small ``eps`` keeps cells that touch the wedge's edge (closed sectors).
+    """
+    m = 0
+    for i in range(n):
+        j = i + 1 if i + 1 < n else 0
+        sa = nx * px[i] + ny * py[i] + eps
+        sb = nx * px[j] + ny * py[j] + eps
+        if sa >= 0.0:
+            qx[m] = px[i]
+            qy[m] = py[i]
+            m += 1
+        if (sa >= 0.0) != (sb >= 0.0):
+            f = sa / (sa - sb)
+            qx[m] = px[i] + (px[j] - px[i]) * f
+            qy[m] = py[i] + (py[j] - py[i]) * f
+            m += 1
+    return m
+
+
+@njit(cache=True)
+def _nearest_on_polygon(px, py, n):
+    """Point of a convex polygon (origin outside or on it) nearest the origin."""
+    bx = px[0]
+    by = py[0]
+    bd2 = bx * bx + by * by
+    for i in range(n):
+        j = i + 1 if i + 1 < n else 0
+        ax = px[i]
+        ay = py[i]
+        ex = px[j] - ax
+        ey = py[j] - ay
+        l2 = ex * ex + ey * ey
+        f = 0.0
+        if l2 > 0.0:
+            f = -(ax * ex + ay * ey) / l2
+            if f < 0.0:
+                f = 0.0
+            elif f > 1.0:
+                f = 1.0
+        cx = ax + ex * f
+        cy = ay + ey * f
+        d2 = cx * cx + cy * cy
+        if d2 < bd2:
+            bd2 = d2
+            bx = cx
+            by = cy
+    return bx, by, math.sqrt(bd2)
+
+
+@njit(cache=True)
+def _sector_cell(dsm, r, c, u0, v0, z0, res, az0, step, n_az, rad, a, best, bd, be, bn, bh,
+                 edge, px, py, qx, qy):
+    h = dsm[r, c]
+    x_lo = (c - u0) * res
+    x_hi = (c + 1 - u0) * res
+    y_lo = (v0 - r - 1) * res
+    y_hi = (v0 - r) * res
+    # Quick reject: nearest point of the whole cell beyond the radius.
+    ddx = x_lo if x_lo > 0.0 else (-x_hi if x_hi < 0.0 else 0.0)
+    ddy = y_lo if y_lo > 0.0 else (-y_hi if y_hi < 0.0 else 0.0)
+    dd2 = ddx * ddx + ddy * ddy
+    if dd2 >= rad * rad or dd2 <= (CORNER_EPS * res) ** 2:
+        return  # out of range, or the cell contains the observer
+    xc = 0.5 * (x_lo + x_hi)
+    yc = 0.5 * (y_lo + y_hi)
+    phic = math.atan2(xc, yc)
+    lo = 0.0
+    hi = 0.0
+    for k in range(4):
+        cx = x_lo if k == 0 or k == 3 else x_hi
+        cy = y_lo if k < 2 else y_hi
+        if cx == 0.0 and cy == 0.0:
+            continue
+        dlt = math.atan2(cx, cy) - phic
+        if dlt > math.pi:
+            dlt -= 2 * math.pi
+        elif dlt < -math.pi:
+            dlt += 2 * math.pi
+        if dlt < lo:
+            lo = dlt
+        if dlt > hi:
+            hi = dlt
+    kmin = int(math.ceil((phic + lo - az0) / step - 0.5 - 1e-9))
+    kmax = int(math.floor((phic + hi - az0) / step + 0.5 + 1e-9))
+    for k in range(kmin, kmax + 1):
+        kk = k % n_az
+        a1 = az0 + (k - 0.5) * step
+        a2 = az0 + (k + 0.5) * step
+        px[0] = x_lo
+        py[0] = y_lo
+        px[1] = x_hi
+        py[1] = y_lo
+        px[2] = x_hi
+        py[2] = y_hi
+        px[3] = x_lo
+        py[3] = y_hi
+        # Clockwise of the sector's first edge: cos(a1)*x - sin(a1)*y >= 0.
+        m = _clip(px, py, 4, math.cos(a1), -math.sin(a1), CORNER_EPS * res, qx, qy)
+        if m == 0:
+            continue
+        # Counter-clockwise of its second edge: -cos(a2)*x + sin(a2)*y >= 0.
+        m = _clip(qx, qy, m, -math.cos(a2), math.sin(a2), CORNER_EPS * res, px, py)
+        if m == 0:
+            continue
+        nx_, ny_, dmin = _nearest_on_polygon(px, py, m)
+        if dmin >= rad:
+            continue
+        if h != h:
+            edge[kk] = True
+            continue
+        dmax2 = 0.0
+        fx = px[0]
+        fy = py[0]
+        for i in range(m):
+            d2 = px[i] * px[i] + py[i] * py[i]
+            if d2 > dmax2:
+                dmax2 = d2
+                fx = px[i]
+                fy = py[i]
+        dmax = math.sqrt(dmax2)
+        d_out = dmax if dmax < rad else rad
+        num, d = _target(h, z0, dmin, d_out, a)
+        if num > best[kk] * d:
+            best[kk] = num / d
+            bd[kk] = d
+            bh[kk] = h
+            if h - z0 >= 0.0:
+                be[kk] = nx_
+                bn[kk] = ny_
+            elif dmax > 0.0:
+                # Farthest point: along the direction of the farthest vertex.
+                be[kk] = fx * d / dmax
+                bn[kk] = fy * d / dmax
+            else:
+                be[kk] = fx
+                bn[kk] = fy
+
+
+@njit(cache=True)
+def _outside(x, y, xmin, xmax, ymin, ymax):
+    return x < xmin or x > xmax or y < ymin or y > ymax
+
+
+@njit(cache=True)
+def sector_station(dsm, u0, v0, z0, res, az0, step, n_az, rad, hmax, a, has_nan,
+                   best, bd, be, bn, bh, edge):
+    """Sector-mode horizon of one station (all angles in radians).
+
+    Sector ``k`` spans azimuths ``az0 + (k -/+ 0.5) * step``; ``rad`` is the
+    range in metres.  Cells are visited in square rings around the observer
+    so the exact early exit can stop once no further ring can matter.
+    """
+    nrow, ncol = dsm.shape
+    for k in range(n_az):
+        best[k] = -np.inf
+        bd[k] = np.nan
+        be[k] = np.nan
+        bn[k] = np.nan
+        bh[k] = np.nan
+        edge[k] = False
+    # Edge flags: does the wedge-disk reach outside the DSM?
+    xmin = -u0 * res
+    xmax = (ncol - u0) * res
+    ymin = (v0 - nrow) * res
+    ymax = v0 * res
+    for k in range(n_az):
+        a1 = az0 + (k - 0.5) * step
+        a2 = az0 + (k + 0.5) * step
+        if _outside(rad * math.sin(a1), rad * math.cos(a1), xmin, xmax, ymin, ymax) or \
+                _outside(rad * math.sin(a2), rad * math.cos(a2), xmin, xmax, ymin, ymax):
+            edge[k] = True
+            continue
+        for q in range(-4, 9):
+            ac = q * 0.5 * math.pi
+            if a1 < ac < a2:
+                if _outside(rad * math.sin(ac), rad * math.cos(ac), xmin, xmax, ymin, ymax):
+                    edge[k] = True
+    px = np.empty(8)
+    py = np.empty(8)
+    qx = np.empty(8)
+    qy = np.empty(8)
+    r0 = int(math.floor(v0))
+    c0 = int(math.floor(u0))
+    r0 = min(max(r0, 0), nrow - 1)
+    c0 = min(max(c0, 0), ncol - 1)
+    dh_max = hmax - z0
+    n_ring = int(math.ceil(rad / res)) + 1
+    for ring in range(1, n_ring + 1):
+        if not has_nan and dh_max > 0.0 and ring >= 2:
+            lo = np.inf
+            for k in range(n_az):
+                if best[k] < lo:
+                    lo = best[k]
+            if dh_max <= lo * ((ring - 1) * res):
+                break
+        for dr in range(-ring, ring + 1):
+            r = r0 + dr
+            if r < 0 or r >= nrow:
+                continue
+            if dr == -ring or dr == ring:
+                for dc in range(-ring, ring + 1):
+                    c = c0 + dc
+                    if 0 <= c < ncol:
+                        _sector_cell(dsm, r, c, u0, v0, z0, res, az0, step, n_az, rad, a,
+                                     best, bd, be, bn, bh, edge, px, py, qx, qy)
+            else:
+                for c in (c0 - ring, c0 + ring):
+                    if 0 <= c < ncol:
+                        _sector_cell(dsm, r, c, u0, v0, z0, res, az0, step, n_az, rad, a,
+                                     best, bd, be, bn, bh, edge, px, py, qx, qy)
+
+
+@njit(cache=True, parallel=True)
+def batch_sectors(dsm, us, vs, zs, res, az0s, step, n_az, rad, hmax, a, has_nan,
+                  o_tan, o_d, o_e, o_n, o_h, o_edge):
+    """Sector-mode horizons of many stations, in parallel."""
+    for i in prange(us.shape[0]):
+        if zs[i] != zs[i]:
+            continue
+        sector_station(dsm, us[i], vs[i], zs[i], res, az0s[i], step, n_az, rad, hmax, a,
+                       has_nan, o_tan[i], o_d[i], o_e[i], o_n[i], o_h[i], o_edge[i])
+
+
+@njit(cache=True)
+def window_max(dsm, ext):
+    """``out[r + ext, c + ext] = max(dsm[r:r+ext+1, c:c+ext+1])`` for r, c >= -ext.
+
+    NaN counts as -inf; windows are clipped to the array.  Used as a bound on
+    the heights a tile of nodes can meet at a common offset.
+    """
+    nrow, ncol = dsm.shape
+    tmp = np.full((nrow, ncol + ext), -np.inf)
+    for r in range(nrow):
+        for c in range(-ext, ncol):
+            m = -np.inf
+            for k in range(max(c, 0), min(c + ext + 1, ncol)):
+                h = dsm[r, k]
+                if h > m:
+                    m = h
+            tmp[r, c + ext] = m
+    out = np.full((nrow + ext, ncol + ext), -np.inf)
+    for c in range(ncol + ext):
+        for r in range(-ext, nrow):
+            m = -np.inf
+            for k in range(max(r, 0), min(r + ext + 1, nrow)):
+                h = tmp[k, c]
+                if h > m:
+                    m = h
+            out[r + ext, c] = m
+    return out
+
+
+CHUNK = 16  # table entries per skippable chunk in grid_rays_tiled
+
+
+@njit(cache=True, parallel=True)
+def grid_rays_tiled(dsm, wmax, ext, tile_rows, tile_cols, node_start, rows, cols, zs, res,
+                    dir_e, dir_n, start, dcol, drow, tin, tout, t_max, a, has_nan,
+                    o_tan, o_d, o_e, o_n, o_h, o_edge):
+    """:func:`grid_rays` with exact early exits and skips shared by node tiles.
+
+    Nodes ``node_start[j]:node_start[j+1]`` form tile ``j`` whose nodes lie in
+    the cell box ``[tile_rows[j], +ext] x [tile_cols[j], +ext]``, so ``wmax``
+    at the tile's corner plus a table offset bounds the height of the cell any
+    of its nodes meets at that offset.  Per azimuth and tile, the suffix
+    maximum of that bound along the table gives a distance-dependent exit,
+    and the maximum over each chunk of ``CHUNK`` entries lets a node skip the
+    chunk when none of its cells can rise above the current maximum (also
+    below the eye, using the chunk's farthest distance).  Both are exact: the
+    result equals :func:`grid_rays`.
+    """
+    nrow, ncol = dsm.shape
+    n_tiles = tile_rows.shape[0]
+    max_len = 0
+    for k in range(dir_e.shape[0]):
+        if start[k + 1] - start[k] > max_len:
+            max_len = start[k + 1] - start[k]
+    n_chunk_max = max_len // CHUNK + 2
+    for j in prange(n_tiles):
+        suf = np.empty(max_len + 1)
+        cmax = np.empty(n_chunk_max)
+        tr = tile_rows[j]
+        tc = tile_cols[j]
+        for k in range(dir_e.shape[0]):
+            s0 = start[k]
+            s1 = start[k + 1]
+            nent = s1 - s0
+            n_chunks = (nent + CHUNK - 1) // CHUNK
+            suf[nent] = -np.inf
+            for q in range(n_chunks):
+                cmax[q] = -np.inf
+            for m in range(s1 - 1, s0 - 1, -1):
+                rr = tr + drow[m] + ext
+                cc = tc + dcol[m] + ext
+                b = -np.inf
+                if 0 <= rr < nrow + ext and 0 <= cc < ncol + ext:
+                    b = wmax[rr, cc]
+                nxt = suf[m - s0 + 1]
+                suf[m - s0] = b if b > nxt else nxt
+                q = (m - s0) // CHUNK
+                if b > cmax[q]:
+                    cmax[q] = b
+            de = dir_e[k]
+            dn = dir_n[k]
+            for i in range(node_start[j], node_start[j + 1]):
+                z0 = zs[i]
+                if z0 != z0:
+                    continue
+                r0 = rows[i]
+                c0 = cols[i]
+                _, _, _, _, tlx = _setup_axis(c0 + 0.5, de, ncol)
+                _, _, _, _, tly = _setup_axis(r0 + 0.5, -dn, nrow)
+                t_leave = tlx if tlx < tly else tly
+                edge = t_leave < t_max
+                t_end = t_max if t_max < t_leave else t_leave
+                d_end = t_end * res
+                best = -np.inf
+                best_d = np.nan
+                best_h = np.nan
+                scan_only = False
+                done = False
+                for q in range(n_chunks):
+                    m0 = s0 + q * CHUNK
+                    m1 = min(m0 + CHUNK, s1)
+                    if tin[m0] >= t_end:
+                        break
+                    if not has_nan and not scan_only:
+                        cm = cmax[q] - z0
+                        if cm > 0.0:
+                            skip = cm <= best * (tin[m0] * res)
+                        else:
+                            t_o = tout[m1 - 1]
+                            if t_o > t_end:
+                                t_o = t_end
+                            skip = cm <= best * (t_o * res)
+                        if skip:
+                            continue
+                    for m in range(m0, m1):
+                        t_i = tin[m]
+                        if t_i >= t_end:
+                            done = True
+                            break
+                        if t_i <= CORNER_EPS:
+                            continue
+                        r = r0 + drow[m]
+                        c = c0 + dcol[m]
+                        if r < 0 or r >= nrow or c < 0 or c >= ncol:
+                            continue
+                        h = dsm[r, c]
+                        if h != h:
+                            edge = True
+                            if scan_only:
+                                done = True
+                                break
+                            continue
+                        if scan_only:
+                            continue
+                        d_in = t_i * res
+                        dh_max = suf[m - s0] - z0
+                        bd = d_in if dh_max > 0.0 else d_end
+                        if dh_max <= best * bd:
+                            if not has_nan:
+                                done = True
+                                break
+                            scan_only = True
+                            continue
+                        t_o = tout[m]
+                        if t_o > t_end:
+                            t_o = t_end
+                        num, d = _target(h, z0, d_in, t_o * res, a)
+                        if num > best * d:
+                            best = num / d
+                            best_d = d
+                            best_h = h
+                    if done:
+                        break
+                o_tan[i, k] = best
+                o_d[i, k] = best_d
+                o_e[i, k] = de * best_d
+                o_n[i, k] = dn * best_d
+                o_h[i, k] = best_h
+                o_edge[i, k] = edge

@@ -1,0 +1,277 @@
+"""Horizons on a dense grid of candidate positions around a station.
+
+Shadow matching scores candidate positions around the phone's own fix, so
+thousands of nearby horizons are needed at once.  Nodes are placed on DSM
+cell centres with a spacing that is a whole number of cells, so every node
+sees the grid from the same sub-cell offset: for each azimuth the list of
+cells a ray crosses (column/row offsets and entry/exit distances) is the
+same for all nodes, and a node's horizon is a gather over that shared table.
+The result equals :func:`gisvis.horizon.sweep.compute_horizon` in ray mode at
+each node (sector mode runs the per-station sector kernel on every node).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import CoverageError, CRSError, ParameterError
+from ..provenance import atomic_output
+from . import _kernels as K
+from .sweep import (
+    EARTH_RADIUS_M,
+    _check_options,
+    _directions,
+    _finite_number,
+    horizon_arrays,
+    load_dsm,
+    meridian_convergence,
+    observer_z,
+)
+
+__all__ = ["HorizonGrid", "horizon_grid"]
+
+TILE = 8  # nodes per tile side for the shared early-exit bound
+
+
+@dataclass
+class HorizonGrid:
+    """Horizons of a regular grid of candidate observer positions.
+
+    Attributes
+    ----------
+    xs : ndarray, shape (nx,)
+        Node x coordinates (west to east).
+    ys : ndarray, shape (ny,)
+        Node y coordinates (north to south, like raster rows).
+    az_deg : ndarray, shape (n_az,)
+    el_deg : ndarray, shape (ny, nx, n_az)
+        Horizon elevation (NaN at invalid nodes and per ``edge_policy``).
+    dist_m : ndarray, shape (ny, nx, n_az)
+    edge : ndarray of bool, shape (ny, nx, n_az)
+    z_m : ndarray, shape (ny, nx)
+        Observer eye height of each node.
+    valid : ndarray of bool, shape (ny, nx)
+        False where the node is outside the DSM or on nodata.
+    params : dict
+    crs : pyproj.CRS or None
+    """
+
+    xs: np.ndarray
+    ys: np.ndarray
+    az_deg: np.ndarray
+    el_deg: np.ndarray
+    dist_m: np.ndarray
+    edge: np.ndarray
+    z_m: np.ndarray
+    valid: np.ndarray
+    params: dict = field(default_factory=dict)
+    crs: object = None
+
+    def save(self, path, *, overwrite: bool = False) -> Path:
+        """Write to ``.npz`` (always available) or ``.nc`` (needs xarray + netCDF).
+
+        Parameters
+        ----------
+        path : path-like
+            Output; the suffix picks the format.
+        overwrite : bool
+            Replace an existing file.
+
+        Returns
+        -------
+        pathlib.Path
+        """
+        import json
+
+        path = Path(path)
+        crs_wkt = "" if self.crs is None else self.crs.to_wkt()
+        if path.suffix == ".nc":
+            try:
+                import xarray as xr
+            except ImportError as exc:  # optional engine
+                raise ParameterError(f"writing .nc needs xarray and netCDF4 ({exc}); "
+                                     f"use a .npz path") from None
+            ds = xr.Dataset(
+                dict(el_deg=(("y", "x", "az"), self.el_deg), dist_m=(("y", "x", "az"), self.dist_m),
+                     edge=(("y", "x", "az"), self.edge.astype(np.int8)),
+                     z_m=(("y", "x"), self.z_m), valid=(("y", "x"), self.valid.astype(np.int8))),
+                coords=dict(x=self.xs, y=self.ys, az=self.az_deg),
+                attrs=dict(params=json.dumps(self.params, default=str), crs_wkt=crs_wkt))
+            with atomic_output(path, overwrite) as tmp:
+                ds.to_netcdf(tmp)
+            return path
+        if path.suffix != ".npz":
+            raise ParameterError(f"unsupported suffix {path.suffix!r} (use .npz or .nc)")
+        with atomic_output(path, overwrite) as tmp:
+            with open(tmp, "wb") as fh:
+                np.savez_compressed(fh, xs=self.xs, ys=self.ys, az_deg=self.az_deg,
+                                    el_deg=self.el_deg, dist_m=self.dist_m, edge=self.edge,
+                                    z_m=self.z_m, valid=self.valid,
+                                    params=np.array(json.dumps(self.params, default=str)),
+                                    crs_wkt=np.array(crs_wkt))
+        return path
+
+    @classmethod
+    def load(cls, path) -> "HorizonGrid":
+        """Read a grid written by :meth:`save` (``.npz``)."""
+        import json
+
+        from ..grid import to_crs
+
+        with np.load(path, allow_pickle=False) as f:
+            wkt = str(f["crs_wkt"])
+            return cls(xs=f["xs"], ys=f["ys"], az_deg=f["az_deg"], el_deg=f["el_deg"],
+                       dist_m=f["dist_m"], edge=f["edge"], z_m=f["z_m"], valid=f["valid"],
+                       params=json.loads(str(f["params"])), crs=to_crs(wkt) if wkt else None)
+
+
+def horizon_grid(dsm, x: float, y: float, *, half_width_m: float = 30.0, spacing_m: float = 1.0,
+                 observer_height_m: float = 1.5, step_deg: float = 1.0,
+                 max_distance_m: float = 300.0, mode: str = "ray", edge_policy: str = "ignore",
+                 north: str = "grid", curvature: bool = False,
+                 refraction_coeff: float = 0.13) -> HorizonGrid:
+    """Horizons of every node of a square candidate grid centred near ``(x, y)``.
+
+    Parameters
+    ----------
+    dsm : path-like or (ndarray, Grid)
+        Surface model (see :func:`gisvis.horizon.sweep.load_dsm`).
+    x, y : float
+        Centre; snapped to the centre of the DSM cell containing it.
+    half_width_m : float
+        Nodes at offsets ``k * spacing_m`` with ``|k * spacing_m| <= half_width_m``.
+    spacing_m : float
+        Node spacing; a positive whole multiple of the DSM cell size.
+    observer_height_m, step_deg, max_distance_m, mode, edge_policy, north, curvature, \
+refraction_coeff
+        As in :func:`gisvis.horizon.sweep.compute_horizon`.  With
+        ``north="true"`` the meridian convergence of the centre node is used
+        for all nodes (it varies by ~1e-5 degrees over 100 m).
+
+    Returns
+    -------
+    HorizonGrid
+
+    Raises
+    ------
+    CoverageError
+        The centre lies outside the DSM.
+    ParameterError
+        Bad spacing/half width or options.
+    """
+    step, n_az, rad = _check_options(step_deg, max_distance_m, mode, edge_policy, north,
+                                     refraction_coeff, observer_height_m)
+    hw = _finite_number("half_width_m", half_width_m)
+    if hw < 0:
+        raise ParameterError(f"half_width_m must be >= 0, got {half_width_m!r}")
+    sp = _finite_number("spacing_m", spacing_m, positive=True)
+    x = _finite_number("x", x)
+    y = _finite_number("y", y)
+    pad = hw + rad
+    arr, grid = load_dsm(dsm, x=[x - hw, x + hw], y=[y - hw, y + hw], max_distance_m=rad)
+    res = float(grid.res)
+    ratio = sp / res
+    step_cells = int(round(ratio))
+    if step_cells < 1 or abs(ratio - step_cells) > 1e-6:
+        raise ParameterError(f"spacing_m ({sp}) must be a whole multiple of the DSM cell "
+                             f"size ({res})")
+    if not bool(grid.contains(x, y)):
+        raise CoverageError(f"grid centre ({x!r}, {y!r}) lies outside the DSM")
+    nrow, ncol = arr.shape
+    v, u = grid.rowcol(x, y)
+    rc = min(max(int(math.floor(v)), 0), nrow - 1)
+    cc = min(max(int(math.floor(u)), 0), ncol - 1)
+    nk = int(math.floor(hw / sp + 1e-9))
+    ks = np.arange(-nk, nk + 1)
+    cols = cc + ks * step_cells
+    rows = rc + ks * step_cells
+    xs = grid.x0 + (cols + 0.5) * res
+    ys = grid.y_top - (rows + 0.5) * res
+    rr, cg = np.meshgrid(rows, cols, indexing="ij")
+    xx, yy = np.meshgrid(xs, ys)
+    inside = (rr >= 0) & (rr < nrow) & (cg >= 0) & (cg < ncol)
+    z = observer_z(arr, grid, xx.ravel(), yy.ravel()).reshape(xx.shape) + observer_height_m
+    valid = inside & np.isfinite(z)
+    z = np.where(valid, z, np.nan)
+    params = dict(observer_height_m=float(observer_height_m), step_deg=step,
+                  max_distance_m=rad, mode=mode, edge_policy=edge_policy, north=north,
+                  curvature=bool(curvature), refraction_coeff=float(refraction_coeff),
+                  res_m=res, half_width_m=hw, spacing_m=sp, x=x, y=y, pad_m=pad)
+    az = np.arange(n_az) * step
+    shape = (len(ys), len(xs), n_az)
+
+    conv = 0.0
+    if north == "true":
+        if grid.crs is None:
+            raise CRSError("north='true' needs a DSM with a CRS")
+        conv = float(meridian_convergence(grid.crs, [xs[nk]], [ys[nk]])[0])
+    params["convergence_deg"] = conv
+
+    if mode == "sector":
+        out = horizon_arrays((arr, grid), xx.ravel(), yy.ravel(), zs=z.ravel(),
+                             observer_height_m=observer_height_m, step_deg=step,
+                             max_distance_m=rad, mode="sector", edge_policy=edge_policy,
+                             north=north, curvature=curvature,
+                             refraction_coeff=refraction_coeff, errors="mask")
+        el = out["el_deg"].reshape(shape)
+        dist = out["dist_m"].reshape(shape)
+        edge = out["edge"].reshape(shape)
+    else:
+        de, dn = _directions(np.radians(az - conv))
+        t_max = rad / res
+        start, dcol, drow, tin, tout = K.build_offset_table(de, dn, t_max)
+        has_nan = bool(np.isnan(arr).any())
+        a = (1.0 - refraction_coeff) / (2.0 * EARTH_RADIUS_M) if curvature else 0.0
+        # Tiles of TILE x TILE nodes share a distance-dependent bound for the
+        # exact early exit (see _kernels.grid_rays_tiled).
+        ny, nx = rr.shape
+        order = []
+        tile_r, tile_c, node_start = [], [], [0]
+        for i0 in range(0, ny, TILE):
+            for j0 in range(0, nx, TILE):
+                ii, jj = np.meshgrid(np.arange(i0, min(i0 + TILE, ny)),
+                                     np.arange(j0, min(j0 + TILE, nx)), indexing="ij")
+                order.append((ii * nx + jj).ravel())
+                tile_r.append(rows[i0])
+                tile_c.append(cols[j0])
+                node_start.append(node_start[-1] + ii.size)
+        order = np.concatenate(order)
+        ext = (TILE - 1) * step_cells
+        wmax = K.window_max(arr, ext)
+        flat_r = rr.ravel()[order].astype(np.int64)
+        flat_c = cg.ravel()[order].astype(np.int64)
+        zf = z.ravel()[order].copy()
+        n = zf.size
+        # The kernel fills every valid node's row; invalid rows are set below.
+        o_tan = np.empty((n, n_az))
+        o_d = np.empty((n, n_az))
+        o_e = np.empty((n, n_az))
+        o_n = np.empty((n, n_az))
+        o_h = np.empty((n, n_az))
+        o_edge = np.empty((n, n_az), bool)
+        K.grid_rays_tiled(arr, wmax, ext, np.array(tile_r, np.int64), np.array(tile_c, np.int64),
+                          np.array(node_start, np.int64), flat_r, flat_c, zf, res, de, dn,
+                          start, dcol, drow, tin, tout, t_max, a, has_nan,
+                          o_tan, o_d, o_e, o_n, o_h, o_edge)
+        inv = np.empty_like(order)
+        inv[order] = np.arange(n)
+        o_tan, o_d, o_edge = o_tan[inv], o_d[inv], o_edge[inv]
+        bad = ~valid.ravel()
+        o_tan[bad] = np.nan
+        o_d[bad] = np.nan
+        o_edge[bad] = False
+        el = np.degrees(np.arctan(o_tan))
+        if edge_policy == "zero":
+            el = np.where(o_edge, np.maximum(el, 0.0), el)
+        elif edge_policy == "unknown":
+            el = np.where(o_edge, np.nan, el)
+        el[~valid.ravel()] = np.nan
+        el = el.reshape(shape)
+        dist = o_d.reshape(shape)
+        edge = o_edge.reshape(shape)
+    return HorizonGrid(xs=xs, ys=ys, az_deg=az, el_deg=el, dist_m=dist, edge=edge, z_m=z,
+                       valid=valid, params=params, crs=grid.crs)

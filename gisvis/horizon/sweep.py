@@ -1,0 +1,590 @@
+"""Horizon (skyline) of an observer on a DSM: exact ray and sector sweeps.
+
+This is the numeric core of the sky-mask method (paper section 2.4, the
+ArcGIS *Skyline* / *Skyline Barrier* tools).
+
+Geometry
+--------
+* **Surface.**  The DSM is a field of flat-topped square cells with vertical
+  walls: cell ``(row, col)`` is a box of height ``dsm[row, col]``.  All
+  distances are in metres (the DSM's map units), so results do not depend on
+  the cell size beyond the DSM's own discretisation.
+* **Observer.**  At map ``(x, y)`` in the DSM's CRS.  Its height is
+  ``z = surface(x, y) + observer_height_m`` where ``surface`` interpolates
+  bilinearly between cell centres (nearest value at the outer half cell;
+  if a neighbour is nodata, the value of the containing cell is used).  The
+  default ``observer_height_m = 1.5`` is a phone held in the hand.  An
+  absolute ``z`` overrides this.  Standing on a roof is allowed and heights
+  may be negative.
+* **Azimuths.**  Degrees clockwise from grid north, ``k * step_deg`` for
+  ``k = 0 .. 360/step_deg - 1`` (``step_deg`` must divide 360).  With
+  ``north="true"`` the output azimuths are true-north multiples of the step:
+  the rays are cast at grid azimuths ``k * step_deg - gamma`` where
+  ``gamma`` is pyproj's meridian convergence at the observer
+  (``Proj(crs).get_factors(lon, lat).meridian_convergence``; the grid
+  azimuth of true north is ``-gamma``, which the tests verify by projecting
+  a point slightly north).
+* **Ray mode** (default).  The horizon at azimuth ``az`` is the maximum
+  elevation angle to any point of any cell top that the horizontal ray
+  crosses within ``max_distance_m``.  Over a crossed cell the best point is
+  the entry point (nearest) if the top is at or above the eye, else the exit
+  point (farthest).  Cells are visited exactly, one by one (Amanatides-Woo),
+  not by fixed-step sampling; a ray through a cell corner also touches the
+  two side cells at the corner point, and a ray exactly along a grid line
+  sees the cells on both sides (closed cells).  **The cells containing the
+  observer are skipped** (one cell; two or four when the observer stands
+  exactly on a cell edge or corner): the phone stands on them.  The
+  brute-force reference (:mod:`gisvis.horizon._reference`) follows the same
+  rules.
+* **Sector mode** (``mode="sector"``).  The horizon at ``az`` is the maximum
+  of the ray-mode horizon over all azimuths of ``[az - step/2, az + step/2]``:
+  every cell inside the radius counts, so nothing thin between two rays is
+  missed.  Each cell square is clipped by the sector's wedge and its nearest
+  (above the eye) or farthest (below) point in the wedge is used.
+  ``step_deg <= 90`` is required.
+* **Barrier points.**  For each azimuth: ``el_deg``, the horizontal distance
+  ``dist_m`` and the map ``x_m, y_m`` of the point that sets the horizon,
+  and ``z_m`` = the top height of its cell (without the curvature drop).
+  In ray mode the point lies on the ray; in sector mode it is the cell's
+  nearest point in the wedge (for cells below the eye, a point at the used
+  distance towards the wedge's farthest vertex).
+* **Nothing seen.**  If no cell at all is crossed (e.g. a range shorter than
+  the own cell), ``el_deg = -90`` and the barrier fields are NaN.  Otherwise
+  ``el_deg`` is the maximum found, which is negative on a roof above
+  everything around.
+* **Edges.**  ``edge`` is set where the ray (sector) leaves the DSM before
+  ``max_distance_m`` or meets nodata.  Nodata cells are treated as
+  transparent (the ray continues beyond them).  ``edge_policy`` says what
+  ``el_deg`` means there: ``"ignore"`` (default: the maximum over the cells
+  seen, a lower bound; nothing is hidden since ``edge`` is always set),
+  ``"zero"`` (at least 0 degrees: flat open terrain assumed beyond) or
+  ``"unknown"`` (NaN).
+* **Curvature.**  Off by default.  ``curvature=True`` lowers a target at
+  distance ``d`` by ``d**2 / (2 R) * (1 - k)`` with ``R = 6371000 m`` and
+  ``k = refraction_coeff`` (default 0.13).
+* **Speed.**  Rays stop as soon as no farther cell can rise above the
+  current maximum given the DSM's maximum height (exact).  If the DSM holds
+  nodata, the rest of such a ray is still checked for nodata so ``edge``
+  stays exact: against the list of nodata cells in range when there are at
+  most 256 of them, else by scanning on.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import numbers
+
+import numpy as np
+from pyproj import CRS
+
+from ..errors import CoverageError, CRSError, NodataError, ParameterError
+from ..grid import Grid, to_crs
+from . import _kernels as K
+
+__all__ = [
+    "load_dsm",
+    "observer_z",
+    "azimuths",
+    "meridian_convergence",
+    "compute_horizon",
+    "compute_horizons",
+    "horizon_arrays",
+    "EARTH_RADIUS_M",
+    "MODES",
+    "EDGE_POLICIES",
+    "NORTHS",
+]
+
+EARTH_RADIUS_M = 6371000.0
+MODES = ("ray", "sector")
+EDGE_POLICIES = ("ignore", "zero", "unknown")
+NORTHS = ("grid", "true")
+
+
+# --------------------------------------------------------------------------
+# validation helpers
+# --------------------------------------------------------------------------
+
+def _finite_number(name, value, *, positive=False):
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        raise ParameterError(f"{name} must be a number, got {value!r}")
+    value = float(value)
+    if not math.isfinite(value):
+        raise ParameterError(f"{name} must be finite, got {value!r}")
+    if positive and value <= 0:
+        raise ParameterError(f"{name} must be > 0, got {value!r}")
+    return value
+
+
+def _check_options(step_deg, max_distance_m, mode, edge_policy, north, refraction_coeff,
+                   observer_height_m):
+    step = _finite_number("step_deg", step_deg, positive=True)
+    n = 360.0 / step
+    if step > 360 or abs(n - round(n)) > 1e-9:
+        raise ParameterError(f"step_deg must divide 360, got {step_deg!r}")
+    rad = _finite_number("max_distance_m", max_distance_m, positive=True)
+    if mode not in MODES:
+        raise ParameterError(f"mode must be one of {MODES}, got {mode!r}")
+    if mode == "sector" and step > 90:
+        raise ParameterError(f"sector mode needs step_deg <= 90, got {step_deg!r}")
+    if edge_policy not in EDGE_POLICIES:
+        raise ParameterError(f"edge_policy must be one of {EDGE_POLICIES}, got {edge_policy!r}")
+    if north not in NORTHS:
+        raise ParameterError(f"north must be one of {NORTHS}, got {north!r}")
+    k = _finite_number("refraction_coeff", refraction_coeff)
+    if not 0 <= k < 1:
+        raise ParameterError(f"refraction_coeff must be in [0, 1), got {refraction_coeff!r}")
+    _finite_number("observer_height_m", observer_height_m)
+    return step, int(round(n)), rad
+
+
+def azimuths(step_deg: float = 1.0) -> np.ndarray:
+    """Output azimuths ``0, step, ..., 360 - step`` (degrees).
+
+    Raises
+    ------
+    ParameterError
+        If ``step_deg`` does not divide 360.
+    """
+    step, n, _ = _check_options(step_deg, 1.0, "ray", "ignore", "grid", 0.13, 0.0)
+    return np.arange(n) * step
+
+
+def _directions(az_rad):
+    """Unit east/north components; values below 1e-15 snap to 0 (so 360 == 0)."""
+    de = np.sin(az_rad)
+    dn = np.cos(az_rad)
+    de[np.abs(de) < 1e-15] = 0.0
+    dn[np.abs(dn) < 1e-15] = 0.0
+    return np.ascontiguousarray(de), np.ascontiguousarray(dn)
+
+
+# --------------------------------------------------------------------------
+# DSM and observers
+# --------------------------------------------------------------------------
+
+def load_dsm(dsm, *, x=None, y=None, max_distance_m=None):
+    """Get a DSM as ``(float64 array with NaN = nodata, Grid)``.
+
+    Parameters
+    ----------
+    dsm : path-like or (ndarray, Grid)
+        A raster file, or an array of shape ``(grid.height, grid.width)`` and
+        its :class:`~gisvis.grid.Grid`.
+    x, y : float or array-like, optional
+        Station coordinates.  With a path and ``max_distance_m``, only the
+        window within ``max_distance_m`` + 1 cell of the stations is read.
+    max_distance_m : float, optional
+
+    Returns
+    -------
+    array : ndarray, shape (M, N), float64
+    grid : Grid
+
+    Raises
+    ------
+    InputFormatError
+        Unreadable raster.
+    ParameterError
+        Array and grid shapes disagree, or bad ``max_distance_m``.
+    """
+    if isinstance(dsm, tuple):
+        if len(dsm) != 2 or not isinstance(dsm[1], Grid):
+            raise ParameterError("dsm must be a path or a tuple (array, Grid)")
+        arr = np.asarray(dsm[0], dtype=np.float64)
+        grid = dsm[1]
+        if arr.ndim != 2 or arr.shape != grid.shape:
+            raise ParameterError(f"DSM array shape {arr.shape} != grid shape {grid.shape}")
+        if not np.isfinite(arr).all():
+            arr = np.where(np.isfinite(arr), arr, np.nan)
+        if grid.crs is not None and not isinstance(grid.crs, CRS):
+            grid = dataclasses.replace(grid, crs=to_crs(grid.crs))
+        return np.ascontiguousarray(arr), grid
+    from ..rasterio_io import open_raster_grid, read_raster
+
+    window = None
+    if x is not None and y is not None and max_distance_m is not None:
+        rad = _finite_number("max_distance_m", max_distance_m, positive=True)
+        grid, _ = open_raster_grid(dsm)
+        xs = np.atleast_1d(np.asarray(x, float))
+        ys = np.atleast_1d(np.asarray(y, float))
+        if xs.size and np.isfinite(xs).all() and np.isfinite(ys).all():
+            pad = rad + grid.res
+            r0 = int(math.floor((grid.y_top - (ys.max() + pad)) / grid.res))
+            r1 = int(math.ceil((grid.y_top - (ys.min() - pad)) / grid.res))
+            c0 = int(math.floor((xs.min() - pad - grid.x0) / grid.res))
+            c1 = int(math.ceil((xs.max() + pad - grid.x0) / grid.res))
+            r0, c0 = max(r0, 0), max(c0, 0)
+            r1, c1 = min(r1, grid.height), min(c1, grid.width)
+            if r1 > r0 and c1 > c0:
+                window = (r0, c0, r1 - r0, c1 - c0)
+    arr, grid = read_raster(dsm, window=window)
+    return np.ascontiguousarray(arr), grid
+
+
+def observer_z(dsm, grid, x, y):
+    """Surface height under map points: bilinear between cell centres.
+
+    Nearest value in the outer half cell; where a bilinear neighbour is
+    nodata, the containing cell's value.  NaN where the point is outside the
+    grid or its containing cell is nodata.
+
+    Parameters
+    ----------
+    dsm : ndarray, shape (M, N)
+    grid : Grid
+    x, y : array-like
+
+    Returns
+    -------
+    ndarray of float
+    """
+    x = np.atleast_1d(np.asarray(x, float))
+    y = np.atleast_1d(np.asarray(y, float))
+    nrow, ncol = dsm.shape
+    v, u = grid.rowcol(x, y)
+    inside = grid.contains(x, y) & np.isfinite(u) & np.isfinite(v)
+    u = np.where(inside, u, 0.5)
+    v = np.where(inside, v, 0.5)
+    cc = np.clip(np.floor(u).astype(np.int64), 0, ncol - 1)
+    rc = np.clip(np.floor(v).astype(np.int64), 0, nrow - 1)
+    own = dsm[rc, cc]
+    fu = np.clip(u - 0.5, 0, ncol - 1)
+    fv = np.clip(v - 0.5, 0, nrow - 1)
+    c0 = np.minimum(np.floor(fu).astype(np.int64), max(ncol - 2, 0))
+    r0 = np.minimum(np.floor(fv).astype(np.int64), max(nrow - 2, 0))
+    c1 = np.minimum(c0 + 1, ncol - 1)
+    r1 = np.minimum(r0 + 1, nrow - 1)
+    wu = fu - c0
+    wv = fv - r0
+    z = ((1 - wv) * ((1 - wu) * dsm[r0, c0] + wu * dsm[r0, c1])
+         + wv * ((1 - wu) * dsm[r1, c0] + wu * dsm[r1, c1]))
+    z = np.where(np.isnan(z), own, z)
+    return np.where(inside, z, np.nan)
+
+
+# Rays can jump over 2**BLOCK_SHIFT square blocks that cannot raise their
+# horizon (exact; tested).  Off: on the test scenes it did not pay for itself.
+BLOCK_SHIFT = 0
+
+
+def block_max(dsm, shift):
+    """Maximum height of each ``2**shift`` square block of cells (+inf if it holds nodata)."""
+    b = 1 << shift
+    nrow, ncol = dsm.shape
+    nbr, nbc = -(-nrow // b), -(-ncol // b)
+    pad = np.full((nbr * b, nbc * b), -np.inf)
+    pad[:nrow, :ncol] = np.where(np.isnan(dsm), np.inf, dsm)
+    return np.ascontiguousarray(pad.reshape(nbr, b, nbc, b).max(axis=(1, 3)))
+
+
+def meridian_convergence(crs, x, y) -> np.ndarray:
+    """pyproj's meridian convergence (degrees) at map points.
+
+    The grid azimuth of true north is minus this value, so a true azimuth
+    ``T`` is the grid azimuth ``T - convergence``.
+    """
+    import pyproj
+
+    crs = to_crs(crs)
+    if crs.is_geographic:
+        raise CRSError("horizons need a projected CRS (metres), got a geographic one")
+    tr = pyproj.Transformer.from_crs(crs, crs.geodetic_crs, always_xy=True)
+    lon, lat = tr.transform(np.atleast_1d(np.asarray(x, float)),
+                            np.atleast_1d(np.asarray(y, float)))
+    f = pyproj.Proj(crs).get_factors(lon, lat)
+    return np.atleast_1d(np.asarray(f.meridian_convergence, float))
+
+
+def _stations(grid, dsm, xs, ys, zs, heights, observer_height_m, errors):
+    xs = np.atleast_1d(np.asarray(xs, float)).ravel()
+    ys = np.atleast_1d(np.asarray(ys, float)).ravel()
+    if xs.shape != ys.shape:
+        raise ParameterError(f"xs and ys differ in length ({xs.size} vs {ys.size})")
+    n = xs.size
+    if heights is None:
+        hts = np.full(n, float(observer_height_m))
+    else:
+        hts = np.broadcast_to(np.asarray(heights, float), (n,)).astype(float)
+        if not np.isfinite(hts).all():
+            raise ParameterError("heights must be finite")
+    surf = observer_z(dsm, grid, xs, ys)
+    z = surf + hts
+    given = np.zeros(n, bool)
+    if zs is not None:
+        zz = np.broadcast_to(np.asarray(zs, float), (n,))
+        given = np.isfinite(zz)
+        z = np.where(given, zz, z)
+    inside = grid.contains(xs, ys) & np.isfinite(xs) & np.isfinite(ys)
+    nodata = inside & np.isnan(surf)
+    if errors == "raise":
+        if not inside.all():
+            i = int(np.flatnonzero(~inside)[0])
+            raise CoverageError(
+                f"observer {i} at ({xs[i]!r}, {ys[i]!r}) lies outside the DSM "
+                f"(bounds {tuple(round(b, 3) for b in grid.bounds)})")
+        if nodata.any():
+            i = int(np.flatnonzero(nodata)[0])
+            raise NodataError(f"observer {i} at ({xs[i]!r}, {ys[i]!r}) stands on DSM nodata")
+    valid = inside & ~nodata
+    z = np.where(valid, z, np.nan)
+    return xs, ys, z, hts, given, valid
+
+
+# --------------------------------------------------------------------------
+# public API
+# --------------------------------------------------------------------------
+
+def horizon_arrays(dsm, xs, ys, *, zs=None, heights=None, observer_height_m: float = 1.5,
+                   step_deg: float = 1.0, max_distance_m: float = 300.0, mode: str = "ray",
+                   edge_policy: str = "ignore", north: str = "grid", curvature: bool = False,
+                   refraction_coeff: float = 0.13, errors: str = "raise",
+                   progress: bool = False, chunk_size: int = 4096) -> dict:
+    """Horizons of many stations as arrays (one parallel kernel call per chunk).
+
+    Parameters
+    ----------
+    dsm : path-like or (ndarray, Grid)
+        See :func:`load_dsm`; a path is read once, windowed to the stations.
+    xs, ys : array-like, shape (n,)
+        Station map coordinates in the DSM's CRS.
+    zs : array-like, shape (n,), optional
+        Absolute observer heights; NaN entries fall back to the DSM.
+    heights : array-like, shape (n,), optional
+        Per-station observer heights above the surface (default
+        ``observer_height_m`` for all).
+    observer_height_m : float
+        Height of the eye above the surface (1.5 m: a hand-held phone).
+    step_deg : float
+        Azimuth step; must divide 360.
+    max_distance_m : float
+        Range of the rays (> 0).
+    mode : {"ray", "sector"}
+    edge_policy : {"ignore", "zero", "unknown"}
+    north : {"grid", "true"}
+    curvature : bool
+    refraction_coeff : float
+    errors : {"raise", "mask"}
+        ``"raise"``: an observer outside the DSM raises CoverageError, one on
+        nodata NodataError.  ``"mask"``: such stations get NaN rows and
+        ``valid = False``.
+    progress : bool
+        Show a tqdm bar over chunks.
+    chunk_size : int
+        Stations per kernel call.
+
+    Returns
+    -------
+    dict
+        ``az_deg`` (n_az,); ``el_deg, dist_m, x_m, y_m, z_m`` (n, n_az)
+        float64; ``edge`` (n, n_az) bool; ``observer`` (n, 3); ``valid`` (n,);
+        ``convergence_deg`` (n,) (0 for grid north); ``z_given`` (n,) bool;
+        ``heights_m`` (n,); ``crs``; ``params`` (dict of the options).
+
+    Raises
+    ------
+    ParameterError, CoverageError, NodataError, CRSError
+    """
+    step, n_az, rad = _check_options(step_deg, max_distance_m, mode, edge_policy, north,
+                                     refraction_coeff, observer_height_m)
+    if errors not in ("raise", "mask"):
+        raise ParameterError(f"errors must be 'raise' or 'mask', got {errors!r}")
+    if not isinstance(chunk_size, numbers.Integral) or chunk_size < 1:
+        raise ParameterError(f"chunk_size must be a positive integer, got {chunk_size!r}")
+    arr, grid = load_dsm(dsm, x=xs, y=ys, max_distance_m=rad)
+    xs, ys, z, hts, given, valid = _stations(grid, arr, xs, ys, zs, heights,
+                                             observer_height_m, errors)
+    n = xs.size
+    if north == "true":
+        if grid.crs is None:
+            raise CRSError("north='true' needs a DSM with a CRS")
+        conv = np.zeros(n)
+        if valid.any():
+            conv[valid] = meridian_convergence(grid.crs, xs[valid], ys[valid])
+    else:
+        conv = np.zeros(n)
+    az = np.arange(n_az) * step
+    a = (1.0 - refraction_coeff) / (2.0 * EARTH_RADIUS_M) if curvature else 0.0
+    res = float(grid.res)
+    us = np.where(valid, (xs - grid.x0) / res, 0.0)
+    vs = np.where(valid, (grid.y_top - ys) / res, 0.0)
+    hmax = float(arr.max())
+    has_nan = math.isnan(hmax)
+    nan_r = nan_c = np.zeros(0, np.int64)
+    if has_nan:
+        nan_mask = np.isnan(arr)
+        hmax = float(np.nanmax(arr)) if not nan_mask.all() else 0.0
+        if nan_mask.sum() <= 200_000:  # else rays scan on for nodata
+            nan_r, nan_c = (np.ascontiguousarray(v, dtype=np.int64) for v in np.nonzero(nan_mask))
+
+    bmax = block_max(arr, BLOCK_SHIFT) if BLOCK_SHIFT > 0 else np.zeros((1, 1))
+    o_tan = np.full((n, n_az), -np.inf)
+    o_d = np.full((n, n_az), np.nan)
+    o_e = np.full((n, n_az), np.nan)
+    o_n = np.full((n, n_az), np.nan)
+    o_h = np.full((n, n_az), np.nan)
+    o_edge = np.zeros((n, n_az), bool)
+    if mode == "ray":
+        if north == "true":
+            de, dn = _directions(np.radians(az[None, :] - conv[:, None]))
+            idx = np.arange(n, dtype=np.int64)
+        else:
+            de, dn = _directions(np.radians(az)[None, :])
+            idx = np.zeros(n, np.int64)
+
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+        bar = tqdm(total=n, unit="station", desc="horizons")
+    try:
+        for s in range(0, n, chunk_size):
+            e = min(s + chunk_size, n)
+            sl = slice(s, e)
+            zc = np.ascontiguousarray(z[sl])
+            if mode == "ray":
+                # A parallel launch costs more than a few stations' rays.
+                kern = K.batch_rays if e - s >= 8 else K.batch_rays_serial
+                kern(arr, us[sl].copy(), vs[sl].copy(), zc, res, de, dn,
+                     np.ascontiguousarray(idx[sl]), rad / res, hmax, a, has_nan, nan_r, nan_c,
+                     bmax, BLOCK_SHIFT, o_tan[sl], o_d[sl], o_e[sl], o_n[sl], o_h[sl],
+                     o_edge[sl])
+            else:
+                K.batch_sectors(arr, us[sl].copy(), vs[sl].copy(), zc, res,
+                                np.radians(-conv[sl]), math.radians(step), n_az, rad, hmax,
+                                a, has_nan, o_tan[sl], o_d[sl], o_e[sl], o_n[sl], o_h[sl],
+                                o_edge[sl])
+            if bar is not None:
+                bar.update(e - s)
+    finally:
+        if bar is not None:
+            bar.close()
+
+    el = np.degrees(np.arctan(o_tan))  # -inf -> -90: nothing seen
+    if edge_policy == "zero":
+        el = np.where(o_edge, np.maximum(el, 0.0), el)
+    elif edge_policy == "unknown":
+        el = np.where(o_edge, np.nan, el)
+    el[~valid] = np.nan
+    observer = np.column_stack([xs, ys, z])
+    params = dict(observer_height_m=float(observer_height_m), step_deg=step,
+                  max_distance_m=rad, mode=mode, edge_policy=edge_policy, north=north,
+                  curvature=bool(curvature), refraction_coeff=float(refraction_coeff),
+                  res_m=res)
+    return dict(az_deg=az, el_deg=el, dist_m=o_d, x_m=xs[:, None] + o_e,
+                y_m=ys[:, None] + o_n, z_m=o_h, edge=o_edge, observer=observer, valid=valid,
+                convergence_deg=conv, z_given=given, heights_m=hts, crs=grid.crs,
+                params=params)
+
+
+def _masks_from_arrays(out, station_ids):
+    from ..skymask import SkyMask
+
+    masks = []
+    for i in range(out["el_deg"].shape[0]):
+        x, y, z = (float(v) for v in out["observer"][i])
+        p = dict(out["params"])
+        p.update(x=x, y=y, z=z, z_given=bool(out["z_given"][i]),
+                 observer_height_m=float(out["heights_m"][i]),
+                 convergence_deg=float(out["convergence_deg"][i]))
+        masks.append(SkyMask(az_deg=out["az_deg"].copy(), el_deg=out["el_deg"][i].copy(),
+                             dist_m=out["dist_m"][i].copy(), x_m=out["x_m"][i].copy(),
+                             y_m=out["y_m"][i].copy(), z_m=out["z_m"][i].copy(),
+                             edge=out["edge"][i].copy(), observer=(x, y, z), crs=out["crs"],
+                             params=p, station_id=str(station_ids[i])))
+    return masks
+
+
+def compute_horizons(dsm, xs, ys, *, zs=None, heights=None, station_ids=None,
+                     observer_height_m: float = 1.5, step_deg: float = 1.0,
+                     max_distance_m: float = 300.0, mode: str = "ray",
+                     edge_policy: str = "ignore", north: str = "grid",
+                     curvature: bool = False, refraction_coeff: float = 0.13,
+                     progress: bool = False) -> list:
+    """Sky masks of many stations (see :func:`horizon_arrays` for the options).
+
+    Parameters
+    ----------
+    station_ids : sequence of str, optional
+        One id per station (default ``"0", "1", ...``).
+
+    Returns
+    -------
+    list of gisvis.skymask.SkyMask
+    """
+    out = horizon_arrays(dsm, xs, ys, zs=zs, heights=heights,
+                         observer_height_m=observer_height_m, step_deg=step_deg,
+                         max_distance_m=max_distance_m, mode=mode, edge_policy=edge_policy,
+                         north=north, curvature=curvature, refraction_coeff=refraction_coeff,
+                         errors="raise", progress=progress)
+    n = out["el_deg"].shape[0]
+    if station_ids is None:
+        station_ids = [str(i) for i in range(n)]
+    elif len(station_ids) != n:
+        raise ParameterError(f"{len(station_ids)} station_ids for {n} stations")
+    return _masks_from_arrays(out, station_ids)
+
+
+def compute_horizon(dsm, x: float, y: float, *, z: float | None = None,
+                    observer_height_m: float = 1.5, step_deg: float = 1.0,
+                    max_distance_m: float = 300.0, mode: str = "ray",
+                    edge_policy: str = "ignore", north: str = "grid", curvature: bool = False,
+                    refraction_coeff: float = 0.13, station_id: str = ""):
+    """Sky mask (horizon and barrier points) of one observer.
+
+    Parameters
+    ----------
+    dsm : path-like or (ndarray, Grid)
+        Surface model; see :func:`load_dsm`.
+    x, y : float
+        Observer map coordinates in the DSM's CRS.
+    z : float, optional
+        Absolute eye height; default DSM surface + ``observer_height_m``.
+    observer_height_m : float
+        Eye above the surface (1.5 m: a hand-held phone).
+    step_deg : float
+        Azimuth step, dividing 360 (default 1 -> 360 azimuths).
+    max_distance_m : float
+        Range (> 0, default 300 m).
+    mode : {"ray", "sector"}
+        Exact single rays, or the maximum over each azimuth's sector.
+    edge_policy : {"ignore", "zero", "unknown"}
+        Meaning of ``el_deg`` where ``edge`` is set (see module docstring).
+    north : {"grid", "true"}
+        Azimuth reference.
+    curvature : bool
+        Apply Earth curvature and refraction.
+    refraction_coeff : float
+        Refraction coefficient ``k`` in ``[0, 1)``.
+    station_id : str
+
+    Returns
+    -------
+    gisvis.skymask.SkyMask
+        ``params`` holds every option plus the observer ``x, y, z``.
+
+    Raises
+    ------
+    CoverageError
+        The observer is outside the DSM.
+    NodataError
+        The DSM is nodata under the observer.
+    ParameterError
+        Bad step, distance, mode, policy or north.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from gisvis.grid import Grid
+    >>> dsm = np.zeros((100, 100)); dsm[:, 60] = 10.0        # a wall 10 m east
+    >>> g = Grid(0.0, 100.0, 1.0, 100, 100, "EPSG:28992")
+    >>> m = compute_horizon((dsm, g), 50.5, 50.5, z=0.0)
+    >>> round(float(m.el_deg[90]), 3)                          # atan(10 / 9.5)
+    46.469
+    """
+    out = horizon_arrays(dsm, [x], [y], zs=None if z is None else [z],
+                         observer_height_m=observer_height_m, step_deg=step_deg,
+                         max_distance_m=max_distance_m, mode=mode, edge_policy=edge_policy,
+                         north=north, curvature=curvature, refraction_coeff=refraction_coeff,
+                         errors="raise")
+    return _masks_from_arrays(out, [station_id])[0]

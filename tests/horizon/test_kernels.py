@@ -1,0 +1,173 @@
+"""Numba kernels against the plain-numpy / shapely brute force (``_reference``)."""
+
+import numpy as np
+import pytest
+
+from gisvis.grid import Grid
+from gisvis.horizon import _kernels as K
+from gisvis.horizon import _reference as R
+from gisvis.horizon import compute_horizon
+from gisvis.horizon.sweep import _directions, block_max
+
+NONE = np.zeros(0, np.int64)
+NOB = np.zeros((1, 1))  # no block maxima: bshift 0
+
+
+def _scene(seed, shape=(40, 46), res=0.5, nan_frac=0.0):
+    rng = np.random.default_rng(seed)
+    dsm = rng.uniform(0, 12, shape)
+    # A few tall blocks so that the early exit and long rays both matter.
+    for _ in range(4):
+        r, c = rng.integers(0, shape[0] - 4), rng.integers(0, shape[1] - 4)
+        dsm[r:r + 3, c:c + 2] = rng.uniform(15, 30)
+    if nan_frac:
+        dsm[rng.random(shape) < nan_frac] = np.nan
+    grid = Grid(5000.0, 9000.0, res, shape[1], shape[0], "EPSG:28992")
+    return dsm, grid
+
+
+def _observer(dsm, grid, rng):
+    # Irrational-looking offsets: no exact ties with cell corners.
+    while True:
+        x = grid.x0 + rng.uniform(0.2, 0.8) * grid.width * grid.res
+        y = grid.y_top - rng.uniform(0.2, 0.8) * grid.height * grid.res
+        r, c = int((grid.y_top - y) / grid.res), int((x - grid.x0) / grid.res)
+        if np.isfinite(dsm[r, c]):
+            return x, y
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+@pytest.mark.parametrize("nan_frac", [0.0, 0.03, 0.4])  # 0.4: > 256 nodata cells, scan mode
+def test_ray_mode_equals_bruteforce(seed, nan_frac):
+    dsm, grid = _scene(seed, nan_frac=nan_frac)
+    rng = np.random.default_rng(100 + seed)
+    x, y = _observer(dsm, grid, rng)
+    z0 = float(rng.uniform(2, 20))
+    m = compute_horizon((dsm, grid), x, y, z=z0, step_deg=3, max_distance_m=12.3)
+    ref = R.ray_mask(dsm, grid, x, y, z0, m.az_deg, 12.3)
+    np.testing.assert_allclose(m.el_deg, ref["el_deg"], rtol=0, atol=1e-9)
+    np.testing.assert_allclose(m.dist_m, ref["dist_m"], rtol=0, atol=1e-9)
+    np.testing.assert_allclose(m.z_m, ref["z_m"], rtol=0, atol=0)
+    np.testing.assert_array_equal(m.edge, ref["edge"])
+    # Barrier points lie on the ray at dist_m.
+    th = np.radians(m.az_deg)
+    ok = np.isfinite(m.dist_m)
+    np.testing.assert_allclose(m.x_m[ok], x + np.sin(th[ok]) * m.dist_m[ok], atol=1e-9)
+    np.testing.assert_allclose(m.y_m[ok], y + np.cos(th[ok]) * m.dist_m[ok], atol=1e-9)
+
+
+def test_ray_mode_cell_centre_corners_equal_bruteforce():
+    # From a cell centre, 45-degree rays pass exactly through cell corners.
+    dsm, grid = _scene(7)
+    x, y = grid.xy(14, 17)
+    m = compute_horizon((dsm, grid), float(x), float(y), z=9.0, step_deg=5, max_distance_m=11)
+    ref = R.ray_mask(dsm, grid, float(x), float(y), 9.0, m.az_deg, 11)
+    np.testing.assert_allclose(m.el_deg, ref["el_deg"], atol=1e-9)
+
+
+def test_ray_mode_long_range_curvature_equals_bruteforce():
+    dsm, grid = _scene(3, shape=(40, 40), res=50.0)
+    dsm *= 3
+    rng = np.random.default_rng(5)
+    x, y = _observer(dsm, grid, rng)
+    for z0 in (5.0, 200.0):  # below and above most cells: both branches
+        m = compute_horizon((dsm, grid), x, y, z=z0, step_deg=10, max_distance_m=1500,
+                            curvature=True, refraction_coeff=0.13)
+        ref = R.ray_mask(dsm, grid, x, y, z0, m.az_deg, 1500, curvature=True)
+        np.testing.assert_allclose(m.el_deg, ref["el_deg"], atol=1e-9)
+        np.testing.assert_allclose(m.dist_m, ref["dist_m"], atol=1e-6)
+
+
+def test_early_exit_is_exact():
+    dsm, grid = _scene(4)
+    x, y = _observer(dsm, grid, np.random.default_rng(9))
+    v, u = grid.rowcol(x, y)
+    de, dn = _directions(np.radians(np.arange(0, 360, 7.0)))
+    bmax = block_max(dsm, 3)
+    for k in range(de.size):
+        fast = K.trace_ray(dsm, u, v, 3.0, grid.res, de[k], dn[k], 40.0,
+                           np.nanmax(dsm) - 3.0, 0.0, False, NONE, NONE, -1, NOB, 0)
+        # hmax = +inf disables the early exit.
+        slow = K.trace_ray(dsm, u, v, 3.0, grid.res, de[k], dn[k], 40.0, np.inf, 0.0, False,
+                           NONE, NONE, -1, NOB, 0)
+        assert fast[:3] == slow[:3]
+        # Jumping over 8 x 8 blocks that cannot matter is exact too.
+        blocks = K.trace_ray(dsm, u, v, 3.0, grid.res, de[k], dn[k], 40.0,
+                             np.nanmax(dsm) - 3.0, 0.0, False, NONE, NONE, -1, bmax, 3)
+        assert blocks[0] == pytest.approx(slow[0], abs=1e-12)
+        assert blocks[1] == pytest.approx(slow[1], abs=1e-9)
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_sector_mode_equals_shapely_bruteforce(seed):
+    dsm, grid = _scene(seed, shape=(24, 26), nan_frac=0.02)
+    rng = np.random.default_rng(200 + seed)
+    x, y = _observer(dsm, grid, rng)
+    z0 = float(rng.uniform(2, 20))
+    m = compute_horizon((dsm, grid), x, y, z=z0, step_deg=15, max_distance_m=9.1, mode="sector")
+    ref = [R.sector_horizon(dsm, grid, x, y, z0, a, 15, 9.1) for a in m.az_deg]
+    np.testing.assert_allclose(m.el_deg, [r["el_deg"] for r in ref], atol=1e-9)
+    np.testing.assert_allclose(m.dist_m, [r["dist_m"] for r in ref], atol=1e-9)
+
+
+def test_sector_is_limit_of_dense_subrays():
+    dsm, grid = _scene(5, shape=(24, 26))
+    x, y = _observer(dsm, grid, np.random.default_rng(11))
+    step = 10.0
+    m = compute_horizon((dsm, grid), x, y, z=6.0, step_deg=step, max_distance_m=9.0, mode="sector")
+    for k, az in enumerate(m.az_deg[::3]):
+        sub = az - step / 2 + (np.arange(64) + 0.5) * step / 64
+        rays = R.ray_mask(dsm, grid, x, y, 6.0, sub, 9.0)["el_deg"]
+        sector = m.el_deg[3 * k]
+        assert np.all(sector >= rays - 1e-9)
+        assert sector - rays.max() < 0.5  # dense rays approach the sector from below
+
+
+def test_offset_table_equals_trace_ray():
+    dsm, grid = _scene(6, shape=(50, 50))
+    de, dn = _directions(np.radians(np.arange(0, 360, 2.5)))
+    start, dcol, drow, tin, tout = K.build_offset_table(de, dn, 18.0)
+    rows = np.array([25, 3, 47], np.int64)
+    cols = np.array([25, 40, 2], np.int64)
+    zs = np.array([7.0, 20.0, 1.0])
+    n, n_az = 3, de.size
+    outs = [np.full((n, n_az), np.nan) for _ in range(5)]
+    edge = np.zeros((n, n_az), bool)
+    hmax = float(dsm.max())
+    K.grid_rays(dsm, rows, cols, zs, grid.res, de, dn, start, dcol, drow, tin, tout, 18.0,
+                hmax, 0.0, False, *outs, edge)
+    for i in range(n):
+        for k in range(n_az):
+            t, d, h, e = K.trace_ray(dsm, cols[i] + 0.5, rows[i] + 0.5, zs[i], grid.res, de[k],
+                                     dn[k], 18.0, hmax - zs[i], 0.0, False, NONE, NONE, -1,
+                                     NOB, 0)
+            assert abs(outs[0][i, k] - t) <= 1e-12 * max(1, abs(t))
+            assert e == edge[i, k]
+
+
+def test_360_equals_0():
+    dsm, grid = _scene(8)
+    x, y = _observer(dsm, grid, np.random.default_rng(3))
+    v, u = grid.rowcol(x, y)
+    de, dn = _directions(np.radians(np.array([0.0, 360.0, 720.0])))
+    res = [K.trace_ray(dsm, u, v, 4.0, grid.res, de[k], dn[k], 30.0, 30.0, 0.0, False, NONE,
+                       NONE, -1, NOB, 0)
+           for k in range(3)]
+    assert res[0] == res[1] == res[2]
+    r0 = R.ray_horizon(dsm, grid, x, y, 4.0, 0.0, 15.0)
+    r360 = R.ray_horizon(dsm, grid, x, y, 4.0, 360.0, 15.0)
+    assert r0 == r360
+
+
+@pytest.mark.parametrize("xy", [(5012.0, 8991.3), (5010.7, 8990.0), (5012.0, 8990.0)])
+def test_observer_on_cell_edges_equals_bruteforce(xy):
+    # On an edge or corner every cell containing the observer is skipped, and
+    # rays along a grid line see the cells on both sides (closed cells).
+    dsm, grid = _scene(9)
+    m = compute_horizon((dsm, grid), *xy, z=8.0, step_deg=5, max_distance_m=10)
+    ref = R.ray_mask(dsm, grid, *xy, 8.0, m.az_deg, 10)
+    np.testing.assert_allclose(m.el_deg, ref["el_deg"], atol=1e-7)
+    np.testing.assert_array_equal(m.edge, ref["edge"])
+    s = compute_horizon((dsm, grid), *xy, z=8.0, step_deg=15, max_distance_m=8, mode="sector")
+    sref = [R.sector_horizon(dsm, grid, *xy, 8.0, a, 15, 8)["el_deg"] for a in s.az_deg]
+    np.testing.assert_allclose(s.el_deg, sref, atol=1e-7)
