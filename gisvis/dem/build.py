@@ -1,0 +1,778 @@
+"""Point cloud -> TIN -> DEM raster (paper section 2.4: 0.5 m cells).
+
+``method="tin"`` interpolates the Delaunay TIN linearly at every cell centre
+(as ArcGIS "TIN to Raster" linear and ``gdal_grid -a linear``); ``"max"`` keeps
+the highest point per cell (a quick DSM).  Cells that no triangle covers (and,
+with ``max_edge_m``, cells under triangles with an edge longer than it: canals,
+courtyards without returns) are nodata.
+
+Tiling
+------
+Large clouds are processed tile by tile (and tiles or vertical strips run in
+parallel processes: Triangle holds the GIL): for each tile of the output grid
+the points inside the tile plus a buffer are triangulated and only the tile's
+interior is kept.  The interior equals the untiled result exactly, because
+
+* every tile works in the same local frame (the full grid's lower-left corner)
+  and computes cell centres from integer cell indices, so the arithmetic is
+  bit-identical, and each centre has exactly one owning triangle whatever the
+  triangle order (see :mod:`gisvis.dem._kernels`);
+* each triangle that sets an interior cell is checked to be a triangle of the
+  full Delaunay triangulation: its circumdisk must contain none of the points
+  the tile did not see.  In memory the unseen points themselves are tested;
+  when streaming a file, the circumdisk must not reach the part of the data's
+  convex hull outside the buffer;
+* a cell left empty in a tile is empty in the full result: with ``max_edge_m``
+  a covering triangle has its vertices within ``max_edge_m`` of the centre,
+  inside the buffer; without it the cell must lie outside the data's convex
+  hull.  (In memory, without ``max_edge_m``, tiles also get the points within a
+  buffer's width of the hull, since the long slivers along the hull join points
+  far apart.)
+
+The buffer starts at ``max(3 * max_edge_m, 10 * spacing, 4 * res_m)`` (spacing =
+mean point spacing; at least ``max_edge_m + res_m``) and doubles for a tile that
+fails a check, so the guarantee does not depend on the guess.  Exactly
+cocircular points, where the Delaunay triangulation is not unique, are the one
+case it cannot cover.  Streaming a file without ``max_edge_m``, tiles along the
+hull may need large buffers; pass ``max_edge_m`` for big tiled jobs.
+"""
+
+from __future__ import annotations
+
+import functools
+import logging
+import math
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import DegenerateGeometryError, EmptyInputError, ParameterError
+from ..grid import Grid, aligned_grid, to_crs
+from . import _kernels as K
+from .tin import TIN, _triangulate_local, _unpack, dedup_points, DEDUP_METHODS
+
+__all__ = ["tin_to_raster", "points_to_dem", "build_dem", "METHODS", "AUTO_TILE_POINTS"]
+
+logger = logging.getLogger(__name__)
+
+METHODS = ("tin", "max")
+# Above this many points (header count) build_dem tiles automatically.
+AUTO_TILE_POINTS = 40_000_000
+_AUTO_TILE_TARGET = 10_000_000  # points per automatic tile
+_NO_OWNER = np.zeros((0, 0), np.int32)
+
+
+# --------------------------------------------------------------------------- validation
+
+def _check_params(res_m, method, dedup, max_edge_m, tile_size_m=None):
+    if isinstance(res_m, bool) or not isinstance(res_m, (int, float, np.number)) \
+            or not math.isfinite(res_m) or res_m <= 0:
+        raise ParameterError(f"res_m must be a positive number of metres, got {res_m!r}")
+    if method not in METHODS:
+        raise ParameterError(f"method must be one of {METHODS}, got {method!r}")
+    if dedup not in DEDUP_METHODS:
+        raise ParameterError(f"dedup must be one of {sorted(DEDUP_METHODS)}, got {dedup!r}")
+    if max_edge_m is not None and not (isinstance(max_edge_m, (int, float, np.number))
+                                       and math.isfinite(max_edge_m) and max_edge_m > 0):
+        raise ParameterError(f"max_edge_m must be a positive number of metres, got {max_edge_m!r}")
+    if tile_size_m is not None and not (isinstance(tile_size_m, (int, float, np.number))
+                                        and math.isfinite(tile_size_m) and tile_size_m > 0):
+        raise ParameterError(f"tile_size_m must be a positive number of metres, got {tile_size_m!r}")
+
+
+def _window_frame(grid: Grid, origin) -> tuple[float, float]:
+    """(col0, row_top) of ``grid`` in the local frame of ``origin``, in cells."""
+    col0 = (grid.x0 - origin[0]) / grid.res
+    row_top = (grid.y_top - origin[1]) / grid.res
+    # Snap near-integers so centres are computed from exact integers.
+    if abs(col0 - round(col0)) < 1e-9:
+        col0 = float(round(col0))
+    if abs(row_top - round(row_top)) < 1e-9:
+        row_top = float(round(row_top))
+    return col0, row_top
+
+
+def _lower_left(grid: Grid) -> tuple[float, float]:
+    return (grid.x0, grid.y_top - grid.height * grid.res)
+
+
+# --------------------------------------------------------------------------- public API
+
+def tin_to_raster(tin: TIN, grid: Grid) -> np.ndarray:
+    """Interpolate a TIN linearly at the cell centres of a grid.
+
+    Parameters
+    ----------
+    tin : TIN
+        The surface (see :func:`gisvis.dem.build_tin`).
+    grid : Grid
+        Output grid (same CRS as the TIN).
+
+    Returns
+    -------
+    ndarray, shape (grid.height, grid.width), float64
+        Heights; NaN where no triangle covers a cell centre.
+    """
+    if not isinstance(tin, TIN):
+        raise ParameterError(f"expected a TIN, got {type(tin).__name__}")
+    u, v = tin.local_xy()
+    col0, row_top = _window_frame(grid, tin.origin)
+    z = np.ascontiguousarray(tin.vertices[:, 2])
+    return K._rasterize_tin(u, v, z, tin.triangles, tin.boundary_bits(), col0, row_top,
+                            float(grid.res), grid.height, grid.width, _NO_OWNER)
+
+
+def points_to_dem(cloud_or_arrays, *, res_m: float = 0.5, method: str = "tin", max_edge_m=None,
+                  dedup: str = "max", grid: Grid | None = None, crs=None,
+                  tile_size_m=None, workers=None) -> tuple[np.ndarray, Grid]:
+    """Rasterize points into a DEM/DSM in memory.
+
+    Parameters
+    ----------
+    cloud_or_arrays : PointCloud, ndarray (N, 3) or (x, y, z)
+        The points (map units, metres).
+    res_m : float
+        Cell size (> 0); ignored when ``grid`` is given.
+    method : {"tin", "max"}
+        ``"tin"``: linear interpolation on the Delaunay TIN; ``"max"``: highest
+        point per cell.
+    max_edge_m : float, optional
+        ``"tin"`` only: triangles with an edge longer than this leave their
+        cells nodata (gaps in the cloud, outside of the hull).
+    dedup : {"max", "min", "mean"}
+        Height kept where points share x, y.
+    grid : Grid, optional
+        Output grid; default the grid aligned to multiples of ``res_m``
+        covering the points.
+    crs : optional
+        CRS of the points (default: the cloud's); stored in the returned grid.
+    tile_size_m : float, optional
+        Triangulate in tiles of this size (with verified buffers); the result is
+        identical, memory per tile is smaller.
+    workers : int, optional
+        Processes that triangulate in parallel (vertical strips or tiles with
+        verified buffers; identical result).  Default 1: Triangle holds the GIL,
+        so only processes help, and they pay off only on otherwise idle cores.
+
+    Returns
+    -------
+    dem : ndarray, shape (rows, cols), float64
+        Heights with NaN for nodata.
+    grid : Grid
+
+    Raises
+    ------
+    ParameterError, EmptyInputError, InputFormatError, DegenerateGeometryError
+    """
+    _check_params(res_m if grid is None else grid.res, method, dedup, max_edge_m, tile_size_m)
+    x, y, z, crs = _unpack(cloud_or_arrays, None, None, crs)
+    if grid is None:
+        grid = aligned_grid(float(x.min()), float(y.min()), float(x.max()), float(y.max()),
+                            float(res_m), crs)
+    elif grid.crs is None and crs is not None:
+        grid = Grid(grid.x0, grid.y_top, grid.res, grid.width, grid.height, crs)
+    if method == "max":
+        col0, row_top = _window_frame(grid, _lower_left(grid))
+        ox, oy = _lower_left(grid)
+        dem = K._rasterize_max(x - ox, y - oy, z, col0, row_top, float(grid.res),
+                               grid.height, grid.width)
+        return dem, grid
+    nw = _resolve_workers(workers, x.size)
+    x, y, z = dedup_points(x, y, z, dedup)
+    if x.size < 3:
+        raise DegenerateGeometryError(f"need at least 3 distinct points, got {x.size}")
+    if tile_size_m is None and nw == 1:
+        return _tin_window(x, y, z, grid, (0, 0, grid.height, grid.width), max_edge_m), grid
+    if tile_size_m is None:  # one vertical strip per worker
+        edges = np.linspace(0, grid.width, nw + 1).round().astype(int)
+        windows = [(0, int(a), grid.height, int(b - a)) for a, b in zip(edges[:-1], edges[1:])
+                   if b > a]
+    else:
+        windows = list(_tiles(grid, tile_size_m))
+    engine = _TileEngine(grid, max_edge_m, _Extent.of(x, y), serial=nw > 1, points=(x, y, z))
+    if max_edge_m is None:
+        engine._hull_dist()  # once, before the workers fork
+
+    def points_in(b):
+        m = (x >= b[0]) & (x <= b[2]) & (y >= b[1]) & (y <= b[3])
+        return x[m], y[m], z[m]
+
+    dem = np.full(grid.shape, np.nan)
+    for (r0, c0, h, w), tile in _run_windows(engine, windows, points_in, nw):
+        dem[r0:r0 + h, c0:c0 + w] = tile
+    return dem, grid
+
+
+def _resolve_workers(workers, n_points) -> int:
+    """Worker processes; ``None`` = 1 (on the shared 2-core test machine two
+    processes were measured slower than one, see benchmarks/bench_dem.py)."""
+    import multiprocessing as mp
+
+    if workers is None:
+        workers = 1
+    if isinstance(workers, bool) or not isinstance(workers, (int, np.integer)) or workers < 1:
+        raise ParameterError(f"workers must be a positive integer or None, got {workers!r}")
+    if workers > 1 and "fork" not in mp.get_all_start_methods():
+        return 1
+    return int(workers)
+
+
+@functools.lru_cache(maxsize=None)
+def _warm_serial_kernels():
+    """Load the single-threaded kernels in this process (once), with real signatures."""
+    rng = np.random.default_rng(0)
+    x, y, z = rng.random(64) * 8, rng.random(64) * 8, rng.random(64)
+    grid = aligned_grid(0.0, 0.0, 8.0, 8.0, 0.5)
+    for max_edge_m in (None, 4.0):
+        engine = _TileEngine(grid, max_edge_m, _Extent.of(x, y), buffer_m=1.0, serial=True)
+
+        def points_in(b):
+            m = (x >= b[0]) & (x <= b[2]) & (y >= b[1]) & (y <= b[3])
+            return dedup_points(x[m], y[m], z[m], "max")
+
+        engine.run((0, 0, 8, 8), points_in)
+
+
+def _child(engine, windows, points_in, conn):
+    try:
+        for w in windows:
+            conn.send(("tile", (w, engine.run(w, points_in))))
+        conn.send(("done", None))
+    except BaseException as exc:  # re-raised in the parent
+        conn.send(("error", exc))
+    finally:
+        conn.close()
+
+
+def _run_windows(engine, windows, points_in, workers, start_method="fork"):
+    """Yield (window, array) for every window, using ``workers`` processes.
+
+    Triangle holds the GIL, so threads do not help; forked processes share the
+    points without copying and send back one tile at a time (the pipe gives
+    back-pressure, so finished tiles never pile up).  Workers run the
+    single-threaded kernels (OpenMP is not fork-safe).  Workers that read files
+    are spawned instead (``start_method="spawn"``): the LAZ decompressor's
+    thread pool does not survive a fork.
+    """
+    if workers <= 1 or len(windows) <= 1:
+        for w in windows:
+            yield w, engine.run(w, points_in)
+        return
+    import multiprocessing as mp
+    from multiprocessing.connection import wait
+
+    if start_method == "fork":
+        _warm_serial_kernels()  # else every forked child loads them again
+    ctx = mp.get_context(start_method)
+    procs = {}
+    try:
+        for i in range(min(workers, len(windows))):
+            rd, wr = ctx.Pipe(duplex=False)
+            p = ctx.Process(target=_child, args=(engine, windows[i::workers], points_in, wr),
+                            daemon=True)
+            p.start()
+            wr.close()
+            procs[rd] = p
+        pending = set(procs)
+        while pending:
+            for rd in wait(list(pending)):
+                try:
+                    status, payload = rd.recv()
+                except EOFError:
+                    raise RuntimeError("a DEM worker process died") from None
+                if status == "tile":
+                    yield payload
+                elif status == "done":
+                    pending.discard(rd)
+                else:
+                    raise payload
+    finally:
+        for rd, p in procs.items():
+            rd.close()
+            if p.is_alive():
+                p.terminate()
+            p.join()
+
+
+# --------------------------------------------------------------------------- engine
+
+def _tin_window(x, y, z, grid, window, max_edge_m, owner=None, serial=False):
+    """Triangulate (x, y, z) in the frame of ``grid`` and rasterize one window."""
+    ox, oy = _lower_left(grid)
+    u = x - ox
+    v = y - oy
+    tri, bnd = _triangulate_local(u, v, max_edge_m)
+    r0, c0, h, w = window
+    kernel = K._rasterize_tin_serial if serial else K._rasterize_tin
+    out = kernel(u, v, z, tri, bnd, float(c0), float(grid.height - r0), float(grid.res),
+                 h, w, _NO_OWNER if owner is None else owner)
+    return (out, u, v, tri) if owner is not None else out
+
+
+class _Extent:
+    """Bounding box and point count of all the points; their convex hull on demand."""
+
+    def __init__(self, bbox=None, n=0, hull=None, source=None):
+        self.bbox = bbox
+        self.n = n
+        self._hull = hull
+        self._source = source  # (x, y) to compute the hull from lazily
+
+    @classmethod
+    def of(cls, x, y):
+        bbox = (float(x.min()), float(y.min()), float(x.max()), float(y.max()))
+        return cls(bbox, x.size, source=(x, y))
+
+    def hull_indices(self):
+        """Indices of the hull vertices in the in-memory points (None when streamed)."""
+        if self._source is None and getattr(self, "_hull_idx", None) is None:
+            return None
+        if getattr(self, "_hull_idx", None) is None:
+            x, y = self._source
+            self._hull_idx = _hull_indices(x, y)
+            self._hull = np.column_stack((x[self._hull_idx], y[self._hull_idx]))
+            self._source = None
+        return self._hull_idx
+
+    @property
+    def hull(self):
+        if self._hull is None and self._source is not None:
+            self.hull_indices()
+        return self._hull
+
+    def merge(self, x, y, need_hull):
+        """Grow by another chunk of points (streaming)."""
+        b = (float(x.min()), float(y.min()), float(x.max()), float(y.max()))
+        if self.bbox is None:
+            self.bbox = b
+        else:
+            self.bbox = (min(self.bbox[0], b[0]), min(self.bbox[1], b[1]),
+                         max(self.bbox[2], b[2]), max(self.bbox[3], b[3]))
+        if need_hull:
+            hx, hy = _hull_vertices(x, y).T
+            if self._hull is not None:
+                hx = np.concatenate((self._hull[:, 0], hx))
+                hy = np.concatenate((self._hull[:, 1], hy))
+            self._hull = _hull_vertices(hx, hy)
+        self.n += x.size
+
+
+def _hull_vertices(x, y) -> np.ndarray:
+    """Convex hull vertices (counter-clockwise, (k, 2)) of a point set."""
+    idx = _hull_indices(x, y)
+    return np.column_stack((x[idx], y[idx]))
+
+
+def _hull_indices(x, y) -> np.ndarray:
+    """Indices of the convex hull vertices, counter-clockwise (Andrew's monotone chain)."""
+    cand = np.arange(x.size)
+    # Akl-Toussaint: points strictly inside the polygon of the 8 extremes cannot be
+    # on the hull; drop them before sorting.
+    if x.size > 64:
+        ids = np.unique(K._extreme_points(x, y))
+        px, py = x[ids], y[ids]
+        order = np.argsort(np.arctan2(py - py.mean(), px - px.mean()))
+        px, py = np.ascontiguousarray(px[order]), np.ascontiguousarray(py[order])
+        if px.size >= 3:
+            cand = np.flatnonzero(K._outside_convex(x, y, px, py))
+    cand = cand[np.lexsort((y[cand], x[cand]))]
+    # drop exact duplicates (keep the first in sorted order)
+    if cand.size > 1:
+        dup = (x[cand[1:]] == x[cand[:-1]]) & (y[cand[1:]] == y[cand[:-1]])
+        cand = cand[np.concatenate(([True], ~dup))]
+    if cand.size < 3:
+        return cand
+
+    def chain(seq):
+        out = []
+        for i in seq:
+            while len(out) >= 2:
+                a, b = out[-2], out[-1]
+                if (x[b] - x[a]) * (y[i] - y[a]) - (y[b] - y[a]) * (x[i] - x[a]) > 0:
+                    break
+                out.pop()
+            out.append(i)
+        return out
+
+    lower, upper = chain(cand), chain(cand[::-1])
+    return np.array(lower[:-1] + upper[:-1], dtype=np.int64)
+
+
+def _clip_convex(poly, rect):
+    """Sutherland-Hodgman: convex polygon (k, 2) clipped to a rectangle."""
+    x0, y0, x1, y1 = rect
+    pts = [tuple(p) for p in poly]
+    for axis, val, keep_ge in ((0, x0, True), (0, x1, False), (1, y0, True), (1, y1, False)):
+        if not pts:
+            break
+        out = []
+        for i in range(len(pts)):
+            p, q = pts[i - 1], pts[i]
+            pin = (p[axis] >= val) if keep_ge else (p[axis] <= val)
+            qin = (q[axis] >= val) if keep_ge else (q[axis] <= val)
+            if qin:
+                if not pin:
+                    out.append(_cut(p, q, axis, val))
+                out.append(q)
+            elif pin:
+                out.append(_cut(p, q, axis, val))
+        pts = out
+    return np.array(pts, dtype=float).reshape(-1, 2)
+
+
+def _cut(p, q, axis, val):
+    t = (val - p[axis]) / (q[axis] - p[axis])
+    return (p[0] + t * (q[0] - p[0]), p[1] + t * (q[1] - p[1]))
+
+
+def _disks_meet_polygon(cx, cy, r, poly):
+    """True for disks that intersect a convex polygon (counter-clockwise or degenerate)."""
+    k = len(poly)
+    if k == 1:
+        return (cx - poly[0, 0]) ** 2 + (cy - poly[0, 1]) ** 2 <= r * r
+    inside = np.ones(cx.size, bool) if k >= 3 else np.zeros(cx.size, bool)
+    near = np.zeros(cx.size, bool)
+    for i in range(k):
+        a, b = poly[i], poly[(i + 1) % k]
+        ex, ey = b[0] - a[0], b[1] - a[1]
+        if k >= 3:
+            inside &= ex * (cy - a[1]) - ey * (cx - a[0]) >= 0
+        L2 = ex * ex + ey * ey
+        t = np.clip(((cx - a[0]) * ex + (cy - a[1]) * ey) / L2 if L2 > 0 else 0.0, 0.0, 1.0)
+        dx, dy = a[0] + t * ex - cx, a[1] + t * ey - cy
+        near |= dx * dx + dy * dy <= r * r
+    return inside | near
+
+
+def _in_hull(hull, x, y, tol):
+    """True where (x, y) is inside the convex hull or within ``tol`` of it."""
+    if hull is None or len(hull) < 3:
+        return np.zeros(x.size, bool)
+    inside = np.ones(x.size, bool)
+    for i in range(len(hull)):
+        a, b = hull[i], hull[(i + 1) % len(hull)]
+        ex, ey = b[0] - a[0], b[1] - a[1]
+        cross = ex * (y - a[1]) - ey * (x - a[0])
+        inside &= cross >= -tol * math.hypot(ex, ey)
+    return inside
+
+
+class _TileEngine:
+    """Rasterize one tile exactly as the untiled run would (see module docstring)."""
+
+    def __init__(self, grid: Grid, max_edge_m, extent: _Extent, buffer_m=None, serial=False,
+                 points=None):
+        self.grid = grid
+        self.serial = serial
+        # In memory, (x, y, z) of all (deduplicated) points: tiles then also get the
+        # hull vertices (so near-hull cells need no huge buffer), and triangles are
+        # verified against the actual unseen points rather than the area they lie in.
+        self.points = points
+        self.max_edge_m = max_edge_m
+        self.extent = extent
+        bx0, by0, bx1, by1 = extent.bbox
+        area = max((bx1 - bx0) * (by1 - by0), grid.res ** 2)
+        spacing = math.sqrt(area / max(extent.n, 1))
+        if buffer_m is None:
+            buffer_m = max(10 * spacing, 4 * grid.res)
+            if max_edge_m is not None:
+                buffer_m = max(buffer_m, 3 * max_edge_m)
+        if max_edge_m is not None:  # the emptiness argument needs this
+            buffer_m = max(buffer_m, max_edge_m + grid.res)
+        self.buffer_m = float(buffer_m)
+        self.retries = 0
+
+    def _hull_dist(self):
+        if getattr(self, "_hdist", None) is None:
+            X, Y, _ = self.points
+            hi = self.extent.hull_indices()
+            self._hdist = K._dist_to_ring(X, Y, np.ascontiguousarray(X[hi]),
+                                          np.ascontiguousarray(Y[hi]))
+        return self._hdist
+
+    def _bounds(self, window, buf):
+        g = self.grid.window(*window)
+        left, bottom, right, top = g.bounds
+        return (left - buf, bottom - buf, right + buf, top + buf)
+
+    def run(self, window, points_in):
+        """Rasterize ``window``; ``points_in(bounds)`` returns (x, y, z) inside bounds."""
+        buf = self.buffer_m
+        full = self.extent.bbox
+        while True:
+            b = self._bounds(window, buf)
+            covers_all = b[0] <= full[0] and b[1] <= full[1] and b[2] >= full[2] and b[3] >= full[3]
+            x, y, z = points_in(b)
+            self._seen = None
+            if self.points is not None and not covers_all:
+                X, Y, Z = self.points
+                self._seen = (X >= b[0]) & (X <= b[2]) & (Y >= b[1]) & (Y <= b[3])
+                if self.max_edge_m is None:
+                    # Without max_edge, cells along the hull lie under long slivers whose
+                    # vertices run along the boundary: add the points near the hull.
+                    near = (self._hull_dist() <= buf) & ~self._seen
+                    x, y, z = (np.concatenate((x, X[near])), np.concatenate((y, Y[near])),
+                               np.concatenate((z, Z[near])))
+                    self._seen |= near
+            r0, c0, h, w = window
+            if x.size < 3:
+                if self.max_edge_m is not None and not covers_all:
+                    # A kept triangle over an interior cell has its vertices in b.
+                    return np.full((h, w), np.nan)
+                if covers_all:
+                    raise DegenerateGeometryError(
+                        f"need at least 3 distinct points, got {x.size}")
+                buf *= 2
+                continue
+            owner = np.empty((h, w), np.int32)
+            try:
+                out, u, v, tri = _tin_window(x, y, z, self.grid, window, self.max_edge_m, owner,
+                                             self.serial)
+            except DegenerateGeometryError:
+                if covers_all:
+                    raise
+                buf *= 2
+                continue
+            if covers_all or self._verified(out, owner, u, v, tri, b, window):
+                return out
+            self.retries += 1
+            buf *= 2
+            logger.debug("tile %s: buffer grown to %.1f m", window, buf)
+
+    def _verified(self, out, owner, u, v, tri, b, window):
+        ox, oy = _lower_left(self.grid)
+        # Points not given to this tile lie in the data extent minus the buffered
+        # bounds: up to four rectangles (local frame).  No circumdisk may reach them.
+        fx0, fy0, fx1, fy1 = (v - o for v, o in zip(self.extent.bbox, (ox, oy, ox, oy)))
+        bx0, by0, bx1, by1 = (v - o for v, o in zip(b, (ox, oy, ox, oy)))
+        rects = []
+        if bx0 > fx0:
+            rects.append((fx0, fy0, bx0, fy1))
+        if bx1 < fx1:
+            rects.append((bx1, fy0, fx1, fy1))
+        cx0, cx1 = max(fx0, bx0), min(fx1, bx1)
+        if by0 > fy0:
+            rects.append((cx0, fy0, cx1, by0))
+        if by1 < fy1:
+            rects.append((cx0, by1, cx1, fy1))
+        flag = np.zeros(tri.shape[0], bool)
+        flag[owner[owner >= 0]] = True
+        used = np.flatnonzero(flag)
+        if used.size and rects:
+            px, py, r = K._circumcircles(u, v, tri, used)
+            hit = np.zeros(used.size, bool)
+            for (x0, y0, x1, y1) in rects:
+                qx = np.clip(px, x0, x1)
+                qy = np.clip(py, y0, y1)
+                hit |= (qx - px) ** 2 + (qy - py) ** 2 <= r * r
+            if hit.any() and self.points is not None:
+                X, Y, _ = self.points
+                if K._unseen_point_in_disks(X - ox, Y - oy, self._seen,
+                                            px[hit], py[hit], r[hit]):
+                    return False
+            elif hit.any():
+                # Second look: points lie in the convex hull, not in the whole
+                # bounding box; hull slivers bulge into the empty margin.
+                hull = self.extent.hull
+                if hull is None or len(hull) < 3:
+                    return False
+                hull = hull - np.array([ox, oy])
+                for rect in rects:
+                    poly = _clip_convex(hull, rect)
+                    if len(poly) and _disks_meet_polygon(px[hit], py[hit], r[hit], poly).any():
+                        return False
+        if self.max_edge_m is None:
+            empty = np.isnan(out)
+            if empty.any():
+                rr, cc = np.nonzero(empty)
+                g = self.grid.window(*window)
+                xs, ys = g.xy(rr, cc)
+                if _in_hull(self.extent.hull, xs, ys, tol=1e-6 * self.grid.res).any():
+                    return False
+        return True
+
+
+def _tiles(grid: Grid, tile_size_m):
+    """Windows (row_off, col_off, height, width) of square tiles covering the grid."""
+    n = max(1, int(round(tile_size_m / grid.res)))
+    for r0 in range(0, grid.height, n):
+        for c0 in range(0, grid.width, n):
+            yield (r0, c0, min(n, grid.height - r0), min(n, grid.width - c0))
+
+
+# --------------------------------------------------------------------------- files
+
+def build_dem(input, output, *, res_m: float = 0.5, crs=None, method: str = "tin", classes=None,
+              max_edge_m=None, dedup: str = "max", tile_size_m=None, cog: bool = False,
+              overwrite: bool = False, quiet: bool = False, tin_output=None,
+              workers=None) -> Path:
+    """Build a DEM/DSM GeoTIFF from a point cloud file.
+
+    Parameters
+    ----------
+    input : path-like
+        LAS/LAZ/PLY/XYZ/CSV point cloud (see :func:`gisvis.pointcloud.read_points`).
+    output : path-like
+        Output GeoTIFF (tiled, deflate-compressed, nodata -9999).
+    res_m : float
+        Cell size in metres (paper: 0.5).
+    crs : optional
+        CRS of the input when the file has none (e.g. ``"EPSG:28992"``).
+    method : {"tin", "max"}
+        See :func:`points_to_dem`.
+    classes : sequence of int, optional
+        Keep only these ASPRS classes (e.g. ``[2, 6]`` ground and buildings).
+    max_edge_m : float, optional
+        Triangles with a longer edge become nodata.
+    dedup : {"max", "min", "mean"}
+        Height kept where points share x, y.
+    tile_size_m : float, optional
+        ``"tin"``: process in tiles of this size, streaming the file once per
+        tile (for clouds larger than memory); automatic above
+        :data:`AUTO_TILE_POINTS` points.  The output is identical.  ``"max"``
+        always streams the file once and holds only the raster.
+    cog : bool
+        Write a Cloud Optimized GeoTIFF.
+    overwrite : bool
+        Replace an existing output.
+    quiet : bool
+        No progress bar.
+    tin_output : path-like, optional
+        Also save the TIN (``.ply``/``.vtk``/``.vtp``); ``"tin"`` without
+        ``tile_size_m`` only.
+    workers : int, optional
+        Processes for triangulation (see :func:`points_to_dem`); tiles are
+        spread over them.
+
+    Returns
+    -------
+    pathlib.Path
+        The output path.  The grid is aligned to multiples of ``res_m`` and
+        covers the file's extent (from its header); the GeoTIFF's
+        ``gisvis_provenance`` tag records the version, parameters and input hash.
+
+    Raises
+    ------
+    ParameterError, CRSError, EmptyInputError, InputFormatError,
+    DegenerateGeometryError, OutputExistsError, OutputWriteError
+        No partial output is left behind on any error.
+    """
+    from .. import pointcloud
+    from ..provenance import check_output, provenance_json
+    from ..rasterio_io import write_raster
+
+    _check_params(res_m, method, dedup, max_edge_m, tile_size_m)
+    output = Path(output)
+    check_output(output, overwrite)
+    if tin_output is not None:
+        if method != "tin":
+            raise ParameterError("tin_output needs method='tin'")
+        if tile_size_m is not None:
+            raise ParameterError("tin_output cannot be combined with tile_size_m "
+                                 "(the TIN of a tiled run is never built as a whole)")
+        if Path(tin_output).suffix.lower() not in (".ply", ".vtk", ".vtp"):
+            raise ParameterError(f"tin_output must end in .ply, .vtk or .vtp, got {tin_output}")
+        check_output(tin_output, overwrite)
+    classes = None if classes is None else [int(c) for c in classes]
+    bounds, n_points, file_crs = pointcloud.read_header_bounds(input, crs=crs)
+    file_crs = to_crs(file_crs)
+    grid = aligned_grid(*bounds, float(res_m), file_crs)
+    if tile_size_m is None and n_points > AUTO_TILE_POINTS and method == "tin" \
+            and tin_output is None:
+        area = max((bounds[2] - bounds[0]) * (bounds[3] - bounds[1]), 1.0)
+        tile_size_m = math.sqrt(area * _AUTO_TILE_TARGET / n_points)
+    params = {"step": "dem.build", "res_m": float(res_m), "crs": file_crs.to_string(),
+              "method": method, "classes": classes, "max_edge_m": max_edge_m, "dedup": dedup,
+              "tile_size_m": tile_size_m, "nodata": -9999.0}
+    tags = {"gisvis_provenance": provenance_json(params, [input])}
+
+    if method == "max":  # one streaming pass; only the raster is held in memory
+        dem = np.full(grid.shape, np.nan)
+        (ox, oy), (col0, row_top) = _lower_left(grid), _window_frame(grid, _lower_left(grid))
+        for part in pointcloud.iter_point_chunks(input, crs=crs, classes=classes):
+            K._max_into(dem, part.x - ox, part.y - oy, part.z, col0, row_top, float(grid.res))
+        return write_raster(output, dem, grid, tags=tags, cog=cog, overwrite=overwrite)
+    if tile_size_m is None:
+        cloud = pointcloud.read_points(input, crs=crs, classes=classes)
+        if tin_output is not None:
+            from .tin import build_tin
+            tin = build_tin(cloud, crs=file_crs, dedup=dedup, max_edge_m=max_edge_m,
+                            origin=_lower_left(grid))
+            dem = tin_to_raster(tin, grid)
+        else:
+            dem, _ = points_to_dem(cloud, method="tin", max_edge_m=max_edge_m, dedup=dedup,
+                                   grid=grid, workers=workers)
+        if np.isnan(dem).all():
+            raise DegenerateGeometryError(
+                f"{input}: no cell centre lies in a triangle (points nearly collinear, "
+                f"or max_edge_m too small for the point spacing)")
+        if tin_output is not None:
+            # The mesh is written first and removed again if the DEM fails.
+            tin.save(tin_output, overwrite=overwrite)
+            try:
+                write_raster(output, dem, grid, tags=tags, cog=cog, overwrite=overwrite)
+            except BaseException:
+                Path(tin_output).unlink(missing_ok=True)
+                raise
+            return output
+        return write_raster(output, dem, grid, tags=tags, cog=cog, overwrite=overwrite)
+    return _build_tiled(input, output, grid, crs, classes, max_edge_m, dedup, tile_size_m,
+                        cog, overwrite, quiet, tags, workers)
+
+
+class _FilePoints:
+    """Callable streaming the (deduplicated) points of a file inside some bounds.
+
+    A class rather than a closure so that spawned worker processes can receive it.
+    """
+
+    def __init__(self, path, crs, classes, dedup):
+        self.path, self.crs, self.classes, self.dedup = path, crs, classes, dedup
+
+    def __call__(self, b):
+        from .. import pointcloud
+
+        xs, ys, zs = [], [], []
+        try:
+            for part in pointcloud.iter_point_chunks(self.path, crs=self.crs,
+                                                     classes=self.classes, bounds=b):
+                xs.append(part.x)
+                ys.append(part.y)
+                zs.append(part.z)
+        except EmptyInputError:
+            pass
+        if not xs:
+            return np.empty(0), np.empty(0), np.empty(0)
+        return dedup_points(np.concatenate(xs), np.concatenate(ys), np.concatenate(zs),
+                            self.dedup)
+
+
+def _build_tiled(input, output, grid, crs, classes, max_edge_m, dedup, tile_size_m, cog,
+                 overwrite, quiet, tags, workers):
+    from tqdm.auto import tqdm
+
+    from .. import pointcloud
+    from ..rasterio_io import raster_window_writer
+
+    need_hull = max_edge_m is None
+    extent = _Extent(None)
+    for part in pointcloud.iter_point_chunks(input, crs=crs, classes=classes):
+        extent.merge(part.x, part.y, need_hull)
+    windows = list(_tiles(grid, tile_size_m))
+    nw = _resolve_workers(workers, extent.n) if len(windows) > 1 else 1
+    engine = _TileEngine(grid, max_edge_m, extent, serial=nw > 1)
+
+    points_in = _FilePoints(input, crs, classes, dedup)
+
+    any_value = False
+    with raster_window_writer(output, grid, tags=tags, cog=cog, overwrite=overwrite) as dst:
+        with tqdm(total=len(windows), desc="DEM tiles", unit="tile", disable=quiet) as bar:
+            for window, tile in _run_windows(engine, windows, points_in, nw, "spawn"):
+                any_value = any_value or bool(np.isfinite(tile).any())
+                dst.write_window(tile, window[0], window[1])
+                bar.update(1)
+        if not any_value:
+            raise DegenerateGeometryError(
+                f"{input}: no cell centre lies in a triangle (points nearly collinear, "
+                f"or max_edge_m too small for the point spacing)")
+    return Path(output)
