@@ -134,6 +134,25 @@ def _north_arrow(ax):
                 bbox=dict(facecolor="white", alpha=0.7, edgecolor="none", pad=1))
 
 
+def _crop(a, grid, extent, pad_cells=4):
+    """The DSM window under ``extent`` (plus a few cells: the hillshade needs neighbours).
+
+    Drawing only the visible part keeps zoomed station maps fast; a window
+    outside the DSM leaves the array as is.
+    """
+    try:
+        ex0, ey0, ex1, ey1 = (float(v) for v in extent)
+    except (TypeError, ValueError):
+        raise ParameterError(f"extent must be (xmin, ymin, xmax, ymax), got {extent!r}") from None
+    c0 = max(0, int(math.floor((ex0 - grid.x0) / grid.res)) - pad_cells)
+    c1 = min(grid.width, int(math.ceil((ex1 - grid.x0) / grid.res)) + pad_cells)
+    r0 = max(0, int(math.floor((grid.y_top - ey1) / grid.res)) - pad_cells)
+    r1 = min(grid.height, int(math.ceil((grid.y_top - ey0) / grid.res)) + pad_cells)
+    if c1 <= c0 or r1 <= r0:
+        return a, grid
+    return a[r0:r1, c0:c1], grid.window(r0, c0, r1 - r0, c1 - c0)
+
+
 def _as_dict(x, what):
     if x is None:
         return {}
@@ -179,6 +198,8 @@ def map_figure(dsm, *, stations=None, fixes=None, means=None, truth=None, score=
 
     a, grid = load_grid_array(dsm)
     crs = None if grid.crs is None else to_crs(grid.crs)
+    if extent is not None:
+        a, grid = _crop(a, grid, extent)
     if ax is None:
         fig, ax = new_figure(figsize=figsize)
     else:

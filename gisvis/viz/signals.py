@@ -128,10 +128,11 @@ def signal_figures(obs, chars=None) -> dict:
     fig, ax = new_figure(figsize=(6.0, 4.2))
     is_inv = df["sv"].astype(str).isin(inv).to_numpy()
     el, cn0 = df["el_deg"].to_numpy(float), df["cn0_dbhz"].to_numpy(float)
-    ax.scatter(el[~is_inv], cn0[~is_inv], s=8, color=VISIBLE_COLOR, alpha=0.7,
+    # rasterized: an SVG of ~10k markers is slow to write and to open
+    ax.scatter(el[~is_inv], cn0[~is_inv], s=8, color=VISIBLE_COLOR, alpha=0.7, rasterized=True,
                label="visible" if chars is not None else "all satellites")
     if is_inv.any():
-        ax.scatter(el[is_inv], cn0[is_inv], s=8, color=INVISIBLE_COLOR, alpha=0.7,
+        ax.scatter(el[is_inv], cn0[is_inv], s=8, color=INVISIBLE_COLOR, alpha=0.7, rasterized=True,
                    label="invisible")
     ax.set_xlabel("elevation [°]", fontsize=8)
     ax.set_ylabel("C/N0 [dB-Hz]", fontsize=8)

@@ -49,8 +49,9 @@ def final_classes(classes) -> dict:
     ----------
     classes : DataFrame, Series or dict
         A :func:`~gisvis.gnss.classify.combine_with_skymask` table (columns
-        ``sv, category, final, sky_visible``), a table with ``sv`` and ``cls``
-        columns, or a mapping ``sv -> class``.
+        ``sv, category, final, sky_visible``), the ``sv_classes`` layer of a
+        position GeoPackage (``sv, category, final_class, sky_class``), a
+        table with ``sv`` and ``cls`` columns, or a mapping ``sv -> class``.
 
     Returns
     -------
@@ -67,6 +68,12 @@ def final_classes(classes) -> dict:
     elif isinstance(classes, pd.DataFrame):
         if "sv" not in classes.columns:
             raise ParameterError("classes table needs an 'sv' column")
+        if "final_class" in classes.columns and "final" not in classes.columns:
+            # the sv_classes layer of a position GeoPackage (gisvis.gnss.layers)
+            classes = classes.assign(
+                final=classes["final_class"].astype(str),
+                sky_visible=(classes["sky_class"].astype(str) == "visible")
+                if "sky_class" in classes.columns else True)
         if "cls" in classes.columns:
             out = dict(zip(classes["sv"].astype(str), classes["cls"].astype(str)))
         elif {"category", "final"} <= set(classes.columns):

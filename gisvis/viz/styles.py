@@ -9,7 +9,8 @@ QGIS opens a layer with its default style when one is stored
   :func:`write_raster_qml` and :func:`write_vector_qml`.
 
 Known layers (matched by name, a prefix such as ``batch_`` allowed) and the
-fields their styles use (short, the same name for the same thing everywhere):
+fields their styles use -- those of the :func:`gisvis.gnss.position.run_position`
+GeoPackage (:mod:`gisvis.gnss.layers`) and of the sky-mask batches:
 
 ==================  ========  ===================================================
 layer               geometry  style
@@ -19,11 +20,14 @@ skymask_glyph       polygon   semi-transparent green fill (sky-plot glyph)
 skyline             line      dark line
 barrier_points      point     small grey dots
 station             point     yellow triangle labelled by ``station_id``
-fixes               point     dots categorised by ``sol`` (solution name)
-session_means       point     crosses categorised by ``sol``
-error_vectors       line      arrows truth -> mean categorised by ``sol``
+fixes               point     dots categorised by ``solution``
+means               point     crosses categorised by ``solution`` (session means;
+                              also ``session_means``)
+error_vectors       line      arrows truth -> mean categorised by ``solution``
 truth               point     white star
-satellites          point     dots categorised by ``cls`` (final class), label ``sv``
+initial_position    point     grey diamond
+satellites          point     dots categorised by ``final_class`` (``selected`` /
+                              ``excluded``), label ``sv``
 ==================  ========  ===================================================
 
 Rasters: ``kind="dsm"`` -- single-band pseudocolour with a terrain ramp,
@@ -49,20 +53,30 @@ from ._figure import CLASS_COLORS, SV_CLASSES
 
 __all__ = ["style_gpkg", "write_raster_qml", "write_vector_qml", "layer_qml", "raster_qml",
            "style_outputs", "known_layer", "STYLE_NAME", "LAYER_STYLES", "SOLUTIONS",
-           "GNSS_LAYERS"]
+           "GNSS_LAYERS", "SOLUTION_FIELD", "FINAL_CLASSES"]
 
 STYLE_NAME = "gisvis"
 QGIS_VERSION = "3.22.0-Białowieża"
 
-#: Solutions (field ``sol``) -> (label, colour).
+#: Solutions (field ``solution``) -> (label, colour).
 SOLUTIONS = {
     "wls_all": ("WLS, all satellites", "#D55E00"),
     "selected": ("WLS, selected satellites (SM)", "#0072B2"),
     "shadow": ("shadow matching", "#CC79A7"),
 }
 
+#: Field holding the solution name in the GNSS layers.
+SOLUTION_FIELD = "solution"
+
+#: Final classes of the ``satellites`` layer (field ``final_class``) -> (label, colour).
+FINAL_CLASSES = {
+    "selected": ("selected (LOS)", CLASS_COLORS["selected"]),
+    "excluded": ("excluded (NLOS / signal-invisible)", CLASS_COLORS["excluded by signal"]),
+}
+
 #: Layer names of the GNSS results (:data:`LAYER_STYLES` styles them).
-GNSS_LAYERS = ("fixes", "session_means", "error_vectors", "truth", "satellites")
+GNSS_LAYERS = ("fixes", "means", "session_means", "error_vectors", "truth", "initial_position",
+               "satellites")
 
 
 def _rgba(hex_color: str, alpha: int = 255) -> str:
@@ -207,21 +221,24 @@ def _build(kind: str, values=None):
         _labels(root, "station_id", 9)
         geom = 0
     elif kind == "fixes":
-        _categorized(root, "sol", _sol_cats(values),
+        _categorized(root, SOLUTION_FIELD, _sol_cats(values),
                      lambda p, n, c: _marker(p, n, "circle", c, 1.6, c, 0.0))
         geom = 0
-    elif kind == "session_means":
-        _categorized(root, "sol", _sol_cats(values),
+    elif kind in ("means", "session_means"):
+        _categorized(root, SOLUTION_FIELD, _sol_cats(values),
                      lambda p, n, c: _marker(p, n, "cross2", c, 4.0, c, 0.8))
         geom = 0
     elif kind == "error_vectors":
-        _categorized(root, "sol", _sol_cats(values), lambda p, n, c: _arrow(p, n, c, 0.6))
+        _categorized(root, SOLUTION_FIELD, _sol_cats(values), lambda p, n, c: _arrow(p, n, c, 0.6))
         geom = 1
+    elif kind == "initial_position":
+        _single(root, lambda p, n: _marker(p, n, "diamond", "#BBBBBB", 3.0, "#000000", 0.4))
+        geom = 0
     elif kind == "truth":
         _single(root, lambda p, n: _marker(p, n, "star", "#FFFFFF", 5.0, "#000000", 0.4))
         geom = 0
     elif kind == "satellites":
-        _categorized(root, "cls", [(c, c, CLASS_COLORS[c]) for c in SV_CLASSES],
+        _categorized(root, "final_class", [(k, lab, c) for k, (lab, c) in FINAL_CLASSES.items()],
                      lambda p, n, c: _marker(p, n, "circle", c, 2.6))
         _labels(root, "sv", 7)
         geom = 0
@@ -239,8 +256,9 @@ def _build(kind: str, values=None):
 #: Known vector layer kinds -> geometry ("point" | "line" | "polygon").
 LAYER_STYLES = {
     "skymask_footprint": "polygon", "skymask_glyph": "polygon", "skyline": "line",
-    "barrier_points": "point", "station": "point", "fixes": "point", "session_means": "point",
-    "error_vectors": "line", "truth": "point", "satellites": "point",
+    "barrier_points": "point", "station": "point", "fixes": "point", "means": "point",
+    "session_means": "point", "error_vectors": "line", "truth": "point",
+    "initial_position": "point", "satellites": "point",
     "skymask_geojson": "polygon",
 }
 
@@ -369,10 +387,13 @@ _LAYER_STYLES_SQL = (
 
 
 def _sol_values(con, table):
-    try:
-        return [r[0] for r in con.execute(f'SELECT DISTINCT sol FROM "{table}"') if r[0]]
-    except sqlite3.DatabaseError:
-        return None
+    for field in (SOLUTION_FIELD, "sol"):
+        try:
+            return [r[0] for r in con.execute(f'SELECT DISTINCT "{field}" FROM "{table}"')
+                    if r[0]]
+        except sqlite3.DatabaseError:
+            continue
+    return None
 
 
 def style_gpkg(path) -> list:
@@ -416,7 +437,7 @@ def style_gpkg(path) -> list:
                 kind = known_layer(table)
                 if kind is None:
                     continue
-                values = _sol_values(con, table) if kind in ("fixes", "session_means",
+                values = _sol_values(con, table) if kind in ("fixes", "means", "session_means",
                                                              "error_vectors") else None
                 qml = layer_qml(kind, values)
                 con.execute("DELETE FROM layer_styles WHERE f_table_name = ? AND styleName = ?",
@@ -436,13 +457,28 @@ def style_gpkg(path) -> list:
     return styled
 
 
-def style_outputs(run_dir) -> dict:
-    """Style every gisvis output in a folder for QGIS.
+def _run_files(run_dir: Path, patterns):
+    """Files of a run folder and its direct subfolders (hidden ones skipped)."""
+    dirs = [run_dir] + sorted(q for q in run_dir.iterdir() if q.is_dir()
+                              and not q.name.startswith(".") and q.name != "figures")
+    out = []
+    for d in dirs:
+        for pat in patterns:
+            out += [p for p in sorted(d.glob(pat)) if not p.name.startswith(".")
+                    and ".partial" not in p.name]
+    return out
 
-    * ``*.gpkg`` -- :func:`style_gpkg`;
+
+def style_outputs(run_dir) -> dict:
+    """Style every gisvis output in a folder (and its direct subfolders) for QGIS.
+
+    * ``*.gpkg`` -- :func:`style_gpkg` (sky masks, position layers);
     * GeoTIFFs -- :func:`write_raster_qml` (``kind="score"`` when the name
       contains ``score``, else ``"dsm"``);
-    * ``*.geojson`` with a ``layer`` property -- a categorised polygon ``.qml``.
+    * ``*.geojson`` of sky-mask polygons (every feature's ``layer`` property a
+      ``skymask_*`` layer) -- a categorised polygon ``.qml``.  The mixed
+      position GeoJSON is left alone (QGIS splits it by geometry type; its
+      GeoPackage twin carries the styles).
 
     Returns
     -------
@@ -453,24 +489,17 @@ def style_outputs(run_dir) -> dict:
     if not run_dir.is_dir():
         raise InputFormatError(f"{run_dir}: no such folder")
     done = {}
-    for p in sorted(run_dir.glob("*.gpkg")):
-        if p.name.startswith("."):
-            continue
+    for p in _run_files(run_dir, ["*.gpkg"]):
         done[str(p)] = style_gpkg(p)
-    for p in sorted(list(run_dir.glob("*.tif")) + list(run_dir.glob("*.tiff"))):
-        if p.name.startswith("."):
-            continue
+    for p in _run_files(run_dir, ["*.tif", "*.tiff"]):
         kind = "score" if "score" in p.stem.lower() else "dsm"
         done[str(p)] = [str(write_raster_qml(p, kind))]
-    for p in sorted(run_dir.glob("*.geojson")):
-        if p.name.startswith("."):
-            continue
+    for p in _run_files(run_dir, ["*.geojson"]):
         try:
-            head = json.loads(p.read_text())
-            feats = head.get("features", [])
-            has_layer = bool(feats) and "layer" in (feats[0].get("properties") or {})
+            feats = json.loads(p.read_text()).get("features", [])
         except (OSError, ValueError):
             continue
-        if has_layer:
+        layers = {str((f.get("properties") or {}).get("layer", "")) for f in feats}
+        if feats and all(v.startswith("skymask_") for v in layers):
             done[str(p)] = [str(write_vector_qml(p, "skymask_geojson"))]
     return done

@@ -18,8 +18,9 @@ from gisvis.viz.styles import (LAYER_STYLES, STYLE_NAME, known_layer, layer_qml,
 RENDERERS = {"skymask_footprint": "singleSymbol", "skymask_glyph": "singleSymbol",
              "skyline": "singleSymbol", "barrier_points": "singleSymbol",
              "station": "singleSymbol", "fixes": "categorizedSymbol",
-             "session_means": "categorizedSymbol", "error_vectors": "categorizedSymbol",
-             "truth": "singleSymbol", "satellites": "categorizedSymbol",
+             "means": "categorizedSymbol", "session_means": "categorizedSymbol",
+             "error_vectors": "categorizedSymbol", "truth": "singleSymbol",
+             "initial_position": "singleSymbol", "satellites": "categorizedSymbol",
              "skymask_geojson": "categorizedSymbol"}
 SYMBOL = {"polygon": "fill", "line": "line", "point": "marker"}
 
@@ -52,7 +53,10 @@ def test_semi_transparent_masks_and_arrows():
     arrows = ET.fromstring(layer_qml("error_vectors")).findall(".//layer[@class='ArrowLine']")
     assert len(arrows) == 3  # one per known solution
     sats = ET.fromstring(layer_qml("satellites"))
-    assert sats.find("renderer-v2").get("attr") == "cls"
+    assert sats.find("renderer-v2").get("attr") == "final_class"
+    assert [c.get("value") for c in sats.iter("category")] == ["selected", "excluded"]
+    for kind in ("fixes", "means", "error_vectors"):
+        assert ET.fromstring(layer_qml(kind)).find("renderer-v2").get("attr") == "solution"
     assert sats.find(".//text-style").get("fieldName") == "sv"
     fixes = ET.fromstring(layer_qml("fixes", values=["wls_all", "kalman"]))
     assert [c.get("value") for c in fixes.iter("category")] == \
@@ -120,9 +124,10 @@ def test_style_gnss_layers_with_extra_solutions(tmp_path):
     import geopandas as gpd
     from shapely import LineString, Point
     path = tmp_path / "gnss.gpkg"
-    gpd.GeoDataFrame({"sol": ["wls_all", "ekf"]}, geometry=[Point(0, 0), Point(1, 1)],
+    gpd.GeoDataFrame({"solution": ["wls_all", "ekf"]}, geometry=[Point(0, 0), Point(1, 1)],
                      crs="EPSG:5186").to_file(path, layer="fixes")
-    gpd.GeoDataFrame({"sol": ["ekf"], "dd_m": [1.4]}, geometry=[LineString([(0, 0), (1, 1)])],
+    gpd.GeoDataFrame({"solution": ["ekf"], "dd_m": [1.4]},
+                     geometry=[LineString([(0, 0), (1, 1)])],
                      crs="EPSG:5186").to_file(path, layer="error_vectors", mode="a")
     gpd.GeoDataFrame({"x": [1]}, geometry=[Point(0, 0)], crs="EPSG:5186").to_file(
         path, layer="other", mode="a")
