@@ -97,22 +97,36 @@ def point(ctx, dsm, x, y, z, observer_height_m, step_deg, max_distance_m, mode, 
 @overwrite_opt
 @click.option("--resume/--no-resume", default=True, show_default=True,
               help="Continue an interrupted run with the same parameters.")
+@click.option("--workers", "workers", type=click.IntRange(min=1), default=None,
+              help="Run on a local dask cluster of N single-threaded worker processes.")
+@click.option("--scheduler", "scheduler", default=None, metavar="ADDRESS",
+              help="Run on a running dask cluster, e.g. tcp://10.0.0.5:8786 (shared paths).")
 @quiet_opt
 @click.pass_context
 def batch(ctx, dsm, stations, crs, observer_height_m, step_deg, max_distance_m, mode,
           edge_policy, north, curvature, refraction_coeff, chunk_size, scale_m, output,
-          overwrite, resume, quiet):
-    """Sky masks of every station of STATIONS (CSV or point file) into one .gpkg."""
-    from ..horizon.batch import horizon_batch
+          overwrite, resume, workers, scheduler, quiet):
+    """Sky masks of every station of STATIONS (CSV or point file) into one .gpkg.
 
-    path = horizon_batch(dsm, stations, output, crs=crs, observer_height_m=observer_height_m,
-                         step_deg=step_deg, max_distance_m=max_distance_m, mode=mode,
-                         edge_policy=edge_policy, north=north, curvature=curvature,
-                         refraction_coeff=refraction_coeff, overwrite=overwrite, resume=resume,
-                         chunk_size=chunk_size, progress=progress_enabled(ctx, quiet),
-                         scale_m=scale_m)
-    if progress_enabled(ctx, quiet):
-        click.echo(f"{path}: written")
+    Without --workers/--scheduler the stations run in this process (numba
+    threads); a rerun after an interruption resumes from OUTPUT.work/.
+    """
+    from ..scale.executors import open_client
+    from ..scale.horizon import run_horizon_batch
+
+    show = progress_enabled(ctx, quiet)
+    with open_client(workers=workers, scheduler=scheduler) as client:
+        if client is not None and show:
+            click.echo(f"dask dashboard: {client.dashboard_link}", err=True)
+        summary = run_horizon_batch(dsm, stations, output, crs=crs,
+                                    observer_height_m=observer_height_m, step_deg=step_deg,
+                                    max_distance_m=max_distance_m, mode=mode,
+                                    edge_policy=edge_policy, north=north, curvature=curvature,
+                                    refraction_coeff=refraction_coeff, overwrite=overwrite,
+                                    resume=resume, chunk_size=chunk_size, progress=show,
+                                    scale_m=scale_m, client=client)
+    if show:
+        click.echo(f"{summary.output}: written; {summary.line()}")
 
 
 @horizon.command("grid")

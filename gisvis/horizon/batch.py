@@ -28,16 +28,27 @@ writes them all into one GeoPackage with the layers of
   ``output`` and the work folder removed: the output never exists in partial
   form.  Rows are grouped by spatial block, not in input order; join on
   ``station_id``.  Two runs must not share one output at the same time.
+  The manifest also records the SHA-256 of every chunk file
+  (:class:`gisvis.scale.checkpoint.Checkpoint`): a missing, truncated or
+  altered chunk is detected on resume and at assembly and its stations are
+  computed again.
+* **Scale out.**  ``workers=N`` runs the chunks on a dask LocalCluster of N
+  single-threaded processes, ``scheduler="tcp://host:port"`` on a running
+  dask cluster, ``client=`` on an existing :class:`distributed.Client`
+  (:mod:`gisvis.scale`).  Each task reads only its DSM window and writes its
+  chunk file itself; the client records it in the manifest.  The output is
+  identical for all executors.
 """
 
 from __future__ import annotations
 
-import contextlib
 import hashlib
+import io
 import json
+import logging
 import math
 import os
-import shutil
+import time
 from pathlib import Path
 
 import numpy as np
@@ -49,13 +60,15 @@ from ..provenance import atomic_output, check_output, file_sha256, provenance
 
 __all__ = ["read_stations", "horizon_batch", "work_dir_for"]
 
+logger = logging.getLogger(__name__)
+
 _ID_ALIASES = ("station_id", "id", "station", "name", "site", "point_id", "pid", "fid")
 _X_ALIASES = ("x_m", "x", "easting", "east", "e", "lon", "longitude", "long", "lng")
 _Y_ALIASES = ("y_m", "y", "northing", "north", "n", "lat", "latitude")
 _Z_ALIASES = ("z_m", "z", "elevation", "elev", "altitude", "alt")
 _H_ALIASES = ("height_m", "height", "observer_height_m", "obs_h_m", "antenna_height",
               "ant_height", "hgt")
-_MANIFEST_VERSION = 1
+_MANIFEST_VERSION = 2  # 2: chunk hashes
 _FLUSH_ROWS = 200_000  # barrier points buffered before a GeoPackage append
 
 
@@ -284,12 +297,8 @@ class _DSM:
 
 def _window_for(grid: Grid, xs, ys, reach_m):
     """(row_off, col_off, height, width) covering the points grown by ``reach_m``."""
-    pad = reach_m + 2 * grid.res
-    c0 = math.floor((np.min(xs) - pad - grid.x0) / grid.res)
-    c1 = math.ceil((np.max(xs) + pad - grid.x0) / grid.res)
-    r0 = math.floor((grid.y_top - np.max(ys) - pad) / grid.res)
-    r1 = math.ceil((grid.y_top - np.min(ys) + pad) / grid.res)
-    return r0, c0, r1 - r0, c1 - c0
+    from ..scale.partition import buffered_window
+    return buffered_window(grid, xs, ys, reach_m)
 
 
 # -- chunks ----------------------------------------------------------------------------------
@@ -308,7 +317,8 @@ def _compute_chunk(dsm: _DSM, stations, kw: dict) -> list:
                             station_ids=list(stations["station_id"]), progress=False, **kw)
 
 
-def _save_chunk(path: Path, masks) -> None:
+def _chunk_bytes(masks) -> bytes:
+    """The ``.npz`` bytes of a chunk of sky masks."""
     payload = {
         "station_id": np.array([m.station_id for m in masks]),
         "observer": np.array([m.observer for m in masks], float),
@@ -317,16 +327,20 @@ def _save_chunk(path: Path, masks) -> None:
     }
     for k in ("az_deg", "el_deg", "dist_m", "x_m", "y_m", "z_m", "edge"):
         payload[k] = np.stack([getattr(m, k) for m in masks])
-    with atomic_output(path, overwrite=True) as tmp:
-        with open(tmp, "wb") as f:
-            np.savez(f, **payload)
-            f.flush()
-            os.fsync(f.fileno())
+    buf = io.BytesIO()
+    np.savez(buf, **payload)
+    return buf.getvalue()
 
 
-def _load_chunk(path: Path) -> list:
+def _save_chunk(path: Path, masks) -> str:
+    """Write a chunk file atomically; return its SHA-256."""
+    from ..scale.checkpoint import write_part
+    return write_part(path, _chunk_bytes(masks))
+
+
+def _masks_from_npz(src) -> list:
     from ..skymask import SkyMask
-    with np.load(path, allow_pickle=False) as z:
+    with np.load(src, allow_pickle=False) as z:
         crs = str(z["crs_wkt"])
         return [SkyMask(z["az_deg"][i], z["el_deg"][i], z["dist_m"][i], z["x_m"][i],
                         z["y_m"][i], z["z_m"][i], z["edge"][i], tuple(z["observer"][i]), crs,
@@ -334,19 +348,15 @@ def _load_chunk(path: Path) -> list:
                 for i in range(len(z["station_id"]))]
 
 
+def _load_chunk(path: Path) -> list:
+    return _masks_from_npz(path)
+
+
 def _chunks(stations, block_size_m: float, chunk_size: int):
     """Index arrays of stations grouped by spatial block, at most chunk_size each."""
-    bx = np.floor(stations["x_m"].to_numpy(float) / block_size_m).astype(np.int64)
-    by = np.floor(stations["y_m"].to_numpy(float) / block_size_m).astype(np.int64)
-    order = np.lexsort((np.arange(len(bx)), bx, -by))  # north to south, west to east
-    out = []
-    start = 0
-    keys = list(zip(by[order], bx[order]))
-    for i in range(1, len(order) + 1):
-        if i == len(order) or keys[i] != keys[start] or i - start == chunk_size:
-            out.append(order[start:i])
-            start = i
-    return out
+    from ..scale.partition import station_tiles
+    return station_tiles(stations["x_m"].to_numpy(float), stations["y_m"].to_numpy(float),
+                         block_size_m, chunk_size)
 
 
 def work_dir_for(output) -> Path:
@@ -356,12 +366,13 @@ def work_dir_for(output) -> Path:
 
 
 def _write_json_atomic(path: Path, obj) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "w") as f:
-        json.dump(obj, f, sort_keys=True)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
+    from ..scale.checkpoint import write_json_atomic
+    write_json_atomic(path, obj)
+
+
+def _manifest_writer(path, obj):
+    # late-bound so that a patched _write_json_atomic (crash tests) is used
+    _write_json_atomic(path, obj)
 
 
 def _station_key(row) -> list:
@@ -376,7 +387,8 @@ def horizon_batch(dsm, stations, output, *, crs=None, observer_height_m: float =
                   edge_policy: str = "ignore", north: str = "grid", curvature: bool = False,
                   refraction_coeff: float = 0.13, overwrite: bool = False, resume: bool = True,
                   chunk_size: int = 256, block_size_m: float | None = None,
-                  progress: bool = True, scale_m: float | None = None) -> Path:
+                  progress: bool = True, scale_m: float | None = None, client=None,
+                  workers: int | None = None, scheduler: str | None = None) -> Path:
     """Sky masks of many stations into one GeoPackage (see the module docstring).
 
     Parameters
@@ -410,6 +422,15 @@ def horizon_batch(dsm, stations, output, *, crs=None, observer_height_m: float =
     scale_m : float, optional
         Glyph scale of the ``skymask_glyph`` layer (default
         :data:`gisvis.skymask.DEFAULT_GLYPH_SCALE_M`).
+    client : distributed.Client, optional
+        Run the chunks on this dask cluster.
+    workers : int, optional
+        Start a LocalCluster of this many single-threaded worker processes.
+    scheduler : str, optional
+        Address of a running dask scheduler, e.g. ``"tcp://10.0.0.5:8786"``
+        (workers must see the DSM and the output folder under the same paths).
+        At most one of ``client``, ``workers``, ``scheduler``; none runs
+        in-process.
 
     Returns
     -------
@@ -425,16 +446,31 @@ def horizon_batch(dsm, stations, output, *, crs=None, observer_height_m: float =
         A checkpoint from a run with different parameters or DSM exists.
     OutputExistsError
         ``output`` exists and ``overwrite`` is False.
+    ParameterError
+        Bad parameters, or more than one of ``client``/``workers``/``scheduler``.
     """
-    from tqdm.auto import tqdm
+    return _run_batch(dsm, stations, output, crs=crs, observer_height_m=observer_height_m,
+                      step_deg=step_deg, max_distance_m=max_distance_m, mode=mode,
+                      edge_policy=edge_policy, north=north, curvature=curvature,
+                      refraction_coeff=refraction_coeff, overwrite=overwrite, resume=resume,
+                      chunk_size=chunk_size, block_size_m=block_size_m, progress=progress,
+                      scale_m=scale_m, client=client, workers=workers,
+                      scheduler=scheduler).output
 
-    from ..skymask import DEFAULT_GLYPH_SCALE_M, LAYERS, _append_layers, _gpkg_add_metadata
-    from ..skymask import skymasks_to_geodataframes
 
+def _run_batch(dsm, stations, output, *, crs, observer_height_m, step_deg, max_distance_m, mode,
+               edge_policy, north, curvature, refraction_coeff, overwrite, resume, chunk_size,
+               block_size_m, progress, scale_m, client, workers, scheduler):
+    """:func:`horizon_batch`, returning a :class:`gisvis.scale.executors.RunSummary`."""
+    from ..scale.checkpoint import Checkpoint, CorruptPartError
+    from ..scale.executors import RunSummary, _check_exclusive, get_executor
+
+    t_start = time.perf_counter()
     output = Path(output)
     if output.suffix.lower() != ".gpkg":
         raise ParameterError(f"{output}: batch output must be a .gpkg")
     check_output(output, overwrite)
+    _check_exclusive(client, workers, scheduler)
     if not (isinstance(chunk_size, (int, np.integer)) and chunk_size >= 1):
         raise ParameterError(f"chunk_size must be a positive integer, got {chunk_size!r}")
     if not (max_distance_m > 0) or not math.isfinite(max_distance_m):
@@ -442,7 +478,6 @@ def horizon_batch(dsm, stations, output, *, crs=None, observer_height_m: float =
     block_size_m = 2.0 * max_distance_m if block_size_m is None else float(block_size_m)
     if not (block_size_m > 0) or not math.isfinite(block_size_m):
         raise ParameterError(f"block_size_m must be positive, got {block_size_m!r}")
-    scale_m = DEFAULT_GLYPH_SCALE_M if scale_m is None else float(scale_m)
 
     src = _DSM(dsm)
     st = read_stations(stations, crs=crs, dsm_crs=src.grid.crs)
@@ -472,54 +507,114 @@ def horizon_batch(dsm, stations, output, *, crs=None, observer_height_m: float =
     run_key = hashlib.sha256(json.dumps(key_src, sort_keys=True).encode()).hexdigest()
 
     work = work_dir_for(output)
-    man_path = work / "manifest.json"
-    manifest = None
-    if work.exists() and man_path.is_file() and resume:
-        try:
-            manifest = json.loads(man_path.read_text())
-        except (OSError, ValueError):
-            raise CheckpointError(f"checkpoint {man_path} is unreadable; rerun with "
-                                  "resume=False (--no-resume) to start over") from None
-        if manifest.get("run_key") != run_key:
-            if not overwrite:
-                raise CheckpointError(
-                    f"checkpoint {work} was made with other parameters or another DSM "
-                    f"(was {manifest.get('params')}, DSM {manifest.get('dsm', {}).get('name')}); "
-                    "rerun with the same ones, or with overwrite=True / resume=False "
-                    "(--overwrite / --no-resume) to start over")
-            manifest = None
-    if manifest is None:
-        if work.exists():
-            shutil.rmtree(work)
-        work.mkdir(parents=True)
-        manifest = {"run_key": run_key, "params": kw, "dsm": dsm_id, "chunks": {},
-                    "stations": {}, "version": _MANIFEST_VERSION}
-        _write_json_atomic(man_path, manifest)
-
-    done = manifest["stations"]
-    changed = [sid for sid, row in zip(ids, st.to_dict("records"))
+    ck = Checkpoint.open(work, key=run_key, meta={"params": kw, "dsm": dsm_id}, resume=resume,
+                         overwrite=overwrite, version=_MANIFEST_VERSION, what="DSM",
+                         writer=_manifest_writer)
+    done = ck.stations
+    records = st.to_dict("records")
+    changed = [sid for sid, row in zip(ids, records)
                if sid in done and done[sid] != _station_key(row)]
     if changed:
         raise CheckpointError(f"station(s) {_list_ids(changed)} changed since the checkpoint "
                               f"in {work}; rerun with resume=False (--no-resume)")
-    todo = st[~st["station_id"].isin(list(done))].reset_index(drop=True)
+    summary = RunSummary(output=output, n_items=int(len(st)))
+    # a recorded chunk whose file is missing or corrupt is recomputed
+    summary.recomputed_partitions += len(ck.verify())
+    summary.resumed_partitions = len(ck.chunks)
+    summary.resumed_items = len(done)
 
-    next_chunk = 1 + max((int(k) for k in manifest["chunks"]), default=-1)
+    scale_m_ = None if scale_m is None else float(scale_m)
+    with get_executor(client=client, workers=workers, scheduler=scheduler) as ex:
+        summary.executor, summary.n_workers = getattr(ex, "label", ex.kind), ex.n_workers
+        summary.dashboard_link = ex.dashboard_link
+        if ex.kind == "dask":
+            logger.info("horizon batch on %s (%d workers), dashboard %s", summary.executor,
+                        summary.n_workers, summary.dashboard_link)
+        dsm_ref = src if ex.kind != "dask" else (
+            str(src.path) if src.path is not None else ex.scatter((src.array, src.grid)))
+        for _attempt in range(4):
+            t0 = time.perf_counter()
+            _compute_missing(st, ck, ex, dsm_ref, kw, block_size_m, chunk_size, progress,
+                             summary)
+            summary.compute_seconds += time.perf_counter() - t0
+            try:
+                _assemble(output, ck, st, src, stations, kw, chunk_size, scale_m_, dsm_id,
+                          overwrite)
+                break
+            except CorruptPartError as exc:  # changed under our feet: recompute it
+                logger.warning("%s; recomputing it", exc)
+                ck.drop([exc.name])
+                summary.recomputed_partitions += 1
+        else:
+            raise CheckpointError(f"chunk files in {work} keep changing during assembly; is "
+                                  "another run writing the same output?")
+    summary.n_partitions = len(ck.chunks)
+    ck.remove()
+    summary.seconds = time.perf_counter() - t_start
+    logger.info("horizon batch done: %s", summary.line())
+    return summary
+
+
+def _compute_missing(st, ck, ex, dsm_ref, kw, block_size_m, chunk_size, progress, summary):
+    """Compute every station the checkpoint lacks, recording each chunk as it arrives."""
+    from tqdm.auto import tqdm
+
+    from ..scale.executors import map_partitions
+    from ..scale.horizon import _partition_task
+    from ..scale.partition import Partition
+
+    done = ck.stations
+    todo = st[~st["station_id"].isin(list(done))].reset_index(drop=True)
+    if len(todo) == 0:
+        return
+    first = ck.next_index()
+    parts = []
+    for i, idx in enumerate(_chunks(todo, block_size_m, chunk_size)):
+        sub = todo.iloc[idx]
+        xs, ys = sub["x_m"].to_numpy(float), sub["y_m"].to_numpy(float)
+        parts.append(Partition(index=i, name=f"{first + i:05d}", rows=np.asarray(idx),
+                               tile=(0, 0), bounds=(float(xs.min()), float(ys.min()),
+                                                    float(xs.max()), float(ys.max())),
+                               data=pd_records(sub)))
+    n_all = ck.next_index() + len(parts)
+
+    def keys(p):
+        return list(p.data["station_id"]), [_station_key(r) for r in p.data.to_dict("records")]
+
+    t0 = time.perf_counter()
     with tqdm(total=len(st), initial=len(st) - len(todo), disable=not progress,
               unit="station", desc="horizons") as bar:
-        for idx in _chunks(todo, block_size_m, chunk_size):
-            part = todo.iloc[idx]
-            masks = _compute_chunk(src, part, kw)
-            name = f"{next_chunk:05d}"
-            _save_chunk(work / f"chunk_{name}.npz", masks)
-            manifest["chunks"][name] = [m.station_id for m in masks]
-            for sid, row in zip(part["station_id"], part.to_dict("records")):
-                done[sid] = _station_key(row)
-            _write_json_atomic(man_path, manifest)
-            next_chunk += 1
-            bar.update(len(part))
+        n_parts = 0
+        for p, meta in map_partitions(_partition_task, parts, args=(dsm_ref, kw), executor=ex,
+                                      checkpoint=ck, keys=keys):
+            n_parts += 1
+            summary.n_computed += p.n
+            summary.max_window_cells = max(summary.max_window_cells,
+                                           int(meta.get("window_cells", 0)))
+            pid = meta.get("pid")
+            if pid is not None:
+                summary.worker_peak_rss_mb[pid] = max(summary.worker_peak_rss_mb.get(pid, 0.0),
+                                                      float(meta.get("peak_rss_mb", 0.0)))
+            bar.set_postfix_str(f"parts {n_parts}/{len(parts)}", refresh=False)
+            bar.update(p.n)
+    logger.debug("%d chunks (%d..%d) in %.2f s", len(parts), first, n_all - 1,
+                 time.perf_counter() - t0)
 
-    # Assemble: only chunks named in the manifest, each station once.
+
+def pd_records(df):
+    """The station rows a task needs (a plain DataFrame, no geometry)."""
+    import pandas as pd
+    cols = [c for c in ("station_id", "x_m", "y_m", "z_m", "height_m") if c in df]
+    return pd.DataFrame({c: df[c].to_numpy() for c in cols})
+
+
+def _assemble(output, ck, st, src, stations, kw, chunk_size, scale_m, dsm_id, overwrite):
+    """Write the GeoPackage from the recorded chunks, each station once (atomic)."""
+    from ..skymask import DEFAULT_GLYPH_SCALE_M, LAYERS, _append_layers, _gpkg_add_metadata
+    from ..skymask import skymasks_to_geodataframes
+
+    scale_m = DEFAULT_GLYPH_SCALE_M if scale_m is None else scale_m
+    ids = st["station_id"].to_numpy()
     record = provenance({**kw, "n_stations": int(len(st)), "chunk_size": int(chunk_size),
                          "glyph_scale_m": scale_m},
                         [p for p in (src.path, stations) if isinstance(p, (str, os.PathLike))])
@@ -533,8 +628,8 @@ def horizon_batch(dsm, stations, output, *, crs=None, observer_height_m: float =
                 _append_layers(tmp, skymasks_to_geodataframes(buf, scale_m=scale_m), "",
                                append=tmp.exists())
                 buf.clear()
-        for name in sorted(manifest["chunks"], key=int):
-            for m in _load_chunk(work / f"chunk_{name}.npz"):
+        for name in sorted(ck.chunks, key=int):
+            for m in _masks_from_npz(io.BytesIO(ck.read_part(name))):
                 if m.station_id not in seen and m.station_id in wanted:
                     seen.add(m.station_id)
                     buf.append(m)
@@ -544,7 +639,8 @@ def horizon_batch(dsm, stations, output, *, crs=None, observer_height_m: float =
         flush()
         if not tmp.exists():
             raise EmptyInputError("no stations to write")
+        missing = wanted - seen
+        if missing:  # cannot happen unless the manifest was edited by hand
+            raise CheckpointError(f"{len(missing)} station(s) missing from the checkpoint: "
+                                  f"{_list_ids(sorted(missing))}")
         _gpkg_add_metadata(tmp, record, list(LAYERS))
-    with contextlib.suppress(OSError):
-        shutil.rmtree(work)
-    return output

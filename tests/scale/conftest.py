@@ -1,0 +1,40 @@
+"""Shared fixtures for the scale-out tests: one 2-worker LocalCluster, one DSM scene."""
+
+import logging
+
+import pytest
+
+from gisvis.rasterio_io import write_raster
+from scale_synth import GRID, scene, street_stations
+
+
+@pytest.fixture(scope="session")
+def dsm_path(tmp_path_factory):
+    p = tmp_path_factory.mktemp("scale") / "dsm.tif"
+    write_raster(p, scene(), GRID)
+    return p
+
+
+@pytest.fixture(scope="session")
+def stations_csv(tmp_path_factory):
+    p = tmp_path_factory.mktemp("scale_st") / "stations.csv"
+    street_stations(48).to_csv(p, index=False)
+    return p
+
+
+@pytest.fixture(scope="session")
+def cluster():
+    """One LocalCluster (2 processes x 1 thread) for the whole tests/scale run."""
+    distributed = pytest.importorskip("distributed")
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                  dashboard_address=":0", silence_logs=logging.ERROR,
+                                  env={"NUMBA_NUM_THREADS": "1"}) as c:
+        yield c
+
+
+@pytest.fixture()
+def client(cluster):
+    distributed = pytest.importorskip("distributed")
+    with distributed.Client(cluster) as c:
+        c.wait_for_workers(2, timeout=60)
+        yield c

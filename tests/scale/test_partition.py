@@ -1,0 +1,56 @@
+"""Spatial partitions: every station once, tiles respected, windows reach the buffer."""
+
+import numpy as np
+import pytest
+
+from gisvis.errors import ParameterError
+from gisvis.grid import Grid, to_crs
+from gisvis.scale.partition import buffered_window, partition_stations, station_tiles
+
+G = Grid(0.0, 1000.0, 0.5, 2000, 2000, to_crs("EPSG:28992"))
+
+
+def test_each_station_once_in_its_tile_and_capped():
+    rng = np.random.default_rng(0)
+    xs, ys = rng.uniform(0, 1000, 2000), rng.uniform(0, 1000, 2000)
+    parts = partition_stations(xs, ys, tile_size_m=100.0, max_per_partition=7, grid=G,
+                               buffer_m=30.0)
+    rows = np.concatenate([p.rows for p in parts])
+    assert np.array_equal(np.sort(rows), np.arange(2000))  # no loss, no duplicate
+    for p in parts:
+        assert 1 <= p.n <= 7
+        tx, ty = np.floor(xs[p.rows] / 100), np.floor(ys[p.rows] / 100)
+        assert (tx == p.tile[0]).all() and (ty == p.tile[1]).all()
+        assert p.rows.tolist() == sorted(p.rows.tolist())  # input order inside a tile
+    # brute force: tiles north to south, then west to east
+    order = [(-p.tile[1], p.tile[0]) for p in parts]
+    assert order == sorted(order)
+    assert [p.name for p in parts[:3]] == ["00000", "00001", "00002"]
+
+
+def test_window_holds_every_cell_within_reach():
+    rng = np.random.default_rng(1)
+    xs, ys = rng.uniform(200, 260, 5), rng.uniform(500, 540, 5)
+    reach = 30.0
+    r0, c0, h, w = buffered_window(G, xs, ys, reach)
+    # brute force over all cells: any cell whose square comes within reach of a station
+    rows, cols = np.mgrid[0:G.height:4, 0:G.width:4]
+    cx, cy = G.xy(rows.ravel(), cols.ravel())
+    d = np.min(np.hypot(cx[:, None] - xs, cy[:, None] - ys), axis=1)
+    near = d <= reach + G.res  # centre within reach + half diagonal
+    rr, cc = rows.ravel()[near], cols.ravel()[near]
+    assert rr.min() >= r0 and rr.max() < r0 + h and cc.min() >= c0 and cc.max() < c0 + w
+    assert h * w < (2 * reach / G.res + 60 / G.res + 10) ** 2  # and not much more
+
+
+def test_same_input_same_partitions_and_bad_args():
+    rng = np.random.default_rng(2)
+    xs, ys = rng.uniform(0, 500, 300), rng.uniform(0, 500, 300)
+    a = station_tiles(xs, ys, 50.0, 10)
+    b = station_tiles(xs, ys, 50.0, 10)
+    assert all(np.array_equal(u, v) for u, v in zip(a, b)) and len(a) == len(b)
+    with pytest.raises(ParameterError):
+        station_tiles(xs, ys, 0.0, 10)
+    with pytest.raises(ParameterError):
+        station_tiles(xs, ys, 10.0, 0)
+    assert station_tiles([], [], 10.0, 3) == []
