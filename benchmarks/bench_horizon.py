@@ -2,6 +2,10 @@
 
 Run:  python benchmarks/bench_horizon.py [--quick]
 
+Each figure of the new (pruned) engine is printed beside the previous
+kernels, which stay callable through the private ``_fast=False`` switch of
+``horizon_arrays`` / ``horizon_grid`` (same results; the tests check it).
+
 Scenes: the sample scene (``sample_dem/campus_dsm.tif``) or, while it does not
 exist, a synthetic 600 x 600 0.5 m DSM with buildings; Göteborg (1 m) and a
 0.5 m Delft DSM built from AHN3 points (per-cell maximum), when
@@ -124,15 +128,25 @@ def best_of(f, reps=3):
     return min(ts)
 
 
-def cold_start():
+def cold_start(cache_dir=None):
+    """(import s, first ray-mode s, first sector-mode s) in a fresh process.
+
+    ``cache_dir``: an empty NUMBA_CACHE_DIR, i.e. compilation from scratch.
+    """
+    import os
+
     code = ("import time; t=time.perf_counter(); import numpy as np; "
             "from gisvis.grid import Grid, to_crs; from gisvis.horizon import compute_horizon; "
             "d=np.zeros((50,50)); g=Grid(0.,25.,.5,50,50,to_crs('EPSG:28992')); "
             "t1=time.perf_counter(); compute_horizon((d,g),12.3,12.4); t2=time.perf_counter(); "
-            "print(t1-t, t2-t1)")
+            "compute_horizon((d,g),12.3,12.4,mode='sector'); t3=time.perf_counter(); "
+            "print(t1-t, t2-t1, t3-t2)")
+    env = dict(os.environ)
+    if cache_dir is not None:
+        env["NUMBA_CACHE_DIR"] = str(cache_dir)
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                         cwd=ROOT, check=True).stdout.split()
-    return float(out[0]), float(out[1])
+                         cwd=ROOT, check=True, env=env).stdout.split()
+    return float(out[0]), float(out[1]), float(out[2])
 
 
 def main(argv=None):
@@ -142,13 +156,20 @@ def main(argv=None):
     n_batch = 500 if args.quick else 2000
     n_ref_az = 6 if args.quick else 18
 
-    imp, first = cold_start()
+    import tempfile
+
+    imp, first, first_s = cold_start()
     print(f"cold start (fresh process, numba cache warm): import {imp:.2f} s, "
-          f"first compute_horizon {first * 1e3:.0f} ms")
+          f"first compute_horizon {first * 1e3:.0f} ms (sector {first_s * 1e3:.0f} ms)")
+    with tempfile.TemporaryDirectory() as tmp:
+        imp, first, first_s = cold_start(tmp)
+    print(f"cold start (empty numba cache, compiling): import {imp:.2f} s, "
+          f"first compute_horizon {first:.1f} s (sector {first_s:.1f} s)")
     grass = shutil.which("grass")
     print(f"GRASS r.horizon: {'found at ' + grass if grass else 'not installed (skipped)'}")
     print()
     rows = []
+    before = []
     for name, (dsm, grid), tif, epsg in scenes():
         xs, ys = street_points(dsm, grid, n_batch)
         # warm up (compilation is cached on disk; this loads it)
@@ -177,21 +198,47 @@ def main(argv=None):
         xx, yy = np.meshgrid(hg.xs, hg.ys)
         tgs = best_of(lambda: horizon_arrays((dsm, grid), xx.ravel(), yy.ravel(),
                                              errors="mask"), reps=1)
-        # sector mode, one station
-        ts = best_of(lambda: compute_horizon((dsm, grid), xs[2], ys[2], mode="sector"), reps=1)
+        # sector mode, a few stations
+        ns = 5
+        ts = best_of(lambda: [compute_horizon((dsm, grid), xs[2 + i], ys[2 + i], mode="sector")
+                              for i in range(ns)], reps=2) / ns
         tgr = grass_seconds(tif, epsg, xs[0], ys[0])
         rows.append((name, t1, tref, n_batch / tb, nodes / tg, nodes / tgs, ts, tgr))
+        # the previous kernels, same stations, same process
+        t1o = best_of(lambda: [horizon_arrays((dsm, grid), [xs[i]], [ys[i]], _fast=False)
+                               for i in range(k)]) / k
+        tbo = best_of(lambda: horizon_arrays((dsm, grid), xs, ys, _fast=False), reps=2)
+        tgo = best_of(lambda: horizon_grid((dsm, grid), xs[1], ys[1], half_width_m=30,
+                                           spacing_m=1.0, _fast=False), reps=1)
+        tso = best_of(lambda: horizon_arrays((dsm, grid), [xs[2]], [ys[2]], mode="sector",
+                                             _fast=False), reps=1)
+        t1a = best_of(lambda: [horizon_arrays((dsm, grid), [xs[i]], [ys[i]])
+                               for i in range(k)]) / k
+        before.append((name, t1o, t1a, n_batch / tbo, n_batch / tb, nodes / tgo, nodes / tg,
+                       tso, ts))
 
     hdr = (f"{'scene':<26}{'1 station':>11}{'brute':>10}{'ratio':>8}{'batch':>11}"
            f"{'grid':>11}{'grid/node':>11}{'ratio':>7}{'sector':>9}{'GRASS':>9}{'ratio':>8}")
     print(hdr)
     print(f"{'':<26}{'ms':>11}{'ms':>10}{'x':>8}{'st/s':>11}{'nodes/s':>11}{'nodes/s':>11}"
-          f"{'x':>7}{'s/st':>9}{'ms':>9}{'x':>8}")
+          f"{'x':>7}{'ms/st':>9}{'ms':>9}{'x':>8}")
     print("-" * len(hdr))
     for name, t1, tref, bs, gs, gss, ts, tgr in rows:
         gcol = f"{tgr * 1e3:>9.0f}{tgr / t1:>8.0f}" if tgr else f"{'-':>9}{'-':>8}"
         print(f"{name:<26}{t1 * 1e3:>11.2f}{tref * 1e3:>10.0f}{tref / t1:>8.0f}{bs:>11.0f}"
-              f"{gs:>11.0f}{gss:>11.0f}{gs / gss:>7.1f}{ts:>9.2f}" + gcol)
+              f"{gs:>11.0f}{gss:>11.0f}{gs / gss:>7.1f}{ts * 1e3:>9.2f}" + gcol)
+    print("\nbefore (previous kernels, _fast=False) / after, same process:")
+    hdr2 = (f"{'scene':<26}{'1 st old':>10}{'new':>8}{'x':>6}{'batch old':>11}{'new':>8}"
+            f"{'x':>6}{'grid old':>10}{'new':>8}{'x':>6}{'sector old':>12}{'new':>9}{'x':>6}")
+    print(hdr2)
+    print(f"{'':<26}{'ms':>10}{'ms':>8}{'':>6}{'st/s':>11}{'st/s':>8}{'':>6}{'nodes/s':>10}"
+          f"{'nodes/s':>8}{'':>6}{'ms/st':>12}{'ms/st':>9}{'':>6}")
+    print("-" * len(hdr2))
+    for name, t1o, t1a, bo, bn, go, gn, tso, tsn in before:
+        print(f"{name:<26}{t1o * 1e3:>10.2f}{t1a * 1e3:>8.2f}{t1o / t1a:>6.1f}{bo:>11.0f}"
+              f"{bn:>8.0f}{bn / bo:>6.1f}{go:>10.0f}{gn:>8.0f}{gn / go:>6.1f}"
+              f"{tso * 1e3:>12.1f}{tsn * 1e3:>9.2f}{tso / tsn:>6.0f}")
+    print("(1 st: horizon_arrays of one station, ray mode, without the SkyMask wrapping)")
     print("\n1 station: compute_horizon incl. validation; brute: _reference.ray_mask (numpy slab "
           "test of every cell),\nextrapolated from a subset of azimuths; grid: horizon_grid +-30 m "
           "at 1 m (3721 nodes);\ngrid/node: the same nodes through the per-station batch kernel; "

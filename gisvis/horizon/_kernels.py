@@ -560,19 +560,8 @@ def _nearest_on_polygon(px, py, n):
 
 
 @njit(cache=True)
-def _sector_cell(dsm, r, c, u0, v0, z0, res, az0, step, n_az, rad, a, best, bd, be, bn, bh,
-                 edge, px, py, qx, qy):
-    h = dsm[r, c]
-    x_lo = (c - u0) * res
-    x_hi = (c + 1 - u0) * res
-    y_lo = (v0 - r - 1) * res
-    y_hi = (v0 - r) * res
-    # Quick reject: nearest point of the whole cell beyond the radius.
-    ddx = x_lo if x_lo > 0.0 else (-x_hi if x_hi < 0.0 else 0.0)
-    ddy = y_lo if y_lo > 0.0 else (-y_hi if y_hi < 0.0 else 0.0)
-    dd2 = ddx * ddx + ddy * ddy
-    if dd2 >= rad * rad or dd2 <= (CORNER_EPS * res) ** 2:
-        return  # out of range, or the cell contains the observer
+def _sector_span(x_lo, x_hi, y_lo, y_hi, az0, step, margin):
+    """Sectors ``kmin..kmax`` (unwrapped) that a box not containing the origin overlaps."""
     xc = 0.5 * (x_lo + x_hi)
     yc = 0.5 * (y_lo + y_hi)
     phic = math.atan2(xc, yc)
@@ -592,60 +581,96 @@ def _sector_cell(dsm, r, c, u0, v0, z0, res, az0, step, n_az, rad, a, best, bd, 
             lo = dlt
         if dlt > hi:
             hi = dlt
-    kmin = int(math.ceil((phic + lo - az0) / step - 0.5 - 1e-9))
-    kmax = int(math.floor((phic + hi - az0) / step + 0.5 + 1e-9))
+    kmin = int(math.ceil((phic + lo - az0) / step - 0.5 - margin))
+    kmax = int(math.floor((phic + hi - az0) / step + 0.5 + margin))
+    return kmin, kmax
+
+
+@njit(cache=True)
+def _sector_eval(h, x_lo, x_hi, y_lo, y_hi, z0, res, az0, step, k, kk, rad, a, best, bd,
+                 be, bn, bh, edge, px, py, qx, qy, key, bkey):
+    """Clip one cell square by sector ``k``'s wedge and update sector ``kk = k % n_az``.
+
+    With ``key >= 0`` an exact tie in tan(el) goes to the smaller ``key`` (the
+    visiting order of :func:`sector_station`), so pruned walks in another
+    order pick the same cell; ``key = -1`` keeps the first one found.
+    """
+    a1 = az0 + (k - 0.5) * step
+    a2 = az0 + (k + 0.5) * step
+    px[0] = x_lo
+    py[0] = y_lo
+    px[1] = x_hi
+    py[1] = y_lo
+    px[2] = x_hi
+    py[2] = y_hi
+    px[3] = x_lo
+    py[3] = y_hi
+    # Clockwise of the sector's first edge: cos(a1)*x - sin(a1)*y >= 0.
+    m = _clip(px, py, 4, math.cos(a1), -math.sin(a1), CORNER_EPS * res, qx, qy)
+    if m == 0:
+        return
+    # Counter-clockwise of its second edge: -cos(a2)*x + sin(a2)*y >= 0.
+    m = _clip(qx, qy, m, -math.cos(a2), math.sin(a2), CORNER_EPS * res, px, py)
+    if m == 0:
+        return
+    nx_, ny_, dmin = _nearest_on_polygon(px, py, m)
+    if dmin >= rad:
+        return
+    if h != h:
+        edge[kk] = True
+        return
+    dmax2 = 0.0
+    fx = px[0]
+    fy = py[0]
+    for i in range(m):
+        d2 = px[i] * px[i] + py[i] * py[i]
+        if d2 > dmax2:
+            dmax2 = d2
+            fx = px[i]
+            fy = py[i]
+    dmax = math.sqrt(dmax2)
+    d_out = dmax if dmax < rad else rad
+    num, d = _target(h, z0, dmin, d_out, a)
+    if key < 0:
+        better = num > best[kk] * d  # visiting order decides ties
+    else:
+        v = num / d
+        better = v > best[kk] or (v == best[kk] and key < bkey[kk])
+    if better:
+        best[kk] = num / d
+        bd[kk] = d
+        bh[kk] = h
+        bkey[kk] = key
+        if h - z0 >= 0.0:
+            be[kk] = nx_
+            bn[kk] = ny_
+        elif dmax > 0.0:
+            # Farthest point: along the direction of the farthest vertex.
+            be[kk] = fx * d / dmax
+            bn[kk] = fy * d / dmax
+        else:
+            be[kk] = fx
+            bn[kk] = fy
+
+
+@njit(cache=True)
+def _sector_cell(dsm, r, c, u0, v0, z0, res, az0, step, n_az, rad, a, best, bd, be, bn, bh,
+                 edge, px, py, qx, qy, bkey):
+    h = dsm[r, c]
+    x_lo = (c - u0) * res
+    x_hi = (c + 1 - u0) * res
+    y_lo = (v0 - r - 1) * res
+    y_hi = (v0 - r) * res
+    # Quick reject: nearest point of the whole cell beyond the radius.
+    ddx = x_lo if x_lo > 0.0 else (-x_hi if x_hi < 0.0 else 0.0)
+    ddy = y_lo if y_lo > 0.0 else (-y_hi if y_hi < 0.0 else 0.0)
+    dd2 = ddx * ddx + ddy * ddy
+    if dd2 >= rad * rad or dd2 <= (CORNER_EPS * res) ** 2:
+        return  # out of range, or the cell contains the observer
+    kmin, kmax = _sector_span(x_lo, x_hi, y_lo, y_hi, az0, step, 1e-9)
     for k in range(kmin, kmax + 1):
-        kk = k % n_az
-        a1 = az0 + (k - 0.5) * step
-        a2 = az0 + (k + 0.5) * step
-        px[0] = x_lo
-        py[0] = y_lo
-        px[1] = x_hi
-        py[1] = y_lo
-        px[2] = x_hi
-        py[2] = y_hi
-        px[3] = x_lo
-        py[3] = y_hi
-        # Clockwise of the sector's first edge: cos(a1)*x - sin(a1)*y >= 0.
-        m = _clip(px, py, 4, math.cos(a1), -math.sin(a1), CORNER_EPS * res, qx, qy)
-        if m == 0:
-            continue
-        # Counter-clockwise of its second edge: -cos(a2)*x + sin(a2)*y >= 0.
-        m = _clip(qx, qy, m, -math.cos(a2), math.sin(a2), CORNER_EPS * res, px, py)
-        if m == 0:
-            continue
-        nx_, ny_, dmin = _nearest_on_polygon(px, py, m)
-        if dmin >= rad:
-            continue
-        if h != h:
-            edge[kk] = True
-            continue
-        dmax2 = 0.0
-        fx = px[0]
-        fy = py[0]
-        for i in range(m):
-            d2 = px[i] * px[i] + py[i] * py[i]
-            if d2 > dmax2:
-                dmax2 = d2
-                fx = px[i]
-                fy = py[i]
-        dmax = math.sqrt(dmax2)
-        d_out = dmax if dmax < rad else rad
-        num, d = _target(h, z0, dmin, d_out, a)
-        if num > best[kk] * d:
-            best[kk] = num / d
-            bd[kk] = d
-            bh[kk] = h
-            if h - z0 >= 0.0:
-                be[kk] = nx_
-                bn[kk] = ny_
-            elif dmax > 0.0:
-                # Farthest point: along the direction of the farthest vertex.
-                be[kk] = fx * d / dmax
-                bn[kk] = fy * d / dmax
-            else:
-                be[kk] = fx
-                bn[kk] = fy
+        _sector_eval(h, x_lo, x_hi, y_lo, y_hi, z0, res, az0, step, k, k % n_az, rad, a,
+                     best, bd, be, bn, bh, edge, px, py, qx, qy, -1, bkey)
 
 
 @njit(cache=True)
@@ -654,15 +679,8 @@ def _outside(x, y, xmin, xmax, ymin, ymax):
 
 
 @njit(cache=True)
-def sector_station(dsm, u0, v0, z0, res, az0, step, n_az, rad, hmax, a, has_nan,
-                   best, bd, be, bn, bh, edge):
-    """Sector-mode horizon of one station (all angles in radians).
-
-    Sector ``k`` spans azimuths ``az0 + (k -/+ 0.5) * step``; ``rad`` is the
-    range in metres.  Cells are visited in square rings around the observer
-    so the exact early exit can stop once no further ring can matter.
-    """
-    nrow, ncol = dsm.shape
+def _sector_init(nrow, ncol, u0, v0, res, az0, step, n_az, rad, best, bd, be, bn, bh, edge):
+    """Reset the outputs; set ``edge`` where the wedge-disk reaches outside the DSM."""
     for k in range(n_az):
         best[k] = -np.inf
         bd[k] = np.nan
@@ -687,10 +705,24 @@ def sector_station(dsm, u0, v0, z0, res, az0, step, n_az, rad, hmax, a, has_nan,
             if a1 < ac < a2:
                 if _outside(rad * math.sin(ac), rad * math.cos(ac), xmin, xmax, ymin, ymax):
                     edge[k] = True
+
+
+@njit(cache=True)
+def sector_station(dsm, u0, v0, z0, res, az0, step, n_az, rad, hmax, a, has_nan,
+                   best, bd, be, bn, bh, edge):
+    """Sector-mode horizon of one station (all angles in radians).
+
+    Sector ``k`` spans azimuths ``az0 + (k -/+ 0.5) * step``; ``rad`` is the
+    range in metres.  Cells are visited in square rings around the observer
+    so the exact early exit can stop once no further ring can matter.
+    """
+    nrow, ncol = dsm.shape
+    _sector_init(nrow, ncol, u0, v0, res, az0, step, n_az, rad, best, bd, be, bn, bh, edge)
     px = np.empty(8)
     py = np.empty(8)
     qx = np.empty(8)
     qy = np.empty(8)
+    bkey = np.zeros(n_az, np.int64)
     r0 = int(math.floor(v0))
     c0 = int(math.floor(u0))
     r0 = min(max(r0, 0), nrow - 1)
@@ -714,12 +746,12 @@ def sector_station(dsm, u0, v0, z0, res, az0, step, n_az, rad, hmax, a, has_nan,
                     c = c0 + dc
                     if 0 <= c < ncol:
                         _sector_cell(dsm, r, c, u0, v0, z0, res, az0, step, n_az, rad, a,
-                                     best, bd, be, bn, bh, edge, px, py, qx, qy)
+                                     best, bd, be, bn, bh, edge, px, py, qx, qy, bkey)
             else:
                 for c in (c0 - ring, c0 + ring):
                     if 0 <= c < ncol:
                         _sector_cell(dsm, r, c, u0, v0, z0, res, az0, step, n_az, rad, a,
-                                     best, bd, be, bn, bh, edge, px, py, qx, qy)
+                                     best, bd, be, bn, bh, edge, px, py, qx, qy, bkey)
 
 
 @njit(cache=True, parallel=True)
@@ -892,3 +924,504 @@ def grid_rays_tiled(dsm, wmax, ext, tile_rows, tile_cols, node_start, rows, cols
                 o_n[i, k] = dn * best_d
                 o_h[i, k] = best_h
                 o_edge[i, k] = edge
+
+
+@njit(cache=True, parallel=True)
+def grid_rays_tiled_nan(dsm, wmax, wnan, ext, tile_rows, tile_cols, node_start, rows, cols, zs, res,
+                    dir_e, dir_n, start, dcol, drow, tin, tout, t_max, a, has_nan,
+                    o_tan, o_d, o_e, o_n, o_h, o_edge):
+    """:func:`grid_rays_tiled` that keeps its skips with nodata in the DSM.
+
+    ``wnan`` is :func:`window_max` of the nodata mask (1.0 where nodata): per
+    azimuth and tile it tells which chunks of the table may hold nodata, so
+    only those are scanned for ``edge`` after the early exit, and the others
+    can still be skipped.  The result equals :func:`grid_rays`.
+
+    From :func:`grid_rays_tiled`:
+
+    Nodes ``node_start[j]:node_start[j+1]`` form tile ``j`` whose nodes lie in
+    the cell box ``[tile_rows[j], +ext] x [tile_cols[j], +ext]``, so ``wmax``
+    at the tile's corner plus a table offset bounds the height of the cell any
+    of its nodes meets at that offset.  Per azimuth and tile, the suffix
+    maximum of that bound along the table gives a distance-dependent exit,
+    and the maximum over each chunk of ``CHUNK`` entries lets a node skip the
+    chunk when none of its cells can rise above the current maximum (also
+    below the eye, using the chunk's farthest distance).  Both are exact: the
+    result equals :func:`grid_rays`.
+    """
+    nrow, ncol = dsm.shape
+    n_tiles = tile_rows.shape[0]
+    max_len = 0
+    for k in range(dir_e.shape[0]):
+        if start[k + 1] - start[k] > max_len:
+            max_len = start[k + 1] - start[k]
+    n_chunk_max = max_len // CHUNK + 2
+    for j in prange(n_tiles):
+        suf = np.empty(max_len + 1)
+        cmax = np.empty(n_chunk_max)
+        cnan = np.zeros(n_chunk_max, np.bool_)
+        nsuf = np.zeros(n_chunk_max + 1, np.bool_)
+        tr = tile_rows[j]
+        tc = tile_cols[j]
+        for k in range(dir_e.shape[0]):
+            s0 = start[k]
+            s1 = start[k + 1]
+            nent = s1 - s0
+            n_chunks = (nent + CHUNK - 1) // CHUNK
+            suf[nent] = -np.inf
+            for q in range(n_chunks):
+                cmax[q] = -np.inf
+                cnan[q] = False
+            for m in range(s1 - 1, s0 - 1, -1):
+                rr = tr + drow[m] + ext
+                cc = tc + dcol[m] + ext
+                b = -np.inf
+                if 0 <= rr < nrow + ext and 0 <= cc < ncol + ext:
+                    b = wmax[rr, cc]
+                    if has_nan and wnan[rr, cc] > 0.0:
+                        cnan[(m - s0) // CHUNK] = True
+                nxt = suf[m - s0 + 1]
+                suf[m - s0] = b if b > nxt else nxt
+                q = (m - s0) // CHUNK
+                if b > cmax[q]:
+                    cmax[q] = b
+            nsuf[n_chunks] = False
+            for q in range(n_chunks - 1, -1, -1):
+                nsuf[q] = nsuf[q + 1] or cnan[q]
+            de = dir_e[k]
+            dn = dir_n[k]
+            for i in range(node_start[j], node_start[j + 1]):
+                z0 = zs[i]
+                if z0 != z0:
+                    continue
+                r0 = rows[i]
+                c0 = cols[i]
+                _, _, _, _, tlx = _setup_axis(c0 + 0.5, de, ncol)
+                _, _, _, _, tly = _setup_axis(r0 + 0.5, -dn, nrow)
+                t_leave = tlx if tlx < tly else tly
+                edge = t_leave < t_max
+                t_end = t_max if t_max < t_leave else t_leave
+                d_end = t_end * res
+                best = -np.inf
+                best_d = np.nan
+                best_h = np.nan
+                scan_only = False
+                done = False
+                for q in range(n_chunks):
+                    m0 = s0 + q * CHUNK
+                    m1 = min(m0 + CHUNK, s1)
+                    if tin[m0] >= t_end:
+                        break
+                    if scan_only:
+                        if not nsuf[q]:
+                            break  # no nodata left on the ray
+                        if not cnan[q]:
+                            continue
+                    elif not cnan[q] or edge:
+                        cm = cmax[q] - z0
+                        if cm > 0.0:
+                            skip = cm <= best * (tin[m0] * res)
+                        else:
+                            t_o = tout[m1 - 1]
+                            if t_o > t_end:
+                                t_o = t_end
+                            skip = cm <= best * (t_o * res)
+                        if skip:
+                            continue
+                    for m in range(m0, m1):
+                        t_i = tin[m]
+                        if t_i >= t_end:
+                            done = True
+                            break
+                        if t_i <= CORNER_EPS:
+                            continue
+                        r = r0 + drow[m]
+                        c = c0 + dcol[m]
+                        if r < 0 or r >= nrow or c < 0 or c >= ncol:
+                            continue
+                        h = dsm[r, c]
+                        if h != h:
+                            edge = True
+                            if scan_only:
+                                done = True
+                                break
+                            continue
+                        if scan_only:
+                            continue
+                        d_in = t_i * res
+                        dh_max = suf[m - s0] - z0
+                        bd = d_in if dh_max > 0.0 else d_end
+                        if dh_max <= best * bd:
+                            if edge or not nsuf[q]:
+                                done = True
+                                break
+                            scan_only = True
+                            continue
+                        t_o = tout[m]
+                        if t_o > t_end:
+                            t_o = t_end
+                        num, d = _target(h, z0, d_in, t_o * res, a)
+                        if num > best * d:
+                            best = num / d
+                            best_d = d
+                            best_h = h
+                    if done:
+                        break
+                o_tan[i, k] = best
+                o_d[i, k] = best_d
+                o_e[i, k] = de * best_d
+                o_n[i, k] = dn * best_d
+                o_h[i, k] = best_h
+                o_edge[i, k] = edge
+
+
+# --------------------------------------------------------------------------
+# Max-height pyramid and the fast (pruned) kernels.  Every pruning rule
+# below compares an upper bound of what a block (or the rest of a ray) can
+# reach with the maximum found so far, so results equal the plain kernels.
+# --------------------------------------------------------------------------
+
+@njit(cache=True)
+def build_pyramid(dsm, n_lev):
+    """Maxima and nodata flags of ``2**l`` square blocks, ``l = 1 .. n_lev``.
+
+    Returns ``(hmx, nanf, off, nr, nc, n_nan)``: block ``(br, bc)`` of level
+    ``l`` is entry ``off[l] + br * nc[l] + bc`` of the flat ``hmx`` (maximum
+    height, NaN ignored, -inf if none) and ``nanf`` (1 if it holds nodata);
+    ``n_nan`` counts the nodata cells.
+    """
+    nrow, ncol = dsm.shape
+    off = np.zeros(n_lev + 1, np.int64)
+    nr = np.zeros(n_lev + 1, np.int64)
+    nc = np.zeros(n_lev + 1, np.int64)
+    total = 0
+    for lv in range(1, n_lev + 1):
+        nr[lv] = (nrow + (1 << lv) - 1) >> lv
+        nc[lv] = (ncol + (1 << lv) - 1) >> lv
+        off[lv] = total
+        total += nr[lv] * nc[lv]
+    hmx = np.empty(total)
+    nanf = np.empty(total, np.uint8)
+    n_nan = 0
+    w = nc[1]
+    o = off[1]
+    for br in range(nr[1]):
+        ra = 2 * br
+        rb = ra + 1 if ra + 1 < nrow else ra  # odd sizes: repeat the last row/col
+        for bc in range(w):
+            ca = 2 * bc
+            cb = ca + 1 if ca + 1 < ncol else ca
+            h0 = dsm[ra, ca]
+            h1 = dsm[ra, cb]
+            h2 = dsm[rb, ca]
+            h3 = dsm[rb, cb]
+            m = -np.inf
+            m = h0 if h0 > m else m  # NaN compares false: ignored
+            m = h1 if h1 > m else m
+            m = h2 if h2 > m else m
+            m = h3 if h3 > m else m
+            hmx[o + br * w + bc] = m
+            nanf[o + br * w + bc] = (h0 != h0) | (h1 != h1) | (h2 != h2) | (h3 != h3)
+    for r in range(nrow):
+        for c in range(ncol):
+            n_nan += dsm[r, c] != dsm[r, c]
+    for lv in range(2, n_lev + 1):
+        o = off[lv]
+        w = nc[lv]
+        po = off[lv - 1]
+        pw = nc[lv - 1]
+        ph = nr[lv - 1]
+        for br in range(nr[lv]):
+            for bc in range(w):
+                m = -np.inf
+                f = 0
+                for pr in range(2 * br, min(2 * br + 2, ph)):
+                    for pc in range(2 * bc, min(2 * bc + 2, pw)):
+                        j = po + pr * pw + pc
+                        if hmx[j] > m:
+                            m = hmx[j]
+                        f |= nanf[j]
+                hmx[o + br * w + bc] = m
+                nanf[o + br * w + bc] = f
+    return hmx, nanf, off, nr, nc, n_nan
+
+
+@njit(cache=True)
+def _box_dist(x_lo, x_hi, y_lo, y_hi):
+    """Nearest and farthest distance of a box from the origin."""
+    ddx = x_lo if x_lo > 0.0 else (-x_hi if x_hi < 0.0 else 0.0)
+    ddy = y_lo if y_lo > 0.0 else (-y_hi if y_hi < 0.0 else 0.0)
+    fx = x_hi if x_hi > -x_lo else -x_lo
+    fy = y_hi if y_hi > -y_lo else -y_lo
+    return math.sqrt(ddx * ddx + ddy * ddy), math.sqrt(fx * fx + fy * fy)
+
+
+@njit(cache=True)
+def _bound(hm, z0, d_in, d_out, a):
+    """Upper bound of tan(el) of any cell top <= ``hm`` at distances [d_in, d_out]."""
+    num, d = _target(hm, z0, d_in, d_out, a)
+    v = num / d
+    return v + 1e-12 * abs(v)  # head-room for rounding: never prune a tie
+
+
+@njit(cache=True)
+def _seed_ray(dsm, u0, v0, z0, res, de, dn, t_max, dh_max, a):
+    """Cell of the highest elevation on one ray (simplified traversal), or (-1, -1).
+
+    Only used to seed sector maxima, so corner side cells and nodata are
+    ignored; the cell found is then evaluated exactly.
+    """
+    nrow, ncol = dsm.shape
+    du = de
+    dv = -dn
+    c, sc, tmx, tdx, tlx = _setup_axis(u0, du, ncol)
+    r, sr, tmy, tdy, tly = _setup_axis(v0, dv, nrow)
+    t_leave = tlx if tlx < tly else tly
+    t_end = t_max if t_max < t_leave else t_leave
+    best = -np.inf
+    br = -1
+    bc = -1
+    t_in = 0.0
+    while True:
+        t_out = tmx if tmx < tmy else tmy
+        if t_in > CORNER_EPS:
+            h = dsm[r, c]
+            if h == h:
+                d_in = t_in * res
+                if dh_max > 0.0 and dh_max <= best * d_in:
+                    break
+                t_o = t_out if t_out < t_end else t_end
+                num, d = _target(h, z0, d_in, t_o * res, a)
+                if num > best * d:
+                    best = num / d
+                    br = r
+                    bc = c
+        if t_out >= t_end:
+            break
+        if tmx < tmy:
+            c += sc
+            tmx += tdx
+        else:
+            r += sr
+            tmy += tdy
+        if r < 0 or r >= nrow or c < 0 or c >= ncol:
+            break
+        t_in = t_out
+    return br, bc
+
+
+@njit(cache=True)
+def _fast_cell(dsm, r, c, r0, c0, u0, v0, z0, res, az0, step, n_az, rad, a, only_k, best, bd,
+               be, bn, bh, edge, px, py, qx, qy, bkey):
+    """:func:`_sector_cell` that skips sectors the cell cannot raise (exact).
+
+    With ``only_k >= 0`` only that sector is updated.  Ties are broken by
+    :func:`sector_station`'s ring order around cell ``(r0, c0)``.
+    """
+    h = dsm[r, c]
+    x_lo = (c - u0) * res
+    x_hi = (c + 1 - u0) * res
+    y_lo = (v0 - r - 1) * res
+    y_hi = (v0 - r) * res
+    ddx = x_lo if x_lo > 0.0 else (-x_hi if x_hi < 0.0 else 0.0)
+    ddy = y_lo if y_lo > 0.0 else (-y_hi if y_hi < 0.0 else 0.0)
+    dd2 = ddx * ddx + ddy * ddy
+    if dd2 >= rad * rad or dd2 <= (CORNER_EPS * res) ** 2:
+        return
+    bnd = np.inf
+    if h == h:
+        dmin, dmax = _box_dist(x_lo, x_hi, y_lo, y_hi)
+        bnd = _bound(h, z0, dmin, dmax if dmax < rad else rad, a)
+    dr = r - r0
+    dc = c - c0
+    ring = max(abs(dr), abs(dc))
+    key = (ring << 40) + (dr + ring) * (2 * ring + 1) + dc + ring
+    kmin, kmax = _sector_span(x_lo, x_hi, y_lo, y_hi, az0, step, 1e-9)
+    for k in range(kmin, kmax + 1):
+        kk = k % n_az
+        if only_k >= 0 and kk != only_k:
+            continue
+        if h != h:
+            if edge[kk]:
+                continue
+        elif bnd < best[kk]:
+            continue
+        _sector_eval(h, x_lo, x_hi, y_lo, y_hi, z0, res, az0, step, k, kk, rad, a,
+                     best, bd, be, bn, bh, edge, px, py, qx, qy, key, bkey)
+
+
+LEAF_LEVEL = 2  # pyramid level whose blocks are scanned cell by cell
+
+
+@njit(cache=True)
+def sector_station_fast(dsm, hmx, nanf, off, pnr, pnc, u0, v0, z0, res, az0, step, n_az,
+                        rad, hmax, a, best, bd, be, bn, bh, edge):
+    """:func:`sector_station` pruned with the max-height pyramid (same result).
+
+    The cells crossed by each sector's boundary rays seed the maxima; then
+    the pyramid is walked depth first, nearest blocks first, and a block is
+    only opened if its maximum height, at its nearest distance, could beat
+    the current maximum of one of the sectors it overlaps (or it holds
+    nodata that could still set a sector's ``edge``).  Cells that pass are
+    clipped exactly like :func:`sector_station` does.
+    """
+    nrow, ncol = dsm.shape
+    n_lev = off.shape[0] - 1
+    _sector_init(nrow, ncol, u0, v0, res, az0, step, n_az, rad, best, bd, be, bn, bh, edge)
+    px = np.empty(8)
+    py = np.empty(8)
+    qx = np.empty(8)
+    qy = np.empty(8)
+    bkey = np.zeros(n_az, np.int64)
+    r0 = min(max(int(math.floor(v0)), 0), nrow - 1)
+    c0 = min(max(int(math.floor(u0)), 0), ncol - 1)
+    t_max = rad / res
+    for j in range(n_az):
+        b = az0 + (j - 0.5) * step
+        de = math.sin(b)
+        dn = math.cos(b)
+        if abs(de) < 1e-15:
+            de = 0.0
+        if abs(dn) < 1e-15:
+            dn = 0.0
+        rr, cc = _seed_ray(dsm, u0, v0, z0, res, de, dn, t_max, hmax - z0, a)
+        if rr >= 0:
+            for kk in (j - 1 if j > 0 else n_az - 1, j):
+                _fast_cell(dsm, rr, cc, r0, c0, u0, v0, z0, res, az0, step, n_az, rad, a, kk,
+                           best, bd, be, bn, bh, edge, px, py, qx, qy, bkey)
+    # Depth-first walk; top blocks pushed farthest first.
+    ntop = pnr[n_lev] * pnc[n_lev]
+    cap = ntop + 4 * (n_lev + 1)
+    s_l = np.empty(cap, np.int64)
+    s_r = np.empty(cap, np.int64)
+    s_c = np.empty(cap, np.int64)
+    dtop = np.empty(ntop)
+    for i in range(ntop):
+        br = i // pnc[n_lev]
+        bc = i % pnc[n_lev]
+        sz = 1 << n_lev
+        dmin, _ = _box_dist((bc * sz - u0) * res, ((bc + 1) * sz - u0) * res,
+                            (v0 - (br + 1) * sz) * res, (v0 - br * sz) * res)
+        dtop[i] = dmin
+    order = np.argsort(-dtop)
+    sp = 0
+    for i in order:
+        s_l[sp] = n_lev
+        s_r[sp] = i // pnc[n_lev]
+        s_c[sp] = i % pnc[n_lev]
+        sp += 1
+    cd = np.empty(4)
+    ci = np.empty(4, np.int64)
+    while sp > 0:
+        sp -= 1
+        lv = s_l[sp]
+        br = s_r[sp]
+        bc = s_c[sp]
+        sz = 1 << lv
+        r_lo = br * sz
+        c_lo = bc * sz
+        r_hi = min(r_lo + sz, nrow)
+        c_hi = min(c_lo + sz, ncol)
+        x_lo = (c_lo - u0) * res
+        x_hi = (c_hi - u0) * res
+        y_lo = (v0 - r_hi) * res
+        y_hi = (v0 - r_lo) * res
+        dmin, dmax = _box_dist(x_lo, x_hi, y_lo, y_hi)
+        if dmin >= rad:
+            continue
+        idx = off[lv] + br * pnc[lv] + bc
+        hm = hmx[idx]
+        has_n = nanf[idx] != 0
+        if hm == -np.inf and not has_n:
+            continue
+        if dmin > 2.0 * CORNER_EPS * res:
+            bnd = -np.inf
+            if hm > -np.inf:
+                bnd = _bound(hm, z0, dmin, dmax if dmax < rad else rad, a)
+            kmin, kmax = _sector_span(x_lo, x_hi, y_lo, y_hi, az0, step, 1e-6)
+            need = False
+            for k in range(kmin, kmax + 1):
+                kk = k % n_az
+                if bnd >= best[kk] or (has_n and not edge[kk]):
+                    need = True
+                    break
+            if not need:
+                continue
+        if lv <= LEAF_LEVEL:
+            for r in range(r_lo, r_hi):
+                for c in range(c_lo, c_hi):
+                    _fast_cell(dsm, r, c, r0, c0, u0, v0, z0, res, az0, step, n_az, rad, a,
+                               -1, best, bd, be, bn, bh, edge, px, py, qx, qy, bkey)
+            continue
+        # Children, nearest on top of the stack.
+        n_ch = 0
+        for q in range(4):
+            cr = 2 * br + (q >> 1)
+            cc = 2 * bc + (q & 1)
+            if cr >= pnr[lv - 1] or cc >= pnc[lv - 1]:
+                continue
+            h2 = sz >> 1
+            d2, _ = _box_dist((cc * h2 - u0) * res, ((cc + 1) * h2 - u0) * res,
+                              (v0 - (cr + 1) * h2) * res, (v0 - cr * h2) * res)
+            cd[n_ch] = d2
+            ci[n_ch] = q
+            n_ch += 1
+        for _ in range(n_ch):
+            jmax = 0
+            for j in range(1, n_ch):
+                if cd[j] > cd[jmax]:
+                    jmax = j
+            q = ci[jmax]
+            cd[jmax] = -1.0
+            s_l[sp] = lv - 1
+            s_r[sp] = 2 * br + (q >> 1)
+            s_c[sp] = 2 * bc + (q & 1)
+            sp += 1
+
+
+@njit(cache=True, parallel=True)
+def batch_sectors_fast(dsm, hmx, nanf, off, pnr, pnc, us, vs, zs, res, az0s, step, n_az,
+                       rad, hmax, a, o_tan, o_d, o_e, o_n, o_h, o_edge):
+    """:func:`batch_sectors` through :func:`sector_station_fast`."""
+    for i in prange(us.shape[0]):
+        if zs[i] != zs[i]:
+            continue
+        sector_station_fast(dsm, hmx, nanf, off, pnr, pnc, us[i], vs[i], zs[i], res, az0s[i],
+                            step, n_az, rad, hmax, a, o_tan[i], o_d[i], o_e[i], o_n[i],
+                            o_h[i], o_edge[i])
+
+
+@njit(cache=True)
+def any_inf(arr):
+    """Does the array hold +-inf?"""
+    n = 0
+    for v in arr.ravel():
+        n += (v == np.inf) | (v == -np.inf)  # branch-free: vectorises
+    return n > 0
+
+
+@njit(cache=True)
+def nan_cells(dsm, n):
+    """Rows and columns of the ``n`` nodata cells, row by row."""
+    rr = np.empty(n, np.int64)
+    cc = np.empty(n, np.int64)
+    m = 0
+    for r in range(dsm.shape[0]):
+        for c in range(dsm.shape[1]):
+            if dsm[r, c] != dsm[r, c]:
+                rr[m] = r
+                cc[m] = c
+                m += 1
+    return rr, cc
+
+
+@njit(cache=True)
+def batch_sectors_fast_serial(dsm, hmx, nanf, off, pnr, pnc, us, vs, zs, res, az0s, step,
+                              n_az, rad, hmax, a, o_tan, o_d, o_e, o_n, o_h, o_edge):
+    """Serial :func:`batch_sectors_fast`, for a handful of stations."""
+    for i in range(us.shape[0]):
+        if zs[i] != zs[i]:
+            continue
+        sector_station_fast(dsm, hmx, nanf, off, pnr, pnc, us[i], vs[i], zs[i], res, az0s[i],
+                            step, n_az, rad, hmax, a, o_tan[i], o_d[i], o_e[i], o_n[i],
+                            o_h[i], o_edge[i])

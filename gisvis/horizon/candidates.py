@@ -133,7 +133,7 @@ def horizon_grid(dsm, x: float, y: float, *, half_width_m: float = 30.0, spacing
                  observer_height_m: float = 1.5, step_deg: float = 1.0,
                  max_distance_m: float = 300.0, mode: str = "ray", edge_policy: str = "ignore",
                  north: str = "grid", curvature: bool = False,
-                 refraction_coeff: float = 0.13) -> HorizonGrid:
+                 refraction_coeff: float = 0.13, _fast: bool = True) -> HorizonGrid:
     """Horizons of every node of a square candidate grid centred near ``(x, y)``.
 
     Parameters
@@ -151,6 +151,9 @@ refraction_coeff
         As in :func:`gisvis.horizon.sweep.compute_horizon`.  With
         ``north="true"`` the meridian convergence of the centre node is used
         for all nodes (it varies by ~1e-5 degrees over 100 m).
+    _fast : bool
+        Private: ``False`` runs the previous kernels (reference path for tests
+        and benchmarks).  Same results.
 
     Returns
     -------
@@ -216,7 +219,7 @@ refraction_coeff
                              observer_height_m=observer_height_m, step_deg=step,
                              max_distance_m=rad, mode="sector", edge_policy=edge_policy,
                              north=north, curvature=curvature,
-                             refraction_coeff=refraction_coeff, errors="mask")
+                             refraction_coeff=refraction_coeff, errors="mask", _fast=_fast)
         el = out["el_deg"].reshape(shape)
         dist = out["dist_m"].reshape(shape)
         edge = out["edge"].reshape(shape)
@@ -241,9 +244,29 @@ refraction_coeff
                 node_start.append(node_start[-1] + ii.size)
         order = np.concatenate(order)
         ext = (TILE - 1) * step_cells
-        wmax = K.window_max(arr, ext)
-        flat_r = rr.ravel()[order].astype(np.int64)
-        flat_c = cg.ravel()[order].astype(np.int64)
+        kr = rr.ravel()[order].astype(np.int64)
+        kc = cg.ravel()[order].astype(np.int64)
+        tile_r = np.array(tile_r, np.int64)
+        tile_c = np.array(tile_c, np.int64)
+        sub = arr
+        if _fast:
+            # Only cells within range of the nodes matter: crop (whole-cell
+            # shifts keep the arithmetic exact), then the tile bounds also
+            # cover nodata.
+            pad = int(math.ceil(t_max)) + 2
+            r_lo = max(int(rows.min()) - pad, 0)
+            r_hi = min(int(rows.max()) + pad + 1, nrow)
+            c_lo = max(int(cols.min()) - pad, 0)
+            c_hi = min(int(cols.max()) + pad + 1, ncol)
+            if r_hi > r_lo and c_hi > c_lo:
+                sub = np.ascontiguousarray(arr[r_lo:r_hi, c_lo:c_hi])
+                kr = kr - r_lo
+                kc = kc - c_lo
+                tile_r = tile_r - r_lo
+                tile_c = tile_c - c_lo
+                has_nan = bool(np.isnan(sub).any())
+        wmax = K.window_max(sub, ext)
+        flat_r, flat_c = kr, kc
         zf = z.ravel()[order].copy()
         n = zf.size
         # The kernel fills every valid node's row; invalid rows are set below.
@@ -253,10 +276,17 @@ refraction_coeff
         o_n = np.empty((n, n_az))
         o_h = np.empty((n, n_az))
         o_edge = np.empty((n, n_az), bool)
-        K.grid_rays_tiled(arr, wmax, ext, np.array(tile_r, np.int64), np.array(tile_c, np.int64),
-                          np.array(node_start, np.int64), flat_r, flat_c, zf, res, de, dn,
-                          start, dcol, drow, tin, tout, t_max, a, has_nan,
-                          o_tan, o_d, o_e, o_n, o_h, o_edge)
+        if _fast:
+            wnan = (K.window_max(np.isnan(sub).astype(np.float64), ext) if has_nan
+                    else np.zeros((1, 1)))
+            K.grid_rays_tiled_nan(sub, wmax, wnan, ext, tile_r, tile_c,
+                                  np.array(node_start, np.int64), flat_r, flat_c, zf, res, de,
+                                  dn, start, dcol, drow, tin, tout, t_max, a, has_nan,
+                                  o_tan, o_d, o_e, o_n, o_h, o_edge)
+        else:
+            K.grid_rays_tiled(sub, wmax, ext, tile_r, tile_c, np.array(node_start, np.int64),
+                              flat_r, flat_c, zf, res, de, dn, start, dcol, drow, tin, tout,
+                              t_max, a, has_nan, o_tan, o_d, o_e, o_n, o_h, o_edge)
         inv = np.empty_like(order)
         inv[order] = np.arange(n)
         o_tan, o_d, o_edge = o_tan[inv], o_d[inv], o_edge[inv]

@@ -62,11 +62,20 @@ Geometry
 * **Curvature.**  Off by default.  ``curvature=True`` lowers a target at
   distance ``d`` by ``d**2 / (2 R) * (1 - k)`` with ``R = 6371000 m`` and
   ``k = refraction_coeff`` (default 0.13).
-* **Speed.**  Rays stop as soon as no farther cell can rise above the
-  current maximum given the DSM's maximum height (exact).  If the DSM holds
-  nodata, the rest of such a ray is still checked for nodata so ``edge``
-  stays exact: against the list of nodata cells in range when there are at
-  most 256 of them, else by scanning on.
+* **Speed.**  Only the window within range of the stations is used
+  (cropped by whole cells, so the arithmetic is unchanged).  Rays stop as
+  soon as no farther cell can rise above the current maximum given the
+  window's maximum height (exact).  If the DSM holds nodata, the rest of
+  such a ray is still checked for nodata so ``edge`` stays exact: against
+  the list of nodata cells in range when there are at most 256 of them,
+  else by scanning on.  Sector mode first evaluates the cells where each
+  sector's boundary rays peak, then walks a max-height pyramid (blocks of
+  2, 4, 8, ... cells) nearest first and only opens a block whose maximum
+  height, at its nearest distance, could beat the maximum of a sector it
+  overlaps (or whose nodata could still set a sector's ``edge``); cells that
+  pass are clipped as above.  Exact ties go to the cell the plain ring walk
+  would keep.  The plain kernels stay available (``_fast=False``) and the
+  tests check that both agree.
 """
 
 from __future__ import annotations
@@ -189,6 +198,12 @@ def load_dsm(dsm, *, x=None, y=None, max_distance_m=None):
     ParameterError
         Array and grid shapes disagree, or bad ``max_distance_m``.
     """
+    return _load_dsm(dsm, x, y, max_distance_m, True)
+
+
+def _load_dsm(dsm, x, y, max_distance_m, check_inf):
+    """:func:`load_dsm`; ``check_inf=False`` leaves +-inf in an array input
+    (the caller handles them in the window it uses)."""
     if isinstance(dsm, tuple):
         if len(dsm) != 2 or not isinstance(dsm[1], Grid):
             raise ParameterError("dsm must be a path or a tuple (array, Grid)")
@@ -196,7 +211,7 @@ def load_dsm(dsm, *, x=None, y=None, max_distance_m=None):
         grid = dsm[1]
         if arr.ndim != 2 or arr.shape != grid.shape:
             raise ParameterError(f"DSM array shape {arr.shape} != grid shape {grid.shape}")
-        if not np.isfinite(arr).all():
+        if check_inf and K.any_inf(arr):
             arr = np.where(np.isfinite(arr), arr, np.nan)
         if grid.crs is not None and not isinstance(grid.crs, CRS):
             grid = dataclasses.replace(grid, crs=to_crs(grid.crs))
@@ -265,7 +280,8 @@ def observer_z(dsm, grid, x, y):
 
 
 # Rays can jump over 2**BLOCK_SHIFT square blocks that cannot raise their
-# horizon (exact; tested).  Off: on the test scenes it did not pay for itself.
+# horizon (exact; tested).  Off: 3-5x slower on the benchmark scenes (block
+# shifts 2-4): the per-ray bookkeeping costs more than the cells it skips.
 BLOCK_SHIFT = 0
 
 
@@ -277,6 +293,32 @@ def block_max(dsm, shift):
     pad = np.full((nbr * b, nbc * b), -np.inf)
     pad[:nrow, :ncol] = np.where(np.isnan(dsm), np.inf, dsm)
     return np.ascontiguousarray(pad.reshape(nbr, b, nbc, b).max(axis=(1, 3)))
+
+
+def _pyramid_levels(shape):
+    """Pyramid depth leaving at most 8 x 8 top blocks."""
+    n = 1
+    while max(shape) > (8 << n):
+        n += 1
+    return n
+
+
+def _window(arr, us, vs, valid, t_max):
+    """Crop ``arr`` to the cells within ``t_max`` (+2) cells of the valid stations.
+
+    Returns ``(window, row_offset, col_offset)``; the window is C-contiguous.
+    """
+    if not valid.any():
+        return arr, 0, 0
+    pad = t_max + 2.0
+    nrow, ncol = arr.shape
+    r0 = max(int(math.floor(vs[valid].min() - pad)), 0)
+    r1 = min(int(math.ceil(vs[valid].max() + pad)), nrow)
+    c0 = max(int(math.floor(us[valid].min() - pad)), 0)
+    c1 = min(int(math.ceil(us[valid].max() + pad)), ncol)
+    if (r0, c0, r1, c1) == (0, 0, nrow, ncol) or r1 <= r0 or c1 <= c0:
+        return arr, 0, 0  # whole DSM, or every station far outside it
+    return np.ascontiguousarray(arr[r0:r1, c0:c1]), r0, c0
 
 
 def meridian_convergence(crs, x, y) -> np.ndarray:
@@ -340,7 +382,7 @@ def horizon_arrays(dsm, xs, ys, *, zs=None, heights=None, observer_height_m: flo
                    step_deg: float = 1.0, max_distance_m: float = 300.0, mode: str = "ray",
                    edge_policy: str = "ignore", north: str = "grid", curvature: bool = False,
                    refraction_coeff: float = 0.13, errors: str = "raise",
-                   progress: bool = False, chunk_size: int = 4096) -> dict:
+                   progress: bool = False, chunk_size: int = 4096, _fast: bool = True) -> dict:
     """Horizons of many stations as arrays (one parallel kernel call per chunk).
 
     Parameters
@@ -373,6 +415,9 @@ def horizon_arrays(dsm, xs, ys, *, zs=None, heights=None, observer_height_m: flo
         Show a tqdm bar over chunks.
     chunk_size : int
         Stations per kernel call.
+    _fast : bool
+        Private: ``False`` runs the plain (unpruned) kernels, kept as the
+        reference path for tests and benchmarks.  Same results.
 
     Returns
     -------
@@ -392,8 +437,27 @@ def horizon_arrays(dsm, xs, ys, *, zs=None, heights=None, observer_height_m: flo
         raise ParameterError(f"errors must be 'raise' or 'mask', got {errors!r}")
     if not isinstance(chunk_size, numbers.Integral) or chunk_size < 1:
         raise ParameterError(f"chunk_size must be a positive integer, got {chunk_size!r}")
-    arr, grid = load_dsm(dsm, x=xs, y=ys, max_distance_m=rad)
-    xs, ys, z, hts, given, valid = _stations(grid, arr, xs, ys, zs, heights,
+    arr, grid = _load_dsm(dsm, xs, ys, rad, not _fast)
+    if _fast:
+        # +-inf only matter inside the window: they are replaced there.
+        arr_full = arr
+        xa = np.atleast_1d(np.asarray(xs, float)).ravel()
+        ya = np.atleast_1d(np.asarray(ys, float)).ravel()
+        r_off = c_off = 0
+        if xa.shape == ya.shape:  # else _stations raises
+            vv, uu = grid.rowcol(xa, ya)
+            ok = np.isfinite(uu) & np.isfinite(vv)
+            arr, r_off, c_off = _window(arr, uu, vv, ok, rad / float(grid.res))
+        if K.any_inf(arr):
+            arr = np.where(np.isfinite(arr), arr, np.nan)
+            if r_off == 0 and c_off == 0 and arr.shape == arr_full.shape:
+                arr_full = arr
+            else:
+                arr_full = arr_full.copy()
+                arr_full[r_off:r_off + arr.shape[0], c_off:c_off + arr.shape[1]] = arr
+    else:
+        arr_full, r_off, c_off = arr, 0, 0
+    xs, ys, z, hts, given, valid = _stations(grid, arr_full, xs, ys, zs, heights,
                                              observer_height_m, errors)
     n = xs.size
     if north == "true":
@@ -409,14 +473,34 @@ def horizon_arrays(dsm, xs, ys, *, zs=None, heights=None, observer_height_m: flo
     res = float(grid.res)
     us = np.where(valid, (xs - grid.x0) / res, 0.0)
     vs = np.where(valid, (grid.y_top - ys) / res, 0.0)
-    hmax = float(arr.max())
-    has_nan = math.isnan(hmax)
-    nan_r = nan_c = np.zeros(0, np.int64)
-    if has_nan:
-        nan_mask = np.isnan(arr)
-        hmax = float(np.nanmax(arr)) if not nan_mask.all() else 0.0
-        if nan_mask.sum() <= 200_000:  # else rays scan on for nodata
-            nan_r, nan_c = (np.ascontiguousarray(v, dtype=np.int64) for v in np.nonzero(nan_mask))
+    if _fast:
+        # Only the window within range of the stations matters (``arr`` is
+        # already cropped to it); shifting by whole cells keeps every ray's
+        # arithmetic exact.
+        us = np.where(valid, us - c_off, 0.0)
+        vs = np.where(valid, vs - r_off, 0.0)
+        pyr = None
+        if mode == "sector":
+            pyr = K.build_pyramid(arr, _pyramid_levels(arr.shape))
+        flat = arr.ravel()
+        hmax = float(np.fmax.reduce(flat))  # ignores NaN
+        n_nan = int(np.count_nonzero(np.isnan(flat))) if math.isnan(float(flat.sum())) else 0
+        has_nan = n_nan > 0
+        if math.isnan(hmax):
+            hmax = 0.0
+        nan_r = nan_c = np.zeros(0, np.int64)
+        if has_nan and n_nan <= 200_000:  # else rays scan on for nodata
+            nan_r, nan_c = K.nan_cells(arr, n_nan)
+    else:
+        hmax = float(arr.max())
+        has_nan = math.isnan(hmax)
+        nan_r = nan_c = np.zeros(0, np.int64)
+        if has_nan:
+            nan_mask = np.isnan(arr)
+            hmax = float(np.nanmax(arr)) if not nan_mask.all() else 0.0
+            if nan_mask.sum() <= 200_000:  # else rays scan on for nodata
+                nan_r, nan_c = (np.ascontiguousarray(v, dtype=np.int64)
+                                for v in np.nonzero(nan_mask))
 
     bmax = block_max(arr, BLOCK_SHIFT) if BLOCK_SHIFT > 0 else np.zeros((1, 1))
     o_tan = np.full((n, n_az), -np.inf)
@@ -449,6 +533,11 @@ def horizon_arrays(dsm, xs, ys, *, zs=None, heights=None, observer_height_m: flo
                      np.ascontiguousarray(idx[sl]), rad / res, hmax, a, has_nan, nan_r, nan_c,
                      bmax, BLOCK_SHIFT, o_tan[sl], o_d[sl], o_e[sl], o_n[sl], o_h[sl],
                      o_edge[sl])
+            elif _fast:
+                kern = K.batch_sectors_fast if e - s >= 8 else K.batch_sectors_fast_serial
+                kern(arr, pyr[0], pyr[1], pyr[2], pyr[3], pyr[4], us[sl].copy(),
+                     vs[sl].copy(), zc, res, np.radians(-conv[sl]), math.radians(step), n_az,
+                     rad, hmax, a, o_tan[sl], o_d[sl], o_e[sl], o_n[sl], o_h[sl], o_edge[sl])
             else:
                 K.batch_sectors(arr, us[sl].copy(), vs[sl].copy(), zc, res,
                                 np.radians(-conv[sl]), math.radians(step), n_az, rad, hmax,

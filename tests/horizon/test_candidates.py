@@ -100,3 +100,23 @@ def test_bad_grid_input(kw, err):
     args.update(kw)
     with pytest.raises(err):
         horizon_grid((dsm, g), args.pop("x"), args.pop("y"), **args)
+
+
+def test_grid_with_scattered_nodata_equals_per_node_and_plain_kernel():
+    # Scattered nodata used to switch the tile skips off; the nodata-aware
+    # tiles must still give per-node ray mode exactly (edge included).
+    dsm, g = _city(5)
+    rng = np.random.default_rng(3)
+    dsm[rng.random(dsm.shape) < 0.002] = np.nan
+    x, y = 85040.2, 447560.3
+    kw = dict(step_deg=3.0, max_distance_m=30.0)
+    hg = horizon_grid((dsm, g), x, y, half_width_m=5, spacing_m=1.0, **kw)
+    old = horizon_grid((dsm, g), x, y, half_width_m=5, spacing_m=1.0, _fast=False, **kw)
+    ref = _per_node(dsm, g, hg, _fast=False, **kw)
+    ok = hg.valid.ravel()
+    assert ok.sum() > 100 and hg.edge.any()
+    np.testing.assert_allclose(hg.el_deg.reshape(-1, 120)[ok], ref["el_deg"][ok], atol=1e-9)
+    np.testing.assert_allclose(hg.dist_m.reshape(-1, 120)[ok], ref["dist_m"][ok], atol=1e-9)
+    np.testing.assert_array_equal(hg.edge.reshape(-1, 120)[ok], ref["edge"][ok])
+    np.testing.assert_array_equal(hg.el_deg, old.el_deg)
+    np.testing.assert_array_equal(hg.edge, old.edge)

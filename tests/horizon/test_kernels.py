@@ -171,3 +171,95 @@ def test_observer_on_cell_edges_equals_bruteforce(xy):
     s = compute_horizon((dsm, grid), *xy, z=8.0, step_deg=15, max_distance_m=8, mode="sector")
     sref = [R.sector_horizon(dsm, grid, *xy, 8.0, a, 15, 8)["el_deg"] for a in s.az_deg]
     np.testing.assert_allclose(s.el_deg, sref, atol=1e-7)
+
+
+# ------------------------------------------------ pruned (fast) kernels == plain ones
+
+def _pyramid(dsm):
+    from gisvis.horizon.sweep import _pyramid_levels
+
+    return K.build_pyramid(dsm, _pyramid_levels(dsm.shape))
+
+
+def test_pyramid_equals_numpy_block_maxima():
+    rng = np.random.default_rng(21)
+    dsm = rng.uniform(-5, 30, (37, 50))
+    dsm[rng.random(dsm.shape) < 0.05] = np.nan
+    dsm[:4, :4] = np.nan  # an all-nodata block
+    hmx, nanf, off, nr, nc, n_nan = _pyramid(dsm)
+    assert n_nan == np.isnan(dsm).sum()
+    for lv in range(1, off.size):
+        b = 1 << lv
+        for br in range(nr[lv]):
+            for bc in range(nc[lv]):
+                blk = dsm[br * b:(br + 1) * b, bc * b:(bc + 1) * b]
+                i = off[lv] + br * nc[lv] + bc
+                want = np.nanmax(blk) if np.isfinite(blk).any() else -np.inf
+                assert hmx[i] == want
+                assert nanf[i] == np.isnan(blk).any()
+
+
+def _sectors(dsm, u, v, z0, res, step_deg, rad, a, fast):
+    import math
+
+    n = int(round(360 / step_deg))
+    outs = [np.empty(n) for _ in range(5)]
+    edge = np.zeros(n, bool)
+    hmax = float(np.nanmax(dsm))
+    if fast:
+        hmx, nanf, off, nr, nc, _ = _pyramid(dsm)
+        K.sector_station_fast(dsm, hmx, nanf, off, nr, nc, u, v, z0, res, 0.1,
+                              math.radians(step_deg), n, rad, hmax, a, *outs, edge)
+    else:
+        K.sector_station(dsm, u, v, z0, res, 0.1, math.radians(step_deg), n, rad, hmax, a,
+                         bool(np.isnan(dsm).any()), *outs, edge)
+    return outs, edge
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_pruned_sector_walk_equals_plain(seed):
+    # Random scenes with nodata, observers on cell centres / edges, curvature:
+    # pruning by the pyramid and the boundary-ray seeds changes nothing.
+    rng = np.random.default_rng(300 + seed)
+    shape = tuple(rng.integers(8, 60, 2))
+    dsm = rng.uniform(0, 12, shape)
+    dsm[rng.random(shape) < [0.0, 0.05, 0.3][seed % 3]] = np.nan
+    for _ in range(3):
+        r, c = rng.integers(0, shape[0] - 3), rng.integers(0, shape[1] - 3)
+        dsm[r:r + 3, c:c + 2] = rng.uniform(15, 40)
+    res = [0.5, 1.0][seed % 2]
+    for trial in range(4):
+        u = rng.uniform(1, shape[1] - 1)
+        v = rng.uniform(1, shape[0] - 1)
+        if trial == 1:
+            u, v = np.floor(u) + 0.5, np.floor(v) + 0.5
+        elif trial == 2:
+            u = float(np.floor(u))
+        if np.isnan(dsm[int(v), int(u)]):
+            continue
+        step = [1.0, 5.0, 15.0, 90.0][trial]
+        a = 1e-3 if trial == 3 else 0.0
+        z0 = float(rng.uniform(0, 20))
+        rad = float(rng.uniform(2, 40)) * res
+        (ft, fd, fe, fn, fh), fedge = _sectors(dsm, u, v, z0, res, step, rad, a, True)
+        (pt, pd, pe, pn, ph), pedge = _sectors(dsm, u, v, z0, res, step, rad, a, False)
+        np.testing.assert_array_equal(fedge, pedge)
+        for f, p in ((ft, pt), (fd, pd), (fe, pe), (fn, pn), (fh, ph)):
+            np.testing.assert_allclose(f, p, rtol=0, atol=1e-12)
+
+
+def test_pruned_sector_ties_pick_the_plain_walks_cell():
+    # Integer heights: many cells tie exactly (e.g. all below the eye at the
+    # range); the barrier point is still the one the ring walk keeps.
+    rng = np.random.default_rng(8)
+    dsm = rng.integers(0, 6, (30, 34)).astype(float)
+    for u, v in ((12.3, 14.6), (15.5, 15.5), (20.0, 9.25)):
+        for step in (5.0, 20.0):
+            f, fe = _sectors(dsm, u, v, 7.0, 1.0, step, 9.0, 0.0, True)
+            p, pe = _sectors(dsm, u, v, 7.0, 1.0, step, 9.0, 0.0, False)
+            np.testing.assert_array_equal(fe, pe)
+            np.testing.assert_allclose(f[0], p[0], rtol=0, atol=1e-12)
+            np.testing.assert_allclose(f[1], p[1], rtol=0, atol=1e-12)
+            # x/y may only differ between exactly tied, mirror-image cells.
+            same = np.isclose(f[2], p[2], atol=1e-12) & np.isclose(f[3], p[3], atol=1e-12)
+            assert same.mean() > 0.9

@@ -382,3 +382,38 @@ def test_sector_at_least_ray(dsm, fu, fv, z0):
     b = compute_horizon((dsm, g), x, y, z=z0, step_deg=5, max_distance_m=30).el_deg
     edges = np.maximum(np.roll(b, 1)[::2], np.roll(b, -1)[::2])  # az 10k -/+ 5
     assert np.all(s.el_deg >= edges - 1e-12)
+
+
+# ---------------------------------------------------------------- fast path == plain path
+
+def _same(a, b):
+    for k in ("el_deg", "dist_m", "x_m", "y_m", "z_m"):
+        np.testing.assert_allclose(a[k], b[k], rtol=0, atol=1e-12, err_msg=k)
+    np.testing.assert_array_equal(a["edge"], b["edge"])
+    np.testing.assert_array_equal(a["valid"], b["valid"])
+
+
+@pytest.mark.parametrize("mode", ["ray", "sector"])
+def test_window_crop_and_pruning_equal_plain_kernels(mode):
+    # A DSM much larger than the range: the fast path crops it around the
+    # stations (whole-cell shifts) and prunes with the pyramid; stations near
+    # the border, nodata, +-inf (read as nodata) and an outside station.
+    rng = np.random.default_rng(12)
+    n = 240
+    dsm = rng.uniform(0, 3, (n, n))
+    for _ in range(40):
+        r, c = rng.integers(0, n - 10, 2)
+        dsm[r:r + rng.integers(2, 10), c:c + rng.integers(2, 10)] = rng.uniform(5, 30)
+    dsm[rng.random(dsm.shape) < 0.01] = np.nan
+    dsm[100, 101] = np.inf
+    dsm[5, 7] = -np.inf
+    g = Grid(1000.0, 1000.0 + n * 0.5, 0.5, n, n, CRS)
+    xs = np.array([1060.3, 1002.1, 1110.7, 1033.3, 900.0])
+    ys = np.array([1060.1, 1003.9, 1115.2, 1118.8, 1050.0])
+    kw = dict(step_deg=5.0 if mode == "ray" else 10.0, max_distance_m=12.0, mode=mode,
+              errors="mask", curvature=True)
+    fast = horizon_arrays((dsm, g), xs, ys, **kw)
+    plain = horizon_arrays((dsm, g), xs, ys, _fast=False, **kw)
+    assert not fast["valid"][-1] and fast["valid"][:-1].all()
+    _same(fast, plain)
+    assert fast["edge"][1].any()  # near the border
