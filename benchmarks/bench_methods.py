@@ -1,0 +1,303 @@
+"""Proof benchmark: WLS-all vs the paper's selection vs uncertainty masks vs shadow matching.
+
+Part 1 (speed): grid shadow matching of a 3,721-node grid (+-30 m at 1 m) for a
+300-epoch session on the sample campus, the numba scorer side by side with a
+plain-numpy scorer (a loop over nodes, vectorised over measurements).
+
+Part 2 (accuracy): for each scenario of the sample campus (OF1 open field, LR1
+low-rise, HR1 high-rise canyon, TB1 enclosed courtyard) and each seed, a
+simulated session (:func:`gisvis.simulate.simulate_session`) is solved with
+
+* ``wls_all``   -- WLS with every received satellite;
+* ``paper``     -- the paper's selection (sky mask at the initial position +
+  signal classification + Prc correlation test), then WLS;
+* ``uncert``    -- the same with the uncertainty-aware mask (inner/outer
+  masks over the initial position's error circle; band satellites go to the
+  correlation test, surely blocked ones are excluded);
+* ``grid_sm``   -- grid shadow matching (mean of the max-score nodes);
+* ``hybrid``    -- the paper's selection at the shadow-matching position.
+
+The initial position of the paper's method (and the centre of the shadow
+matching grid and of the uncertainty circle, radius 10 m) is the WLS-all
+session mean: the simulator's own ``Fix`` records are truth plus white noise,
+so their session mean is unrealistically unbiased, whereas a phone's fix in a
+canyon carries the NLOS bias that the WLS-all solution has.
+Errors are of the session position (mean of the per-epoch fixes for the WLS
+methods); "cross-street" is the north-south component at every station (the
+canyon street of HR1 runs east-west; for OF1/LR1/TB1 N-S is used as well).
+LOS/NLOS accuracy compares each method's per-satellite LOS decision with the
+simulator's labels (majority over the session): WLS-all calls every received
+satellite LOS, the selection methods call the selected ones LOS, shadow
+matching uses the sky mask at its position.
+
+Usage::
+
+    python benchmarks/bench_methods.py                 # speed + all scenarios, 20 seeds
+    python benchmarks/bench_methods.py --speed-only
+    python benchmarks/bench_methods.py --seeds 5 --scenarios HR1,LR1
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import time
+import warnings
+
+import numpy as np
+import pandas as pd
+
+from gisvis import shadow as S
+from gisvis.sample import campus_stations, sample_paths
+
+
+# ----------------------------------------------------------------------------- speed
+def bench_speed(n_epochs=300, n_sats=30, ref_nodes=400, station="HR1"):
+    dsm = str(sample_paths()["dsm"])
+    st = {s["station_id"]: s for s in campus_stations()}[station]
+    x, y = st["x_m"], st["y_m"]
+    rng = np.random.default_rng(0)
+    az = rng.uniform(0, 360, n_epochs * n_sats)
+    el = rng.uniform(5, 85, n_epochs * n_sats)
+    cn0 = rng.uniform(20, 50, n_epochs * n_sats)
+    ep = np.repeat(np.arange(n_epochs), n_sats)
+    # warm-up: compile kernels on a small grid
+    hg0, c0 = S.candidate_horizons(dsm, x, y, half_width_m=3.0)
+    S.score_grid(hg0, az[:50], el[:50], cn0[:50], ep[:50] * 0, nodes=c0)
+    t0 = time.perf_counter()
+    hg, cand = S.candidate_horizons(dsm, x, y, half_width_m=30.0, spacing_m=1.0)
+    t_h = time.perf_counter() - t0
+    n_nodes = hg.valid.size
+    t0 = time.perf_counter()
+    sc = S.score_grid(hg, az, el, cn0, ep, nodes=hg.valid, mask_deg=-90.0)
+    t_s = time.perf_counter() - t0
+    p = S.p_los_from_cn0(cn0)
+    sub = np.zeros_like(hg.valid)
+    sub.ravel()[:ref_nodes] = True
+    sub &= hg.valid
+    t0 = time.perf_counter()
+    ref = S.score_reference(hg, az, el, p, ep, n_epochs, nodes=sub)
+    t_r = (time.perf_counter() - t0) * hg.valid.sum() / sub.sum()
+    diff = float(np.nanmax(np.abs(sc[:, sub] - ref[:, sub])))
+    print(f"\n## Speed: {n_nodes} nodes x {n_epochs} epochs x {n_sats} satellites "
+          f"({len(az)} measurements), station {station}\n")
+    print("| step | gisvis (numba) | plain numpy | ratio |")
+    print("|---|---:|---:|---:|")
+    print(f"| scoring | {t_s:.3f} s | {t_r:.2f} s (extrapolated from {int(sub.sum())} nodes) "
+          f"| {t_r / t_s:.0f}x |")
+    print(f"| candidate horizons + building test | {t_h:.3f} s | - | - |")
+    print(f"| total shadow matching | {t_h + t_s:.3f} s | - | - |")
+    print(f"\nmax |numba - numpy| = {diff:.2e}; {int(cand.sum())} open-ground candidates")
+    return {"t_score_s": t_s, "t_ref_s": t_r, "t_horizon_s": t_h}
+
+
+# ----------------------------------------------------------------------------- accuracy
+SCENARIOS = ("OF1", "LR1", "HR1", "TB1")
+METHODS = ("wls_all", "paper", "uncert", "grid_sm", "grid_sm_el", "hybrid")
+#: C/N0 calibration of the simulated pixel-like phone (LOS 28 + 20 sin el, NLOS ~10 dB less).
+CN0_EL = dict(cn0_mid_dbhz=33.0, cn0_mid_slope_db=20.0)
+
+
+def _xy_of_fixes(fixes, crs):
+    from pyproj import Transformer
+    ok = np.isfinite(fixes["lat_deg"].to_numpy(float))
+    tr = Transformer.from_crs("EPSG:4326", crs, always_xy=True)
+    x, y = tr.transform(fixes["lon_deg"].to_numpy(float)[ok], fixes["lat_deg"].to_numpy(float)[ok])
+    return np.asarray(x), np.asarray(y)
+
+
+def _mean_xy(fixes, crs):
+    if fixes is None:
+        return (np.nan, np.nan)
+    x, y = _xy_of_fixes(fixes, crs)
+    return (float(np.mean(x)), float(np.mean(y))) if len(x) else (np.nan, np.nan)
+
+
+def _label_los(labels):
+    """Majority LOS per satellite from the simulator's per-measurement labels."""
+    lab = labels.copy()
+    col = "los" if "los" in lab.columns else None
+    if col is None:
+        for c in ("label", "path", "kind"):
+            if c in lab.columns:
+                lab["los"] = lab[c].astype(str).str.upper().eq("LOS")
+                break
+    return lab.groupby(lab["sv"].astype(str))["los"].mean().ge(0.5)
+
+
+def _accuracy(decided_los: dict, truth_los):
+    common = [s for s in truth_los.index if s in decided_los]
+    if not common:
+        return np.nan
+    return float(np.mean([bool(decided_los[s]) == bool(truth_los[s]) for s in common]))
+
+
+def _az_grid(obs, crs, x, y):
+    """Observed (true) azimuths in the horizons' grid-north reference."""
+    return obs.assign(az_deg=S.horizon_azimuth(obs["az_deg"].to_numpy(float), "true", "grid",
+                                               crs, x, y))
+
+
+def run_scenario(sid, seeds, dsm, *, radius_m=None, verbose=False):
+    from gisvis.gnss import classify as C
+    from gisvis.horizon import compute_horizon
+    from gisvis.rasterio_io import open_raster_grid
+    from gisvis.simulate import simulate_session
+    from gisvis.uncertainty import (combine_with_uncertainty, predict_with_uncertainty,
+                                    uncertain_skymask)
+
+    crs = open_raster_grid(dsm)[0].crs
+    st = {s["station_id"]: s for s in campus_stations()}[sid]
+    tx, ty = st["x_m"], st["y_m"]
+    rows = []
+    for seed in seeds:
+        ses = simulate_session(dsm, (tx, ty), seed=seed)
+        obs, f_all, (fx, fy), expected = _session_obs(ses, crs)
+        truth_los = _label_los(ses.labels[ses.labels["received"]])
+        rec = {"seed": seed, "initial": (fx, fy)}
+        dec = {}
+        # WLS with every received satellite (also the initial position: see module doc)
+        rec["wls_all"] = (fx, fy)
+        dec["wls_all"] = {s: True for s in obs["sv"].astype(str).unique()}
+        chars, series = C.signal_characteristics(obs, return_series=True)
+        classes = C.classify_signals(chars)
+        obs_g = _az_grid(obs, crs, fx, fy)
+        # paper: sky mask at the initial position
+        mask = compute_horizon(dsm, fx, fy)
+        comb = C.combine_with_skymask(classes, C.predict_from_skymask(obs_g, mask),
+                                      prc_series=series)
+        sel = comb.loc[comb["final"] == "selected", "sv"].tolist()
+        rec["paper"] = _mean_xy(_solve(obs, sel), crs)
+        dec["paper"] = {s: s in sel for s in comb["sv"]}
+        # uncertainty-aware masks over the initial position's error circle
+        r_m = radius_m if radius_m is not None else 10.0
+        try:
+            um = uncertain_skymask(dsm, fx, fy, radius_m=r_m, spacing_m=1.0)
+            cu = combine_with_uncertainty(classes, predict_with_uncertainty(obs, um),
+                                          prc_series=series)
+            selu = cu.loc[cu["final"] == "selected", "sv"].tolist()
+        except Exception as exc:  # noqa: BLE001 - reported, the benchmark goes on
+            if verbose:
+                print(f"  {sid} seed {seed}: uncertainty mask failed: {exc}")
+            selu = sel
+        rec["uncert"] = _mean_xy(_solve(obs, selu), crs)
+        dec["uncert"] = {s: s in selu for s in comb["sv"]}
+        # grid shadow matching around the initial position (defaults, then the
+        # elevation-aware C/N0 calibration); the hybrid starts from the latter
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                hgc = S.candidate_horizons(dsm, fx, fy)
+            for name, kw in (("grid_sm", {}), ("grid_sm_el", CN0_EL)):
+                sm = S.shadow_match(obs, dsm, (fx, fy), expected=expected, hgrid=hgc, **kw)
+                rec[name] = (sm.x, sm.y)
+                msm = compute_horizon(dsm, sm.x, sm.y)
+                pv = C.predict_from_skymask(_az_grid(obs, crs, sm.x, sm.y), msm)
+                dec[name] = dict(zip(pv["sv"], pv["sky_visible"]))
+            hy = S.hybrid_match(obs, dsm, (fx, fy), shadow=sm, classes=classes,
+                                prc_series=series)
+            rec["hybrid"] = _mean_xy(hy.fixes, crs)
+            dec["hybrid"] = {s: s in hy.selected for s in hy.combined["sv"]}
+        except Exception as exc:  # noqa: BLE001
+            if verbose:
+                print(f"  {sid} seed {seed}: shadow matching failed: {exc}")
+            for name in ("grid_sm", "grid_sm_el", "hybrid"):
+                rec.setdefault(name, (np.nan, np.nan))
+        for m in METHODS:
+            x, y = rec[m]
+            rec[f"{m}_dx"] = x - tx
+            rec[f"{m}_dy"] = y - ty
+            rec[f"{m}_acc"] = _accuracy(dec.get(m, {}), truth_los)
+        rows.append(rec)
+        if verbose:
+            print(f"  {sid} seed {seed}: " + ", ".join(
+                f"{m} {math.hypot(rec[m + '_dx'], rec[m + '_dy']):.1f}/"
+                f"{abs(rec[m + '_dy']):.1f}" for m in METHODS), flush=True)
+    return pd.DataFrame(rows)
+
+
+def _solve(obs, sats):
+    from gisvis.errors import InsufficientSatellitesError
+    from gisvis.gnss.wls import solve_wls
+    try:
+        return solve_wls(obs, sats=list(sats)) if len(sats) else None
+    except InsufficientSatellitesError:
+        return None
+
+
+def _session_obs(ses, crs):
+    """Measurement table with states and az/el at the WLS-all position, as a phone would.
+
+    Returns ``obs, wls_all_fixes, (x, y) of the WLS-all session mean, expected``;
+    ``expected`` lists the satellites above the horizon that were not received
+    (from the simulator's label table: what the navigation file predicts).
+    """
+    from gisvis.gnss.geometry import add_el_az, add_sv_states
+    from gisvis.gnss.wls import session_mean, solve_wls
+
+    o0 = add_sv_states(ses.raw, ses.nav)
+    m = session_mean(solve_wls(o0))
+    rx = np.array([m["x_ecef_m"], m["y_ecef_m"], m["z_ecef_m"]])
+    obs = add_el_az(add_sv_states(ses.raw, ses.nav, receiver_ecef=rx), rx)
+    f_all = solve_wls(obs)
+    xy = _mean_xy(f_all, crs)
+    lab = ses.labels
+    exp = lab.loc[~lab["received"], ["gps_time_ns", "sv", "az_deg", "el_deg"]].drop_duplicates(
+        ["gps_time_ns", "sv"])
+    return obs, f_all, xy, exp
+
+
+def summarise(df, sid):
+    out = []
+    for m in METHODS:
+        dx, dy = df[f"{m}_dx"].to_numpy(float), df[f"{m}_dy"].to_numpy(float)
+        d = np.hypot(dx, dy)
+        ok = np.isfinite(d)
+        out.append({"scenario": sid, "method": m, "n": int(ok.sum()),
+                    "median_2d_m": np.median(d[ok]) if ok.any() else np.nan,
+                    "p95_2d_m": np.percentile(d[ok], 95) if ok.any() else np.nan,
+                    "median_xs_m": np.median(np.abs(dy[ok])) if ok.any() else np.nan,
+                    "within5_xs_pct": 100 * np.mean(np.abs(dy[ok]) <= 5) if ok.any() else np.nan,
+                    "los_acc_pct": 100 * np.nanmean(df[f"{m}_acc"]) if df[f"{m}_acc"].notna().any()
+                    else np.nan})
+    return pd.DataFrame(out)
+
+
+def print_table(tab):
+    print("\n## Accuracy (session positions; cross-street = |north-south error|)\n")
+    print("| scenario | method | n | median 2D (m) | p95 2D (m) | median cross-street (m) "
+          "| cross-street <= 5 m | LOS/NLOS accuracy |")
+    print("|---|---|---:|---:|---:|---:|---:|---:|")
+    for r in tab.itertuples():
+        print(f"| {r.scenario} | {r.method} | {r.n} | {r.median_2d_m:.2f} | {r.p95_2d_m:.2f} | "
+              f"{r.median_xs_m:.2f} | {r.within5_xs_pct:.0f} % | {r.los_acc_pct:.0f} % |")
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seeds", type=int, default=20)
+    ap.add_argument("--scenarios", default=",".join(SCENARIOS))
+    ap.add_argument("--speed-only", action="store_true")
+    ap.add_argument("--no-speed", action="store_true")
+    ap.add_argument("--radius", type=float, default=None,
+                    help="Uncertainty radius (m); default |fix - WLS| clipped to [3, 15].")
+    ap.add_argument("-v", "--verbose", action="store_true")
+    a = ap.parse_args(argv)
+    if not a.no_speed:
+        bench_speed()
+    if a.speed_only:
+        return
+    dsm = str(sample_paths()["dsm"])
+    tabs = []
+    for sid in a.scenarios.split(","):
+        t0 = time.perf_counter()
+        df = run_scenario(sid, range(a.seeds), dsm, radius_m=a.radius, verbose=a.verbose)
+        tabs.append(summarise(df, sid))
+        df.to_csv(f"bench_methods_{sid}.csv", index=False)
+        print(f"{sid}: {a.seeds} seeds in {time.perf_counter() - t0:.0f} s", flush=True)
+        print_table(tabs[-1])
+    print_table(pd.concat(tabs, ignore_index=True))
+
+
+if __name__ == "__main__":
+    main()

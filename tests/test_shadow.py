@@ -1,0 +1,436 @@
+"""Grid shadow matching: analytic canyon scene, brute-force reference scorer, bad input."""
+
+import math
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from gisvis import shadow as S
+from gisvis.errors import (ClippedWarning, CoverageError, InsufficientSatellitesError,
+                           ParameterError)
+from gisvis.grid import Grid
+from gisvis.horizon import compute_horizon
+from gisvis.horizon.candidates import HorizonGrid
+
+# ---------------------------------------------------------------- analytic scene
+RES = 0.5
+X0, Y0, SIZE = 1000.0, 2000.0, 200.0
+# Flat-roofed boxes (local u0, u1, v0, v1, height) along an east-west street
+# (v 95..110) with gaps, so the pattern of blocked satellites pins the position.
+BOXES = [
+    (20, 60, 110, 140, 30.0), (66, 100, 110, 150, 45.0), (108, 150, 110, 135, 25.0),
+    (20, 55, 70, 95, 35.0), (60, 110, 60, 95, 20.0), (118, 160, 75, 95, 40.0),
+]
+EYE_M = 1.5
+
+
+def canyon_dsm():
+    """The box scene as a 0.5 m DSM (box edges on cell edges) and its Grid."""
+    n = int(SIZE / RES)
+    g = Grid(X0, Y0 + SIZE, RES, n, n, "EPSG:28992")
+    xs, ys = g.cell_centers()
+    uu, vv = np.meshgrid(xs - X0, ys - Y0)
+    z = np.zeros((n, n))
+    for u0, u1, v0, v1, h in BOXES:
+        z[(uu > u0) & (uu < u1) & (vv > v0) & (vv < v1)] = h
+    return z, g
+
+
+def in_box(x, y, margin=0.0):
+    u, v = np.asarray(x) - X0, np.asarray(y) - Y0
+    out = np.zeros(np.shape(u), bool)
+    for u0, u1, v0, v1, _ in BOXES:
+        out |= (u > u0 - margin) & (u < u1 + margin) & (v > v0 - margin) & (v < v1 + margin)
+    return out
+
+
+def analytic_horizon(x, y, az_deg, z0=EYE_M, max_d=300.0):
+    """Exact horizon elevation of the boxes (ray/slab intersection; -inf if none)."""
+    u, v = x - X0, y - Y0
+    a = np.radians(np.asarray(az_deg, float))
+    dx, dy = np.sin(a), np.cos(a)
+    best = np.full(a.shape, -np.inf)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        for u0, u1, v0, v1, h in BOXES:
+            t1, t2 = (u0 - u) / dx, (u1 - u) / dx
+            s1, s2 = (v0 - v) / dy, (v1 - v) / dy
+            tmin = np.where(dx == 0, -np.inf, np.minimum(t1, t2))
+            tmax = np.where(dx == 0, np.inf, np.maximum(t1, t2))
+            smin = np.where(dy == 0, -np.inf, np.minimum(s1, s2))
+            smax = np.where(dy == 0, np.inf, np.maximum(s1, s2))
+            te, tx = np.maximum(tmin, smin), np.minimum(tmax, smax)
+            hit = (te <= tx) & (te > 0) & (te < max_d)
+            best = np.where(hit, np.maximum(best, np.degrees(np.arctan((h - z0) / te))), best)
+    return best
+
+
+def synthetic_session(tx, ty, *, n_epochs=20, n_sats=30, seed=1, margin_deg=0.5):
+    """Random sky; LOS exactly from the analytic horizon at (tx, ty)."""
+    rng = np.random.default_rng(seed)
+    az = rng.uniform(0, 360, (n_epochs, n_sats))
+    el = rng.uniform(10, 80, (n_epochs, n_sats))
+    h = analytic_horizon(tx, ty, az.ravel()).reshape(az.shape)
+    h = np.where(np.isfinite(h), h, -1.0)
+    keep = np.abs(el - h) > margin_deg  # no satellite grazing a roof edge
+    los = el > h
+    ep = np.repeat(np.arange(n_epochs)[:, None], n_sats, 1)
+    sv = np.tile(np.array([f"G{i + 1:02d}" for i in range(n_sats)]), (n_epochs, 1))
+    return pd.DataFrame({"gps_time_ns": ep[keep] * 1_000_000_000, "sv": sv[keep],
+                         "az_deg": az[keep], "el_deg": el[keep],
+                         "cn0_dbhz": np.where(los[keep], 45.0, 22.0), "los": los[keep]})
+
+
+@pytest.fixture(scope="module")
+def dsm():
+    return canyon_dsm()
+
+
+# A node-aligned truth in the street: cell centres are at .25/.75 local.
+TRUTH = (X0 + 85.25, Y0 + 102.25)
+
+
+def test_analytic_scene_horizon_matches_engine(dsm):
+    # The engine and the slab formula agree on this scene, so the slab formula
+    # is a valid independent truth for the observations below.
+    m = compute_horizon(dsm, *TRUTH)
+    ana = analytic_horizon(*TRUTH, m.az_deg)
+    hit = np.isfinite(ana)
+    assert hit.sum() > 200
+    np.testing.assert_allclose(m.el_deg[hit], ana[hit], atol=1e-9)
+
+
+def test_noise_free_canyon_finds_truth_within_one_spacing(dsm):
+    obs = synthetic_session(*TRUTH)
+    res = S.shadow_match(obs, dsm, (TRUTH[0] + 7.0, TRUTH[1] - 4.0), mask_deg=10.0,
+                         obs_north="grid")
+    assert math.hypot(res.x - TRUTH[0], res.y - TRUTH[1]) <= 1.0
+    c = int(np.argmin(np.abs(res.xs - TRUTH[0])))
+    r = int(np.argmin(np.abs(res.ys - TRUTH[1])))
+    assert abs(res.xs[c] - TRUTH[0]) < 1e-9 and abs(res.ys[r] - TRUTH[1]) < 1e-9
+    assert res.best[r, c]  # the truth node holds the maximum score
+    assert res.score[r, c] == pytest.approx(np.nanmax(res.score))
+    assert res.params["n_candidates"] == int(res.valid.sum())
+
+
+def test_noise_free_binary_probabilities_give_perfect_score_at_truth(dsm):
+    obs = synthetic_session(*TRUTH, n_epochs=5)
+    hg, cand = S.candidate_horizons(dsm, TRUTH[0], TRUTH[1], half_width_m=5.0)
+    se = S.score_grid(hg, obs["az_deg"], obs["el_deg"], p_los=obs["los"].astype(float),
+                      epoch_index=obs["gps_time_ns"] // 1_000_000_000, nodes=cand, mask_deg=10)
+    tot = se.sum(axis=0)
+    assert tot[5, 5] == len(obs) == np.nanmax(tot)  # every satellite agrees at the truth
+    assert (tot < len(obs)).sum() > 0.8 * np.isfinite(tot).sum()
+
+
+def _random_hgrid(rng, ny=7, nx=9, n_az=72):
+    el = rng.uniform(-5, 70, (ny, nx, n_az))
+    el[rng.uniform(size=el.shape) < 0.03] = np.nan
+    valid = rng.uniform(size=(ny, nx)) > 0.2
+    return HorizonGrid(xs=np.arange(nx) * 1.0, ys=-np.arange(ny) * 1.0,
+                       az_deg=np.arange(n_az) * 360.0 / n_az, el_deg=el,
+                       dist_m=np.ones_like(el), edge=np.zeros(el.shape, bool),
+                       z_m=np.zeros((ny, nx)), valid=valid, params={})
+
+
+@pytest.mark.parametrize("soft_deg", [0.0, 1.5])
+def test_numba_scorer_equals_numpy_reference(soft_deg):
+    rng = np.random.default_rng(7)
+    hg = _random_hgrid(rng)
+    m, ne = 400, 13
+    az = rng.uniform(-360, 720, m)
+    az[:5] = [0.0, 355.0, 360.0, 5.0, 72.5]  # samples, wrap-around
+    el = rng.uniform(0, 90, m)
+    p = rng.uniform(0, 1, m)
+    ep = rng.integers(0, ne, m)
+    got = S.score_grid(hg, az, el, p_los=p, epoch_index=ep, n_epochs=ne, mask_deg=-90,
+                       soft_deg=soft_deg)
+    ref = S.score_reference(hg, az, el, p, ep, ne, soft_deg=soft_deg)
+    np.testing.assert_allclose(got, ref, rtol=1e-12, atol=1e-9, equal_nan=True)
+    assert np.isnan(got[:, ~hg.valid]).all()
+
+
+def test_p_los_logistic_values():
+    p = S.p_los_from_cn0([35.0, 38.0, 32.0], cn0_mid_dbhz=35, cn0_scale_db=3)
+    np.testing.assert_allclose(p, [0.5, 1 / (1 + math.exp(-1)), 1 / (1 + math.exp(1))])
+
+
+def test_building_nodes_are_not_candidates(dsm):
+    hg, cand = S.candidate_horizons(dsm, *TRUTH, half_width_m=30.0)
+    xx, yy = np.meshgrid(hg.xs, hg.ys)
+    inside = in_box(xx, yy, margin=-1.0)     # clearly inside a box
+    outside = ~in_box(xx, yy, margin=1.0)    # clearly on open ground
+    assert inside.any() and outside.any()
+    assert not cand[inside].any()
+    assert cand[outside].all()
+    # A DTM (flat ground at 0) gives the same decision.
+    z, g = dsm
+    _, cand2 = S.candidate_horizons(dsm, *TRUTH, half_width_m=30.0, dtm=(np.zeros_like(z), g))
+    assert not cand2[inside].any() and cand2[outside].all()
+
+
+def test_grid_partly_outside_is_clipped_with_warning(dsm):
+    x, y = X0 + 10.25, Y0 + 190.25  # 10 m from the west and north edges
+    with pytest.warns(ClippedWarning):
+        hg, cand = S.candidate_horizons(dsm, x, y, half_width_m=20.0)
+    # Expected: the requested nodes x + k, y + k (|k| <= 20) that fall inside the DSM.
+    ks = np.arange(-20, 21)
+    np.testing.assert_allclose(hg.xs, (x + ks)[(x + ks > X0) & (x + ks < X0 + SIZE)])
+    np.testing.assert_allclose(hg.ys, (y - ks)[(y - ks > Y0) & (y - ks < Y0 + SIZE)])
+    # Horizons equal the single-station engine at a node.
+    r, c = 3, 4
+    m = compute_horizon(dsm, hg.xs[c], hg.ys[r])
+    np.testing.assert_allclose(hg.el_deg[r, c], m.el_deg, atol=1e-9)
+
+
+def test_centre_outside_dsm_but_grid_overlapping_is_clipped(dsm):
+    x, y = X0 - 5.25, Y0 + 50.25
+    with pytest.warns(ClippedWarning):
+        hg, _ = S.candidate_horizons(dsm, x, y, half_width_m=10.0)
+    ks = np.arange(-10, 11)
+    np.testing.assert_allclose(hg.xs, (x + ks)[x + ks > X0])
+    np.testing.assert_allclose(hg.ys, y - ks)
+
+
+def test_grid_entirely_outside_raises_coverage_error(dsm):
+    obs = synthetic_session(*TRUTH, n_epochs=2)
+    with pytest.raises(CoverageError):
+        S.shadow_match(obs, dsm, (X0 - 100.0, Y0 + 50.0), half_width_m=30.0)
+
+
+def test_no_satellite_above_mask_raises(dsm):
+    obs = synthetic_session(*TRUTH, n_epochs=2)
+    with pytest.raises(InsufficientSatellitesError):
+        S.shadow_match(obs, dsm, TRUTH, mask_deg=85.0)
+
+
+def test_zero_length_session_raises_parameter_error(dsm):
+    obs = synthetic_session(*TRUTH, n_epochs=2).iloc[:0]
+    with pytest.raises(ParameterError, match="zero-length"):
+        S.shadow_match(obs, dsm, TRUTH)
+
+
+def test_bad_options_raise_parameter_error(dsm):
+    obs = synthetic_session(*TRUTH, n_epochs=2)
+    with pytest.raises(ParameterError):
+        S.shadow_match(obs, dsm, TRUTH, estimator="median")
+    with pytest.raises(ParameterError):
+        S.shadow_match(obs, dsm, TRUTH, spacing_m=0.7)
+    with pytest.raises(ParameterError):
+        S.shadow_match(obs, dsm, TRUTH, covariance=[[1, 2], [2, 1]])
+    with pytest.raises(ParameterError):
+        S.shadow_match(obs.drop(columns="cn0_dbhz"), dsm, TRUTH)
+
+
+def test_geotiff_score_surface_georeferenced(dsm, tmp_path):
+    import rasterio
+
+    obs = synthetic_session(*TRUTH, n_epochs=4)
+    res = S.shadow_match(obs, dsm, TRUTH, half_width_m=10.0, spacing_m=1.0, mask_deg=10,
+                         per_epoch=True, obs_north="grid")
+    p = res.write_geotiff(tmp_path / "score.tif")
+    with rasterio.open(p) as src:
+        assert src.crs.to_epsg() == 28992
+        a = src.read(1, masked=True)
+        rows, cols = np.meshgrid(np.arange(src.height), np.arange(src.width), indexing="ij")
+        xc, yc = rasterio.transform.xy(src.transform, rows.ravel(), cols.ravel(), offset="center")
+        xc = np.asarray(xc).reshape(rows.shape)
+        yc = np.asarray(yc).reshape(rows.shape)
+    np.testing.assert_allclose(xc[0], res.xs)
+    np.testing.assert_allclose(yc[:, 0], res.ys)
+    np.testing.assert_array_equal(a.mask, ~res.valid)
+    np.testing.assert_allclose(a.filled(np.nan)[res.valid], res.score[res.valid], rtol=1e-6)
+    with pytest.raises(Exception):  # never overwritten silently
+        res.write_geotiff(tmp_path / "score.tif")
+    pe = res.write_geotiff(tmp_path / "epochs.tif", per_epoch=True)
+    with rasterio.open(pe) as src:
+        bands = src.read(masked=True).filled(np.nan)
+    assert bands.shape[0] == len(res.epochs)
+    np.testing.assert_allclose(np.nansum(bands, axis=0)[res.valid], res.score[res.valid],
+                               rtol=1e-5)
+
+
+def test_to_geodataframe_nodes_and_best(dsm):
+    obs = synthetic_session(*TRUTH, n_epochs=3)
+    res = S.shadow_match(obs, dsm, TRUTH, half_width_m=5.0, mask_deg=10, obs_north="grid")
+    gdf = res.to_geodataframe()
+    assert len(gdf) == res.valid.sum()
+    assert gdf["best"].sum() == res.n_best
+    b = gdf[gdf["best"]]
+    assert b["x_m"].mean() == pytest.approx(res.x) and b["y_m"].mean() == pytest.approx(res.y)
+
+
+def test_max_mean_and_weighted_estimators_by_hand():
+    xs, ys = np.array([0.0, 1.0, 2.0]), np.array([1.0, 0.0])
+    score = np.array([[5.0, 7.0, 7.0], [1.0, 2.0, 6.0]])
+    cand = np.ones((2, 3), bool)
+    x, y, cov, best, w = S._estimate(score, xs, ys, cand, "max-mean", None, None, 1)
+    assert (x, y) == (1.5, 1.0) and best.sum() == 2
+    np.testing.assert_allclose(cov, [[0.25, 0], [0, 0]])
+    x, y, cov, best, w = S._estimate(score, xs, ys, cand, "weighted", None, 2.0, 1)
+    ww = np.exp((score - 7.0) / 2.0)
+    ww /= ww.sum()
+    xx, yy = np.meshgrid(xs, ys)
+    assert x == pytest.approx((ww * xx).sum()) and y == pytest.approx((ww * yy).sum())
+    x, y, *_ = S._estimate(score, xs, ys, cand, "weighted", 3, 1e-6, 1)
+    assert (x, y) == (pytest.approx(1.5), pytest.approx(1.0))
+
+
+def test_covariance_restricts_candidates_to_ellipse(dsm):
+    obs = synthetic_session(*TRUTH, n_epochs=2)
+    C = np.array([[9.0, 3.0], [3.0, 4.0]])
+    res = S.shadow_match(obs, dsm, TRUTH, half_width_m=15.0, covariance=C, sigma_k=2.0,
+                         mask_deg=10)
+    xx, yy = np.meshgrid(res.xs, res.ys)
+    d = np.stack([xx - TRUTH[0], yy - TRUTH[1]], -1)
+    m2 = np.einsum("...i,ij,...j->...", d, np.linalg.inv(C), d)
+    assert not res.valid[m2 > 4.0 + 1e-9].any()
+    assert res.valid.sum() > 10
+
+
+def test_measurements_not_received_and_duplicate_signals():
+    obs = pd.DataFrame({"gps_time_ns": [0, 0, 0, 1], "sv": ["G01", "G01", "G02", "G01"],
+                        "az_deg": [10.0, 10.0, 20.0, 11.0], "el_deg": [40.0, 40.0, 50.0, 41.0],
+                        "cn0_dbhz": [30.0, 41.0, np.nan, 35.0]})
+    expected = pd.DataFrame({"gps_time_ns": [0, 1, 1, 5], "sv": ["G03", "G03", "G01", "G04"],
+                             "az_deg": [30.0, 31.0, 11.0, 1.0], "el_deg": [60.0, 5.0, 41.0, 50]})
+    m = S.measurement_arrays(obs, mask_deg=10.0, p_not_received=0.1, expected=expected)
+    got = sorted(zip(m["epoch_index"], m["sv"], np.round(m["p_los"], 6)))
+    p41 = round(1 / (1 + math.exp(-2.0)), 6)
+    # G01 at epoch 0 keeps its strongest signal; G02 (NaN) and G03 are not received;
+    # G03 at epoch 1 is below the mask; G04 lies outside the session's epochs.
+    assert got == [(0, "G01", p41), (0, "G02", 0.1), (0, "G03", 0.1), (1, "G01", 0.5)]
+
+
+def test_cli_missing_input_is_a_one_line_error(tmp_path):
+    from click.testing import CliRunner
+
+    from gisvis.cli.main import cli
+
+    r = CliRunner().invoke(cli, ["shadow-match", str(tmp_path / "nolog.txt"), "--nav",
+                                 str(tmp_path / "n.rnx"), "--dsm", str(tmp_path / "d.tif"),
+                                 "-o", str(tmp_path / "o.tif")])
+    assert r.exit_code == 1
+    assert "Error:" in r.output and "Traceback" not in r.output
+    assert not (tmp_path / "o.tif").exists()
+
+
+def test_true_azimuths_converted_with_meridian_convergence():
+    from pyproj import CRS, Proj, Transformer
+
+    crs = CRS("EPSG:5186")
+    x, y = 358850.0, 177750.0
+    lon, lat = Transformer.from_crs(crs, "EPSG:4326", always_xy=True).transform(x, y)
+    conv = Proj(crs).get_factors(lon, lat).meridian_convergence
+    got = S.horizon_azimuth([10.0, 200.0], "true", "grid", crs, x, y)
+    np.testing.assert_allclose(got, np.array([10.0, 200.0]) - conv, atol=1e-9)
+    assert abs(conv) > 0.5  # the campus is ~160 km east of the central meridian
+    np.testing.assert_allclose(S.horizon_azimuth([10.0], "grid", "grid", crs, x, y), [10.0])
+    with pytest.raises(ParameterError):
+        S.horizon_azimuth([10.0], "magnetic", "grid", crs, x, y)
+
+
+def test_true_azimuth_session_matches_grid_session(dsm):
+    # The same sky given in true azimuths (grid + convergence) gives the same result.
+    from gisvis.horizon.sweep import meridian_convergence
+
+    obs = synthetic_session(*TRUTH, n_epochs=6)
+    conv = float(meridian_convergence(dsm[1].crs, [TRUTH[0]], [TRUTH[1]])[0])
+    a = S.shadow_match(obs, dsm, TRUTH, half_width_m=6.0, mask_deg=10, obs_north="grid")
+    b = S.shadow_match(obs.assign(az_deg=obs["az_deg"] + conv), dsm, TRUTH, half_width_m=6.0,
+                       mask_deg=10, obs_north="true")
+    np.testing.assert_allclose(a.score, b.score, atol=1e-6, equal_nan=True)
+
+
+@pytest.fixture(scope="module")
+def sim_session_dir(tmp_path_factory):
+    sim = pytest.importorskip("gisvis.simulate")
+    from gisvis.sample import campus_stations, sample_paths
+
+    st = {s["station_id"]: s for s in campus_stations()}["HR1"]
+    ses = sim.simulate_session(str(sample_paths()["dsm"]), (st["x_m"], st["y_m"]), seed=3,
+                               duration_s=20.0)
+    d = tmp_path_factory.mktemp("ses")
+    paths = sim.write_session(ses, d)
+    return paths, st
+
+
+def test_cli_shadow_match_on_simulated_log(sim_session_dir, tmp_path):
+    import rasterio
+    from click.testing import CliRunner
+
+    from gisvis.cli.main import cli
+    from gisvis.sample import sample_paths
+
+    paths, st = sim_session_dir
+    out = tmp_path / "score.tif"
+    x0, y0 = st["x_m"] + 3.0, st["y_m"] - 2.0
+    args = ["shadow-match", str(paths["log"]), "--nav", str(paths["nav"]), "--dsm",
+            str(sample_paths()["dsm"]), "--initial", f"{x0},{y0}", "--half-width", "8",
+            "-o", str(out), "--quiet"]
+    r = CliRunner().invoke(cli, args)
+    assert r.exit_code == 0, r.output
+    words = r.output.split()
+    x, y = float(words[words.index("position") + 1]), float(words[words.index("position") + 2])
+    # Independent check: the printed position is the mean of the max-score pixels of the file.
+    with rasterio.open(out) as src:
+        a = src.read(1, masked=True)
+        rr, cc = np.nonzero(a.filled(-np.inf) >= a.max() - 1e-3)
+        xs, ys = rasterio.transform.xy(src.transform, rr, cc, offset="center")
+        assert src.crs.to_epsg() == 5186
+    assert x == pytest.approx(np.mean(xs), abs=1e-3) and y == pytest.approx(np.mean(ys), abs=1e-3)
+    assert abs(x - x0) <= 8 + 1e-6 and abs(y - y0) <= 8 + 1e-6
+    r2 = CliRunner().invoke(cli, args)  # refuses to overwrite
+    assert r2.exit_code == 1 and "exist" in r2.output.lower()
+    bad = args[:args.index("--initial") + 1] + ["north"] + args[args.index("--initial") + 2:]
+    bad[bad.index("-o") + 1] = str(tmp_path / "other.tif")
+    r3 = CliRunner().invoke(cli, bad)
+    assert r3.exit_code == 1 and "--initial" in r3.output
+
+
+def test_hybrid_recomputes_mask_at_matched_position_and_selects(sim_session_dir):
+    pytest.importorskip("gisvis.gnss.classify")
+    from gisvis.gnss.geometry import add_el_az, add_sv_states, crs_to_ecef
+    from gisvis.horizon.sweep import meridian_convergence
+    from gisvis.sample import sample_paths
+    from gisvis.simulate import read_session
+
+    paths, st = sim_session_dir
+    ses = read_session(paths["log"].parent)
+    dsm = str(sample_paths()["dsm"])
+    x0, y0 = st["x_m"] + 2.0, st["y_m"] + 3.0
+    rx = np.asarray(crs_to_ecef(x0, y0, 63.0, "EPSG:5186"), float).ravel()
+    obs = add_el_az(add_sv_states(ses["log"].raw, ses["nav"], receiver_ecef=rx), rx)
+    hy = S.hybrid_match(obs, dsm, (x0, y0), half_width_m=6.0)
+    assert hy.skymask.observer[:2] == pytest.approx((hy.shadow.x, hy.shadow.y))
+    assert hy.selected == hy.combined.loc[hy.combined["final"] == "selected", "sv"].tolist()
+    # Prediction: true azimuths turned to grid ones, then the mask at the SM position.
+    conv = float(meridian_convergence("EPSG:5186", [hy.shadow.x], [hy.shadow.y])[0])
+    vis, _ = hy.skymask.is_visible(obs["az_deg"] - conv, obs["el_deg"])
+    frac = pd.Series(vis, index=obs["sv"].astype(str)).groupby(level=0).mean()
+    got = hy.predicted.set_index("sv")["sky_visible_frac"]
+    np.testing.assert_allclose(got.loc[frac.index], frac.to_numpy())
+    if hy.fixes is not None:
+        assert hy.fixes["n_sats"].max() <= len(hy.selected)
+
+
+def test_elevation_dependent_cn0_middle():
+    obs = pd.DataFrame({"gps_time_ns": [0, 0], "sv": ["G01", "G02"], "az_deg": [0.0, 90.0],
+                        "el_deg": [30.0, 90.0], "cn0_dbhz": [33.0, 43.0]})
+    m = S.measurement_arrays(obs, mask_deg=10, cn0_mid_dbhz=33.0, cn0_scale_db=3.0,
+                             cn0_mid_slope_db=20.0)
+    # middle 33 dB-Hz at 30 deg and 33 + 20 * 0.5 = 43 dB-Hz at the zenith
+    np.testing.assert_allclose(m["p_los"], [0.5, 0.5])
+
+
+def test_epoch_positions_by_hand():
+    xs, ys = np.array([0.0, 1.0]), np.array([1.0, 0.0])
+    se = np.array([[[1.0, 3.0], [3.0, 0.0]], [[0.0, 0.0], [0.0, 2.0]]])
+    valid = np.ones((2, 2), bool)
+    r = S.ShadowMatchResult(xs=xs, ys=ys, score=se.sum(0), valid=valid, score_epochs=se,
+                            epochs=np.arange(2), x=0.0, y=0.0, cov=np.zeros((2, 2)), n_best=1,
+                            best=valid, weights=valid / 4.0, params={"spacing_m": 1.0})
+    x, y, n = r.epoch_positions()
+    np.testing.assert_allclose(x, [0.5, 1.0])
+    np.testing.assert_allclose(y, [0.5, 0.0])
+    np.testing.assert_array_equal(n, [2, 1])
