@@ -10,7 +10,11 @@ best run's stage times are printed.  Then the WLS stage side by side:
   table, against the plain per-epoch numpy reference
   (:func:`gisvis.gnss.wls.wls_epoch` in a Python loop) on the same rows;
 * the synthetic 30-satellite throughput of ``benchmarks/bench_wls.py``
-  (its ``session`` generator, imported), target >= 20,000 epochs/s.
+  (its ``session`` generator, imported) at 300 and 3000 epochs (best of 7),
+  target >= 20,000 epochs/s.
+
+Stage times are wall seconds plus process CPU seconds (all threads): on a
+shared, loaded machine the wall time is mostly waiting for a core.
 
     python benchmarks/bench_position.py [--repeat 3] [--env open_field]
 """
@@ -77,17 +81,20 @@ def main():
     n_ep, n_sv = r.counts["n_epochs"], r.obs.groupby("gps_time_ns")["sv"].nunique().median()
     print(f"session {a.env}: {n_ep} epochs, median {n_sv:.0f} satellites / {len(r.obs) / n_ep:.0f} signals per "
           f"epoch; first run (compile + caches) {t_first:.2f} s")
-    print(f"{'stage':>12} | {'s':>7} | share")
+    print(f"{'stage':>12} | {'wall s':>7} | {'share':>5} | {'CPU s':>7}")
     for k in STAGES:
         v = r.timings.get(k, 0.0)
-        print(f"{k:>12} | {v:7.3f} | {v / t_best:5.1%}")
-    print(f"{'total':>12} | {t_best:7.3f} |  (target <= 1 s after compilation); process CPU {r.cpu_s:.3f} s, "
-          f"load average {os.getloadavg()[0]:.1f}")
+        print(f"{k:>12} | {v:7.3f} | {v / t_best:5.1%} | {r.cpu_timings.get(k, 0.0):7.3f}")
+    print(f"{'total':>12} | {t_best:7.3f} |       | {r.cpu_s:7.3f}   (target <= 1 s after compilation; "
+          f"CPU = all threads, load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores)")
 
     obs = r.obs
-    t = time.perf_counter()
-    f = W.solve_wls(obs, sagnac=False)
-    t_ours = time.perf_counter() - t
+    W.solve_wls(obs, sagnac=False)
+    t_ours = np.inf
+    for _ in range(5):  # best of 5: one call lasts milliseconds
+        t = time.perf_counter()
+        f = W.solve_wls(obs, sagnac=False)
+        t_ours = min(t_ours, time.perf_counter() - t)
     t = time.perf_counter()
     ref = numpy_wls(obs)
     t_np = time.perf_counter() - t
@@ -100,18 +107,23 @@ def main():
 
     syn = wls_session(3000)
     W.solve_wls(syn.iloc[:300], sagnac=False)
-    t = time.perf_counter()
-    W.solve_wls(syn, sagnac=False)
-    t_syn = time.perf_counter() - t
     S = syn[["sv_x_m", "sv_y_m", "sv_z_m"]].to_numpy()
     pr = syn["pseudorange_m"].to_numpy()
     g = pd.factorize(syn["constellation"], sort=True)[0]
     t = time.perf_counter()
     for i in range(300):
         W.wls_epoch(S[i * 30:(i + 1) * 30], pr[i * 30:(i + 1) * 30], None, g[i * 30:(i + 1) * 30], sagnac=False)
-    t_ref = (time.perf_counter() - t) * 10
-    print(f"{'synthetic 3000 x 30 sats':>28} | {3000 / t_syn:9.0f} | {t_ref / t_syn:.1f}x vs numpy "
-          f"({3000 / t_ref:.0f} ep/s)   target >= 20000 ep/s")
+    t_ref = (time.perf_counter() - t) / 300                              # numpy s per epoch
+    for n in (300, 3000):
+        part = syn.iloc[:n * 30]
+        ts = []
+        for _ in range(7):
+            t = time.perf_counter()
+            W.solve_wls(part, sagnac=False)
+            ts.append(time.perf_counter() - t)
+        t_syn = min(ts)
+        print(f"{f'synthetic {n} x 30 sats':>28} | {n / t_syn:9.0f} | {t_ref * n / t_syn:.1f}x vs numpy "
+              f"({1 / t_ref:.0f} ep/s)   target >= 20000 ep/s")
 
 
 if __name__ == "__main__":

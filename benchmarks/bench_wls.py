@@ -4,8 +4,8 @@ Synthetic static sessions, 30 satellites per epoch over 4 constellations
 (one clock each), 3 m noise.  Prints epochs/s for: the numpy reference
 (``wls_epoch`` in a Python loop), the numba kernel alone
 (``_wls_kernels.wls_batch`` on packed arrays) and the full table driver
-(``solve_wls`` including pandas packing), with ratios, and checks that both
-give the same fixes.
+(``solve_wls`` including pandas packing), best of 5 calls each, with ratios,
+and checks that both give the same fixes.
 
     python benchmarks/bench_wls.py [--sizes 300 3000 30000]
 """
@@ -59,12 +59,14 @@ def main():
         w = np.full(len(obs), 1 / 9.0)
         off = np.arange(0, len(obs) + 1, 30, dtype=np.int64)
         x0 = np.zeros((n, 3))
-        t = time.perf_counter()
-        pos, *_ = K.wls_batch(off, S, pr, w, g.astype(np.int64), 4, x0, False, 20, 1e-4)
-        t_k = time.perf_counter() - t
-        t = time.perf_counter()
-        f = solve_wls(obs, sagnac=False)
-        t_d = time.perf_counter() - t
+        t_k = t_d = np.inf
+        for _ in range(5):  # best of 5 (a 300-epoch call lasts ~1 ms)
+            t = time.perf_counter()
+            pos, *_ = K.wls_batch(off, S, pr, w, g.astype(np.int64), 4, x0, False, 20, 1e-4)
+            t_k = min(t_k, time.perf_counter() - t)
+            t = time.perf_counter()
+            f = solve_wls(obs, sagnac=False)
+            t_d = min(t_d, time.perf_counter() - t)
         m = min(n, a.numpy_max)
         t = time.perf_counter()
         ref = np.array([wls_epoch(S[i * 30:(i + 1) * 30], pr[i * 30:(i + 1) * 30], w[i * 30:(i + 1) * 30],

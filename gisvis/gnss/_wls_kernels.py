@@ -22,9 +22,10 @@ OK, INSUFFICIENT, NOT_CONVERGED, SINGULAR = 0, 1, 2, 3
 
 
 @njit(cache=True, inline="always")
-def _design_row(sv, i, x, k, sagnac, H):
-    """Fill row ``i`` of the design matrix (unit vector, clock column ``3 + k``); return the
-    geometric range.  With ``sagnac`` the Earth turns by omega_E * tau during the flight,
+def _design_row(sv, i, x, sagnac, U):
+    """Row ``i`` of the geometric part of the design matrix (``U[i] = -unit vector``); return
+    the geometric range.  The clock part of the row is one-hot (a 1 in column ``3 + k``), so
+    it is never stored.  With ``sagnac`` the Earth turns by omega_E * tau during the flight,
     so the transmit-frame position is rotated into the receive-time frame first."""
     sx, sy, sz = sv[i, 0], sv[i, 1], sv[i, 2]
     if sagnac:
@@ -34,42 +35,68 @@ def _design_row(sv, i, x, k, sagnac, H):
         sx, sy = c * sx + s * sy, -s * sx + c * sy
     dx, dy, dz = sx - x[0], sy - x[1], sz - x[2]
     rho = math.sqrt(dx * dx + dy * dy + dz * dz)
-    H[i, 0] = -dx / rho
-    H[i, 1] = -dy / rho
-    H[i, 2] = -dz / rho
-    H[i, 3 + k] = 1.0
+    U[i, 0] = -dx / rho
+    U[i, 1] = -dy / rho
+    U[i, 2] = -dz / rho
     return rho
 
 
+@njit(cache=True, inline="always")
+def _accumulate(N, b, U, i, k, wi, ri):
+    """Add row ``i`` (geometric part ``U[i]``, clock column ``3 + k``, weight ``wi``) to the lower
+    triangle of ``N = H^T W H`` and to ``b = H^T W r``.
+
+    Same products, same row order as the dense ``N[a, c] += (H[i, a] w) H[i, c]`` loop: the
+    skipped terms are exact zeros, so the sums are bitwise those of the dense loop."""
+    c = 3 + k
+    h0, h1, h2 = U[i, 0] * wi, U[i, 1] * wi, U[i, 2] * wi
+    N[0, 0] += h0 * U[i, 0]
+    N[1, 0] += h1 * U[i, 0]
+    N[1, 1] += h1 * U[i, 1]
+    N[2, 0] += h2 * U[i, 0]
+    N[2, 1] += h2 * U[i, 1]
+    N[2, 2] += h2 * U[i, 2]
+    N[c, 0] += wi * U[i, 0]
+    N[c, 1] += wi * U[i, 1]
+    N[c, 2] += wi * U[i, 2]
+    N[c, c] += wi * 1.0
+    b[0] += h0 * ri
+    b[1] += h1 * ri
+    b[2] += h2 * ri
+    b[c] += wi * ri
+
+
 @njit(cache=True)
-def _cholesky_solve(A, b, n):
-    """Solve ``A x = b`` for SPD ``A[:n, :n]`` in place of a copy; ok=False if not SPD."""
-    L = np.zeros((n, n))
+def _cholesky(A, n, L):
+    """Lower Cholesky factor of SPD ``A[:n, :n]`` (lower triangle read) into ``L``; False if not SPD."""
     for j in range(n):
         s = A[j, j]
         for k in range(j):
             s -= L[j, k] * L[j, k]
         if not s > 1e-300:
-            return np.zeros(n), False
+            return False
         L[j, j] = math.sqrt(s)
         for i in range(j + 1, n):
             s = A[i, j]
             for k in range(j):
                 s -= L[i, k] * L[j, k]
             L[i, j] = s / L[j, j]
-    y = np.zeros(n)
+    return True
+
+
+@njit(cache=True)
+def _cholesky_backsolve(L, b, n, x, y):
+    """Solve ``L L^T x = b`` (``y`` is scratch)."""
     for i in range(n):
         s = b[i]
         for k in range(i):
             s -= L[i, k] * y[k]
         y[i] = s / L[i, i]
-    x = np.zeros(n)
     for i in range(n - 1, -1, -1):
         s = y[i]
         for k in range(i + 1, n):
             s -= L[k, i] * x[k]
         x[i] = s / L[i, i]
-    return x, True
 
 
 @njit(cache=True)
@@ -86,7 +113,11 @@ def _geodetic_lat_lon(x, y, z):
 
 @njit(cache=True)
 def _epoch(sv, pr, w, grp, n_groups, x0, sagnac, max_iter, tol_m, pos_out, clk_out, dop_out, res_out):
-    """One epoch, rows already sliced.  Returns (status, n_iter)."""
+    """One epoch, rows already sliced.  Returns (status, n_iter).
+
+    The design matrix is ``[U | one-hot clocks]``; only ``U`` (M, 3) and the clock column
+    of each row are kept, and the normal equations are accumulated sparsely (lower
+    triangle only, all the Cholesky factorisation reads)."""
     m = pr.shape[0]
     col = np.full(n_groups, -1, np.int64)
     ng = 0
@@ -97,30 +128,29 @@ def _epoch(sv, pr, w, grp, n_groups, x0, sagnac, max_iter, tol_m, pos_out, clk_o
     nu = 3 + ng
     if m < nu:
         return INSUFFICIENT, 0
+    kk = np.empty(m, np.int64)
+    for i in range(m):
+        kk[i] = col[grp[i]]
     x = np.zeros(nu)
     x[0], x[1], x[2] = x0[0], x0[1], x0[2]
-    H = np.zeros((m, nu))
-    r = np.zeros(m)
+    U = np.empty((m, 3))
+    N = np.empty((nu, nu))
+    L = np.zeros((nu, nu))
+    b = np.empty(nu)
+    d = np.empty(nu)
+    y = np.empty(nu)
     status = NOT_CONVERGED
     it = 0
     for it in range(1, max_iter + 1):
-        H[:, :] = 0.0
+        N[:, :] = 0.0
+        b[:] = 0.0
         for i in range(m):
-            k = col[grp[i]]
-            r[i] = pr[i] - (_design_row(sv, i, x, k, sagnac, H) + x[3 + k])
-        N = np.zeros((nu, nu))
-        b = np.zeros(nu)
-        for i in range(m):
-            for a in range(nu):
-                ha = H[i, a] * w[i]
-                if ha == 0.0:
-                    continue
-                b[a] += ha * r[i]
-                for c2 in range(nu):
-                    N[a, c2] += ha * H[i, c2]
-        d, ok = _cholesky_solve(N, b, nu)
-        if not ok:
+            k = kk[i]
+            ri = pr[i] - (_design_row(sv, i, x, sagnac, U) + x[3 + k])
+            _accumulate(N, b, U, i, k, w[i], ri)
+        if not _cholesky(N, nu, L):
             return SINGULAR, it
+        _cholesky_backsolve(L, b, nu, d, y)
         nd = 0.0
         for a in range(nu):
             x[a] += d[a]
@@ -128,23 +158,23 @@ def _epoch(sv, pr, w, grp, n_groups, x0, sagnac, max_iter, tol_m, pos_out, clk_o
         if math.sqrt(nd) < tol_m:
             status = OK
             break
-    # Final residuals and design at the solution.
+    # Final residuals and design at the solution; DOP from the unweighted geometry
+    # (the usual definition): G = H^T H, Q = G^-1 column by column from one factorisation.
+    N[:, :] = 0.0
     for i in range(m):
-        k = col[grp[i]]
-        res_out[i] = pr[i] - (_design_row(sv, i, x, k, sagnac, H) + x[3 + k])
-    # DOP from the unweighted geometry (the usual definition).
-    G = np.zeros((nu, nu))
-    for i in range(m):
-        for a in range(nu):
-            for c2 in range(nu):
-                G[a, c2] += H[i, a] * H[i, c2]
+        k = kk[i]
+        ri = pr[i] - (_design_row(sv, i, x, sagnac, U) + x[3 + k])
+        res_out[i] = ri
+        _accumulate(N, b, U, i, k, 1.0, 0.0)
+    if not _cholesky(N, nu, L):
+        return SINGULAR, it
     Q = np.zeros((nu, nu))
+    e = np.zeros(nu)
+    qa = np.empty(nu)
     for a in range(nu):
-        e = np.zeros(nu)
+        e[:] = 0.0
         e[a] = 1.0
-        qa, ok = _cholesky_solve(G, e, nu)
-        if not ok:
-            return SINGULAR, it
+        _cholesky_backsolve(L, e, nu, qa, y)
         Q[:, a] = qa
     lat, lon = _geodetic_lat_lon(x[0], x[1], x[2])
     sl, cl, sp, cp = math.sin(lon), math.cos(lon), math.sin(lat), math.cos(lat)
@@ -171,9 +201,32 @@ def _epoch(sv, pr, w, grp, n_groups, x0, sagnac, max_iter, tol_m, pos_out, clk_o
     return status, it
 
 
+@njit(cache=True, inline="always")
+def _solve_epoch(e, offsets, sv, pr, w, grp, n_groups, x0, sagnac, max_iter, tol_m, pos, clk, dop, status,
+                 n_iter, n_used, res):
+    a, b = offsets[e], offsets[e + 1]
+    n_used[e] = b - a
+    st, it = _epoch(sv[a:b], pr[a:b], w[a:b], grp[a:b], n_groups, x0[e], sagnac, max_iter, tol_m,
+                    pos[e], clk[e], dop[e], res[a:b])
+    status[e] = st
+    n_iter[e] = it
+    if st == INSUFFICIENT or st == SINGULAR:
+        pos[e, :] = np.nan
+        clk[e, :] = np.nan
+        dop[e, :] = np.nan
+        for i in range(a, b):
+            res[i] = np.nan
+
+
+@njit(cache=True)
+def _outputs(E, n_groups, n_rows):
+    return (np.full((E, 3), np.nan), np.full((E, n_groups), np.nan), np.full((E, 4), np.nan),
+            np.zeros(E, np.int8), np.zeros(E, np.int32), np.zeros(E, np.int32), np.full(n_rows, np.nan))
+
+
 @njit(cache=True, parallel=True)
 def wls_batch(offsets, sv, pr, w, grp, n_groups, x0, sagnac, max_iter, tol_m):
-    """All epochs at once.
+    """All epochs at once, epochs in parallel.
 
     Returns
     -------
@@ -182,24 +235,21 @@ def wls_batch(offsets, sv, pr, w, grp, n_groups, x0, sagnac, max_iter, tol_m):
     int32, res (N,) [post-fit residuals, NaN for skipped epochs].
     """
     E = offsets.shape[0] - 1
-    pos = np.full((E, 3), np.nan)
-    clk = np.full((E, n_groups), np.nan)
-    dop = np.full((E, 4), np.nan)
-    status = np.zeros(E, np.int8)
-    n_iter = np.zeros(E, np.int32)
-    n_used = np.zeros(E, np.int32)
-    res = np.full(pr.shape[0], np.nan)
+    pos, clk, dop, status, n_iter, n_used, res = _outputs(E, n_groups, pr.shape[0])
     for e in prange(E):
-        a, b = offsets[e], offsets[e + 1]
-        n_used[e] = b - a
-        st, it = _epoch(sv[a:b], pr[a:b], w[a:b], grp[a:b], n_groups, x0[e], sagnac, max_iter, tol_m,
-                        pos[e], clk[e], dop[e], res[a:b])
-        status[e] = st
-        n_iter[e] = it
-        if st == INSUFFICIENT or st == SINGULAR:
-            pos[e, :] = np.nan
-            clk[e, :] = np.nan
-            dop[e, :] = np.nan
-            for i in range(a, b):
-                res[i] = np.nan
+        _solve_epoch(e, offsets, sv, pr, w, grp, n_groups, x0, sagnac, max_iter, tol_m, pos, clk, dop, status,
+                     n_iter, n_used, res)
+    return pos, clk, dop, status, n_iter, n_used, res
+
+
+@njit(cache=True)
+def wls_batch_serial(offsets, sv, pr, w, grp, n_groups, x0, sagnac, max_iter, tol_m):
+    """:func:`wls_batch` on one thread (same results): for a few hundred epochs (~1 ms of work)
+    waking the thread pool costs more than it saves, and on a shared machine a parallel loop
+    waits for its slowest thread."""
+    E = offsets.shape[0] - 1
+    pos, clk, dop, status, n_iter, n_used, res = _outputs(E, n_groups, pr.shape[0])
+    for e in range(E):
+        _solve_epoch(e, offsets, sv, pr, w, grp, n_groups, x0, sagnac, max_iter, tol_m, pos, clk, dop, status,
+                     n_iter, n_used, res)
     return pos, clk, dop, status, n_iter, n_used, res

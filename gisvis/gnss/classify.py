@@ -85,6 +85,19 @@ def _const_of(sv):
     return pd.Series(sv, dtype=str).str[0].to_numpy()
 
 
+#: Columns :func:`prc_series` reads (itself or through the WLS fixes / velocity it may compute).
+_PRC_COLUMNS = frozenset((
+    "gps_time_ns", "sv", "constellation", "signal", "carrier_hz", "prr_mps", "prr_sigma_mps", "pseudorange_m",
+    "pseudorange_sigma_m", "sv_clock_m", "iono_m", "tropo_m", "sv_clock_drift_mps", "tx_time_gps_s", "cn0_dbhz",
+    "el_deg", *_wls._SV_POS, *_wls._SV_VEL))
+
+
+def _sort_codes(values):
+    """Integer codes ordered as the sorted unique values (a stable sort key, missing last)."""
+    codes, uniq = pd.factorize(values, sort=True, use_na_sentinel=True)
+    return np.where(codes < 0, len(uniq), codes)
+
+
 def _sorted(df):
     key = df["sv"].map(sv_sort_key)
     return df.iloc[np.argsort(key.to_numpy(), kind="stable")].reset_index(drop=True)
@@ -127,12 +140,15 @@ def prc_series(obs: pd.DataFrame, *, method: str = "geometry", drift: str = "med
         raise ParameterError(f"drift must be 'median', 'velocity' or 'none', got {drift!r}")
     if drift == "velocity" and method != "geometry":
         raise ParameterError("drift='velocity' needs method='geometry' (satellite states)")
-    obs = obs.reset_index(drop=True)
-    if signals == "primary":
-        obs = obs[_wls.primary_signals(obs)].reset_index(drop=True)
-    elif signals != "all":
+    if signals not in ("primary", "all"):
         raise ParameterError(f"signals must be 'primary' or 'all', got {signals!r}")
-    obs = obs.sort_values(["sv", "gps_time_ns"], kind="stable").reset_index(drop=True)
+    # Only the columns used below (and by solve_wls / solve_velocity) are carried through the
+    # selection and the sort: one take of a narrow table instead of copies of the full one.
+    obs = obs[[c for c in obs.columns if c in _PRC_COLUMNS]]
+    rows = np.flatnonzero(_wls.primary_signals(obs)) if signals == "primary" else np.arange(len(obs))
+    sub = obs.iloc[rows]
+    by_sv = np.lexsort((sub["gps_time_ns"].to_numpy(np.int64), _sort_codes(sub["sv"])))
+    obs = obs.iloc[rows[by_sv]].reset_index(drop=True)
     t = obs["gps_time_ns"].to_numpy(np.int64)
     prr = obs["prr_mps"].to_numpy(np.float64)
     drift_v = None
@@ -246,20 +262,25 @@ def signal_characteristics(obs: pd.DataFrame, *, mask_deg: float = 15.0, drift: 
             f"got {n_ep} epoch(s)")
     ser = prc_series(obs, method=method, drift=drift, receiver=receiver, velocity=velocity, signals=signals)
     g = ser.groupby("sv", sort=False)
-
-    def std(x):
-        x = x[np.isfinite(x)]
-        return float(np.std(x, ddof=1)) if len(x) >= min_epochs else np.nan
-
-    chars = pd.DataFrame({
-        "sv": list(g.groups.keys()),
-    })
     agg = g.agg(constellation=("constellation", "first"), signal=("signal", "first"),
                 n_epochs=("gps_time_ns", "nunique"), el_deg=("el_deg", "median"), el_min_deg=("el_deg", "min"),
                 el_max_deg=("el_deg", "max"), cn0_mean_dbhz=("cn0_dbhz", "mean"),
                 prc_mean_mps=("prc_mps", "mean"), n_prc=("prc_mps", "count"))
-    agg["cn0_std_dbhz"] = g["cn0_dbhz"].apply(lambda s: std(s.to_numpy(np.float64)))
-    agg["prc_std_mps"] = g["prc_mps"].apply(lambda s: std(s.to_numpy(np.float64)))
+    # Sample stds with np.std on each satellite's finite values in table order (as a
+    # per-group apply would, without building a Series per group).
+    code = pd.factorize(ser["sv"], use_na_sentinel=True)[0]   # groupby(sort=False) order
+    keep = np.flatnonzero(code >= 0)
+    order = keep[np.argsort(code[keep], kind="stable")]
+    bounds = np.searchsorted(code[order], np.arange(len(agg) + 1))
+    for col, name in (("cn0_dbhz", "cn0_std_dbhz"), ("prc_mps", "prc_std_mps")):
+        v = ser[col].to_numpy(np.float64)[order]
+        out = np.full(len(agg), np.nan)
+        for k in range(len(agg)):
+            x = v[bounds[k]:bounds[k + 1]]
+            x = x[np.isfinite(x)]
+            if len(x) >= min_epochs:
+                out[k] = float(np.std(x, ddof=1))
+        agg[name] = out
     chars = agg.reset_index()
     chars = chars[["sv", "constellation", "signal", "n_epochs", "el_deg", "el_min_deg", "el_max_deg",
                    "cn0_mean_dbhz", "cn0_std_dbhz", "prc_mean_mps", "prc_std_mps", "n_prc"]]

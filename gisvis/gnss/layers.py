@@ -26,8 +26,10 @@ provenance (software, parameters, input hashes) in its metadata tables
   (``kind="epoch"``); only with a truth;
 * ``skymask_footprint, skymask_glyph, skyline, barrier_points`` -- the sky
   mask (:meth:`gisvis.skymask.SkyMask.to_geodataframes`), only with a DSM;
-* ``satellites`` -- Point per epoch and satellite on the sky glyph around
-  the station, the projection of :meth:`gisvis.skymask.SkyMask.glyph`:
+* ``satellites`` -- Point per satellite track sample on the sky glyph around
+  the station (one every ``track_step_s`` = 10 s per satellite plus the last
+  point of each track by default; ``track_step_s=None`` keeps every epoch),
+  the projection of :meth:`gisvis.skymask.SkyMask.glyph`:
   ``r = glyph_scale_m (90 - el) / 90`` (el clipped to [0, 90]),
   ``x = x0 + r sin(a)``, ``y = y0 + r cos(a)`` with ``a = map_az_deg`` the
   satellite's azimuth turned to grid north (true azimuth + grid bearing of
@@ -67,13 +69,26 @@ import pandas as pd
 from gisvis.errors import ParameterError
 
 __all__ = ["output_paths", "check_position_outputs", "position_layers", "summary_dict",
-           "write_position_outputs", "SPATIAL_LAYERS", "TABLE_LAYERS", "FORMAT"]
+           "write_position_outputs", "SPATIAL_LAYERS", "TABLE_LAYERS", "FORMAT", "DEFAULT_TRACK_STEP_S"]
 
 FORMAT = "gisvis-position"
 SPATIAL_LAYERS = ("station", "truth", "initial_position", "fixes", "means", "error_vectors", "skymask_footprint",
                   "skymask_glyph", "skyline", "barrier_points", "satellites")
 TABLE_LAYERS = ("classification", "sv_classes", "accuracy")
 _SKY_LAYERS = ("skymask_footprint", "skymask_glyph", "skyline", "barrier_points")
+#: Default thinning of the satellite tracks (seconds between points of a track).
+DEFAULT_TRACK_STEP_S = 10.0
+
+
+def _check_track_step(track_step_s):
+    if track_step_s is None:
+        return
+    try:
+        ok = float(track_step_s) > 0 and math.isfinite(float(track_step_s))
+    except (TypeError, ValueError):
+        ok = False
+    if not ok:
+        raise ParameterError(f"track_step_s must be None or a finite number of seconds > 0, got {track_step_s!r}")
 
 
 def output_paths(output) -> dict:
@@ -96,14 +111,15 @@ def check_position_outputs(output, overwrite: bool = False) -> dict:
 
 
 def _utc_iso(gps_time_ns):
+    """GPS ns -> ISO 8601 UTC text with milliseconds (``2023-05-01T10:00:00.000Z``)."""
     from gisvis.gnss.timesys import gps_to_utc_s
 
     t = np.asarray(gps_time_ns, dtype=np.int64)
     whole = t // 1_000_000_000
     utc = np.asarray(gps_to_utc_s(whole.astype(np.float64)), dtype=np.int64)
     ns = utc * 1_000_000_000 + (t - whole * 1_000_000_000)
-    ts = pd.to_datetime(ns, unit="ns", origin=pd.Timestamp("1980-01-06"))
-    return (ts.strftime("%Y-%m-%dT%H:%M:%S.%f").str[:-3] + "Z").to_numpy(dtype=object)
+    ts = (np.datetime64("1980-01-06", "ns") + ns.astype("timedelta64[ns]")).astype("datetime64[ms]")
+    return np.char.add(np.datetime_as_string(ts, unit="ms"), "Z").astype(object)
 
 
 def _grid_bearing_deg(result) -> float:
@@ -128,17 +144,49 @@ def _nan_none(v):
     return v
 
 
-def _satellites(result, scale_m):
+def _thin_tracks(t_ns, sv_code, step_s):
+    """Row mask thinning satellite tracks (rows sorted by satellite, then time).
+
+    Per satellite: the first point of each ``step_s`` window from the session start, and the
+    last point of its track.  Times are shifted by half the median epoch interval first, so a
+    receiver clock jitter never puts two epochs of a 1 Hz log in one 1 s window.
+    """
+    n = len(t_ns)
+    if step_s is None or n == 0:
+        return np.ones(n, bool)
+    ep = np.unique(t_ns)
+    dt = np.diff(ep)
+    half = int(np.median(dt[dt > 0]) // 2) if (dt > 0).any() else 0
+    win = (t_ns - ep[0] + half) // max(int(round(step_s * 1e9)), 1)
+    new_sv = np.ones(n, bool)
+    new_sv[1:] = sv_code[1:] != sv_code[:-1]
+    keep = new_sv.copy()
+    keep[1:] |= win[1:] != win[:-1]
+    keep[:-1] |= new_sv[1:]          # the last point of each track
+    keep[-1] = True
+    return keep
+
+
+def _satellites(result, scale_m, track_step_s=None):
     import geopandas as gpd
     import shapely
 
     obs = result.obs
-    d = pd.DataFrame({"gps_time_ns": obs["gps_time_ns"].to_numpy(np.int64), "sv": obs["sv"].astype(str).to_numpy(),
-                      "az_deg": obs["az_deg"].to_numpy(np.float64) if "az_deg" in obs else np.nan,
-                      "el_deg": obs["el_deg"].to_numpy(np.float64) if "el_deg" in obs else np.nan})
-    d = d[np.isfinite(d["az_deg"]) & np.isfinite(d["el_deg"])]
-    d = d.drop_duplicates(["gps_time_ns", "sv"]).sort_values(["sv", "gps_time_ns"], kind="stable")
-    d = d.reset_index(drop=True)
+    t = obs["gps_time_ns"].to_numpy(np.int64)
+    code, names = pd.factorize(obs["sv"].astype(str), sort=True)
+    names = np.append(np.asarray(names, dtype=object), np.nan)   # a missing name sorts last
+    code = np.where(code < 0, len(names) - 1, code)
+    az = obs["az_deg"].to_numpy(np.float64) if "az_deg" in obs else np.full(len(obs), np.nan)
+    el = obs["el_deg"].to_numpy(np.float64) if "el_deg" in obs else np.full(len(obs), np.nan)
+    rows = np.flatnonzero(np.isfinite(az) & np.isfinite(el))
+    # First row of each (epoch, satellite), then sorted by satellite and time (stable).
+    key = code[rows].astype(np.int64) * (int(t.max() - t.min()) + 1) + (t[rows] - t.min())
+    _, first = np.unique(key, return_index=True)           # unique keys come out sorted
+    rows = rows[np.sort(first)]
+    rows = rows[np.lexsort((t[rows], code[rows]))]
+    rows = rows[_thin_tracks(t[rows], code[rows], track_step_s)]
+    d = pd.DataFrame({"gps_time_ns": t[rows], "sv": names[code[rows]],
+                      "az_deg": az[rows], "el_deg": el[rows]})
     d["map_az_deg"] = np.mod(d["az_deg"].to_numpy() + _grid_bearing_deg(result), 360.0)
     r = scale_m * (90.0 - np.clip(d["el_deg"].to_numpy(), 0.0, 90.0)) / 90.0
     a = np.radians(d["map_az_deg"].to_numpy())
@@ -152,7 +200,8 @@ def _satellites(result, scale_m):
     return gpd.GeoDataFrame(d, geometry=geom, crs=result.crs)
 
 
-def position_layers(result, *, glyph_scale_m: float | None = None, epoch_vectors: bool = False) -> dict:
+def position_layers(result, *, glyph_scale_m: float | None = None, epoch_vectors: bool = False,
+                    track_step_s: float | None = DEFAULT_TRACK_STEP_S) -> dict:
     """The layers of a :class:`gisvis.gnss.position.PositionResult` (module docstring).
 
     Parameters
@@ -163,6 +212,11 @@ def position_layers(result, *, glyph_scale_m: float | None = None, epoch_vectors
         tracks (default :data:`gisvis.skymask.DEFAULT_GLYPH_SCALE_M`).
     epoch_vectors : bool, default False
         Also one error vector per epoch fix.
+    track_step_s : float or None, default 10
+        Thinning of the ``satellites`` layer: per satellite, one point per
+        ``track_step_s`` seconds (the first of each window from the session
+        start) plus the last point of its track.  ``None`` keeps a point per
+        epoch (as does ``1`` for a 1 Hz log).
 
     Returns
     -------
@@ -179,6 +233,7 @@ def position_layers(result, *, glyph_scale_m: float | None = None, epoch_vectors
     scale = DEFAULT_GLYPH_SCALE_M if glyph_scale_m is None else float(glyph_scale_m)
     if not (scale > 0 and math.isfinite(scale)):
         raise ParameterError(f"glyph_scale_m must be > 0, got {glyph_scale_m!r}")
+    _check_track_step(track_step_s)
     crs = result.crs
     out = {}
     st = result.station
@@ -204,15 +259,16 @@ def position_layers(result, *, glyph_scale_m: float | None = None, epoch_vectors
         geometry=[Point(ini["x_m"], ini["y_m"])], crs=crs)
 
     frames = []
+    from pyproj import Transformer
+
+    to_map = Transformer.from_crs("EPSG:4326", crs, always_xy=True)
     for name in ("wls_all", "selected"):
         f = result.fixes.get(name)
         if f is None:
             continue
         ok = np.isfinite(f["x_ecef_m"].to_numpy(float))
         ff = f.loc[ok]
-        from pyproj import Transformer
-
-        x, y = Transformer.from_crs("EPSG:4326", crs, always_xy=True).transform(
+        x, y = to_map.transform(
             ff["lon_deg"].to_numpy(float), ff["lat_deg"].to_numpy(float))
         d = pd.DataFrame({"solution": name, "gps_time_ns": ff["gps_time_ns"].to_numpy(np.int64),
                           "time_utc": _utc_iso(ff["gps_time_ns"].to_numpy()),
@@ -260,7 +316,7 @@ def position_layers(result, *, glyph_scale_m: float | None = None, epoch_vectors
     if sky is not None:
         for k in _SKY_LAYERS:
             out[k] = sky[k]
-    out["satellites"] = _satellites(result, scale)
+    out["satellites"] = _satellites(result, scale, track_step_s)
 
     out["classification"] = result.final_table.copy()
     out["sv_classes"] = result.sv_table.copy()
@@ -353,33 +409,35 @@ class _FastSqlite:
     """GDAL's SQLite writes without a sync per transaction, restored afterwards.
 
     Safe here: the GeoPackage is a temporary file, synced once and renamed into
-    place only when complete (one sync instead of one per layer: ~8x faster).
+    place only when complete (one sync instead of one per layer: ~8x faster); for
+    the same reason the rollback journal is kept in memory.
     """
+
+    _OPTIONS = {"OGR_SQLITE_SYNCHRONOUS": "OFF", "OGR_SQLITE_JOURNAL": "MEMORY"}
 
     def __enter__(self):
         import pyogrio
 
-        self.old = pyogrio.get_gdal_config_option("OGR_SQLITE_SYNCHRONOUS")
-        pyogrio.set_gdal_config_options({"OGR_SQLITE_SYNCHRONOUS": "OFF"})
+        self.old = {k: pyogrio.get_gdal_config_option(k) for k in self._OPTIONS}
+        pyogrio.set_gdal_config_options(self._OPTIONS)
 
     def __exit__(self, *exc):
         import pyogrio
 
-        pyogrio.set_gdal_config_options({"OGR_SQLITE_SYNCHRONOUS": self.old})
+        pyogrio.set_gdal_config_options(self.old)
 
 
 def _write_gpkg(path, layers, record):
+    """All layers into one GeoPackage with pyogrio (arrow I/O, no per-layer sync)."""
     import pyogrio
 
     from gisvis.skymask import _gpkg_add_metadata
 
-    names = []
+    names = [n for n in SPATIAL_LAYERS + TABLE_LAYERS if n in layers]
     with _FastSqlite():
-        for name in SPATIAL_LAYERS + TABLE_LAYERS:
-            if name not in layers:
-                continue
-            pyogrio.write_dataframe(layers[name], path, layer=name, driver="GPKG", append=bool(names))
-            names.append(name)
+        for i, name in enumerate(names):
+            pyogrio.write_dataframe(layers[name], path, layer=name, driver="GPKG", append=i > 0,
+                                    use_arrow=True)  # pyarrow is a dependency
     _gpkg_add_metadata(path, record, names)
     with open(path, "rb+") as f:
         os.fsync(f.fileno())
@@ -389,6 +447,8 @@ def _column_values(s):
     """A column as a list of JSON-ready Python values, None for missing."""
     a = s.to_numpy()
     if a.dtype.kind == "f":
+        if np.isfinite(a).all():
+            return a.tolist()
         vals = a.tolist()
         return [None if v != v or v in (math.inf, -math.inf) else v for v in vals]
     if a.dtype.kind in "iub":
@@ -396,42 +456,63 @@ def _column_values(s):
     a = s.to_numpy(dtype=object)
     miss = pd.isna(a)
     vals = a.tolist()
+    if isinstance(s.dtype, pd.StringDtype):  # Python str already: nothing to convert
+        return [None if m else v for v, m in zip(vals, miss)] if miss.any() else vals
     return [None if m else _nan_none(v) for v, m in zip(vals, miss)]
 
 
 def _geojson_text(layers, record):
-    """One FeatureCollection of the spatial layers in WGS 84 (vectorised: ~10k features in 0.1 s)."""
+    """One FeatureCollection of the spatial layers in WGS 84.
+
+    The features are encoded in one ``json`` call with a unique placeholder per
+    geometry, then the placeholders are replaced by shapely's GeoJSON text: the
+    same text as encoding feature by feature, without the per-call overhead.
+    """
+    import re
+    import uuid
+
     import shapely
 
-    feats = []
-    dumps = json.JSONEncoder(allow_nan=False, separators=(",", ":")).encode
+    feats, geoms = [], []
     for name in SPATIAL_LAYERS:
         if name not in layers:
             continue
         g = layers[name].to_crs("EPSG:4326")
-        geoms = shapely.to_geojson(np.asarray(g.geometry.values, dtype=object)).tolist()
+        gj = shapely.to_geojson(np.asarray(g.geometry.values, dtype=object)).tolist()
         props = pd.DataFrame(g.drop(columns=[g.geometry.name, "params_json"], errors="ignore"))
         cols = list(props.columns)
         data = [_column_values(props[c]) for c in cols]
-        for i, geom in enumerate(geoms):
+        for i, geom in enumerate(gj):
             rec = {"layer": name}
             for c, col in zip(cols, data):
                 if col[i] is not None:
                     rec[c] = col[i]
-            feats.append('{"type":"Feature","properties":' + dumps(rec) + ',"geometry":'
-                         + (geom if geom is not None else "null") + "}")
+            feats.append({"type": "Feature", "properties": rec, "geometry": geom})
+            geoms.append(geom)
+    token = "gisvis-geometry-" + uuid.uuid4().hex + "-"
+    for k, f in enumerate(feats):
+        if f["geometry"] is not None:
+            f["geometry"] = f"{token}{k}"
+    text = json.JSONEncoder(allow_nan=False, separators=(",", ":")).encode(feats)
+    pattern = re.compile('"' + re.escape(token) + r'(\d+)"')
+    n_geom = sum(gm is not None for gm in geoms)
+    text, n_sub = pattern.subn(lambda m: geoms[int(m.group(1))], text)
+    if n_sub != n_geom:  # pragma: no cover - a 128-bit random token in the data
+        raise RuntimeError("GeoJSON geometry placeholder collision")
     return ('{"type":"FeatureCollection","gisvis":' + json.dumps(record, allow_nan=False, default=_nan_none)
-            + ',"features":[' + ",".join(feats) + "]}")
+            + ',"features":' + text + "}")
 
 
 def write_position_outputs(result, output, *, overwrite: bool = False, glyph_scale_m: float | None = None,
-                           epoch_vectors: bool = False) -> dict:
+                           epoch_vectors: bool = False, track_step_s: float | None = DEFAULT_TRACK_STEP_S) -> dict:
     """Write ``OUT.gpkg``, ``OUT.geojson`` and ``OUT.json`` (module docstring), all or nothing.
 
     Every file is first written to a temporary name; the three are renamed
     into place only when all are complete, the summary last.  With
     ``overwrite`` an old summary is removed first, so an interrupted rewrite
-    never looks complete.
+    never looks complete.  The GeoJSON is built from the same GeoDataFrames as
+    the GeoPackage; ``glyph_scale_m``, ``epoch_vectors`` and ``track_step_s``
+    are those of :func:`position_layers`.
 
     Returns
     -------
@@ -447,7 +528,8 @@ def write_position_outputs(result, output, *, overwrite: bool = False, glyph_sca
     from gisvis.provenance import atomic_output, provenance
 
     paths = check_position_outputs(output, overwrite)
-    layers = position_layers(result, glyph_scale_m=glyph_scale_m, epoch_vectors=epoch_vectors)
+    layers = position_layers(result, glyph_scale_m=glyph_scale_m, epoch_vectors=epoch_vectors,
+                             track_step_s=track_step_s)
     record = provenance(result.params, [p for p in result.inputs if Path(p).is_file()])
     record["format"] = FORMAT
     names = {k: p.name for k, p in paths.items()}

@@ -100,6 +100,10 @@ class Observables:
     receiver_ecef : ndarray, shape (3,), or None
     receiver_source : str
         ``"given"``, ``"fix mean (GPS, n=12)"``, ``"wls median (n=30)"`` or ``"none"``.
+    fix : pandas.DataFrame or None
+        The log's own ``Fix`` records (:attr:`gisvis.gnss.android.AndroidLog.fix`;
+        None for a RINEX log, a table or a log without Fix lines), e.g. for the phone's Fix mean
+        (``initial="fix"`` of :func:`gisvis.gnss.position.run_position`).
     source : str
         The log read (or ``"<AndroidLog>"``/``"<DataFrame>"``).
     params : dict
@@ -116,6 +120,7 @@ class Observables:
     source: str
     params: dict = field(default_factory=dict)
     inputs: list = field(default_factory=list)
+    fix: pd.DataFrame | None = None
 
     def ephemeris_summary(self) -> dict:
         """Totals of :attr:`ephemeris_report` over the measurement rows with a pseudorange.
@@ -466,7 +471,8 @@ def compute_observables(log, *, nav=None, sp3=None, clk=None, receiver="auto", k
     }
     inputs = ([source] if kind != "table" and not source.startswith("<") else []) + files
     return Observables(table=out, filter_report=report, ephemeris_report=eph_rep, receiver_ecef=rx,
-                       receiver_source=rx_source, source=source, params=params, inputs=inputs)
+                       receiver_source=rx_source, source=source, params=params, inputs=inputs,
+                       fix=fixes if fixes is not None and len(fixes) else None)
 
 
 def _product_names(constellation, svid):

@@ -141,6 +141,9 @@ class PositionResult:
         Input files (hashed into the provenance).
     timings : dict
         Stage -> seconds (see :data:`STAGES`).
+    cpu_timings : dict
+        Stage -> process CPU seconds (all threads; tells contention on a
+        shared machine apart from work).
     outputs : dict
         Written files (``gpkg``, ``geojson``, ``json``), empty when none.
     """
@@ -168,6 +171,7 @@ class PositionResult:
     inputs: list = field(default_factory=list)
     timings: dict = field(default_factory=dict)
     outputs: dict = field(default_factory=dict)
+    cpu_timings: dict = field(default_factory=dict)
 
     def summary(self) -> dict:
         """The ``OUT.json`` summary (see :func:`gisvis.gnss.layers.summary_dict`)."""
@@ -183,6 +187,7 @@ class _Stages:
 
     def __init__(self, names, quiet):
         self.t = {}
+        self.cpu = {}
         self.bar = None
         if not quiet:
             from tqdm.auto import tqdm
@@ -192,11 +197,12 @@ class _Stages:
     def run(self, name, fn, *a, **kw):
         if self.bar is not None:
             self.bar.set_postfix_str(name)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         try:
             return fn(*a, **kw)
         finally:
             self.t[name] = self.t.get(name, 0.0) + time.perf_counter() - t0
+            self.cpu[name] = self.cpu.get(name, 0.0) + time.process_time() - c0
             if self.bar is not None:
                 self.bar.update(1)
 
@@ -281,10 +287,13 @@ def _to_ecef_from_map(x, y, h, crs):
     return np.array([float(np.asarray(v)) for v in e])
 
 
-def _map_xy(lat_deg, lon_deg, crs):
-    from pyproj import Transformer
+def _map_xy(lat_deg, lon_deg, crs, transformer=None):
+    """WGS 84 -> map (x, y); pass ``transformer`` (EPSG:4326 -> crs) to reuse one (~5 ms to build)."""
+    if transformer is None:
+        from pyproj import Transformer
 
-    x, y = Transformer.from_crs("EPSG:4326", crs, always_xy=True).transform(lon_deg, lat_deg)
+        transformer = Transformer.from_crs("EPSG:4326", crs, always_xy=True)
+    x, y = transformer.transform(lon_deg, lat_deg)
     return float(x), float(y)
 
 
@@ -326,8 +335,8 @@ def run_position_table(obs_table, *, dsm=None, initial="fix", initial_crs=None, 
                        observer_height_m: float = 1.5, step_deg: float = 1.0, max_distance_m: float = 300.0,
                        mode: str = "sector", weights: str = "sigma", drift: str = "median",
                        clocks: str = "constellation", station_id: str = "station", output=None,
-                       overwrite: bool = False, quiet: bool = True, _stages=None, _params=None,
-                       _inputs=()) -> PositionResult:
+                       overwrite: bool = False, quiet: bool = True, track_step_s: float | None = 10.0,
+                       _stages=None, _params=None, _inputs=()) -> PositionResult:
     """Steps 2-7 of :func:`run_position` on a measurement table with satellite states.
 
     Parameters
@@ -348,8 +357,8 @@ def run_position_table(obs_table, *, dsm=None, initial="fix", initial_crs=None, 
     initial_crs : CRS-like, optional
         CRS of an ``(x, y)`` initial point (default the DSM's).
     phone_fix : pandas.DataFrame or array_like (3,), optional
-        The phone's Fix records (:attr:`gisvis.gnss.android.AndroidLog.fix`)
-        or their mean ECEF.
+        The phone's Fix records (:attr:`gisvis.gnss.observables.Observables.fix`,
+        :attr:`gisvis.gnss.android.AndroidLog.fix`) or their mean ECEF.
     truth : (x, y) or (x, y, h), optional
         Truth point in ``truth_crs`` (``h`` ellipsoidal for a meaningful ΔH).
     truth_crs : CRS-like, optional
@@ -373,6 +382,9 @@ def run_position_table(obs_table, *, dsm=None, initial="fix", initial_crs=None, 
     overwrite : bool, default False
     quiet : bool, default True
         No progress bar.
+    track_step_s : float or None, default 10
+        Seconds between the points of a satellite track in the ``satellites``
+        layer (:func:`gisvis.gnss.layers.position_layers`); None: every epoch.
 
     Returns
     -------
@@ -399,6 +411,9 @@ def run_position_table(obs_table, *, dsm=None, initial="fix", initial_crs=None, 
     for name, v in (("mask_deg", mask_deg), ("corr_min", corr_min), ("observer_height_m", observer_height_m)):
         if not (isinstance(v, (int, float, np.integer, np.floating)) and math.isfinite(v)):
             raise ParameterError(f"{name} must be a finite number, got {v!r}")
+    from gisvis.gnss.layers import _check_track_step
+
+    _check_track_step(track_step_s)
     if output is not None:
         from gisvis.gnss.layers import check_position_outputs
 
@@ -457,6 +472,9 @@ def run_position_table(obs_table, *, dsm=None, initial="fix", initial_crs=None, 
             if dsm_crs is None:
                 raise CRSError("the DSM has no CRS; the sky mask and the report need a projected CRS")
         rcrs = report_crs(dsm_crs, crs, m_all["lon_deg"], m_all["lat_deg"])
+        from pyproj import Transformer
+
+        to_map = Transformer.from_crs("EPSG:4326", rcrs, always_xy=True)  # one for the whole run
 
         # 4. initial position
         def initial_position():
@@ -470,11 +488,11 @@ def run_position_table(obs_table, *, dsm=None, initial="fix", initial_crs=None, 
                     from gisvis.gnss.geometry import ecef_to_geodetic
 
                     lat, lon, h = (float(np.asarray(v)) for v in ecef_to_geodetic(*fx_ecef))
-                    x, y = _map_xy(lat, lon, rcrs)
+                    x, y = _map_xy(lat, lon, rcrs, to_map)
                     return {"source": fx_source or "fix", "x_m": x, "y_m": y, "h_m": h, "lat_deg": lat,
                             "lon_deg": lon}
             if source == "wls":
-                x, y = _map_xy(m_all["lat_deg"], m_all["lon_deg"], rcrs)
+                x, y = _map_xy(m_all["lat_deg"], m_all["lon_deg"], rcrs, to_map)
                 return {"source": f"wls mean (n={m_all['n_epochs']})", "x_m": x, "y_m": y,
                         "h_m": m_all["h_m"], "lat_deg": m_all["lat_deg"], "lon_deg": m_all["lon_deg"]}
             from gisvis.grid import to_crs
@@ -484,7 +502,7 @@ def run_position_table(obs_table, *, dsm=None, initial="fix", initial_crs=None, 
             if icrs is None:
                 raise ParameterError("an (x, y) initial point without a DSM needs initial_crs")
             lon, lat = Transformer.from_crs(icrs, "EPSG:4326", always_xy=True).transform(*init)
-            x, y = _map_xy(lat, lon, rcrs)
+            x, y = _map_xy(lat, lon, rcrs, to_map)
             return {"source": "given", "x_m": x, "y_m": y, "h_m": m_all["h_m"], "lat_deg": float(lat),
                     "lon_deg": float(lon)}
 
@@ -551,7 +569,7 @@ def run_position_table(obs_table, *, dsm=None, initial="fix", initial_crs=None, 
                     means[k] = errs[k] = None
                     continue
                 mm = dict(W.session_mean(f))
-                mm["x_m"], mm["y_m"] = _map_xy(mm["lat_deg"], mm["lon_deg"], rcrs)
+                mm["x_m"], mm["y_m"] = _map_xy(mm["lat_deg"], mm["lon_deg"], rcrs, to_map)
                 ok = np.isfinite(f["x_ecef_m"].to_numpy(float))
                 mm["n_sats_median"] = float(np.median(f["n_sats"].to_numpy()[ok])) if ok.any() else np.nan
                 means[k] = mm
@@ -588,16 +606,19 @@ def run_position_table(obs_table, *, dsm=None, initial="fix", initial_crs=None, 
         "mask_deg": float(mask_deg), "corr_min": float(corr_min), "observer_height_m": float(observer_height_m),
         "step_deg": float(step_deg), "max_distance_m": float(max_distance_m), "mode": mode,
         "weights": weights, "drift": drift, "clocks": clocks, "station_id": station_id,
+        "track_step_s": None if track_step_s is None else float(track_step_s),
     })
     res = PositionResult(obs=obs, fixes=fixes, means=means, errors=errs, velocity=vel, characteristics=classes,
                          prc=series, skymask=mask, prediction=pred, prediction_sv=pred_sv, combined=combined,
                          sv_table=sv_tab, final_table=ftab, accuracy=rep, initial=ini, station=station,
-                         truth=txyh, crs=rcrs, counts=counts, params=params, inputs=inputs, timings=st.t)
+                         truth=txyh, crs=rcrs, counts=counts, params=params, inputs=inputs, timings=st.t,
+                         cpu_timings=st.cpu)
     try:
         if output is not None:
             from gisvis.gnss.layers import write_position_outputs
 
-            res.outputs = st.run("write", write_position_outputs, res, output, overwrite=overwrite)
+            res.outputs = st.run("write", write_position_outputs, res, output, overwrite=overwrite,
+                                 track_step_s=track_step_s)
     finally:
         if own:
             st.close()
@@ -606,26 +627,12 @@ def run_position_table(obs_table, *, dsm=None, initial="fix", initial_crs=None, 
 
 # --------------------------------------------------------------------------- log driver
 
-def _read_log(log):
-    """A path (plain or gzip GnssLogger / RINEX), AndroidLog or DataFrame -> what compute_observables takes."""
-    if isinstance(log, (str, Path)):
-        p = Path(log)
-        if p.is_file():
-            with open(p, "rb") as f:
-                gz = f.read(2) == b"\x1f\x8b"
-            if gz:  # the shipped sample sessions are gzip-compressed
-                from gisvis.simulate.logger import read_log
-
-                return read_log(p)
-    return log
-
-
 def run_position(log, *, nav=None, sp3=None, clk=None, dsm=None, initial="fix", initial_crs=None, truth=None,
                  truth_crs=None, mask_deg: float = 15.0, corr_min: float = 0.4, observer_height_m: float = 1.5,
                  step_deg: float = 1.0, max_distance_m: float = 300.0, mode: str = "sector",
                  weights: str = "sigma", drift: str = "median", output=None, overwrite: bool = False,
                  quiet: bool = False, crs=None, clocks: str = "constellation",
-                 station_id: str | None = None) -> PositionResult:
+                 station_id: str | None = None, track_step_s: float | None = 10.0) -> PositionResult:
     """Position a static phone session: all-satellite WLS and the shadow-matching selection.
 
     Parameters
@@ -666,6 +673,9 @@ def run_position(log, *, nav=None, sp3=None, clk=None, dsm=None, initial="fix", 
     clocks : {"constellation", "signal", "single"}, default "constellation"
     station_id : str, optional
         Default: the log file's stem (``"station"`` for tables).
+    track_step_s : float or None, default 10
+        Thinning of the satellite tracks in the outputs (see
+        :func:`run_position_table`); None keeps a point per epoch.
 
     Returns
     -------
@@ -683,7 +693,10 @@ def run_position(log, *, nav=None, sp3=None, clk=None, dsm=None, initial="fix", 
     """
     from gisvis.gnss.observables import compute_observables
 
+    from gisvis.gnss.layers import _check_track_step
+
     init = _parse_initial(initial)
+    _check_track_step(track_step_s)
     if output is not None:
         from gisvis.gnss.layers import check_position_outputs
 
@@ -694,13 +707,15 @@ def run_position(log, *, nav=None, sp3=None, clk=None, dsm=None, initial="fix", 
             station_id = Path(str(log)).resolve().parent.name or "station"
     st = _Stages(STAGES, quiet)
     try:
-        obs = st.run("observables", lambda: compute_observables(_read_log(log), nav=nav, sp3=sp3, clk=clk,
-                                                                receiver="auto"))
-        phone_fix = obs.receiver_ecef if obs.receiver_source.startswith("fix mean") else None
+        # compute_observables reads plain and gzip logs itself (by content).
+        obs = st.run("observables", compute_observables, log, nav=nav, sp3=sp3, clk=clk, receiver="auto")
+        # initial="fix": the mean of the log's own Fix records (None without any), the same
+        # mean compute_observables took as its receiver.
+        phone_fix = _phone_fix_ecef(obs.fix)[0] if obs.fix is not None else None
         inputs = [p for p in obs.inputs if Path(p).is_file()]
         source = obs.source
-        if isinstance(log, (str, Path)) and Path(log).is_file() and str(log) not in inputs:
-            inputs.insert(0, str(log))  # a gzip log is read through a temporary copy
+        if isinstance(log, (str, Path)) and Path(log).is_file() and str(Path(log)) not in inputs:
+            inputs.insert(0, str(log))
             source = str(log)
         params = {"log": source, "nav": obs.params.get("nav"), "sp3": obs.params.get("sp3"),
                   "clk": obs.params.get("clk"), "dsm": str(dsm) if isinstance(dsm, (str, Path)) else
@@ -711,7 +726,8 @@ def run_position(log, *, nav=None, sp3=None, clk=None, dsm=None, initial="fix", 
                                   corr_min=corr_min, observer_height_m=observer_height_m, step_deg=step_deg,
                                   max_distance_m=max_distance_m, mode=mode, weights=weights, drift=drift,
                                   clocks=clocks, station_id=station_id, output=output, overwrite=overwrite,
-                                  quiet=True, _stages=st, _params=params, _inputs=inputs)
+                                  quiet=True, track_step_s=track_step_s, _stages=st, _params=params,
+                                  _inputs=inputs)
     finally:
         st.close()
 

@@ -76,6 +76,9 @@ C_MPS = K.C_MPS
 OMEGA_E = K.OMEGA_E
 _STATUS = {K.OK: "ok", K.INSUFFICIENT: "insufficient", K.NOT_CONVERGED: "not_converged",
            K.SINGULAR: "singular"}
+#: Fewest epochs solved by the parallel kernel (below, one thread: same results, less overhead).
+_PARALLEL_MIN_EPOCHS = 1000
+_STATUS_NAMES = np.array([_STATUS[k] for k in range(len(_STATUS))], dtype=object)
 _SV_POS = ("sv_x_m", "sv_y_m", "sv_z_m")
 _SV_VEL = ("sv_vx_mps", "sv_vy_mps", "sv_vz_mps")
 
@@ -125,20 +128,49 @@ def corrected_pseudorange(obs: pd.DataFrame) -> np.ndarray:
 
 def primary_signals(obs: pd.DataFrame) -> np.ndarray:
     """Row mask keeping one signal per satellite: the one with most rows
-    (ties: highest carrier frequency, i.e. L1/E1/B1 before L5/E5a).
+    (ties: highest carrier frequency, i.e. L1/E1/B1 before L5/E5a; then the
+    signal seen first in the table).
 
     Satellites are judged per satellite (paper, section 2.5), so the
     classification and the default position solution use one signal each.
+    Rows whose ``sv`` is missing are never kept.  Vectorised: integer codes of
+    (satellite, signal) pairs, counted with ``np.bincount``, one lexicographic
+    sort of the pairs.
     """
     _require(obs, ["sv"], "primary_signals")
+    n = len(obs)
     if "signal" not in obs.columns:
-        return np.ones(len(obs), bool)
-    key = pd.DataFrame({"sv": obs["sv"].to_numpy(), "signal": obs["signal"].astype(str).to_numpy(),
-                        "f": _col(obs, "carrier_hz", 0.0)})
-    g = key.groupby(["sv", "signal"], sort=False).agg(n=("f", "size"), f=("f", "max")).reset_index()
-    g = g.sort_values(["sv", "n", "f"], ascending=[True, False, False]).drop_duplicates("sv")
-    keep = set(zip(g["sv"], g["signal"]))
-    return np.fromiter(((s, t) in keep for s, t in zip(key["sv"], key["signal"])), bool, len(key))
+        return np.ones(n, bool)
+    if n == 0:
+        return np.zeros(0, bool)
+    sv_code, _ = pd.factorize(obs["sv"], use_na_sentinel=True)
+    sig_code, sig_uni = pd.factorize(obs["signal"].astype(str), use_na_sentinel=True)
+    f = _col(obs, "carrier_hz", 0.0)
+    ok = (sv_code >= 0) & (sig_code >= 0)        # groupby drops missing keys
+    keep = np.zeros(n, bool)
+    if not ok.any():
+        return keep
+    # (sv, signal) pairs numbered in order of first appearance (groupby(sort=False) order).
+    pair_key = sv_code[ok].astype(np.int64) * (len(sig_uni) + 1) + sig_code[ok]
+    pair = pd.factorize(pair_key)[0]
+    n_pair = int(pair.max()) + 1
+    count = np.bincount(pair, minlength=n_pair)
+    fo = f[ok]
+    fin = ~np.isnan(fo)                            # max ignores NaN (pandas' skipna)
+    fmax = np.full(n_pair, -np.inf)
+    np.maximum.at(fmax, pair[fin], fo[fin])
+    fmax[np.bincount(pair[fin], minlength=n_pair) == 0] = np.nan
+    pair_sv = np.empty(n_pair, np.int64)
+    pair_sv[pair] = sv_code[ok]
+    # Per satellite: most rows, then highest frequency (NaN last), then first seen.
+    nan_f = np.isnan(fmax)
+    order = np.lexsort((np.arange(n_pair), -np.where(nan_f, 0.0, fmax), nan_f, -count, pair_sv))
+    head = np.ones(n_pair, bool)
+    head[1:] = pair_sv[order][1:] != pair_sv[order][:-1]
+    chosen = np.zeros(n_pair, bool)
+    chosen[order[head]] = True
+    keep[np.flatnonzero(ok)] = chosen[pair]
+    return keep
 
 
 def _sats_mask(obs, sats):
@@ -190,8 +222,10 @@ def _groups(obs, clocks):
         key = np.full(len(obs), "all", dtype=object)
     else:
         raise ParameterError(f"clocks must be 'constellation', 'signal' or 'single', got {clocks!r}")
-    names, idx = np.unique(key.astype(str), return_inverse=True)
-    return list(names), idx.astype(np.int64)
+    # factorize(sort=True) == np.unique(return_inverse=True) on the str keys, without the
+    # slow sort of a numpy string array.
+    idx, names = pd.factorize(np.asarray(key).astype(str), sort=True)
+    return [np.str_(v) for v in names], idx.astype(np.int64)
 
 
 def _sagnac_flag(obs, sagnac):
@@ -371,7 +405,8 @@ def solve_wls(obs: pd.DataFrame, *, weights: str = "sigma", sats=None, signals: 
     else:
         x0 = np.broadcast_to(np.asarray(initial_ecef, dtype=np.float64), (E, 3)).copy()
     sg = _sagnac_flag(obs, sagnac)
-    pos, clk, dop, status, n_iter, n_used, res = K.wls_batch(
+    batch = K.wls_batch if E >= _PARALLEL_MIN_EPOCHS else K.wls_batch_serial
+    pos, clk, dop, status, n_iter, n_used, res = batch(
         offsets, np.ascontiguousarray(S[order]), pr[order], w[order], grp[order], len(names), x0, sg,
         int(max_iter), float(tol_m))
     solved = (status == K.OK) | (status == K.NOT_CONVERGED)
@@ -390,7 +425,7 @@ def solve_wls(obs: pd.DataFrame, *, weights: str = "sigma", sats=None, signals: 
         rms = np.where(solved, np.sqrt(ss / np.maximum(n_used, 1)), np.nan)
     out.update(n_sats=n_used.astype(np.int64), n_iter=n_iter.astype(np.int64), gdop=dop[:, 0],
                pdop=dop[:, 1], hdop=dop[:, 2], vdop=dop[:, 3], rms_residual_m=rms,
-               converged=status == K.OK, status=[_STATUS[int(s)] for s in status])
+               converged=status == K.OK, status=_STATUS_NAMES[status])
     fixes = pd.DataFrame(out)
     fixes.attrs.update(n_epochs=E, n_solved=int(solved.sum()), n_skipped=int(E - solved.sum()),
                        clock_groups=names, weights=weights, sagnac=sg)
@@ -475,17 +510,34 @@ def solve_velocity(obs: pd.DataFrame, receiver, *, sats=None, signals: str = "pr
     v = np.full((E, 4), np.nan)
     n = np.diff(offsets)
     res = np.full(len(obs), np.nan)
-    for e in range(E):
-        rows = order[offsets[e]:offsets[e + 1]]
-        if len(rows) < 4:
-            continue
-        H = np.column_stack([-u[rows], np.ones(len(rows))])
-        Hw = H * w[rows, None]
+    # Epochs with the same number of rows are solved as one stack (batched matmul and
+    # solve: the same BLAS/LAPACK calls per epoch as a per-epoch loop, hence the same bits;
+    # zero-padding to one size would change the matrix-vector sums).
+    for mm in np.unique(n[n >= 4]):
+        es = np.flatnonzero(n == mm)
+        rows = order[offsets[es][:, None] + np.arange(mm)]                # (Em, mm)
+        H = np.empty((len(es), mm, 4))
+        H[..., :3] = -u[rows]
+        H[..., 3] = 1.0
+        Hw = H * w[rows][..., None]
+        HwT = np.swapaxes(Hw, 1, 2)
+        A = HwT @ H
+        b = HwT @ y[rows][..., None]
         try:
-            v[e] = np.linalg.solve(Hw.T @ H, Hw.T @ y[rows])
-        except np.linalg.LinAlgError:
-            continue
-        res[rows] = y[rows] - H @ v[e]
+            sol = np.linalg.solve(A, b)[..., 0]
+            good = np.ones(len(es), bool)
+        except np.linalg.LinAlgError:  # a singular epoch in the stack: one by one
+            sol = np.full((len(es), 4), np.nan)
+            good = np.zeros(len(es), bool)
+            for j in range(len(es)):
+                try:
+                    sol[j] = np.linalg.solve(A[j], b[j, :, 0])
+                    good[j] = True
+                except np.linalg.LinAlgError:
+                    continue
+        v[es[good]] = sol[good]
+        rg = rows[good]
+        res[rg] = y[rg] - (H[good] @ sol[good][..., None])[..., 0]
     ok = np.isfinite(v[:, 0])
     if not ok.any():
         raise InsufficientSatellitesError("no epoch has 4 usable pseudorange rates for a velocity solution")

@@ -287,3 +287,44 @@ def test_smartloc_nlos_precision_better_than_chance(shared_data):
     assert prec > base and rec > 0.2
     prec_p, rec_p, _ = _prec_rec(obs, "prc")
     assert prec_p > base + 0.1 and rec_p > 0.5
+
+
+# --------------------------------------------------------------------------- vectorised vs per-group references
+
+def _prc_series_full_copy(obs, receiver):
+    """The former prc_series selection (full-table copies, pandas sort) for drift='median'."""
+    from gisvis.gnss import wls as W
+
+    obs = obs.reset_index(drop=True)
+    obs = obs[W.primary_signals(obs)].reset_index(drop=True)
+    obs = obs.sort_values(["sv", "gps_time_ns"], kind="stable").reset_index(drop=True)
+    u = W.line_of_sight(obs, receiver)
+    vs = obs[["sv_vx_mps", "sv_vy_mps", "sv_vz_mps"]].to_numpy(np.float64)
+    raw = obs["prr_mps"].to_numpy(np.float64) + np.nan_to_num(obs["sv_clock_drift_mps"].to_numpy(np.float64)) \
+        - np.einsum("ij,ij->i", vs, u)
+    out = pd.DataFrame({"gps_time_ns": obs["gps_time_ns"].to_numpy(np.int64), "sv": obs["sv"].astype(str).to_numpy(),
+                        "prc_raw_mps": raw, "cn0_dbhz": obs["cn0_dbhz"].to_numpy(np.float64)})
+    out["prc_mps"] = raw - out.groupby("gps_time_ns")["prc_raw_mps"].transform("median").to_numpy()
+    return out.sort_values(["gps_time_ns", "sv"], kind="stable").reset_index(drop=True)
+
+
+def test_prc_series_and_stds_equal_the_per_group_reference(sample_dir):
+    from gisvis.gnss.observables import compute_observables
+    from gisvis.gnss.wls import solve_wls
+
+    d = sample_dir / "sessions" / "tall_buildings"
+    obs = compute_observables(d / "gnss_log.txt.gz", nav=d / "nav.rnx.gz").table
+    obs = obs[obs["eph_ok"].to_numpy(bool)].reset_index(drop=True)
+    fx = solve_wls(obs)
+    chars, ser = signal_characteristics(obs, receiver=fx, return_series=True)
+    ref = _prc_series_full_copy(obs, fx)
+    assert (ser["sv"].to_numpy() == ref["sv"].to_numpy()).all()
+    for c in ("gps_time_ns", "prc_raw_mps", "prc_mps", "cn0_dbhz"):
+        assert np.array_equal(ser[c].to_numpy(), ref[c].to_numpy(), equal_nan=True), c
+    # stds: np.std(ddof=1) of each satellite's finite values, as a per-group apply
+    for col, name in (("cn0_dbhz", "cn0_std_dbhz"), ("prc_mps", "prc_std_mps")):
+        exp = ref.groupby("sv", sort=False)[col].apply(
+            lambda s: np.std(s.to_numpy()[np.isfinite(s.to_numpy())], ddof=1)
+            if np.isfinite(s.to_numpy()).sum() >= 2 else np.nan)
+        got = chars.set_index("sv")[name]
+        assert np.array_equal(got.loc[exp.index].to_numpy(), exp.to_numpy(), equal_nan=True), name

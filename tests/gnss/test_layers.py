@@ -12,6 +12,7 @@ import shapely
 from pyproj import CRS as PCRS
 from pyproj import Transformer
 
+from gisvis.errors import ParameterError
 from gisvis.gnss.layers import SPATIAL_LAYERS, position_layers
 from gisvis.gnss.position import run_position
 from gisvis.skymask import DEFAULT_GLYPH_SCALE_M, read_gpkg_provenance
@@ -33,6 +34,23 @@ def written(sample_dir, tmp_path_factory):
     return r, out, gj, layers
 
 
+def _thinned_tracks(geo, step_s):
+    """Brute force: per satellite, walk its epochs; keep the first of each step_s window
+    (windows from the session start, epochs shifted by half the median interval) and the last."""
+    ep = np.sort(geo["gps_time_ns"].unique())
+    half = np.median(np.diff(ep)) / 2
+    keep = []
+    for sv, g in geo.groupby(geo["sv"].astype(str), sort=True):
+        t = np.sort(g["gps_time_ns"].to_numpy())
+        last_win = None
+        for i, ti in enumerate(t):
+            win = int((ti - ep[0] + half) // (step_s * 1e9))
+            if win != last_win or i == len(t) - 1:
+                keep.append((sv, int(ti)))
+            last_win = win
+    return keep
+
+
 def _coords(geom):
     return np.asarray(shapely.get_coordinates(geom, include_z=False))
 
@@ -51,7 +69,7 @@ def test_every_layer_is_in_the_dsm_crs_with_the_expected_counts(written):
         assert (L["fixes"]["solution"] == name).sum() == n_solved
     o = r.obs
     geo = o[np.isfinite(o["el_deg"]) & np.isfinite(o["az_deg"])]
-    assert len(L["satellites"]) == len(geo.drop_duplicates(["gps_time_ns", "sv"]))
+    assert len(L["satellites"]) == len(_thinned_tracks(geo.drop_duplicates(["gps_time_ns", "sv"]), 10.0))
     assert len(L["barrier_points"]) == 360
     # the tables: Table 17 layout and the accuracy rows
     pd.testing.assert_frame_equal(L["classification"].reset_index(drop=True), r.final_table,
@@ -148,3 +166,27 @@ def test_epoch_vectors_and_glyph_scale_options(written):
     s = L["satellites"]
     r20 = np.hypot(s.geometry.x - r.station["x_m"], s.geometry.y - r.station["y_m"])
     assert np.allclose(r20, 20.0 * (90 - np.clip(s["el_deg"], 0, 90)) / 90, atol=1e-6)
+
+
+def test_satellite_track_thinning(written):
+    r, _, gj, L = written
+    o = r.obs
+    geo = o[np.isfinite(o["el_deg"]) & np.isfinite(o["az_deg"])].drop_duplicates(["gps_time_ns", "sv"])
+    full = position_layers(r, track_step_s=None)["satellites"]
+    assert len(full) == len(geo)                                    # one point per epoch and satellite
+    per_s = position_layers(r, track_step_s=1.0)["satellites"]      # a 1 Hz log: every epoch too
+    assert len(per_s) == len(geo)
+    s = L["satellites"]                                             # written with the default 10 s
+    got = list(zip(s["sv"], s["gps_time_ns"].astype(np.int64)))
+    assert got == _thinned_tracks(geo, 10.0)
+    assert 5 * len(s) < len(full)
+    # a thinned point is the per-epoch point: same attributes and position
+    f = full.set_index(["sv", "gps_time_ns"])
+    sub = f.loc[list(zip(s["sv"], s["gps_time_ns"]))]
+    assert np.allclose(sub.geometry.x.to_numpy(), s.geometry.x.to_numpy(), atol=1e-9)
+    assert (sub["final_class"].to_numpy() == s["final_class"].to_numpy()).all()
+    # the GeoJSON holds the same thinned layer
+    assert sum(f["properties"]["layer"] == "satellites" for f in gj["features"]) == len(s)
+    for bad in (0, -1.0, float("nan"), "x"):
+        with pytest.raises(ParameterError):
+            position_layers(r, track_step_s=bad)

@@ -111,6 +111,7 @@ def test_end_to_end_matches_google_derived(obs_auto, google):
 def test_auto_receiver_wls_and_ephemeris_report(obs_auto, google):
     o = obs_auto
     assert o.receiver_source.startswith("wls median")  # the log has no Fix lines
+    assert o.fix is None
     gt = np.array(geodetic_to_ecef(*GT_LLH))
     assert np.linalg.norm(o.receiver_ecef - gt) < 15.0  # measured 7.5 m (Google's WLS: 5.8 m)
     rep = o.ephemeris_report.set_index("sv")
@@ -143,6 +144,9 @@ def test_receiver_from_fix_lines_given_and_none(gnss_dir, nav_path, tmp_path):
                               geodetic_to_ecef(37.3960, -122.1031, -6.0)]), axis=0)
     np.testing.assert_allclose(o.receiver_ecef, truth, atol=1e-6)
     assert o.receiver_source == "fix mean (GPS, n=2)"
+    # the log's Fix table travels with the observables (for run_position's initial="fix")
+    assert list(o.fix["provider"]) == ["GPS", "GPS", "NLP"]
+    np.testing.assert_allclose(o.fix["lat_deg"].to_numpy(float), [37.3958, 37.3960, 37.5])
 
     given = compute_observables(log, nav=nav_path, receiver=tuple(truth))
     np.testing.assert_allclose(given.table.el_deg, o.table.el_deg, atol=1e-9, equal_nan=True)

@@ -252,3 +252,32 @@ def test_gsdc_pixel7pro_within_google_wls_range(shared_data):
     # the classification runs on the real data: EA below 15 deg -> invisible
     low = r.sv_table["el_deg"] < 15
     assert (r.sv_table.loc[low, "sig_reason"] == "EA").all() and low.any()
+
+
+def test_gzip_log_read_directly_and_initial_is_the_fix_mean(sample_dir, monkeypatch):
+    import gzip
+
+    import gisvis.simulate.logger as logger
+
+    def no_read_log(*a, **k):
+        raise AssertionError("run_position must hand the log to compute_observables")
+
+    monkeypatch.setattr(logger, "read_log", no_read_log)
+    d = sample_dir / "sessions" / "tall_buildings"
+    r = run_position(d / "gnss_log.txt.gz", nav=d / "nav.rnx.gz", crs=CRS, quiet=True)
+    # independent: the log's GPS Fix lines, parsed by hand, averaged in ECEF with pyproj
+    rows = [ln.split(",") for ln in gzip.open(d / "gnss_log.txt.gz", "rt") if ln.startswith("Fix,")]
+    head = next(ln[2:].strip().split(",") for ln in gzip.open(d / "gnss_log.txt.gz", "rt")
+                if ln.startswith("# Fix,"))
+    col = {n: i for i, n in enumerate(head)}
+    gps = [x for x in rows if x[col["Provider"]].upper() == "GPS"]
+    assert len(gps) > 0
+    lat, lon, alt = (np.array([float(x[col[n]]) for x in gps]) for n in
+                     ("LatitudeDegrees", "LongitudeDegrees", "AltitudeMeters"))
+    X, Y, Z = Transformer.from_crs("EPSG:4979", "EPSG:4978", always_xy=True).transform(lon, lat, alt)
+    lo, la, h = Transformer.from_crs("EPSG:4978", "EPSG:4979", always_xy=True).transform(X.mean(), Y.mean(),
+                                                                                           Z.mean())
+    assert r.initial["source"] == "fix mean"
+    assert (r.initial["lat_deg"], r.initial["lon_deg"]) == pytest.approx((la, lo), abs=1e-9)
+    assert r.initial["h_m"] == pytest.approx(h, abs=1e-3)
+    assert str(d / "gnss_log.txt.gz") in r.inputs and r.params["log"] == str(d / "gnss_log.txt.gz")

@@ -211,3 +211,113 @@ def test_gsdc_default_per_constellation_clocks(gsdc):
     assert (f["status"] == "ok").all()
     assert _h_err(f[POS].to_numpy(), truth).max() < 5.0      # measured 1.6-3.5 m
     assert {"clock_G_m", "clock_R_m", "clock_E_m"} <= set(f.columns)
+
+
+# --------------------------------------------------------------------------- vectorised vs per-row references
+
+def _primary_signals_per_row(obs):
+    """The former per-row implementation of primary_signals (reference)."""
+    if "signal" not in obs.columns:
+        return np.ones(len(obs), bool)
+    f = obs["carrier_hz"].to_numpy(np.float64) if "carrier_hz" in obs.columns else np.zeros(len(obs))
+    key = pd.DataFrame({"sv": obs["sv"].to_numpy(), "signal": obs["signal"].astype(str).to_numpy(), "f": f})
+    g = key.groupby(["sv", "signal"], sort=False).agg(n=("f", "size"), f=("f", "max")).reset_index()
+    g = g.sort_values(["sv", "n", "f"], ascending=[True, False, False]).drop_duplicates("sv")
+    keep = set(zip(g["sv"], g["signal"]))
+    return np.fromiter(((s, t) in keep for s, t in zip(key["sv"], key["signal"])), bool, len(key))
+
+
+def _velocity_per_epoch(obs, receiver):
+    """The former per-epoch loop of solve_velocity (reference): (v (E, 4), residuals (N,))."""
+    from gisvis.gnss.wls import line_of_sight
+
+    obs = obs.reset_index(drop=True)
+    u = line_of_sight(obs, receiver)
+    vs = obs[["sv_vx_mps", "sv_vy_mps", "sv_vz_mps"]].to_numpy(np.float64)
+    y = obs["prr_mps"].to_numpy(np.float64) + np.nan_to_num(obs["sv_clock_drift_mps"].to_numpy(np.float64)) \
+        - np.einsum("ij,ij->i", vs, u)
+    w = 1 / obs["prr_sigma_mps"].to_numpy(np.float64) ** 2
+    use = np.isfinite(y) & np.isfinite(u).all(axis=1) & np.isfinite(w) & (w > 0) & primary_signals(obs)
+    t = obs["gps_time_ns"].to_numpy(np.int64)
+    epochs = np.unique(t)
+    v = np.full((len(epochs), 4), np.nan)
+    res = np.full(len(obs), np.nan)
+    for e, te in enumerate(epochs):
+        rows = np.flatnonzero(use & (t == te))
+        if len(rows) < 4:
+            continue
+        H = np.column_stack([-u[rows], np.ones(len(rows))])
+        Hw = H * w[rows, None]
+        v[e] = np.linalg.solve(Hw.T @ H, Hw.T @ y[rows])
+        res[rows] = y[rows] - H @ v[e]
+    return v, res
+
+
+@pytest.fixture(scope="module")
+def simulated_table(sample_dir):
+    """A simulator session (multi-signal phone log) through compute_observables."""
+    from gisvis.gnss.observables import compute_observables
+
+    d = sample_dir / "sessions" / "high_rise"
+    t = compute_observables(d / "gnss_log.txt.gz", nav=d / "nav.rnx.gz").table
+    return t[t["eph_ok"].to_numpy(bool)].reset_index(drop=True)
+
+
+def test_primary_signals_equals_per_row_reference(simulated_table):
+    obs = simulated_table
+    assert obs.groupby("sv")["signal"].nunique().max() >= 2           # really multi-signal
+    assert np.array_equal(primary_signals(obs), _primary_signals_per_row(obs))
+    # ties (same row count): highest frequency first, then the first seen; NaN frequency last
+    rng = np.random.default_rng(7)
+    for _ in range(200):
+        n = int(rng.integers(0, 40))
+        d = pd.DataFrame({"sv": rng.choice(np.array(["G1", "G2", "E5", "R3", None], dtype=object), n),
+                          "signal": rng.choice(np.array(["L1", "L5", "E1", None], dtype=object), n),
+                          "carrier_hz": rng.choice([1575.42e6, 1176.45e6, np.nan], n)})
+        for dd in (d, d.drop(columns="carrier_hz")):
+            assert np.array_equal(primary_signals(dd), _primary_signals_per_row(dd))
+
+
+def test_batched_velocity_equals_per_epoch_loop_bitwise(simulated_table):
+    obs = simulated_table
+    f = solve_wls(obs)
+    vel, res = solve_velocity(obs, f, residuals=True)
+    v_ref, r_ref = _velocity_per_epoch(obs, f)
+    assert np.array_equal(vel[["vx_mps", "vy_mps", "vz_mps", "clock_drift_mps"]].to_numpy(), v_ref, equal_nan=True)
+    assert np.array_equal(res.to_numpy(), r_ref, equal_nan=True)
+
+
+def test_sparse_kernel_equals_per_epoch_numpy_on_the_simulated_session(simulated_table):
+    obs = simulated_table
+    f = solve_wls(obs, sagnac=False)
+    use = primary_signals(obs)
+    o = obs[use]
+    for i, (t, e) in enumerate(o.groupby("gps_time_ns")):
+        if i % 25:
+            continue
+        pr = e["pseudorange_m"] + e["sv_clock_m"] - e["iono_m"].fillna(0) - e["tropo_m"].fillna(0)
+        g = pd.factorize(e["constellation"], sort=True)[0]
+        r = wls_epoch(e[["sv_x_m", "sv_y_m", "sv_z_m"]].to_numpy(), pr.to_numpy(),
+                      1 / e["pseudorange_sigma_m"].to_numpy() ** 2, g, sagnac=False)
+        row = f[f["gps_time_ns"] == t].iloc[0]
+        assert np.abs(r["x_ecef_m"] - row[POS].to_numpy(float)).max() < 1e-6
+        assert np.allclose(r["dop"], row[["gdop", "pdop", "hdop", "vdop"]].to_numpy(float), rtol=1e-9)
+        assert row["status"] == "ok" and row["n_sats"] == len(e)
+
+
+def test_serial_and_parallel_kernels_agree_bitwise(simulated_table):
+    """solve_wls picks the one-thread kernel for short sessions: same numbers as the parallel one."""
+    from gisvis.gnss import _wls_kernels as K
+    from gisvis.gnss import wls as W
+
+    obs = simulated_table
+    pr = W.corrected_pseudorange(obs)
+    S = obs[["sv_x_m", "sv_y_m", "sv_z_m"]].to_numpy()
+    w = 1 / obs["pseudorange_sigma_m"].to_numpy() ** 2
+    names, grp = W._groups(obs, "constellation")
+    use = np.isfinite(pr) & np.isfinite(S).all(axis=1) & primary_signals(obs)
+    order, epochs, offsets = W._pack(obs, use)
+    args = (offsets, np.ascontiguousarray(S[order]), pr[order], w[order], grp[order], len(names),
+            np.zeros((len(epochs), 3)), True, 20, 1e-4)
+    for a, b in zip(K.wls_batch(*args), K.wls_batch_serial(*args)):
+        assert np.array_equal(a, b, equal_nan=True)
