@@ -107,8 +107,11 @@ def _xy_of_fixes(fixes, crs):
 
 
 def _mean_xy(fixes, crs):
+    """Session mean in ``crs``, epochs flagged ``outlier`` left out (as :func:`session_mean`)."""
     if fixes is None:
         return (np.nan, np.nan)
+    if "outlier" in fixes.columns:
+        fixes = fixes[~fixes["outlier"].to_numpy(bool)]
     x, y = _xy_of_fixes(fixes, crs)
     return (float(np.mean(x)), float(np.mean(y))) if len(x) else (np.nan, np.nan)
 
@@ -138,9 +141,10 @@ def _az_grid(obs, crs, x, y):
                                                crs, x, y))
 
 
-def run_scenario(sid, seeds, dsm, *, radius_m=None, verbose=False):
+def run_scenario(sid, seeds, dsm, *, radius_m=None, verbose=False, selected_clocks="held-isb"):
     from gisvis.gnss import classify as C
     from gisvis.horizon import compute_horizon
+    from gisvis.gnss.wls import estimate_isb
     from gisvis.rasterio_io import open_raster_grid
     from gisvis.simulate import simulate_session
     from gisvis.uncertainty import (combine_with_uncertainty, predict_with_uncertainty,
@@ -153,6 +157,9 @@ def run_scenario(sid, seeds, dsm, *, radius_m=None, verbose=False):
     for seed in seeds:
         ses = simulate_session(dsm, (tx, ty), seed=seed)
         obs, f_all, (fx, fy), expected = _session_obs(ses, crs)
+        # Selection methods: the inter-system biases of the all-satellite fixes held
+        # fixed (4 unknowns), or one clock per constellation from the subset alone.
+        wkw = {"isb_m": dict(estimate_isb(f_all))} if selected_clocks == "held-isb" else {}
         truth_los = _label_los(ses.labels[ses.labels["received"]])
         rec = {"seed": seed, "initial": (fx, fy)}
         dec = {}
@@ -167,7 +174,7 @@ def run_scenario(sid, seeds, dsm, *, radius_m=None, verbose=False):
         comb = C.combine_with_skymask(classes, C.predict_from_skymask(obs_g, mask),
                                       prc_series=series)
         sel = comb.loc[comb["final"] == "selected", "sv"].tolist()
-        rec["paper"] = _mean_xy(_solve(obs, sel), crs)
+        rec["paper"] = _mean_xy(_solve(obs, sel, wkw), crs)
         dec["paper"] = {s: s in sel for s in comb["sv"]}
         # uncertainty-aware masks over the initial position's error circle
         r_m = radius_m if radius_m is not None else 10.0
@@ -180,7 +187,7 @@ def run_scenario(sid, seeds, dsm, *, radius_m=None, verbose=False):
             if verbose:
                 print(f"  {sid} seed {seed}: uncertainty mask failed: {exc}")
             selu = sel
-        rec["uncert"] = _mean_xy(_solve(obs, selu), crs)
+        rec["uncert"] = _mean_xy(_solve(obs, selu, wkw), crs)
         dec["uncert"] = {s: s in selu for s in comb["sv"]}
         # grid shadow matching around the initial position (defaults, then the
         # elevation-aware C/N0 calibration); the hybrid starts from the latter
@@ -195,7 +202,7 @@ def run_scenario(sid, seeds, dsm, *, radius_m=None, verbose=False):
                 pv = C.predict_from_skymask(_az_grid(obs, crs, sm.x, sm.y), msm)
                 dec[name] = dict(zip(pv["sv"], pv["sky_visible"]))
             hy = S.hybrid_match(obs, dsm, (fx, fy), shadow=sm, classes=classes,
-                                prc_series=series)
+                                prc_series=series, wls_kwargs=wkw)
             rec["hybrid"] = _mean_xy(hy.fixes, crs)
             dec["hybrid"] = {s: s in hy.selected for s in hy.combined["sv"]}
         except Exception as exc:  # noqa: BLE001
@@ -216,11 +223,11 @@ def run_scenario(sid, seeds, dsm, *, radius_m=None, verbose=False):
     return pd.DataFrame(rows)
 
 
-def _solve(obs, sats):
+def _solve(obs, sats, wkw=None):
     from gisvis.errors import InsufficientSatellitesError
     from gisvis.gnss.wls import solve_wls
     try:
-        return solve_wls(obs, sats=list(sats)) if len(sats) else None
+        return solve_wls(obs, sats=list(sats), **(wkw or {})) if len(sats) else None
     except InsufficientSatellitesError:
         return None
 
@@ -281,6 +288,8 @@ def main(argv=None):
     ap.add_argument("--no-speed", action="store_true")
     ap.add_argument("--radius", type=float, default=None,
                     help="Uncertainty radius (m); default |fix - WLS| clipped to [3, 15].")
+    ap.add_argument("--selected-clocks", choices=("held-isb", "constellation"), default="held-isb",
+                    help="Clock model of the selection methods' WLS (default: ISBs of WLS-all held).")
     ap.add_argument("-v", "--verbose", action="store_true")
     a = ap.parse_args(argv)
     if not a.no_speed:
@@ -291,7 +300,8 @@ def main(argv=None):
     tabs = []
     for sid in a.scenarios.split(","):
         t0 = time.perf_counter()
-        df = run_scenario(sid, range(a.seeds), dsm, radius_m=a.radius, verbose=a.verbose)
+        df = run_scenario(sid, range(a.seeds), dsm, radius_m=a.radius, verbose=a.verbose,
+                          selected_clocks=a.selected_clocks)
         tabs.append(summarise(df, sid))
         df.to_csv(f"bench_methods_{sid}.csv", index=False)
         print(f"{sid}: {a.seeds} seeds in {time.perf_counter() - t0:.0f} s", flush=True)

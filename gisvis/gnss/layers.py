@@ -396,6 +396,7 @@ def summary_dict(result, outputs=None, provenance_record=None) -> dict:
         "initial": {k: _nan_none(v) for k, v in result.initial.items()},
         "truth": tr, "counts": result.counts, "classification": cls, "solutions": sols,
         "rate_of_improvement_pct": rate,
+        "isb_m": getattr(result, "isb_m", None),
         "timings_s": {k: round(float(v), 6) for k, v in result.timings.items()},
     }
     if outputs is not None:

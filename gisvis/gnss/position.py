@@ -38,11 +38,28 @@ and the map layers:
    ``corr_min``).  A station outside the DSM raises
    :class:`~gisvis.errors.CoverageError`.
 6. **Selected WLS** (``"selected"``, the paper's "SM technique") with the
-   satellites whose final class is ``"selected"``.  Without ``dsm`` there is
+   satellites whose final class is ``"selected"``.  With
+   ``selected_clocks="held-isb"`` (default) the inter-system biases are
+   estimated from the all-satellite fixes
+   (:func:`gisvis.gnss.wls.estimate_isb`: median over the converged epochs
+   of ``clock_<g> - clock_<ref>``, ref GPS) and held fixed, so the selected
+   solution has 4 unknowns (position + one clock) instead of 3 + number of
+   constellations: in a canyon 5 selected satellites of 4 constellations
+   still give a fix.  Selected satellites of a group without an ISB
+   estimate (never solved in ``wls_all``) are dropped and counted
+   (``counts["selected_sats_no_isb"]``).  ``"constellation"`` estimates one
+   clock per constellation from the selected satellites alone (the paper's
+   literal method).  Epochs with < 4 usable satellites are skipped and
+   counted.  Without ``dsm`` there is
    no sky mask, hence no shadow-matching selection: only ``"wls_all"`` and
    the signal classification are reported (``selected`` is None).  When the
    selected satellites cannot give any fix, ``selected`` is None as well
    (warning).
+   Both solutions flag nonsense epochs (``outlier``: not converged, GDOP >
+   50, or > 1 km from the reference -- the all-satellite median fix for
+   ``wls_all``, the initial position for ``selected``; see
+   :func:`gisvis.gnss.wls.solve_wls`); they are left out of the session
+   means and counted (``counts["<solution>_outliers"]``).
 7. **Accuracy** against ``truth`` (optional): session means, per-epoch
    horizontal errors and :func:`gisvis.gnss.accuracy.accuracy_report`
    (ΔX, ΔY, ΔD, ΔH, Eq. 7 rate of improvement) in the report CRS: the DSM's
@@ -79,6 +96,7 @@ SOLUTIONS = ("wls_all", "selected")
 STAGES = ("observables", "wls_all", "classify", "initial", "skymask", "selected", "accuracy", "write")
 _TABLE_STAGES = STAGES[1:7]
 _INITIAL = ("fix", "wls")
+_SELECTED_CLOCKS = ("held-isb", "constellation")
 
 
 @dataclass
@@ -134,7 +152,10 @@ class PositionResult:
     crs : pyproj.CRS
         Projected CRS of the report and of the GeoPackage.
     counts : dict
-        ``n_epochs`` and, per solution, solved / skipped epochs.
+        ``n_epochs`` and, per solution, solved / skipped / outlier epochs
+        (``<solution>_solved``, ``_skipped``, ``_outliers``), plus
+        ``selected_sats_no_isb`` (selected satellites dropped for want of an
+        ISB estimate).
     params : dict
         Parameters of the run (JSON-ready), for provenance.
     inputs : list of str
@@ -144,6 +165,10 @@ class PositionResult:
     cpu_timings : dict
         Stage -> process CPU seconds (all threads; tells contention on a
         shared machine apart from work).
+    isb_m : dict or None
+        Inter-system biases estimated from ``wls_all``
+        (:meth:`gisvis.gnss.wls.IsbEstimate.to_json`: ``ref, isb_m,
+        n_epochs, mad_m``); None with ``clocks="single"``.
     outputs : dict
         Written files (``gpkg``, ``geojson``, ``json``), empty when none.
     """
@@ -172,6 +197,7 @@ class PositionResult:
     timings: dict = field(default_factory=dict)
     outputs: dict = field(default_factory=dict)
     cpu_timings: dict = field(default_factory=dict)
+    isb_m: dict | None = None
 
     def summary(self) -> dict:
         """The ``OUT.json`` summary (see :func:`gisvis.gnss.layers.summary_dict`)."""
@@ -250,6 +276,11 @@ def _usable_rows(obs):
         if c in obs.columns:
             keep &= obs[c].fillna(False).to_numpy(bool)
     return obs.loc[keep].reset_index(drop=True)
+
+
+def _check_selected_clocks(v):
+    if v not in _SELECTED_CLOCKS:
+        raise ParameterError(f"selected_clocks must be 'held-isb' or 'constellation', got {v!r}")
 
 
 def _parse_initial(initial):
@@ -336,7 +367,8 @@ def run_position_table(obs_table, *, dsm=None, initial="fix", initial_crs=None, 
                        mode: str = "sector", weights: str = "sigma", drift: str = "median",
                        clocks: str = "constellation", station_id: str = "station", output=None,
                        overwrite: bool = False, quiet: bool = True, track_step_s: float | None = 10.0,
-                       _stages=None, _params=None, _inputs=()) -> PositionResult:
+                       selected_clocks: str = "held-isb", _stages=None, _params=None,
+                       _inputs=()) -> PositionResult:
     """Steps 2-7 of :func:`run_position` on a measurement table with satellite states.
 
     Parameters
@@ -375,6 +407,8 @@ def run_position_table(obs_table, *, dsm=None, initial="fix", initial_crs=None, 
         Clock-drift removal of the Prc series.
     clocks : {"constellation", "signal", "single"}, default "constellation"
         Receiver clock groups of the WLS.
+    selected_clocks : {"held-isb", "constellation"}, default "held-isb"
+        Clock model of the selected solution (module docstring, step 6).
     station_id : str, default "station"
     output : path-like, optional
         ``OUT.gpkg``: also write the GeoPackage, its ``.geojson`` copy and the
@@ -408,6 +442,7 @@ def run_position_table(obs_table, *, dsm=None, initial="fix", initial_crs=None, 
     if not isinstance(obs_table, pd.DataFrame):
         raise ParameterError(f"obs_table must be a pandas DataFrame, got {type(obs_table).__name__}")
     init = _parse_initial(initial)
+    _check_selected_clocks(selected_clocks)
     for name, v in (("mask_deg", mask_deg), ("corr_min", corr_min), ("observer_height_m", observer_height_m)):
         if not (isinstance(v, (int, float, np.integer, np.floating)) and math.isfinite(v)):
             raise ParameterError(f"{name} must be a finite number, got {v!r}")
@@ -452,6 +487,12 @@ def run_position_table(obs_table, *, dsm=None, initial="fix", initial_crs=None, 
 
         f_all, vel = st.run("wls_all", wls_all)
         m_all = W.session_mean(f_all)
+        isb = None
+        if clocks != "single":
+            try:
+                isb = W.estimate_isb(f_all)
+            except InsufficientSatellitesError:  # no converged epoch: nothing to hold
+                isb = None
 
         # 3. signal characteristics + classification
         def classify():
@@ -548,8 +589,18 @@ def run_position_table(obs_table, *, dsm=None, initial="fix", initial_crs=None, 
             if combined is None:
                 return None
             sel = combined.loc[combined["final"] == "selected", "sv"].astype(str).tolist()
+            kw = {}
+            if selected_clocks == "held-isb" and clocks != "single":
+                if isb is None:
+                    warnings.warn("no inter-system bias could be estimated from wls_all; 'selected' "
+                                  "is left out", GisvisWarning, stacklevel=3)
+                    return None
+                kw["isb_m"] = dict(isb)
             try:
-                return W.solve_wls(obs, weights=weights, clocks=clocks, sats=sel, initial_ecef=ecef)
+                f = W.solve_wls(obs, weights=weights, clocks=clocks, sats=sel, initial_ecef=ecef,
+                                reference_ecef=ecef, **kw)
+                W.session_mean(f)  # raises when every solved epoch is flagged
+                return f
             except InsufficientSatellitesError as exc:
                 warnings.warn(f"the {len(sel)} selected satellite(s) give no fix ({exc}); "
                               "'selected' is left out", GisvisWarning, stacklevel=3)
@@ -596,6 +647,9 @@ def run_position_table(obs_table, *, dsm=None, initial="fix", initial_crs=None, 
     for k, f in fixes.items():
         counts[f"{k}_solved"] = int(f.attrs.get("n_solved", 0)) if f is not None else 0
         counts[f"{k}_skipped"] = int(f.attrs.get("n_skipped", 0)) if f is not None else n_epochs
+        counts[f"{k}_outliers"] = int(f.attrs.get("n_outliers", 0)) if f is not None else 0
+    f_sel_ = fixes.get("selected")
+    counts["selected_sats_no_isb"] = int(f_sel_.attrs.get("n_sats_no_isb", 0)) if f_sel_ is not None else 0
     params = dict(_params or {})
     params.update({
         "dsm": params.get("dsm", dsm_name),
@@ -605,14 +659,15 @@ def run_position_table(obs_table, *, dsm=None, initial="fix", initial_crs=None, 
         "truth_crs": None if truth_crs is None else str(truth_crs), "crs": rcrs.to_string(),
         "mask_deg": float(mask_deg), "corr_min": float(corr_min), "observer_height_m": float(observer_height_m),
         "step_deg": float(step_deg), "max_distance_m": float(max_distance_m), "mode": mode,
-        "weights": weights, "drift": drift, "clocks": clocks, "station_id": station_id,
+        "weights": weights, "drift": drift, "clocks": clocks, "selected_clocks": selected_clocks,
+        "station_id": station_id,
         "track_step_s": None if track_step_s is None else float(track_step_s),
     })
     res = PositionResult(obs=obs, fixes=fixes, means=means, errors=errs, velocity=vel, characteristics=classes,
                          prc=series, skymask=mask, prediction=pred, prediction_sv=pred_sv, combined=combined,
                          sv_table=sv_tab, final_table=ftab, accuracy=rep, initial=ini, station=station,
                          truth=txyh, crs=rcrs, counts=counts, params=params, inputs=inputs, timings=st.t,
-                         cpu_timings=st.cpu)
+                         cpu_timings=st.cpu, isb_m=None if isb is None else isb.to_json())
     try:
         if output is not None:
             from gisvis.gnss.layers import write_position_outputs
@@ -632,7 +687,8 @@ def run_position(log, *, nav=None, sp3=None, clk=None, dsm=None, initial="fix", 
                  step_deg: float = 1.0, max_distance_m: float = 300.0, mode: str = "sector",
                  weights: str = "sigma", drift: str = "median", output=None, overwrite: bool = False,
                  quiet: bool = False, crs=None, clocks: str = "constellation",
-                 station_id: str | None = None, track_step_s: float | None = 10.0) -> PositionResult:
+                 station_id: str | None = None, track_step_s: float | None = 10.0,
+                 selected_clocks: str = "held-isb") -> PositionResult:
     """Position a static phone session: all-satellite WLS and the shadow-matching selection.
 
     Parameters
@@ -671,6 +727,10 @@ def run_position(log, *, nav=None, sp3=None, clk=None, dsm=None, initial="fix", 
     crs : CRS-like, optional
         Report CRS override (module docstring).
     clocks : {"constellation", "signal", "single"}, default "constellation"
+    selected_clocks : {"held-isb", "constellation"}, default "held-isb"
+        Clock model of the selected solution: inter-system biases from the
+        all-satellite WLS held fixed, or one clock per constellation
+        estimated from the selected satellites alone (module docstring).
     station_id : str, optional
         Default: the log file's stem (``"station"`` for tables).
     track_step_s : float or None, default 10
@@ -696,6 +756,7 @@ def run_position(log, *, nav=None, sp3=None, clk=None, dsm=None, initial="fix", 
     from gisvis.gnss.layers import _check_track_step
 
     init = _parse_initial(initial)
+    _check_selected_clocks(selected_clocks)
     _check_track_step(track_step_s)
     if output is not None:
         from gisvis.gnss.layers import check_position_outputs
@@ -726,7 +787,8 @@ def run_position(log, *, nav=None, sp3=None, clk=None, dsm=None, initial="fix", 
                                   corr_min=corr_min, observer_height_m=observer_height_m, step_deg=step_deg,
                                   max_distance_m=max_distance_m, mode=mode, weights=weights, drift=drift,
                                   clocks=clocks, station_id=station_id, output=output, overwrite=overwrite,
-                                  quiet=True, track_step_s=track_step_s, _stages=st, _params=params,
+                                  quiet=True, track_step_s=track_step_s, selected_clocks=selected_clocks,
+                                  _stages=st, _params=params,
                                   _inputs=inputs)
     finally:
         st.close()

@@ -16,6 +16,23 @@ are estimated); ``clocks="signal"`` gives one per (constellation, signal) and
 ``clocks="single"`` one for all (use it when inter-system biases have already
 been removed, e.g. with Google's ``IsrbMeters``).
 
+Held inter-system biases (``isb_m=``): with ``b_g = b_ref + isb_g`` and the
+ISBs known (e.g. from :func:`estimate_isb` of the all-satellite solution of
+the same static session, where they are stable), ``pr_corr - isb_g = rho +
+b_ref + noise`` exactly, so only one common clock ``b_ref`` is estimated (4
+unknowns whatever the number of constellations).  Rows of a group without a
+known ISB are dropped (counted in ``fixes.attrs``).
+
+Nonsense-fix guard: a solved epoch is flagged ``outlier`` when it did not
+converge, when its GDOP exceeds ``max_gdop`` (default 50: the geometry
+amplifies metre-level errors into hundreds of metres) or when it lies more
+than ``max_offset_m`` (default 1,000 m) from a reference position
+(``reference_ecef``, default the component-wise median of the converged
+fixes).  1 km is far beyond any genuine smartphone code-phase error in a
+static session (urban NLOS errors are tens to a few hundred metres), yet far
+below the kilometre-to-megametre blunders of a near-singular subset geometry.
+:func:`session_mean` leaves flagged epochs out.
+
 Sagnac: ``R(omega_E tau)`` rotates a satellite position given in the ECEF frame
 of the transmit time into the frame of the reception time (``tau`` = geometric
 travel time, recomputed each iteration).  ``sagnac="auto"`` applies it unless
@@ -69,6 +86,8 @@ __all__ = [
     "line_of_sight",
     "session_mean",
     "solve_two",
+    "estimate_isb",
+    "IsbEstimate",
     "ecef_to_geodetic",
 ]
 
@@ -333,9 +352,57 @@ def _pack(obs, use):
     return order, epochs_all, offsets
 
 
+def _isb_per_group(names, isb_m, clocks):
+    """ISB (m) of each clock group (NaN where ``isb_m`` has none); signal groups
+    ``"G_L1"`` fall back to their constellation's key ``"G"``."""
+    if clocks == "single":
+        raise ParameterError("isb_m needs clocks='constellation' or 'signal' (it names the groups)")
+    try:
+        d = {str(k): float(v) for k, v in dict(isb_m).items()}
+    except (TypeError, ValueError):
+        raise ParameterError(f"isb_m must map group names to biases in metres, got {isb_m!r}") from None
+    bad = [k for k, v in d.items() if not np.isfinite(v)]
+    if bad:
+        raise ParameterError(f"isb_m has non-finite bias(es) for {bad}")
+    out = np.full(len(names), np.nan)
+    for i, nm in enumerate(names):
+        nm = str(nm)
+        if nm in d:
+            out[i] = d[nm]
+        elif clocks == "signal" and nm.split("_")[0] in d:
+            out[i] = d[nm.split("_")[0]]
+    return out
+
+
+def _flag_outliers(pos, status, gdop, reference_ecef, max_offset_m, max_gdop):
+    """(outlier flags, offset from the reference in m, reference used) per epoch."""
+    solved = (status == K.OK) | (status == K.NOT_CONVERGED)
+    ref = None
+    if reference_ecef is not None:
+        ref = np.asarray(reference_ecef, dtype=np.float64).reshape(-1)
+        if ref.shape != (3,) or not np.isfinite(ref).all():
+            raise ParameterError(f"reference_ecef must be a finite (x, y, z), got {reference_ecef!r}")
+    else:
+        good = (status == K.OK) & np.isfinite(pos).all(axis=1)
+        if good.any():
+            ref = np.median(pos[good], axis=0)
+    off = np.full(len(status), np.nan)
+    if ref is not None:
+        off = np.linalg.norm(pos - ref, axis=1)
+    bad = status != K.OK
+    if max_gdop is not None:
+        with np.errstate(invalid="ignore"):
+            bad |= ~(gdop <= max_gdop)
+    if max_offset_m is not None and ref is not None:
+        with np.errstate(invalid="ignore"):
+            bad |= ~(off <= max_offset_m)
+    return solved & bad, off, ref
+
+
 def solve_wls(obs: pd.DataFrame, *, weights: str = "sigma", sats=None, signals: str = "primary",
               clocks: str = "constellation", initial_ecef=None, sagnac="auto", max_iter: int = 20,
-              tol_m: float = 1e-4, cn0_el_params=(3.0, 150.0), residuals: bool = False):
+              tol_m: float = 1e-4, cn0_el_params=(3.0, 150.0), residuals: bool = False, isb_m=None,
+              reference_ecef=None, max_offset_m: float | None = 1000.0, max_gdop: float | None = 50.0):
     """Per-epoch WLS position fixes of a measurement table (numba batch kernel).
 
     Parameters
@@ -351,7 +418,25 @@ def solve_wls(obs: pd.DataFrame, *, weights: str = "sigma", sats=None, signals: 
     signals : {"primary", "all"}, default "primary"
         One signal per satellite (:func:`primary_signals`) or every row.
     clocks : {"constellation", "signal", "single"}, default "constellation"
-        Receiver clock grouping (module docstring).
+        Receiver clock grouping (module docstring).  With ``isb_m`` it says
+        how the rows are grouped for the ISB look-up.
+    isb_m : mapping, optional
+        Known inter-system biases ``{group: metres}`` relative to a reference
+        group (e.g. ``{"G": 0.0, "E": 12.3}``, or an :class:`IsbEstimate`);
+        keys are constellation letters, or ``"G_L1"``-style groups with
+        ``clocks="signal"`` (a constellation key also serves its signals).
+        They are subtracted from the pseudoranges and one common clock is
+        estimated (4 unknowns).  Rows of groups without a bias are dropped
+        (``fixes.attrs["n_sats_no_isb"]``, ``["groups_no_isb"]``).
+    reference_ecef : array_like, shape (3,), optional
+        Reference of the outlier distance test (default the component-wise
+        median of the converged fixes).
+    max_offset_m : float or None, default 1000
+        Epochs farther than this from the reference are flagged ``outlier``
+        (None: no distance test).
+    max_gdop : float or None, default 50
+        Epochs with a larger GDOP are flagged ``outlier`` (None: no test).
+        Non-converged epochs are always flagged.
     initial_ecef : array_like, shape (3,) or (E, 3), optional
         Gauss-Newton start (default the Earth's centre).
     sagnac : bool or "auto", default "auto"
@@ -367,10 +452,18 @@ def solve_wls(obs: pd.DataFrame, *, weights: str = "sigma", sats=None, signals: 
     fixes : pandas.DataFrame
         One row per epoch of ``obs``: ``gps_time_ns, x_ecef_m, y_ecef_m,
         z_ecef_m, lat_deg, lon_deg, h_m, clock_<group>_m ..., n_sats,
-        n_iter, gdop, pdop, hdop, vdop, rms_residual_m, converged, status``
-        (``"ok" | "insufficient" | "not_converged" | "singular"``); skipped
-        epochs hold NaN.  ``fixes.attrs``: ``n_epochs``, ``n_solved``,
-        ``n_skipped``, ``clock_groups``, ``weights``, ``sagnac``.
+        n_iter, gdop, pdop, hdop, vdop, rms_residual_m, converged, status,
+        offset_m, outlier`` (``status`` ``"ok" | "insufficient" |
+        "not_converged" | "singular"``; ``offset_m`` the distance from the
+        outlier reference; ``outlier`` the nonsense-fix flag, module
+        docstring); skipped epochs hold NaN.  With ``isb_m`` the
+        ``clock_<group>_m`` are the common clock plus each group's ISB (NaN
+        where the group has no row in the epoch).  ``fixes.attrs``:
+        ``n_epochs``, ``n_solved``, ``n_skipped``, ``n_outliers``,
+        ``clock_groups``, ``clock_model`` (``"estimated"`` or
+        ``"held-isb"``), ``isb_m`` (held biases or None), ``n_sats_no_isb``,
+        ``groups_no_isb``, ``weights``, ``sagnac``, ``max_offset_m``,
+        ``max_gdop``.
     resid : pandas.Series, only if ``residuals``
         Post-fit residual (m) per ``obs`` row, NaN for rows not used.
 
@@ -394,10 +487,25 @@ def solve_wls(obs: pd.DataFrame, *, weights: str = "sigma", sats=None, signals: 
     pr = corrected_pseudorange(obs)
     S = obs[list(_SV_POS)].to_numpy(np.float64)
     w = _weights(obs, weights, cn0_el_params)
+    for nm, v in (("max_offset_m", max_offset_m), ("max_gdop", max_gdop)):
+        if v is not None and not (isinstance(v, (int, float, np.integer, np.floating)) and v > 0):
+            raise ParameterError(f"{nm} must be a positive number or None, got {v!r}")
     names, grp = _groups(obs, clocks)
     use = np.isfinite(pr) & np.isfinite(S).all(axis=1) & np.isfinite(w) & (w > 0) & _sats_mask(obs, sats)
     if signals == "primary":
         use &= primary_signals(obs)
+    held = isb_m is not None
+    n_no_isb, groups_no_isb = 0, []
+    if held:
+        isb_g = _isb_per_group(names, isb_m, clocks)
+        miss = use & ~np.isfinite(isb_g[grp])
+        if miss.any():
+            n_no_isb = int(obs["sv"][miss].nunique())
+            groups_no_isb = sorted({str(names[k]) for k in np.unique(grp[miss])})
+        use &= ~miss
+        pr = pr - np.nan_to_num(isb_g[grp])   # exact: b_g = b_ref + isb_g
+        held_names, held_grp = names, grp
+        names, grp = [np.str_("held")], np.zeros(len(obs), np.int64)
     order, epochs, offsets = _pack(obs, use)
     E = len(epochs)
     if initial_ecef is None:
@@ -417,18 +525,34 @@ def solve_wls(obs: pd.DataFrame, *, weights: str = "sigma", sats=None, signals: 
     lat, lon, h = ecef_to_geodetic(pos[:, 0], pos[:, 1], pos[:, 2])
     out = {"gps_time_ns": epochs, "x_ecef_m": pos[:, 0], "y_ecef_m": pos[:, 1], "z_ecef_m": pos[:, 2],
            "lat_deg": lat, "lon_deg": lon, "h_m": h}
-    for k, nm in enumerate(names):
-        out[f"clock_{nm}_m"] = clk[:, k]
     epoch_of_row = np.repeat(np.arange(E), np.diff(offsets))
+    if held:
+        present = np.zeros((E, len(held_names)), bool)
+        present[epoch_of_row, held_grp[order]] = True
+        keep_g = present.any(axis=0)
+        for k, nm in enumerate(held_names):
+            if keep_g[k]:
+                out[f"clock_{nm}_m"] = np.where(present[:, k], clk[:, 0] + isb_g[k], np.nan)
+        names = [nm for k, nm in enumerate(held_names) if keep_g[k]]
+    else:
+        for k, nm in enumerate(names):
+            out[f"clock_{nm}_m"] = clk[:, k]
     with np.errstate(invalid="ignore"):
         ss = np.bincount(epoch_of_row, weights=np.nan_to_num(res) ** 2, minlength=E)
         rms = np.where(solved, np.sqrt(ss / np.maximum(n_used, 1)), np.nan)
     out.update(n_sats=n_used.astype(np.int64), n_iter=n_iter.astype(np.int64), gdop=dop[:, 0],
                pdop=dop[:, 1], hdop=dop[:, 2], vdop=dop[:, 3], rms_residual_m=rms,
                converged=status == K.OK, status=_STATUS_NAMES[status])
+    outlier, off, _ = _flag_outliers(pos, status, dop[:, 0], reference_ecef, max_offset_m, max_gdop)
+    out.update(offset_m=off, outlier=outlier)
     fixes = pd.DataFrame(out)
     fixes.attrs.update(n_epochs=E, n_solved=int(solved.sum()), n_skipped=int(E - solved.sum()),
-                       clock_groups=names, weights=weights, sagnac=sg)
+                       n_outliers=int(outlier.sum()), clock_groups=names,
+                       clock_model="held-isb" if held else "estimated",
+                       isb_m=({str(nm): float(isb_g[k]) for k, nm in enumerate(held_names)
+                               if np.isfinite(isb_g[k])} if held else None),
+                       n_sats_no_isb=n_no_isb, groups_no_isb=groups_no_isb, weights=weights, sagnac=sg,
+                       max_offset_m=max_offset_m, max_gdop=max_gdop)
     if residuals:
         r = np.full(len(obs), np.nan)
         r[order] = res
@@ -553,22 +677,117 @@ def solve_velocity(obs: pd.DataFrame, receiver, *, sats=None, signals: str = "pr
 def session_mean(fixes: pd.DataFrame) -> dict:
     """Mean ECEF of the solved epochs of a static session, with its geodetic coordinates.
 
+    Epochs flagged ``outlier`` (:func:`solve_wls`) are left out.
+
     Returns
     -------
     dict
-        ``x_ecef_m, y_ecef_m, z_ecef_m, lat_deg, lon_deg, h_m, n_epochs`` (epochs averaged).
+        ``x_ecef_m, y_ecef_m, z_ecef_m, lat_deg, lon_deg, h_m, n_epochs`` (epochs averaged),
+        ``n_outliers`` (solved epochs left out).
+
+    Raises
+    ------
+    InsufficientSatellitesError
+        No solved epoch, or every solved epoch is an outlier.
     """
     _require(fixes, ["x_ecef_m", "y_ecef_m", "z_ecef_m"], "session_mean")
-    f = fixes[np.isfinite(fixes["x_ecef_m"].to_numpy(np.float64))]
+    fin = np.isfinite(fixes["x_ecef_m"].to_numpy(np.float64))
+    bad = fixes["outlier"].fillna(False).to_numpy(bool) if "outlier" in fixes.columns else np.zeros(len(fixes), bool)
+    f = fixes[fin & ~bad]
     if len(f) == 0:
-        raise InsufficientSatellitesError("no solved epoch to average")
+        raise InsufficientSatellitesError(
+            "no solved epoch to average" if not (fin & bad).any() else
+            f"all {int((fin & bad).sum())} solved epoch(s) are flagged outliers (not converged, "
+            "GDOP or distance from the reference too large)")
     x, y, z = (float(f[c].mean()) for c in ("x_ecef_m", "y_ecef_m", "z_ecef_m"))
     lat, lon, h = ecef_to_geodetic(x, y, z)
     return {"x_ecef_m": x, "y_ecef_m": y, "z_ecef_m": z, "lat_deg": float(lat), "lon_deg": float(lon),
-            "h_m": float(h), "n_epochs": int(len(f))}
+            "h_m": float(h), "n_epochs": int(len(f)), "n_outliers": int((fin & bad).sum())}
 
 
-def solve_two(obs: pd.DataFrame, selected, **kwargs) -> dict:
+class IsbEstimate(dict):
+    """Inter-system biases ``{group: metres}`` relative to :attr:`ref` (a plain dict to
+    :func:`solve_wls` ``isb_m=``), with :attr:`n_epochs` (epochs behind each median) and
+    :attr:`mad_m` (median absolute deviation, m) per group."""
+
+    def __init__(self, isb_m, ref, n_epochs, mad_m):
+        super().__init__(isb_m)
+        self.ref = ref
+        self.n_epochs = dict(n_epochs)
+        self.mad_m = dict(mad_m)
+
+    def to_json(self) -> dict:
+        """``{"ref", "isb_m", "n_epochs", "mad_m"}`` (JSON-ready)."""
+        return {"ref": self.ref, "isb_m": {k: float(v) for k, v in self.items()},
+                "n_epochs": {k: int(v) for k, v in self.n_epochs.items()},
+                "mad_m": {k: float(v) for k, v in self.mad_m.items()}}
+
+
+def estimate_isb(fixes: pd.DataFrame, ref: str | None = None) -> IsbEstimate:
+    """Inter-system biases of a static session from its per-group-clock WLS fixes.
+
+    ``isb_g = median over epochs of (clock_<g>_m - clock_<ref>_m)``, over the
+    converged (``status == "ok"``), non-outlier epochs where both clocks were
+    estimated.  Receiver ISBs are hardware delays, stable over a session,
+    whereas the common clock drifts; the difference cancels the drift.
+
+    Parameters
+    ----------
+    fixes : pandas.DataFrame
+        :func:`solve_wls` output with estimated clocks (``clocks=
+        "constellation"`` or ``"signal"``).
+    ref : str, optional
+        Reference group (bias 0).  Default: ``"G"`` (or, for signal groups,
+        the GPS group with most epochs) when present, else the group
+        estimated in most epochs.
+
+    Returns
+    -------
+    IsbEstimate
+        ``{group: isb_m}`` (the reference included, 0.0); groups never
+        estimated together with the reference are absent.
+
+    Raises
+    ------
+    ParameterError
+        Not a fixes table, held-ISB fixes, or an unknown ``ref``.
+    InsufficientSatellitesError
+        No converged epoch with a clock.
+    """
+    _require(fixes, ["status"], "estimate_isb")
+    if fixes.attrs.get("clock_model") == "held-isb":
+        raise ParameterError("estimate_isb needs fixes with estimated clocks, not held-ISB ones")
+    cols = [c for c in fixes.columns if c.startswith("clock_") and c.endswith("_m")]
+    groups = [c[len("clock_"):-len("_m")] for c in cols]
+    if not groups:
+        raise ParameterError("estimate_isb: the fixes have no clock_<group>_m column")
+    ok = (fixes["status"].to_numpy() == "ok")
+    if "outlier" in fixes.columns:
+        ok &= ~fixes["outlier"].fillna(False).to_numpy(bool)
+    C = fixes[cols].to_numpy(np.float64)[ok]
+    n = np.isfinite(C).sum(axis=0)
+    if not n.any():
+        raise InsufficientSatellitesError("estimate_isb: no converged epoch with a receiver clock")
+    if ref is None:
+        gps = [i for i, g in enumerate(groups) if (g == "G" or g.startswith("G_")) and n[i] > 0]
+        cand = gps if gps else range(len(groups))
+        r = max(cand, key=lambda i: (n[i], -i))
+    else:
+        if str(ref) not in groups:
+            raise ParameterError(f"estimate_isb: reference group {ref!r} not in {groups}")
+        r = groups.index(str(ref))
+    isb, cnt, mad = {}, {}, {}
+    for i, g in enumerate(groups):
+        d = C[:, i] - C[:, r]
+        d = d[np.isfinite(d)]
+        if len(d) == 0:
+            continue
+        med = float(np.median(d))
+        isb[g], cnt[g], mad[g] = med, int(len(d)), float(np.median(np.abs(d - med)))
+    return IsbEstimate(isb, groups[r], cnt, mad)
+
+
+def solve_two(obs: pd.DataFrame, selected, *, selected_clocks: str = "held-isb", **kwargs) -> dict:
     """The paper's two solutions: all received satellites and the selected ones.
 
     Parameters
@@ -577,23 +796,35 @@ def solve_two(obs: pd.DataFrame, selected, **kwargs) -> dict:
     selected : iterable of str, or DataFrame with columns ``sv`` and ``final``
         Selected satellites (a :func:`gisvis.gnss.classify.combine_with_skymask`
         table: rows with ``final == "selected"``).
+    selected_clocks : {"held-isb", "constellation"}, default "held-isb"
+        ``"held-isb"``: the selected solution holds the inter-system biases
+        of the all-satellite one (:func:`estimate_isb`) and estimates one
+        clock (4 unknowns); ``"constellation"``: the clocks as in ``kwargs``.
+        Ignored with ``clocks="single"``.
     **kwargs
         Passed to :func:`solve_wls`.
 
     Returns
     -------
     dict
-        ``{"wls_all": fixes, "selected": fixes}`` and their session means
-        under ``"wls_all_mean"`` / ``"selected_mean"``.  ``"selected"`` is None
-        (with its mean) when the selected satellites cannot give any fix.
+        ``{"wls_all": fixes, "selected": fixes}``, their session means under
+        ``"wls_all_mean"`` / ``"selected_mean"`` and ``"isb_m"`` (the
+        :class:`IsbEstimate` used, or None).  ``"selected"`` is None (with
+        its mean) when the selected satellites cannot give any fix.
     """
+    if selected_clocks not in ("held-isb", "constellation"):
+        raise ParameterError(f"selected_clocks must be 'held-isb' or 'constellation', got {selected_clocks!r}")
     if isinstance(selected, pd.DataFrame):
         sv = selected["sv"] if "sv" in selected.columns else pd.Series(selected.index)
         selected = sv[selected["final"].to_numpy() == "selected"].astype(str).tolist()
     out = {"wls_all": solve_wls(obs, **kwargs)}
     out["wls_all_mean"] = session_mean(out["wls_all"])
+    out["isb_m"] = None
+    kw = dict(kwargs)
+    if selected_clocks == "held-isb" and kw.get("clocks", "constellation") != "single":
+        out["isb_m"] = kw["isb_m"] = estimate_isb(out["wls_all"])
     try:
-        out["selected"] = solve_wls(obs, sats=list(selected), **kwargs)
+        out["selected"] = solve_wls(obs, sats=list(selected), **kw)
         out["selected_mean"] = session_mean(out["selected"])
     except InsufficientSatellitesError:
         out["selected"] = None

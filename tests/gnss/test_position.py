@@ -281,3 +281,37 @@ def test_gzip_log_read_directly_and_initial_is_the_fix_mean(sample_dir, monkeypa
     assert (r.initial["lat_deg"], r.initial["lon_deg"]) == pytest.approx((la, lo), abs=1e-9)
     assert r.initial["h_m"] == pytest.approx(h, abs=1e-3)
     assert str(d / "gnss_log.txt.gz") in r.inputs and r.params["log"] == str(d / "gnss_log.txt.gz")
+
+
+def test_selected_holds_isbs_of_wls_all(low_rise):
+    """The selected solution holds the ISBs of wls_all (recomputed here with numpy) and estimates one
+    clock; the summary JSON records them; selected_clocks="constellation" restores per-constellation clocks."""
+    from gisvis.gnss.wls import solve_wls
+
+    r, _, out = low_rise
+    f_all = r.fixes["wls_all"]
+    ok = (f_all["status"] == "ok").to_numpy() & ~f_all["outlier"].to_numpy(bool)
+    assert r.isb_m["ref"] == "G"
+    for g, v in r.isb_m["isb_m"].items():
+        d = (f_all[f"clock_{g}_m"] - f_all["clock_G_m"]).to_numpy()[ok]
+        d = d[np.isfinite(d)]
+        assert v == pytest.approx(np.median(d), abs=1e-9) and r.isb_m["n_epochs"][g] == len(d)
+    js = json.loads(out.with_suffix(".json").read_text())
+    assert js["isb_m"]["isb_m"] == pytest.approx(r.isb_m["isb_m"])
+    assert js["counts"]["selected_outliers"] == r.fixes["selected"].attrs["n_outliers"]
+    assert js["counts"]["selected_sats_no_isb"] == 0
+    f_sel = r.fixes["selected"]
+    assert f_sel.attrs["clock_model"] == "held-isb"
+    sel = r.combined.loc[r.combined["final"] == "selected", "sv"].astype(str).tolist()
+    ini = np.array([r.initial[k] for k in ("x_ecef_m", "y_ecef_m", "z_ecef_m")])
+    # independent: subtract the ISBs from the pseudoranges and solve with one clock
+    o = r.obs.copy()
+    o["pseudorange_m"] = o["pseudorange_m"] - o["constellation"].astype(str).map(r.isb_m["isb_m"]).fillna(np.nan)
+    ref = solve_wls(o, sats=sel, clocks="single", initial_ecef=ini, reference_ecef=ini)
+    P = ["x_ecef_m", "y_ecef_m", "z_ecef_m"]
+    fin = np.isfinite(f_sel["x_ecef_m"].to_numpy())
+    assert np.abs(f_sel[P].to_numpy()[fin] - ref[P].to_numpy()[fin]).max() < 1e-6
+    r3 = run_position_table(r.obs, dsm=r.params["dsm"], phone_fix=ini, selected_clocks="constellation")
+    assert r3.fixes["selected"].attrs["clock_model"] == "estimated"
+    with pytest.raises(ParameterError):
+        run_position_table(r.obs, dsm=r.params["dsm"], phone_fix=ini, selected_clocks="held")

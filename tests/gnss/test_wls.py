@@ -5,8 +5,8 @@ import pandas as pd
 import pytest
 
 from gisvis.errors import InsufficientSatellitesError, ParameterError
-from gisvis.gnss.wls import (ecef_to_geodetic, primary_signals, session_mean, solve_two, solve_velocity,
-                             solve_wls, wls_epoch)
+from gisvis.gnss.wls import (ecef_to_geodetic, estimate_isb, primary_signals, session_mean, solve_two,
+                             solve_velocity, solve_wls, wls_epoch)
 
 from gnss_synth import make_session
 
@@ -147,7 +147,8 @@ def test_solve_two_selected_subset(clean):
     sel = pd.DataFrame({"sv": obs["sv"].unique()})
     sel["final"] = np.where(np.arange(len(sel)) % 3 == 0, "excluded", "selected")
     out = solve_two(obs, sel)
-    assert set(out) == {"wls_all", "selected", "wls_all_mean", "selected_mean"}
+    assert set(out) == {"wls_all", "selected", "wls_all_mean", "selected_mean", "isb_m"}
+    assert out["selected"].attrs["clock_model"] == "held-isb"
     assert (out["selected"]["n_sats"] < out["wls_all"]["n_sats"]).all()
     none = solve_two(obs, [])
     assert none["selected"] is None and none["wls_all_mean"]["n_epochs"] == 4
@@ -321,3 +322,113 @@ def test_serial_and_parallel_kernels_agree_bitwise(simulated_table):
             np.zeros((len(epochs), 3)), True, 20, 1e-4)
     for a, b in zip(K.wls_batch(*args), K.wls_batch_serial(*args)):
         assert np.array_equal(a, b, equal_nan=True)
+
+
+# --------------------------------------------------------------------------- held inter-system biases
+
+def _truth_isb(truth, ref="G"):
+    return {c: b - truth["clocks"][ref] for c, b in truth["clocks"].items()}
+
+
+def test_estimate_isb_recovers_truth(clean):
+    obs, truth = clean
+    f = solve_wls(obs)
+    isb = estimate_isb(f)
+    assert isb.ref == "G" and set(isb) == set(truth["clocks"])
+    for c, v in _truth_isb(truth).items():
+        assert abs(isb[c] - v) < 1e-3
+        assert isb.n_epochs[c] == 4
+    # explicit reference; without GPS the most common group is the reference
+    assert abs(estimate_isb(f, ref="E")["G"] - (truth["clocks"]["G"] - truth["clocks"]["E"])) < 1e-3
+    f_nog = solve_wls(obs, sats=[s for s in obs["sv"].unique() if not s.startswith("G")])
+    assert estimate_isb(f_nog).ref in {"R", "E", "C", "J"}
+    with pytest.raises(ParameterError):
+        estimate_isb(f, ref="X")
+
+
+def test_held_isb_five_satellites_three_constellations(clean):
+    """5 satellites over 3 constellations: 3 + 3 clocks = 6 unknowns > 5 rows, so the
+    per-constellation solution cannot solve; with the ISBs held (4 unknowns) it recovers
+    the receiver to < 1 mm."""
+    obs, truth = clean
+    t0 = obs["gps_time_ns"].min()
+    e0 = obs[obs["gps_time_ns"] == t0]
+    sats = []
+    for c, n in (("G", 2), ("E", 2), ("C", 1)):
+        sats += e0.loc[e0["constellation"] == c].sort_values("el_deg", ascending=False)["sv"].head(n).tolist()
+    assert len(sats) == 5
+    with pytest.raises(InsufficientSatellitesError):
+        solve_wls(obs, sats=sats)
+    f = solve_wls(obs, sats=sats, isb_m=_truth_isb(truth))
+    ok = f["status"] == "ok"
+    assert ok.any() and (f.loc[ok, "n_sats"] == 5).all()
+    err = np.linalg.norm(f.loc[ok, POS].to_numpy() - truth["rx"], axis=1)
+    assert err.max() < 1e-3
+    for c in ("G", "E", "C"):       # common clock + ISB = each constellation's clock
+        assert np.allclose(f.loc[ok, f"clock_{c}_m"], truth["clocks"][c], atol=1e-3)
+    assert f.attrs["clock_model"] == "held-isb" and f.attrs["n_sats_no_isb"] == 0
+
+
+def test_held_isb_equals_full_solution(clean):
+    obs, truth = clean
+    full = solve_wls(obs, tol_m=1e-9, max_gdop=None)
+    held = solve_wls(obs, isb_m=_truth_isb(truth), tol_m=1e-9)
+    assert np.abs(held[POS].to_numpy() - full[POS].to_numpy()).max() < 1e-5  # float64 floor at 6e6 m
+    for c in truth["clocks"]:
+        assert np.allclose(held[f"clock_{c}_m"], full[f"clock_{c}_m"], atol=1e-5)
+    # estimated ISBs held: the same solution as well
+    held2 = solve_wls(obs, isb_m=estimate_isb(solve_wls(obs)), tol_m=1e-9)
+    assert np.abs(held2[POS].to_numpy() - full[POS].to_numpy()).max() < 1e-5
+    assert (held["gdop"] < full["gdop"]).all()  # fewer unknowns
+
+
+def test_held_isb_drops_groups_without_bias(clean):
+    obs, truth = clean
+    isb = {k: v for k, v in _truth_isb(truth).items() if k != "J"}
+    f = solve_wls(obs, isb_m=isb)
+    n_j = obs.loc[obs["constellation"] == "J", "sv"].nunique()
+    assert f.attrs["n_sats_no_isb"] == n_j and f.attrs["groups_no_isb"] == ["J"]
+    assert "clock_J_m" not in f.columns
+    full = solve_wls(obs)
+    assert (f["n_sats"] == full["n_sats"] - obs[obs["constellation"] == "J"].groupby("gps_time_ns")["sv"]
+            .nunique().reindex(full["gps_time_ns"]).fillna(0).to_numpy()).all()
+    assert np.linalg.norm(f[POS].to_numpy() - truth["rx"], axis=1).max() < 1e-3
+    with pytest.raises(ParameterError):
+        solve_wls(obs, isb_m={"G": np.nan})
+    with pytest.raises(ParameterError):
+        solve_wls(obs, isb_m={"G": 0.0}, clocks="single")
+
+
+def test_held_isb_signal_groups_fall_back_to_constellation(clean):
+    obs, truth = clean
+    f = solve_wls(obs, clocks="signal", isb_m=_truth_isb(truth))
+    assert np.linalg.norm(f[POS].to_numpy() - truth["rx"], axis=1).max() < 1e-3
+    assert "clock_G_L1_m" in f.columns
+
+
+def test_outlier_flags_and_session_mean(clean):
+    obs, truth = clean
+    f = solve_wls(obs)
+    assert not f["outlier"].any() and f.attrs["n_outliers"] == 0
+    assert np.all(f["offset_m"] < 1e-3)
+    # a reference 2 km away flags every epoch; GDOP threshold below the real GDOP too
+    far = truth["rx"] + np.array([2000.0, 0, 0])
+    g = solve_wls(obs, reference_ecef=far)
+    assert g["outlier"].all() and np.allclose(g["offset_m"], 2000.0, atol=1e-2)
+    with pytest.raises(InsufficientSatellitesError):
+        session_mean(g)
+    h = solve_wls(obs, max_gdop=float(f["gdop"].median()))
+    n_bad = int((f["gdop"] > f["gdop"].median()).sum())
+    assert h.attrs["n_outliers"] == n_bad
+    # a corrupted epoch (1,000 km blunder) is left out of the session mean
+    k = f.copy()
+    k.loc[0, "x_ecef_m"] += 1e6
+    k.loc[0, "outlier"] = True
+    m = session_mean(k)
+    assert m["n_epochs"] == 3 and m["n_outliers"] == 1
+    assert abs(m["x_ecef_m"] - truth["rx"][0]) < 1e-3
+    # not-converged epochs are flagged
+    nc = solve_wls(obs, max_iter=1)
+    assert nc["outlier"].to_numpy().tolist() == (nc["status"] != "ok").tolist()
+    with pytest.raises(ParameterError):
+        solve_wls(obs, max_gdop=-1)
