@@ -491,7 +491,9 @@ class SkyMask:
         for name in ("az_deg", "el_deg", "dist_m"):
             mesh.point_data[name] = np.concatenate([[np.nan], getattr(self, name)[idx]])
         mesh.point_data["edge"] = np.concatenate([[0], self.edge[idx].astype(np.uint8)])
-        mesh.field_data["crs_wkt"] = [_crs_wkt(self.crs) if self.crs is not None else ""]
+        # VTK string arrays are ASCII-only; EPSG WKT carries e.g. "126°E" in its area text.
+        wkt = _crs_wkt(self.crs) if self.crs is not None else ""
+        mesh.field_data["crs_wkt"] = [wkt.encode("ascii", "backslashreplace").decode("ascii")]
         mesh.field_data["station_id"] = [self.station_id]
         return mesh
 

@@ -441,3 +441,16 @@ def test_footprint_repairs_self_intersection():
                 (X0, Y0, Z0), RD)
     f = m.footprint()
     assert f.is_valid and f.area == pytest.approx(2.0)  # two triangles of area 1
+
+
+def test_barrier_mesh_keeps_a_non_ascii_crs():
+    """EPSG:5186's WKT holds a degree sign; the mesh's CRS must still parse back."""
+    n = 36
+    az = np.arange(n) * 10.0
+    x0, y0 = 358770.0, 177665.0
+    m = SkyMask(az, np.full(n, 10.0), np.full(n, 5.0), x0 + 5 * np.sin(np.radians(az)),
+                y0 + 5 * np.cos(np.radians(az)), np.full(n, 70.0), np.zeros(n, bool),
+                (x0, y0, 61.5), crs="EPSG:5186")
+    mesh = m.barrier_mesh()
+    assert mesh.n_cells == n
+    assert CRS.from_wkt(str(mesh.field_data["crs_wkt"][0])) == CRS("EPSG:5186")
