@@ -30,6 +30,7 @@ sys.path.insert(0, str(ROOT))
 
 from gisvis.grid import Grid, aligned_grid, to_crs  # noqa: E402
 from gisvis.horizon import _reference as R  # noqa: E402
+from gisvis.horizon import sweep as _sweep  # noqa: E402
 from gisvis.horizon import compute_horizon, horizon_arrays, horizon_grid, load_dsm  # noqa: E402
 
 SHARED = ROOT.parent / "shared" / "data"
@@ -170,6 +171,7 @@ def main(argv=None):
     print()
     rows = []
     before = []
+    suffix = []
     for name, (dsm, grid), tif, epsg in scenes():
         xs, ys = street_points(dsm, grid, n_batch)
         # warm up (compilation is cached on disk; this loads it)
@@ -214,6 +216,22 @@ def main(argv=None):
                                              _fast=False), reps=1)
         t1a = best_of(lambda: [horizon_arrays((dsm, grid), [xs[i]], [ys[i]])
                                for i in range(k)]) / k
+        # the ray-mode exit without / with the per-ray block bound (private
+        # switch), interleaved so that load from other processes hits both
+        shift = _sweep.SUFFIX_SHIFT
+        tt = {0: [np.inf, np.inf], shift: [np.inf, np.inf]}
+        try:
+            for _ in range(3):
+                for sh in (0, shift):
+                    _sweep.SUFFIX_SHIFT = sh
+                    t_1 = best_of(lambda: [horizon_arrays((dsm, grid), [xs[i]], [ys[i]])
+                                           for i in range(k)], reps=1) / k
+                    t_b = best_of(lambda: horizon_arrays((dsm, grid), xs, ys), reps=1)
+                    tt[sh] = [min(tt[sh][0], t_1), min(tt[sh][1], t_b)]
+        finally:
+            _sweep.SUFFIX_SHIFT = shift
+        suffix.append((name, tt[0][0], tt[shift][0], n_batch / tt[0][1],
+                       n_batch / tt[shift][1]))
         before.append((name, t1o, t1a, n_batch / tbo, n_batch / tb, nodes / tgo, nodes / tg,
                        tso, ts))
 
@@ -239,6 +257,16 @@ def main(argv=None):
               f"{bn:>8.0f}{bn / bo:>6.1f}{go:>10.0f}{gn:>8.0f}{gn / go:>6.1f}"
               f"{tso * 1e3:>12.1f}{tsn * 1e3:>9.2f}{tso / tsn:>6.0f}")
     print("(1 st: horizon_arrays of one station, ray mode, without the SkyMask wrapping)")
+    print("\nray-mode early exit: global maximum (SUFFIX_SHIFT = 0) / per-ray block bound, "
+          "same process:")
+    hdr3 = (f"{'scene':<26}{'1 st glob':>11}{'block':>8}{'x':>6}{'batch glob':>12}"
+            f"{'block':>8}{'x':>6}")
+    print(hdr3)
+    print(f"{'':<26}{'ms':>11}{'ms':>8}{'':>6}{'st/s':>12}{'st/s':>8}{'':>6}")
+    print("-" * len(hdr3))
+    for name, t1g, t1b, bg, bb in suffix:
+        print(f"{name:<26}{t1g * 1e3:>11.2f}{t1b * 1e3:>8.2f}{t1g / t1b:>6.2f}{bg:>12.0f}"
+              f"{bb:>8.0f}{bb / bg:>6.2f}")
     print("\n1 station: compute_horizon incl. validation; brute: _reference.ray_mask (numpy slab "
           "test of every cell),\nextrapolated from a subset of azimuths; grid: horizon_grid +-30 m "
           "at 1 m (3721 nodes);\ngrid/node: the same nodes through the per-station batch kernel; "

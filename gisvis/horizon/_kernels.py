@@ -132,6 +132,86 @@ def trace_ray(dsm, u0, v0, z0, res, de, dn, t_max, dh_max, a, has_nan, nan_r, na
               n_nan, bmax, bshift):
     """Exact horizon of one ray by cell-by-cell traversal (Amanatides-Woo).
 
+    :func:`_trace_core` without the per-ray suffix bound; see there.
+    """
+    dummy = np.zeros(1)
+    return _trace_core(dsm, u0, v0, z0, res, de, dn, t_max, dh_max, a, has_nan, nan_r, nan_c,
+                       n_nan, bmax, bshift, np.zeros((1, 1)), 0, dummy, dummy, dummy)
+
+
+@njit(cache=True)
+def ray_block_suffix(sbm, sshift, u0, v0, du, dv, t_end, z0, res, s_t, s_m, s_u):
+    """Exact bounds of what lies ahead on a ray, from block maxima.
+
+    The ray from ``(u0, v0)`` (cell units) is walked over the grid of
+    ``2**sshift`` square blocks whose maximum heights (nodata ignored) are
+    ``sbm``.  Entry ``j`` gets the block's exit distance ``s_t[j]`` (cells),
+    its maximum height ``s_m[j]`` (blocks touched only at a corner are folded
+    into the entry before them) and ``s_u[j]``, an upper bound of tan(el) of
+    any cell top in entries ``j, j+1, ...`` (each block at its own nearest,
+    or below the eye farthest, distance).  Returns the number of entries
+    (-1 if the scratch arrays are too short).
+    """
+    nbr, nbc = sbm.shape
+    bs = float(1 << sshift)
+    c, sc, tmx, tdx, _ = _setup_axis(u0 / bs, du, nbc)
+    r, sr, tmy, tdy, _ = _setup_axis(v0 / bs, dv, nbr)
+    tb_end = t_end / bs
+    n = 0
+    cap = s_t.shape[0]
+    while True:
+        if n >= cap:
+            return -1
+        t_out = tmx if tmx < tmy else tmy
+        m = sbm[r, c]
+        corner = abs(tmx - tmy) <= 1e-6  # generous: extra blocks only loosen
+        if corner and t_out < tb_end:
+            for k in range(2):
+                rr = r if k == 0 else r + sr
+                cc = c + sc if k == 0 else c
+                if 0 <= rr < nbr and 0 <= cc < nbc and sbm[rr, cc] > m:
+                    m = sbm[rr, cc]
+        s_m[n] = m
+        s_t[n] = t_out * bs
+        n += 1
+        if t_out >= tb_end:
+            break
+        if corner:
+            c += sc
+            r += sr
+            tmx += tdx
+            tmy += tdy
+        elif tmx < tmy:
+            c += sc
+            tmx += tdx
+        else:
+            r += sr
+            tmy += tdy
+        if r < 0 or r >= nbr or c < 0 or c >= nbc:
+            break
+    nxt = -np.inf
+    for j in range(n - 1, -1, -1):
+        dh = s_m[j] - z0
+        # Cells of entry j lie at t in [s_t[j-1], s_t[j]] (slack for rounding).
+        if dh == -np.inf:
+            v = -np.inf
+        elif dh > 0.0:
+            d = ((s_t[j - 1] if j > 0 else 0.0) - 1e-6) * res
+            v = dh / d if d > 0.0 else np.inf
+        else:
+            v = dh / ((s_t[j] + 1e-6) * res)
+        if v != np.inf and v != -np.inf:
+            v = v + 1e-12 * abs(v)  # head-room for rounding: never exit on a tie
+        nxt = v if v > nxt else nxt
+        s_u[j] = nxt
+    return n
+
+
+@njit(cache=True)
+def _trace_core(dsm, u0, v0, z0, res, de, dn, t_max, dh_max, a, has_nan, nan_r, nan_c,
+                n_nan, bmax, bshift, sbm, sshift, s_t, s_m, s_u):
+    """Exact horizon of one ray by cell-by-cell traversal (Amanatides-Woo).
+
     Parameters are in cell units except ``z0``/``dh_max`` (metres) and ``res``
     (metres per cell).  ``de, dn`` are the east/north components of the unit
     direction, ``t_max`` the range in cells, ``dh_max`` = (max DSM height -
@@ -150,6 +230,12 @@ def trace_ray(dsm, u0, v0, z0, res, de, dn, t_max, dh_max, a, has_nan, nan_r, na
     ``2**bshift`` x ``2**bshift`` cells (+inf where it holds nodata): the ray
     jumps over every block none of whose cells can rise above the current
     maximum (exact, like the early exit).
+
+    With ``sshift > 0``, ``sbm`` holds the maximum height (nodata ignored) of
+    each block of ``2**sshift`` cells: the early exit then uses the maximum
+    of the blocks still ahead on the ray (:func:`ray_block_suffix`, scratch
+    ``s_t, s_m``) instead of ``dh_max``, which stops rays much sooner on
+    sloped ground (exact for the same reason).
     """
     nrow, ncol = dsm.shape
     bsize = 1 << bshift
@@ -167,6 +253,14 @@ def trace_ray(dsm, u0, v0, z0, res, de, dn, t_max, dh_max, a, has_nan, nan_r, na
     best_d = np.nan
     best_h = np.nan
     scan_only = False
+    n_sfx = 0
+    j_sfx = 0
+    nxt_t = np.inf  # t_in from which the suffix entry must advance
+    ahead = -np.inf  # bound of tan(el) beyond the current entry
+    if sshift > 0:
+        n_sfx = ray_block_suffix(sbm, sshift, u0, v0, du, dv, t_end, z0, res, s_t, s_m, s_u)
+        if n_sfx > 0:
+            nxt_t = -np.inf
     t_in = 0.0
     while True:
         t_out = tmx if tmx < tmy else tmy
@@ -224,8 +318,17 @@ def trace_ray(dsm, u0, v0, z0, res, de, dn, t_max, dh_max, a, has_nan, nan_r, na
             elif not scan_only:
                 # Exact early exit: no later cell can rise above the max so far.
                 d_in = t_in * res
+                if t_in >= nxt_t:
+                    # Entries left wholly behind (with slack for rounding).
+                    while j_sfx < n_sfx - 1 and s_t[j_sfx] < t_in - 1e-6:
+                        j_sfx += 1
+                    nxt_t = s_t[j_sfx] - 1e-6 if j_sfx < n_sfx - 1 else np.inf
+                    # The rest of this block at d >= d_in, the later ones
+                    # each at its own distance.
+                    dh_max = s_m[j_sfx] - z0
+                    ahead = s_u[j_sfx + 1] if j_sfx + 1 < n_sfx else -np.inf
                 bd = d_in if dh_max > 0.0 else d_end
-                if dh_max <= best * bd:
+                if ahead <= best and dh_max <= best * bd:
                     if not has_nan:
                         break
                     if n_nan >= 0:
@@ -278,25 +381,25 @@ def trace_ray(dsm, u0, v0, z0, res, de, dn, t_max, dh_max, a, has_nan, nan_r, na
 
 @njit(cache=True)
 def trace(dsm, u0, v0, z0, res, de, dn, t_max, dh_max, a, has_nan, nan_r, nan_c, n_nan,
-          bmax, bshift):
+          bmax, bshift, sbm, sshift, s_t, s_m, s_u):
     """:func:`trace_ray` with closed cells also for rays along a grid line.
 
     A ray running exactly along a cell edge touches the cells on both sides;
     it is traced once nudged to each side (by 1e-9 cells) and the two merged.
     """
     if de == 0.0 and abs(u0 - math.floor(u0 + 0.5)) <= LINE_EPS:
-        p = trace_ray(dsm, u0 - LINE_NUDGE, v0, z0, res, de, dn, t_max, dh_max, a, has_nan,
-                       nan_r, nan_c, n_nan, bmax, bshift)
-        q = trace_ray(dsm, u0 + LINE_NUDGE, v0, z0, res, de, dn, t_max, dh_max, a, has_nan,
-                       nan_r, nan_c, n_nan, bmax, bshift)
+        p = _trace_core(dsm, u0 - LINE_NUDGE, v0, z0, res, de, dn, t_max, dh_max, a, has_nan,
+                       nan_r, nan_c, n_nan, bmax, bshift, sbm, sshift, s_t, s_m, s_u)
+        q = _trace_core(dsm, u0 + LINE_NUDGE, v0, z0, res, de, dn, t_max, dh_max, a, has_nan,
+                       nan_r, nan_c, n_nan, bmax, bshift, sbm, sshift, s_t, s_m, s_u)
     elif dn == 0.0 and abs(v0 - math.floor(v0 + 0.5)) <= LINE_EPS:
-        p = trace_ray(dsm, u0, v0 - LINE_NUDGE, z0, res, de, dn, t_max, dh_max, a, has_nan,
-                       nan_r, nan_c, n_nan, bmax, bshift)
-        q = trace_ray(dsm, u0, v0 + LINE_NUDGE, z0, res, de, dn, t_max, dh_max, a, has_nan,
-                       nan_r, nan_c, n_nan, bmax, bshift)
+        p = _trace_core(dsm, u0, v0 - LINE_NUDGE, z0, res, de, dn, t_max, dh_max, a, has_nan,
+                       nan_r, nan_c, n_nan, bmax, bshift, sbm, sshift, s_t, s_m, s_u)
+        q = _trace_core(dsm, u0, v0 + LINE_NUDGE, z0, res, de, dn, t_max, dh_max, a, has_nan,
+                       nan_r, nan_c, n_nan, bmax, bshift, sbm, sshift, s_t, s_m, s_u)
     else:
-        return trace_ray(dsm, u0, v0, z0, res, de, dn, t_max, dh_max, a, has_nan, nan_r,
-                         nan_c, n_nan, bmax, bshift)
+        return _trace_core(dsm, u0, v0, z0, res, de, dn, t_max, dh_max, a, has_nan, nan_r,
+                         nan_c, n_nan, bmax, bshift, sbm, sshift, s_t, s_m, s_u)
     edge = p[3] or q[3]
     if q[0] > p[0] or (q[0] == p[0] and q[1] < p[1]):
         return q[0], q[1], q[2], edge
@@ -307,8 +410,42 @@ NAN_LIST_MAX = 256  # nodata cells in range checked per ray instead of scanning 
 
 
 @njit(cache=True)
+def block_max_finite(dsm, shift):
+    """Maximum height of each ``2**shift`` square block, nodata ignored (-inf if none).
+
+    Returns ``(bm, n_nan)`` with ``n_nan`` the number of nodata cells.
+    """
+    nrow, ncol = dsm.shape
+    b = 1 << shift
+    nbr = (nrow + b - 1) >> shift
+    nbc = (ncol + b - 1) >> shift
+    bm = np.full((nbr, nbc), -np.inf)
+    acc = np.empty(ncol)
+    n_nan = 0
+    for br in range(nbr):
+        acc[:] = -np.inf
+        for r in range(br << shift, min((br + 1) << shift, nrow)):
+            # Element-wise over a row (vectorises); NaN compares false: ignored.
+            for c in range(ncol):
+                h = dsm[r, c]
+                m = acc[c]
+                acc[c] = h if h > m else m
+                n_nan += h != h
+        for bc in range(nbc):
+            m = -np.inf
+            for c in range(bc << shift, min((bc + 1) << shift, ncol)):
+                m = acc[c] if acc[c] > m else m
+            bm[br, bc] = m
+    return bm, n_nan
+
+
+@njit(cache=True)
 def _station_rays(dsm, u0, v0, z0, res, dir_e, dir_n, t_max, hmax, a, has_nan, nan_r, nan_c,
-                  bmax, bshift, o_tan, o_d, o_e, o_n, o_h, o_edge):
+                  bmax, bshift, sbm, sshift, o_tan, o_d, o_e, o_n, o_h, o_edge):
+    cap = int(1.5 * t_max / (1 << sshift)) + 16
+    s_t = np.empty(cap)
+    s_m = np.empty(cap)
+    s_u = np.empty(cap)
     near_r = np.empty(NAN_LIST_MAX, np.int64)
     near_c = np.empty(NAN_LIST_MAX, np.int64)
     n_nan = -1
@@ -318,7 +455,7 @@ def _station_rays(dsm, u0, v0, z0, res, dir_e, dir_n, t_max, hmax, a, has_nan, n
         de = dir_e[k]
         dn = dir_n[k]
         t, d, h, e = trace(dsm, u0, v0, z0, res, de, dn, t_max, hmax - z0, a, has_nan,
-                           near_r, near_c, n_nan, bmax, bshift)
+                           near_r, near_c, n_nan, bmax, bshift, sbm, sshift, s_t, s_m, s_u)
         o_tan[k] = t
         o_d[k] = d
         o_e[k] = de * d
@@ -329,7 +466,7 @@ def _station_rays(dsm, u0, v0, z0, res, dir_e, dir_n, t_max, hmax, a, has_nan, n
 
 @njit(cache=True, parallel=True)
 def batch_rays(dsm, us, vs, zs, res, dir_e, dir_n, dir_idx, t_max, hmax, a, has_nan,
-               nan_r, nan_c, bmax, bshift, o_tan, o_d, o_e, o_n, o_h, o_edge):
+               nan_r, nan_c, bmax, bshift, sbm, sshift, o_tan, o_d, o_e, o_n, o_h, o_edge):
     """Ray-mode horizons of many stations; stations run in parallel.
 
     ``dir_e/dir_n`` have shape (m, n_az); station ``i`` uses row
@@ -340,21 +477,22 @@ def batch_rays(dsm, us, vs, zs, res, dir_e, dir_n, dir_idx, t_max, hmax, a, has_
             continue
         j = dir_idx[i]
         _station_rays(dsm, us[i], vs[i], zs[i], res, dir_e[j], dir_n[j], t_max, hmax, a,
-                      has_nan, nan_r, nan_c, bmax, bshift, o_tan[i], o_d[i], o_e[i], o_n[i],
-                      o_h[i], o_edge[i])
+                      has_nan, nan_r, nan_c, bmax, bshift, sbm, sshift, o_tan[i], o_d[i],
+                      o_e[i], o_n[i], o_h[i], o_edge[i])
 
 
 @njit(cache=True)
 def batch_rays_serial(dsm, us, vs, zs, res, dir_e, dir_n, dir_idx, t_max, hmax, a,
-                      has_nan, nan_r, nan_c, bmax, bshift, o_tan, o_d, o_e, o_n, o_h, o_edge):
+                      has_nan, nan_r, nan_c, bmax, bshift, sbm, sshift, o_tan, o_d, o_e, o_n,
+                      o_h, o_edge):
     """Serial :func:`batch_rays`, for a handful of stations."""
     for i in range(us.shape[0]):
         if zs[i] != zs[i]:
             continue
         j = dir_idx[i]
         _station_rays(dsm, us[i], vs[i], zs[i], res, dir_e[j], dir_n[j], t_max, hmax, a,
-                      has_nan, nan_r, nan_c, bmax, bshift, o_tan[i], o_d[i], o_e[i], o_n[i],
-                      o_h[i], o_edge[i])
+                      has_nan, nan_r, nan_c, bmax, bshift, sbm, sshift, o_tan[i], o_d[i],
+                      o_e[i], o_n[i], o_h[i], o_edge[i])
 
 
 # --------------------------------------------------------------------------

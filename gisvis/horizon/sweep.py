@@ -64,11 +64,15 @@ Geometry
   ``k = refraction_coeff`` (default 0.13).
 * **Speed.**  Only the window within range of the stations is used
   (cropped by whole cells, so the arithmetic is unchanged).  Rays stop as
-  soon as no farther cell can rise above the current maximum given the
-  window's maximum height (exact).  If the DSM holds nodata, the rest of
-  such a ray is still checked for nodata so ``edge`` stays exact: against
-  the list of nodata cells in range when there are at most 256 of them,
-  else by scanning on.  Sector mode first evaluates the cells where each
+  soon as no farther cell can rise above the current maximum (exact): the
+  bound is the maximum height of the cell's 32 x 32 block plus, for the
+  blocks still ahead on the ray, each block's maximum height seen from its
+  own nearest distance (the window's maximum height with
+  ``SUFFIX_SHIFT = 0``).  On the campus sample rays stop after 154 instead
+  of 228 cell widths on average; their maxima lie at 145.  If the DSM holds
+  nodata, the rest of such a ray is still checked for nodata so ``edge``
+  stays exact: against the list of nodata cells in range when there are at
+  most 256 of them, else by scanning on.  Sector mode first evaluates the cells where each
   sector's boundary rays peak, then walks a max-height pyramid (blocks of
   2, 4, 8, ... cells) nearest first and only opens a block whose maximum
   height, at its nearest distance, could beat the maximum of a sector it
@@ -283,6 +287,10 @@ def observer_z(dsm, grid, x, y):
 # horizon (exact; tested).  Off: 3-5x slower on the benchmark scenes (block
 # shifts 2-4): the per-ray bookkeeping costs more than the cells it skips.
 BLOCK_SHIFT = 0
+# Ray-mode early exits use the maximum height of the 2**SUFFIX_SHIFT square
+# blocks still ahead on each ray instead of the window's maximum (exact;
+# tested).  0 turns this off (the benchmark compares both).
+SUFFIX_SHIFT = 5
 
 
 def block_max(dsm, shift):
@@ -482,9 +490,18 @@ def horizon_arrays(dsm, xs, ys, *, zs=None, heights=None, observer_height_m: flo
         pyr = None
         if mode == "sector":
             pyr = K.build_pyramid(arr, _pyramid_levels(arr.shape))
-        flat = arr.ravel()
-        hmax = float(np.fmax.reduce(flat))  # ignores NaN
-        n_nan = int(np.count_nonzero(np.isnan(flat))) if math.isnan(float(flat.sum())) else 0
+        sshift = SUFFIX_SHIFT if mode == "ray" else 0
+        if sshift > 0:
+            # One pass: block maxima (nodata ignored) and the nodata count.
+            sbm, n_nan = K.block_max_finite(arr, sshift)
+            hmax = float(sbm.max())
+            if hmax == -math.inf:
+                hmax = math.nan  # all nodata
+        else:
+            sbm = np.zeros((1, 1))
+            flat = arr.ravel()
+            hmax = float(np.fmax.reduce(flat))  # ignores NaN
+            n_nan = int(np.count_nonzero(np.isnan(flat))) if math.isnan(float(flat.sum())) else 0
         has_nan = n_nan > 0
         if math.isnan(hmax):
             hmax = 0.0
@@ -492,6 +509,7 @@ def horizon_arrays(dsm, xs, ys, *, zs=None, heights=None, observer_height_m: flo
         if has_nan and n_nan <= 200_000:  # else rays scan on for nodata
             nan_r, nan_c = K.nan_cells(arr, n_nan)
     else:
+        sbm, sshift = np.zeros((1, 1)), 0
         hmax = float(arr.max())
         has_nan = math.isnan(hmax)
         nan_r = nan_c = np.zeros(0, np.int64)
@@ -531,7 +549,7 @@ def horizon_arrays(dsm, xs, ys, *, zs=None, heights=None, observer_height_m: flo
                 kern = K.batch_rays if e - s >= 8 else K.batch_rays_serial
                 kern(arr, us[sl].copy(), vs[sl].copy(), zc, res, de, dn,
                      np.ascontiguousarray(idx[sl]), rad / res, hmax, a, has_nan, nan_r, nan_c,
-                     bmax, BLOCK_SHIFT, o_tan[sl], o_d[sl], o_e[sl], o_n[sl], o_h[sl],
+                     bmax, BLOCK_SHIFT, sbm, sshift, o_tan[sl], o_d[sl], o_e[sl], o_n[sl], o_h[sl],
                      o_edge[sl])
             elif _fast:
                 kern = K.batch_sectors_fast if e - s >= 8 else K.batch_sectors_fast_serial

@@ -263,3 +263,63 @@ def test_pruned_sector_ties_pick_the_plain_walks_cell():
             # x/y may only differ between exactly tied, mirror-image cells.
             same = np.isclose(f[2], p[2], atol=1e-12) & np.isclose(f[3], p[3], atol=1e-12)
             assert same.mean() > 0.9
+
+
+def test_block_max_finite_equals_numpy():
+    rng = np.random.default_rng(31)
+    for shape, shift in (((37, 50), 2), ((64, 64), 5), ((5, 70), 4)):
+        dsm = rng.uniform(-5, 30, shape)
+        dsm[rng.random(shape) < 0.1] = np.nan
+        dsm[:4, :4] = np.nan  # an all-nodata block at shift 2
+        bm, n_nan = K.block_max_finite(dsm, shift)
+        assert n_nan == np.isnan(dsm).sum()
+        b = 1 << shift
+        assert bm.shape == (-(-shape[0] // b), -(-shape[1] // b))
+        for br in range(bm.shape[0]):
+            for bc in range(bm.shape[1]):
+                blk = dsm[br * b:(br + 1) * b, bc * b:(bc + 1) * b]
+                assert bm[br, bc] == (np.nanmax(blk) if np.isfinite(blk).any() else -np.inf)
+
+
+def _rays(dsm, us, vs, zs, res, de, dn, t_max, hmax, a, sbm, sshift):
+    n = us.size
+    outs = [np.full((n, de.size), np.nan) for _ in range(5)] + [np.zeros((n, de.size), bool)]
+    nan = np.isnan(dsm)
+    nan_r, nan_c = (np.ascontiguousarray(v, dtype=np.int64) for v in np.nonzero(nan))
+    K.batch_rays_serial(dsm, us, vs, zs, res, de[None, :], dn[None, :], np.zeros(n, np.int64),
+                        t_max, hmax, a, bool(nan.any()), nan_r, nan_c, NOB, 0, sbm, sshift,
+                        *outs)
+    return outs
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+@pytest.mark.parametrize("nan_frac", [0.0, 0.01, 0.3])  # 0.3: > 256 nodata cells, scan mode
+def test_suffix_bounded_exit_equals_unbounded(seed, nan_frac):
+    # Sloped ground with tall thin spikes: the per-ray block bound stops rays
+    # far sooner than the global maximum; results must not change at all.
+    rng = np.random.default_rng(300 + seed)
+    shape = (90, 110)
+    rr, cc = np.mgrid[0:shape[0], 0:shape[1]]
+    dsm = 0.3 * rr + rng.uniform(0, 2, shape)
+    for _ in range(6):
+        r, c = rng.integers(0, shape[0]), rng.integers(0, shape[1])
+        dsm[r, c] = rng.uniform(40, 90)
+    dsm[rng.random(shape) < nan_frac] = np.nan
+    dsm[40:43, 50:53] = np.nan
+    res = 0.5
+    de, dn = _directions(np.radians(np.arange(0, 360, 2.5)))
+    # Cell centres (rays through corners and along grid lines) and random points.
+    us = np.concatenate([[55.5, 20.5, 55.0], rng.uniform(5, 105, 9)])
+    vs = np.concatenate([[45.5, 70.5, 45.0], rng.uniform(5, 85, 9)])
+    zs = rng.uniform(0, 60, us.size)
+    zs[0] = 200.0  # above everything
+    hmax = float(np.nanmax(dsm))
+    for a in (0.0, 0.02):  # with curvature (exaggerated) too
+        ref = _rays(dsm, us, vs, zs, res, de, dn, 70.0, np.inf, a, NOB, 0)  # no exit
+        glob = _rays(dsm, us, vs, zs, res, de, dn, 70.0, hmax, a, NOB, 0)
+        for shift in (1, 3, 5):
+            sbm, _ = K.block_max_finite(dsm, shift)
+            got = _rays(dsm, us, vs, zs, res, de, dn, 70.0, hmax, a, sbm, shift)
+            for g, w, q in zip(got, ref, glob):
+                np.testing.assert_array_equal(g, w)
+                np.testing.assert_array_equal(g, q)

@@ -417,3 +417,37 @@ def test_window_crop_and_pruning_equal_plain_kernels(mode):
     assert not fast["valid"][-1] and fast["valid"][:-1].all()
     _same(fast, plain)
     assert fast["edge"][1].any()  # near the border
+
+
+@pytest.mark.parametrize("nan_frac", [0.0, 0.02])
+def test_block_suffix_exit_changes_nothing(monkeypatch, nan_frac):
+    # The per-ray block bound (SUFFIX_SHIFT) only stops rays sooner; every
+    # output equals the global-maximum exit and the brute force.
+    from gisvis.horizon import sweep
+
+    rng = np.random.default_rng(77)
+    shape = (120, 100)
+    rr, _ = np.mgrid[0:shape[0], 0:shape[1]]
+    dsm = 0.2 * rr + rng.uniform(0, 1, shape)  # sloped ground
+    for _ in range(8):
+        r, c = rng.integers(0, shape[0] - 3), rng.integers(0, shape[1] - 3)
+        dsm[r:r + 2, c:c + 2] = rng.uniform(30, 60)  # towers
+    dsm[rng.random(shape) < nan_frac] = np.nan
+    dsm[50:52, 30:33] = np.nan
+    grid = Grid(1000.0, 2000.0, 0.5, shape[1], shape[0], "EPSG:28992")
+    xs = grid.x0 + rng.uniform(5, 45, 12)
+    ys = grid.y_top - rng.uniform(5, 55, 12)
+    ok = np.isfinite(dsm[((grid.y_top - ys) / 0.5).astype(int), ((xs - grid.x0) / 0.5).astype(int)])
+    xs, ys = xs[ok], ys[ok]
+    outs = {}
+    for shift in (0, 2, 5):
+        monkeypatch.setattr(sweep, "SUFFIX_SHIFT", shift)
+        outs[shift] = horizon_arrays((dsm, grid), xs, ys, step_deg=2, max_distance_m=40)
+    for shift in (2, 5):
+        for key in ("el_deg", "dist_m", "x_m", "y_m", "z_m", "edge"):
+            np.testing.assert_array_equal(outs[shift][key], outs[0][key])
+    o = outs[5]
+    for i in range(2):
+        ref = R.ray_mask(dsm, grid, xs[i], ys[i], o["observer"][i, 2], o["az_deg"], 40)
+        np.testing.assert_allclose(o["el_deg"][i], ref["el_deg"], atol=1e-9)
+        np.testing.assert_array_equal(o["edge"][i], ref["edge"])
