@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import click
 
-from .options import crs_opt, overwrite_opt, progress_enabled, quiet_opt
+from .options import crs_opt, echo_dashboard, overwrite_opt, progress_enabled, quiet_opt
 
 
 def _parse_classes(ctx, param, value):
@@ -39,7 +39,17 @@ def dem():
 @click.option("--tile-size", "tile_size_m", type=float, default=None,
               help="Process in tiles of this size (m), for clouds larger than memory.")
 @click.option("--workers", type=int, default=None,
-              help="Processes for triangulation (default 1; identical result).")
+              help="Processes for triangulation (default 1; identical result); with "
+                   "--streamed, a local dask cluster of N single-threaded workers.")
+@click.option("--streamed", is_flag=True, default=False,
+              help="Stream the cloud through per-tile spill files (bounded memory for 10^8 "
+                   "points; gisvis.scale.dem.build_dem_streamed); --tile-size default 250.")
+@click.option("--buffer", "buffer_m", type=float, default=None,
+              help="With --streamed: points beyond each tile edge in its TIN, m (default "
+                   "max(10 x spacing, 4 x res, 3 x max-edge)).")
+@click.option("--scheduler", "scheduler", default=None, metavar="ADDRESS",
+              help="With --streamed: run the tiles on a running dask cluster, e.g. "
+                   "tcp://10.0.0.5:8786 (workers must see the output folder).")
 @click.option("--cog", is_flag=True, default=False, help="Write a Cloud Optimized GeoTIFF.")
 @click.option("--tin-output", "tin_output", type=click.Path(dir_okay=False), default=None,
               help="Also save the TIN mesh (.ply, .vtk or .vtp).")
@@ -47,13 +57,44 @@ def dem():
 @quiet_opt
 @click.pass_context
 def build(ctx, input, output, res_m, crs, method, classes, max_edge_m, dedup, tile_size_m,
-          workers, cog, tin_output, overwrite, quiet):
+          workers, streamed, buffer_m, scheduler, cog, tin_output, overwrite, quiet):
     """Build a DEM/DSM GeoTIFF from a LAS/LAZ/PLY/XYZ point cloud INPUT."""
     from ..dem import build_dem
+    from ..errors import ParameterError
 
+    if streamed:
+        return _build_streamed(ctx, input, output, res_m, crs, method, classes, max_edge_m, dedup,
+                               tile_size_m, workers, buffer_m, scheduler, cog, tin_output,
+                               overwrite, quiet)
+    for flag, v in (("--buffer", buffer_m), ("--scheduler", scheduler)):
+        if v is not None:
+            raise ParameterError(f"{flag} needs --streamed")
     path = build_dem(input, output, res_m=res_m, crs=crs, method=method, classes=classes,
                      max_edge_m=max_edge_m, dedup=dedup, tile_size_m=tile_size_m, cog=cog,
                      overwrite=overwrite, quiet=not progress_enabled(ctx, quiet),
                      tin_output=tin_output, workers=workers)
     if progress_enabled(ctx, quiet):
         click.echo(f"wrote {path}", err=True)
+
+
+def _build_streamed(ctx, input, output, res_m, crs, method, classes, max_edge_m, dedup,
+                    tile_size_m, workers, buffer_m, scheduler, cog, tin_output, overwrite, quiet):
+    """``--streamed``: :func:`gisvis.scale.dem.build_dem_streamed` (tiles in-process or on dask)."""
+    from ..errors import ParameterError
+    from ..scale.dem import run_dem_streamed
+    from ..scale.executors import open_client
+
+    if tin_output is not None:
+        raise ParameterError("--tin-output is not available with --streamed (no whole TIN)")
+    if workers is not None and workers < 1:
+        raise ParameterError(f"--workers must be a positive integer, got {workers}")
+    show = progress_enabled(ctx, quiet)
+    with open_client(workers=workers, scheduler=scheduler) as client:
+        echo_dashboard(client, show)
+        summary = run_dem_streamed(input, output, res_m=res_m, crs=crs, method=method,
+                                   classes=classes, max_edge_m=max_edge_m, dedup=dedup,
+                                   tile_size_m=250.0 if tile_size_m is None else tile_size_m,
+                                   buffer_m=buffer_m, cog=cog, overwrite=overwrite,
+                                   client=client, progress=show)
+    if show:
+        click.echo(f"wrote {summary.output}; {summary.line('points')}", err=True)

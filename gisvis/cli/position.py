@@ -9,7 +9,8 @@ from __future__ import annotations
 
 import click
 
-from .options import output_opt, overwrite_opt, progress_enabled, quiet_opt
+from .options import (DefaultCommandGroup, echo_dashboard, executor_options, output_opt,
+                      overwrite_opt, progress_enabled, quiet_opt, resume_opt)
 
 
 def _numbers(text, n, what):
@@ -32,40 +33,78 @@ def _initial(text):
     return _numbers(text, (2,), "--initial ('fix', 'wls' or X,Y)")
 
 
-@click.command("position")
+def _session_options(with_truth: bool):
+    """Options shared by ``gisvis position LOG`` and ``gisvis position batch`` (API names)."""
+    return lambda f: _add_session_options(f, with_truth)
+
+
+def _add_session_options(f, with_truth):
+    opts = [
+        click.option("--nav", "nav", multiple=True, type=click.Path(dir_okay=False),
+                     help="Broadcast navigation file (RINEX 2/3); repeat for several."),
+        click.option("--sp3", "sp3", multiple=True, type=click.Path(dir_okay=False),
+                     help="Precise orbits (SP3)."),
+        click.option("--clk", "clk", multiple=True, type=click.Path(dir_okay=False),
+                     help="Precise clocks, with --sp3."),
+        click.option("--dsm", "dsm", type=click.Path(dir_okay=False), default=None,
+                     help="Surface model GeoTIFF: enables the sky mask and the 'selected' solution."),
+        click.option("--initial", "initial", default="fix", show_default=True,
+                     help="Initial position: 'fix' (phone Fix mean), 'wls' (WLS mean) or X,Y in "
+                          "--initial-crs."),
+        click.option("--initial-crs", "initial_crs", default=None,
+                     help="CRS of --initial X,Y (default the DSM's)."),
+    ]
+    tail = [
+        click.option("--crs", "crs", default=None,
+                     help="Report CRS (default the DSM's, else the UTM zone)."),
+        click.option("--mask-deg", "mask_deg", type=float, default=15.0, show_default=True,
+                     help="Elevation mask of the signal classification (deg)."),
+        click.option("--corr-min", "corr_min", type=float, default=0.4, show_default=True,
+                     help="Mean Prc correlation that selects a candidate satellite."),
+        click.option("--height", "observer_height_m", type=float, default=1.5, show_default=True,
+                     help="Phone height above the DSM surface (m)."),
+        click.option("--step-deg", "step_deg", type=float, default=1.0, show_default=True,
+                     help="Sky-mask azimuth step."),
+        click.option("--max-distance", "max_distance_m", type=float, default=300.0,
+                     show_default=True, help="Sky-mask range (m)."),
+        click.option("--mode", "mode", type=click.Choice(["ray", "sector"]), default="sector",
+                     show_default=True, help="Sky-mask sweep."),
+        click.option("--weights", "weights", type=click.Choice(["sigma", "cn0_el", "equal"]),
+                     default="sigma", show_default=True, help="WLS weights."),
+        click.option("--drift", "drift", type=click.Choice(["median", "velocity", "none"]),
+                     default="median", show_default=True,
+                     help="Clock-drift removal of the Prc series."),
+    ]
+    truth = [click.option("--truth-crs", "truth_crs", default=None,
+                          help="CRS of the truth (default the DSM's).")]
+    if with_truth:
+        truth.insert(0, click.option("--truth", "truth", default=None,
+                                     help="Truth point X,Y[,Z] in --truth-crs."))
+    for o in reversed(opts + truth + tail):
+        f = o(f)
+    return f
+
+
+@click.group("position", cls=DefaultCommandGroup, default_command="session",
+             context_settings={"help_option_names": ["-h", "--help"]})
+def position():
+    """Positioning of static phone sessions: WLS and the shadow-matching selection.
+
+    \b
+    gisvis position LOG --nav NAV --dsm DSM -o OUT.gpkg     one session
+        (options: gisvis position session --help)
+    gisvis position batch SESSIONS --dsm DSM -o OUT_DIR     many sessions
+    """
+
+
+@position.command("session", hidden=True)
 @click.argument("log", type=click.Path(dir_okay=False))
-@click.option("--nav", "nav", multiple=True, type=click.Path(dir_okay=False),
-              help="Broadcast navigation file (RINEX 2/3); repeat for several.")
-@click.option("--sp3", "sp3", multiple=True, type=click.Path(dir_okay=False), help="Precise orbits (SP3).")
-@click.option("--clk", "clk", multiple=True, type=click.Path(dir_okay=False), help="Precise clocks, with --sp3.")
-@click.option("--dsm", "dsm", type=click.Path(dir_okay=False), default=None,
-              help="Surface model GeoTIFF: enables the sky mask and the 'selected' solution.")
-@click.option("--initial", "initial", default="fix", show_default=True,
-              help="Initial position: 'fix' (phone Fix mean), 'wls' (WLS mean) or X,Y in --initial-crs.")
-@click.option("--initial-crs", "initial_crs", default=None, help="CRS of --initial X,Y (default the DSM's).")
-@click.option("--truth", "truth", default=None, help="Truth point X,Y[,Z] in --truth-crs.")
-@click.option("--truth-crs", "truth_crs", default=None, help="CRS of --truth (default the DSM's).")
-@click.option("--crs", "crs", default=None, help="Report CRS (default the DSM's, else the UTM zone).")
-@click.option("--mask-deg", "mask_deg", type=float, default=15.0, show_default=True,
-              help="Elevation mask of the signal classification (deg).")
-@click.option("--corr-min", "corr_min", type=float, default=0.4, show_default=True,
-              help="Mean Prc correlation that selects a candidate satellite.")
-@click.option("--height", "observer_height_m", type=float, default=1.5, show_default=True,
-              help="Phone height above the DSM surface (m).")
-@click.option("--step-deg", "step_deg", type=float, default=1.0, show_default=True, help="Sky-mask azimuth step.")
-@click.option("--max-distance", "max_distance_m", type=float, default=300.0, show_default=True,
-              help="Sky-mask range (m).")
-@click.option("--mode", "mode", type=click.Choice(["ray", "sector"]), default="sector", show_default=True,
-              help="Sky-mask sweep.")
-@click.option("--weights", "weights", type=click.Choice(["sigma", "cn0_el", "equal"]), default="sigma",
-              show_default=True, help="WLS weights.")
-@click.option("--drift", "drift", type=click.Choice(["median", "velocity", "none"]), default="median",
-              show_default=True, help="Clock-drift removal of the Prc series.")
+@_session_options(with_truth=True)
 @output_opt
 @overwrite_opt
 @quiet_opt
 @click.pass_context
-def position(ctx, log, nav, sp3, clk, dsm, initial, initial_crs, truth, truth_crs, crs, mask_deg, corr_min,
+def position_session(ctx, log, nav, sp3, clk, dsm, initial, initial_crs, truth, truth_crs, crs, mask_deg, corr_min,
              observer_height_m, step_deg, max_distance_m, mode, weights, drift, output, overwrite, quiet):
     """All-satellite WLS and shadow-matching solutions of the static session LOG.
 
@@ -108,3 +147,56 @@ def position(ctx, log, nav, sp3, clk, dsm, initial, initial_crs, truth, truth_cr
     if s["rate_of_improvement_pct"] is not None:
         click.echo(f"  rate of improvement (Eq. 7): {s['rate_of_improvement_pct']:.0f}%")
     click.echo(f"written {', '.join(str(p) for p in r.outputs.values())}")
+
+
+@position.command("batch")
+@click.argument("sessions", type=click.Path(exists=False))
+@_session_options(with_truth=False)
+@click.option("-o", "--output", "out_dir", required=True, type=click.Path(file_okay=False),
+              help="Output folder: <session_id>.gpkg/.geojson/.json and sessions_summary.csv/.gpkg.")
+@click.option("--errors", "errors", type=click.Choice(["continue", "raise"]), default="continue",
+              show_default=True, help="Go on after a failing session, or stop at the first.")
+@executor_options
+@resume_opt
+@overwrite_opt
+@quiet_opt
+@click.pass_context
+def batch(ctx, sessions, nav, sp3, clk, dsm, initial, initial_crs, truth_crs, crs, mask_deg, corr_min,
+          observer_height_m, step_deg, max_distance_m, mode, weights, drift, out_dir, errors, workers,
+          scheduler, resume, overwrite, quiet):
+    """Position every session of SESSIONS into the folder OUTPUT.
+
+    SESSIONS is a folder of session folders (each with gnss_log.txt[.gz] and
+    optionally nav.rnx[.gz], truth.csv + session.json) or a CSV with a 'log'
+    column and optionally session_id, nav, sp3, clk, dsm, initial,
+    initial_crs, truth_x, truth_y, truth_z, truth_crs (see
+    gisvis.scale.position.read_sessions).  --nav/--dsm/--initial apply to
+    sessions that name none.  Without --workers/--scheduler the sessions run
+    in this process; a rerun after an interruption resumes from
+    OUTPUT/sessions_summary.work/.  Exit status 1 when a session failed.
+    """
+    from ..scale.executors import open_client
+    from ..scale.position import SUMMARY_NAME, run_position_batch
+
+    show = progress_enabled(ctx, quiet)
+    with open_client(workers=workers, scheduler=scheduler) as client:
+        echo_dashboard(client, show)
+        summary, table = run_position_batch(
+            sessions, out_dir, nav=list(nav) or None, sp3=list(sp3) or None, clk=list(clk) or None,
+            dsm=dsm, initial=initial, initial_crs=initial_crs, truth_crs=truth_crs, crs=crs,
+            mask_deg=mask_deg, corr_min=corr_min, observer_height_m=observer_height_m,
+            step_deg=step_deg, max_distance_m=max_distance_m, mode=mode, weights=weights, drift=drift,
+            client=client, resume=resume, overwrite=overwrite, progress=show, errors=errors)
+    failed = table[table["status"] == "failed"]
+    if show:
+        for r in table.itertuples():
+            if r.warnings:
+                click.echo(f"Warning: {r.session_id}: {r.warnings}", err=True)
+        for r in failed.itertuples():
+            click.echo(f"failed {r.session_id}: {r.error}", err=True)
+        click.echo(f"{summary.output} (+ {SUMMARY_NAME}.gpkg): written; {summary.line('sessions')}, "
+                   f"{len(failed)} failed")
+    if len(failed):
+        click.echo(f"Error: {len(failed)} of {len(table)} session(s) failed (see {summary.output}); "
+                   "rerun the same command to retry them", err=True)
+        ctx.exit(1)
