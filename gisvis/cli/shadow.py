@@ -16,42 +16,6 @@ from .options import (DefaultCommandGroup, echo_dashboard, executor_options, ove
                       progress_enabled, quiet_opt, resume_opt)
 
 
-def _initial_xy(initial, log, obs_states, crs, dsm):
-    """The initial position in the DSM CRS and an ECEF guess for the geometry."""
-    import numpy as np
-
-    from ..errors import InputFormatError, ParameterError
-    from ..gnss.geometry import crs_to_ecef, geodetic_to_ecef
-
-    if initial == "fix":
-        fx = log.fix
-        if fx is None or len(fx) == 0 or "lat_deg" not in fx.columns:
-            raise InputFormatError("the log has no Fix records; use --initial wls or X,Y")
-        lat = float(np.nanmean(fx["lat_deg"].to_numpy(float)))
-        lon = float(np.nanmean(fx["lon_deg"].to_numpy(float)))
-        h = float(np.nanmean(fx["alt_m"].to_numpy(float))) if "alt_m" in fx.columns else 0.0
-        h = h if np.isfinite(h) else 0.0
-        from pyproj import Transformer
-        x, y = Transformer.from_crs("EPSG:4326", crs, always_xy=True).transform(lon, lat)
-        return (float(x), float(y)), np.asarray(geodetic_to_ecef(lat, lon, h), float).ravel()
-    if initial == "wls":
-        from ..gnss.geometry import ecef_to_crs
-        from ..gnss.wls import session_mean, solve_wls
-        m = session_mean(solve_wls(obs_states))
-        x, y, _ = ecef_to_crs(m["x_ecef_m"], m["y_ecef_m"], m["z_ecef_m"], crs)
-        return (float(x), float(y)), np.array([m["x_ecef_m"], m["y_ecef_m"], m["z_ecef_m"]])
-    try:
-        x, y = (float(v) for v in initial.split(","))
-    except ValueError:
-        raise ParameterError(f"--initial must be 'fix', 'wls' or 'X,Y', got {initial!r}") from None
-    from ..horizon.sweep import load_dsm, observer_z
-    arr, g = load_dsm(dsm, x=[x], y=[y], max_distance_m=1.0)
-    z = float(observer_z(arr, g, [x], [y])[0])
-    # Orthometric DSM height used as ellipsoidal: tens of metres change az/el by < 1e-3 deg.
-    rx = np.asarray(crs_to_ecef(x, y, z if np.isfinite(z) else 0.0, crs), float).ravel()
-    return (x, y), rx
-
-
 @click.group("shadow-match", cls=DefaultCommandGroup, default_command="session")
 def shadow_match():
     """Grid shadow matching of GnssLogger sessions against a DSM.
@@ -96,25 +60,15 @@ def shadow_match():
 def shadow_match_session(ctx, log, nav, dsm, initial, half_width_m, spacing_m, mask_deg, cn0_mid_dbhz,
                  cn0_scale_db, cn0_mid_slope_db, estimator, per_epoch, output, overwrite, quiet):
     """Shadow-match the session in LOG against DSM; write the score surface to OUTPUT."""
-    from ..gnss.android import read_android
-    from ..gnss.geometry import add_el_az, add_sv_states
-    from ..gnss.nav import read_nav
     from ..provenance import check_output
-    from ..rasterio_io import open_raster_grid
-    from ..shadow import shadow_match as _sm
+    from ..shadow import shadow_match_log
 
     check_output(output, overwrite)
     show = progress_enabled(ctx, quiet)
-    grid, _ = open_raster_grid(dsm)
-    lg = read_android(log)
-    nv = read_nav(list(nav))
-    states = add_sv_states(lg.raw, nv) if initial == "wls" else None
-    xy, rx = _initial_xy(initial, lg, states, grid.crs, dsm)
-    obs = add_el_az(add_sv_states(lg.raw, nv, receiver_ecef=rx), rx)
-    res = _sm(obs, dsm, xy, half_width_m=half_width_m, spacing_m=spacing_m, mask_deg=mask_deg,
-              cn0_mid_dbhz=cn0_mid_dbhz, cn0_scale_db=cn0_scale_db,
-              cn0_mid_slope_db=cn0_mid_slope_db, estimator=estimator,
-              per_epoch=per_epoch)
+    res, xy = shadow_match_log(log, list(nav), dsm, initial=initial, half_width_m=half_width_m,
+                               spacing_m=spacing_m, mask_deg=mask_deg, cn0_mid_dbhz=cn0_mid_dbhz,
+                               cn0_scale_db=cn0_scale_db, cn0_mid_slope_db=cn0_mid_slope_db,
+                               estimator=estimator, per_epoch=per_epoch)
     res.write_geotiff(output, per_epoch=per_epoch, overwrite=overwrite)
     if show:
         click.echo(f"initial {xy[0]:.3f} {xy[1]:.3f}")

@@ -1,7 +1,7 @@
 """Shadow matching of many sessions: in-process, on a LocalCluster or a dask cluster; resumable.
 
 :func:`run_shadow_batch` runs the ``gisvis shadow-match`` pipeline
-(:func:`shadow_session`: ``read_android`` -> ``add_sv_states`` ->
+(:func:`gisvis.shadow.shadow_match_log`: ``read_android`` -> ``add_sv_states`` ->
 ``add_el_az`` -> :func:`gisvis.shadow.shadow_match`) on every session of a
 folder or CSV list (:func:`gisvis.scale.sessions.read_sessions`), one
 partition per session, with the checkpointed engine
@@ -32,7 +32,7 @@ from pathlib import Path
 from ..errors import ParameterError
 from .sessions import BatchResult, run_session_batch, session_specs, write_points_gpkg
 
-__all__ = ["run_shadow_batch", "shadow_session", "SUMMARY_NAME", "work_dir_for"]
+__all__ = ["run_shadow_batch", "SUMMARY_NAME", "work_dir_for"]
 
 logger = logging.getLogger(__name__)
 
@@ -54,56 +54,6 @@ def outputs_of(out_dir: Path, sid: str) -> list[Path]:
     return [t, t.with_suffix(".json")]
 
 
-def shadow_session(log, nav, dsm, *, initial="fix", initial_crs=None, **shadow_kwargs):
-    """Shadow-match one GnssLogger session, as ``gisvis shadow-match LOG`` does.
-
-    Parameters
-    ----------
-    log : path-like
-        GnssLogger raw log (plain or gzip).
-    nav : path-like or list
-        RINEX navigation file(s).
-    dsm : path-like
-        Surface model GeoTIFF (its CRS is the map CRS).
-    initial : {"fix", "wls"} or (x, y)
-        Initial position: the log's Fix mean, the session-mean WLS, or a point.
-    initial_crs : optional
-        CRS of an ``(x, y)`` initial point (default the DSM's).
-    **shadow_kwargs
-        Keywords of :func:`gisvis.shadow.shadow_match`.
-
-    Returns
-    -------
-    result : gisvis.shadow.ShadowMatchResult
-    initial_xy : (float, float)
-        The initial position in the DSM CRS.
-    """
-    from ..cli.shadow import _initial_xy  # the single-session command's own rule
-    from ..gnss.android import read_android
-    from ..gnss.geometry import add_el_az, add_sv_states
-    from ..gnss.nav import read_nav
-    from ..grid import to_crs
-    from ..rasterio_io import open_raster_grid
-    from ..shadow import shadow_match
-
-    if not nav:
-        raise ParameterError("shadow matching needs a navigation file (nav=, --nav)")
-    grid, _ = open_raster_grid(dsm)
-    if not isinstance(initial, str):
-        x, y = (float(v) for v in initial)
-        if initial_crs is not None and not to_crs(initial_crs) == grid.crs:
-            from pyproj import Transformer
-            x, y = Transformer.from_crs(to_crs(initial_crs), grid.crs,
-                                        always_xy=True).transform(x, y)
-        initial = f"{x!r},{y!r}"
-    lg = read_android(log)
-    nv = read_nav([str(p) for p in (nav if isinstance(nav, (list, tuple)) else [nav])])
-    states = add_sv_states(lg.raw, nv) if initial == "wls" else None
-    xy, rx = _initial_xy(initial, lg, states, grid.crs, dsm)
-    obs = add_el_az(add_sv_states(lg.raw, nv, receiver_ecef=rx), rx)
-    return shadow_match(obs, dsm, xy, **shadow_kwargs), xy
-
-
 def _truth_in(spec, crs):
     t = spec.get("truth")
     if t is None:
@@ -122,10 +72,11 @@ def _truth_in(spec, crs):
 def _run_session(spec: dict, tif: Path, params: dict):
     """The pipeline of one session; writes its score GeoTIFF, returns the summary dict."""
     from ..provenance import provenance
+    from ..shadow import shadow_match_log
 
     p = dict(params)
     per_epoch = bool(p.get("per_epoch", False))
-    res, xy = shadow_session(spec["log"], spec.get("nav"), spec.get("dsm"),
+    res, xy = shadow_match_log(spec["log"], spec.get("nav"), spec.get("dsm"),
                              initial=spec.get("initial") or "fix",
                              initial_crs=spec.get("initial_crs"), **p)
     res.write_geotiff(tif, per_epoch=per_epoch, overwrite=True)
