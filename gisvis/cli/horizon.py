@@ -13,7 +13,8 @@ from pathlib import Path
 
 import click
 
-from .options import crs_opt, output_opt, overwrite_opt, progress_enabled, quiet_opt
+from .options import (crs_opt, echo_dashboard, executor_options, output_opt, overwrite_opt,
+                      progress_enabled, quiet_opt, resume_opt)
 
 _MASK_EXTS = (".csv", ".gpkg", ".geojson", ".ply", ".vtk", ".vtp")
 
@@ -95,12 +96,8 @@ def point(ctx, dsm, x, y, z, observer_height_m, step_deg, max_distance_m, mode, 
               help="Sky-plot glyph radius, m (default 10).")
 @output_opt
 @overwrite_opt
-@click.option("--resume/--no-resume", default=True, show_default=True,
-              help="Continue an interrupted run with the same parameters.")
-@click.option("--workers", "workers", type=click.IntRange(min=1), default=None,
-              help="Run on a local dask cluster of N single-threaded worker processes.")
-@click.option("--scheduler", "scheduler", default=None, metavar="ADDRESS",
-              help="Run on a running dask cluster, e.g. tcp://10.0.0.5:8786 (shared paths).")
+@resume_opt
+@executor_options
 @quiet_opt
 @click.pass_context
 def batch(ctx, dsm, stations, crs, observer_height_m, step_deg, max_distance_m, mode,
@@ -116,8 +113,7 @@ def batch(ctx, dsm, stations, crs, observer_height_m, step_deg, max_distance_m, 
 
     show = progress_enabled(ctx, quiet)
     with open_client(workers=workers, scheduler=scheduler) as client:
-        if client is not None and show:
-            click.echo(f"dask dashboard: {client.dashboard_link}", err=True)
+        echo_dashboard(client, show)
         summary = run_horizon_batch(dsm, stations, output, crs=crs,
                                     observer_height_m=observer_height_m, step_deg=step_deg,
                                     max_distance_m=max_distance_m, mode=mode,

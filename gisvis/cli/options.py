@@ -63,3 +63,69 @@ class DefaultCommandGroup(click.Group):
                 and args[0] not in ctx.help_option_names):
             args = [self.default_command, *args]
         return super().parse_args(ctx, args)
+
+
+def _apply(f, opts):
+    for o in reversed(opts):
+        f = o(f)
+    return f
+
+
+def session_batch_options(help_output: str):
+    """``-o OUT_DIR``, ``--errors``, executor, ``--resume``, ``--overwrite``, ``--quiet``.
+
+    The tail of ``gisvis position batch`` and ``gisvis shadow-match batch``.
+    """
+    opts = [
+        click.option("-o", "--output", "out_dir", required=True, type=click.Path(file_okay=False),
+                     help=help_output),
+        click.option("--errors", "errors", type=click.Choice(["continue", "raise"]),
+                     default="continue", show_default=True,
+                     help="Go on after a failing session, or stop at the first."),
+        executor_options, resume_opt, overwrite_opt, quiet_opt,
+    ]
+    return lambda f: _apply(f, opts)
+
+
+def echo_session_batch(ctx: click.Context, summary, table, show: bool, also: str) -> None:
+    """Report a session batch: warnings, failures, the summary line; exit 1 on failure.
+
+    ``also`` names the other summary output, e.g. ``".gpkg"``.
+    """
+    failed = table[table["status"] == "failed"]
+    if show:
+        for r in table.itertuples():
+            if r.warnings:
+                click.echo(f"Warning: {r.session_id}: {r.warnings}", err=True)
+        for r in failed.itertuples():
+            click.echo(f"failed {r.session_id}: {r.error}", err=True)
+        click.echo(f"{summary.output} (+ {also}): written; {summary.line('sessions')}, "
+                   f"{len(failed)} failed")
+    if len(failed):
+        click.echo(f"Error: {len(failed)} of {len(table)} session(s) failed (see {summary.output}); "
+                   "rerun the same command to retry them", err=True)
+        ctx.exit(1)
+
+
+def shadow_match_options(f):
+    """Shadow-matching parameters of ``gisvis shadow-match`` and its ``batch`` (API names)."""
+    return _apply(f, [
+        click.option("--half-width", "half_width_m", type=float, default=30.0, show_default=True,
+                     help="Candidate grid half width, m."),
+        click.option("--spacing", "spacing_m", type=float, default=1.0, show_default=True,
+                     help="Candidate spacing, m (a multiple of the DSM cell size)."),
+        click.option("--mask", "mask_deg", type=float, default=15.0, show_default=True,
+                     help="Elevation mask, degrees."),
+        click.option("--cn0-mid", "cn0_mid_dbhz", type=float, default=35.0, show_default=True,
+                     help="C/N0 of LOS probability 0.5, dB-Hz."),
+        click.option("--cn0-scale", "cn0_scale_db", type=float, default=3.0, show_default=True,
+                     help="Logistic scale of the C/N0 -> LOS probability, dB."),
+        click.option("--cn0-mid-slope", "cn0_mid_slope_db", type=float, default=0.0,
+                     show_default=True,
+                     help="Elevation dependence of the middle: + slope * (sin(el) - 0.5), dB."),
+        click.option("--estimator", type=click.Choice(["max-mean", "weighted"]), default="max-mean",
+                     show_default=True,
+                     help="Mean of the max-score nodes, or softmax-weighted mean."),
+        click.option("--per-epoch", "per_epoch", is_flag=True, default=False,
+                     help="Write one band per epoch instead of the session score."),
+    ])

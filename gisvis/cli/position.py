@@ -9,8 +9,8 @@ from __future__ import annotations
 
 import click
 
-from .options import (DefaultCommandGroup, echo_dashboard, executor_options, output_opt,
-                      overwrite_opt, progress_enabled, quiet_opt, resume_opt)
+from .options import (DefaultCommandGroup, echo_dashboard, echo_session_batch, output_opt,
+                      overwrite_opt, progress_enabled, quiet_opt, session_batch_options)
 
 
 def _numbers(text, n, what):
@@ -152,14 +152,8 @@ def position_session(ctx, log, nav, sp3, clk, dsm, initial, initial_crs, truth, 
 @position.command("batch")
 @click.argument("sessions", type=click.Path(exists=False))
 @_session_options(with_truth=False)
-@click.option("-o", "--output", "out_dir", required=True, type=click.Path(file_okay=False),
-              help="Output folder: <session_id>.gpkg/.geojson/.json and sessions_summary.csv/.gpkg.")
-@click.option("--errors", "errors", type=click.Choice(["continue", "raise"]), default="continue",
-              show_default=True, help="Go on after a failing session, or stop at the first.")
-@executor_options
-@resume_opt
-@overwrite_opt
-@quiet_opt
+@session_batch_options("Output folder: <session_id>.gpkg/.geojson/.json and "
+                       "sessions_summary.csv/.gpkg.")
 @click.pass_context
 def batch(ctx, sessions, nav, sp3, clk, dsm, initial, initial_crs, truth_crs, crs, mask_deg, corr_min,
           observer_height_m, step_deg, max_distance_m, mode, weights, drift, out_dir, errors, workers,
@@ -187,16 +181,4 @@ def batch(ctx, sessions, nav, sp3, clk, dsm, initial, initial_crs, truth_crs, cr
             mask_deg=mask_deg, corr_min=corr_min, observer_height_m=observer_height_m,
             step_deg=step_deg, max_distance_m=max_distance_m, mode=mode, weights=weights, drift=drift,
             client=client, resume=resume, overwrite=overwrite, progress=show, errors=errors)
-    failed = table[table["status"] == "failed"]
-    if show:
-        for r in table.itertuples():
-            if r.warnings:
-                click.echo(f"Warning: {r.session_id}: {r.warnings}", err=True)
-        for r in failed.itertuples():
-            click.echo(f"failed {r.session_id}: {r.error}", err=True)
-        click.echo(f"{summary.output} (+ {SUMMARY_NAME}.gpkg): written; {summary.line('sessions')}, "
-                   f"{len(failed)} failed")
-    if len(failed):
-        click.echo(f"Error: {len(failed)} of {len(table)} session(s) failed (see {summary.output}); "
-                   "rerun the same command to retry them", err=True)
-        ctx.exit(1)
+    echo_session_batch(ctx, summary, table, show, f"{SUMMARY_NAME}.gpkg")

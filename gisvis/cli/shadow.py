@@ -12,8 +12,8 @@ from __future__ import annotations
 
 import click
 
-from .options import (DefaultCommandGroup, echo_dashboard, executor_options, overwrite_opt,
-                      progress_enabled, quiet_opt, resume_opt)
+from .options import (DefaultCommandGroup, echo_dashboard, echo_session_batch, overwrite_opt,
+                      progress_enabled, quiet_opt, session_batch_options, shadow_match_options)
 
 
 @click.group("shadow-match", cls=DefaultCommandGroup, default_command="session")
@@ -36,22 +36,7 @@ def shadow_match():
 @click.option("--initial", "initial", default="fix", show_default=True,
               help="Initial position: 'fix' (the phone's Fix records), 'wls', or 'X,Y' in the "
                    "DSM CRS.")
-@click.option("--half-width", "half_width_m", type=float, default=30.0, show_default=True,
-              help="Candidate grid half width, m.")
-@click.option("--spacing", "spacing_m", type=float, default=1.0, show_default=True,
-              help="Candidate spacing, m (a multiple of the DSM cell size).")
-@click.option("--mask", "mask_deg", type=float, default=15.0, show_default=True,
-              help="Elevation mask, degrees.")
-@click.option("--cn0-mid", "cn0_mid_dbhz", type=float, default=35.0, show_default=True,
-              help="C/N0 of LOS probability 0.5, dB-Hz.")
-@click.option("--cn0-scale", "cn0_scale_db", type=float, default=3.0, show_default=True,
-              help="Logistic scale of the C/N0 -> LOS probability, dB.")
-@click.option("--cn0-mid-slope", "cn0_mid_slope_db", type=float, default=0.0, show_default=True,
-              help="Elevation dependence of the middle: + slope * (sin(el) - 0.5), dB.")
-@click.option("--estimator", type=click.Choice(["max-mean", "weighted"]), default="max-mean",
-              show_default=True, help="Mean of the max-score nodes, or softmax-weighted mean.")
-@click.option("--per-epoch", "per_epoch", is_flag=True, default=False,
-              help="Write one band per epoch instead of the session score.")
+@shadow_match_options
 @click.option("-o", "--output", "output", required=True, type=click.Path(dir_okay=False),
               help="Score surface GeoTIFF.")
 @overwrite_opt
@@ -84,30 +69,8 @@ def shadow_match_session(ctx, log, nav, dsm, initial, half_width_m, spacing_m, m
               help="Surface model GeoTIFF of sessions that name none.")
 @click.option("--initial", "initial", default="fix", show_default=True,
               help="Initial position of sessions that give none: 'fix', 'wls' or 'X,Y' (DSM CRS).")
-@click.option("--half-width", "half_width_m", type=float, default=30.0, show_default=True,
-              help="Candidate grid half width, m.")
-@click.option("--spacing", "spacing_m", type=float, default=1.0, show_default=True,
-              help="Candidate spacing, m (a multiple of the DSM cell size).")
-@click.option("--mask", "mask_deg", type=float, default=15.0, show_default=True,
-              help="Elevation mask, degrees.")
-@click.option("--cn0-mid", "cn0_mid_dbhz", type=float, default=35.0, show_default=True,
-              help="C/N0 of LOS probability 0.5, dB-Hz.")
-@click.option("--cn0-scale", "cn0_scale_db", type=float, default=3.0, show_default=True,
-              help="Logistic scale of the C/N0 -> LOS probability, dB.")
-@click.option("--cn0-mid-slope", "cn0_mid_slope_db", type=float, default=0.0, show_default=True,
-              help="Elevation dependence of the middle: + slope * (sin(el) - 0.5), dB.")
-@click.option("--estimator", type=click.Choice(["max-mean", "weighted"]), default="max-mean",
-              show_default=True, help="Mean of the max-score nodes, or softmax-weighted mean.")
-@click.option("--per-epoch", "per_epoch", is_flag=True, default=False,
-              help="Write one band per epoch instead of the session score.")
-@click.option("-o", "--output", "out_dir", required=True, type=click.Path(file_okay=False),
-              help="Output folder: <session_id>.tif/.json and shadow_summary.csv/.gpkg.")
-@click.option("--errors", "errors", type=click.Choice(["continue", "raise"]), default="continue",
-              show_default=True, help="Go on after a failing session, or stop at the first.")
-@executor_options
-@resume_opt
-@overwrite_opt
-@quiet_opt
+@shadow_match_options
+@session_batch_options("Output folder: <session_id>.tif/.json and shadow_summary.csv/.gpkg.")
 @click.pass_context
 def batch(ctx, sessions, nav, dsm, initial, half_width_m, spacing_m, mask_deg, cn0_mid_dbhz,
           cn0_scale_db, cn0_mid_slope_db, estimator, per_epoch, out_dir, errors, workers,
@@ -132,16 +95,4 @@ def batch(ctx, sessions, nav, dsm, initial, half_width_m, spacing_m, mask_deg, c
             cn0_mid_dbhz=cn0_mid_dbhz, cn0_scale_db=cn0_scale_db,
             cn0_mid_slope_db=cn0_mid_slope_db, estimator=estimator, per_epoch=per_epoch,
             client=client, resume=resume, overwrite=overwrite, progress=show, errors=errors)
-    failed = table[table["status"] == "failed"]
-    if show:
-        for r in table.itertuples():
-            if r.warnings:
-                click.echo(f"Warning: {r.session_id}: {r.warnings}", err=True)
-        for r in failed.itertuples():
-            click.echo(f"failed {r.session_id}: {r.error}", err=True)
-        click.echo(f"{summary.output} (+ .gpkg): written; {summary.line('sessions')}, "
-                   f"{len(failed)} failed")
-    if len(failed):
-        click.echo(f"Error: {len(failed)} of {len(table)} session(s) failed (see {summary.output}); "
-                   "rerun the same command to retry them", err=True)
-        ctx.exit(1)
+    echo_session_batch(ctx, summary, table, show, ".gpkg")

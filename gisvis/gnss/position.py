@@ -84,7 +84,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from gisvis.errors import (CoverageError, CRSError, GisvisError, GisvisWarning, InputFormatError,
+from gisvis.errors import (CoverageError, CRSError, GisvisError, GisvisWarning,
                            InsufficientSatellitesError, ParameterError)
 
 __all__ = ["PositionResult", "run_position", "run_position_table", "position_batch", "SOLUTIONS",
@@ -796,67 +796,6 @@ def run_position(log, *, nav=None, sp3=None, clk=None, dsm=None, initial="fix", 
 
 # --------------------------------------------------------------------------- batch
 
-_SESSION_COLUMNS = ("session_id", "log", "nav", "sp3", "clk", "dsm", "initial", "initial_crs", "truth_x",
-                    "truth_y", "truth_z", "truth_crs")
-
-
-def _find(d: Path, stem):
-    for name in (stem, stem + ".gz"):
-        if (d / name).is_file():
-            return d / name
-    return None
-
-
-def _folder_session(d: Path) -> dict:
-    """A simulator session folder (gnss_log.txt[.gz], nav.rnx[.gz], truth.csv, session.json)."""
-    import json
-
-    rec = {"session_id": d.name, "log": _find(d, "gnss_log.txt"), "nav": _find(d, "nav.rnx")}
-    if rec["log"] is None:
-        raise InputFormatError(f"{d}: no gnss_log.txt[.gz]")
-    meta = {}
-    if (d / "session.json").is_file():
-        meta = json.loads((d / "session.json").read_text()).get("params", {})
-    t = d / "truth.csv"
-    if t.is_file():
-        tr = pd.read_csv(t)
-        if {"x_m", "y_m"} <= set(tr.columns) and meta.get("crs"):
-            z = tr["h_m"] if "h_m" in tr.columns else tr.get("z_m")
-            rec.update(truth_x=float(tr["x_m"].mean()), truth_y=float(tr["y_m"].mean()),
-                       truth_z=float(z.mean()) if z is not None else np.nan, truth_crs=meta["crs"])
-    return rec
-
-
-def _sessions(sessions):
-    """Sessions (folder of session folders, CSV, or list of dicts) -> list of dicts."""
-    if isinstance(sessions, (str, Path)):
-        p = Path(sessions)
-        if p.is_dir():
-            subs = sorted(q for q in p.iterdir() if q.is_dir() and _find(q, "gnss_log.txt") is not None)
-            if not subs and _find(p, "gnss_log.txt") is not None:
-                subs = [p]
-            if not subs:
-                raise InputFormatError(f"{p}: no session folder (with gnss_log.txt[.gz]) found")
-            return [_folder_session(q) for q in subs]
-        if p.is_file():
-            df = pd.read_csv(p)
-            if "log" not in df.columns:
-                raise InputFormatError(f"{p}: a sessions CSV needs a 'log' column (and optionally "
-                                       f"{', '.join(c for c in _SESSION_COLUMNS if c != 'log')})")
-            base = p.parent
-            recs = []
-            for i, r in enumerate(df.to_dict("records")):
-                r = {k: v for k, v in r.items() if not (isinstance(v, float) and math.isnan(v))}
-                for k in ("log", "nav", "sp3", "clk", "dsm"):
-                    if k in r and not Path(str(r[k])).is_absolute():
-                        r[k] = base / str(r[k])
-                r.setdefault("session_id", Path(str(r["log"])).name.split(".")[0] + f"_{i}")
-                recs.append(r)
-            return recs
-        raise InputFormatError(f"{p}: no such sessions folder or CSV")
-    return [dict(s) for s in sessions]
-
-
 def _complete(json_path: Path) -> bool:
     """A summary written by a finished run (the last, atomic write of a session)."""
     import json
@@ -909,7 +848,9 @@ def position_batch(sessions, out_dir, *, nav=None, dsm=None, overwrite: bool = F
     """
     if errors not in ("continue", "raise"):
         raise ParameterError(f"errors must be 'continue' or 'raise', got {errors!r}")
-    recs = _sessions(sessions)
+    from ..scale.sessions import read_sessions
+
+    recs = read_sessions(sessions)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     rows = []
@@ -919,7 +860,7 @@ def position_batch(sessions, out_dir, *, nav=None, dsm=None, overwrite: bool = F
 
         it = tqdm(recs, desc="sessions", unit="session")
     for r in it:
-        sid = str(r.get("session_id") or Path(str(r["log"])).name.split(".")[0])
+        sid = r["session_id"]
         gpkg = out / f"{sid}.gpkg"
         js = gpkg.with_suffix(".json")
         if not overwrite and _complete(js):
@@ -927,21 +868,18 @@ def position_batch(sessions, out_dir, *, nav=None, dsm=None, overwrite: bool = F
             continue
         t0 = time.perf_counter()
         kw = dict(kwargs)
-        truth = None
-        if "truth_x" in r and "truth_y" in r:
-            truth = [r["truth_x"], r["truth_y"]] + ([r["truth_z"]] if np.isfinite(r.get("truth_z", np.nan))
-                                                   else [])
-            kw.setdefault("truth", truth)
-            if r.get("truth_crs"):
+        if r["truth"] is not None:
+            kw.setdefault("truth", r["truth"])
+            if r["truth_crs"]:
                 kw.setdefault("truth_crs", r["truth_crs"])
-        if r.get("initial"):
-            ini = str(r["initial"])
+        if r["initial"]:
+            ini = r["initial"]
             kw.setdefault("initial", ini if ini in _INITIAL else [float(v) for v in ini.split(",")])
-        if r.get("initial_crs"):
+        if r["initial_crs"]:
             kw.setdefault("initial_crs", r["initial_crs"])
         try:
-            run_position(r["log"], nav=r.get("nav", nav), sp3=r.get("sp3"), clk=r.get("clk"),
-                         dsm=r.get("dsm", dsm), output=gpkg, overwrite=True, quiet=True, station_id=sid, **kw)
+            run_position(r["log"], nav=r["nav"] or nav, sp3=r["sp3"], clk=r["clk"],
+                         dsm=r["dsm"] or dsm, output=gpkg, overwrite=True, quiet=True, station_id=sid, **kw)
             rows.append({"session_id": sid, "status": "done", "output": str(gpkg), "error": "",
                          "seconds": time.perf_counter() - t0})
         except GisvisError as exc:

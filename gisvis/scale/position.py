@@ -41,7 +41,8 @@ from pathlib import Path
 
 from ..errors import ParameterError
 from .sessions import (RESULT_COLUMNS, SESSION_COLUMNS, BatchResult, read_sessions,
-                       run_session_batch, session_part_name, session_specs, write_points_gpkg)
+                       run_session_batch, session_part_name, session_specs, summary_frame,
+                       write_points_gpkg, write_summary_csv)
 
 __all__ = ["read_sessions", "run_position_batch", "BatchResult", "SESSION_COLUMNS",
            "RESULT_COLUMNS", "SUMMARY_NAME", "work_dir_for", "session_part_name"]
@@ -197,8 +198,6 @@ def _name(sessions, n):
 
 def summary_rows(table, records: dict):
     """One flat row per session: status, station, truth, both solutions' means and accuracy."""
-    import pandas as pd
-
     out = []
     for r in table.to_dict("records"):
         rec = records.get(r["session_id"]) or {}
@@ -219,20 +218,13 @@ def summary_rows(table, records: dict):
             for k in _SOLUTION_KEYS:
                 row[f"{sol}_{k}"] = v.get(k)
         out.append(row)
-    df = pd.DataFrame(out)
-    for c in df.columns:  # None -> NaN in numeric columns
-        if c not in ("session_id", "status", "error", "output", "crs"):
-            df[c] = pd.to_numeric(df[c], errors="coerce")
-    return df
+    return summary_frame(out)
 
 
 def _write_summary(paths: dict, table, records: dict, *, overwrite: bool):
     """``sessions_summary.csv`` and ``.gpkg`` (one point layer per solution), atomically."""
-    from ..provenance import atomic_output
-
     df = summary_rows(table, records)
-    with atomic_output(paths["csv"], overwrite) as tmp:
-        df.to_csv(tmp, index=False)
+    write_summary_csv(paths["csv"], df, overwrite=overwrite)
     crss = set(df["crs"].dropna())
     layers = {}
     for sol in ("wls_all", "selected"):

@@ -42,7 +42,8 @@ from ..errors import (CheckpointError, GisvisWarning, InputFormatError, InputNot
                       OutputExistsError, ParameterError)
 
 __all__ = ["read_sessions", "run_session_batch", "session_task", "BatchResult",
-           "SESSION_COLUMNS", "RESULT_COLUMNS", "session_part_name"]
+           "SESSION_COLUMNS", "RESULT_COLUMNS", "session_part_name", "summary_frame",
+           "write_summary_csv"]
 
 logger = logging.getLogger(__name__)
 
@@ -507,6 +508,28 @@ def run_session_batch(specs, out_dir, *, runner, runner_args, key_obj: dict, sum
     summary.seconds = time.perf_counter() - t_start
     logger.info("%s done: %s, %d failed", label, summary.line("sessions"), n_failed)
     return BatchResult(summary, table)
+
+
+_TEXT_COLUMNS = ("session_id", "status", "error", "output", "crs")
+
+
+def summary_frame(rows: list):
+    """Summary rows (dicts) -> DataFrame; None -> NaN in the numeric (non-text) columns."""
+    import pandas as pd
+
+    df = pd.DataFrame(rows)
+    for c in df.columns:
+        if c not in _TEXT_COLUMNS:
+            df[c] = pd.to_numeric(df[c], errors="coerce")
+    return df
+
+
+def write_summary_csv(path, df, *, overwrite: bool) -> None:
+    """Write a batch's summary table as CSV, atomically."""
+    from ..provenance import atomic_output
+
+    with atomic_output(path, overwrite) as tmp:
+        df.to_csv(tmp, index=False)
 
 
 def write_points_gpkg(path, layers: dict, *, overwrite: bool, fallback=None):

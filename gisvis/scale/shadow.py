@@ -30,7 +30,8 @@ import os
 from pathlib import Path
 
 from ..errors import ParameterError
-from .sessions import BatchResult, run_session_batch, session_specs, write_points_gpkg
+from .sessions import (BatchResult, run_session_batch, session_specs, summary_frame,
+                       write_points_gpkg, write_summary_csv)
 
 __all__ = ["run_shadow_batch", "SUMMARY_NAME", "work_dir_for"]
 
@@ -197,8 +198,6 @@ def run_shadow_batch(sessions, out_dir, *, nav=None, dsm=None, initial=None, ini
 
 def summary_rows(table, records: dict):
     """One flat row per session: status, position, spread, truth and error."""
-    import pandas as pd
-
     out = []
     for r in table.to_dict("records"):
         rec = records.get(r["session_id"]) or {}
@@ -213,19 +212,12 @@ def summary_rows(table, records: dict):
                     "truth_x_m": tr.get("x_m"), "truth_y_m": tr.get("y_m"),
                     "dx_m": err.get("dx_m"), "dy_m": err.get("dy_m"), "dd_m": err.get("dd_m"),
                     "initial_dd_m": err.get("initial_dd_m")})
-    df = pd.DataFrame(out)
-    for c in df.columns:
-        if c not in ("session_id", "status", "error", "output", "crs"):
-            df[c] = pd.to_numeric(df[c], errors="coerce")
-    return df
+    return summary_frame(out)
 
 
 def _write_summary(paths: dict, table, records: dict, *, overwrite: bool):
-    from ..provenance import atomic_output
-
     df = summary_rows(table, records)
-    with atomic_output(paths["csv"], overwrite) as tmp:
-        df.to_csv(tmp, index=False)
+    write_summary_csv(paths["csv"], df, overwrite=overwrite)
     ok = df[df["x_m"].notna()].copy()
     crss = set(ok["crs"].dropna())
     if len(crss) <= 1:
