@@ -113,7 +113,7 @@ def test_session_accuracy_equals_recomputation_from_fixes(demo_dir, summary, env
             continue
         x, y = f["x_m"].to_numpy(), f["y_m"].to_numpy()
         err = np.hypot(x - tx, y - ty)
-        mx, my = _session_mean_xy(f)
+        mx, my = _session_mean_xy(f[~f["outlier"].astype(bool)])  # means leave outliers out
         assert s["dx_m"] == pytest.approx(mx - tx, abs=1e-3)
         assert s["dy_m"] == pytest.approx(my - ty, abs=1e-3)
         assert s["dd_m"] == pytest.approx(np.hypot(mx - tx, my - ty), abs=1e-3)

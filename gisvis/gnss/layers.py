@@ -17,7 +17,7 @@ provenance (software, parameters, input hashes) in its metadata tables
 * ``fixes`` -- Point per solved epoch and solution: ``solution``
   (``"wls_all"``/``"selected"``), ``gps_time_ns, time_utc, lat_deg,
   lon_deg, h_m, x_m, y_m, n_sats, hdop, pdop, status`` and, with a truth,
-  ``err_2d_m, dh_m``;
+  ``err_2d_m, dh_m``, ``outlier`` (left out of the session mean);
 * ``means`` -- Point per solution: the session mean, ``n_epochs,
   n_sats_median`` and, with a truth, ``dx_m, dy_m, dd_m, dh_m,
   rate_pct``;
@@ -276,6 +276,9 @@ def position_layers(result, *, glyph_scale_m: float | None = None, epoch_vectors
                           "h_m": ff["h_m"].to_numpy(float), "x_m": np.asarray(x, float), "y_m": np.asarray(y, float),
                           "n_sats": ff["n_sats"].to_numpy(np.int64), "hdop": ff["hdop"].to_numpy(float),
                           "pdop": ff["pdop"].to_numpy(float), "status": ff["status"].astype(str).to_numpy()})
+        # Outlier epochs stay visible on the map but are left out of the session means.
+        d["outlier"] = (ff["outlier"].fillna(False).to_numpy(bool) if "outlier" in ff.columns
+                        else np.zeros(len(ff), bool))
         e = result.errors.get(name)
         if e is not None:
             d["err_2d_m"] = e["dd_m"].to_numpy(float)[ok]
