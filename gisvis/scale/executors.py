@@ -43,13 +43,31 @@ from dataclasses import dataclass, field
 from ..errors import ParameterError
 
 __all__ = ["InProcessExecutor", "DaskExecutor", "get_executor", "open_client",
-           "map_partitions", "RunSummary", "peak_rss_mb"]
+           "map_partitions", "RunSummary", "peak_rss_mb", "reset_peak_rss"]
 
 logger = logging.getLogger(__name__)
 
 
+def reset_peak_rss() -> bool:
+    """Reset this process's resident-memory high-water mark (Linux >= 4.0); False if not possible."""
+    try:
+        with open("/proc/self/clear_refs", "w") as f:
+            f.write("5")
+        return True
+    except OSError:
+        return False
+
+
 def peak_rss_mb() -> float:
-    """Peak resident memory of this process so far, MiB (``getrusage``)."""
+    """Peak resident memory, MiB: since the last :func:`reset_peak_rss` where Linux
+    allows it (``VmHWM``), else since the process started (``getrusage``)."""
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) / 1024.0
+    except (OSError, ValueError, IndexError):
+        pass
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # KiB on Linux
 
 
@@ -91,6 +109,7 @@ class RunSummary:
 def _run_task(func, part, path, single_thread, *args):
     """Run ``func(part, *args)`` on a worker; write its part file when ``path`` is set."""
     t0 = time.perf_counter()
+    reset_peak_rss()  # so the reported peak is this task's, not an earlier one's
     if single_thread:
         import numba
         numba.set_num_threads(1)

@@ -282,20 +282,12 @@ def test_big_dsm_windowed_reads(tmp_path, client, monkeypatch):
     ref = by_id(run(p, st, tmp_path / "in.gpkg", max_distance_m=50.0, chunk_size=2).output)
     assert len(seen) == 12  # one window per station block
     monkeypatch.undo()
+    # Warm the workers first: the per-task peak (VmHWM, reset at each task start) then
+    # measures this DSM's windows, not numba's one-off compilation.
+    run(p, st, tmp_path / "warm.gpkg", max_distance_m=50.0, chunk_size=2, client=client)
     s = run(p, st, tmp_path / "d.gpkg", max_distance_m=50.0, chunk_size=2, client=client)
     assert 0 < s.max_window_cells <= limit
-    # Memory of a fresh worker (kernels loaded from numba's cache, which the in-process run
-    # above filled): the shared cluster's workers carry the lifetime peak of every earlier
-    # compilation (ru_maxrss), which says nothing about this DSM.
-    import logging
-
-    import distributed
-    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=True,
-                                  dashboard_address=":0", silence_logs=logging.ERROR,
-                                  env={"NUMBA_NUM_THREADS": "1"}) as lc, distributed.Client(lc) as c1:
-        s1 = run(p, st, tmp_path / "d1.gpkg", max_distance_m=50.0, chunk_size=2, client=c1)
-    assert max(s1.worker_peak_rss_mb.values()) < 1024  # the per-worker bound
-    assert_same(by_id(tmp_path / "d1.gpkg"), ref)
+    assert max(s.worker_peak_rss_mb.values()) < 1024  # the per-worker bound
     assert_same(by_id(tmp_path / "d.gpkg"), ref)
     r = st.iloc[5]
     assert ref["b5"] == compute_horizon(p, r.x, r.y, max_distance_m=50.0, station_id="b5")
