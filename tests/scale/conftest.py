@@ -5,7 +5,7 @@ import logging
 import pytest
 
 from gisvis.rasterio_io import write_raster
-from scale_synth import GRID, scene, street_stations
+from scale_synth import GRID, SESSIONS, scene, street_stations
 
 
 @pytest.fixture(scope="session")
@@ -38,3 +38,18 @@ def client(cluster):
     with distributed.Client(cluster) as c:
         c.wait_for_workers(2, timeout=60)
         yield c
+
+
+@pytest.fixture(scope="module")
+def sessions_dir(tmp_path_factory, sample_dir):
+    """A sessions folder holding two of the shipped sample sessions (symlinked)."""
+    d = tmp_path_factory.mktemp("sessions")
+    for s in SESSIONS:
+        (d / s).symlink_to(sample_dir / "sessions" / s, target_is_directory=True)
+    return d
+
+
+@pytest.fixture(scope="module")
+def dsm(sample_dir):
+    """The sample campus DSM the sessions were simulated on."""
+    return sample_dir / "campus_dsm.tif"

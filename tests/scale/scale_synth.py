@@ -1,5 +1,7 @@
 """Synthetic DSM scene and stations shared by the tests/scale modules."""
 
+import os
+
 import numpy as np
 import pandas as pd
 
@@ -30,3 +32,30 @@ def street_stations(n, seed=11):
             xs.append(x)
             ys.append(y)
     return pd.DataFrame({"id": [f"s{i:03d}" for i in range(n)], "x": xs, "y": ys})
+
+
+SESSIONS = ("tall_buildings", "high_rise")  # the two shortest sample logs
+
+
+class KillFirstTask:
+    """Worker-plugin body: the first partition task to start kills its worker process.
+
+    Tests combine it with ``distributed.WorkerPlugin`` (imported lazily there).
+    """
+
+    name = "gisvis-test-kill-first"
+
+    def __init__(self, marker):
+        self.marker = marker
+
+    def setup(self, worker):
+        pass
+
+    def teardown(self, worker):
+        pass
+
+    def transition(self, key, start, finish, **kw):
+        if finish == "executing" and str(key).startswith("gisvis-_run_item") \
+                and not os.path.exists(self.marker):
+            open(self.marker, "w").close()
+            os._exit(1)

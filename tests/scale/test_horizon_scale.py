@@ -21,12 +21,12 @@ import gisvis.horizon.batch as B
 from gisvis.errors import CheckpointError, ParameterError
 from gisvis.grid import Grid, to_crs
 from gisvis.horizon import compute_horizon
-from gisvis.horizon.batch import horizon_batch, work_dir_for
+from gisvis.horizon.batch import work_dir_for
 from gisvis.rasterio_io import raster_window_writer
 from gisvis.scale.horizon import run_horizon_batch
 from gisvis.skymask import read_skymasks
 
-from scale_synth import GRID, MAXD, RD, scene
+from scale_synth import GRID, MAXD, RD, KillFirstTask, scene
 
 pytest.importorskip("distributed")
 
@@ -96,37 +96,16 @@ def test_exclusive_executor_options(tmp_path, dsm_path, stations_csv, client):
     assert not (tmp_path / "x.gpkg").exists()
 
 
-class _KillFirstTask:
-    """Worker plugin: the first partition task to start kills its worker process."""
-
-    name = "gisvis-test-kill-first"
-
-    def __init__(self, marker):
-        self.marker = marker
-
-    def setup(self, worker):
-        pass
-
-    def teardown(self, worker):
-        pass
-
-    def transition(self, key, start, finish, **kw):
-        if finish == "executing" and str(key).startswith("gisvis-_run_item") \
-                and not os.path.exists(self.marker):
-            open(self.marker, "w").close()
-            os._exit(1)
-
-
 def test_worker_killed_mid_run(tmp_path, dsm_path, stations_csv, clean, client):
     from distributed.diagnostics.plugin import WorkerPlugin
 
-    plugin_cls = type("KillFirst", (_KillFirstTask, WorkerPlugin), {})
+    plugin_cls = type("KillFirst", (KillFirstTask, WorkerPlugin), {})
     marker = tmp_path / "killed"
-    client.register_plugin(plugin_cls(str(marker)), name=_KillFirstTask.name)
+    client.register_plugin(plugin_cls(str(marker)), name=KillFirstTask.name)
     try:
         s = run(dsm_path, stations_csv, tmp_path / "k.gpkg", client=client)
     finally:
-        client.unregister_worker_plugin(_KillFirstTask.name)
+        client.unregister_worker_plugin(KillFirstTask.name)
     assert marker.exists()  # a worker really died
     assert s.n_computed == 48
     assert_same(by_id(tmp_path / "k.gpkg"), clean)

@@ -25,25 +25,12 @@ from gisvis.errors import (CheckpointError, InputNotFoundError, OutputExistsErro
 from gisvis.gnss.position import run_position
 from gisvis.scale.position import read_sessions, run_position_batch, work_dir_for
 
+from scale_synth import SESSIONS, KillFirstTask
+
 pytest.importorskip("distributed")
 
 ROOT = Path(__file__).resolve().parents[2]
-SESSIONS = ("tall_buildings", "high_rise")  # the two shortest logs
 _VOLATILE = ("timings_s",)
-
-
-@pytest.fixture(scope="module")
-def sessions_dir(tmp_path_factory, sample_dir):
-    """A sessions folder with two of the sample sessions (symlinked)."""
-    d = tmp_path_factory.mktemp("sessions")
-    for s in SESSIONS:
-        (d / s).symlink_to(sample_dir / "sessions" / s, target_is_directory=True)
-    return d
-
-
-@pytest.fixture(scope="module")
-def dsm(sample_dir):
-    return sample_dir / "campus_dsm.tif"
 
 
 def _numbers(js_path):
@@ -139,37 +126,16 @@ def test_dask_client_and_scheduler_equal_per_session_runs(tmp_path, sessions_dir
     assert_matches_reference(tmp_path / "a", reference)
 
 
-class _KillFirstSession:
-    """Worker plugin: the first session task to start kills its worker process."""
-
-    name = "gisvis-test-kill-first-session"
-
-    def __init__(self, marker):
-        self.marker = marker
-
-    def setup(self, worker):
-        pass
-
-    def teardown(self, worker):
-        pass
-
-    def transition(self, key, start, finish, **kw):
-        if finish == "executing" and str(key).startswith("gisvis-_run_item") \
-                and not os.path.exists(self.marker):
-            open(self.marker, "w").close()
-            os._exit(1)
-
-
 def test_worker_killed_mid_run(tmp_path, sessions_dir, dsm, reference, client):
     from distributed.diagnostics.plugin import WorkerPlugin
 
     marker = tmp_path / "killed"
-    plugin = type("KillFirstSession", (_KillFirstSession, WorkerPlugin), {})(str(marker))
-    client.register_plugin(plugin, name=_KillFirstSession.name)
+    plugin = type("KillFirst", (KillFirstTask, WorkerPlugin), {})(str(marker))
+    client.register_plugin(plugin, name=KillFirstTask.name)
     try:
         s, table = run(sessions_dir, tmp_path / "w", dsm, client=client)
     finally:
-        client.unregister_worker_plugin(_KillFirstSession.name)
+        client.unregister_worker_plugin(KillFirstTask.name)
     assert marker.exists()  # a worker really died; dask ran its session elsewhere
     assert set(table["status"]) == {"done"} and s.n_computed == 2
     assert_matches_reference(tmp_path / "w", reference)

@@ -20,24 +20,12 @@ from gisvis.errors import CheckpointError, ParameterError
 from gisvis.rasterio_io import read_raster
 from gisvis.scale.shadow import run_shadow_batch, work_dir_for
 
+from scale_synth import SESSIONS
+
 pytest.importorskip("distributed")
 
-SESSIONS = ("tall_buildings", "high_rise")
 FAST = {"half_width_m": 8.0, "spacing_m": 2.0}   # 9 x 9 nodes: quick, still discriminating
 FAST_CLI = ["--half-width", "8", "--spacing", "2"]
-
-
-@pytest.fixture(scope="module")
-def sessions_dir(tmp_path_factory, sample_dir):
-    d = tmp_path_factory.mktemp("shadow_sessions")
-    for s in SESSIONS:
-        (d / s).symlink_to(sample_dir / "sessions" / s, target_is_directory=True)
-    return d
-
-
-@pytest.fixture(scope="module")
-def dsm(sample_dir):
-    return sample_dir / "campus_dsm.tif"
 
 
 @pytest.fixture(scope="module")
