@@ -28,7 +28,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from gisvis.grid import Grid, aligned_grid, to_crs  # noqa: E402
+from gisvis.grid import Grid, to_crs  # noqa: E402
 from gisvis.horizon import _reference as R  # noqa: E402
 from gisvis.horizon import sweep as _sweep  # noqa: E402
 from gisvis.horizon import compute_horizon, horizon_arrays, horizon_grid, load_dsm  # noqa: E402
@@ -46,17 +46,16 @@ def synthetic(seed=0, n=600, res=0.5):
 
 
 def delft():
-    import laspy
     from scipy import ndimage
 
-    las = laspy.read(SHARED / "lidar" / "ahn3_cropped_1.laz")
-    x, y, z = np.asarray(las.x), np.asarray(las.y), np.asarray(las.z)
-    g = aligned_grid(x.min(), y.min(), x.max(), y.max(), 0.5, "EPSG:28992")
-    col = ((x - g.x0) / g.res).astype(int)
-    row = ((g.y_top - y) / g.res).astype(int)
-    dsm = np.full(g.shape, -np.inf)
-    np.maximum.at(dsm, (row, col), z)
-    idx = ndimage.distance_transform_edt(np.isinf(dsm), return_distances=False,
+    from gisvis.dem.build import points_to_dem
+    from gisvis.pointcloud import read_points
+
+    cloud = read_points(SHARED / "lidar" / "ahn3_cropped_1.laz", crs="EPSG:28992")
+    # A quick 0.5 m DSM: highest point per cell (the DEM stage's "max" method),
+    # holes filled from the nearest cell.
+    dsm, g = points_to_dem(cloud, res_m=0.5, method="max")
+    idx = ndimage.distance_transform_edt(np.isnan(dsm), return_distances=False,
                                          return_indices=True)
     return dsm[tuple(idx)], g
 

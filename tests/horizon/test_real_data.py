@@ -56,20 +56,16 @@ def delft_dsm(shared_data):
     p = shared_data / "lidar" / "ahn3_cropped_1.laz"
     if not p.exists():
         pytest.skip(f"{p} missing")
-    laspy = pytest.importorskip("laspy")
     from scipy import ndimage
 
-    from gisvis.grid import aligned_grid
+    from gisvis.dem.build import points_to_dem
+    from gisvis.pointcloud import read_points
 
-    las = laspy.read(p)
-    x, y, z = np.asarray(las.x), np.asarray(las.y), np.asarray(las.z)
-    # A quick 0.5 m DSM: highest point per cell, holes filled from the nearest cell.
-    g = aligned_grid(x.min(), y.min(), x.max(), y.max(), 0.5, "EPSG:28992")
-    col = ((x - g.x0) / g.res).astype(int)
-    row = ((g.y_top - y) / g.res).astype(int)
-    dsm = np.full(g.shape, -np.inf)
-    np.maximum.at(dsm, (row, col), z)
-    idx = ndimage.distance_transform_edt(np.isinf(dsm), return_distances=False,
+    cloud = read_points(p, crs="EPSG:28992")
+    # A quick 0.5 m DSM: highest point per cell (the DEM stage's "max" method),
+    # holes filled from the nearest cell.
+    dsm, g = points_to_dem(cloud, res_m=0.5, method="max")
+    idx = ndimage.distance_transform_edt(np.isnan(dsm), return_distances=False,
                                          return_indices=True)
     return dsm[tuple(idx)], g
 
