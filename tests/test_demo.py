@@ -4,7 +4,6 @@ The demo runs once (through the CLI, module-scoped); every test reads its output
 """
 
 import json
-from html.parser import HTMLParser
 from pathlib import Path
 
 import numpy as np
@@ -17,6 +16,7 @@ from gisvis.demo import SESSION_ENVIRONMENTS, demo_outputs, run_demo
 from gisvis.errors import OutputExistsError
 from gisvis.sample import sample_paths
 from gisvis.simulate.scenario import SCENARIOS
+from report_html import parse_report
 
 SESSIONS = Path(sample_paths()["laz"]).parent / "sessions"
 
@@ -149,53 +149,10 @@ def test_shadow_position_is_the_mean_of_the_max_score_nodes(demo_dir, summary, e
     assert int(np.isfinite(score).sum()) == sh["n_candidates"]
 
 
-class _Doc(HTMLParser):
-    def __init__(self):
-        super().__init__()
-        self.imgs, self.tables, self.h2 = [], [], []
-        self._table = self._row = self._cell = None
-        self._cls = ""
-        self._in_h2 = False
-
-    def handle_starttag(self, tag, attrs):
-        a = dict(attrs)
-        if tag == "img":
-            self.imgs.append(a.get("src", ""))
-        elif tag == "h2":
-            self._in_h2 = True
-            self.h2.append("")
-        elif tag == "table":
-            self._table, self._cls = [], a.get("class", "")
-        elif tag == "tr" and self._table is not None:
-            self._row = []
-        elif tag in ("td", "th") and self._row is not None:
-            self._cell = ""
-
-    def handle_endtag(self, tag):
-        if tag == "h2":
-            self._in_h2 = False
-        elif tag in ("td", "th") and self._cell is not None:
-            self._row.append(self._cell)
-            self._cell = None
-        elif tag == "tr" and self._row is not None:
-            self._table.append(self._row)
-            self._row = None
-        elif tag == "table" and self._table is not None:
-            self.tables.append((self._cls, self._table, self.h2[-1] if self.h2 else ""))
-            self._table = None
-
-    def handle_data(self, data):
-        if self._in_h2:
-            self.h2[-1] += data
-        if self._cell is not None:
-            self._cell += data
-
-
 def test_report_figures_and_tables_follow_the_geopackages(demo_dir, summary):
     import pyogrio
 
-    doc = _Doc()
-    doc.feed((demo_dir / "report.html").read_text(encoding="utf-8"))
+    doc = parse_report(demo_dir / "report.html")
     with_session = set(SCENARIOS.values())
     n_station_only = len([s for s in summary["stations"] if s["station_id"] not in with_session])
     # overview map + station-only sky plots + per session: sky plot, map, 4 signal figures

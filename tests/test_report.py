@@ -4,7 +4,6 @@ import base64
 import shutil
 import subprocess
 import tempfile
-from html.parser import HTMLParser
 from pathlib import Path
 
 import numpy as np
@@ -16,6 +15,7 @@ from gisvis.cli.main import cli
 from gisvis.errors import InputFormatError, OutputExistsError
 from gisvis.gnss.accuracy import rate_of_improvement
 from gisvis.report import accuracy_table, build_report, scan_run
+from report_html import parse_report
 
 # Paper, YU1 (Table 18)
 
@@ -72,51 +72,6 @@ def _layer(run, name):
     return pyogrio.read_dataframe(run / "tall_buildings" / "position.gpkg", layer=name)
 
 
-class _Doc(HTMLParser):
-    def __init__(self):
-        super().__init__()
-        self.imgs, self.links, self.tables = [], [], []
-        self._table = None
-        self._row = None
-        self._cell = None
-        self._cls = None
-
-    def handle_starttag(self, tag, attrs):
-        a = dict(attrs)
-        for k in ("src", "href"):
-            if k in a:
-                self.links.append(a[k])
-        if tag == "img":
-            self.imgs.append(a.get("src", ""))
-        elif tag == "table":
-            self._table, self._cls = [], a.get("class", "")
-        elif tag == "tr" and self._table is not None:
-            self._row = []
-        elif tag in ("td", "th") and self._row is not None:
-            self._cell = ""
-
-    def handle_endtag(self, tag):
-        if tag in ("td", "th") and self._cell is not None:
-            self._row.append(self._cell)
-            self._cell = None
-        elif tag == "tr" and self._row is not None:
-            self._table.append(self._row)
-            self._row = None
-        elif tag == "table" and self._table is not None:
-            self.tables.append((self._cls, self._table))
-            self._table = None
-
-    def handle_data(self, data):
-        if self._cell is not None:
-            self._cell += data
-
-
-def _parse(path):
-    d = _Doc()
-    d.feed(Path(path).read_text(encoding="utf-8"))
-    return d
-
-
 def test_accuracy_table_layout():
     t = accuracy_table(_yu1_accuracy())
     assert t[""].tolist() == ["Truth", "WLS", "SM technique"]
@@ -138,7 +93,7 @@ def test_accuracy_table_from_the_geopackage_layer_layout():
 def test_report_contents(run_dir, tmp_path):
     out = build_report(run_dir, tmp_path / "report.html")
     text = out.read_text(encoding="utf-8")
-    doc = _parse(out)
+    doc = parse_report(out)
     # overview map + the HR2 sky plot + the session's sky plot, map and 4 signal figures
     assert len(doc.imgs) == 1 + 1 + 1 + 1 + 4
     for src in doc.imgs:
@@ -149,16 +104,16 @@ def test_report_contents(run_dir, tmp_path):
     assert "<script" not in text
     sv = _layer(run_dir, "sv_classes")
     selected = sv.loc[sv["final_class"] == "selected", "sv"].tolist()
-    final = [t for c, t in doc.tables if "final" in c.split()]
+    final = [t for c, t, _ in doc.tables if "final" in c.split()]
     assert len(final) == 1
     head, *rows = final[0]
     assert head == ["GPS", "GLO", "QZS", "BDS", "GAL"]
     assert sorted(c for r in rows for c in r if c) == sorted(selected)
     ft = _layer(run_dir, "classification").fillna("")
     assert rows == ft[head].astype(str).values.tolist()  # the layer, cell by cell
-    classes = [t for c, t in doc.tables if "classes" in c.split()][0]
+    classes = [t for c, t, _ in doc.tables if "classes" in c.split()][0]
     assert [r[0] for r in classes[1:]] == sv["sv"].tolist()
-    acc = [t for c, t in doc.tables if "accuracy" in c.split()][0]
+    acc = [t for c, t, _ in doc.tables if "accuracy" in c.split()][0]
     layer = _layer(run_dir, "accuracy").set_index("solution")
     labels = [r[0] for r in acc[1:]]
     assert labels[:3] == ["Truth", "WLS", "SM technique"]
@@ -254,7 +209,7 @@ def test_run_figures_embedded_in_report_and_3d_scene(run_dir, tmp_path):
     assert scene["rays"].n_cells == sats["sv"].nunique()  # one ray per tracked satellite
     # the report embeds the written PNGs byte for byte
     out = build_report(run, tmp_path / "r.html", figures=written)
-    srcs = _parse(out).imgs
+    srcs = parse_report(out).imgs
     png = written["map_tall_buildings"][0].read_bytes()
     assert "data:image/png;base64," + base64.b64encode(png).decode("ascii") in srcs
 
