@@ -4,27 +4,42 @@ Part 1 (speed): grid shadow matching of a 3,721-node grid (+-30 m at 1 m) for a
 300-epoch session on the sample campus, the numba scorer side by side with a
 plain-numpy scorer (a loop over nodes, vectorised over measurements).
 
-Part 2 (accuracy): for each scenario of the sample campus (OF1 open field, LR1
-low-rise, HR1 high-rise canyon, TB1 enclosed courtyard) and each seed, a
-simulated session (:func:`gisvis.simulate.simulate_session`) is solved with
+Part 2 (accuracy): for each scenario and each seed, a simulated 5-minute
+session (:func:`gisvis.simulate.simulate_session`) is solved with
 
+* ``phone_fix`` -- the phone's own ``Fix`` records (session mean), for reference;
 * ``wls_all``   -- WLS with every received satellite;
 * ``paper``     -- the paper's selection (sky mask at the initial position +
   signal classification + Prc correlation test), then WLS;
 * ``uncert``    -- the same with the uncertainty-aware mask (inner/outer
-  masks over the initial position's error circle; band satellites go to the
-  correlation test, surely blocked ones are excluded);
+  masks over the initial position's error circle, radius 10 m; band
+  satellites go to the correlation test, surely blocked ones are excluded);
 * ``grid_sm``   -- grid shadow matching (mean of the max-score nodes);
+  ``grid_sm_el`` the same with the elevation-aware C/N0 calibration;
 * ``hybrid``    -- the paper's selection at the shadow-matching position.
 
-The initial position of the paper's method (and the centre of the shadow
-matching grid and of the uncertainty circle, radius 10 m) is the WLS-all
-session mean: the simulator's own ``Fix`` records are truth plus white noise,
-so their session mean is unrealistically unbiased, whereas a phone's fix in a
-canyon carries the NLOS bias that the WLS-all solution has.
+Scenarios: the sample campus (OF1 open field, LR1 low-rise, HR1 high-rise
+canyon, TB1 enclosed courtyard; ``sample_dem/campus_dsm.tif``) and, when
+``../shared/data/lidar`` is present, Delft: a 0.5 m DSM of the two AHN3 tiles
+(highest point per cell, the DEM stage's ``max`` method, holes filled from
+the nearest cell, as the horizon real-data tests build it) with DC1, a quay
+beside the canal, and DN1, the 4 m row-house street of the horizon tests.
+Without the shared data the Delft scenarios are skipped with a message.
+
+Initial position (``--initial``): by default, as in the paper, the session
+mean of the phone's own ``Fix`` records.  The simulator computes them like a
+phone does (:mod:`gisvis.simulate.fix`: a Kalman-filtered all-satellite WLS of
+its own measurements), so in a canyon the initial position carries the NLOS
+bias of the WLS-all solution.  ``--initial wls`` uses the WLS-all session
+mean instead (the earlier behaviour).  The initial position is also the
+receiver of the atmosphere / elevation-azimuth computation, the centre of the
+shadow-matching grid and of the uncertainty circle.
+
 Errors are of the session position (mean of the per-epoch fixes for the WLS
-methods); "cross-street" is the north-south component at every station (the
-canyon street of HR1 runs east-west; for OF1/LR1/TB1 N-S is used as well).
+methods).  "Cross-street" is the error across the street: north-south at the
+campus stations (the canyon street of HR1 runs east-west; OF1/LR1/TB1 use N-S
+as well), and at the Delft stations perpendicular to the street axis, the
+azimuth of the lowest mean horizon over opposite directions at the truth.
 LOS/NLOS accuracy compares each method's per-satellite LOS decision with the
 simulator's labels (majority over the session): WLS-all calls every received
 satellite LOS, the selection methods call the selected ones LOS, shadow
@@ -34,15 +49,18 @@ Usage::
 
     python benchmarks/bench_methods.py                 # speed + all scenarios, 20 seeds
     python benchmarks/bench_methods.py --speed-only
-    python benchmarks/bench_methods.py --seeds 5 --scenarios HR1,LR1
+    python benchmarks/bench_methods.py --seeds 5 --scenarios HR1,LR1,DC1
+    python benchmarks/bench_methods.py --initial wls   # WLS-all mean as the initial position
 """
 
 from __future__ import annotations
 
 import argparse
 import math
+import tempfile
 import time
 import warnings
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -92,8 +110,12 @@ def bench_speed(n_epochs=300, n_sats=30, ref_nodes=400, station="HR1"):
 
 
 # ----------------------------------------------------------------------------- accuracy
-SCENARIOS = ("OF1", "LR1", "HR1", "TB1")
-METHODS = ("wls_all", "paper", "uncert", "grid_sm", "grid_sm_el", "hybrid")
+SCENARIOS = ("OF1", "LR1", "HR1", "TB1", "DC1", "DN1")
+CAMPUS = ("OF1", "LR1", "HR1", "TB1")
+#: Delft stations (EPSG:28992): a quay beside the canal, a 4 m row-house street.
+DELFT = {"DC1": (84954.5, 447600.5), "DN1": (84892.25, 447479.25)}
+SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+METHODS = ("phone_fix", "wls_all", "paper", "uncert", "grid_sm", "grid_sm_el", "hybrid")
 #: C/N0 calibration of the simulated pixel-like phone (LOS 28 + 20 sin el, NLOS ~10 dB less).
 CN0_EL = dict(cn0_mid_dbhz=33.0, cn0_mid_slope_db=20.0)
 
@@ -141,7 +163,68 @@ def _az_grid(obs, crs, x, y):
                                                crs, x, y))
 
 
-def run_scenario(sid, seeds, dsm, *, radius_m=None, verbose=False, selected_clocks="held-isb"):
+def delft_dsm(out_dir):
+    """0.5 m Delft DSM GeoTIFF of both AHN3 tiles (per-cell max, holes filled); None without the data."""
+    from scipy import ndimage
+
+    from gisvis.dem.build import points_to_dem
+    from gisvis.pointcloud import read_points
+    from gisvis.rasterio_io import write_raster
+
+    tiles = [SHARED / "lidar" / f"ahn3_cropped_{k}.laz" for k in (1, 2)]
+    if not all(t.exists() for t in tiles):
+        return None
+    clouds = [read_points(t, crs="EPSG:28992") for t in tiles]
+    xyz = tuple(np.concatenate([getattr(c, a) for c in clouds]) for a in "xyz")
+    dsm, g = points_to_dem(xyz, res_m=0.5, method="max", crs="EPSG:28992")
+    idx = ndimage.distance_transform_edt(np.isnan(dsm), return_distances=False, return_indices=True)
+    out = Path(out_dir) / "delft_dsm.tif"
+    write_raster(out, dsm[tuple(idx)], g, overwrite=True)
+    return str(out)
+
+
+def street_cross_az(dsm, x, y):
+    """Cross-street grid azimuth (deg): 90 deg from the azimuth whose horizon, averaged
+    with the opposite one (+-10 deg), is lowest (the street axis)."""
+    from gisvis.horizon import compute_horizon
+
+    m = compute_horizon(dsm, x, y, step_deg=1.0)
+    el = np.asarray(m.el_deg, float)
+    n = len(el)
+    k = np.arange(-10, 11)
+    both = np.array([np.mean(el[(i + k) % n]) + np.mean(el[(i + n // 2 + k) % n]) for i in range(n // 2)])
+    return (float(m.az_deg[int(np.argmin(both))]) + 90.0) % 180.0
+
+
+def scenes(names, tmp):
+    """(id, DSM path, truth (x, y), cross-street azimuth) of each requested scenario."""
+    want = [n for n in names if n]
+    unknown = [n for n in want if n not in CAMPUS and n not in DELFT]
+    if unknown:
+        raise SystemExit(f"unknown scenario(s) {unknown}; choose from {', '.join(SCENARIOS)}")
+    st = {s["station_id"]: s for s in campus_stations()}
+    out = []
+    campus = str(sample_paths()["dsm"])
+    for n in want:
+        if n in CAMPUS:
+            out.append((n, campus, (st[n]["x_m"], st[n]["y_m"]), 0.0))
+    if any(n in DELFT for n in want):
+        t0 = time.perf_counter()
+        d = delft_dsm(tmp)
+        if d is None:
+            print(f"Delft scenarios skipped: {SHARED / 'lidar'} (ahn3_cropped_1/2.laz) not found", flush=True)
+        else:
+            print(f"(Delft DSM built in {time.perf_counter() - t0:.1f} s)", flush=True)
+            for n in want:
+                if n in DELFT:
+                    x, y = DELFT[n]
+                    out.append((n, d, (x, y), street_cross_az(d, x, y)))
+    order = {n: i for i, n in enumerate(want)}
+    return sorted(out, key=lambda r: order[r[0]])
+
+
+def run_scenario(sid, seeds, dsm, *, truth_xy=None, cross_az_deg=0.0, radius_m=None, verbose=False,
+                 selected_clocks="held-isb", initial="fix"):
     from gisvis.gnss import classify as C
     from gisvis.horizon import compute_horizon
     from gisvis.gnss.wls import estimate_isb
@@ -151,20 +234,24 @@ def run_scenario(sid, seeds, dsm, *, radius_m=None, verbose=False, selected_cloc
                                     uncertain_skymask)
 
     crs = open_raster_grid(dsm)[0].crs
-    st = {s["station_id"]: s for s in campus_stations()}[sid]
-    tx, ty = st["x_m"], st["y_m"]
+    if truth_xy is None:
+        st = {s["station_id"]: s for s in campus_stations()}[sid]
+        truth_xy = (st["x_m"], st["y_m"])
+    tx, ty = truth_xy
+    ca, sa = math.cos(math.radians(cross_az_deg)), math.sin(math.radians(cross_az_deg))
     rows = []
     for seed in seeds:
         ses = simulate_session(dsm, (tx, ty), seed=seed)
-        obs, f_all, (fx, fy), expected = _session_obs(ses, crs)
+        obs, f_all, (fx, fy), expected, fix_xy = _session_obs(ses, crs, initial=initial)
         # Selection methods: the inter-system biases of the all-satellite fixes held
         # fixed (4 unknowns), or one clock per constellation from the subset alone.
         wkw = {"isb_m": dict(estimate_isb(f_all))} if selected_clocks == "held-isb" else {}
         truth_los = _label_los(ses.labels[ses.labels["received"]])
-        rec = {"seed": seed, "initial": (fx, fy)}
+        rec = {"seed": seed, "initial_x": fx, "initial_y": fy}
         dec = {}
-        # WLS with every received satellite (also the initial position: see module doc)
-        rec["wls_all"] = (fx, fy)
+        rec["phone_fix"] = fix_xy
+        # WLS with every received satellite
+        rec["wls_all"] = _mean_xy(f_all, crs)
         dec["wls_all"] = {s: True for s in obs["sv"].astype(str).unique()}
         chars, series = C.signal_characteristics(obs, return_series=True)
         classes = C.classify_signals(chars)
@@ -211,16 +298,19 @@ def run_scenario(sid, seeds, dsm, *, radius_m=None, verbose=False, selected_cloc
             for name in ("grid_sm", "grid_sm_el", "hybrid"):
                 rec.setdefault(name, (np.nan, np.nan))
         for m in METHODS:
-            x, y = rec[m]
+            x, y = rec.pop(m)
             rec[f"{m}_dx"] = x - tx
             rec[f"{m}_dy"] = y - ty
-            rec[f"{m}_acc"] = _accuracy(dec.get(m, {}), truth_los)
+            rec[f"{m}_xs"] = (x - tx) * sa + (y - ty) * ca  # along the cross-street azimuth
+            rec[f"{m}_acc"] = _accuracy(dec[m], truth_los) if m in dec else np.nan
         rows.append(rec)
         if verbose:
             print(f"  {sid} seed {seed}: " + ", ".join(
                 f"{m} {math.hypot(rec[m + '_dx'], rec[m + '_dy']):.1f}/"
-                f"{abs(rec[m + '_dy']):.1f}" for m in METHODS), flush=True)
-    return pd.DataFrame(rows)
+                f"{abs(rec[m + '_xs']):.1f}" for m in METHODS), flush=True)
+    df = pd.DataFrame(rows)
+    df.attrs["cross_az_deg"] = cross_az_deg
+    return df
 
 
 def _solve(obs, sats, wkw=None):
@@ -232,81 +322,114 @@ def _solve(obs, sats, wkw=None):
         return None
 
 
-def _session_obs(ses, crs):
-    """Measurement table with states and az/el at the WLS-all position, as a phone would.
+def _fix_mean_ecef(fixes):
+    from gisvis.gnss.geometry import geodetic_to_ecef
 
-    Returns ``obs, wls_all_fixes, (x, y) of the WLS-all session mean, expected``;
-    ``expected`` lists the satellites above the horizon that were not received
-    (from the simulator's label table: what the navigation file predicts).
+    v = [fixes[c].to_numpy(float) for c in ("lat_deg", "lon_deg", "alt_m")]
+    ok = np.all(np.isfinite(v), axis=0)
+    if not ok.any():
+        return None
+    return np.array([np.mean(c) for c in geodetic_to_ecef(*(c[ok] for c in v))])
+
+
+def _session_obs(ses, crs, initial="fix"):
+    """Measurement table with states and az/el at the initial position, as a phone would.
+
+    Returns ``obs, wls_all_fixes, (x, y) of the initial position, expected,
+    (x, y) of the phone's Fix session mean``.  The initial position is the
+    Fix session mean (``initial="fix"``; a session without Fix records falls
+    back to WLS) or the WLS-all session mean (``"wls"``).  ``expected`` lists
+    the satellites above the horizon that were not received (from the
+    simulator's label table: what the navigation file predicts).
     """
     from gisvis.gnss.geometry import add_el_az, add_sv_states
     from gisvis.gnss.wls import session_mean, solve_wls
 
-    o0 = add_sv_states(ses.raw, ses.nav)
-    m = session_mean(solve_wls(o0))
-    rx = np.array([m["x_ecef_m"], m["y_ecef_m"], m["z_ecef_m"]])
+    fix_ecef = _fix_mean_ecef(ses.fixes) if ses.fixes is not None and len(ses.fixes) else None
+    fix_xy = _mean_xy(ses.fixes, crs) if fix_ecef is not None else (np.nan, np.nan)
+    if initial == "fix" and fix_ecef is not None:
+        rx = fix_ecef
+    else:
+        o0 = add_sv_states(ses.raw, ses.nav)
+        m = session_mean(solve_wls(o0))
+        rx = np.array([m["x_ecef_m"], m["y_ecef_m"], m["z_ecef_m"]])
     obs = add_el_az(add_sv_states(ses.raw, ses.nav, receiver_ecef=rx), rx)
     f_all = solve_wls(obs)
-    xy = _mean_xy(f_all, crs)
+    xy = fix_xy if (initial == "fix" and fix_ecef is not None) else _mean_xy(f_all, crs)
     lab = ses.labels
     exp = lab.loc[~lab["received"], ["gps_time_ns", "sv", "az_deg", "el_deg"]].drop_duplicates(
         ["gps_time_ns", "sv"])
-    return obs, f_all, xy, exp
+    return obs, f_all, xy, exp, fix_xy
 
 
 def summarise(df, sid):
     out = []
     for m in METHODS:
         dx, dy = df[f"{m}_dx"].to_numpy(float), df[f"{m}_dy"].to_numpy(float)
+        xs = df[f"{m}_xs"].to_numpy(float)
         d = np.hypot(dx, dy)
         ok = np.isfinite(d)
         out.append({"scenario": sid, "method": m, "n": int(ok.sum()),
                     "median_2d_m": np.median(d[ok]) if ok.any() else np.nan,
                     "p95_2d_m": np.percentile(d[ok], 95) if ok.any() else np.nan,
-                    "median_xs_m": np.median(np.abs(dy[ok])) if ok.any() else np.nan,
-                    "within5_xs_pct": 100 * np.mean(np.abs(dy[ok]) <= 5) if ok.any() else np.nan,
+                    "median_xs_m": np.median(np.abs(xs[ok])) if ok.any() else np.nan,
+                    "within5_xs_pct": 100 * np.mean(np.abs(xs[ok]) <= 5) if ok.any() else np.nan,
                     "los_acc_pct": 100 * np.nanmean(df[f"{m}_acc"]) if df[f"{m}_acc"].notna().any()
                     else np.nan})
     return pd.DataFrame(out)
 
 
-def print_table(tab):
-    print("\n## Accuracy (session positions; cross-street = |north-south error|)\n")
+def _pct(v):
+    return "-" if not np.isfinite(v) else f"{v:.0f} %"
+
+
+def print_table(tab, initial="fix"):
+    what = "phone Fix session mean" if initial == "fix" else "WLS-all session mean"
+    print(f"\n## Accuracy (session positions; initial position: {what}; cross-street: N-S on the "
+          "campus, across the street axis in Delft)\n")
     print("| scenario | method | n | median 2D (m) | p95 2D (m) | median cross-street (m) "
           "| cross-street <= 5 m | LOS/NLOS accuracy |")
     print("|---|---|---:|---:|---:|---:|---:|---:|")
     for r in tab.itertuples():
         print(f"| {r.scenario} | {r.method} | {r.n} | {r.median_2d_m:.2f} | {r.p95_2d_m:.2f} | "
-              f"{r.median_xs_m:.2f} | {r.within5_xs_pct:.0f} % | {r.los_acc_pct:.0f} % |")
+              f"{r.median_xs_m:.2f} | {_pct(r.within5_xs_pct)} | {_pct(r.los_acc_pct)} |")
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=20)
-    ap.add_argument("--scenarios", default=",".join(SCENARIOS))
+    ap.add_argument("--scenarios", default=",".join(SCENARIOS),
+                    help=f"Comma-separated ids (default {','.join(SCENARIOS)}; DC1/DN1 need ../shared/data).")
     ap.add_argument("--speed-only", action="store_true")
     ap.add_argument("--no-speed", action="store_true")
     ap.add_argument("--radius", type=float, default=None,
-                    help="Uncertainty radius (m); default |fix - WLS| clipped to [3, 15].")
+                    help="Uncertainty radius (m) of the uncertainty-aware masks; default 10.")
     ap.add_argument("--selected-clocks", choices=("held-isb", "constellation"), default="held-isb",
                     help="Clock model of the selection methods' WLS (default: ISBs of WLS-all held).")
+    ap.add_argument("--initial", choices=("fix", "wls"), default="fix",
+                    help="Initial position: the phone's Fix session mean (default, as in the paper) "
+                         "or the WLS-all session mean.")
     ap.add_argument("-v", "--verbose", action="store_true")
     a = ap.parse_args(argv)
     if not a.no_speed:
         bench_speed()
     if a.speed_only:
         return
-    dsm = str(sample_paths()["dsm"])
     tabs = []
-    for sid in a.scenarios.split(","):
-        t0 = time.perf_counter()
-        df = run_scenario(sid, range(a.seeds), dsm, radius_m=a.radius, verbose=a.verbose,
-                          selected_clocks=a.selected_clocks)
-        tabs.append(summarise(df, sid))
-        df.to_csv(f"bench_methods_{sid}.csv", index=False)
-        print(f"{sid}: {a.seeds} seeds in {time.perf_counter() - t0:.0f} s", flush=True)
-        print_table(tabs[-1])
-    print_table(pd.concat(tabs, ignore_index=True))
+    t_all = time.perf_counter()
+    with tempfile.TemporaryDirectory() as tmp:
+        for sid, dsm, xy, cross in scenes(a.scenarios.split(","), tmp):
+            t0 = time.perf_counter()
+            df = run_scenario(sid, range(a.seeds), dsm, truth_xy=xy, cross_az_deg=cross, radius_m=a.radius,
+                              verbose=a.verbose, selected_clocks=a.selected_clocks, initial=a.initial)
+            tabs.append(summarise(df, sid))
+            df.to_csv(f"bench_methods_{sid}.csv", index=False)
+            print(f"{sid}: {a.seeds} seeds in {time.perf_counter() - t0:.0f} s (cross-street azimuth "
+                  f"{cross:.0f} deg)", flush=True)
+            print_table(tabs[-1], a.initial)
+    if tabs:
+        print_table(pd.concat(tabs, ignore_index=True), a.initial)
+    print(f"\ntotal {time.perf_counter() - t_all:.0f} s")
 
 
 if __name__ == "__main__":

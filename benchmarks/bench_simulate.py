@@ -1,5 +1,7 @@
 """Simulator benchmark: numba LOS ray casting vs brute-force numpy sampling, on the sample
-scene and on the Delft AHN3 DSM (built from ``../shared/data/lidar/ahn3_cropped_1.laz`` when present).
+scene and on the Delft AHN3 DSM of ``benchmarks/bench_methods.py`` (both
+``../shared/data/lidar/ahn3_cropped_*.laz`` tiles, highest point per cell, when present),
+at its stations DC1 (canal-side quay street) and DN1 (4 m row-house street).
 
 Prints one table: per scene, rays, agreement, time of the numba kernel and of the brute force,
 their ratio, and a 60-s session's LOS / NLOS / blocked shares at the scene centre.
@@ -16,6 +18,7 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests" / "simulate"))
+sys.path.insert(0, str(ROOT / "benchmarks"))
 
 from test_sim_propagation import brute_blocked  # noqa: E402
 
@@ -29,21 +32,17 @@ def scenes(tmp):
 
     st = {s["station_id"]: s for s in campus_stations()}["HR1"]
     yield "campus HR1", sample_paths()["dsm"], (st["x_m"], st["y_m"])
-    laz = ROOT.parent / "shared" / "data" / "lidar" / "ahn3_cropped_1.laz"
-    if laz.exists():
-        from gisvis.dem.build import build_dem
+    # Delft: the DSM and stations of the proof benchmark (both AHN3 tiles, per-cell max)
+    from bench_methods import DELFT, delft_dsm
 
-        out = Path(tmp) / "delft_dsm.tif"
-        t = time.perf_counter()
-        build_dem(laz, out, res_m=0.5, crs="EPSG:28992", quiet=True)
-        print(f"(Delft DSM built in {time.perf_counter() - t:.1f} s)")
-        arr, grid = load_dsm(out)
-        # a street point: lowest 5 % of the DSM near the centre
-        r0, c0 = grid.height // 2, grid.width // 2
-        win = arr[r0 - 60:r0 + 60, c0 - 60:c0 + 60]
-        rr, cc = np.unravel_index(np.nanargmin(np.where(np.isfinite(win), win, np.inf)), win.shape)
-        x, y = grid.xy(r0 - 60 + rr + 0.5, c0 - 60 + cc + 0.5)
-        yield "Delft AHN3", out, (float(x), float(y))
+    t = time.perf_counter()
+    out = delft_dsm(tmp)
+    if out is None:
+        print("(Delft skipped: ../shared/data/lidar/ahn3_cropped_1/2.laz not found)")
+        return
+    print(f"(Delft DSM built in {time.perf_counter() - t:.1f} s)")
+    for sid, xy in DELFT.items():
+        yield f"Delft {sid}", out, xy
 
 
 def main():

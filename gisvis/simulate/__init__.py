@@ -14,6 +14,8 @@ Submodules load on first use:
 * :mod:`gisvis.simulate.propagation` -- LOS / reflection tracing and C/N0, noise models.
 * :mod:`gisvis.simulate.phone` -- ``PhoneProfile``, ``get_phone``, ``PHONES``.
 * :mod:`gisvis.simulate.logger` -- ``format_gnss_log``, ``read_log``.
+* :mod:`gisvis.simulate.fix` -- ``phone_fixes``, ``filter_positions``: the phone's own
+  ``Fix`` (filtered all-satellite WLS of the logged measurements).
 * :mod:`gisvis.simulate.scenario` -- ``simulate_session``, ``write_session``,
   ``Session``, ``SCENARIOS``, ``scenario_session``.
 """
@@ -23,11 +25,11 @@ from importlib import import_module as _import_module
 _LAZY = {
     "synthetic_nav": "constellation", "write_rinex3_nav": "constellation",
     "PhoneProfile": "phone", "get_phone": "phone", "PHONES": "phone",
-    "read_log": "logger",
+    "read_log": "logger", "phone_fixes": "fix", "filter_positions": "fix",
     "simulate_session": "scenario", "write_session": "scenario", "Session": "scenario",
     "SCENARIOS": "scenario", "scenario_session": "scenario", "read_session": "scenario",
 }
-_SUBMODULES = {"constellation", "propagation", "phone", "logger", "scenario"}
+_SUBMODULES = {"constellation", "propagation", "phone", "logger", "scenario", "fix"}
 
 __all__ = sorted(_LAZY)
 

@@ -107,7 +107,8 @@ def format_gnss_log(epochs, raw, fixes=None, status=None, *, model="simulated", 
         ``carrier_hz``, ``multipath``, ``baseband_cn0_dbhz``, ``isb_ns``,
         ``isb_sigma_ns``, ``code_type``.
     fixes : dict of ndarray, length E, optional
-        ``lat_deg, lon_deg, alt_m, accuracy_m, vaccuracy_m, n_used``.
+        ``lat_deg, lon_deg, alt_m, accuracy_m, vaccuracy_m, n_used``; epochs
+        with a NaN ``lat_deg`` get no ``Fix`` record.
     status : dict of ndarray, optional
         ``epoch, ctype, svid, carrier_hz, cn0_dbhz, az_deg, el_deg, used``.
     model : str
@@ -143,7 +144,7 @@ def format_gnss_log(epochs, raw, fixes=None, status=None, *, model="simulated", 
                 f"{_f(raw['carrier_hz'][j], 1)},,,,{int(raw['multipath'][j])},,{int(raw['ctype'][j])},"
                 f"3.0,{_f(raw['baseband_cn0_dbhz'][j], 1)},{_f(raw['isb_ns'][j], 3)},"
                 f"{_f(raw['isb_sigma_ns'][j], 3)},,,{raw['code_type'][j]},{chip}")
-        if fixes is not None:
+        if fixes is not None and np.isfinite(fixes["lat_deg"][k]):  # no Fix record before the first fix
             lines.append(
                 f"Fix,GPS,{_f(fixes['lat_deg'][k], 9)},{_f(fixes['lon_deg'][k], 9)},{_f(fixes['alt_m'][k], 2)},"
                 f"0.0,{_f(fixes['accuracy_m'][k], 1)},,{int(epochs['utc_ms'][k])},,,{chip},"

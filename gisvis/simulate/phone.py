@@ -63,9 +63,12 @@ class PhoneProfile:
     invalid_fraction : float
         Share of GLONASS / BeiDou measurements logged without a decoded
         time of day / week (rejected by the reader).
-    fix_sigma_m : float
-        Horizontal sigma of the phone's own ``Fix`` (open sky; grows with
-        the NLOS share).
+    fix_q_h_m2ps, fix_q_v_m2ps : float
+        Process noise (m^2/s per axis: east and north, up) of the
+        constant-position Kalman filter that turns the phone's per-epoch
+        all-satellite WLS into its ``Fix`` (:mod:`gisvis.simulate.fix`).
+    fix_floor_m : float
+        Floor of the WLS residual scale and of the reported fix accuracy.
     model : str
         ``Model`` of the log's version line.
     """
@@ -95,7 +98,9 @@ class PhoneProfile:
         "J:L5": -2.0})
     dual_frequency: bool = True
     invalid_fraction: float = 0.02
-    fix_sigma_m: float = 3.0
+    fix_q_h_m2ps: float = 0.5
+    fix_q_v_m2ps: float = 0.5
+    fix_floor_m: float = 1.0
     model: str = "pixel-like"
 
 
@@ -104,10 +109,11 @@ PHONES = {
     "budget-like": PhoneProfile("budget-like", cn0_base_dbhz=25.0, cn0_sigma_db=1.5, sigma_at_30_m=5.0,
                                 prr_sigma_mps=0.2, nlos_prr_sigma_mps=1.0, multipath_sigma_m=3.0,
                                 cn0_threshold_dbhz=19.0, clock_drift_nsps=300.0, dual_frequency=False,
-                                invalid_fraction=0.05, fix_sigma_m=5.0, model="budget-like"),
+                                invalid_fraction=0.05, fix_q_h_m2ps=1.0, fix_q_v_m2ps=1.0,
+                                model="budget-like"),
     "ideal": PhoneProfile("ideal", cn0_sigma_db=0.0, nlos_cn0_sigma_db=0.0, noise_scale=0.0,
                           multipath_sigma_m=0.0, multipath_ratio=0.0, clock_drift_walk_nsps=0.0,
-                          invalid_fraction=0.0, fix_sigma_m=0.0, cn0_threshold_dbhz=0.0,
+                          invalid_fraction=0.0, cn0_threshold_dbhz=0.0,
                           model="ideal"),
 }
 

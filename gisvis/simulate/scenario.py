@@ -22,6 +22,14 @@ Signal model of one measurement (epoch ``k``, satellite ``s``, signal ``f``)::
 * ``e``: code noise ``k 10^(-cn0/20)`` plus, for direct signals, wall-distance
   dependent AR(1) multipath and a coexisting reflection's code error.
 
+The phone's own ``Fix`` records are not drawn around the truth: like a real
+phone's, they are a filtered solution of its own measurements -- a per-epoch
+WLS with every received satellite (reflected ones included) over the logged
+pseudoranges, smoothed by a constant-position Kalman filter whose variance
+gives the reported accuracy (:mod:`gisvis.simulate.fix`).  In a canyon they
+carry the NLOS bias of the all-satellite solution; they involve no random
+draw, so they are deterministic per seed like the rest of the log.
+
 DSM heights are taken as ellipsoidal heights (no geoid model) when the
 truth is turned into ECEF.  Azimuths in the labels are true azimuths; the
 ray casting uses grid azimuths (true minus meridian convergence).
@@ -104,6 +112,12 @@ class Session:
     measurements : pandas.DataFrame
         The simulated rows written to the log (incl. invalid ones) with the
         simulated ``pseudorange_m`` / ``prr_mps`` before encoding.
+    fixes : pandas.DataFrame
+        The phone's ``Fix`` records as :func:`gisvis.gnss.android.read_android`
+        parses the written log (rounded as logged).
+    phone_fix : pandas.DataFrame
+        The same fixes unrounded, one row per epoch (NaN before the first
+        fix), with the underlying WLS position (:mod:`gisvis.simulate.fix`).
     """
 
     raw: pd.DataFrame
@@ -113,6 +127,8 @@ class Session:
     log_text: str
     params: dict
     measurements: pd.DataFrame
+    fixes: pd.DataFrame | None = None
+    phone_fix: pd.DataFrame | None = None
 
 
 def _start_gps(start, start_gps_s):
@@ -375,7 +391,7 @@ def simulate_session(dsm, truth_xy=None, *, start_gps_s=None, start=DEFAULT_STAR
     w_prr = rng.standard_normal(n)
     atten = rng.uniform(*prof.nlos_atten_db, size=n_ser)
     u_inv = rng.uniform(size=n)
-    u_fix = rng.standard_normal((n_ep, 3))
+    rng.standard_normal((n_ep, 3))  # formerly the fix noise; drawn so later draws keep their values
 
     wavelength = C_MPS / carrier
     cn0 = P.cn0_los_dbhz(el_r, base_dbhz=prof.cn0_base_dbhz, slope_dbhz=prof.cn0_slope_dbhz)
@@ -469,20 +485,20 @@ def simulate_session(dsm, truth_xy=None, *, start_gps_s=None, start=DEFAULT_STAR
              "multipath": np.where(has_mp | nlos, 1, 2)[m], "baseband_cn0_dbhz": cn0[m] - 3.0,
              "isb_ns": isb_ns[m], "isb_sigma_ns": np.full(len(m), 2.0),
              "code_type": np.array([_CODE[s] for s in signal[m]], dtype=object)}
-    # Phone's own fix: truth + noise growing with the share of reflected signals.
-    n_nlos = np.bincount(e_row[m], weights=nlos[m].astype(float), minlength=n_ep)
-    n_used = np.bincount(e_row[m], minlength=n_ep)
-    fsig = prof.fix_sigma_m * (1.0 + 3.0 * n_nlos / np.maximum(n_used, 1))
-    fx = rx + _enu_offsets(lat, lon, u_fix * fsig[:, None] * np.array([1.0, 1.0, 1.5]))
-    flat, flon, fh = ecef_to_geodetic(fx[:, 0], fx[:, 1], fx[:, 2])
-    fixes = {"lat_deg": flat, "lon_deg": flon, "alt_m": fh, "accuracy_m": 1.5 * np.maximum(fsig, 1.0),
-             "vaccuracy_m": 2.5 * np.maximum(fsig, 1.0), "n_used": n_used}
     prim = m[~is_sec[m]]
     status = {"epoch": e_row[prim], "ctype": raw_d["ctype"][~is_sec[m]], "svid": svid[prim],
               "carrier_hz": carrier[prim], "cn0_dbhz": cn0[prim], "az_deg": az_r[prim], "el_deg": el_r[prim],
               "used": np.ones(len(prim), int)}
+    # Phone's own fix: a filtered all-satellite WLS of the logged measurements
+    # (gisvis.simulate.fix), so it carries the NLOS bias a real phone's fix has.
+    raw0 = _parse_text(format_gnss_log(epochs, raw_d, None, status, model=prof.model)).raw
+    pf = _phone_fix_table(raw0, nav, prof, gps_tag_ns)
+    fixes = {"lat_deg": pf["lat_deg"].to_numpy(), "lon_deg": pf["lon_deg"].to_numpy(),
+             "alt_m": pf["alt_m"].to_numpy(), "accuracy_m": pf["accuracy_m"].to_numpy(),
+             "vaccuracy_m": pf["vaccuracy_m"].to_numpy(), "n_used": pf["n_used"].to_numpy()}
     text = format_gnss_log(epochs, raw_d, fixes, status, model=prof.model)
-    raw = _parse_text(text)
+    log = _parse_text(text)
+    raw = log.raw
     bar.update()
     bar.close()
 
@@ -514,16 +530,30 @@ def simulate_session(dsm, truth_xy=None, *, start_gps_s=None, start=DEFAULT_STAR
         else "<array>", "crs": grid.crs.to_string(), "dsm_heights": "taken as ellipsoidal",
         "counts_per_satellite_epoch": counts, "n_raw_rows": int(len(m)), "n_valid_rows": int(len(raw)),
     }
-    return Session(raw=raw, labels=labels, truth=truth, nav=nav, log_text=text, params=params, measurements=meas)
+    return Session(raw=raw, labels=labels, truth=truth, nav=nav, log_text=text, params=params, measurements=meas,
+                   fixes=log.fix, phone_fix=pf)
 
 
-def _enu_offsets(lat_deg, lon_deg, enu):
-    la, lo = np.radians(lat_deg), np.radians(lon_deg)
-    e, nn, u = enu[:, 0], enu[:, 1], enu[:, 2]
-    dx = -np.sin(lo) * e - np.sin(la) * np.cos(lo) * nn + np.cos(la) * np.cos(lo) * u
-    dy = np.cos(lo) * e - np.sin(la) * np.sin(lo) * nn + np.cos(la) * np.sin(lo) * u
-    dz = np.cos(la) * nn + np.sin(la) * u
-    return np.column_stack([dx, dy, dz])
+def _phone_fix_table(raw, nav, prof, gps_tag_ns):
+    """:func:`gisvis.simulate.fix.phone_fixes` on every epoch of the log (NaN where none)."""
+    from gisvis.simulate.fix import phone_fixes
+
+    n_ep = len(gps_tag_ns)
+    cols = ("x_ecef_m", "y_ecef_m", "z_ecef_m", "lat_deg", "lon_deg", "alt_m", "accuracy_m", "vaccuracy_m",
+            "wls_x_ecef_m", "wls_y_ecef_m", "wls_z_ecef_m")
+    out = pd.DataFrame({"gps_time_ns": np.asarray(gps_tag_ns, np.int64), **{c: np.full(n_ep, np.nan) for c in cols},
+                        "n_used": np.zeros(n_ep, np.int64)})
+    if len(raw) == 0:
+        return out
+    try:
+        pf = phone_fixes(raw, nav, q_h_m2ps=prof.fix_q_h_m2ps, q_v_m2ps=prof.fix_q_v_m2ps,
+                         floor_m=prof.fix_floor_m)
+    except (InsufficientSatellitesError, EphemerisError):
+        return out  # a phone without a position reports no fix
+    k = np.searchsorted(out["gps_time_ns"].to_numpy(), pf["gps_time_ns"].to_numpy())
+    for c in (*cols, "n_used"):
+        out.loc[k, c] = pf[c].to_numpy()
+    return out
 
 
 def _glonass_channels(nav):
@@ -543,7 +573,7 @@ def _parse_text(text):
     try:
         with os.fdopen(fd, "w", newline="\n") as f:
             f.write(text)
-        return read_android(tmp).raw
+        return read_android(tmp)
     finally:
         os.unlink(tmp)
 
