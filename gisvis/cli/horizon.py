@@ -90,8 +90,10 @@ def point(ctx, dsm, x, y, z, observer_height_m, step_deg, max_distance_m, mode, 
 @click.argument("stations", type=click.Path(dir_okay=False))
 @crs_opt
 @_sweep_options
-@click.option("--chunk-size", "chunk_size", type=int, default=256, show_default=True,
-              help="Stations per chunk (one DSM window and one checkpoint each).")
+@click.option("--chunk-size", "chunk_size", type=int, default=None,
+              help="Stations per chunk (one DSM window and one checkpoint each); default "
+                   "automatic: 4 x max-distance tiles within a memory budget "
+                   "(gisvis.scale.partition.auto_tiling).")
 @click.option("--glyph-scale", "scale_m", type=float, default=None,
               help="Sky-plot glyph radius, m (default 10).")
 @output_opt
@@ -103,7 +105,7 @@ def point(ctx, dsm, x, y, z, observer_height_m, step_deg, max_distance_m, mode, 
 def batch(ctx, dsm, stations, crs, observer_height_m, step_deg, max_distance_m, mode,
           edge_policy, north, curvature, refraction_coeff, chunk_size, scale_m, output,
           overwrite, resume, workers, scheduler, quiet):
-    """Sky masks of every station of STATIONS (CSV or point file) into one .gpkg.
+    """Sky masks of every station of STATIONS (CSV or point file) into one .gpkg or .parquet.
 
     Without --workers/--scheduler the stations run in this process (numba
     threads); a rerun after an interruption resumes from OUTPUT.work/.

@@ -82,6 +82,9 @@ def session_batch_options(help_output: str):
         click.option("--errors", "errors", type=click.Choice(["continue", "raise"]),
                      default="continue", show_default=True,
                      help="Go on after a failing session, or stop at the first."),
+        click.option("--summary-format", "summary_format",
+                     type=click.Choice(["gpkg", "parquet"]), default="gpkg", show_default=True,
+                     help="Merged point summary: GeoPackage or GeoParquet."),
         executor_options, resume_opt, overwrite_opt, quiet_opt,
     ]
     return lambda f: _apply(f, opts)

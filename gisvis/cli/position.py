@@ -156,8 +156,8 @@ def position_session(ctx, log, nav, sp3, clk, dsm, initial, initial_crs, truth, 
                        "sessions_summary.csv/.gpkg.")
 @click.pass_context
 def batch(ctx, sessions, nav, sp3, clk, dsm, initial, initial_crs, truth_crs, crs, mask_deg, corr_min,
-          observer_height_m, step_deg, max_distance_m, mode, weights, drift, out_dir, errors, workers,
-          scheduler, resume, overwrite, quiet):
+          observer_height_m, step_deg, max_distance_m, mode, weights, drift, out_dir, errors,
+          summary_format, workers, scheduler, resume, overwrite, quiet):
     """Position every session of SESSIONS into the folder OUTPUT.
 
     SESSIONS is a folder of session folders (each with gnss_log.txt[.gz] and
@@ -180,5 +180,6 @@ def batch(ctx, sessions, nav, sp3, clk, dsm, initial, initial_crs, truth_crs, cr
             dsm=dsm, initial=initial, initial_crs=initial_crs, truth_crs=truth_crs, crs=crs,
             mask_deg=mask_deg, corr_min=corr_min, observer_height_m=observer_height_m,
             step_deg=step_deg, max_distance_m=max_distance_m, mode=mode, weights=weights, drift=drift,
-            client=client, resume=resume, overwrite=overwrite, progress=show, errors=errors)
-    echo_session_batch(ctx, summary, table, show, f"{SUMMARY_NAME}.gpkg")
+            client=client, resume=resume, overwrite=overwrite, progress=show, errors=errors,
+            summary_format=summary_format)
+    echo_session_batch(ctx, summary, table, show, f"{SUMMARY_NAME}.{summary_format}")

@@ -73,8 +73,8 @@ def shadow_match_session(ctx, log, nav, dsm, initial, half_width_m, spacing_m, m
 @session_batch_options("Output folder: <session_id>.tif/.json and shadow_summary.csv/.gpkg.")
 @click.pass_context
 def batch(ctx, sessions, nav, dsm, initial, half_width_m, spacing_m, mask_deg, cn0_mid_dbhz,
-          cn0_scale_db, cn0_mid_slope_db, estimator, per_epoch, out_dir, errors, workers,
-          scheduler, resume, overwrite, quiet):
+          cn0_scale_db, cn0_mid_slope_db, estimator, per_epoch, out_dir, errors, summary_format,
+          workers, scheduler, resume, overwrite, quiet):
     """Shadow-match every session of SESSIONS into the folder OUTPUT.
 
     SESSIONS is a folder of session folders or a sessions CSV (as for
@@ -94,5 +94,6 @@ def batch(ctx, sessions, nav, dsm, initial, half_width_m, spacing_m, mask_deg, c
             half_width_m=half_width_m, spacing_m=spacing_m, mask_deg=mask_deg,
             cn0_mid_dbhz=cn0_mid_dbhz, cn0_scale_db=cn0_scale_db,
             cn0_mid_slope_db=cn0_mid_slope_db, estimator=estimator, per_epoch=per_epoch,
-            client=client, resume=resume, overwrite=overwrite, progress=show, errors=errors)
-    echo_session_batch(ctx, summary, table, show, ".gpkg")
+            client=client, resume=resume, overwrite=overwrite, progress=show, errors=errors,
+            summary_format=summary_format)
+    echo_session_batch(ctx, summary, table, show, f".{summary_format}")

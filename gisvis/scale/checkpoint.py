@@ -1,11 +1,12 @@
-"""Crash-safe checkpoint of a partitioned batch: part files + a hashed manifest.
+"""Crash-safe checkpoint of a partitioned batch: part files + a hashed, journaled manifest.
 
 A batch writing ``output`` keeps its work in ``<output>.work/``:
 
 * one part file per finished partition (``<prefix><name><suffix>``, e.g.
   ``chunk_00007.npz``), written atomically (temporary file, fsync, rename) by
   whichever process computed it;
-* ``manifest.json``, atomically replaced after each finished partition, with
+* ``manifest.json``, the *base* state, atomically replaced only when the
+  checkpoint is created or compacted:
 
   - ``run_key``: SHA-256 of the parameters, the input's identity and the
     software version; a checkpoint with another key is refused
@@ -13,11 +14,29 @@ A batch writing ``output`` keeps its work in ``<output>.work/``:
   - ``chunks``: partition name -> list of its item (station) ids;
   - ``hashes``: partition name -> SHA-256 of its part file;
   - ``stations``: item id -> a key (e.g. its coordinates) to detect items
-    that changed since the checkpoint.
+    that changed since the checkpoint;
+  - ``generation``: which journal belongs to this base;
 
-Only the manifest says what is done.  A part file written but not yet
-recorded (a kill between the two) is simply overwritten later; a recorded part
-whose file is missing, truncated or altered (hash mismatch) is dropped by
+* ``journal.<generation>.jsonl``, an append-only journal: one line per
+  finished partition (its name, ids, item keys and part hash) or per drop,
+  each line carrying a checksum and fsync'd before the partition counts as
+  done.  Recording a partition therefore costs one short append, not a
+  rewrite of the whole manifest (which made a 100k-station batch quadratic).
+
+The state is the base with the journal replayed on top.  A torn last line (a
+kill in the middle of an append) or any damaged line fails its checksum; it
+and everything after it are ignored (those partitions are simply computed
+again) and cut off before the next append.  :meth:`Checkpoint.compact` folds
+the journal into a new base (new generation, then the old journal is
+deleted; a crash in between leaves the new base and a stale journal that is
+ignored).  It runs when a checkpoint is resumed, and when a session batch
+ends with failed sessions and keeps its work folder; after a successful final
+merge the whole work folder is deleted.  :meth:`Checkpoint.state` /
+:func:`read_state` give the replayed state without touching the files.
+
+Only the manifest + journal say what is done.  A part file written but not
+yet recorded (a kill between the two) is simply overwritten later; a recorded
+part whose file is missing, truncated or altered (hash mismatch) is dropped by
 :meth:`Checkpoint.verify` / :meth:`Checkpoint.read_part` and its items are
 computed again.  So after a kill of the client, of a worker, or of the whole
 machine, rerunning the same command loses and duplicates nothing and redoes
@@ -30,6 +49,7 @@ generic :func:`gisvis.scale.executors.map_partitions` takes one too.
 from __future__ import annotations
 
 import contextlib
+import copy
 import hashlib
 import json
 import logging
@@ -40,11 +60,12 @@ from pathlib import Path
 from ..errors import CheckpointError
 
 __all__ = ["Checkpoint", "run_key", "write_json_atomic", "write_part", "sha256_bytes",
-           "CorruptPartError"]
+           "CorruptPartError", "append_line", "read_state"]
 
 logger = logging.getLogger(__name__)
 
 MANIFEST = "manifest.json"
+JOURNAL = "journal.{}.jsonl"
 
 
 class CorruptPartError(CheckpointError):
@@ -65,6 +86,16 @@ def run_key(obj) -> str:
     return hashlib.sha256(json.dumps(obj, sort_keys=True, default=str).encode()).hexdigest()
 
 
+def _fsync_dir(path: Path) -> None:
+    # make a rename / a new file durable (POSIX); not possible everywhere
+    with contextlib.suppress(OSError, AttributeError):
+        fd = os.open(path, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+
+
 def write_json_atomic(path, obj) -> None:
     """Write JSON to ``path`` via a fsynced temporary file and an atomic rename."""
     path = Path(path)
@@ -74,6 +105,15 @@ def write_json_atomic(path, obj) -> None:
         f.flush()
         os.fsync(f.fileno())
     os.replace(tmp, path)
+    _fsync_dir(path.parent)
+
+
+def append_line(path, line: bytes) -> None:
+    """Append one journal line (bytes ending in ``\\n``) to ``path`` and fsync it."""
+    with open(path, "ab") as f:
+        f.write(line)
+        f.flush()
+        os.fsync(f.fileno())
 
 
 def write_part(path, data: bytes) -> str:
@@ -98,8 +138,103 @@ def write_part(path, data: bytes) -> str:
     return sha256_bytes(data)
 
 
+# -- journal lines ----------------------------------------------------------------------------
+def _encode(entry: dict) -> bytes:
+    body = json.dumps(entry, sort_keys=True, separators=(",", ":"))
+    crc = hashlib.sha256(body.encode()).hexdigest()[:16]
+    return (json.dumps({"c": crc, "e": entry}, sort_keys=True, separators=(",", ":"))
+            + "\n").encode()
+
+
+def _decode(line: bytes):
+    """The entry of one complete journal line, or None if it is torn or damaged."""
+    try:
+        obj = json.loads(line)
+        entry = obj["e"]
+        body = json.dumps(entry, sort_keys=True, separators=(",", ":"))
+        if hashlib.sha256(body.encode()).hexdigest()[:16] != obj["c"]:
+            return None
+        if entry.get("op") not in ("add", "drop"):
+            return None
+        return entry
+    except (ValueError, TypeError, KeyError, AttributeError):
+        return None
+
+
+def _read_journal(path: Path):
+    """(entries, good_bytes, n_bad_lines) of a journal; stops at the first bad line."""
+    try:
+        data = path.read_bytes()
+    except FileNotFoundError:
+        return [], 0, 0
+    except OSError:
+        raise CheckpointError(f"checkpoint journal {path} is unreadable; rerun with "
+                              "resume=False (--no-resume) to start over") from None
+    entries, pos = [], 0
+    while pos < len(data):
+        end = data.find(b"\n", pos)
+        if end < 0:  # torn last line: no newline yet
+            break
+        entry = _decode(data[pos:end])
+        if entry is None:
+            break
+        entries.append(entry)
+        pos = end + 1
+    rest = data[pos:]
+    return entries, pos, (rest.count(b"\n") + (0 if rest.endswith(b"\n") or not rest else 1))
+
+
+def _apply(state: dict, entry: dict) -> None:
+    chunks, hashes, stations = state["chunks"], state["hashes"], state["stations"]
+    if entry["op"] == "add":
+        name = entry["name"]
+        if name in chunks:  # replaced: forget the old items first
+            for sid in chunks[name]:
+                stations.pop(sid, None)
+        ids = list(entry["ids"])
+        chunks[name] = ids
+        hashes[name] = entry["sha256"]
+        keys = entry.get("keys")
+        for sid, k in zip(ids, keys if keys is not None else [None] * len(ids)):
+            stations[sid] = k
+    else:
+        for name in entry["names"]:
+            for sid in chunks.pop(name, []):
+                stations.pop(sid, None)
+            hashes.pop(name, None)
+
+
+def _load(work: Path):
+    """(state, journal entries, good journal bytes, bad lines) of the checkpoint in ``work``."""
+    man_path = work / MANIFEST
+    try:
+        state = json.loads(man_path.read_text())
+        if not isinstance(state, dict):
+            raise ValueError("not an object")
+    except (OSError, ValueError):
+        raise CheckpointError(f"checkpoint {man_path} is unreadable; rerun with "
+                              "resume=False (--no-resume) to start over") from None
+    for k in ("chunks", "hashes", "stations"):
+        state.setdefault(k, {})
+    gen = int(state.setdefault("generation", 0))
+    entries, good, bad = _read_journal(work / JOURNAL.format(gen))
+    for e in entries:
+        _apply(state, e)
+    return state, entries, good, bad
+
+
+def read_state(work) -> dict:
+    """The replayed checkpoint state in ``work`` (manifest + journal), read only.
+
+    A dict like the manifest: ``run_key``, ``chunks``, ``hashes``, ``stations``
+    and the stored metadata.  Raises :class:`CheckpointError` when the
+    manifest is missing or unreadable.
+    """
+    return _load(Path(work))[0]
+
+
 class Checkpoint:
-    """The manifest and part files of one batch (see the module docstring).
+    """The manifest, journal and part files of one batch (see the module docstring).
 
     Build it with :meth:`open`.  Not safe for two runs at once.
 
@@ -108,31 +243,40 @@ class Checkpoint:
     work : Path
         The work folder.
     manifest : dict
-        The manifest as loaded or created.
+        The state as loaded or created.
     writer : callable, optional
-        ``writer(path, obj)`` replacing :func:`write_json_atomic` (tests inject
-        crashes here).
+        ``writer(path, obj)`` replacing :func:`write_json_atomic` for the base
+        manifest (tests inject crashes here).
+    appender : callable, optional
+        ``appender(path, line_bytes)`` replacing :func:`append_line` for the
+        journal (tests inject crashes here).
     prefix, suffix : str
         Part file name around the partition name.
     """
 
-    def __init__(self, work, manifest: dict, *, writer=None, prefix: str = "chunk_",
-                 suffix: str = ".npz"):
+    def __init__(self, work, manifest: dict, *, writer=None, appender=None,
+                 prefix: str = "chunk_", suffix: str = ".npz"):
         self.work = Path(work)
         self.manifest = manifest
         self._writer = writer or write_json_atomic
+        self._appender = appender or append_line
         self.prefix = prefix
         self.suffix = suffix
         manifest.setdefault("hashes", {})
         manifest.setdefault("chunks", {})
         manifest.setdefault("stations", {})
+        manifest.setdefault("generation", 0)
+        self.n_journal = 0  # lines in the current journal
 
     # -- construction ---------------------------------------------------------------------
     @classmethod
     def open(cls, work, *, key: str, meta: dict | None = None, resume: bool = True,
              overwrite: bool = False, version: int = 2, what: str = "input", writer=None,
-             prefix: str = "chunk_", suffix: str = ".npz") -> "Checkpoint":
+             appender=None, prefix: str = "chunk_", suffix: str = ".npz") -> "Checkpoint":
         """Load the checkpoint in ``work`` or start a fresh one.
+
+        A resumed checkpoint is compacted (journal folded into the manifest)
+        and a torn journal tail is dropped.
 
         Parameters
         ----------
@@ -151,6 +295,8 @@ class Checkpoint:
             Manifest layout version (part of the stored data).
         what : str
             Name of the input in messages ("DSM", "point cloud").
+        writer, appender : callable, optional
+            See the class.
 
         Raises
         ------
@@ -160,16 +306,10 @@ class Checkpoint:
         """
         work = Path(work)
         meta = dict(meta or {})
-        man_path = work / MANIFEST
         manifest = None
-        if work.exists() and man_path.is_file() and resume:
-            try:
-                manifest = json.loads(man_path.read_text())
-                if not isinstance(manifest, dict):
-                    raise ValueError("not an object")
-            except (OSError, ValueError):
-                raise CheckpointError(f"checkpoint {man_path} is unreadable; rerun with "
-                                      "resume=False (--no-resume) to start over") from None
+        bad = 0
+        if work.exists() and (work / MANIFEST).is_file() and resume:
+            manifest, _, _, bad = _load(work)
             if manifest.get("run_key") != key:
                 if not overwrite:
                     src = manifest.get("dsm") or manifest.get("input") or {}
@@ -186,10 +326,15 @@ class Checkpoint:
                 shutil.rmtree(work)
             work.mkdir(parents=True)
             manifest = {"run_key": key, **meta, "chunks": {}, "hashes": {}, "stations": {},
-                        "version": version}
-        ck = cls(work, manifest, writer=writer, prefix=prefix, suffix=suffix)
+                        "version": version, "generation": 0}
+        ck = cls(work, manifest, writer=writer, appender=appender, prefix=prefix, suffix=suffix)
         if fresh:
             ck.save()
+        else:
+            if bad:
+                logger.warning("checkpoint journal in %s: %d torn or damaged line(s) ignored; "
+                               "their partitions will be recomputed", work, bad)
+            ck.compact()
         return ck
 
     # -- state ----------------------------------------------------------------------------
@@ -212,6 +357,15 @@ class Checkpoint:
     def manifest_path(self) -> Path:
         return self.work / MANIFEST
 
+    @property
+    def journal_path(self) -> Path:
+        """The journal of the current generation."""
+        return self.work / JOURNAL.format(int(self.manifest["generation"]))
+
+    def state(self) -> dict:
+        """A copy of the current state (as :func:`read_state` would replay it)."""
+        return copy.deepcopy(self.manifest)
+
     def part_path(self, name: str) -> Path:
         """Path of the part file of partition ``name``."""
         return self.work / f"{self.prefix}{name}{self.suffix}"
@@ -221,12 +375,33 @@ class Checkpoint:
         return 1 + max((int(k) for k in self.chunks if str(k).isdigit()), default=-1)
 
     def save(self) -> None:
-        """Atomically replace the manifest on disk."""
+        """Atomically replace the base manifest on disk (the journal is left alone)."""
         self._writer(self.manifest_path, self.manifest)
+
+    def compact(self) -> None:
+        """Fold the journal into a new base manifest and start an empty journal.
+
+        Crash-safe: the new base (next generation) is renamed into place first;
+        the old journal, no longer referenced, is deleted after.
+        """
+        old = self.journal_path
+        self.manifest["generation"] = int(self.manifest["generation"]) + 1
+        self.save()
+        self.n_journal = 0
+        for p in self.work.glob(JOURNAL.format("*")):
+            if p != self.journal_path:
+                with contextlib.suppress(OSError):
+                    p.unlink()
+        with contextlib.suppress(OSError):
+            old.unlink()
+
+    def _append(self, entry: dict) -> None:
+        self._appender(self.journal_path, _encode(entry))
+        self.n_journal += 1
 
     # -- updates --------------------------------------------------------------------------
     def record(self, name: str, ids, sha256: str, keys=None) -> None:
-        """Mark partition ``name`` finished (its part file already written) and save.
+        """Mark partition ``name`` finished (its part file already written): one journal line.
 
         Parameters
         ----------
@@ -239,25 +414,25 @@ class Checkpoint:
             One key per id (stored in ``stations``); default None each.
         """
         ids = [str(i) for i in ids]
-        keys = [None] * len(ids) if keys is None else list(keys)
-        self.chunks[name] = ids
-        self.hashes[name] = sha256
-        for sid, k in zip(ids, keys):
-            self.stations[sid] = k
-        self.save()
+        keys = None if keys is None else list(keys)
+        if keys is not None and len(keys) != len(ids):
+            raise ValueError(f"{len(keys)} keys for {len(ids)} ids")
+        entry = {"op": "add", "name": str(name), "ids": ids, "sha256": sha256, "keys": keys}
+        # round-trip through JSON first, so memory holds exactly what a replay gives
+        entry = json.loads(json.dumps(entry, default=str))
+        self._append(entry)
+        _apply(self.manifest, entry)
 
     def drop(self, names) -> None:
-        """Forget partitions (their items become unfinished) and save."""
-        names = [n for n in names if n in self.chunks]
+        """Forget partitions (their items become unfinished): one journal line."""
+        names = [str(n) for n in names if n in self.chunks]
         if not names:
             return
+        self._append({"op": "drop", "names": names})
+        _apply(self.manifest, {"op": "drop", "names": names})
         for n in names:
-            for sid in self.chunks.pop(n):
-                self.stations.pop(sid, None)
-            self.hashes.pop(n, None)
             with contextlib.suppress(OSError):
                 self.part_path(n).unlink()
-        self.save()
 
     # -- integrity ------------------------------------------------------------------------
     def _check(self, name: str) -> bytes:

@@ -17,14 +17,21 @@
 3. Finished tiles are written window by window with
    :func:`gisvis.rasterio_io.raster_window_writer` (atomic; COG by default).
 
-The result equals the untiled :func:`gisvis.dem.build.build_dem` wherever
-the buffer holds every Delaunay neighbour a tile's cells need: the default
-``buffer_m = max(10 * spacing, 4 * res_m, 3 * max_edge_m)`` (spacing = mean
-point spacing from the header count) is the same heuristic
-:func:`~gisvis.dem.build.build_dem` starts its tiles with; unlike it, the
-buffer is not verified and grown here, so in sparse or very uneven clouds
-give ``buffer_m`` explicitly (or ``max_edge_m``).  ``method="max"`` needs
-no buffer and is always exact.
+The result equals the untiled :func:`gisvis.dem.build.build_dem` bit for
+bit: each tile is rasterized by the same verified tile engine as
+:func:`~gisvis.dem.build.build_dem`'s tiling (``gisvis.dem.build._TileEngine``:
+every triangle that sets an interior cell has a circumdisk that reaches no
+unseen part of the data's convex hull, and the buffer doubles until that
+holds).  The buffer starts at ``buffer_m`` (default ``max(10 * spacing,
+4 * res_m, 3 * max_edge_m)``, spacing = mean point spacing from the header
+count); the spill files hold a little more (``buffer_m + 2 * res_m``), so a
+tile whose first buffer verifies reads only its own file, and a tile whose
+buffer has to grow gathers the points of its neighbours' files (each point
+from the file of the tile it lies in, so none twice).  Sparse or very uneven
+clouds only cost time, never correctness; ``method="max"`` needs no buffer.
+The convex hull (for clouds without ``max_edge_m``) is accumulated during the
+spill pass.  Exactly cocircular points, where the Delaunay triangulation is
+not unique, are the one case this cannot cover (as for ``build_dem``).
 """
 
 from __future__ import annotations
@@ -66,8 +73,20 @@ def _tile_windows(grid: Grid, n: int):
     return out, nty, ntx
 
 
-def _spill(input, spill, grid, n, nty, ntx, buf, crs, classes, chunk_size, progress):
-    """Append every point to the file of each tile whose buffered bounds hold it."""
+def _core_tiles(x, y, grid, tile_m, nty, ntx):
+    """(ty, tx) of the tile each point lies in (points on the far edges: the last tile)."""
+    tx = np.clip(np.floor((x - grid.x0) / tile_m), 0, ntx - 1).astype(np.int64)
+    ty = np.clip(np.floor((grid.y_top - y) / tile_m), 0, nty - 1).astype(np.int64)
+    return ty, tx
+
+
+def _spill(input, spill, grid, n, nty, ntx, buf, crs, classes, chunk_size, progress,
+           extent=None, need_hull=False):
+    """Append every point to the file of each tile whose buffered bounds hold it.
+
+    ``extent`` (a ``gisvis.dem.build._Extent``), when given, grows by every
+    chunk (bounding box, count and, with ``need_hull``, the convex hull).
+    """
     from tqdm.auto import tqdm
 
     from .. import pointcloud
@@ -82,6 +101,8 @@ def _spill(input, spill, grid, n, nty, ntx, buf, crs, classes, chunk_size, progr
                                                  classes=classes):
             x, y, z = part.x, part.y, part.z
             n_read += x.size
+            if extent is not None:
+                extent.merge(x, y, need_hull)
             xyz = np.column_stack((x, y, z))
             tx_lo = np.clip(np.floor((x - buf - grid.x0) / tile_m), 0, ntx - 1).astype(np.int64)
             tx_hi = np.clip(np.floor((x + buf - grid.x0) / tile_m), 0, ntx - 1).astype(np.int64)
@@ -113,9 +134,68 @@ def _spill(input, spill, grid, n, nty, ntx, buf, crs, classes, chunk_size, progr
     return counts, n_read
 
 
-def _dem_tile(item, grid_args, method, max_edge_m, dedup, workers):
-    """Rasterize one tile from its spill file -> (float32 array, meta)."""
-    from ..dem.build import points_to_dem
+class _SpillPoints:
+    """``points_in(bounds)`` for the tile engine, served from the spill files.
+
+    A class rather than a closure so that dask can ship it to a worker.
+    Bounds inside the tile's own spill region are served from its own file;
+    wider bounds (a grown buffer) gather, from each tile file they touch,
+    the points lying in that tile, so no point is taken twice.
+    """
+
+    def __init__(self, spill, grid_args, n, nty, ntx, spill_buf, tid, dedup):
+        self.spill, self.grid_args, self.n = str(spill), grid_args, n
+        self.nty, self.ntx, self.spill_buf, self.tid, self.dedup = nty, ntx, spill_buf, tid, dedup
+        self.files_read = 0
+        self._own = None
+
+    def _load(self, t):
+        path = os.path.join(self.spill, f"{t}.bin")
+        if not os.path.exists(path):
+            return np.empty((0, 3))
+        self.files_read += 1
+        return np.fromfile(path, dtype=np.float64).reshape(-1, 3)
+
+    def __call__(self, b):
+        from ..dem.tin import dedup_points
+
+        g = Grid(*self.grid_args)
+        tile_m = self.n * g.res
+        ty, tx = divmod(self.tid, self.ntx)
+        # own spill region (tile grown by spill_buf), less a cell for rounding
+        sb = self.spill_buf - g.res
+        ox0, oy1 = g.x0 + tx * tile_m, g.y_top - ty * tile_m
+        own = (ox0 - sb, oy1 - tile_m - sb, ox0 + tile_m + sb, oy1 + sb)
+        if b[0] >= own[0] and b[1] >= own[1] and b[2] <= own[2] and b[3] <= own[3]:
+            if self._own is None:
+                self._own = self._load(self.tid)
+            xyz = self._own
+        else:
+            tx0, tx1 = (int(np.clip(np.floor((v - g.x0) / tile_m), 0, self.ntx - 1))
+                        for v in (b[0], b[2]))
+            ty0, ty1 = (int(np.clip(np.floor((g.y_top - v) / tile_m), 0, self.nty - 1))
+                        for v in (b[3], b[1]))
+            parts = []
+            for t_y in range(ty0, ty1 + 1):
+                for t_x in range(tx0, tx1 + 1):
+                    a = self._load(t_y * self.ntx + t_x)
+                    if len(a):
+                        cy, cx = _core_tiles(a[:, 0], a[:, 1], g, tile_m, self.nty, self.ntx)
+                        parts.append(a[(cy == t_y) & (cx == t_x)])
+            xyz = np.concatenate(parts) if parts else np.empty((0, 3))
+        m = ((xyz[:, 0] >= b[0]) & (xyz[:, 0] <= b[2]) & (xyz[:, 1] >= b[1])
+             & (xyz[:, 1] <= b[3]))
+        x, y, z = xyz[m, 0].copy(), xyz[m, 1].copy(), xyz[m, 2].copy()
+        return dedup_points(x, y, z, self.dedup)
+
+
+def _dem_tile(item, grid_args, method, max_edge_m, dedup, workers, tin=None):
+    """Rasterize one tile from its spill file -> (float32 array, meta).
+
+    ``tin`` = ``(extent, buffer_m, spill_buf, n, nty, ntx, serial, spill_dir)`` for
+    ``method="tin"``: the tile goes through the verified tile engine.
+    """
+    from ..dem.build import _TileEngine, points_to_dem
     from .executors import peak_rss_mb
 
     (tid, window), path = item
@@ -124,11 +204,23 @@ def _dem_tile(item, grid_args, method, max_edge_m, dedup, workers):
     h, w = window[2], window[3]
     t0 = time.perf_counter()
     n_pts = 0
+    retries = 0
     out = np.full((h, w), np.nan, np.float32)
-    if path is not None and os.path.exists(path):
+    if method == "tin" and tin is not None:
+        extent, buffer_m, spill_buf, n, nty, ntx, serial, spill_dir = tin
+        if path is not None and os.path.exists(path):
+            n_pts = os.path.getsize(path) // 24
+        engine = _TileEngine(g, max_edge_m, extent, buffer_m=buffer_m, serial=serial)
+        points_in = _SpillPoints(spill_dir, grid_args, n, nty, ntx, spill_buf, tid, dedup)
+        try:
+            out = engine.run(window, points_in).astype(np.float32)
+        except DegenerateGeometryError:
+            pass  # too few distinct points in the whole cloud: nodata
+        retries = engine.retries
+    elif path is not None and os.path.exists(path):
         xyz = np.fromfile(path, dtype=np.float64).reshape(-1, 3)
         n_pts = len(xyz)
-        if n_pts >= (1 if method == "max" else 3):
+        if n_pts >= 1:
             try:
                 dem, _ = points_to_dem((xyz[:, 0].copy(), xyz[:, 1].copy(), xyz[:, 2].copy()),
                                        method=method, max_edge_m=max_edge_m, dedup=dedup,
@@ -138,14 +230,15 @@ def _dem_tile(item, grid_args, method, max_edge_m, dedup, workers):
                 pass  # collinear or too few distinct points: the tile stays nodata
         del xyz
     return out, {"points": n_pts, "seconds": time.perf_counter() - t0, "pid": os.getpid(),
-                 "peak_rss_mb": peak_rss_mb()}
+                 "peak_rss_mb": peak_rss_mb(), "retries": retries}
 
 
-def _dem_tile_task(item, grid_args, method, max_edge_m, dedup, workers, single_thread):
+def _dem_tile_task(item, grid_args, method, max_edge_m, dedup, workers, single_thread,
+                   tin=None):
     if single_thread:
         import numba
         numba.set_num_threads(1)
-    return _dem_tile(item, grid_args, method, max_edge_m, dedup, workers)
+    return _dem_tile(item, grid_args, method, max_edge_m, dedup, workers, tin)
 
 
 def build_dem_streamed(input, output, *, res_m: float = 0.5, crs=None, method: str = "tin",
@@ -176,8 +269,10 @@ def build_dem_streamed(input, output, *, res_m: float = 0.5, crs=None, method: s
     tile_size_m : float
         Side of the processing tiles (rounded to whole cells).
     buffer_m : float, optional
-        Points beyond each tile's edge included in its triangulation; default
-        ``max(10 * spacing, 4 * res_m, 3 * max_edge_m)`` (0 for ``"max"``).
+        First buffer of each tile's triangulation (points beyond the tile's
+        edge); default ``max(10 * spacing, 4 * res_m, 3 * max_edge_m)`` (0 for
+        ``"max"``).  A tile whose triangles cannot be verified with it doubles
+        it (module docstring), so a small value costs time, not accuracy.
     cog : bool
         Write a Cloud Optimized GeoTIFF.
     overwrite : bool
@@ -213,7 +308,8 @@ def build_dem_streamed(input, output, *, res_m: float = 0.5, crs=None, method: s
 def run_dem_streamed(input, output, **kw):
     """:func:`build_dem_streamed` returning a :class:`~gisvis.scale.executors.RunSummary`.
 
-    ``n_items`` counts points read, ``worker_peak_rss_mb`` maps process id to
+    ``n_items`` counts points read, ``recomputed_partitions`` the tiles whose
+    buffer had to grow to verify, ``worker_peak_rss_mb`` maps process id to
     peak resident memory (MiB) of every process that ran tiles (this one
     included when in-process).
     """
@@ -270,13 +366,23 @@ def run_dem_streamed(input, output, **kw):
 
     spill = Path(tempfile.mkdtemp(prefix=f".{output.name}.spill.", dir=output.parent))
     try:
-        counts, n_read = _spill(input, spill, grid, n, nty, ntx, buf, opts["crs"], classes,
-                                int(opts["chunk_size"]), progress)
+        extent = None
+        spill_buf = buf
+        if method == "tin":
+            from ..dem.build import _Extent
+            extent = _Extent(None)
+            if max_edge_m is not None:  # the engine's emptiness argument needs this much
+                buf = max(buf, max_edge_m + res_m)
+            spill_buf = buf + 2 * res_m  # a margin so a first-try tile reads only its file
+        counts, n_read = _spill(input, spill, grid, n, nty, ntx, spill_buf, opts["crs"],
+                                classes, int(opts["chunk_size"]), progress, extent=extent,
+                                need_hull=max_edge_m is None)
         summary.n_items = int(n_read)
         items = [((tid, win), str(spill / f"{tid}.bin") if counts[tid] else None)
                  for tid, win in tiles]
         grid_args = (grid.x0, grid.y_top, grid.res, grid.width, grid.height, grid.crs)
         any_value = False
+        n_grown = 0
         t0 = time.perf_counter()
         with get_executor(client=opts["client"], workers=opts["workers"],
                           scheduler=opts["scheduler"]) as ex:
@@ -285,7 +391,9 @@ def run_dem_streamed(input, output, **kw):
             summary.dashboard_link = ex.dashboard_link
             dask = ex.kind == "dask"
             # in-process: let points_to_dem fork its own workers; on dask one process per task
-            args = (grid_args, method, max_edge_m, opts["dedup"], 1 if dask else None, dask)
+            tin = None if method != "tin" else (extent, buf, spill_buf, n, nty, ntx, dask,
+                                                 str(spill))
+            args = (grid_args, method, max_edge_m, opts["dedup"], 1 if dask else None, dask, tin)
             with raster_window_writer(output, grid, tags=tags, cog=opts["cog"],
                                       overwrite=opts["overwrite"]) as dst, \
                     tqdm(total=len(items), desc="DEM tiles", unit="tile",
@@ -295,6 +403,7 @@ def run_dem_streamed(input, output, **kw):
                         max_in_flight=2 * ex.n_workers + 2):
                     any_value = any_value or bool(np.isfinite(arr).any())
                     dst.write_window(arr, win[0], win[1])
+                    n_grown += meta.get("retries", 0) > 0
                     pid = meta["pid"]
                     summary.worker_peak_rss_mb[pid] = max(
                         summary.worker_peak_rss_mb.get(pid, 0.0), meta["peak_rss_mb"])
@@ -305,11 +414,12 @@ def run_dem_streamed(input, output, **kw):
                         f"or max_edge_m too small for the point spacing)")
         summary.compute_seconds = time.perf_counter() - t0
         summary.n_computed = int(n_read)
+        summary.recomputed_partitions = int(n_grown)  # tiles whose buffer had to grow
     finally:
         shutil.rmtree(spill, ignore_errors=True)
     summary.worker_peak_rss_mb.setdefault(os.getpid(), peak_rss_mb())
     summary.seconds = time.perf_counter() - t_start
-    logger.info("streamed DEM: %d points, %d tiles of %d x %d cells (buffer %.1f m), %.1f s, "
-                "peak RSS %.0f MiB", summary.n_items, len(tiles), n, n, buf, summary.seconds,
-                max(summary.worker_peak_rss_mb.values()))
+    logger.info("streamed DEM: %d points, %d tiles of %d x %d cells (buffer %.1f m, grown "
+                "for %d tiles), %.1f s, peak RSS %.0f MiB", summary.n_items, len(tiles), n, n,
+                buf, n_grown, summary.seconds, max(summary.worker_peak_rss_mb.values()))
     return summary

@@ -23,8 +23,8 @@ Plugging a batch in
 :class:`~gisvis.scale.checkpoint.Checkpoint`.  With a checkpoint the function
 must return ``(part_bytes, meta)``: the bytes are written as the partition's
 part file *on the worker* (atomically, hashed) and only the hash and ``meta``
-travel back; the client records the partition in the manifest as soon as it
-arrives.  Partitions already recorded (and verified) are skipped.  A future
+travel back; the client records the partition (one fsync'd journal line) as
+soon as it arrives.  Partitions already recorded (and verified) are skipped.  A future
 ``position batch`` or ``shadow-match batch`` partitions its epochs or
 stations, writes a function ``f(partition, *args) -> (bytes, meta)``, and
 assembles the final output from :meth:`Checkpoint.read_part`, exactly as

@@ -40,35 +40,80 @@ def _partition_task(part, dsm_ref, kw):
 
 
 def run_horizon_batch(dsm, stations, output, *, client=None, workers=None, scheduler=None,
+                      block_size_m=None, chunk_size=None, memory_mb: float = 400.0,
                       **kwargs):
     """:func:`gisvis.horizon.batch.horizon_batch`, returning a run summary.
 
     Parameters
     ----------
     dsm, stations, output
-        As in :func:`~gisvis.horizon.batch.horizon_batch`.
+        As in :func:`~gisvis.horizon.batch.horizon_batch` (``output`` a
+        ``.gpkg`` or ``.parquet``).
     client, workers, scheduler
         Executor (at most one; none = in-process), see
         :func:`gisvis.scale.executors.get_executor`.
+    block_size_m, chunk_size : optional
+        Tiling of the stations.  When neither is given they are chosen by
+        :func:`gisvis.scale.partition.auto_tiling` (tiles ``4 *
+        max_distance_m`` wide, capped so that window + results fit
+        ``memory_mb``): each partition then reads 2.25 DSM cells per tile
+        cell instead of 4 with ``horizon_batch``'s defaults (``2 *
+        max_distance_m``, 256 stations).  Results are the same for any
+        tiling.
+    memory_mb : float
+        Budget of one partition's window and results for the automatic tiling.
     **kwargs
         Every other keyword of :func:`~gisvis.horizon.batch.horizon_batch`.
 
     Returns
     -------
     RunSummary
-        ``.output`` is the GeoPackage; ``.line()`` one summary line.
+        ``.output`` is the GeoPackage / GeoParquet; ``.line()`` one summary line.
     """
     import inspect
 
     from ..horizon import batch as B
+    from ..errors import ParameterError
 
     sig = inspect.signature(B.horizon_batch)
     unknown = set(kwargs) - set(sig.parameters)
     if unknown:
-        from ..errors import ParameterError
         raise ParameterError(f"unknown keyword(s) for horizon_batch: {sorted(unknown)}")
+    if block_size_m is None and chunk_size is None:
+        block_size_m, chunk_size = _auto_tiling(dsm, kwargs, memory_mb)
+    elif chunk_size is None:
+        chunk_size = sig.parameters["chunk_size"].default
     bound = sig.bind(dsm, stations, output, client=client, workers=workers,
-                     scheduler=scheduler, **kwargs)
+                     scheduler=scheduler, block_size_m=block_size_m, chunk_size=chunk_size,
+                     **kwargs)
     bound.apply_defaults()
     args = dict(bound.arguments)
     return B._run_batch(args.pop("dsm"), args.pop("stations"), args.pop("output"), **args)
+
+
+def _auto_tiling(dsm, kwargs, memory_mb):
+    """(block_size_m, chunk_size) from :func:`~gisvis.scale.partition.auto_tiling`."""
+    import math
+    import os
+
+    from .partition import auto_tiling
+
+    maxd = kwargs.get("max_distance_m", 300.0)
+    step = kwargs.get("step_deg", 1.0)
+    if isinstance(dsm, (str, os.PathLike)):
+        from ..rasterio_io import open_raster_grid
+        res = open_raster_grid(dsm)[0].res
+    else:
+        try:
+            res = dsm[1].res
+        except (TypeError, IndexError, AttributeError):
+            return None, 256  # horizon_batch reports the bad DSM
+    try:
+        n_az = max(1, int(round(360.0 / float(step))))
+        ok = math.isfinite(float(maxd)) and float(maxd) > 0
+    except (TypeError, ValueError):
+        ok = False
+    if not ok:
+        return None, 256  # horizon_batch reports the bad parameter
+    # per station: 7 arrays of n_az float64, held as masks, as npz and in the kernel output
+    return auto_tiling(float(maxd), float(res), 3 * 7 * 8 * n_az, memory_mb=memory_mb)

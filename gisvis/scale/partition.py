@@ -24,7 +24,8 @@ import numpy as np
 from ..errors import ParameterError
 from ..grid import Grid
 
-__all__ = ["Partition", "station_tiles", "buffered_window", "partition_stations"]
+__all__ = ["Partition", "station_tiles", "buffered_window", "partition_stations",
+           "auto_tiling", "raster_values_at"]
 
 
 @dataclass(frozen=True)
@@ -166,4 +167,97 @@ def partition_stations(xs, ys, *, tile_size_m: float, max_per_partition: int,
         out.append(Partition(index=i, name=f"{start + i:0{width}d}", rows=rows, tile=tile,
                              bounds=(float(px.min()), float(py.min()), float(px.max()),
                                      float(py.max())), window=win))
+    return out
+
+
+def auto_tiling(buffer_m: float, res_m: float, bytes_per_item: float, *,
+                memory_mb: float = 400.0, min_tile_m: float | None = None) -> tuple[float, int]:
+    """Tile side and partition cap that keep the DSM read per station small.
+
+    A partition reads its tile grown by ``buffer_m`` on each side, so the
+    cells read per cell of tile are ``((T + 2 b) / T)^2``: 4 for the old
+    ``T = 2 b``, 2.25 for ``T = 4 b``.  Larger tiles read less per station
+    but hold a larger window (float32 on disk, float64 in memory: ~12 bytes
+    a cell) and more stations (``bytes_per_item`` each) in memory at once.
+    The tile is ``4 * buffer_m``, shrunk until the window takes at most half
+    of ``memory_mb``; the cap lets the other half hold the results.
+
+    Parameters
+    ----------
+    buffer_m : float
+        Reach around the stations (``max_distance_m``).
+    res_m : float
+        DSM cell size.
+    bytes_per_item : float
+        Memory of one station's result (all copies).
+    memory_mb : float
+        Budget per task for window + results, MiB.
+    min_tile_m : float, optional
+        Smallest tile (default 64 cells).
+
+    Returns
+    -------
+    tile_size_m : float
+    max_per_partition : int
+    """
+    buffer_m = _positive("buffer_m", buffer_m)
+    res_m = _positive("res_m", res_m)
+    budget = _positive("memory_mb", memory_mb) * 2**20 / 2
+    min_tile_m = 64 * res_m if min_tile_m is None else _positive("min_tile_m", min_tile_m)
+    side_cells = math.sqrt(budget / 12.0)  # window side that fits the budget
+    tile = min(4.0 * buffer_m, side_cells * res_m - 2 * buffer_m - 4 * res_m)
+    tile = max(tile, min_tile_m)
+    cap = int(max(256, min(16384, budget // max(float(bytes_per_item), 1.0))))
+    return float(tile), cap
+
+
+_VALUES_CACHE_MB = 32
+
+
+def raster_values_at(path, rows, cols) -> np.ndarray:
+    """Band-1 values of a raster file at integer cells, reading each block once.
+
+    Equal to reading every cell on its own (``src.read(1, window=1 x 1)``) with
+    nodata and non-finite values as NaN, but cells are grouped by the file's
+    internal block, so 10^5 stations cost one decode per touched block instead
+    of one read call each.
+
+    Parameters
+    ----------
+    path : path-like
+        A raster (a tiled GeoTIFF reads best).
+    rows, cols : array_like of int
+        Cell indices, inside the raster.
+
+    Returns
+    -------
+    ndarray of float64
+    """
+    import rasterio
+    from rasterio.windows import Window
+
+    rows = np.asarray(rows, np.int64)
+    cols = np.asarray(cols, np.int64)
+    out = np.full(rows.shape, np.nan)
+    if rows.size == 0:
+        return out
+    # each block is decoded once here: GDAL's block cache (5 % of RAM by default)
+    # would only fill the process's memory
+    with rasterio.Env(GDAL_CACHEMAX=_VALUES_CACHE_MB), rasterio.open(path) as src:
+        bh, bw = src.block_shapes[0]
+        nodata = src.nodata
+        key = (rows // bh) * (src.width // bw + 1) + cols // bw
+        order = np.argsort(key, kind="stable")
+        k = key[order]
+        starts = np.flatnonzero(np.r_[True, k[1:] != k[:-1]])
+        ends = np.r_[starts[1:], k.size]
+        for s, e in zip(starts, ends):
+            idx = order[s:e]
+            r, c = rows[idx], cols[idx]
+            r0, c0 = int(r.min()), int(c.min())
+            a = src.read(1, window=Window(c0, r0, int(c.max()) - c0 + 1, int(r.max()) - r0 + 1))
+            out[idx] = a[r - r0, c - c0]
+    if nodata is not None:
+        out[out == nodata] = np.nan
+    out[~np.isfinite(out)] = np.nan
     return out

@@ -116,7 +116,8 @@ def run_position_batch(sessions, out_dir, *, nav=None, sp3=None, clk=None, dsm=N
                        initial=None, initial_crs=None, truth_crs=None, client=None,
                        workers: int | None = None, scheduler: str | None = None,
                        resume: bool = True, overwrite: bool = False, progress: bool = True,
-                       errors: str = "continue", **run_position_kwargs) -> BatchResult:
+                       errors: str = "continue", summary_format: str = "gpkg",
+                       **run_position_kwargs) -> BatchResult:
     """Position every session of ``sessions`` into ``out_dir``, on dask or in-process.
 
     Parameters
@@ -152,6 +153,9 @@ def run_position_batch(sessions, out_dir, *, nav=None, sp3=None, clk=None, dsm=N
         tqdm bar over sessions (partitions done / total).
     errors : {"continue", "raise"}
         Record a failing session and go on, or stop the batch with its error.
+    summary_format : {"gpkg", "parquet"}
+        The merged point summary: a GeoPackage (one layer per solution) or
+        one GeoParquet table (layers stacked, column ``layer``).
     **run_position_kwargs
         Every other keyword of :func:`~gisvis.gnss.position.run_position`
         (``mask_deg``, ``corr_min``, ``observer_height_m``, ``mode``...),
@@ -189,7 +193,8 @@ def run_position_batch(sessions, out_dir, *, nav=None, sp3=None, clk=None, dsm=N
                              outputs_of=outputs_of, write_summary=_write_summary,
                              sessions_name=_name(sessions, len(specs)), label="position batch",
                              client=client, workers=workers, scheduler=scheduler, resume=resume,
-                             overwrite=overwrite, progress=progress, errors=errors)
+                             overwrite=overwrite, progress=progress, errors=errors,
+                             summary_format=summary_format)
 
 
 def _name(sessions, n):
@@ -237,5 +242,5 @@ def _write_summary(paths: dict, table, records: dict, *, overwrite: bool):
             layers[sol] = (sub, "mean_x_m", "mean_y_m", next(iter(crss)))
         else:  # sessions in several CRSs: WGS 84 layers
             layers[sol] = (sub, "mean_lon_deg", "mean_lat_deg", "EPSG:4326")
-    write_points_gpkg(paths["gpkg"], layers, overwrite=overwrite,
+    write_points_gpkg(paths["vector"], layers, overwrite=overwrite,
                       fallback=df[["session_id", "status", "error"]])

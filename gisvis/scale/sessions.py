@@ -355,7 +355,7 @@ def run_session_batch(specs, out_dir, *, runner, runner_args, key_obj: dict, sum
                       outputs_of, write_summary, sessions_name: str = "sessions",
                       label: str = "session batch", client=None, workers=None, scheduler=None,
                       resume: bool = True, overwrite: bool = False, progress: bool = True,
-                      errors: str = "continue") -> "BatchResult":
+                      errors: str = "continue", summary_format: str = "gpkg") -> "BatchResult":
     """The checkpointed engine of a session batch (module docstring).
 
     Parameters
@@ -378,10 +378,11 @@ def run_session_batch(specs, out_dir, *, runner, runner_args, key_obj: dict, sum
         ``outputs_of(out_dir, session_id) -> [Path, ...]``, the JSON summary last.
     write_summary : callable
         ``write_summary(paths, table, records, overwrite)`` with ``paths``
-        ``{"csv": ..., "gpkg": ...}`` and ``records`` session id -> parsed JSON.
+        ``{"csv": ..., "vector": ...}`` (the ``.gpkg`` or ``.parquet``) and
+        ``records`` session id -> parsed JSON.
     sessions_name, label : str
         For messages and logs.
-    client, workers, scheduler, resume, overwrite, progress, errors
+    client, workers, scheduler, resume, overwrite, progress, errors, summary_format
         As in :func:`gisvis.scale.position.run_position_batch`.
 
     Returns
@@ -416,7 +417,11 @@ def run_session_batch(specs, out_dir, *, runner, runner_args, key_obj: dict, sum
                                   f"({_diff(old, key_j)}); rerun with the same ones, or with "
                                   "overwrite=True / resume=False (--overwrite / --no-resume) to "
                                   "start over")
-    paths = {"csv": out_dir / f"{summary_name}.csv", "gpkg": out_dir / f"{summary_name}.gpkg"}
+    if summary_format not in ("gpkg", "parquet"):
+        raise ParameterError(f"summary_format must be 'gpkg' or 'parquet', got "
+                             f"{summary_format!r}")
+    paths = {"csv": out_dir / f"{summary_name}.csv",
+             "vector": out_dir / f"{summary_name}.{summary_format}"}
     if not (accepted or overwrite or (resume and man_path.is_file())):
         # fail before any work: never clobber outputs this batch did not write (a checkpoint
         # with another key is reported by Checkpoint.open instead)
@@ -503,6 +508,7 @@ def run_session_batch(specs, out_dir, *, runner, runner_args, key_obj: dict, sum
     if n_failed == 0:
         ck.remove()
     else:
+        ck.compact()  # the journal folded into the manifest the rerun starts from
         logger.info("%d of %d session(s) failed; rerun to retry them (checkpoint kept in %s)",
                     n_failed, len(specs), work)
     summary.seconds = time.perf_counter() - t_start
@@ -536,11 +542,16 @@ def write_points_gpkg(path, layers: dict, *, overwrite: bool, fallback=None):
     """Write point layers ``name -> (DataFrame, x_col, y_col, crs)`` into one GeoPackage.
 
     Empty layers are skipped; when all are empty ``fallback`` (a DataFrame)
-    is written as an attribute-only layer ``sessions``.  Atomic.
+    is written as an attribute-only layer ``sessions``.  Atomic.  A
+    ``.parquet`` path gets one GeoParquet table instead (the layers stacked,
+    their name in a column ``layer``; see :func:`write_points_parquet`).
     """
     import geopandas as gpd
 
     from ..provenance import atomic_output
+
+    if Path(path).suffix.lower() == ".parquet":
+        return write_points_parquet(path, layers, overwrite=overwrite, fallback=fallback)
 
     with atomic_output(path, overwrite) as tmp:
         wrote = False
@@ -557,6 +568,39 @@ def write_points_gpkg(path, layers: dict, *, overwrite: bool, fallback=None):
                 warnings.simplefilter("ignore", UserWarning)
                 gpd.GeoDataFrame(fb, geometry=[None] * len(fb)).to_file(
                     tmp, layer="sessions", driver="GPKG", engine="pyogrio")
+
+
+def write_points_parquet(path, layers: dict, *, overwrite: bool, fallback=None):
+    """The layers of :func:`write_points_gpkg` as one GeoParquet table, atomically.
+
+    Rows of every non-empty layer, stacked, with the layer's name in the
+    first column ``layer`` (all layers share one CRS); when all are empty,
+    ``fallback`` with a null geometry column.
+    """
+    import geopandas as gpd
+    import pandas as pd
+
+    from .geoparquet import write_geoparquet
+
+    frames, crss = [], set()
+    for name, (df, xc, yc, crs) in layers.items():
+        if len(df) == 0:
+            continue
+        gdf = gpd.GeoDataFrame(df.reset_index(drop=True),
+                               geometry=gpd.points_from_xy(df[xc], df[yc]), crs=crs)
+        gdf.insert(0, "layer", name)
+        frames.append(gdf)
+        crss.add(None if crs is None else gpd.GeoSeries([], crs=crs).crs.to_wkt())
+    if len(crss) > 1:
+        raise ParameterError("point layers in several CRSs cannot share one GeoParquet table")
+    if frames:
+        out = gpd.GeoDataFrame(pd.concat(frames, ignore_index=True), crs=frames[0].crs)
+    else:
+        fb = fallback if fallback is not None else pd.DataFrame({"session_id": []})
+        out = gpd.GeoDataFrame(fb.reset_index(drop=True), geometry=[None] * len(fb))
+    with warnings.catch_warnings():  # an attribute-only table has no CRS, by design
+        warnings.simplefilter("ignore", UserWarning)
+        write_geoparquet(out, path, overwrite=overwrite)
 
 
 def session_specs(sessions, *, nav=None, sp3=None, clk=None, dsm=None, initial=None,

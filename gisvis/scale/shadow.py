@@ -143,7 +143,7 @@ def run_shadow_batch(sessions, out_dir, *, nav=None, dsm=None, initial=None, ini
                      truth_crs=None, client=None, workers: int | None = None,
                      scheduler: str | None = None, resume: bool = True, overwrite: bool = False,
                      progress: bool = True, errors: str = "continue",
-                     **shadow_kwargs) -> BatchResult:
+                     summary_format: str = "gpkg", **shadow_kwargs) -> BatchResult:
     """Shadow-match every session of ``sessions`` into ``out_dir``.
 
     Parameters
@@ -159,8 +159,9 @@ def run_shadow_batch(sessions, out_dir, *, nav=None, dsm=None, initial=None, ini
     client, workers, scheduler
         Executor (at most one; none = in-process), see
         :func:`gisvis.scale.executors.get_executor`.
-    resume, overwrite, progress, errors
-        As in :func:`gisvis.scale.position.run_position_batch`.
+    resume, overwrite, progress, errors, summary_format
+        As in :func:`gisvis.scale.position.run_position_batch` (``summary_format``
+        ``"parquet"`` writes ``shadow_summary.parquet``).
     **shadow_kwargs
         Keywords of :func:`gisvis.shadow.shadow_match` (``half_width_m``,
         ``spacing_m``, ``mask_deg``, ``cn0_mid_dbhz``, ``estimator``,
@@ -193,7 +194,8 @@ def run_shadow_batch(sessions, out_dir, *, nav=None, dsm=None, initial=None, ini
                              outputs_of=outputs_of, write_summary=_write_summary,
                              sessions_name=name, label="shadow-match batch", client=client,
                              workers=workers, scheduler=scheduler, resume=resume,
-                             overwrite=overwrite, progress=progress, errors=errors)
+                             overwrite=overwrite, progress=progress, errors=errors,
+                             summary_format=summary_format)
 
 
 def summary_rows(table, records: dict):
@@ -230,5 +232,5 @@ def _write_summary(paths: dict, table, records: dict, *, overwrite: bool):
                 ok.loc[m, "x_m"].to_numpy(), ok.loc[m, "y_m"].to_numpy())
             ok.loc[m, "lon_deg"], ok.loc[m, "lat_deg"] = lon, lat
         layers = {"shadow_match": (ok, "lon_deg", "lat_deg", "EPSG:4326")}
-    write_points_gpkg(paths["gpkg"], layers, overwrite=overwrite,
+    write_points_gpkg(paths["vector"], layers, overwrite=overwrite,
                       fallback=df[["session_id", "status", "error"]])

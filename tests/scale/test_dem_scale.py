@@ -78,3 +78,50 @@ def test_bad_arguments(tmp_path, laz):
         build_dem_streamed(laz, tmp_path / "e.tif", progress=False)
     assert (tmp_path / "e.tif").read_bytes() == b"keep"
     assert not list(tmp_path.glob(".*spill*"))
+
+
+@pytest.fixture(scope="module")
+def gap_laz(tmp_path_factory):
+    """Uneven cloud: an 8 m wide empty canal across a tile border and a sparse corner."""
+    rng = np.random.default_rng(5)
+    x = rng.uniform(0, 100, 30_000)
+    y = rng.uniform(0, 75, 30_000)
+    keep = (np.abs(x - 50) > 4) & ~((x > 75) & (y > 50) & (rng.random(x.size) < 0.97))
+    x, y = x[keep] + 2000, y[keep] + 6000
+    z = 5 + 0.1 * x - 2000 * 0.1 + 4 * np.cos(y / 5) + 8 * ((x // 10) % 2)
+    p = tmp_path_factory.mktemp("gap") / "gap.laz"
+    write_las(p, PointCloud(x, y, z, crs=to_crs("EPSG:28992")))
+    return p
+
+
+@pytest.mark.parametrize("max_edge_m", [None, 3.0])
+def test_too_small_buffer_is_grown_until_verified(tmp_path, gap_laz, max_edge_m, client):
+    """With buffer_m far too small for the canal, tiles still equal the untiled build."""
+    from gisvis.dem.build import points_to_dem
+    from gisvis.pointcloud import read_points
+
+    ref_p = tmp_path / "ref.tif"
+    build_dem(gap_laz, ref_p, res_m=0.5, quiet=True, workers=1, max_edge_m=max_edge_m)
+    ref, grid = read_raster(ref_p)
+    # the cloud really needs more buffer: unverified tiles with 0.5 m differ from the truth
+    pc = read_points(gap_laz)
+    naive = np.full(grid.shape, np.nan)
+    n = 50  # 25 m tiles
+    for r0 in range(0, grid.height, n):
+        for c0 in range(0, grid.width, n):
+            tg = grid.window(r0, c0, min(n, grid.height - r0), min(n, grid.width - c0))
+            b = tg.bounds
+            m = ((pc.x >= b[0] - 0.5) & (pc.x <= b[2] + 0.5) & (pc.y >= b[1] - 0.5)
+                 & (pc.y <= b[3] + 0.5))
+            naive[r0:r0 + tg.height, c0:c0 + tg.width] = points_to_dem(
+                (pc.x[m], pc.y[m], pc.z[m]), grid=tg, max_edge_m=max_edge_m)[0]
+    naive = naive.astype(np.float32).astype(float)
+    assert not np.array_equal(naive, ref, equal_nan=True)
+    for kw in ({}, {"client": client}):
+        s = run_dem_streamed(gap_laz, tmp_path / f"s{len(kw)}.tif", tile_size_m=25.0,
+                             buffer_m=0.5, max_edge_m=max_edge_m, progress=False, cog=False,
+                             **kw)
+        got, g = read_raster(s.output)
+        assert g == grid
+        assert np.array_equal(got, ref, equal_nan=True)  # bit for bit (both float32 files)
+        assert s.recomputed_partitions > 0  # some tile buffers had to grow

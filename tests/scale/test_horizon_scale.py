@@ -5,7 +5,6 @@ sweeps in tests/horizon/test_batch.py) and, for the first test, compute_horizon
 on the whole DSM in memory.
 """
 
-import json
 import os
 import signal
 import subprocess
@@ -23,6 +22,7 @@ from gisvis.grid import Grid, to_crs
 from gisvis.horizon import compute_horizon
 from gisvis.horizon.batch import work_dir_for
 from gisvis.rasterio_io import raster_window_writer
+from gisvis.scale.checkpoint import read_state
 from gisvis.scale.horizon import run_horizon_batch
 from gisvis.skymask import read_skymasks
 
@@ -129,7 +129,7 @@ horizon_batch(dsm, st, out, crs="EPSG:28992", max_distance_m=%r, chunk_size=3,
 
 
 def _kill_mid_run(dsm_path, stations_csv, out, mode, arg, group):
-    man = work_dir_for(out) / "manifest.json"
+    work = work_dir_for(out)
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     p = subprocess.Popen([sys.executable, "-c", _SCRIPT, str(dsm_path), str(stations_csv),
                           str(out), mode, str(arg)], env=env, start_new_session=True,
@@ -139,8 +139,8 @@ def _kill_mid_run(dsm_path, stations_csv, out, mode, arg, group):
         n = 0
         while time.time() < deadline and p.poll() is None:
             try:
-                n = len(json.loads(man.read_text())["chunks"])
-            except (OSError, ValueError, KeyError):
+                n = len(read_state(work)["chunks"])
+            except CheckpointError:
                 n = 0
             if n >= 1:
                 break
@@ -153,7 +153,7 @@ def _kill_mid_run(dsm_path, stations_csv, out, mode, arg, group):
         else:
             p.send_signal(signal.SIGKILL)
         p.wait()
-    done = json.loads(man.read_text())["chunks"]
+    done = read_state(work)["chunks"]
     assert 1 <= len(done) < N_PARTS[0] and not out.exists()
     return sum(len(v) for v in done.values())
 
@@ -199,7 +199,7 @@ def test_partial_part_file_recomputed(tmp_path, dsm_path, stations_csv, clean, c
         run(dsm_path, stations_csv, out)
     monkeypatch.undo()
     work = work_dir_for(out)
-    man = json.loads((work / "manifest.json").read_text())
+    man = read_state(work)
     assert len(man["chunks"]) == 4 and len(man["hashes"]) == 4
     part = work / "chunk_00001.npz"
     data = part.read_bytes()
@@ -270,3 +270,27 @@ def test_big_dsm_windowed_reads(tmp_path, client, monkeypatch):
     assert_same(by_id(tmp_path / "d.gpkg"), ref)
     r = st.iloc[5]
     assert ref["b5"] == compute_horizon(p, r.x, r.y, max_distance_m=50.0, station_id="b5")
+
+
+def test_auto_tiling_same_result_fewer_reads(tmp_path, dsm_path, stations_csv, clean,
+                                            monkeypatch):
+    """Without chunk_size/block_size_m: 4 x max-distance tiles, identical sky masks."""
+    import gisvis.rasterio_io as rio
+
+    cells = []
+    orig = rio.read_raster
+
+    def counting(path, window=None):
+        a, g = orig(path, window=window)
+        cells.append(a.size)
+        return a, g
+    monkeypatch.setattr(rio, "read_raster", counting)
+    s = run_horizon_batch(dsm_path, stations_csv, tmp_path / "auto.gpkg", crs=RD,
+                          max_distance_m=MAXD, progress=False)
+    auto_cells = sum(cells)
+    cells.clear()
+    legacy = run_horizon_batch(dsm_path, stations_csv, tmp_path / "legacy.gpkg", crs=RD,
+                               max_distance_m=MAXD, progress=False, chunk_size=256)
+    assert_same(by_id(tmp_path / "auto.gpkg"), clean)
+    assert_same(by_id(tmp_path / "legacy.gpkg"), clean)
+    assert s.n_partitions <= legacy.n_partitions and auto_cells <= sum(cells)

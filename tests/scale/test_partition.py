@@ -54,3 +54,47 @@ def test_same_input_same_partitions_and_bad_args():
     with pytest.raises(ParameterError):
         station_tiles(xs, ys, 10.0, 0)
     assert station_tiles([], [], 10.0, 3) == []
+
+
+def test_auto_tiling_window_fits_budget():
+    from gisvis.scale.partition import auto_tiling
+
+    per_station = 3 * 7 * 8 * 360
+    tile, cap = auto_tiling(300.0, 0.5, per_station, memory_mb=400)
+    assert tile == 1200.0  # 4 x the buffer: (T + 2b)^2 / T^2 = 2.25 cells read per tile cell
+    window_bytes = 12 * ((tile + 600 + 4 * 0.5) / 0.5) ** 2
+    assert window_bytes <= 200 * 2**20 and cap * per_station <= 200 * 2**20 and cap >= 256
+    # a long reach: the tile shrinks until the window fits half the budget
+    tile, cap = auto_tiling(1000.0, 0.5, per_station, memory_mb=400)
+    assert 12 * ((tile + 2000 + 2) / 0.5) ** 2 <= 200 * 2**20 and tile >= 32
+    with pytest.raises(ParameterError):
+        auto_tiling(0.0, 0.5, per_station)
+
+
+def test_raster_values_at_equals_cell_reads(tmp_path):
+    """Block-grouped reads == one 1 x 1 window read per cell (brute force)."""
+    import rasterio
+    from rasterio.windows import Window
+
+    from gisvis.rasterio_io import write_raster
+    from gisvis.scale.partition import raster_values_at
+
+    g = Grid(0.0, 300.0, 0.5, 700, 600, to_crs("EPSG:28992"))
+    a = np.random.default_rng(3).normal(size=g.shape).astype(np.float32)
+    a[5:9, 300:420] = np.nan  # nodata
+    p = tmp_path / "r.tif"
+    write_raster(p, a, g)
+    rng = np.random.default_rng(4)
+    rows = rng.integers(0, g.height, 500)
+    cols = rng.integers(0, g.width, 500)
+    rows[:3], cols[:3] = 6, [300, 350, 419]
+    want = np.empty(rows.size)
+    with rasterio.open(p) as src:
+        assert src.block_shapes[0][0] < g.height  # several blocks
+        for i, (r, c) in enumerate(zip(rows, cols)):
+            v = float(src.read(1, window=Window(int(c), int(r), 1, 1))[0, 0])
+            want[i] = np.nan if (v == src.nodata or not np.isfinite(v)) else v
+    got = raster_values_at(p, rows, cols)
+    assert np.isnan(got[:3]).all()
+    assert np.array_equal(got, want, equal_nan=True)
+    assert raster_values_at(p, [], []).size == 0

@@ -23,6 +23,7 @@ import gisvis.scale.position as SP
 from gisvis.errors import (CheckpointError, InputNotFoundError, OutputExistsError,
                            ParameterError)
 from gisvis.gnss.position import run_position
+from gisvis.scale.checkpoint import read_state
 from gisvis.scale.position import read_sessions, run_position_batch, work_dir_for
 
 from scale_synth import SESSIONS, KillFirstTask
@@ -166,7 +167,7 @@ def test_crash_then_rerun_resumes(tmp_path, sessions_dir, dsm, reference, monkey
     with pytest.raises(KeyboardInterrupt):
         run(sessions_dir, out, dsm)
     first = calls[0]
-    man = json.loads((work_dir_for(out) / "manifest.json").read_text())
+    man = read_state(work_dir_for(out))
     assert list(man["stations"]) == [first] and not (out / "sessions_summary.csv").exists()
     mtime = (out / f"{first}.json").stat().st_mtime_ns
     calls.clear()
@@ -194,21 +195,21 @@ def test_client_killed_by_sigkill_then_rerun(tmp_path, sessions_dir, dsm, refere
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     p = subprocess.Popen([sys.executable, "-c", script, str(sessions_dir), str(out), str(dsm)],
                          env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    man = work_dir_for(out) / "manifest.json"
+    work = work_dir_for(out)
     try:
         deadline = time.time() + 60
         while time.time() < deadline and p.poll() is None:
             try:
-                if json.loads(man.read_text())["stations"]:
+                if read_state(work)["stations"]:
                     break
-            except (OSError, ValueError, KeyError):
+            except CheckpointError:
                 pass
             time.sleep(0.05)
         assert p.poll() is None, "the batch ended before it could be killed"
     finally:
         p.send_signal(signal.SIGKILL)
         p.wait()
-    done = list(json.loads(man.read_text())["stations"])
+    done = list(read_state(work)["stations"])
     assert len(done) == 1
     mtime = (out / f"{done[0]}.json").stat().st_mtime_ns
     s, table = run(sessions_dir, out, dsm)
