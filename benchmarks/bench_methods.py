@@ -258,8 +258,8 @@ def run_scenario(sid, seeds, dsm, *, truth_xy=None, cross_az_deg=0.0, radius_m=N
         obs_g = _az_grid(obs, crs, fx, fy)
         # paper: sky mask at the initial position
         mask = compute_horizon(dsm, fx, fy)
-        comb = C.combine_with_skymask(classes, C.predict_from_skymask(obs_g, mask),
-                                      prc_series=series)
+        pred_paper = C.predict_from_skymask(obs_g, mask)
+        comb = C.combine_with_skymask(classes, pred_paper, prc_series=series)
         sel = comb.loc[comb["final"] == "selected", "sv"].tolist()
         rec["paper"] = _mean_xy(_solve(obs, sel, wkw), crs)
         dec["paper"] = {s: s in sel for s in comb["sv"]}
@@ -267,8 +267,12 @@ def run_scenario(sid, seeds, dsm, *, truth_xy=None, cross_az_deg=0.0, radius_m=N
         r_m = radius_m if radius_m is not None else 10.0
         try:
             um = uncertain_skymask(dsm, fx, fy, radius_m=r_m, spacing_m=1.0)
-            cu = combine_with_uncertainty(classes, predict_with_uncertainty(obs, um),
-                                          prc_series=series)
+            cu = combine_with_uncertainty(
+                classes, predict_with_uncertainty(obs, um), prc_series=series,
+                min_selected=4, single_predicted=pred_paper, geometry=obs,
+                clocks="held" if selected_clocks == "held-isb" else "constellation")
+            rec["uncert_fallback"] = cu.attrs["fallback"]
+            rec["uncert_readmitted"] = " ".join(cu.attrs["readmitted"])
             selu = cu.loc[cu["final"] == "selected", "sv"].tolist()
         except Exception as exc:  # noqa: BLE001 - reported, the benchmark goes on
             if verbose:
@@ -285,6 +289,7 @@ def run_scenario(sid, seeds, dsm, *, truth_xy=None, cross_az_deg=0.0, radius_m=N
             for name, kw in (("grid_sm", {}), ("grid_sm_el", CN0_EL)):
                 sm = S.shadow_match(obs, dsm, (fx, fy), expected=expected, hgrid=hgc, **kw)
                 rec[name] = (sm.x, sm.y)
+                rec[f"{name}_fallback"] = bool(sm.fallback)
                 msm = compute_horizon(dsm, sm.x, sm.y)
                 pv = C.predict_from_skymask(_az_grid(obs, crs, sm.x, sm.y), msm)
                 dec[name] = dict(zip(pv["sv"], pv["sky_visible"]))

@@ -199,7 +199,9 @@ def _shadow_stage(sh, res, dsm, truth, score_path, overwrite):
     out = {"x_m": float(sm.x), "y_m": float(sm.y), "dx_m": float(sm.x - truth[0]),
            "dy_m": float(sm.y - truth[1]), "dd_m": float(math.hypot(sm.x - truth[0], sm.y - truth[1])),
            "n_best": int(sm.n_best), "spread_m": float(sm.spread_m),
-           "n_candidates": int(sm.valid.sum()), "params": dict(SHADOW_PARAMS)}
+           "n_candidates": int(sm.valid.sum()), "params": dict(SHADOW_PARAMS),
+           "fallback": bool(getattr(sm, "fallback", False)),
+           "fallback_reason": str(getattr(sm, "fallback_reason", ""))}
     hyb = getattr(sh, "hybrid_match", None)
     if hyb is None:
         return out

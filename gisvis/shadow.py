@@ -56,6 +56,36 @@ sharing the maximum session score; ``spread`` is their covariance (ddof 0).
 temperature`` (default: the number of epochs, i.e. one disagreeing satellite
 per epoch costs a factor e), optionally over the ``top_k`` best nodes only;
 ``spread`` is the weighted covariance.
+
+Flat surface (open sky) fallback
+--------------------------------
+Where every candidate predicts the same visibility -- open sky, or a grid
+whose only buildings sit at its edge -- the score surface carries no position
+information: the maximum is shared by most nodes, and its mean is merely the
+centroid of the nodes that happen not to be near a building, which drifts
+away from the initial position by metres to tens of metres.  With
+``flat_fallback=True`` (default) the surface is declared *flat* when
+
+* the max-score nodes cover at least ``flat_share`` (0.5) of the candidate
+  nodes (they predict exactly the same visibility for every measurement), or
+* the contrast ``(S_max - S_median) / n_epochs`` is below ``flat_contrast``
+  (1.0): the session score is the expected number of agreeing satellites
+  summed over epochs, so the contrast is how many more satellites per epoch
+  the best node explains than the typical node of the grid.  The unit is the
+  measurement noise of the method: a single satellite whose observed state is
+  ambiguous (a weak but direct low-elevation signal, ``p_los`` near 0.5 or
+  below) moves a node's score by up to one per epoch wherever some distant
+  building happens to block it, so a best node that explains less than one
+  whole satellite per epoch more than the median node is not evidence of a
+  position.  (Simulated sample campus, 20 seeds, +-30 m grid: open field
+  0-0.78; low-rise, high-rise canyon and courtyard 2.0-16.)
+
+A flat surface returns the initial position itself (``x, y = initial_xy``)
+with ``fallback=True`` and a ``fallback_reason``; ``cov`` is then the spread
+of the max-score nodes about the initial position (how far the grid cannot
+tell positions apart), ``best``/``weights`` keep the diagnostic max-score set.
+The hybrid mode consequently runs the paper's selection at the initial
+position (it equals the paper's method there).
 """
 
 from __future__ import annotations
@@ -159,6 +189,15 @@ class ShadowMatchResult:
         Weight of each node in the estimate (0 outside).
     params : dict
     crs : pyproj.CRS or None
+    fallback : bool
+        True when the score surface was flat and ``x, y`` is the initial
+        position (module docstring, "Flat surface").
+    fallback_reason : str
+        Why (``""`` without fallback).
+    flatness : dict
+        ``share_best`` (max-score nodes / candidates) and
+        ``contrast_per_epoch`` (``(S_max - S_median) / n_epochs``), computed
+        whether or not the fallback is enabled.
     """
 
     xs: np.ndarray
@@ -175,6 +214,9 @@ class ShadowMatchResult:
     weights: np.ndarray
     params: dict = field(default_factory=dict)
     crs: object = None
+    fallback: bool = False
+    fallback_reason: str = ""
+    flatness: dict = field(default_factory=dict)
 
     @property
     def spread_m(self) -> float:
@@ -208,7 +250,8 @@ class ShadowMatchResult:
         from .provenance import provenance_json
 
         tags = {"gisvis_provenance": provenance_json(self.params_for_tags()),
-                "x_m": self.x, "y_m": self.y, "n_best": self.n_best}
+                "x_m": self.x, "y_m": self.y, "n_best": self.n_best,
+                "fallback": int(self.fallback), "fallback_reason": self.fallback_reason}
         if not per_epoch:
             from .rasterio_io import write_raster
             return write_raster(path, self.score, self.grid, tags=tags, overwrite=overwrite)
@@ -695,6 +738,32 @@ def _estimate(score, xs, ys, cand, estimator, top_k, temperature, n_epochs):
     return x, y, cov, best, w
 
 
+def _flatness(score, cand, best, n_epochs):
+    """Share of candidates at the maximum, and the best-vs-median contrast per epoch."""
+    v = score[cand]
+    n = int(v.size)
+    smax = float(v.max())
+    return {"share_best": float(best.sum()) / n,
+            "contrast_per_epoch": (smax - float(np.median(v))) / max(int(n_epochs), 1)}
+
+
+def _is_flat(flat, share, contrast):
+    """(flat?, reason) for the two criteria of the module docstring."""
+    if flat["share_best"] >= share:
+        return True, (f"flat score surface: the max-score nodes are "
+                      f"{100 * flat['share_best']:.0f} % of the candidates (>= {100 * share:g} %)")
+    if flat["contrast_per_epoch"] < contrast:
+        return True, (f"flat score surface: best - median score "
+                      f"{flat['contrast_per_epoch']:.3f} satellite/epoch (< {contrast:g})")
+    return False, ""
+
+
+def _spread_about(xs, ys, nodes, x0, y0):
+    xx, yy = np.meshgrid(xs, ys)
+    dx, dy = xx[nodes] - x0, yy[nodes] - y0
+    return np.array([[np.mean(dx * dx), np.mean(dx * dy)], [np.mean(dx * dy), np.mean(dy * dy)]])
+
+
 def _ellipse_nodes(xs, ys, centre, covariance, k):
     C = np.asarray(covariance, dtype=np.float64)
     if C.shape != (2, 2) or not np.all(np.isfinite(C)):
@@ -720,7 +789,8 @@ def shadow_match(obs, dsm, initial_xy, *, half_width_m: float = 30.0, spacing_m:
                  building_height_m: float = 2.0, ground_window_m: float = 40.0,
                  observer_height_m: float = 1.5, step_deg: float = 1.0,
                  max_distance_m: float = 300.0, obs_north: str = "true",
-                 hgrid=None) -> ShadowMatchResult:
+                 hgrid=None, flat_fallback: bool = True, flat_share: float = 0.5,
+                 flat_contrast: float = 1.0) -> ShadowMatchResult:
     """Grid shadow matching of one static session (module docstring).
 
     Parameters
@@ -767,10 +837,23 @@ def shadow_match(obs, dsm, initial_xy, *, half_width_m: float = 30.0, spacing_m:
         reference with the meridian convergence.
     hgrid : (HorizonGrid, ndarray of bool), optional
         Precomputed :func:`candidate_horizons` output (reuse across sessions).
+    flat_fallback : bool, default True
+        Return the initial position, flagged ``fallback=True``, when the
+        score surface is flat (module docstring, "Flat surface"); False
+        keeps the classic estimate whatever the surface.
+    flat_share : float, default 0.5
+        Flat when the max-score nodes are at least this share of the
+        candidates (in (0, 1]).
+    flat_contrast : float, default 1.0
+        Flat when ``(S_max - S_median) / n_epochs`` (satellites per epoch
+        the best node explains beyond the median node) is below this
+        (>= 0; 0 disables this criterion).
 
     Returns
     -------
     ShadowMatchResult
+        ``fallback``, ``fallback_reason`` and ``flatness`` say whether the
+        initial position was returned; they are also in ``params``.
 
     Raises
     ------
@@ -787,6 +870,14 @@ def shadow_match(obs, dsm, initial_xy, *, half_width_m: float = 30.0, spacing_m:
         x0, y0 = (float(v) for v in initial_xy)
     except (TypeError, ValueError):
         raise ParameterError(f"initial_xy must be (x, y), got {initial_xy!r}") from None
+    if not (math.isfinite(x0) and math.isfinite(y0)):
+        raise ParameterError(f"initial_xy must be finite, got {initial_xy!r}")
+    if not isinstance(flat_fallback, (bool, np.bool_)):
+        raise ParameterError(f"flat_fallback must be True or False, got {flat_fallback!r}")
+    fshare = _finite("flat_share", flat_share, positive=True)
+    if fshare > 1:
+        raise ParameterError(f"flat_share must be in (0, 1], got {flat_share!r}")
+    fcon = _finite("flat_contrast", flat_contrast, nonneg=True)
     meas = measurement_arrays(obs, mask_deg=mask_deg, cn0_mid_dbhz=cn0_mid_dbhz,
                               cn0_scale_db=cn0_scale_db, p_not_received=p_not_received,
                               expected=expected, cn0_mid_slope_db=cn0_mid_slope_db)
@@ -812,6 +903,15 @@ def shadow_match(obs, dsm, initial_xy, *, half_width_m: float = 30.0, spacing_m:
                     mask_deg=-90.0, soft_deg=soft_deg)
     score = se.sum(axis=0)
     x, y, cov, best, w = _estimate(score, hg.xs, hg.ys, cand, estimator, top_k, temperature, ne)
+    flat = _flatness(score, cand, best, ne)
+    fb, why = False, ""
+    if flat_fallback:
+        fb, why = _is_flat(flat, fshare, fcon)
+    if fb:
+        # No position information: the initial position, with the spread of the
+        # nodes the surface cannot tell apart from it.
+        x, y = x0, y0
+        cov = _spread_about(hg.xs, hg.ys, best, x0, y0)
     params = dict(initial_x=x0, initial_y=y0, half_width_m=float(half_width_m),
                   spacing_m=float(spacing_m), mask_deg=float(mask_deg),
                   cn0_mid_dbhz=float(cn0_mid_dbhz), cn0_scale_db=float(cn0_scale_db),
@@ -822,11 +922,14 @@ def shadow_match(obs, dsm, initial_xy, *, half_width_m: float = 30.0, spacing_m:
                   building_height_m=float(building_height_m),
                   ground_window_m=float(ground_window_m), n_epochs=ne,
                   n_measurements=int(meas["az_deg"].size), n_candidates=int(cand.sum()),
+                  flat_fallback=bool(flat_fallback), flat_share=fshare, flat_contrast=fcon,
+                  fallback=bool(fb), fallback_reason=why, flatness=dict(flat),
                   horizon={k: v for k, v in hg.params.items()})
     return ShadowMatchResult(xs=hg.xs, ys=hg.ys, score=np.where(cand, score, np.nan), valid=cand,
                              score_epochs=se if per_epoch else None, epochs=meas["epochs"],
                              x=x, y=y, cov=cov, n_best=int(best.sum()), best=best, weights=w,
-                             params=params, crs=hg.crs)
+                             params=params, crs=hg.crs, fallback=bool(fb), fallback_reason=why,
+                             flatness=flat)
 
 
 # --------------------------------------------------------------------------- hybrid
@@ -859,6 +962,11 @@ class HybridResult:
     selected: list
     fixes: object
 
+    @property
+    def fallback(self) -> bool:
+        """True when the shadow matching fell back to the initial position."""
+        return bool(self.shadow.fallback)
+
 
 def hybrid_match(obs, dsm, initial_xy, *, shadow=None, classes=None, prc_series=None,
                  corr_min: float = 0.4, interp: str = "linear", wls_kwargs=None,
@@ -869,7 +977,10 @@ def hybrid_match(obs, dsm, initial_xy, *, shadow=None, classes=None, prc_series=
     the paper's method: the sky mask is recomputed there
     (:func:`gisvis.horizon.compute_horizon`), combined with the signal
     classification (:func:`gisvis.gnss.classify.combine_with_skymask`) and a
-    WLS solution is computed with the selected satellites.
+    WLS solution is computed with the selected satellites.  When the shadow
+    matching fell back on a flat score surface (``shadow.fallback``), its
+    position is ``initial_xy`` itself, so the hybrid is then exactly the
+    paper's selection at the initial position (``HybridResult.fallback``).
 
     Parameters
     ----------

@@ -28,7 +28,55 @@ so :func:`gisvis.gnss.classify.combine_with_skymask` makes the signal-visible
 ones *candidates* and runs the paper's Prc correlation test on them;
 :func:`combine_with_uncertainty` does that and, by default
 (``blocked="exclude"``), excludes signal-visible satellites that are surely
-blocked instead of testing them.
+blocked instead of testing them.  Each satellite also gets
+``sky_los_frac``: the fraction of the region's nodes from which it is above
+the horizon (mean over its epochs) -- its LOS probability for a phone
+anywhere in the region.
+
+Too few satellites (fallback)
+-----------------------------
+In a deep canyon the inner mask of a 10 m region is almost the zenith, so
+nearly every satellite is ``uncertain``, few or none are *common* (visible
+and signal-visible), and the correlation test -- which needs common
+satellites as its reference -- rejects every candidate: the selection leaves
+fewer satellites than a fix needs.  A selection is *too small* when it has
+fewer than ``min_selected`` satellites (default 4: position + one clock, the
+need with the inter-system biases held, ``solve_wls(isb_m=...)``; pass ``3 +``
+the number of constellations for one clock per constellation) or, when the
+measurement table is given (``geometry=``), when its median GDOP over the
+epochs exceeds ``max_gdop`` (default 10, the end of the "moderate" class of
+the usual DOP scale: four satellites near the zenith are "enough" yet turn
+the metre-level code errors of a phone into tens of metres, and
+:func:`gisvis.gnss.wls.solve_wls` discards fixes above GDOP 50 altogether.
+On the simulated high-rise canyon, 10 seeds, stopping the re-admission at
+GDOP 50 instead of 10 gave 7.2 m instead of about 2.7 m median error, with
+100 m outliers).
+:func:`combine_with_uncertainty` then
+
+1. **re-admits** signal-visible ``uncertain`` candidates that the
+   correlation test excluded, best evidence first, one at a time until the
+   selection is no longer too small.  The evidence, in this order (ties go to the
+   next key; NaN ranks last): ``sky_los_frac`` (the geometry's own LOS
+   probability over the region), the mean correlation ``candidate_corr``
+   with the common satellites (the paper's test, where it could be run),
+   the mean C/N0 ``cn0_mean_dbhz``, then the satellite name;
+2. if even all re-admissible satellites leave it too small, falls back to
+   the paper's **single-mask selection** (``single_predicted=``, the
+   :func:`~gisvis.gnss.classify.predict_from_skymask` table at the initial
+   position) when that one is not too small;
+3. otherwise keeps the selection with every re-admissible satellite, flagged
+   ``"insufficient"``.
+
+Signal-invisible satellites and surely blocked ones are never re-admitted:
+the fallback relaxes only the step that lacks a reference (the correlation
+test), not the evidence against a satellite.
+
+The table records it: ``readmitted`` (bool), ``readmit_rank`` and
+``final_reason``; ``attrs`` hold ``fallback`` (``"none" | "readmit" |
+"single-mask" | "insufficient"``), ``n_selected_raw``, ``n_readmitted``,
+``readmitted`` (names), ``n_readmissible``, ``min_selected``, ``n_selected``,
+``max_gdop``, ``gdop_raw`` and ``gdop`` (NaN without ``geometry``).
+``min_selected=None`` (or 0) keeps the raw rule.
 """
 
 from __future__ import annotations
@@ -43,7 +91,7 @@ from .errors import CoverageError, ParameterError
 from .skymask import DEFAULT_GLYPH_SCALE_M, SkyMask
 
 __all__ = ["UncertainSkyMask", "uncertain_skymask", "predict_with_uncertainty",
-           "combine_with_uncertainty", "region_nodes", "CLASSES"]
+           "combine_with_uncertainty", "session_gdop", "region_nodes", "CLASSES", "FALLBACKS"]
 
 CLASSES = ("visible", "blocked", "uncertain")
 LAYERS = ("uskymask_footprint", "uskymask_glyph", "uskymask_region", "uskymask_nodes")
@@ -108,6 +156,8 @@ class UncertainSkyMask:
     centre : (float, float)
     params : dict
     crs : pyproj.CRS or None
+    node_el_deg : ndarray, shape (n_nodes, n_az), optional
+        Horizon of every sampled node (for :meth:`los_fraction`).
     """
 
     inner: SkyMask
@@ -118,6 +168,50 @@ class UncertainSkyMask:
     centre: tuple
     params: dict = field(default_factory=dict)
     crs: object = None
+    node_el_deg: np.ndarray | None = None
+
+    def los_fraction(self, az_deg, el_deg) -> np.ndarray:
+        """Fraction of the sampled nodes from which each satellite is above the horizon.
+
+        Parameters
+        ----------
+        az_deg, el_deg : array_like, shape (m,)
+            Satellite azimuths/elevations (deg, the masks' north reference).
+
+        Returns
+        -------
+        ndarray, shape (m,)
+            Share of the nodes with ``el > horizon(az)`` (horizon linearly
+            interpolated between azimuth samples), over the nodes whose
+            horizon is known there; NaN without node horizons, for NaN input
+            or where no node's horizon is known.
+        """
+        az = np.atleast_1d(np.asarray(az_deg, dtype=np.float64))
+        el = np.atleast_1d(np.asarray(el_deg, dtype=np.float64))
+        if az.shape != el.shape:
+            raise ParameterError(f"az_deg {az.shape} and el_deg {el.shape} differ in shape")
+        out = np.full(az.shape, np.nan)
+        E = self.node_el_deg
+        if E is None:
+            return out
+        n_az = E.shape[1]
+        step = 360.0 / n_az
+        ok = np.isfinite(az) & np.isfinite(el)
+        f = np.mod(az[ok], 360.0) / step
+        j0 = np.floor(f).astype(np.int64) % n_az
+        t = f - np.floor(f)
+        j1 = (j0 + 1) % n_az
+        res = np.full(j0.shape, np.nan)
+        for a in range(0, j0.size, 2048):  # chunks bound the (n_nodes, chunk) temporaries
+            b = slice(a, a + 2048)
+            h = (1.0 - t[b]) * E[:, j0[b]] + t[b] * E[:, j1[b]]
+            known = np.isfinite(h)
+            n = known.sum(axis=0)
+            with np.errstate(invalid="ignore"):
+                above = (known & (el[ok][b] > h)).sum(axis=0)
+                res[b] = np.where(n > 0, above / np.maximum(n, 1), np.nan)
+        out[ok] = res
+        return out
 
     @property
     def band_deg(self) -> np.ndarray:
@@ -344,7 +438,8 @@ def uncertain_skymask(dsm, x: float, y: float, *, radius_m=None, covariance=None
                        {**params, "statistic": "min"}, station_id)
     nodes_xy = np.column_stack([hg.xs[sel_c], hg.ys[sel_r]])
     return UncertainSkyMask(inner=inner, outer=outer, percentiles=pv, az_deg=hg.az_deg.copy(),
-                            nodes_xy=nodes_xy, centre=(x, y), params=params, crs=hg.crs)
+                            nodes_xy=nodes_xy, centre=(x, y), params=params, crs=hg.crs,
+                            node_el_deg=np.ascontiguousarray(E, dtype=np.float64))
 
 
 def predict_with_uncertainty(obs, umask: UncertainSkyMask, *, interp: str = "linear",
@@ -370,7 +465,9 @@ def predict_with_uncertainty(obs, umask: UncertainSkyMask, *, interp: str = "lin
         The columns of :func:`gisvis.gnss.classify.predict_from_skymask`
         (``sv, sky_visible_frac, sky_margin_med_deg, sky_visible``; fraction
         and margin against the inner mask) plus ``sky_blocked_frac``,
-        ``sky_uncertain`` (bool), ``sky_class`` (``visible|blocked|uncertain``).
+        ``sky_uncertain`` (bool), ``sky_class`` (``visible|blocked|uncertain``)
+        and ``sky_los_frac`` (mean over the satellite's rows of
+        :meth:`UncertainSkyMask.los_fraction`; NaN without node horizons).
         ``sky_visible`` is True only for ``visible`` satellites, so uncertain
         ones become candidates in ``combine_with_skymask``.
     """
@@ -387,9 +484,10 @@ def predict_with_uncertainty(obs, umask: UncertainSkyMask, *, interp: str = "lin
     cls = umask.classify(az, el, interp=interp)
     _, margin = umask.inner.is_visible(az, el, interp=interp)
     df = pd.DataFrame({"sv": obs["sv"].astype(str).to_numpy(), "v": cls == "visible",
-                       "b": cls == "blocked", "m": margin})
+                       "b": cls == "blocked", "m": margin, "f": umask.los_fraction(az, el)})
     g = df.groupby("sv").agg(sky_visible_frac=("v", "mean"), sky_blocked_frac=("b", "mean"),
-                             sky_margin_med_deg=("m", "median")).reset_index()
+                             sky_margin_med_deg=("m", "median"),
+                             sky_los_frac=("f", "mean")).reset_index()
     vis = g["sky_visible_frac"].to_numpy() >= min_fraction
     blk = ~vis & (g["sky_blocked_frac"].to_numpy() >= min_fraction)
     g["sky_visible"] = vis
@@ -401,10 +499,15 @@ def predict_with_uncertainty(obs, umask: UncertainSkyMask, *, interp: str = "lin
     except ImportError:  # classify not available: keep name order
         g = g.sort_values("sv").reset_index(drop=True)
     return g[["sv", "sky_visible_frac", "sky_margin_med_deg", "sky_visible", "sky_blocked_frac",
-              "sky_uncertain", "sky_class"]]
+              "sky_uncertain", "sky_class", "sky_los_frac"]]
 
 
-def combine_with_uncertainty(classes, predicted, *, blocked: str = "exclude", **kwargs):
+FALLBACKS = ("none", "readmit", "single-mask", "insufficient")
+
+
+def combine_with_uncertainty(classes, predicted, *, blocked: str = "exclude",
+                             min_selected: int | None = 4, single_predicted=None, geometry=None,
+                             max_gdop: float = 10.0, clocks: str = "held", **kwargs):
     """:func:`gisvis.gnss.classify.combine_with_skymask` with the uncertain band.
 
     Parameters
@@ -418,25 +521,249 @@ def combine_with_uncertainty(classes, predicted, *, blocked: str = "exclude", **
         (default; they are blocked from everywhere the phone may be), or
         treated as candidates like the paper treats every predicted-invisible
         satellite.
+    min_selected : int or None, default 4
+        Fewest satellites the selection must leave; below it the fallback of
+        the module docstring ("Too few satellites") re-admits uncertain-band
+        candidates, then uses ``single_predicted``.  4 suits a WLS with the
+        inter-system biases held (one clock); give ``3 +`` the number of
+        constellations for one clock per constellation.  ``None`` or 0: the
+        raw rule, no fallback.
+    single_predicted : pandas.DataFrame, optional
+        The paper's single-mask prediction at the initial position
+        (:func:`gisvis.gnss.classify.predict_from_skymask`), the second
+        fallback; without it the fallback stops at the re-admission.
+    geometry : pandas.DataFrame, optional
+        The measurement table (``sv, az_deg, el_deg`` and ``gps_time_ns`` or
+        ``epoch``).  When given, a selection also counts as too small when
+        its median GDOP over the epochs exceeds ``max_gdop`` (an epoch with
+        fewer satellites than unknowns has infinite GDOP): enough satellites
+        all near the zenith give no usable fix either.
+    max_gdop : float, default 10
+        The GDOP limit of a usable selection (module docstring); 50 would be
+        :func:`gisvis.gnss.wls.solve_wls`'s own outlier limit.
+    clocks : {"held", "constellation"}, default "held"
+        Clock unknowns of that GDOP: one (inter-system biases held, as
+        ``solve_wls(isb_m=...)``), or one per constellation present.
     **kwargs
-        Passed to ``combine_with_skymask`` (``corr_min``, ``prc_series``...).
+        Passed to ``combine_with_skymask`` (``corr_min``, ``prc_series``...),
+        for the single-mask fallback too.
 
     Returns
     -------
     pandas.DataFrame
-        The ``combine_with_skymask`` table plus ``sky_class``.
+        The ``combine_with_skymask`` table plus ``sky_class``,
+        ``sky_los_frac``, ``cn0_mean_dbhz`` (from ``classes``, NaN if
+        absent), ``readmitted`` (bool) and ``readmit_rank`` (1 = best
+        evidence among the re-admissible satellites; NaN for the others).
+        ``attrs`` add ``fallback`` (one of :data:`FALLBACKS`),
+        ``n_selected_raw``, ``n_readmitted``, ``readmitted``,
+        ``n_readmissible`` (size of the re-admission pool), ``min_selected``,
+        ``max_gdop``, ``gdop_raw``, ``gdop`` (median GDOP of the raw and final
+        selections; NaN without ``geometry``); ``n_selected`` counts the
+        final selection.
+
+    Raises
+    ------
+    ParameterError
+        Bad ``blocked``, ``min_selected``, ``max_gdop``, ``clocks`` or
+        ``geometry``.
     """
+    import pandas as pd
+
     from .gnss.classify import combine_with_skymask
     if blocked not in ("exclude", "candidate"):
         raise ParameterError(f"blocked must be 'exclude' or 'candidate', got {blocked!r}")
+    if min_selected is None:
+        need = 0
+    elif isinstance(min_selected, (bool, np.bool_)) or not isinstance(min_selected,
+                                                                      (int, np.integer)):
+        raise ParameterError(f"min_selected must be a non-negative integer or None, "
+                             f"got {min_selected!r}")
+    else:
+        need = int(min_selected)
+        if need < 0:
+            raise ParameterError(f"min_selected must be >= 0, got {min_selected!r}")
+    if single_predicted is not None and not isinstance(single_predicted, pd.DataFrame):
+        raise ParameterError("single_predicted must be a predict_from_skymask table (DataFrame)")
+    gmax = _finite("max_gdop", max_gdop, positive=True)
+    if clocks not in ("held", "constellation"):
+        raise ParameterError(f"clocks must be 'held' or 'constellation', got {clocks!r}")
+    geo = None if geometry is None else _geometry_arrays(geometry)
     out = combine_with_skymask(classes, predicted, **kwargs)
     attrs = dict(out.attrs)
-    cls = dict(zip(predicted["sv"].astype(str), predicted["sky_class"]))
-    out["sky_class"] = [cls.get(s, "") for s in out["sv"].astype(str)]
+    psv = predicted["sv"].astype(str)
+    cls = dict(zip(psv, predicted["sky_class"]))
+    frac = (dict(zip(psv, predicted["sky_los_frac"].astype(float)))
+            if "sky_los_frac" in predicted.columns else {})
+    sv = out["sv"].astype(str)
+    out["sky_class"] = [cls.get(s, "") for s in sv]
+    out["sky_los_frac"] = [frac.get(s, np.nan) for s in sv]
     if blocked == "exclude":
         m = (out["category"] == "candidate") & (out["sky_class"] == "blocked")
         out.loc[m, "final"] = "excluded"
         out.loc[m, "final_reason"] = "candidate: below the outer mask (surely blocked)"
-        attrs["n_selected"] = int((out["final"] == "selected").sum())
+    cn0 = (dict(zip(classes["sv"].astype(str), _num(classes["cn0_mean_dbhz"])))
+           if "cn0_mean_dbhz" in classes.columns else {})
+    out["cn0_mean_dbhz"] = [cn0.get(s, np.nan) for s in sv]
+    out["readmitted"] = False
+    out["readmit_rank"] = np.nan
+    n_raw = int((out["final"] == "selected").sum())
+
+    def gdop_of(table):
+        if geo is None:
+            return np.nan
+        return _gdop_median(geo, table.loc[table["final"] == "selected", "sv"].astype(str),
+                            clocks)
+
+    def short(table):
+        n = int((table["final"] == "selected").sum())
+        return need > 0 and (n < need or (geo is not None and not gdop_of(table) <= gmax))
+
+    attrs.update(n_selected_raw=n_raw, min_selected=need, fallback="none", n_readmitted=0,
+                 readmitted=[], n_readmissible=0, max_gdop=gmax, gdop_raw=gdop_of(out))
+    if short(out):
+        out, attrs = _fallback(out, attrs, classes, need, single_predicted, kwargs, short)
+    attrs["n_selected"] = int((out["final"] == "selected").sum())
+    attrs["gdop"] = gdop_of(out)
     out.attrs.update(attrs)
     return out
+
+
+def _geometry_arrays(geometry):
+    """(epoch codes, sv names, unit vectors ENU) of one row per epoch and satellite."""
+    import pandas as pd
+    if not isinstance(geometry, pd.DataFrame):
+        raise ParameterError("geometry must be the measurement table (a DataFrame)")
+    key = "gps_time_ns" if "gps_time_ns" in geometry.columns else "epoch"
+    miss = [c for c in (key, "sv", "az_deg", "el_deg") if c not in geometry.columns]
+    if miss:
+        raise ParameterError(f"geometry lacks column(s) {miss}")
+    t = geometry[[key, "sv", "az_deg", "el_deg"]].copy()
+    t["sv"] = t["sv"].astype(str)
+    t = t.drop_duplicates([key, "sv"])
+    t = t[np.isfinite(t["az_deg"].to_numpy(float)) & np.isfinite(t["el_deg"].to_numpy(float))]
+    a, e = np.radians(t["az_deg"].to_numpy(float)), np.radians(t["el_deg"].to_numpy(float))
+    u = np.column_stack([np.cos(e) * np.sin(a), np.cos(e) * np.cos(a), np.sin(e)])
+    ep = pd.factorize(t[key])[0]
+    return ep, t["sv"].to_numpy(object), u
+
+
+def session_gdop(geometry, sats, *, clocks: str = "held") -> float:
+    """Median over epochs of the GDOP of the satellites ``sats``.
+
+    Parameters
+    ----------
+    geometry : pandas.DataFrame
+        ``sv, az_deg, el_deg`` and ``gps_time_ns`` (or ``epoch``) per row.
+    sats : iterable of str
+    clocks : {"held", "constellation"}
+        One clock unknown, or one per constellation (first letter of the
+        name) present in the epoch.
+
+    Returns
+    -------
+    float
+        ``median_t sqrt(trace((G^T G)^-1))``; an epoch with fewer satellites
+        than unknowns, or a singular geometry, counts as infinite.
+    """
+    if clocks not in ("held", "constellation"):
+        raise ParameterError(f"clocks must be 'held' or 'constellation', got {clocks!r}")
+    return _gdop_median(_geometry_arrays(geometry), sats, clocks)
+
+
+def _gdop_median(geo, sats, clocks):
+    ep, sv, u = geo
+    sats = set(map(str, sats))
+    use = np.array([s in sats for s in sv], bool)
+    n_ep = int(ep.max()) + 1 if ep.size else 0
+    if n_ep == 0:
+        return np.inf
+    out = np.full(n_ep, np.inf)
+    for k in range(n_ep):
+        m = use & (ep == k)
+        if not m.any():
+            continue
+        if clocks == "held":
+            C = np.ones((int(m.sum()), 1))
+        else:
+            con = np.array([s[:1] for s in sv[m]])
+            C = (con[:, None] == np.unique(con)[None, :]).astype(float)
+        G = np.hstack([-u[m], C])
+        if G.shape[0] < G.shape[1]:
+            continue
+        try:
+            Q = np.linalg.inv(G.T @ G)
+        except np.linalg.LinAlgError:
+            continue
+        tr = float(np.trace(Q))
+        if np.isfinite(tr) and tr > 0:
+            out[k] = math.sqrt(tr)
+    return float(np.median(out))
+
+
+def _readmit_order(out, pool):
+    """Pool indices, best evidence first (module docstring): LOS fraction, corr, C/N0, name."""
+    def key(col):
+        v = _num(out[col])[pool] if col in out.columns else np.full(len(pool), np.nan)
+        return np.where(np.isfinite(v), -v, np.inf)  # descending, NaN last
+    keys = [out["sv"].astype(str).to_numpy()[pool], key("cn0_mean_dbhz"),
+            key("candidate_corr"), key("sky_los_frac")]
+    return pool[np.lexsort(keys)]
+
+
+def _num(s):
+    import pandas as pd
+    return pd.to_numeric(s, errors="coerce").to_numpy(np.float64)
+
+
+def _fmt(v, spec):
+    return "nan" if not np.isfinite(v) else format(v, spec)
+
+
+def _fallback(out, attrs, classes, need, single_predicted, kwargs, short):
+    from .gnss.classify import combine_with_skymask
+    n_raw = attrs["n_selected_raw"]
+    why = (f"{n_raw} selected < min_selected {need}" if n_raw < need else
+           f"GDOP {attrs['gdop_raw']:.0f} > max_gdop {attrs['max_gdop']:g}")
+    pool = np.flatnonzero(((out["category"] == "candidate") & (out["sky_class"] == "uncertain")
+                           & (out["final"] == "excluded")).to_numpy())
+    order = _readmit_order(out, pool)
+    names = []
+    for rank, i in enumerate(order, start=1):
+        out.iat[i, out.columns.get_loc("readmit_rank")] = float(rank)
+    for i in order:
+        if not short(out):
+            break
+        r = out.iloc[i]
+        out.iat[i, out.columns.get_loc("final")] = "selected"
+        out.iat[i, out.columns.get_loc("readmitted")] = True
+        out.iat[i, out.columns.get_loc("final_reason")] = (
+            f"re-admitted (rank {int(r['readmit_rank'])}: LOS fraction "
+            f"{_fmt(float(r['sky_los_frac']), '.2f')}, "
+            f"corr {_fmt(float(r['candidate_corr']), '.2f')}, "
+            f"C/N0 {_fmt(float(r.get('cn0_mean_dbhz', np.nan)), '.1f')} dB-Hz): "
+            f"raw selection too small ({why}); was '{r['final_reason']}'")
+        names.append(str(r["sv"]))
+    attrs.update(n_readmitted=len(names), readmitted=names, n_readmissible=len(order))
+    if not short(out):
+        attrs["fallback"] = "readmit"
+        return out, attrs
+    if single_predicted is not None:
+        single = combine_with_skymask(classes, single_predicted, **kwargs)
+        if not short(single):
+            single = single.copy()
+            key = out.set_index(out["sv"].astype(str))
+            sv = single["sv"].astype(str)
+            for c in ("sky_class", "sky_los_frac", "cn0_mean_dbhz"):
+                single[c] = key[c].reindex(sv).to_numpy()
+            single["readmitted"] = False
+            single["readmit_rank"] = np.nan
+            single["final_reason"] = [
+                f"single-mask fallback: {r} (uncertainty selection too small ({why}), "
+                f"also with all {len(names)} re-admissible)" for r in single["final_reason"]]
+            attrs.update({k: v for k, v in single.attrs.items()
+                          if k in ("n_common", "n_candidates")})
+            attrs.update(fallback="single-mask", n_readmitted=0, readmitted=[])
+            return single, attrs
+    attrs["fallback"] = "insufficient"
+    return out, attrs

@@ -142,8 +142,15 @@ def test_shadow_position_is_the_mean_of_the_max_score_nodes(demo_dir, summary, e
     rows, cols = np.nonzero(best)
     x, y = g.xy(rows, cols)
     assert best.sum() == sh["n_best"]
-    assert sh["x_m"] == pytest.approx(np.mean(x), abs=1e-6)
-    assert sh["y_m"] == pytest.approx(np.mean(y), abs=1e-6)
+    # Open sky leaves every candidate equally likely; the built-up scenes must not.
+    assert sh["fallback"] == (env == "open_field")
+    if sh["fallback"]:  # flat score surface: the initial position itself
+        ini = summary["sessions"][env]["initial"]
+        assert (sh["x_m"], sh["y_m"]) == (ini["x_m"], ini["y_m"])
+        assert sh["fallback_reason"].startswith("flat score surface")
+    else:
+        assert sh["x_m"] == pytest.approx(np.mean(x), abs=1e-6)
+        assert sh["y_m"] == pytest.approx(np.mean(y), abs=1e-6)
     tx, ty = _truth(env)
     assert sh["dd_m"] == pytest.approx(np.hypot(sh["x_m"] - tx, sh["y_m"] - ty))
     assert int(np.isfinite(score).sum()) == sh["n_candidates"]

@@ -111,6 +111,9 @@ def test_noise_free_canyon_finds_truth_within_one_spacing(dsm):
     assert res.best[r, c]  # the truth node holds the maximum score
     assert res.score[r, c] == pytest.approx(np.nanmax(res.score))
     assert res.params["n_candidates"] == int(res.valid.sum())
+    # A canyon carries position information: no flat-surface fallback.
+    assert not res.fallback and res.fallback_reason == "" and not res.params["fallback"]
+    assert res.flatness["contrast_per_epoch"] >= 1.0 and res.flatness["share_best"] < 0.5
 
 
 def test_noise_free_binary_probabilities_give_perfect_score_at_truth(dsm):
@@ -434,3 +437,132 @@ def test_epoch_positions_by_hand():
     np.testing.assert_allclose(x, [0.5, 1.0])
     np.testing.assert_allclose(y, [0.5, 0.0])
     np.testing.assert_array_equal(n, [2, 1])
+
+
+# ---------------------------------------------------------------- flat surface (open sky)
+def flat_dsm(boxes=()):
+    """An open field: flat ground at 0 m, optionally with boxes (u0, u1, v0, v1, h)."""
+    n = int(SIZE / RES)
+    g = Grid(X0, Y0 + SIZE, RES, n, n, "EPSG:28992")
+    xs, ys = g.cell_centers()
+    uu, vv = np.meshgrid(xs - X0, ys - Y0)
+    z = np.zeros((n, n))
+    for u0, u1, v0, v1, h in boxes:
+        z[(uu > u0) & (uu < u1) & (vv > v0) & (vv < v1)] = h
+    return z, g
+
+
+def open_sky_session(*, n_epochs=10, n_sats=12, seed=5):
+    """Every satellite received strongly (open sky, all LOS), elevations 20-85 deg."""
+    rng = np.random.default_rng(seed)
+    az = rng.uniform(0, 360, (n_epochs, n_sats))
+    el = rng.uniform(20, 85, (n_epochs, n_sats))
+    ep = np.repeat(np.arange(n_epochs)[:, None], n_sats, 1)
+    sv = np.tile(np.array([f"G{i + 1:02d}" for i in range(n_sats)]), (n_epochs, 1))
+    return pd.DataFrame({"gps_time_ns": ep.ravel() * 1_000_000_000, "sv": sv.ravel(),
+                         "az_deg": az.ravel(), "el_deg": el.ravel(), "cn0_dbhz": 45.0})
+
+
+# An initial position off the node lattice, so "exactly the initial position" is not a node.
+OPEN_XY = (X0 + 100.1, Y0 + 99.6)
+
+
+def test_open_field_flags_fallback_and_returns_initial_position_exactly():
+    dsm = flat_dsm()
+    obs = open_sky_session()
+    res = S.shadow_match(obs, dsm, OPEN_XY, half_width_m=10.0, obs_north="grid")
+    # Analytic: the horizon of flat ground lies below 0 deg everywhere, so every node
+    # predicts every satellite (>= 20 deg) visible and all share one score.
+    np.testing.assert_allclose(res.score[res.valid], len(obs) * S.p_los_from_cn0(45.0),
+                               rtol=1e-12)
+    assert res.flatness["share_best"] == 1.0 and res.flatness["contrast_per_epoch"] == 0.0
+    assert res.fallback and "100 % of the candidates" in res.fallback_reason
+    assert (res.x, res.y) == OPEN_XY  # exactly, not the nearest node
+    assert res.params["fallback"] and res.params["fallback_reason"] == res.fallback_reason
+    # The spread is that of the (indistinguishable) nodes about the initial position.
+    xx, yy = np.meshgrid(res.xs, res.ys)
+    dx, dy = xx[res.valid] - OPEN_XY[0], yy[res.valid] - OPEN_XY[1]
+    np.testing.assert_allclose(np.diag(res.cov), [np.mean(dx * dx), np.mean(dy * dy)])
+    # Without the fallback: the classic estimate, the mean of all (tied) nodes.
+    raw = S.shadow_match(obs, dsm, OPEN_XY, half_width_m=10.0, obs_north="grid",
+                         flat_fallback=False)
+    assert not raw.fallback and raw.n_best == raw.valid.sum()
+    assert raw.x == pytest.approx(xx[raw.valid].mean())
+    assert raw.y == pytest.approx(yy[raw.valid].mean())
+    assert (raw.x, raw.y) != OPEN_XY
+
+
+def test_open_field_with_edge_building_drifts_without_fallback():
+    # One low wall-like box just east of the +-15 m grid: nodes within a few metres
+    # of it see low satellites blocked, which the open-sky observations
+    # contradict, so the max-score nodes are the rest of the grid and their mean
+    # drifts west although nothing locates the phone.
+    box = (116.0, 140.0, 50.0, 150.0, 3.5)
+    dsm = flat_dsm([box])
+    obs = open_sky_session(n_epochs=10, n_sats=20)
+    raw = S.shadow_match(obs, dsm, OPEN_XY, half_width_m=15.0, obs_north="grid",
+                         flat_fallback=False)
+    assert raw.x < OPEN_XY[0] - 1.0  # the drift the fallback exists for
+    res = S.shadow_match(obs, dsm, OPEN_XY, half_width_m=15.0, obs_north="grid")
+    assert res.fallback and (res.x, res.y) == OPEN_XY
+    # Contrast criterion alone (share threshold out of reach): the median node is
+    # one of the max-score ones, so the contrast is exactly 0.
+    assert res.flatness["contrast_per_epoch"] == 0.0
+    alone = S.shadow_match(obs, dsm, OPEN_XY, half_width_m=15.0, obs_north="grid",
+                           flat_share=1.0)
+    assert alone.fallback and "satellite/epoch" in alone.fallback_reason
+    assert 0.5 <= alone.flatness["share_best"] < 1.0
+
+
+def test_fallback_recorded_in_geotiff_tags(tmp_path):
+    import json
+
+    import rasterio
+
+    res = S.shadow_match(open_sky_session(n_epochs=3), flat_dsm(), OPEN_XY, half_width_m=4.0,
+                         obs_north="grid")
+    with rasterio.open(res.write_geotiff(tmp_path / "flat.tif")) as src:
+        tags = src.tags()
+    assert json.loads(tags["fallback"]) == 1 and tags["fallback_reason"] == res.fallback_reason
+    assert json.loads(tags["x_m"]) == OPEN_XY[0]
+
+
+def test_hybrid_after_fallback_is_the_paper_selection_at_the_initial_position():
+    sim = pytest.importorskip("gisvis.simulate")
+    pytest.importorskip("gisvis.gnss.classify")
+    from gisvis.gnss import classify as C
+    from gisvis.gnss.geometry import add_el_az, add_sv_states, crs_to_ecef
+    from gisvis.sample import campus_stations, sample_paths
+
+    dsm = str(sample_paths()["dsm"])
+    st = {s["station_id"]: s for s in campus_stations()}["OF1"]  # open field
+    ses = sim.simulate_session(dsm, (st["x_m"], st["y_m"]), seed=2, duration_s=20.0)
+    x0, y0 = st["x_m"] + 1.3, st["y_m"] - 0.7
+    rx = np.asarray(crs_to_ecef(x0, y0, 63.0, "EPSG:5186"), float).ravel()
+    obs = add_el_az(add_sv_states(ses.raw, ses.nav, receiver_ecef=rx), rx)
+    hy = S.hybrid_match(obs, dsm, (x0, y0), half_width_m=6.0)
+    assert hy.fallback and (hy.shadow.x, hy.shadow.y) == (x0, y0)
+    assert hy.skymask.observer[:2] == pytest.approx((x0, y0), abs=1e-9)
+    # Independent: the paper's method run by hand at the initial position.
+    chars, series = C.signal_characteristics(obs, return_series=True)
+    mask = compute_horizon(dsm, x0, y0)
+    az = S.horizon_azimuth(obs["az_deg"].to_numpy(float), "true", "grid", mask.crs, x0, y0)
+    comb = C.combine_with_skymask(C.classify_signals(chars),
+                                  C.predict_from_skymask(obs.assign(az_deg=az), mask),
+                                  prc_series=series)
+    assert hy.selected == comb.loc[comb["final"] == "selected", "sv"].tolist()
+
+
+@pytest.mark.parametrize("kw", [dict(flat_share=0.0), dict(flat_share=1.5),
+                                dict(flat_share=float("nan")), dict(flat_contrast=-1.0),
+                                dict(flat_fallback="yes"), dict(flat_contrast="x")])
+def test_bad_flat_options_raise_parameter_error(kw):
+    with pytest.raises(ParameterError):
+        S.shadow_match(open_sky_session(n_epochs=2), flat_dsm(), OPEN_XY, half_width_m=2.0,
+                       obs_north="grid", **kw)
+
+
+def test_non_finite_initial_position_raises():
+    with pytest.raises(ParameterError):
+        S.shadow_match(open_sky_session(n_epochs=2), flat_dsm(), (float("nan"), Y0 + 100.0),
+                       half_width_m=2.0, obs_north="grid")

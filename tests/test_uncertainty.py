@@ -159,3 +159,160 @@ def test_bad_input(dsm):
         uncertain_skymask(dsm, *CENTRE, radius_m=-1.0)
     with pytest.raises(CoverageError):  # centre of a box: every node is on a roof
         uncertain_skymask(dsm, X0 + 85.0, Y0 + 130.0, radius_m=3.0)
+
+
+# ---------------------------------------------------------------- too-few-satellites fallback
+def _fallback_case():
+    """Raw rule leaves 2 (G01, G02); the re-admissible pool has a known evidence order.
+
+    Pool (uncertain, signal-visible, correlation < 0.4 or none) and its documented
+    ranking -- LOS fraction, then correlation, then C/N0 (NaN last):
+    G05 (0.9) > E01 (0.8, 0.3, 45 dB-Hz) > G04 (0.8, 0.3, 40) > G03 (0.8, 0.1)
+    > G06 (0.5).  G07 is surely blocked and G08 signal-invisible: never re-admitted.
+    """
+    sv = ["G01", "G02", "G03", "G04", "G05", "G06", "G07", "G08", "E01"]
+    cls = ["visible", "visible", "uncertain", "uncertain", "uncertain", "uncertain", "blocked",
+           "uncertain", "uncertain"]
+    frac = [1.0, 1.0, 0.8, 0.8, 0.9, 0.5, 0.0, 0.95, 0.8]
+    pred = pd.DataFrame({"sv": sv, "sky_visible": [c == "visible" for c in cls],
+                         "sky_visible_frac": [1.0 if c == "visible" else 0.0 for c in cls],
+                         "sky_margin_med_deg": np.nan, "sky_class": cls, "sky_los_frac": frac})
+    classes = pd.DataFrame({"sv": sv, "signal_visible": [s != "G08" for s in sv],
+                            "signal_reason": ["Prc+C/N0" if s == "G08" else "" for s in sv],
+                            "cn0_mean_dbhz": [45, 45, 44, 40, 30, 42, 46, 47, 45.0]})
+    corr = {"G03": 0.1, "G04": 0.3, "G06": 0.35, "G07": 0.9, "E01": 0.3}  # G05: none
+    return classes, pred, corr
+
+
+def test_fallback_readmits_by_documented_ranking():
+    pytest.importorskip("gisvis.gnss.classify")
+    classes, pred, corr = _fallback_case()
+    raw = combine_with_uncertainty(classes, pred, candidate_corr=corr, min_selected=None)
+    assert sorted(raw.loc[raw["final"] == "selected", "sv"]) == ["G01", "G02"]
+    assert raw.attrs["fallback"] == "none" and not raw["readmitted"].any()
+    rank = {"G05": 1, "E01": 2, "G04": 3, "G03": 4, "G06": 5}
+    for need, want in ((4, ["G05", "E01"]), (5, ["G05", "E01", "G04"])):
+        out = combine_with_uncertainty(classes, pred, candidate_corr=corr, min_selected=need)
+        t = out.set_index("sv")
+        assert out.attrs["fallback"] == "readmit"
+        assert out.attrs["readmitted"] == want and out.attrs["n_readmitted"] == len(want)
+        assert out.attrs["n_selected_raw"] == 2 and out.attrs["n_selected"] == need
+        assert out.attrs["n_readmissible"] == 5 and out.attrs["min_selected"] == need
+        assert sorted(t.index[t["final"] == "selected"]) == sorted(["G01", "G02", *want])
+        assert set(t.index[t["readmitted"]]) == set(want)
+        got_rank = t["readmit_rank"].dropna().astype(int).to_dict()
+        assert got_rank == rank
+        for s in want:
+            assert t.loc[s, "final_reason"].startswith(f"re-admitted (rank {rank[s]}")
+            assert "2 selected < min_selected" in t.loc[s, "final_reason"]
+        # never re-admitted: surely blocked, signal-invisible
+        assert t.loc["G07", "final"] == "excluded" and t.loc["G08", "final"] == "excluded"
+        assert np.isnan(t.loc["G07", "readmit_rank"]) and np.isnan(t.loc["G08", "readmit_rank"])
+
+
+def test_fallback_to_single_mask_then_insufficient():
+    pytest.importorskip("gisvis.gnss.classify")
+    classes, pred, corr = _fallback_case()
+    # All 7 re-admissible + common satellites are not 8: the paper's single mask,
+    # here predicting everything visible, selects the 8 signal-visible satellites.
+    single = pd.DataFrame({"sv": pred["sv"], "sky_visible": True})
+    out = combine_with_uncertainty(classes, pred, candidate_corr=corr, min_selected=8,
+                                   single_predicted=single)
+    assert out.attrs["fallback"] == "single-mask" and out.attrs["n_selected"] == 8
+    sel = set(out.loc[out["final"] == "selected", "sv"])
+    assert sel == set(pred["sv"]) - {"G08"}
+    assert out["final_reason"].str.startswith("single-mask fallback").all()
+    assert out.set_index("sv").loc["G07", "sky_class"] == "blocked"  # still reported
+    # 9 is out of reach of both: every re-admissible satellite, flagged.
+    out9 = combine_with_uncertainty(classes, pred, candidate_corr=corr, min_selected=9,
+                                    single_predicted=single)
+    assert out9.attrs["fallback"] == "insufficient" and out9.attrs["n_selected"] == 7
+    assert out9.attrs["readmitted"] == ["G05", "E01", "G04", "G03", "G06"]
+    # Without a single-mask table the fallback stops at the re-admission.
+    out8 = combine_with_uncertainty(classes, pred, candidate_corr=corr, min_selected=8)
+    assert out8.attrs["fallback"] == "insufficient"
+
+
+def _sky(az_el):
+    """Unit vectors (E, N, U) of (az, el) pairs in degrees."""
+    a, e = np.radians(np.asarray(az_el, float)).T
+    return np.column_stack([np.cos(e) * np.sin(a), np.cos(e) * np.cos(a), np.sin(e)])
+
+
+def test_session_gdop_analytic():
+    from gisvis.uncertainty import session_gdop
+    # Zenith + three on the horizon 120 deg apart, one clock: G^T G =
+    # diag(1.5, 1.5) (+) [[1, -1], [-1, 4]], trace of the inverse 4/3 + 5/3 = 3.
+    g = pd.DataFrame({"epoch": [0] * 4 + [1] * 3, "sv": ["G01", "G02", "G03", "G04"] * 1
+                      + ["G01", "G02", "G03"],
+                      "az_deg": [0, 0, 120, 240, 0, 0, 120], "el_deg": [90, 0, 0, 0, 90, 0, 0]})
+    assert session_gdop(g[g["epoch"] == 0], ["G01", "G02", "G03", "G04"]) == pytest.approx(
+        math.sqrt(3.0))
+    # epoch 1 has 3 satellites for 4 unknowns: infinite; the median of (sqrt 3, inf) is inf
+    assert session_gdop(g, ["G01", "G02", "G03", "G04"]) == np.inf
+    # two constellations, one clock each: 5 unknowns for 4 rows -> infinite
+    g2 = g[g["epoch"] == 0].assign(sv=["G01", "G02", "E03", "E04"])
+    assert session_gdop(g2, g2["sv"], clocks="constellation") == np.inf
+    assert session_gdop(g2, g2["sv"]) == pytest.approx(math.sqrt(3.0))
+    with pytest.raises(ParameterError):
+        session_gdop(g, ["G01"], clocks="per-sv")
+
+
+def test_fallback_on_bad_geometry_readmits_until_gdop_ok():
+    pytest.importorskip("gisvis.gnss.classify")
+    from gisvis.uncertainty import session_gdop
+    # Four common satellites within 2 deg of the zenith: enough in number, hopeless
+    # in geometry.  Candidates low in the sky, ranked by LOS fraction C1 > C2 > C3.
+    common = [(0, 88), (90, 88.5), (180, 88), (270, 88.5)]
+    cands = [(45, 20), (200, 25), (300, 15)]
+    sv = ["G01", "G02", "G03", "G04", "C01", "C02", "C03"]
+    az_el = common + cands
+    geo = pd.DataFrame({"epoch": 0, "sv": sv, "az_deg": [a for a, _ in az_el],
+                        "el_deg": [e for _, e in az_el]})
+    pred = pd.DataFrame({"sv": sv, "sky_visible": [True] * 4 + [False] * 3,
+                         "sky_class": ["visible"] * 4 + ["uncertain"] * 3,
+                         "sky_los_frac": [1, 1, 1, 1, 0.7, 0.6, 0.5]})
+    classes = pd.DataFrame({"sv": sv, "signal_visible": True, "signal_reason": ""})
+    kw = dict(candidate_corr={"C01": 0.1, "C02": 0.1, "C03": 0.1}, geometry=geo)
+    raw_gdop = session_gdop(geo, sv[:4])
+    assert raw_gdop > 50
+    ranked = ["C01", "C02", "C03"]
+    for gmax in (10.0, 50.0):  # the default, and solve_wls's outlier limit
+        out = combine_with_uncertainty(classes, pred, min_selected=4, max_gdop=gmax, **kw)
+        k = len(out.attrs["readmitted"])
+        assert out.attrs["fallback"] == "readmit" and out.attrs["readmitted"] == ranked[:k]
+        # the minimal prefix of the ranking that brings the GDOP under the limit
+        assert (session_gdop(geo, sv[:4] + ranked[:k]) <= gmax
+                < session_gdop(geo, sv[:4] + ranked[:k - 1]))
+        assert out.attrs["gdop_raw"] == pytest.approx(raw_gdop) and out.attrs["gdop"] <= gmax
+        assert out.attrs["max_gdop"] == gmax
+    assert "GDOP" in out.set_index("sv").loc["C01", "final_reason"]
+    # Without geometry the count alone is met: no fallback.
+    assert combine_with_uncertainty(classes, pred, min_selected=4,
+                                    candidate_corr=kw["candidate_corr"]).attrs["fallback"] == "none"
+
+
+def test_los_fraction_against_node_horizons(dsm, umask):
+    # Brute force: the engine's horizon at every sampled node, linear in azimuth.
+    rng = np.random.default_rng(8)
+    az = rng.uniform(0, 360, 40)
+    el = rng.uniform(0, 60, 40)
+    masks = [compute_horizon(dsm, x, y) for x, y in umask.nodes_xy]
+    vis = np.array([m.is_visible(az, el)[0] for m in masks])
+    np.testing.assert_allclose(umask.los_fraction(az, el), vis.mean(axis=0), atol=1e-12)
+    assert 0 < umask.los_fraction(az, el).mean() < 1
+    obs = pd.DataFrame({"sv": np.repeat(["G01", "G02"], 20), "az_deg": az, "el_deg": el})
+    pred = predict_with_uncertainty(obs, umask, obs_north="grid")
+    want = pd.Series(vis.mean(axis=0)).groupby(obs["sv"]).mean()
+    np.testing.assert_allclose(pred.set_index("sv")["sky_los_frac"], want.loc[["G01", "G02"]])
+
+
+@pytest.mark.parametrize("kw", [dict(min_selected=-1), dict(min_selected=2.5),
+                                dict(min_selected=True), dict(max_gdop=0.0),
+                                dict(clocks="sv"), dict(single_predicted=["G01"]),
+                                dict(geometry=pd.DataFrame({"sv": ["G01"]}))])
+def test_fallback_bad_input(kw):
+    pytest.importorskip("gisvis.gnss.classify")
+    classes, pred, corr = _fallback_case()
+    with pytest.raises(ParameterError):
+        combine_with_uncertainty(classes, pred, candidate_corr=corr, **kw)
