@@ -6,6 +6,16 @@ Each figure of the new (pruned) engine is printed beside the previous
 kernels, which stay callable through the private ``_fast=False`` switch of
 ``horizon_arrays`` / ``horizon_grid`` (same results; the tests check it).
 
+Single stations and batches are timed through the public API after
+compilation, both one-shot (``compute_horizon((dsm, grid), x, y)``: every call
+validates, crops the window and prepares it) and on a held
+``HorizonEngine((dsm, grid))`` (built once, its build time printed; it holds
+the DSM copy, its block maxima, nodata list and pyproj objects; every call
+still validates its options and station and builds the SkyMask).  On the
+campus scene the single station cycles over ``gisvis.sample.campus_stations()``;
+elsewhere over random street points.  ``horizon_batch`` is timed end to end
+(stations file -> GeoPackage) with its compute share.
+
 Scenes: the sample scene (``sample_dem/campus_dsm.tif``) or, while it does not
 exist, a synthetic 600 x 600 0.5 m DSM with buildings; Göteborg (1 m) and a
 0.5 m Delft DSM built from AHN3 points (per-cell maximum), when
@@ -31,7 +41,8 @@ sys.path.insert(0, str(ROOT))
 from gisvis.grid import Grid, to_crs  # noqa: E402
 from gisvis.horizon import _reference as R  # noqa: E402
 from gisvis.horizon import sweep as _sweep  # noqa: E402
-from gisvis.horizon import compute_horizon, horizon_arrays, horizon_grid, load_dsm  # noqa: E402
+from gisvis.horizon import (HorizonEngine, compute_horizon, horizon_arrays,  # noqa: E402
+                            horizon_grid, load_dsm)
 
 SHARED = ROOT.parent / "shared" / "data"
 
@@ -76,8 +87,12 @@ def scenes():
     return out
 
 
-def grass_seconds(tif, epsg, x, y, step_deg=1.0, max_distance_m=300.0):
-    """Wall time of GRASS r.horizon point mode alone (import excluded), or None."""
+def grass_seconds(tif, epsg, xs, ys, step_deg=1.0, max_distance_m=300.0):
+    """Wall time of GRASS r.horizon point mode per station (import excluded), or None.
+
+    All stations run in one GRASS session (one import); r.horizon takes one
+    coordinate per call, so each station is one r.horizon run.
+    """
     grass = shutil.which("grass")
     if grass is None or tif is None:
         return None
@@ -89,20 +104,19 @@ def grass_seconds(tif, epsg, x, y, step_deg=1.0, max_distance_m=300.0):
         with open(script, "w") as fh:
             fh.write("#!/bin/bash\nset -e\n"
                      f"r.in.gdal input={tif} output=dsm -o --quiet\n"
-                     "g.region raster=dsm\n"
-                     "t0=$(date +%s.%N)\n"
-                     f"r.horizon -d -c elevation=dsm coordinates={x},{y} step={step_deg} "
-                     f"maxdistance={max_distance_m} file=- --quiet > /dev/null\n"
-                     "t1=$(date +%s.%N)\n"
-                     "echo SECONDS $t0 $t1\n")
+                     "g.region raster=dsm\n")
+            for x, y in zip(np.atleast_1d(xs), np.atleast_1d(ys)):
+                fh.write("t0=$(date +%s.%N)\n"
+                         f"r.horizon -d -c elevation=dsm coordinates={x},{y} step={step_deg} "
+                         f"maxdistance={max_distance_m} file=- --quiet > /dev/null\n"
+                         "t1=$(date +%s.%N)\n"
+                         "echo SECONDS $t0 $t1\n")
         os.chmod(script, 0o755)
         out = subprocess.run([grass, "--tmp-location", epsg, "--exec", script],
                              capture_output=True, text=True, timeout=600)
-    for ln in out.stdout.splitlines():
-        if ln.startswith("SECONDS"):
-            _, t0, t1 = ln.split()
-            return float(t1) - float(t0)
-    return None
+    ts = [float(ln.split()[2]) - float(ln.split()[1]) for ln in out.stdout.splitlines()
+          if ln.startswith("SECONDS")]
+    return np.array(ts) if len(ts) == np.atleast_1d(xs).size else None
 
 
 def street_points(dsm, grid, k, seed=1):
@@ -149,10 +163,94 @@ def cold_start(cache_dir=None):
     return float(out[0]), float(out[1]), float(out[2])
 
 
+def batch_end_to_end(tif, xs, ys, epsg):
+    """(n, total s, compute s) of ``horizon_batch`` from a CSV to a GeoPackage."""
+    import tempfile
+
+    import pandas as pd
+
+    from gisvis.scale.horizon import run_horizon_batch
+
+    with tempfile.TemporaryDirectory() as tmp:
+        csv = Path(tmp) / "stations.csv"
+        pd.DataFrame({"id": [f"s{i}" for i in range(len(xs))], "x": xs, "y": ys}).to_csv(
+            csv, index=False)
+        best = None
+        for rep in range(2):
+            t = time.perf_counter()
+            # horizon_batch's default tiling (2 * max_distance_m blocks, 256 stations)
+            s = run_horizon_batch(tif, csv, Path(tmp) / f"out{rep}.gpkg", crs=epsg,
+                                  max_distance_m=300.0, block_size_m=600.0, chunk_size=256,
+                                  progress=False)
+            tot = time.perf_counter() - t
+            if best is None or tot < best[1]:
+                best = (len(xs), tot, s.compute_seconds)
+    return best
+
+
+def grid_only(reps=3):
+    """Candidate grids (+-30 m at 1 m, 3721 nodes, 360 azimuths, 300 m), one table.
+
+    Per scene and centre: the plain gather over the shared offset table
+    (``_fast=False``, the reference kernel), the same nodes through the
+    per-station batch kernel (``horizon_arrays``), the seeded grid kernel
+    (default), its ratios to both, and whether all three agree bit for bit
+    (el, dist, edge).  Runs are interleaved so that load from other
+    processes hits all of them.
+    """
+    print("candidate grid +-30 m at 1 m (3721 nodes), 360 azimuths, 300 m, ray mode; "
+          f"best of {reps} interleaved runs")
+    hdr = (f"{'scene':<22}{'centre':<8}{'plain gather':>14}{'per node':>11}{'seeded':>10}"
+           f"{'x plain':>9}{'x node':>8}{'exact':>7}")
+    print(hdr)
+    print(f"{'':<30}{'nodes/s':>14}{'nodes/s':>11}{'nodes/s':>10}")
+    print("-" * len(hdr))
+    for name, (dsm, grid), _tif, _epsg in scenes():
+        xs, ys = street_points(dsm, grid, 2000)
+        centres = [("street", xs[1], ys[1])]  # the main table's grid centre
+        if name.startswith("campus"):
+            from gisvis.sample import campus_stations
+            hr1 = [s for s in campus_stations() if s["station_id"] == "HR1"][0]
+            centres.append(("HR1", hr1["x_m"], hr1["y_m"]))
+        for label, x, y in centres:
+            out = {}
+            best = {}
+            hg = horizon_grid((dsm, grid), x, y, half_width_m=30, spacing_m=1.0)
+            xx, yy = np.meshgrid(hg.xs, hg.ys)
+
+            def run(kind):
+                if kind == "node":
+                    out[kind] = horizon_arrays((dsm, grid), xx.ravel(), yy.ravel(),
+                                               errors="mask")
+                else:
+                    out[kind] = horizon_grid((dsm, grid), x, y, half_width_m=30,
+                                             spacing_m=1.0, _fast=kind == "seeded")
+
+            horizon_grid((dsm, grid), x, y, half_width_m=1, _fast=False)  # warm up
+            for i in range(reps):
+                for kind in (("plain", "node", "seeded") if i == 0 else ("seeded",)):
+                    best[kind] = min(best.get(kind, np.inf), best_of(lambda: run(kind), reps=1))
+            n_az = out["seeded"].az_deg.size
+            exact = all(np.array_equal(getattr(out["seeded"], f), getattr(out["plain"], f),
+                                       equal_nan=True) for f in ("el_deg", "dist_m", "edge"))
+            exact &= all(np.array_equal(getattr(out["seeded"], f).reshape(-1, n_az),
+                                        out["node"][f], equal_nan=True)
+                         for f in ("el_deg", "dist_m", "edge"))
+            n = out["seeded"].valid.size
+            print(f"{name:<22}{label:<8}{n / best['plain']:>14.0f}{n / best['node']:>11.0f}"
+                  f"{n / best['seeded']:>10.0f}{best['plain'] / best['seeded']:>9.1f}"
+                  f"{best['node'] / best['seeded']:>8.1f}{'yes' if exact else 'NO':>7}",
+                  flush=True)
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="fewer stations / azimuths")
+    ap.add_argument("--grid", action="store_true",
+                    help="only the candidate-grid table (plain gather, per node, seeded kernel)")
     args = ap.parse_args(argv)
+    if args.grid:
+        return grid_only()
     n_batch = 500 if args.quick else 2000
     n_ref_az = 6 if args.quick else 18
 
@@ -171,22 +269,50 @@ def main(argv=None):
     rows = []
     before = []
     suffix = []
+    engine_rows = []
+    grass_rows = []
+    e2e = []
     for name, (dsm, grid), tif, epsg in scenes():
         xs, ys = street_points(dsm, grid, n_batch)
+        if name.startswith("campus"):
+            from gisvis.sample import campus_stations
+            st1 = campus_stations()
+            sx = np.array([s["x_m"] for s in st1])
+            sy = np.array([s["y_m"] for s in st1])
+        else:
+            sx, sy = xs[:20], ys[:20]
         # warm up (compilation is cached on disk; this loads it)
         compute_horizon((dsm, grid), xs[0], ys[0])
         horizon_grid((dsm, grid), xs[0], ys[0], half_width_m=1)
-        # single station, exact ray mode
-        k = 20
-        t1 = best_of(lambda: [compute_horizon((dsm, grid), xs[i], ys[i]) for i in range(k)]) / k
+        # single station, exact ray mode: one-shot, and on a held engine
+        t = time.perf_counter()
+        eng = HorizonEngine((dsm, grid))
+        t_build = time.perf_counter() - t
+        compute_horizon(eng, sx[0], sy[0])
+        k = 60
+        ks = [i % len(sx) for i in range(k)]
+        t1o = best_of(lambda: [compute_horizon((dsm, grid), sx[i], sy[i]) for i in ks]) / k
+        t1 = best_of(lambda: [compute_horizon(eng, sx[i], sy[i]) for i in ks]) / k
+        # the GRASS stations (campus: all six; else the first three), on the engine
+        ng = len(sx) if name.startswith("campus") else 3
+        t1g = np.array([best_of(lambda i=i: [compute_horizon(eng, sx[i], sy[i])
+                                             for _ in range(10)]) / 10 for i in range(ng)])
         # brute force: n_ref_az azimuths, scaled to 360
         z0 = compute_horizon((dsm, grid), xs[0], ys[0]).observer[2]
         azs = np.linspace(0, 360, n_ref_az, endpoint=False)
         t = time.perf_counter()
         R.ray_mask(dsm, grid, xs[0], ys[0], z0, azs, 300.0)
         tref = (time.perf_counter() - t) * 360 / n_ref_az
-        # batch
-        tb = best_of(lambda: horizon_arrays((dsm, grid), xs, ys), reps=2)
+        # batch: on the engine (kernel-bound) and one-shot
+        tb = best_of(lambda: horizon_arrays(eng, xs, ys), reps=3)
+        tbo1 = best_of(lambda: horizon_arrays((dsm, grid), xs, ys), reps=3)
+        # CPU seconds of the engine batch (all threads): what 2 idle cores would give,
+        # on a machine shared with other work
+        cpu_b = np.inf
+        for _ in range(3):
+            c = time.process_time()
+            horizon_arrays(eng, xs, ys)
+            cpu_b = min(cpu_b, time.process_time() - c)
         # candidate grid +-30 m at 1 m (3721 nodes) and the same nodes per station
         hg = None
 
@@ -203,8 +329,16 @@ def main(argv=None):
         ns = 5
         ts = best_of(lambda: [compute_horizon((dsm, grid), xs[2 + i], ys[2 + i], mode="sector")
                               for i in range(ns)], reps=2) / ns
-        tgr = grass_seconds(tif, epsg, xs[0], ys[0])
-        rows.append((name, t1, tref, n_batch / tb, nodes / tg, nodes / tgs, ts, tgr))
+        tgr = grass_seconds(tif, epsg, sx[:ng], sy[:ng])
+        if tgr is not None:
+            grass_rows.append((name, tgr, t1g))
+            tgr = tgr.sum() / ng
+        t1g = t1g.mean()
+        rows.append((name, t1, tref, n_batch / tb, nodes / tg, nodes / tgs, ts, tgr, t1g))
+        engine_rows.append((name, t1o, t1, t_build, n_batch / tbo1, n_batch / tb,
+                            cpu_b / n_batch))
+        if tif is not None and name.startswith("campus"):
+            e2e.append((name,) + batch_end_to_end(tif, xs, ys, epsg))
         # the previous kernels, same stations, same process
         t1o = best_of(lambda: [horizon_arrays((dsm, grid), [xs[i]], [ys[i]], _fast=False)
                                for i in range(k)]) / k
@@ -240,10 +374,34 @@ def main(argv=None):
     print(f"{'':<26}{'ms':>11}{'ms':>10}{'x':>8}{'st/s':>11}{'nodes/s':>11}{'nodes/s':>11}"
           f"{'x':>7}{'ms/st':>9}{'ms':>9}{'x':>8}")
     print("-" * len(hdr))
-    for name, t1, tref, bs, gs, gss, ts, tgr in rows:
-        gcol = f"{tgr * 1e3:>9.0f}{tgr / t1:>8.0f}" if tgr else f"{'-':>9}{'-':>8}"
+    for name, t1, tref, bs, gs, gss, ts, tgr, t1g in rows:
+        gcol = f"{tgr * 1e3:>9.0f}{tgr / t1g:>8.0f}" if tgr else f"{'-':>9}{'-':>8}"
         print(f"{name:<26}{t1 * 1e3:>11.2f}{tref * 1e3:>10.0f}{tref / t1:>8.0f}{bs:>11.0f}"
               f"{gs:>11.0f}{gss:>11.0f}{gs / gss:>7.1f}{ts * 1e3:>9.2f}" + gcol)
+    print("\nsingle station and batch through the public API: one-shot (dsm, grid) / held "
+          "HorizonEngine, same process:")
+    hdr4 = (f"{'scene':<26}{'1 st 1-shot':>12}{'engine':>8}{'x':>6}{'build':>8}"
+            f"{'batch 1-shot':>13}{'engine':>8}{'x':>6}{'CPU':>8}{'2 cores':>9}")
+    print(hdr4)
+    print(f"{'':<26}{'ms':>12}{'ms':>8}{'':>6}{'ms':>8}{'st/s':>13}{'st/s':>8}{'':>6}"
+          f"{'ms/st':>8}{'st/s':>9}")
+    print("-" * len(hdr4))
+    for name, t1o, t1e, tbu, bo, be, cpu in engine_rows:
+        print(f"{name:<26}{t1o * 1e3:>12.2f}{t1e * 1e3:>8.2f}{t1o / t1e:>6.1f}{tbu * 1e3:>8.1f}"
+              f"{bo:>13.0f}{be:>8.0f}{be / bo:>6.2f}{cpu * 1e3:>8.3f}{2 / cpu:>9.0f}")
+    print("(1 st: compute_horizon incl. validation and SkyMask; batch: horizon_arrays of "
+          f"{n_batch} stations, arrays only; build: HorizonEngine((dsm, grid)) once;\n"
+          " CPU: process CPU time of the engine batch per station, all threads; 2 cores: "
+          "2 / CPU, the rate on two otherwise idle cores)")
+    for name, n, tot, comp in e2e:
+        print(f"horizon_batch end to end, {name}: {n} stations in {tot:.2f} s = {n / tot:.0f} "
+              f"st/s (compute {comp:.2f} s = {n / comp:.0f} st/s incl. window reads and "
+              f"checkpoint; the rest writes the GeoPackage: {360 * n} barrier points)")
+    for name, tgr, t1g in grass_rows:
+        print(f"GRASS r.horizon / HorizonEngine per station, {name}: "
+              + ", ".join(f"{a * 1e3:.0f}/{b * 1e3:.2f} ms = {a / b:.0f}x"
+                          for a, b in zip(tgr, t1g))
+              + f"; all {tgr.sum() / t1g.sum():.0f}x")
     print("\nbefore (previous kernels, _fast=False) / after, same process:")
     hdr2 = (f"{'scene':<26}{'1 st old':>10}{'new':>8}{'x':>6}{'batch old':>11}{'new':>8}"
             f"{'x':>6}{'grid old':>10}{'new':>8}{'x':>6}{'sector old':>12}{'new':>9}{'x':>6}")
@@ -269,8 +427,10 @@ def main(argv=None):
     print("\n1 station: compute_horizon incl. validation; brute: _reference.ray_mask (numpy slab "
           "test of every cell),\nextrapolated from a subset of azimuths; grid: horizon_grid +-30 m "
           "at 1 m (3721 nodes);\ngrid/node: the same nodes through the per-station batch kernel; "
-          "GRASS: r.horizon point mode,\nstep 1 deg, maxdistance 300, same station (eye at "
-          "the DSM, nearest-cell sampling), import excluded.")
+          "GRASS: r.horizon point mode,\nstep 1 deg, maxdistance 300, mean over the same "
+          "stations (campus: the six sample stations, else 3 street points; eye at the DSM, "
+          "nearest-cell sampling),\nimport excluded; ratio against compute_horizon on a "
+          "held HorizonEngine for the same stations.  1 station / batch: on the engine.")
 
 
 if __name__ == "__main__":

@@ -200,6 +200,23 @@ class SkyMask:
         self.params = _jsonable(self.params)
         self.station_id = "" if self.station_id is None else str(self.station_id)
 
+    @classmethod
+    def _trusted(cls, az_deg, el_deg, dist_m, x_m, y_m, z_m, edge, observer, crs, params,
+                 station_id):
+        """A mask from arrays the horizon engine has just made, without
+        ``__post_init__``'s copies and checks (they cost as much as a station's rays).
+
+        The caller guarantees what ``__post_init__`` would establish: 1-D
+        float64 arrays (``edge`` bool) of one length owned by this mask, valid
+        azimuths, ``observer`` a tuple of 3 finite floats, ``crs`` None or a
+        pyproj CRS, ``params`` a dict of plain JSON values, ``station_id`` str.
+        """
+        self = cls.__new__(cls)
+        self.az_deg, self.el_deg, self.dist_m = az_deg, el_deg, dist_m
+        self.x_m, self.y_m, self.z_m, self.edge = x_m, y_m, z_m, edge
+        self.observer, self.crs, self.params, self.station_id = observer, crs, params, station_id
+        return self
+
     def __eq__(self, other):
         if not isinstance(other, SkyMask):
             return NotImplemented
@@ -650,12 +667,15 @@ def skymasks_to_geodataframes(masks, *, scale_m: float = DEFAULT_GLYPH_SCALE_M) 
     out["skyline"] = gpd.GeoDataFrame(
         {"station_id": [m.station_id for m in masks]},
         geometry=[geom_or_none(m.skyline) for m in masks], crs=crs)
-    frames = []
-    for m in masks:
-        f = m.to_frame()
-        f.insert(0, "station_id", m.station_id)
-        frames.append(f)
-    bp = pd.concat(frames, ignore_index=True)
+    # One frame from concatenated columns (a frame per station costs more
+    # than the station's rays); same columns, dtypes and index as concatenating
+    # each mask's to_frame() with its station_id in front.
+    ids = np.empty(len(masks), dtype=object)
+    ids[:] = [m.station_id for m in masks]
+    cols = {"station_id": np.repeat(ids, [m.n for m in masks])}
+    for k in _FRAME_COLUMNS:
+        cols[k] = np.concatenate([getattr(m, k) for m in masks])
+    bp = pd.DataFrame(cols)
     xyz = bp[["x_m", "y_m", "z_m"]].to_numpy(np.float64)
     geoms = shapely.points(xyz)  # vectorised: one Point Z per azimuth
     geoms[~np.isfinite(xyz).all(axis=1)] = None

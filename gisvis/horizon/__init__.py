@@ -7,6 +7,7 @@ Public functions live in :mod:`.sweep` (single stations and batches) and
 from .candidates import HorizonGrid, horizon_grid
 from .sweep import (
     EDGE_POLICIES,
+    HorizonEngine,
     MODES,
     NORTHS,
     azimuths,
@@ -22,6 +23,7 @@ __all__ = [
     "EDGE_POLICIES",
     "MODES",
     "NORTHS",
+    "HorizonEngine",
     "HorizonGrid",
     "azimuths",
     "compute_horizon",

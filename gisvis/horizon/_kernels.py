@@ -903,314 +903,347 @@ def batch_sectors(dsm, us, vs, zs, res, az0s, step, n_az, rad, hmax, a, has_nan,
                        has_nan, o_tan[i], o_d[i], o_e[i], o_n[i], o_h[i], o_edge[i])
 
 
-@njit(cache=True)
-def window_max(dsm, ext):
-    """``out[r + ext, c + ext] = max(dsm[r:r+ext+1, c:c+ext+1])`` for r, c >= -ext.
+# --------------------------------------------------------------------------
+# Candidate grids, seeded: neighbouring nodes see nearly the same horizon, so
+# each node's ray starts from the best of a few cells of its *own* ray near
+# its neighbours' obstructions; shared (per tile) and per-node block bounds
+# then skip almost every chunk of the offset table.  Exact: see
+# :func:`grid_rays_seeded`.
+# --------------------------------------------------------------------------
 
-    NaN counts as -inf; windows are clipped to the array.  Used as a bound on
-    the heights a tile of nodes can meet at a common offset.
+GRID_CHUNK = 8  # offset-table entries per chunk (their cells fit an 8 x 8 box)
+SEED_REACH = 1  # seed cells: table entries within this many of a neighbour's
+
+
+@njit(cache=True, parallel=True)
+def window_max_sq(a, w):
+    """``out[r, c] = max(a[r:r+w, c:c+w])`` (clipped to the array), NaN ignored.
+
+    Same shape as ``a``; ``-inf`` where a window holds no number.  Doubling
+    (sparse-table) passes, so the cost grows with ``log2(w)``, not ``w``.
     """
-    nrow, ncol = dsm.shape
-    tmp = np.full((nrow, ncol + ext), -np.inf)
-    for r in range(nrow):
-        for c in range(-ext, ncol):
-            m = -np.inf
-            for k in range(max(c, 0), min(c + ext + 1, ncol)):
-                h = dsm[r, k]
-                if h > m:
-                    m = h
-            tmp[r, c + ext] = m
-    out = np.full((nrow + ext, ncol + ext), -np.inf)
-    for c in range(ncol + ext):
-        for r in range(-ext, nrow):
-            m = -np.inf
-            for k in range(max(r, 0), min(r + ext + 1, nrow)):
-                h = tmp[k, c]
-                if h > m:
-                    m = h
-            out[r + ext, c] = m
+    nrow, ncol = a.shape
+    tmp = np.empty((nrow, ncol))
+    out = np.empty((nrow, ncol))
+    p = 1
+    while 2 * p <= w:
+        p *= 2
+    for r in prange(nrow):
+        buf = np.empty(ncol)
+        for c in range(ncol):
+            h = a[r, c]
+            buf[c] = h if h == h else -np.inf
+        s = 1
+        while s < p:
+            for c in range(ncol - s):
+                x = buf[c + s]
+                if x > buf[c]:
+                    buf[c] = x
+            s *= 2
+        for c in range(ncol):
+            m = buf[c]
+            c2 = c + w - p
+            if c2 < ncol and buf[c2] > m:
+                m = buf[c2]
+            tmp[r, c] = m
+    for cb in prange((ncol + 63) // 64):  # 64-column strips: rows stay in cache
+        ca = cb * 64
+        ce = min(ca + 64, ncol)
+        buf = np.empty((nrow, ce - ca))
+        for r in range(nrow):
+            for c in range(ca, ce):
+                buf[r, c - ca] = tmp[r, c]
+        s = 1
+        while s < p:
+            for r in range(nrow - s):
+                for c in range(ce - ca):
+                    x = buf[r + s, c]
+                    if x > buf[r, c]:
+                        buf[r, c] = x
+            s *= 2
+        for r in range(nrow):
+            r2 = r + w - p
+            for c in range(ce - ca):
+                m = buf[r, c]
+                if r2 < nrow and buf[r2, c] > m:
+                    m = buf[r2, c]
+                out[r, c + ca] = m
     return out
 
 
-CHUNK = 16  # table entries per skippable chunk in grid_rays_tiled
+@njit(cache=True)
+def chunk_boxes(start, drow, dcol):
+    """Top-left offsets of the cell box of each ``GRID_CHUNK``-entry chunk.
+
+    Returns ``(cstart, cbr, cbc)``: the chunks of azimuth ``k`` are
+    ``cstart[k]:cstart[k+1]`` (chunk ``q`` holds entries ``start[k] +
+    q * GRID_CHUNK ...``) and their cells lie in rows ``cbr + [0, GRID_CHUNK)``
+    and columns ``cbc + [0, GRID_CHUNK)`` relative to the node.
+    """
+    n_az = start.shape[0] - 1
+    cstart = np.zeros(n_az + 1, np.int64)
+    for k in range(n_az):
+        cstart[k + 1] = cstart[k] + (start[k + 1] - start[k] + GRID_CHUNK - 1) // GRID_CHUNK
+    cbr = np.empty(cstart[n_az], np.int64)
+    cbc = np.empty(cstart[n_az], np.int64)
+    for k in range(n_az):
+        for q in range(cstart[k + 1] - cstart[k]):
+            m0 = start[k] + q * GRID_CHUNK
+            m1 = min(m0 + GRID_CHUNK, start[k + 1])
+            rlo = drow[m0]
+            rhi = rlo
+            clo = dcol[m0]
+            chi = clo
+            for m in range(m0, m1):
+                rlo = min(rlo, drow[m])
+                rhi = max(rhi, drow[m])
+                clo = min(clo, dcol[m])
+                chi = max(chi, dcol[m])
+            # Each entry steps one cell in row or column: the box always fits.
+            if rhi - rlo >= GRID_CHUNK or chi - clo >= GRID_CHUNK:
+                raise ValueError("offset-table chunk wider than GRID_CHUNK cells")
+            cbr[cstart[k] + q] = rlo
+            cbc[cstart[k] + q] = clo
+    return cstart, cbr, cbc
+
+
+@njit(cache=True)
+def _wlook(wm, r, c, w):
+    """Upper bound of the maximum over rows [r, r+w) x cols [c, c+w) from
+    :func:`window_max_sq` ``wm`` of window ``w`` (-inf if wholly outside)."""
+    nrow, ncol = wm.shape
+    if r + w <= 0 or c + w <= 0 or r >= nrow or c >= ncol:
+        return -np.inf
+    return wm[r if r > 0 else 0, c if c > 0 else 0]
+
+
+@njit(cache=True)
+def _ubound(hm, z0, d_near, d_far):
+    """Upper bound of tan(el) of cell tops <= ``hm`` at distances [d_near, d_far].
+
+    Also bounds curved-Earth values (curvature only lowers them).
+    """
+    dh = hm - z0
+    if dh == -np.inf:
+        return -np.inf
+    if dh > 0.0:
+        if d_near <= 0.0:
+            return np.inf
+        v = dh / d_near
+    else:
+        v = dh / d_far
+    return v + 1e-12 * abs(v)  # head-room for rounding: never prune a tie
+
+
+@njit(cache=True)
+def _seed_at(dsm, r0, c0, z0, res, s0, s1, mc, tin, tout, drow, dcol, t_end, a, sn, sd):
+    """Raise the seed ``sn / sd`` (num, distance; ``sd`` NaN = none) with the
+    cells of table entries ``mc +- SEED_REACH`` on the ray of node ``(r0, c0)``,
+    each evaluated exactly as the traversal does."""
+    nrow, ncol = dsm.shape
+    lo = mc - SEED_REACH if mc - SEED_REACH > s0 else s0
+    hi = mc + SEED_REACH + 1 if mc + SEED_REACH + 1 < s1 else s1
+    for m in range(lo, hi):
+        t_i = tin[m]
+        if t_i >= t_end or t_i <= CORNER_EPS:
+            continue
+        r = r0 + drow[m]
+        c = c0 + dcol[m]
+        if r < 0 or r >= nrow or c < 0 or c >= ncol:
+            continue
+        h = dsm[r, c]
+        if h != h:
+            continue
+        t_o = tout[m] if tout[m] < t_end else t_end
+        num, d = _target(h, z0, t_i * res, t_o * res, a)
+        if sd != sd or num * sd > sn * d:
+            sn = num
+            sd = d
+    return sn, sd
 
 
 @njit(cache=True, parallel=True)
-def grid_rays_tiled(dsm, wmax, ext, tile_rows, tile_cols, node_start, rows, cols, zs, res,
-                    dir_e, dir_n, start, dcol, drow, tin, tout, t_max, a, has_nan,
-                    o_tan, o_d, o_e, o_n, o_h, o_edge):
-    """:func:`grid_rays` with exact early exits and skips shared by node tiles.
+def grid_rays_seeded(dsm, wt, wn, wf, tile, tile_cells, rows, cols, zs, res, dir_e, dir_n,
+                     start, dcol, drow, tin, tout, cstart, cbr, cbc, t_max, a, has_nan,
+                     az_order, o_tan, o_d, o_edge):
+    """Ray-mode horizons of a grid of nodes at cell centres; equals :func:`grid_rays`.
 
-    Nodes ``node_start[j]:node_start[j+1]`` form tile ``j`` whose nodes lie in
-    the cell box ``[tile_rows[j], +ext] x [tile_cols[j], +ext]``, so ``wmax``
-    at the tile's corner plus a table offset bounds the height of the cell any
-    of its nodes meets at that offset.  Per azimuth and tile, the suffix
-    maximum of that bound along the table gives a distance-dependent exit,
-    and the maximum over each chunk of ``CHUNK`` entries lets a node skip the
-    chunk when none of its cells can rise above the current maximum (also
-    below the eye, using the chunk's farthest distance).  Both are exact: the
-    result equals :func:`grid_rays`.
+    Node ``(iy, ix)`` sits at cell ``(rows[iy], cols[ix])`` with eye height
+    ``zs[iy, ix]`` (NaN: skipped); outputs have shape ``(ny, nx, n_az)``
+    (``o_tan``, ``o_d`` in metres, ``o_edge``).  Azimuths run in parallel,
+    in the order ``az_order`` (a permutation: interleaved, so that each
+    thread's share of the range mixes directions and the load balances);
+    per azimuth the nodes go tile by tile (``tile`` x ``tile`` nodes whose
+    cells span ``tile_cells`` rows/columns), row by row inside a tile.
+
+    Pruning, all exact:
+
+    * seed: the best of the cells of this node's own ray within
+      ``SEED_REACH`` table entries of the obstruction entries of its left,
+      upper and upper-right neighbours, lowered by a relative 1e-9.  That
+      value is strictly below the cell's own, so the traversal meets that
+      cell (or a better one) again: every pruning below only drops cells that
+      cannot beat the current maximum, and once the running maximum passes
+      the seed the traversal is the unseeded one (same cell, same ties:
+      the nearest cell of equal tangent wins);
+    * per tile and chunk of ``GRID_CHUNK`` table entries, a bound from
+      ``wt`` (:func:`window_max_sq` over ``tile_cells + GRID_CHUNK``) and the
+      tile's lowest eye: skip the chunk, and stop once no chunk ahead can
+      beat the maximum; ``wn`` (same windows of the nodata mask) keeps
+      chunks that may hold nodata in play until ``edge`` is known;
+    * per node and chunk, the same from ``wf`` (windows of ``GRID_CHUNK``).
     """
     nrow, ncol = dsm.shape
-    n_tiles = tile_rows.shape[0]
-    max_len = 0
-    for k in range(dir_e.shape[0]):
-        if start[k + 1] - start[k] > max_len:
-            max_len = start[k + 1] - start[k]
-    n_chunk_max = max_len // CHUNK + 2
-    for j in prange(n_tiles):
-        suf = np.empty(max_len + 1)
-        cmax = np.empty(n_chunk_max)
-        tr = tile_rows[j]
-        tc = tile_cols[j]
-        for k in range(dir_e.shape[0]):
-            s0 = start[k]
-            s1 = start[k + 1]
-            nent = s1 - s0
-            n_chunks = (nent + CHUNK - 1) // CHUNK
-            suf[nent] = -np.inf
-            for q in range(n_chunks):
-                cmax[q] = -np.inf
-            for m in range(s1 - 1, s0 - 1, -1):
-                rr = tr + drow[m] + ext
-                cc = tc + dcol[m] + ext
-                b = -np.inf
-                if 0 <= rr < nrow + ext and 0 <= cc < ncol + ext:
-                    b = wmax[rr, cc]
-                nxt = suf[m - s0 + 1]
-                suf[m - s0] = b if b > nxt else nxt
-                q = (m - s0) // CHUNK
-                if b > cmax[q]:
-                    cmax[q] = b
-            de = dir_e[k]
-            dn = dir_n[k]
-            for i in range(node_start[j], node_start[j + 1]):
-                z0 = zs[i]
-                if z0 != z0:
-                    continue
-                r0 = rows[i]
-                c0 = cols[i]
-                _, _, _, _, tlx = _setup_axis(c0 + 0.5, de, ncol)
-                _, _, _, _, tly = _setup_axis(r0 + 0.5, -dn, nrow)
-                t_leave = tlx if tlx < tly else tly
-                edge = t_leave < t_max
-                t_end = t_max if t_max < t_leave else t_leave
-                d_end = t_end * res
-                best = -np.inf
-                best_d = np.nan
-                best_h = np.nan
-                scan_only = False
-                done = False
-                for q in range(n_chunks):
-                    m0 = s0 + q * CHUNK
-                    m1 = min(m0 + CHUNK, s1)
-                    if tin[m0] >= t_end:
-                        break
-                    if not has_nan and not scan_only:
-                        cm = cmax[q] - z0
-                        if cm > 0.0:
-                            skip = cm <= best * (tin[m0] * res)
-                        else:
-                            t_o = tout[m1 - 1]
-                            if t_o > t_end:
-                                t_o = t_end
-                            skip = cm <= best * (t_o * res)
-                        if skip:
-                            continue
-                    for m in range(m0, m1):
-                        t_i = tin[m]
-                        if t_i >= t_end:
-                            done = True
-                            break
-                        if t_i <= CORNER_EPS:
-                            continue
-                        r = r0 + drow[m]
-                        c = c0 + dcol[m]
-                        if r < 0 or r >= nrow or c < 0 or c >= ncol:
-                            continue
-                        h = dsm[r, c]
-                        if h != h:
-                            edge = True
-                            if scan_only:
-                                done = True
-                                break
-                            continue
-                        if scan_only:
-                            continue
-                        d_in = t_i * res
-                        dh_max = suf[m - s0] - z0
-                        bd = d_in if dh_max > 0.0 else d_end
-                        if dh_max <= best * bd:
-                            if not has_nan:
-                                done = True
-                                break
-                            scan_only = True
-                            continue
-                        t_o = tout[m]
-                        if t_o > t_end:
-                            t_o = t_end
-                        num, d = _target(h, z0, d_in, t_o * res, a)
-                        if num > best * d:
-                            best = num / d
-                            best_d = d
-                            best_h = h
-                    if done:
-                        break
-                o_tan[i, k] = best
-                o_d[i, k] = best_d
-                o_e[i, k] = de * best_d
-                o_n[i, k] = dn * best_d
-                o_h[i, k] = best_h
-                o_edge[i, k] = edge
-
-
-@njit(cache=True, parallel=True)
-def grid_rays_tiled_nan(dsm, wmax, wnan, ext, tile_rows, tile_cols, node_start, rows, cols, zs, res,
-                    dir_e, dir_n, start, dcol, drow, tin, tout, t_max, a, has_nan,
-                    o_tan, o_d, o_e, o_n, o_h, o_edge):
-    """:func:`grid_rays_tiled` that keeps its skips with nodata in the DSM.
-
-    ``wnan`` is :func:`window_max` of the nodata mask (1.0 where nodata): per
-    azimuth and tile it tells which chunks of the table may hold nodata, so
-    only those are scanned for ``edge`` after the early exit, and the others
-    can still be skipped.  The result equals :func:`grid_rays`.
-
-    From :func:`grid_rays_tiled`:
-
-    Nodes ``node_start[j]:node_start[j+1]`` form tile ``j`` whose nodes lie in
-    the cell box ``[tile_rows[j], +ext] x [tile_cols[j], +ext]``, so ``wmax``
-    at the tile's corner plus a table offset bounds the height of the cell any
-    of its nodes meets at that offset.  Per azimuth and tile, the suffix
-    maximum of that bound along the table gives a distance-dependent exit,
-    and the maximum over each chunk of ``CHUNK`` entries lets a node skip the
-    chunk when none of its cells can rise above the current maximum (also
-    below the eye, using the chunk's farthest distance).  Both are exact: the
-    result equals :func:`grid_rays`.
-    """
-    nrow, ncol = dsm.shape
-    n_tiles = tile_rows.shape[0]
-    max_len = 0
-    for k in range(dir_e.shape[0]):
-        if start[k + 1] - start[k] > max_len:
-            max_len = start[k + 1] - start[k]
-    n_chunk_max = max_len // CHUNK + 2
-    for j in prange(n_tiles):
-        suf = np.empty(max_len + 1)
-        cmax = np.empty(n_chunk_max)
+    ny, nx = zs.shape
+    n_az = dir_e.shape[0]
+    n_chunk_max = 0
+    for k in range(n_az):
+        if cstart[k + 1] - cstart[k] > n_chunk_max:
+            n_chunk_max = cstart[k + 1] - cstart[k]
+    wbox = tile_cells + GRID_CHUNK
+    for j in prange(n_az):
+        k = az_order[j]
+        cu = np.empty(n_chunk_max)
+        ahead = np.empty(n_chunk_max + 1)
         cnan = np.zeros(n_chunk_max, np.bool_)
         nsuf = np.zeros(n_chunk_max + 1, np.bool_)
-        tr = tile_rows[j]
-        tc = tile_cols[j]
-        for k in range(dir_e.shape[0]):
-            s0 = start[k]
-            s1 = start[k + 1]
-            nent = s1 - s0
-            n_chunks = (nent + CHUNK - 1) // CHUNK
-            suf[nent] = -np.inf
-            for q in range(n_chunks):
-                cmax[q] = -np.inf
-                cnan[q] = False
-            for m in range(s1 - 1, s0 - 1, -1):
-                rr = tr + drow[m] + ext
-                cc = tc + dcol[m] + ext
-                b = -np.inf
-                if 0 <= rr < nrow + ext and 0 <= cc < ncol + ext:
-                    b = wmax[rr, cc]
-                    if has_nan and wnan[rr, cc] > 0.0:
-                        cnan[(m - s0) // CHUNK] = True
-                nxt = suf[m - s0 + 1]
-                suf[m - s0] = b if b > nxt else nxt
-                q = (m - s0) // CHUNK
-                if b > cmax[q]:
-                    cmax[q] = b
-            nsuf[n_chunks] = False
-            for q in range(n_chunks - 1, -1, -1):
-                nsuf[q] = nsuf[q + 1] or cnan[q]
-            de = dir_e[k]
-            dn = dir_n[k]
-            for i in range(node_start[j], node_start[j + 1]):
-                z0 = zs[i]
-                if z0 != z0:
-                    continue
-                r0 = rows[i]
-                c0 = cols[i]
-                _, _, _, _, tlx = _setup_axis(c0 + 0.5, de, ncol)
-                _, _, _, _, tly = _setup_axis(r0 + 0.5, -dn, nrow)
-                t_leave = tlx if tlx < tly else tly
-                edge = t_leave < t_max
-                t_end = t_max if t_max < t_leave else t_leave
-                d_end = t_end * res
-                best = -np.inf
-                best_d = np.nan
-                best_h = np.nan
-                scan_only = False
-                done = False
+        seed_m = np.full((ny, nx), -1, np.int64)
+        s0 = start[k]
+        s1 = start[k + 1]
+        g0 = cstart[k]
+        n_chunks = cstart[k + 1] - g0
+        de = dir_e[k]
+        dn = dir_n[k]
+        for ty in range(0, ny, tile):
+            for tx in range(0, nx, tile):
+                ey = min(ty + tile, ny)
+                ex = min(tx + tile, nx)
+                zmin = np.inf
+                for iy in range(ty, ey):
+                    for ix in range(tx, ex):
+                        if zs[iy, ix] < zmin:
+                            zmin = zs[iy, ix]
+                if zmin == np.inf:
+                    continue  # no valid node (seed_m stays -1)
+                tr = rows[ty]
+                tc = cols[tx]
                 for q in range(n_chunks):
-                    m0 = s0 + q * CHUNK
-                    m1 = min(m0 + CHUNK, s1)
-                    if tin[m0] >= t_end:
-                        break
-                    if scan_only:
-                        if not nsuf[q]:
-                            break  # no nodata left on the ray
-                        if not cnan[q]:
+                    m0 = s0 + q * GRID_CHUNK
+                    m1 = min(m0 + GRID_CHUNK, s1)
+                    rr = tr + cbr[g0 + q]
+                    cc = tc + cbc[g0 + q]
+                    cnan[q] = has_nan and _wlook(wn, rr, cc, wbox) > 0.0
+                    cu[q] = _ubound(_wlook(wt, rr, cc, wbox), zmin, tin[m0] * res,
+                                    tout[m1 - 1] * res)
+                ahead[n_chunks] = -np.inf
+                nsuf[n_chunks] = False
+                for q in range(n_chunks - 1, -1, -1):
+                    ahead[q] = cu[q] if cu[q] > ahead[q + 1] else ahead[q + 1]
+                    nsuf[q] = nsuf[q + 1] or cnan[q]
+                for iy in range(ty, ey):
+                    for ix in range(tx, ex):
+                        z0 = zs[iy, ix]
+                        if z0 != z0:
                             continue
-                    elif not cnan[q] or edge:
-                        cm = cmax[q] - z0
-                        if cm > 0.0:
-                            skip = cm <= best * (tin[m0] * res)
-                        else:
-                            t_o = tout[m1 - 1]
-                            if t_o > t_end:
-                                t_o = t_end
-                            skip = cm <= best * (t_o * res)
-                        if skip:
-                            continue
-                    for m in range(m0, m1):
-                        t_i = tin[m]
-                        if t_i >= t_end:
-                            done = True
-                            break
-                        if t_i <= CORNER_EPS:
-                            continue
-                        r = r0 + drow[m]
-                        c = c0 + dcol[m]
-                        if r < 0 or r >= nrow or c < 0 or c >= ncol:
-                            continue
-                        h = dsm[r, c]
-                        if h != h:
-                            edge = True
+                        r0 = rows[iy]
+                        c0 = cols[ix]
+                        _, _, _, _, tlx = _setup_axis(c0 + 0.5, de, ncol)
+                        _, _, _, _, tly = _setup_axis(r0 + 0.5, -dn, nrow)
+                        t_leave = tlx if tlx < tly else tly
+                        edge = t_leave < t_max
+                        t_end = t_max if t_max < t_leave else t_leave
+                        sn = 0.0
+                        sd = np.nan
+                        # Neighbours' obstruction entries (left, up, up-right; -1: none).
+                        ma = seed_m[iy, ix - 1] if ix > 0 else -1
+                        mb = seed_m[iy - 1, ix] if iy > 0 else -1
+                        mc = seed_m[iy - 1, ix + 1] if iy > 0 and ix + 1 < nx else -1
+                        if ma >= 0:
+                            sn, sd = _seed_at(dsm, r0, c0, z0, res, s0, s1, s0 + ma, tin, tout,
+                                              drow, dcol, t_end, a, sn, sd)
+                        if mb >= 0 and mb != ma:
+                            sn, sd = _seed_at(dsm, r0, c0, z0, res, s0, s1, s0 + mb, tin, tout,
+                                              drow, dcol, t_end, a, sn, sd)
+                        if mc >= 0 and mc != ma and mc != mb:
+                            sn, sd = _seed_at(dsm, r0, c0, z0, res, s0, s1, s0 + mc, tin, tout,
+                                              drow, dcol, t_end, a, sn, sd)
+                        best = -np.inf
+                        if sd == sd:
+                            v = sn / sd
+                            mg = 1e-9 * abs(v)
+                            best = v - (mg if mg > 1e-200 else 1e-200)
+                        best_d = np.nan
+                        best_m = -1
+                        scan_only = False  # max settled; only looking for nodata
+                        q = 0
+                        while q < n_chunks:
+                            m0 = s0 + q * GRID_CHUNK
+                            if tin[m0] >= t_end:
+                                break
+                            if not scan_only and ahead[q] <= best:
+                                if has_nan and not edge and nsuf[q]:
+                                    scan_only = True
+                                else:
+                                    break
                             if scan_only:
-                                done = True
+                                if not nsuf[q]:
+                                    break
+                                if not cnan[q]:
+                                    q += 1
+                                    continue
+                            elif edge or not cnan[q]:
+                                if cu[q] <= best:
+                                    q += 1
+                                    continue
+                                rr = r0 + cbr[g0 + q]
+                                cc = c0 + cbc[g0 + q]
+                                if 0 <= rr < nrow and 0 <= cc < ncol:
+                                    fb = wf[rr, cc] - z0
+                                    if fb > 0.0:
+                                        skip = fb <= best * (tin[m0] * res)
+                                    else:
+                                        m1 = min(m0 + GRID_CHUNK, s1)
+                                        skip = fb <= best * (tout[m1 - 1] * res)
+                                    if skip:
+                                        q += 1
+                                        continue
+                            m1 = min(m0 + GRID_CHUNK, s1)
+                            done = False
+                            for m in range(m0, m1):
+                                t_i = tin[m]
+                                if t_i >= t_end:
+                                    done = True
+                                    break
+                                if t_i <= CORNER_EPS:
+                                    continue
+                                r = r0 + drow[m]
+                                c = c0 + dcol[m]
+                                if r < 0 or r >= nrow or c < 0 or c >= ncol:
+                                    continue
+                                h = dsm[r, c]
+                                if h != h:
+                                    edge = True
+                                    if scan_only:
+                                        done = True
+                                        break
+                                    continue
+                                if scan_only:
+                                    continue
+                                t_o = tout[m] if tout[m] < t_end else t_end
+                                num, d = _target(h, z0, t_i * res, t_o * res, a)
+                                if num > best * d:
+                                    best = num / d
+                                    best_d = d
+                                    best_m = m
+                            if done:
                                 break
-                            continue
-                        if scan_only:
-                            continue
-                        d_in = t_i * res
-                        dh_max = suf[m - s0] - z0
-                        bd = d_in if dh_max > 0.0 else d_end
-                        if dh_max <= best * bd:
-                            if edge or not nsuf[q]:
-                                done = True
-                                break
-                            scan_only = True
-                            continue
-                        t_o = tout[m]
-                        if t_o > t_end:
-                            t_o = t_end
-                        num, d = _target(h, z0, d_in, t_o * res, a)
-                        if num > best * d:
-                            best = num / d
-                            best_d = d
-                            best_h = h
-                    if done:
-                        break
-                o_tan[i, k] = best
-                o_d[i, k] = best_d
-                o_e[i, k] = de * best_d
-                o_n[i, k] = dn * best_d
-                o_h[i, k] = best_h
-                o_edge[i, k] = edge
+                            q += 1
+                        if best_m < 0:
+                            best = -np.inf  # no cell in range (a seed is always met again)
+                        seed_m[iy, ix] = best_m - s0 if best_m >= 0 else -1
+                        o_tan[iy, ix, k] = best
+                        o_d[iy, ix, k] = best_d
+                        o_edge[iy, ix, k] = edge
 
 
 # --------------------------------------------------------------------------

@@ -17,11 +17,12 @@ writes them all into one GeoPackage with the layers of
   outside the DSM or on a nodata cell fail the whole batch
   with one :class:`CoverageError` / :class:`NodataError` listing all offending ids.
 * **Resumable.**  Work goes to a folder ``<output>.work/`` beside the output:
-  one ``chunk_NNNNN.npz`` per finished chunk (written atomically) and a
-  ``manifest.json`` (atomically replaced after each chunk) that records the
+  one ``chunk_NNNNN.npz`` per finished chunk (written atomically), a
+  ``manifest.json`` base state and an append-only journal (one checksummed,
+  fsync'd line per finished chunk; a torn last line is ignored) that record the
   finished station ids and coordinates and a key hashing the parameters, the
   gisvis version and the DSM's SHA-256.  A rerun with the same key skips the
-  finished stations (a chunk written but not yet in the manifest is recomputed,
+  finished stations (a chunk written but not yet journalled is recomputed,
   so no station is duplicated); a different key raises :class:`CheckpointError`
   unless ``overwrite=True`` or ``resume=False`` (which start afresh).  When all
   stations are done the GeoPackage is assembled in a temporary file, renamed to
@@ -36,7 +37,7 @@ writes them all into one GeoPackage with the layers of
   single-threaded processes, ``scheduler="tcp://host:port"`` on a running
   dask cluster, ``client=`` on an existing :class:`distributed.Client`
   (:mod:`gisvis.scale`).  Each task reads only its DSM window and writes its
-  chunk file itself; the client records it in the manifest.  The output is
+  chunk file itself; the client records it in the journal.  The output is
   identical for all executors.
 """
 
@@ -241,7 +242,14 @@ class _DSM:
 
     def __init__(self, dsm):
         from ..rasterio_io import open_raster_grid
-        if isinstance(dsm, (str, os.PathLike)):
+        from .sweep import HorizonEngine
+        self.engine = None
+        if isinstance(dsm, HorizonEngine):
+            # prepared once: chunks use it directly instead of windows
+            if dsm.grid.crs is None:
+                raise CRSError("the DSM grid has no CRS")
+            self.path, self.array, self.grid, self.engine = None, dsm._arr, dsm.grid, dsm
+        elif isinstance(dsm, (str, os.PathLike)):
             self.path = Path(dsm)
             self.grid, _ = open_raster_grid(self.path)
             self.array = None
@@ -283,16 +291,8 @@ class _DSM:
         c = np.clip(np.floor(cols).astype(int), 0, self.grid.width - 1)
         if self.array is not None:
             return self.array[r, c]
-        out = np.empty(len(r))
-        import rasterio
-        from rasterio.windows import Window
-        with rasterio.open(self.path) as src:
-            nodata = src.nodata
-            for i, (ri, ci) in enumerate(zip(r, c)):
-                v = float(src.read(1, window=Window(int(ci), int(ri), 1, 1))[0, 0])
-                out[i] = np.nan if (nodata is not None and v == nodata) else v
-        out[~np.isfinite(out)] = np.nan
-        return out
+        from ..scale.partition import raster_values_at  # one decode per touched block
+        return raster_values_at(self.path, r, c)
 
 
 def _window_for(grid: Grid, xs, ys, reach_m):
@@ -308,12 +308,15 @@ def _compute_chunk(dsm: _DSM, stations, kw: dict) -> list:
 
     xs = stations["x_m"].to_numpy(float)
     ys = stations["y_m"].to_numpy(float)
-    arr, wgrid = dsm.read(*_window_for(dsm.grid, xs, ys, kw["max_distance_m"]))
+    if dsm.engine is not None:
+        src = dsm.engine  # same results as on the window (tested)
+    else:
+        src = dsm.read(*_window_for(dsm.grid, xs, ys, kw["max_distance_m"]))
     zs = stations["z_m"].to_numpy(float) if "z_m" in stations else None
     hs = stations["height_m"].to_numpy(float) if "height_m" in stations else None
     if hs is not None:  # a missing per-station height falls back to the batch's
         hs = np.where(np.isfinite(hs), hs, kw["observer_height_m"])
-    return compute_horizons((arr, wgrid), xs, ys, zs=zs, heights=hs,
+    return compute_horizons(src, xs, ys, zs=zs, heights=hs,
                             station_ids=list(stations["station_id"]), progress=False, **kw)
 
 
@@ -340,12 +343,16 @@ def _save_chunk(path: Path, masks) -> str:
 
 def _masks_from_npz(src) -> list:
     from ..skymask import SkyMask
+    # Each ``z[key]`` decompresses the whole array again: read each once, and
+    # parse the CRS once per chunk, not once per station.
     with np.load(src, allow_pickle=False) as z:
-        crs = str(z["crs_wkt"])
-        return [SkyMask(z["az_deg"][i], z["el_deg"][i], z["dist_m"][i], z["x_m"][i],
-                        z["y_m"][i], z["z_m"][i], z["edge"][i], tuple(z["observer"][i]), crs,
-                        json.loads(str(z["params_json"][i])), str(z["station_id"][i]))
-                for i in range(len(z["station_id"]))]
+        a = {k: z[k] for k in z.files}
+    crs = to_crs(str(a["crs_wkt"]))
+    obs = a["observer"].tolist()
+    return [SkyMask(a["az_deg"][i], a["el_deg"][i], a["dist_m"][i], a["x_m"][i], a["y_m"][i],
+                    a["z_m"][i], a["edge"][i], tuple(obs[i]), crs,
+                    json.loads(str(a["params_json"][i])), str(a["station_id"][i]))
+            for i in range(len(a["station_id"]))]
 
 
 def _load_chunk(path: Path) -> list:
@@ -393,12 +400,15 @@ def horizon_batch(dsm, stations, output, *, crs=None, observer_height_m: float =
 
     Parameters
     ----------
-    dsm : path-like or (ndarray, Grid)
-        The surface model; a file is read window by window.
+    dsm : path-like, (ndarray, Grid) or HorizonEngine
+        The surface model; a file is read window by window.  A
+        :class:`~gisvis.horizon.sweep.HorizonEngine` is used as prepared (no
+        window reads; same results and checkpoint key as its (array, Grid)).
     stations : path-like or DataFrame
         Stations, read by :func:`read_stations` (reprojected to the DSM's CRS).
     output : path-like
-        ``.gpkg`` to write.
+        ``.gpkg`` to write, or ``.parquet`` for GeoParquet (one row per station,
+        see :mod:`gisvis.scale.geoparquet`).
     crs : optional
         CRS of ``stations`` when the file has none (a CSV).
     observer_height_m, step_deg, max_distance_m, mode
@@ -467,8 +477,8 @@ def _run_batch(dsm, stations, output, *, crs, observer_height_m, step_deg, max_d
 
     t_start = time.perf_counter()
     output = Path(output)
-    if output.suffix.lower() != ".gpkg":
-        raise ParameterError(f"{output}: batch output must be a .gpkg")
+    if output.suffix.lower() not in (".gpkg", ".parquet"):
+        raise ParameterError(f"{output}: batch output must be a .gpkg or .parquet")
     check_output(output, overwrite)
     _check_exclusive(client, workers, scheduler)
     if not (isinstance(chunk_size, (int, np.integer)) and chunk_size >= 1):
@@ -620,6 +630,9 @@ def _assemble(output, ck, st, src, stations, kw, chunk_size, scale_m, dsm_id, ov
                         [p for p in (src.path, stations) if isinstance(p, (str, os.PathLike))])
     record["dsm"] = dsm_id
     seen, wanted = set(), set(ids)
+    if output.suffix.lower() == ".parquet":  # GeoParquet: one row per station (gisvis.scale)
+        from ..scale.geoparquet import assemble_horizon_parquet
+        return assemble_horizon_parquet(output, ck, wanted, record, scale_m, overwrite)
     with atomic_output(output, overwrite) as tmp:
         buf = []
 

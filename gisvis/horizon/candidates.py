@@ -6,8 +6,12 @@ cell centres with a spacing that is a whole number of cells, so every node
 sees the grid from the same sub-cell offset: for each azimuth the list of
 cells a ray crosses (column/row offsets and entry/exit distances) is the
 same for all nodes, and a node's horizon is a gather over that shared table.
-The result equals :func:`gisvis.horizon.sweep.compute_horizon` in ray mode at
-each node (sector mode runs the per-station sector kernel on every node).
+Neighbouring nodes see nearly the same horizon, so each node's ray is seeded
+with the best cell of its own ray near its neighbours' obstructions, and
+block bounds (shared per tile of nodes, and per node) then skip nearly all
+of the table (:func:`._kernels.grid_rays_seeded`).  The result equals
+:func:`gisvis.horizon.sweep.compute_horizon` in ray mode at each node, bit
+for bit (sector mode runs the per-station sector kernel on every node).
 """
 
 from __future__ import annotations
@@ -16,6 +20,7 @@ import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numba
 import numpy as np
 
 from ..errors import CoverageError, CRSError, ParameterError
@@ -34,7 +39,7 @@ from .sweep import (
 
 __all__ = ["HorizonGrid", "horizon_grid"]
 
-TILE = 8  # nodes per tile side for the shared early-exit bound
+TILE = 8  # nodes per tile side for the shared chunk bounds
 
 
 @dataclass
@@ -152,7 +157,7 @@ refraction_coeff
         ``north="true"`` the meridian convergence of the centre node is used
         for all nodes (it varies by ~1e-5 degrees over 100 m).
     _fast : bool
-        Private: ``False`` runs the previous kernels (reference path for tests
+        Private: ``False`` runs the plain kernels (reference path for tests
         and benchmarks).  Same results.
 
     Returns
@@ -226,82 +231,76 @@ refraction_coeff
     else:
         de, dn = _directions(np.radians(az - conv))
         t_max = rad / res
-        start, dcol, drow, tin, tout = K.build_offset_table(de, dn, t_max)
-        has_nan = bool(np.isnan(arr).any())
         a = (1.0 - refraction_coeff) / (2.0 * EARTH_RADIUS_M) if curvature else 0.0
-        # Tiles of TILE x TILE nodes share a distance-dependent bound for the
-        # exact early exit (see _kernels.grid_rays_tiled).
-        ny, nx = rr.shape
-        order = []
-        tile_r, tile_c, node_start = [], [], [0]
-        for i0 in range(0, ny, TILE):
-            for j0 in range(0, nx, TILE):
-                ii, jj = np.meshgrid(np.arange(i0, min(i0 + TILE, ny)),
-                                     np.arange(j0, min(j0 + TILE, nx)), indexing="ij")
-                order.append((ii * nx + jj).ravel())
-                tile_r.append(rows[i0])
-                tile_c.append(cols[j0])
-                node_start.append(node_start[-1] + ii.size)
-        order = np.concatenate(order)
-        ext = (TILE - 1) * step_cells
-        kr = rr.ravel()[order].astype(np.int64)
-        kc = cg.ravel()[order].astype(np.int64)
-        tile_r = np.array(tile_r, np.int64)
-        tile_c = np.array(tile_c, np.int64)
-        sub = arr
-        if _fast:
-            # Only cells within range of the nodes matter: crop (whole-cell
-            # shifts keep the arithmetic exact), then the tile bounds also
-            # cover nodata.
-            pad = int(math.ceil(t_max)) + 2
-            r_lo = max(int(rows.min()) - pad, 0)
-            r_hi = min(int(rows.max()) + pad + 1, nrow)
-            c_lo = max(int(cols.min()) - pad, 0)
-            c_hi = min(int(cols.max()) + pad + 1, ncol)
-            if r_hi > r_lo and c_hi > c_lo:
-                sub = np.ascontiguousarray(arr[r_lo:r_hi, c_lo:c_hi])
-                kr = kr - r_lo
-                kc = kc - c_lo
-                tile_r = tile_r - r_lo
-                tile_c = tile_c - c_lo
-                has_nan = bool(np.isnan(sub).any())
-        wmax = K.window_max(sub, ext)
-        flat_r, flat_c = kr, kc
-        zf = z.ravel()[order].copy()
-        n = zf.size
-        # The kernel fills every valid node's row; invalid rows are set below.
-        o_tan = np.empty((n, n_az))
-        o_d = np.empty((n, n_az))
-        o_e = np.empty((n, n_az))
-        o_n = np.empty((n, n_az))
-        o_h = np.empty((n, n_az))
-        o_edge = np.empty((n, n_az), bool)
-        if _fast:
-            wnan = (K.window_max(np.isnan(sub).astype(np.float64), ext) if has_nan
-                    else np.zeros((1, 1)))
-            K.grid_rays_tiled_nan(sub, wmax, wnan, ext, tile_r, tile_c,
-                                  np.array(node_start, np.int64), flat_r, flat_c, zf, res, de,
-                                  dn, start, dcol, drow, tin, tout, t_max, a, has_nan,
-                                  o_tan, o_d, o_e, o_n, o_h, o_edge)
-        else:
-            K.grid_rays_tiled(sub, wmax, ext, tile_r, tile_c, np.array(node_start, np.int64),
-                              flat_r, flat_c, zf, res, de, dn, start, dcol, drow, tin, tout,
-                              t_max, a, has_nan, o_tan, o_d, o_e, o_n, o_h, o_edge)
-        inv = np.empty_like(order)
-        inv[order] = np.arange(n)
-        o_tan, o_d, o_edge = o_tan[inv], o_d[inv], o_edge[inv]
+        o_tan, o_d, o_edge = _grid_ray_mode(arr, rows, cols, rr, cg, z, res, de, dn, t_max, a,
+                                            step_cells, _fast)
         bad = ~valid.ravel()
-        o_tan[bad] = np.nan
-        o_d[bad] = np.nan
-        o_edge[bad] = False
+        if bad.any():
+            o_tan[bad] = np.nan
+            o_d[bad] = np.nan
+            o_edge[bad] = False
         el = np.degrees(np.arctan(o_tan))
         if edge_policy == "zero":
             el = np.where(o_edge, np.maximum(el, 0.0), el)
         elif edge_policy == "unknown":
             el = np.where(o_edge, np.nan, el)
-        el[~valid.ravel()] = np.nan
+        if bad.any():
+            el[bad] = np.nan
         el = el.reshape(shape)
         dist = o_d.reshape(shape)
         edge = o_edge.reshape(shape)
     return HorizonGrid(xs=xs, ys=ys, az_deg=az, el_deg=el, dist_m=dist, edge=edge, z_m=z,
                        valid=valid, params=params, crs=grid.crs)
+
+
+def _grid_ray_mode(arr, rows, cols, rr, cg, z, res, de, dn, t_max, a, step_cells, fast):
+    """Ray-mode kernels on the node grid; returns ``(tan, dist_m, edge)``, shape
+    ``(ny * nx, n_az)``, filled at valid nodes (finite ``z``).
+
+    ``fast``: True -> :func:`._kernels.grid_rays_seeded`; False -> the plain
+    gather :func:`._kernels.grid_rays` (reference).  Same results.
+    """
+    nrow, ncol = arr.shape
+    ny, nx = z.shape
+    n_az = de.size
+    start, dcol, drow, tin, tout = K.build_offset_table(de, dn, t_max)
+    if not fast:
+        has_nan = bool(np.isnan(arr).any())
+        hmax = float(np.nanmax(arr)) if not np.isnan(arr).all() else -np.inf
+        zf = z.ravel().copy()
+        # Nodes outside the DSM carry a NaN z and are skipped; clip their cell.
+        r = np.clip(rr.ravel(), 0, nrow - 1).astype(np.int64)
+        c = np.clip(cg.ravel(), 0, ncol - 1).astype(np.int64)
+        outs = [np.empty((zf.size, n_az)) for _ in range(5)]
+        o_edge = np.empty((zf.size, n_az), bool)
+        K.grid_rays(arr, r, c, zf, res, de, dn, start, dcol, drow, tin, tout, t_max, hmax, a,
+                    has_nan, *outs, o_edge)
+        return outs[0], outs[1], o_edge
+    # Only cells within range of the nodes matter: crop (whole-cell shifts
+    # keep the arithmetic exact).
+    pad = int(math.ceil(t_max)) + 2
+    r_lo = max(int(rows.min()) - pad, 0)
+    r_hi = min(int(rows.max()) + pad + 1, nrow)
+    c_lo = max(int(cols.min()) - pad, 0)
+    c_hi = min(int(cols.max()) + pad + 1, ncol)
+    sub = np.ascontiguousarray(arr[r_lo:r_hi, c_lo:c_hi])
+    has_nan = bool(np.isnan(sub).any())
+    tile_cells = (TILE - 1) * step_cells + 1
+    wbox = tile_cells + K.GRID_CHUNK
+    wt = K.window_max_sq(sub, wbox)
+    wn = (K.window_max_sq(np.isnan(sub).astype(np.float64), wbox) if has_nan
+          else np.zeros((1, 1)))
+    wf = K.window_max_sq(sub, K.GRID_CHUNK)
+    cstart, cbr, cbc = K.chunk_boxes(start, drow, dcol)
+    # Thread t of T gets azimuths t, t + T, ...: every share mixes directions.
+    n_thr = max(1, min(numba.get_num_threads(), n_az))
+    az_order = np.concatenate([np.arange(t, n_az, n_thr) for t in range(n_thr)])
+    o_tan = np.empty((ny, nx, n_az))
+    o_d = np.empty((ny, nx, n_az))
+    o_edge = np.empty((ny, nx, n_az), bool)
+    K.grid_rays_seeded(sub, wt, wn, wf, TILE, tile_cells, (rows - r_lo).astype(np.int64),
+                       (cols - c_lo).astype(np.int64), np.ascontiguousarray(z), res, de, dn,
+                       start, dcol, drow, tin, tout, cstart, cbr, cbc, t_max, a, has_nan,
+                       az_order.astype(np.int64), o_tan, o_d, o_edge)
+    return o_tan.reshape(-1, n_az), o_d.reshape(-1, n_az), o_edge.reshape(-1, n_az)
+

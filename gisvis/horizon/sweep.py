@@ -80,6 +80,11 @@ Geometry
   pass are clipped as above.  Exact ties go to the cell the plain ring walk
   would keep.  The plain kernels stay available (``_fast=False``) and the
   tests check that both agree.
+* **Reuse.**  :class:`HorizonEngine` prepares a DSM once (read, +-inf
+  replaced, block maxima, nodata list, pyproj objects) for many calls; every
+  public function accepts it in place of ``dsm`` and returns the same
+  numbers as the one-shot call (the kernels' arithmetic does not depend on
+  the window offset, and the early-exit bounds are exact).
 """
 
 from __future__ import annotations
@@ -96,6 +101,7 @@ from ..grid import Grid, to_crs
 from . import _kernels as K
 
 __all__ = [
+    "HorizonEngine",
     "load_dsm",
     "observer_z",
     "azimuths",
@@ -182,9 +188,10 @@ def load_dsm(dsm, *, x=None, y=None, max_distance_m=None):
 
     Parameters
     ----------
-    dsm : path-like or (ndarray, Grid)
+    dsm : path-like, (ndarray, Grid) or HorizonEngine
         A raster file, or an array of shape ``(grid.height, grid.width)`` and
-        its :class:`~gisvis.grid.Grid`.
+        its :class:`~gisvis.grid.Grid`.  A :class:`HorizonEngine` gives its
+        whole DSM (the engine's own array: do not modify it).
     x, y : float or array-like, optional
         Station coordinates.  With a path and ``max_distance_m``, only the
         window within ``max_distance_m`` + 1 cell of the stations is read.
@@ -208,6 +215,8 @@ def load_dsm(dsm, *, x=None, y=None, max_distance_m=None):
 def _load_dsm(dsm, x, y, max_distance_m, check_inf):
     """:func:`load_dsm`; ``check_inf=False`` leaves +-inf in an array input
     (the caller handles them in the window it uses)."""
+    if isinstance(dsm, HorizonEngine):
+        return dsm._arr, dsm.grid  # shared with the engine: callers only read it
     if isinstance(dsm, tuple):
         if len(dsm) != 2 or not isinstance(dsm[1], Grid):
             raise ParameterError("dsm must be a path or a tuple (array, Grid)")
@@ -383,6 +392,353 @@ def _stations(grid, dsm, xs, ys, zs, heights, observer_height_m, errors):
 
 
 # --------------------------------------------------------------------------
+# kernel inputs
+# --------------------------------------------------------------------------
+
+@dataclasses.dataclass
+class _RayData:
+    """What the ray kernels need besides the DSM and the stations."""
+
+    sbm: np.ndarray
+    sshift: int
+    hmax: float
+    has_nan: bool
+    nan_r: np.ndarray
+    nan_c: np.ndarray
+    bmax: np.ndarray
+
+
+_NO_CELLS = np.zeros(0, np.int64)
+
+
+def _ray_data(arr, sshift):
+    """Block maxima, maximum height and nodata cells of a DSM (window).
+
+    The nodata list is always made: the kernels read an empty list with
+    ``has_nan`` as "no nodata in range", so capping it would lose ``edge``
+    flags (it did above 200,000 nodata cells).  Each station keeps only the
+    cells in its range and scans on where more than 256 are.
+    """
+    if sshift > 0:
+        # One pass: block maxima (nodata ignored) and the nodata count.
+        sbm, n_nan = K.block_max_finite(arr, sshift)
+        hmax = float(sbm.max())
+        if hmax == -math.inf:
+            hmax = math.nan  # all nodata
+    else:
+        sbm = np.zeros((1, 1))
+        flat = arr.ravel()
+        hmax = float(np.fmax.reduce(flat))  # ignores NaN
+        n_nan = int(np.count_nonzero(np.isnan(flat))) if math.isnan(float(flat.sum())) else 0
+    has_nan = n_nan > 0
+    if math.isnan(hmax):
+        hmax = 0.0
+    nan_r = nan_c = _NO_CELLS
+    if has_nan:
+        nan_r, nan_c = K.nan_cells(arr, n_nan)
+    bmax = block_max(arr, BLOCK_SHIFT) if BLOCK_SHIFT > 0 else np.zeros((1, 1))
+    return _RayData(sbm, sshift, hmax, has_nan, nan_r, nan_c, bmax)
+
+
+def _max_height(arr):
+    """Maximum height, nodata ignored (0 if all nodata)."""
+    hmax = float(np.fmax.reduce(arr.ravel()))
+    return 0.0 if math.isnan(hmax) else hmax
+
+
+def _band(us, vs, t_max, shape):
+    """(r0, r1, c0, c1): the cells within ``t_max`` (+2) cells of the points,
+    clipped to ``shape`` (the crop of :func:`_window`)."""
+    pad = t_max + 2.0
+    r0 = max(int(math.floor(min(vs) - pad)), 0)
+    r1 = min(int(math.ceil(max(vs) + pad)), shape[0])
+    c0 = max(int(math.floor(min(us) - pad)), 0)
+    c1 = min(int(math.ceil(max(us) + pad)), shape[1])
+    return r0, r1, c0, c1
+
+
+def _observer_z_one(dsm, grid, bounds, x, y):
+    """:func:`observer_z` of one point (floats; the same arithmetic)."""
+    left, bottom, right, top = bounds
+    if not (left <= x <= right and bottom <= y <= top):
+        return math.nan
+    nrow, ncol = dsm.shape
+    u = (x - grid.x0) / grid.res
+    v = (grid.y_top - y) / grid.res
+    cc = min(max(math.floor(u), 0), ncol - 1)
+    rc = min(max(math.floor(v), 0), nrow - 1)
+    own = float(dsm[rc, cc])
+    fu = min(max(u - 0.5, 0.0), float(ncol - 1))
+    fv = min(max(v - 0.5, 0.0), float(nrow - 1))
+    c0 = min(math.floor(fu), max(ncol - 2, 0))
+    r0 = min(math.floor(fv), max(nrow - 2, 0))
+    c1 = min(c0 + 1, ncol - 1)
+    r1 = min(r0 + 1, nrow - 1)
+    wu = fu - c0
+    wv = fv - r0
+    z = ((1 - wv) * ((1 - wu) * float(dsm[r0, c0]) + wu * float(dsm[r0, c1]))
+         + wv * ((1 - wu) * float(dsm[r1, c0]) + wu * float(dsm[r1, c1])))
+    return own if z != z else z
+
+
+def _ray_one(arr_full, win, grid, bounds, r_off, c_off, rays, nan_near, convergence, grid_dirs,
+             x, y, z, height, step, n_az, rad, edge_policy, north, curvature, refraction_coeff,
+             station_id):
+    """One station in ray mode on scalars: :func:`horizon_arrays` of one
+    station and :func:`_masks_from_arrays` without their array bookkeeping
+    (same arithmetic, same numbers).
+
+    ``win`` is ``arr_full`` cropped at ``(r_off, c_off)``; ``nan_near(u, v,
+    t_max)`` gives ``(has_nan, nan_r, nan_c)`` in window cells;
+    ``convergence(xs, ys)`` and ``grid_dirs(n_az, step)`` as
+    :func:`meridian_convergence` and :func:`_directions` of the grid azimuths.
+    """
+    from ..skymask import SkyMask
+
+    surf = _observer_z_one(arr_full, grid, bounds, x, y)
+    if math.isnan(surf):
+        if not (bounds[0] <= x <= bounds[2] and bounds[1] <= y <= bounds[3]):
+            raise CoverageError(
+                f"observer 0 at ({np.float64(x)!r}, {np.float64(y)!r}) lies outside the DSM "
+                f"(bounds {tuple(round(b, 3) for b in grid.bounds)})")
+        raise NodataError(
+            f"observer 0 at ({np.float64(x)!r}, {np.float64(y)!r}) stands on DSM nodata")
+    z0 = surf + height
+    given = False
+    if z is not None:
+        zf = float(z)
+        if math.isfinite(zf):
+            z0, given = zf, True
+    res = float(grid.res)
+    u = (x - grid.x0) / res - c_off
+    v = (grid.y_top - y) / res - r_off
+    t_max = rad / res
+    if north == "true":
+        if grid.crs is None:
+            raise CRSError("north='true' needs a DSM with a CRS")
+        conv = float(convergence([x], [y])[0])
+        az = np.arange(n_az) * step
+        de, dn = _directions(np.radians(az[None, :] - np.array([conv])[:, None]))
+    else:
+        conv = 0.0
+        de, dn = grid_dirs(n_az, step)
+    has_nan, nan_r, nan_c = nan_near(u, v, t_max)
+    a = (1.0 - refraction_coeff) / (2.0 * EARTH_RADIUS_M) if curvature else 0.0
+    o_tan = np.full((1, n_az), -np.inf)
+    o_d = np.full((1, n_az), np.nan)
+    o_e = np.full((1, n_az), np.nan)
+    o_n = np.full((1, n_az), np.nan)
+    o_h = np.full((1, n_az), np.nan)
+    o_edge = np.zeros((1, n_az), bool)
+    K.batch_rays_serial(win, np.array([u]), np.array([v]), np.array([z0]), res, de, dn,
+                        np.zeros(1, np.int64), t_max, rays.hmax, a, has_nan, nan_r, nan_c,
+                        rays.bmax, BLOCK_SHIFT, rays.sbm, rays.sshift, o_tan, o_d, o_e, o_n,
+                        o_h, o_edge)
+    edge = o_edge[0]
+    el = np.degrees(np.arctan(o_tan[0]))  # -inf -> -90: nothing seen
+    if edge_policy == "zero":
+        el = np.where(edge, np.maximum(el, 0.0), el)
+    elif edge_policy == "unknown":
+        el = np.where(edge, np.nan, el)
+    params = dict(observer_height_m=height, step_deg=step, max_distance_m=rad, mode="ray",
+                  edge_policy=edge_policy, north=north, curvature=bool(curvature),
+                  refraction_coeff=refraction_coeff, res_m=res, x=x, y=y, z=float(z0),
+                  z_given=given, convergence_deg=conv)
+    return SkyMask._trusted(np.arange(n_az) * step, el, o_d[0], x + o_e[0], y + o_n[0],
+                            o_h[0], edge, (x, y, float(z0)), grid.crs, params,
+                            str(station_id))
+
+
+def _grid_directions(n_az, step):
+    return _directions(np.radians(np.arange(n_az) * step)[None, :])
+
+
+# --------------------------------------------------------------------------
+# a DSM prepared once
+# --------------------------------------------------------------------------
+
+class HorizonEngine:
+    """A DSM prepared once for many horizon computations.
+
+    Opening the DSM, replacing +-inf by nodata, its 32 x 32 block maxima
+    (the rays' exact early exit), its maximum height, the list of its nodata
+    cells and the pyproj objects for ``north="true"`` are made here once,
+    instead of on every call.  Pass the engine wherever a ``dsm`` is
+    expected (:func:`compute_horizon`, :func:`compute_horizons`,
+    :func:`horizon_arrays`, :func:`gisvis.horizon.batch.horizon_batch`), or
+    call :meth:`horizon`.  Results are identical to the one-shot calls.
+
+    Parameters
+    ----------
+    dsm : path-like or (ndarray, Grid)
+        See :func:`load_dsm`.  A file is read whole; the engine keeps its
+        own float64 copy of an array, so later changes to the caller's array
+        do not reach it.
+
+    Attributes
+    ----------
+    grid : Grid
+    dsm : ndarray, shape (M, N), float64
+        Read-only view of the engine's DSM (NaN = nodata).
+
+    Raises
+    ------
+    InputFormatError
+        Unreadable raster.
+    ParameterError
+        Array and grid shapes disagree.
+
+    Notes
+    -----
+    The engine holds about 1.03 times the DSM's float64 size, plus 16 bytes
+    per nodata cell.  It is not thread-safe for concurrent first use of
+    ``north="true"`` (the pyproj objects are made lazily); the computations
+    themselves only read it.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from gisvis.grid import Grid
+    >>> dsm = np.zeros((100, 100)); dsm[:, 60] = 10.0        # a wall 10 m east
+    >>> engine = HorizonEngine((dsm, Grid(0.0, 100.0, 1.0, 100, 100, "EPSG:28992")))
+    >>> round(float(engine.horizon(50.5, 50.5, z=0.0).el_deg[90]), 3)
+    46.469
+    """
+
+    def __init__(self, dsm):
+        if isinstance(dsm, HorizonEngine):
+            raise ParameterError("dsm is already a HorizonEngine")
+        arr, grid = _load_dsm(dsm, None, None, None, True)
+        if isinstance(dsm, tuple) and np.shares_memory(arr, np.asarray(dsm[0])):
+            arr = arr.copy()
+        self._arr = arr
+        self.grid = grid
+        self._res = float(grid.res)
+        self._bounds = tuple(float(b) for b in grid.bounds)
+        self._rays = _ray_data(arr, SUFFIX_SHIFT)
+        # nodata cells are listed row by row: the first one of each row
+        self._nan_row0 = np.searchsorted(self._rays.nan_r, np.arange(arr.shape[0] + 1))
+        self._dirs = {}
+        self._pyproj = None
+
+    @property
+    def dsm(self) -> np.ndarray:
+        v = self._arr.view()
+        v.flags.writeable = False
+        return v
+
+    def __repr__(self):
+        g = self.grid
+        return (f"HorizonEngine({g.height} x {g.width} cells of {g.res} m, "
+                f"{self._rays.nan_r.size} nodata)")
+
+    # -- cached pieces -----------------------------------------------------------------
+    def _grid_dirs(self, n_az, step):
+        key = (n_az, step)
+        d = self._dirs.get(key)
+        if d is None:
+            d = self._dirs[key] = _grid_directions(n_az, step)
+        return d
+
+    def _convergence(self, xs, ys):
+        """:func:`meridian_convergence` with pyproj's objects made once."""
+        if self._pyproj is None:
+            import pyproj
+
+            crs = self.grid.crs
+            if crs.is_geographic:
+                raise CRSError("horizons need a projected CRS (metres), got a geographic one")
+            self._pyproj = (pyproj.Transformer.from_crs(crs, crs.geodetic_crs, always_xy=True),
+                            pyproj.Proj(crs))
+        tr, proj = self._pyproj
+        lon, lat = tr.transform(np.atleast_1d(np.asarray(xs, float)),
+                                np.atleast_1d(np.asarray(ys, float)))
+        f = proj.get_factors(lon, lat)
+        return np.atleast_1d(np.asarray(f.meridian_convergence, float))
+
+    def _nan_near(self, us, vs, t_max):
+        """Nodata cells within reach of the points (a superset of what the
+        kernels keep, :func:`gisvis.horizon._kernels.near_nan_cells`)."""
+        if not isinstance(us, np.ndarray):
+            us, vs = (us,), (vs,)
+        rays = self._rays
+        if not rays.has_nan:
+            return False, _NO_CELLS, _NO_CELLS
+        r0, r1, c0, c1 = _band(us, vs, t_max, self._arr.shape)
+        if r1 <= r0 or c1 <= c0:
+            return False, _NO_CELLS, _NO_CELLS
+        i0, i1 = int(self._nan_row0[r0]), int(self._nan_row0[r1])
+        rr, cc = rays.nan_r[i0:i1], rays.nan_c[i0:i1]
+        keep = (cc >= c0) & (cc < c1)
+        if not keep.any():
+            return False, _NO_CELLS, _NO_CELLS
+        return True, np.ascontiguousarray(rr[keep]), np.ascontiguousarray(cc[keep])
+
+    # -- computations ------------------------------------------------------------------
+    def horizon(self, x: float, y: float, *, z: float | None = None,
+                observer_height_m: float = 1.5, step_deg: float = 1.0,
+                max_distance_m: float = 300.0, mode: str = "ray", edge_policy: str = "ignore",
+                north: str = "grid", curvature: bool = False, refraction_coeff: float = 0.13,
+                station_id: str = ""):
+        """Sky mask of one observer: :func:`compute_horizon` on this DSM.
+
+        Parameters and errors as in :func:`compute_horizon`.
+
+        Returns
+        -------
+        gisvis.skymask.SkyMask
+        """
+        step, n_az, rad = _check_options(step_deg, max_distance_m, mode, edge_policy, north,
+                                         refraction_coeff, observer_height_m)
+        scalar = (isinstance(x, numbers.Real) and isinstance(y, numbers.Real)
+                  and (z is None or isinstance(z, numbers.Real)))
+        if mode != "ray" or not scalar:
+            out = self._arrays([x], [y], None if z is None else [z], None, observer_height_m,
+                               step, n_az, rad, mode, edge_policy, north, curvature,
+                               refraction_coeff, "raise", False, 4096)
+            return _masks_from_arrays(out, [station_id])[0]
+        return _ray_one(self._arr, self._arr, self.grid, self._bounds, 0, 0, self._rays,
+                        self._nan_near, self._convergence, self._grid_dirs, float(x), float(y),
+                        z, float(observer_height_m), step, n_az, rad, edge_policy, north,
+                        curvature, float(refraction_coeff), station_id)
+
+    def _arrays(self, xs, ys, zs, heights, observer_height_m, step, n_az, rad, mode,
+                edge_policy, north, curvature, refraction_coeff, errors, progress, chunk_size):
+        """:func:`horizon_arrays` on this DSM (options already checked)."""
+        arr, grid = self._arr, self.grid
+        xs, ys, z, hts, given, valid = _stations(grid, arr, xs, ys, zs, heights,
+                                                 observer_height_m, errors)
+        res = float(grid.res)
+        us = np.where(valid, (xs - grid.x0) / res, 0.0)
+        vs = np.where(valid, (grid.y_top - ys) / res, 0.0)
+        if mode == "ray":
+            win, r_off, c_off, pyr = arr, 0, 0, None
+            rays = self._rays
+            if valid.any():
+                has_nan, nan_r, nan_c = self._nan_near(us[valid], vs[valid], rad / res)
+            else:
+                has_nan, nan_r, nan_c = False, _NO_CELLS, _NO_CELLS
+            rays = dataclasses.replace(rays, has_nan=has_nan, nan_r=nan_r, nan_c=nan_c)
+        else:
+            # Sector mode crops the window as the one-shot call does.
+            vv, uu = grid.rowcol(xs, ys)
+            win, r_off, c_off = _window(arr, uu, vv, np.isfinite(uu) & np.isfinite(vv),
+                                        rad / res)
+            pyr = K.build_pyramid(win, _pyramid_levels(win.shape))
+            rays = _RayData(None, 0, _max_height(win), False, _NO_CELLS, _NO_CELLS, None)
+        conv = np.zeros(xs.size)
+        if north == "true":
+            if grid.crs is None:
+                raise CRSError("north='true' needs a DSM with a CRS")
+            if valid.any():
+                conv[valid] = self._convergence(xs[valid], ys[valid])
+        return _solve(win, grid, xs, ys, z, hts, given, valid, conv,
+                      np.where(valid, us - c_off, 0.0), np.where(valid, vs - r_off, 0.0),
+                      rays, pyr, True, step, n_az, rad, mode, edge_policy, north, curvature,
+                      refraction_coeff, observer_height_m, progress, chunk_size)
+
+
+# --------------------------------------------------------------------------
 # public API
 # --------------------------------------------------------------------------
 
@@ -395,8 +751,9 @@ def horizon_arrays(dsm, xs, ys, *, zs=None, heights=None, observer_height_m: flo
 
     Parameters
     ----------
-    dsm : path-like or (ndarray, Grid)
+    dsm : path-like, (ndarray, Grid) or HorizonEngine
         See :func:`load_dsm`; a path is read once, windowed to the stations.
+        A :class:`HorizonEngine` reuses its prepared DSM (same results).
     xs, ys : array-like, shape (n,)
         Station map coordinates in the DSM's CRS.
     zs : array-like, shape (n,), optional
@@ -445,24 +802,15 @@ def horizon_arrays(dsm, xs, ys, *, zs=None, heights=None, observer_height_m: flo
         raise ParameterError(f"errors must be 'raise' or 'mask', got {errors!r}")
     if not isinstance(chunk_size, numbers.Integral) or chunk_size < 1:
         raise ParameterError(f"chunk_size must be a positive integer, got {chunk_size!r}")
+    if isinstance(dsm, HorizonEngine):
+        if _fast:
+            return dsm._arrays(xs, ys, zs, heights, observer_height_m, step, n_az, rad, mode,
+                               edge_policy, north, curvature, refraction_coeff, errors,
+                               progress, chunk_size)
+        dsm = (dsm._arr, dsm.grid)
     arr, grid = _load_dsm(dsm, xs, ys, rad, not _fast)
     if _fast:
-        # +-inf only matter inside the window: they are replaced there.
-        arr_full = arr
-        xa = np.atleast_1d(np.asarray(xs, float)).ravel()
-        ya = np.atleast_1d(np.asarray(ys, float)).ravel()
-        r_off = c_off = 0
-        if xa.shape == ya.shape:  # else _stations raises
-            vv, uu = grid.rowcol(xa, ya)
-            ok = np.isfinite(uu) & np.isfinite(vv)
-            arr, r_off, c_off = _window(arr, uu, vv, ok, rad / float(grid.res))
-        if K.any_inf(arr):
-            arr = np.where(np.isfinite(arr), arr, np.nan)
-            if r_off == 0 and c_off == 0 and arr.shape == arr_full.shape:
-                arr_full = arr
-            else:
-                arr_full = arr_full.copy()
-                arr_full[r_off:r_off + arr.shape[0], c_off:c_off + arr.shape[1]] = arr
+        arr_full, arr, r_off, c_off = _crop(arr, grid, xs, ys, rad)
     else:
         arr_full, r_off, c_off = arr, 0, 0
     xs, ys, z, hts, given, valid = _stations(grid, arr_full, xs, ys, zs, heights,
@@ -476,51 +824,66 @@ def horizon_arrays(dsm, xs, ys, *, zs=None, heights=None, observer_height_m: flo
             conv[valid] = meridian_convergence(grid.crs, xs[valid], ys[valid])
     else:
         conv = np.zeros(n)
-    az = np.arange(n_az) * step
-    a = (1.0 - refraction_coeff) / (2.0 * EARTH_RADIUS_M) if curvature else 0.0
     res = float(grid.res)
     us = np.where(valid, (xs - grid.x0) / res, 0.0)
     vs = np.where(valid, (grid.y_top - ys) / res, 0.0)
+    rays = pyr = None
     if _fast:
         # Only the window within range of the stations matters (``arr`` is
         # already cropped to it); shifting by whole cells keeps every ray's
         # arithmetic exact.
         us = np.where(valid, us - c_off, 0.0)
         vs = np.where(valid, vs - r_off, 0.0)
-        pyr = None
         if mode == "sector":
             pyr = K.build_pyramid(arr, _pyramid_levels(arr.shape))
-        sshift = SUFFIX_SHIFT if mode == "ray" else 0
-        if sshift > 0:
-            # One pass: block maxima (nodata ignored) and the nodata count.
-            sbm, n_nan = K.block_max_finite(arr, sshift)
-            hmax = float(sbm.max())
-            if hmax == -math.inf:
-                hmax = math.nan  # all nodata
+            rays = _RayData(None, 0, _max_height(arr), False, _NO_CELLS, _NO_CELLS, None)
         else:
-            sbm = np.zeros((1, 1))
-            flat = arr.ravel()
-            hmax = float(np.fmax.reduce(flat))  # ignores NaN
-            n_nan = int(np.count_nonzero(np.isnan(flat))) if math.isnan(float(flat.sum())) else 0
-        has_nan = n_nan > 0
-        if math.isnan(hmax):
-            hmax = 0.0
-        nan_r = nan_c = np.zeros(0, np.int64)
-        if has_nan and n_nan <= 200_000:  # else rays scan on for nodata
-            nan_r, nan_c = K.nan_cells(arr, n_nan)
+            rays = _ray_data(arr, SUFFIX_SHIFT)
     else:
-        sbm, sshift = np.zeros((1, 1)), 0
         hmax = float(arr.max())
         has_nan = math.isnan(hmax)
-        nan_r = nan_c = np.zeros(0, np.int64)
+        nan_r = nan_c = _NO_CELLS
         if has_nan:
             nan_mask = np.isnan(arr)
             hmax = float(np.nanmax(arr)) if not nan_mask.all() else 0.0
-            if nan_mask.sum() <= 200_000:  # else rays scan on for nodata
-                nan_r, nan_c = (np.ascontiguousarray(v, dtype=np.int64)
-                                for v in np.nonzero(nan_mask))
+            nan_r, nan_c = (np.ascontiguousarray(v, dtype=np.int64)
+                            for v in np.nonzero(nan_mask))
+        bmax = block_max(arr, BLOCK_SHIFT) if BLOCK_SHIFT > 0 else np.zeros((1, 1))
+        rays = _RayData(np.zeros((1, 1)), 0, hmax, has_nan, nan_r, nan_c, bmax)
+    return _solve(arr, grid, xs, ys, z, hts, given, valid, conv, us, vs, rays, pyr, _fast,
+                  step, n_az, rad, mode, edge_policy, north, curvature, refraction_coeff,
+                  observer_height_m, progress, chunk_size)
 
-    bmax = block_max(arr, BLOCK_SHIFT) if BLOCK_SHIFT > 0 else np.zeros((1, 1))
+
+def _crop(arr, grid, xs, ys, rad):
+    """``(arr_full, window, r_off, c_off)``: the window within ``rad`` of the
+    stations, +-inf replaced by NaN there (they only matter there)."""
+    arr_full = arr
+    xa = np.atleast_1d(np.asarray(xs, float)).ravel()
+    ya = np.atleast_1d(np.asarray(ys, float)).ravel()
+    r_off = c_off = 0
+    if xa.shape == ya.shape:  # else _stations raises
+        vv, uu = grid.rowcol(xa, ya)
+        ok = np.isfinite(uu) & np.isfinite(vv)
+        arr, r_off, c_off = _window(arr, uu, vv, ok, rad / float(grid.res))
+    if K.any_inf(arr):
+        arr = np.where(np.isfinite(arr), arr, np.nan)
+        if r_off == 0 and c_off == 0 and arr.shape == arr_full.shape:
+            arr_full = arr
+        else:
+            arr_full = arr_full.copy()
+            arr_full[r_off:r_off + arr.shape[0], c_off:c_off + arr.shape[1]] = arr
+    return arr_full, arr, r_off, c_off
+
+
+def _solve(arr, grid, xs, ys, z, hts, given, valid, conv, us, vs, rays, pyr, fast, step, n_az,
+           rad, mode, edge_policy, north, curvature, refraction_coeff, observer_height_m,
+           progress, chunk_size):
+    """Run the kernels over ``arr`` (window coordinates ``us, vs``) and pack the result."""
+    n = xs.size
+    az = np.arange(n_az) * step
+    a = (1.0 - refraction_coeff) / (2.0 * EARTH_RADIUS_M) if curvature else 0.0
+    res = float(grid.res)
     o_tan = np.full((n, n_az), -np.inf)
     o_d = np.full((n, n_az), np.nan)
     o_e = np.full((n, n_az), np.nan)
@@ -548,19 +911,20 @@ def horizon_arrays(dsm, xs, ys, *, zs=None, heights=None, observer_height_m: flo
                 # A parallel launch costs more than a few stations' rays.
                 kern = K.batch_rays if e - s >= 8 else K.batch_rays_serial
                 kern(arr, us[sl].copy(), vs[sl].copy(), zc, res, de, dn,
-                     np.ascontiguousarray(idx[sl]), rad / res, hmax, a, has_nan, nan_r, nan_c,
-                     bmax, BLOCK_SHIFT, sbm, sshift, o_tan[sl], o_d[sl], o_e[sl], o_n[sl], o_h[sl],
-                     o_edge[sl])
-            elif _fast:
+                     np.ascontiguousarray(idx[sl]), rad / res, rays.hmax, a, rays.has_nan,
+                     rays.nan_r, rays.nan_c, rays.bmax, BLOCK_SHIFT, rays.sbm, rays.sshift,
+                     o_tan[sl], o_d[sl], o_e[sl], o_n[sl], o_h[sl], o_edge[sl])
+            elif fast:
                 kern = K.batch_sectors_fast if e - s >= 8 else K.batch_sectors_fast_serial
                 kern(arr, pyr[0], pyr[1], pyr[2], pyr[3], pyr[4], us[sl].copy(),
                      vs[sl].copy(), zc, res, np.radians(-conv[sl]), math.radians(step), n_az,
-                     rad, hmax, a, o_tan[sl], o_d[sl], o_e[sl], o_n[sl], o_h[sl], o_edge[sl])
+                     rad, rays.hmax, a, o_tan[sl], o_d[sl], o_e[sl], o_n[sl], o_h[sl],
+                     o_edge[sl])
             else:
                 K.batch_sectors(arr, us[sl].copy(), vs[sl].copy(), zc, res,
-                                np.radians(-conv[sl]), math.radians(step), n_az, rad, hmax,
-                                a, has_nan, o_tan[sl], o_d[sl], o_e[sl], o_n[sl], o_h[sl],
-                                o_edge[sl])
+                                np.radians(-conv[sl]), math.radians(step), n_az, rad,
+                                rays.hmax, a, rays.has_nan, o_tan[sl], o_d[sl], o_e[sl],
+                                o_n[sl], o_h[sl], o_edge[sl])
             if bar is not None:
                 bar.update(e - s)
     finally:
@@ -588,17 +952,32 @@ def _masks_from_arrays(out, station_ids):
     from ..skymask import SkyMask
 
     masks = []
+    crs = out["crs"]
+    if crs is not None and not isinstance(crs, CRS):
+        crs = to_crs(crs)
+    obs = out["observer"].tolist()
+    z_given = out["z_given"].tolist()
+    heights = out["heights_m"].tolist()
+    conv = out["convergence_deg"].tolist()
     for i in range(out["el_deg"].shape[0]):
-        x, y, z = (float(v) for v in out["observer"][i])
+        x, y, z = (float(v) for v in obs[i])
+        if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)):
+            # (only with errors="mask"): let SkyMask's checks speak
+            p = dict(out["params"], x=x, y=y, z=z, z_given=bool(z_given[i]),
+                     observer_height_m=float(heights[i]), convergence_deg=float(conv[i]))
+            masks.append(SkyMask(out["az_deg"], out["el_deg"][i], out["dist_m"][i],
+                                 out["x_m"][i], out["y_m"][i], out["z_m"][i], out["edge"][i],
+                                 (x, y, z), crs, p, str(station_ids[i])))
+            continue
         p = dict(out["params"])
-        p.update(x=x, y=y, z=z, z_given=bool(out["z_given"][i]),
-                 observer_height_m=float(out["heights_m"][i]),
-                 convergence_deg=float(out["convergence_deg"][i]))
-        masks.append(SkyMask(az_deg=out["az_deg"].copy(), el_deg=out["el_deg"][i].copy(),
-                             dist_m=out["dist_m"][i].copy(), x_m=out["x_m"][i].copy(),
-                             y_m=out["y_m"][i].copy(), z_m=out["z_m"][i].copy(),
-                             edge=out["edge"][i].copy(), observer=(x, y, z), crs=out["crs"],
-                             params=p, station_id=str(station_ids[i])))
+        p.update(x=x, y=y, z=z, z_given=bool(z_given[i]), observer_height_m=float(heights[i]),
+                 convergence_deg=float(conv[i]))
+        # The engine's arrays are valid by construction: skip SkyMask's checks.
+        masks.append(SkyMask._trusted(out["az_deg"].copy(), out["el_deg"][i].copy(),
+                                      out["dist_m"][i].copy(), out["x_m"][i].copy(),
+                                      out["y_m"][i].copy(), out["z_m"][i].copy(),
+                                      out["edge"][i].copy(), (x, y, z), crs, p,
+                                      str(station_ids[i])))
     return masks
 
 
@@ -612,6 +991,7 @@ def compute_horizons(dsm, xs, ys, *, zs=None, heights=None, station_ids=None,
 
     Parameters
     ----------
+    dsm : path-like, (ndarray, Grid) or HorizonEngine
     station_ids : sequence of str, optional
         One id per station (default ``"0", "1", ...``).
 
@@ -641,8 +1021,10 @@ def compute_horizon(dsm, x: float, y: float, *, z: float | None = None,
 
     Parameters
     ----------
-    dsm : path-like or (ndarray, Grid)
-        Surface model; see :func:`load_dsm`.
+    dsm : path-like, (ndarray, Grid) or HorizonEngine
+        Surface model; see :func:`load_dsm`.  For many calls on one DSM,
+        open it once as a :class:`HorizonEngine` (same results, without
+        re-reading and re-preparing the DSM each time).
     x, y : float
         Observer map coordinates in the DSM's CRS.
     z : float, optional
@@ -689,6 +1071,25 @@ def compute_horizon(dsm, x: float, y: float, *, z: float | None = None,
     >>> round(float(m.el_deg[90]), 3)                          # atan(10 / 9.5)
     46.469
     """
+    if isinstance(dsm, HorizonEngine):
+        return dsm.horizon(x, y, z=z, observer_height_m=observer_height_m, step_deg=step_deg,
+                           max_distance_m=max_distance_m, mode=mode, edge_policy=edge_policy,
+                           north=north, curvature=curvature,
+                           refraction_coeff=refraction_coeff, station_id=station_id)
+    if (mode == "ray" and isinstance(x, numbers.Real) and isinstance(y, numbers.Real)
+            and (z is None or isinstance(z, numbers.Real))):
+        # horizon_arrays of one station, on scalars
+        step, n_az, rad = _check_options(step_deg, max_distance_m, mode, edge_policy, north,
+                                         refraction_coeff, observer_height_m)
+        arr, grid = _load_dsm(dsm, [x], [y], rad, False)
+        arr_full, win, r_off, c_off = _crop(arr, grid, [x], [y], rad)
+        rays = _ray_data(win, SUFFIX_SHIFT)
+        return _ray_one(arr_full, win, grid, tuple(float(b) for b in grid.bounds), r_off,
+                        c_off, rays, lambda u, v, t: (rays.has_nan, rays.nan_r, rays.nan_c),
+                        lambda xs, ys: meridian_convergence(grid.crs, xs, ys),
+                        _grid_directions, float(x), float(y), z, float(observer_height_m),
+                        step, n_az, rad, edge_policy, north, curvature, float(refraction_coeff),
+                        station_id)
     out = horizon_arrays(dsm, [x], [y], zs=None if z is None else [z],
                          observer_height_m=observer_height_m, step_deg=step_deg,
                          max_distance_m=max_distance_m, mode=mode, edge_policy=edge_policy,

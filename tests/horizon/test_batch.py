@@ -1,6 +1,5 @@
 """horizon_batch / read_stations: windowed batches equal whole-DSM runs; resume; bad input."""
 
-import json
 import math
 
 import numpy as np
@@ -9,6 +8,7 @@ import pytest
 from pyproj import CRS, Transformer
 
 import gisvis.horizon.batch as B
+import gisvis.scale.checkpoint as C
 from gisvis.errors import (CheckpointError, CoverageError, CRSError, InputFormatError,
                            NodataError, OutputExistsError)
 from gisvis.grid import Grid, to_crs
@@ -16,6 +16,7 @@ from gisvis.horizon import compute_horizon
 from gisvis.horizon.batch import horizon_batch, read_stations, work_dir_for
 from gisvis.provenance import file_sha256
 from gisvis.rasterio_io import write_raster
+from gisvis.scale.checkpoint import read_state
 from gisvis.skymask import LAYERS, read_gpkg_provenance, read_skymasks
 
 RD = "EPSG:28992"
@@ -87,6 +88,24 @@ def test_batch_equals_whole_dsm_single_runs(tmp_path, dsm_path, stations_csv, st
         ref = compute_horizon(whole, row.Easting, row.Northing, max_distance_m=MAXD,
                               station_id=row.Name)
         assert got[row.Name] == ref
+
+
+def test_batch_on_engine_equals_windowed_runs(tmp_path, dsm_path, stations_csv):
+    # A HorizonEngine is used as prepared (no window reads): same sky masks
+    # as the windowed run on the file, and as the brute force.
+    from gisvis.horizon import HorizonEngine
+    from gisvis.horizon import _reference as R
+
+    eng = HorizonEngine(dsm_path)
+    got = by_id(run(eng, stations_csv, tmp_path / "eng.gpkg", chunk_size=7))
+    ref = by_id(run(dsm_path, stations_csv, tmp_path / "file.gpkg"))
+    assert got.keys() == ref.keys()
+    for sid in ref:
+        assert got[sid] == ref[sid]
+    m = got["st03"]
+    bf = R.ray_mask(scene(), GRID, m.observer[0], m.observer[1], m.observer[2], m.az_deg, MAXD)
+    np.testing.assert_allclose(m.el_deg, bf["el_deg"], atol=1e-9)
+    np.testing.assert_array_equal(m.edge, bf["edge"])
 
 
 def test_batch_wall_analytic(tmp_path):
@@ -178,7 +197,7 @@ def test_resume_after_crash_equals_clean_run(tmp_path, dsm_path, stations_csv, m
     with pytest.raises(KeyboardInterrupt):
         run(dsm_path, stations_csv, out)
     assert not out.exists()
-    man = json.loads((work_dir_for(out) / "manifest.json").read_text())
+    man = read_state(work_dir_for(out))
     n_done = len(man["stations"])
     assert len(man["chunks"]) == 3 and n_done == sum(len(v) for v in man["chunks"].values())
     assert 3 <= n_done <= 12
@@ -195,20 +214,20 @@ def test_chunk_written_but_not_recorded_is_not_duplicated(tmp_path, dsm_path, st
                                                          monkeypatch):
     clean = by_id(run(dsm_path, stations_csv, tmp_path / "clean.gpkg"))
     out = tmp_path / "out.gpkg"
-    orig = B._write_json_atomic
+    orig = C.append_line
     calls = {"n": 0}
 
-    def dies(path, obj):
+    def dies(path, line):
         calls["n"] += 1
-        if calls["n"] == 4:  # initial manifest + 2 chunks recorded; the 3rd chunk is orphaned
-            raise KeyboardInterrupt("killed between chunk and manifest")
-        return orig(path, obj)
-    monkeypatch.setattr(B, "_write_json_atomic", dies)
+        if calls["n"] == 3:  # 2 chunks recorded in the journal; the 3rd chunk is orphaned
+            raise KeyboardInterrupt("killed between chunk and journal")
+        return orig(path, line)
+    monkeypatch.setattr(C, "append_line", dies)
     with pytest.raises(KeyboardInterrupt):
         run(dsm_path, stations_csv, out)
     work = work_dir_for(out)
     assert len(list(work.glob("chunk_*.npz"))) == 3
-    assert len(json.loads((work / "manifest.json").read_text())["chunks"]) == 2
+    assert len(read_state(work)["chunks"]) == 2
     monkeypatch.undo()
     assert by_id(run(dsm_path, stations_csv, out)) == clean
 
@@ -241,7 +260,7 @@ def test_moved_station_after_checkpoint_raises(tmp_path, dsm_path, station_table
     with pytest.raises(KeyboardInterrupt):
         run(dsm_path, station_table, out)
     monkeypatch.undo()
-    man = json.loads((work_dir_for(out) / "manifest.json").read_text())
+    man = read_state(work_dir_for(out))
     moved = station_table.copy()
     sid = next(iter(man["stations"]))
     moved.loc[moved["Name"] == sid, "Easting"] += 0.5

@@ -120,3 +120,101 @@ def test_grid_with_scattered_nodata_equals_per_node_and_plain_kernel():
     np.testing.assert_array_equal(hg.edge.reshape(-1, 120)[ok], ref["edge"][ok])
     np.testing.assert_array_equal(hg.el_deg, old.el_deg)
     np.testing.assert_array_equal(hg.edge, old.edge)
+
+
+def _fields_equal(hg, ref, ok=slice(None)):
+    n_az = hg.az_deg.size
+    np.testing.assert_array_equal(hg.el_deg.reshape(-1, n_az)[ok], ref["el_deg"][ok])
+    np.testing.assert_array_equal(hg.dist_m.reshape(-1, n_az)[ok], ref["dist_m"][ok])
+    np.testing.assert_array_equal(hg.edge.reshape(-1, n_az)[ok], ref["edge"][ok])
+
+
+@pytest.mark.parametrize("seed, nan_frac, curvature", [
+    (10, 0.0, False), (11, 0.003, False), (12, 0.05, False), (13, 0.0, True), (14, 0.01, True)])
+def test_seeded_grid_exactly_equals_per_node_and_plain_kernel(seed, nan_frac, curvature):
+    # The seeded kernel must give bit-identical el, dist and edge: per-node
+    # ray mode (compute_horizon's kernel) and the plain grid gather agree.
+    dsm, g = _city(seed)
+    rng = np.random.default_rng(seed)
+    if nan_frac:
+        dsm[rng.random(dsm.shape) < nan_frac] = np.nan
+        dsm[70:73, 20:90] = np.nan  # and a hole wider than a chunk
+    x, y = 85040.2, 447560.3
+    kw = dict(step_deg=1.5, max_distance_m=40.0, curvature=curvature)
+    hg = horizon_grid((dsm, g), x, y, half_width_m=7, spacing_m=1.0, **kw)
+    ok = hg.valid.ravel()
+    assert ok.sum() > 150
+    _fields_equal(hg, _per_node(dsm, g, hg, **kw), ok)
+    plain = horizon_grid((dsm, g), x, y, half_width_m=7, spacing_m=1.0, _fast=False, **kw)
+    np.testing.assert_array_equal(hg.el_deg, plain.el_deg)
+    np.testing.assert_array_equal(hg.dist_m, plain.dist_m)
+    np.testing.assert_array_equal(hg.edge, plain.edge)
+    if nan_frac:
+        assert hg.edge[hg.valid].any() and not hg.edge[hg.valid].all()
+
+
+def _bruteforce_grid(dsm, g, hg, max_distance_m):
+    from gisvis.horizon import _reference as R
+
+    out = {k: [] for k in ("el_deg", "dist_m", "edge")}
+    for j, (yy, xx) in enumerate(zip(*[a.ravel() for a in np.meshgrid(hg.ys, hg.xs,
+                                                                      indexing="ij")])):
+        z0 = hg.z_m.ravel()[j]
+        if not np.isfinite(z0):
+            for k in out:
+                out[k].append(np.full(hg.az_deg.size, np.nan if k != "edge" else False))
+            continue
+        r = R.ray_mask(dsm, g, xx, yy, z0, hg.az_deg, max_distance_m)
+        for k in out:
+            out[k].append(r[k])
+    return {k: np.array(v) for k, v in out.items()}
+
+
+@pytest.mark.parametrize("nan_frac", [0.0, 0.04])
+def test_seeded_grid_equals_numpy_bruteforce(nan_frac):
+    # Independent truth: the slab-method brute force of every cell, per node.
+    rng = np.random.default_rng(21)
+    n = 48
+    dsm = rng.uniform(0, 3, (n, n))
+    for _ in range(6):
+        r, c = rng.integers(0, n - 6, 2)
+        dsm[r:r + rng.integers(2, 6), c:c + rng.integers(2, 6)] = rng.uniform(6, 20)
+    if nan_frac:
+        dsm[rng.random(dsm.shape) < nan_frac] = np.nan
+    g = Grid(85000.0, 447600.0, 0.5, n, n, CRS)
+    rad = 9.0
+    hg = horizon_grid((dsm, g), 85012.1, 447587.9, half_width_m=2.0, spacing_m=0.5,
+                      step_deg=7.5, max_distance_m=rad)
+    ref = _bruteforce_grid(dsm, g, hg, rad)
+    ok = hg.valid.ravel()
+    assert ok.sum() > 60
+    n_az = hg.az_deg.size
+    np.testing.assert_allclose(hg.el_deg.reshape(-1, n_az)[ok], ref["el_deg"][ok], rtol=0,
+                               atol=1e-12)
+    np.testing.assert_allclose(hg.dist_m.reshape(-1, n_az)[ok], ref["dist_m"][ok], rtol=0,
+                               atol=1e-12)
+    np.testing.assert_array_equal(hg.edge.reshape(-1, n_az)[ok], ref["edge"][ok])
+
+
+def test_seeded_grid_ties_resolve_to_nearest_cell():
+    # Integer heights, a dyadic cell size and eye height, and 45-degree steps
+    # (rays through cell corners): many cells tie exactly in tan(el).  The
+    # nearest must win, as in the unseeded traversal and the brute force.
+    rng = np.random.default_rng(5)
+    n = 40
+    dsm = rng.integers(0, 4, (n, n)).astype(float)
+    dsm[10:14, 5:30] = 6.0
+    dsm[25:27, 8:36] = 4.0
+    g = Grid(85000.0, 447600.0, 0.5, n, n, CRS)
+    kw = dict(step_deg=45.0, max_distance_m=8.0, observer_height_m=1.5)
+    hg = horizon_grid((dsm, g), 85010.0, 447590.0, half_width_m=3.0, spacing_m=0.5, **kw)
+    plain = horizon_grid((dsm, g), 85010.0, 447590.0, half_width_m=3.0, spacing_m=0.5,
+                         _fast=False, **kw)
+    np.testing.assert_array_equal(hg.el_deg, plain.el_deg)
+    np.testing.assert_array_equal(hg.dist_m, plain.dist_m)
+    _fields_equal(hg, _per_node(dsm, g, hg, **kw))
+    ref = _bruteforce_grid(dsm, g, hg, 8.0)
+    np.testing.assert_allclose(hg.el_deg.reshape(-1, 8), ref["el_deg"], rtol=0, atol=1e-9)
+    # Along the axes both compute distances exactly, so the tied cell chosen
+    # must be the same; on diagonals they differ in the last bit.
+    np.testing.assert_array_equal(hg.dist_m.reshape(-1, 8)[:, ::2], ref["dist_m"][:, ::2])

@@ -323,3 +323,33 @@ def test_suffix_bounded_exit_equals_unbounded(seed, nan_frac):
             for g, w, q in zip(got, ref, glob):
                 np.testing.assert_array_equal(g, w)
                 np.testing.assert_array_equal(g, q)
+
+
+@pytest.mark.parametrize("w", [1, 2, 5, 8, 23, 40, 64])
+def test_window_max_sq_equals_numpy(w):
+    rng = np.random.default_rng(w)
+    a = rng.normal(size=(37, 53))
+    a[rng.random(a.shape) < 0.1] = np.nan
+    a[:4, :9] = np.nan
+    out = K.window_max_sq(a, w)
+    ref = np.full(a.shape, -np.inf)
+    for r in range(a.shape[0]):
+        for c in range(a.shape[1]):
+            blk = a[r:r + w, c:c + w]
+            if np.isfinite(blk).any():
+                ref[r, c] = np.nanmax(blk)
+    np.testing.assert_array_equal(out, ref)
+
+
+def test_chunk_boxes_hold_their_cells():
+    de, dn = _directions(np.radians(np.arange(0, 360, 0.7)))
+    start, dcol, drow, tin, tout = K.build_offset_table(de, dn, 40.0)
+    cstart, cbr, cbc = K.chunk_boxes(start, drow, dcol)
+    ch = K.GRID_CHUNK
+    for k in range(de.size):
+        for q in range(cstart[k + 1] - cstart[k]):
+            sl = slice(start[k] + q * ch, min(start[k] + (q + 1) * ch, start[k + 1]))
+            assert sl.start < sl.stop
+            assert np.all((drow[sl] >= cbr[cstart[k] + q]) & (drow[sl] < cbr[cstart[k] + q] + ch))
+            assert np.all((dcol[sl] >= cbc[cstart[k] + q]) & (dcol[sl] < cbc[cstart[k] + q] + ch))
+        assert start[k] + (cstart[k + 1] - cstart[k]) * ch >= start[k + 1]

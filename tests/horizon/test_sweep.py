@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from gisvis.errors import CoverageError, NodataError, ParameterError
+from gisvis.errors import CoverageError, InputFormatError, NodataError, ParameterError
 from gisvis.grid import Grid, to_crs
 from gisvis.horizon import (
     compute_horizon,
@@ -451,3 +451,213 @@ def test_block_suffix_exit_changes_nothing(monkeypatch, nan_frac):
         ref = R.ray_mask(dsm, grid, xs[i], ys[i], o["observer"][i, 2], o["az_deg"], 40)
         np.testing.assert_allclose(o["el_deg"][i], ref["el_deg"], atol=1e-9)
         np.testing.assert_array_equal(o["edge"][i], ref["edge"])
+
+
+# ---------------------------------------------------------------- HorizonEngine == one-shot
+
+def _engine_scene():
+    """Towers on rough sloped ground, nodata, +-inf, a 0.5 m grid larger than the range."""
+    rng = np.random.default_rng(2024)
+    n = 260
+    rr, _ = np.mgrid[0:n, 0:n]
+    dsm = 0.05 * rr + rng.uniform(0, 2, (n, n))
+    for _ in range(50):
+        r, c = rng.integers(0, n - 12, 2)
+        dsm[r:r + rng.integers(2, 12), c:c + rng.integers(2, 12)] = rng.uniform(5, 40)
+    dsm[rng.random(dsm.shape) < 0.004] = np.nan
+    dsm[100:103, 40:44] = np.nan
+    dsm[120, 121] = np.inf
+    dsm[7, 9] = -np.inf
+    g = Grid(5000.0, 9000.0 + n * 0.5, 0.5, n, n, CRS)
+    return dsm, g
+
+
+def _engine_stations(dsm, g, k=40, seed=3):
+    """Random stations plus ones exactly on cell edges and corners and at the border."""
+    rng = np.random.default_rng(seed)
+    xs = list(g.x0 + rng.uniform(1, 129, k))
+    ys = list(g.y_top - rng.uniform(1, 129, k))
+    xs += [g.x0 + 60.0, g.x0 + 60.25, g.x0 + 33.5, g.x0 + 0.1, g.x0 + 129.9, g.x0 + 64.0]
+    ys += [g.y_top - 40.25, g.y_top - 70.0, g.y_top - 12.5, g.y_top - 0.2, g.y_top - 64.3,
+           g.y_top - 64.0]
+    xs, ys = np.array(xs), np.array(ys)
+    ok = np.isfinite(observer_z(dsm, g, xs, ys))
+    return xs[ok], ys[ok]
+
+
+def _arrays_equal(a, b):
+    for key in ("az_deg", "el_deg", "dist_m", "x_m", "y_m", "z_m", "edge", "observer", "valid",
+                "convergence_deg", "z_given", "heights_m"):
+        np.testing.assert_array_equal(a[key], b[key], err_msg=key)
+    assert a["params"] == b["params"] and a["crs"] == b["crs"]
+
+
+ENGINE_OPTIONS = [
+    dict(),
+    dict(step_deg=5.0, max_distance_m=40.0, curvature=True, refraction_coeff=0.2),
+    dict(step_deg=2.0, max_distance_m=25.0, north="true", edge_policy="zero"),
+    dict(step_deg=4.0, max_distance_m=30.0, edge_policy="unknown", observer_height_m=0.0),
+    dict(step_deg=10.0, max_distance_m=20.0, mode="sector"),
+    dict(step_deg=6.0, max_distance_m=15.0, mode="sector", north="true", curvature=True),
+]
+
+
+@pytest.mark.parametrize("kw", ENGINE_OPTIONS)
+def test_engine_equals_one_shot_exactly(kw):
+    from gisvis.horizon import HorizonEngine
+
+    dsm, g = _engine_scene()
+    xs, ys = _engine_stations(dsm, g, k=12 if kw.get("mode") == "sector" else 40)
+    eng = HorizonEngine((dsm, g))
+    for i, (x, y) in enumerate(zip(xs, ys)):
+        # the array path (horizon_arrays -> SkyMask) is the reference
+        one = compute_horizons((dsm, g), [x], [y], station_ids=[f"s{i}"], **kw)[0]
+        for m in (compute_horizon((dsm, g), x, y, station_id=f"s{i}", **kw),
+                  eng.horizon(x, y, station_id=f"s{i}", **kw),
+                  compute_horizon(eng, x, y, station_id=f"s{i}", **kw)):
+            assert m == one
+            assert m.params == one.params and list(m.params) == list(one.params)
+            assert type(m.params["x"]) is float and m.observer == one.observer
+    # an absolute eye height, and one that is NaN (falls back to the DSM)
+    for z in (12.5, float("nan")):
+        ref = compute_horizons((dsm, g), [xs[0]], [ys[0]], zs=[z], **kw)[0]
+        ref.station_id = ""
+        assert eng.horizon(xs[0], ys[0], z=z, **kw) == ref
+        assert compute_horizon((dsm, g), xs[0], ys[0], z=z, **kw) == ref
+    # many stations at once: arrays, masks, and stations that are masked out
+    _arrays_equal(horizon_arrays(eng, xs, ys, **kw), horizon_arrays((dsm, g), xs, ys, **kw))
+    bad_x = np.append(xs, [g.x0 - 50.0, g.x0 + 42.0 * 0.5 + 0.25])
+    bad_y = np.append(ys, [ys[0], g.y_top - 100.0 * 0.5 - 0.25])  # outside; on nodata
+    a = horizon_arrays(eng, bad_x, bad_y, errors="mask", **kw)
+    assert not a["valid"][-2:].any()
+    _arrays_equal(a, horizon_arrays((dsm, g), bad_x, bad_y, errors="mask", **kw))
+    ids = [f"s{i}" for i in range(len(xs))]
+    assert (compute_horizons(eng, xs, ys, station_ids=ids, **kw)
+            == compute_horizons((dsm, g), xs, ys, station_ids=ids, **kw))
+
+
+def test_engine_equals_brute_force():
+    from gisvis.horizon import HorizonEngine
+
+    dsm, g = _engine_scene()
+    clean = np.where(np.isfinite(dsm), dsm, np.nan)  # +-inf read as nodata
+    xs, ys = _engine_stations(dsm, g, k=4, seed=9)
+    eng = HorizonEngine((dsm, g))
+    for x, y in zip(xs[:4], ys[:4]):
+        m = eng.horizon(x, y, step_deg=3, max_distance_m=35, curvature=True)
+        ref = R.ray_mask(clean, g, x, y, m.observer[2], m.az_deg, 35, curvature=True)
+        np.testing.assert_allclose(m.el_deg, ref["el_deg"], atol=1e-9)
+        np.testing.assert_allclose(m.dist_m, ref["dist_m"], atol=1e-9)
+        np.testing.assert_array_equal(m.z_m, ref["z_m"])
+        np.testing.assert_array_equal(m.edge, ref["edge"])
+    s = eng.horizon(xs[0], ys[0], step_deg=30, max_distance_m=12, mode="sector")
+    for k in (0, 4, 9):
+        ref = R.sector_horizon(clean, g, xs[0], ys[0], s.observer[2], s.az_deg[k], 30, 12)
+        assert s.el_deg[k] == pytest.approx(ref["el_deg"], abs=1e-9)
+
+
+@pytest.mark.parametrize("kw, err", [
+    (dict(x=500.0), CoverageError),
+    (dict(x=float("nan")), CoverageError),
+    (dict(x=3.5, y=16.5), NodataError),
+    (dict(step_deg=7), ParameterError),
+    (dict(max_distance_m=-5), ParameterError),
+    (dict(mode="cone"), ParameterError),
+    (dict(mode="sector", step_deg=120), ParameterError),
+    (dict(edge_policy="hide"), ParameterError),
+    (dict(north="magnetic"), ParameterError),
+    (dict(refraction_coeff=1.5), ParameterError),
+    (dict(observer_height_m=float("inf")), ParameterError),
+])
+def test_engine_errors_match_one_shot(kw, err):
+    from gisvis.horizon import HorizonEngine
+
+    dsm, g = flat_scene(size_m=20, res=1.0)
+    dsm[3, 3] = np.nan
+    eng = HorizonEngine((dsm, g))
+    msgs = []
+    for target in ((dsm, g), eng):
+        for one in (True, False):
+            args = dict(x=10.0, y=10.0)
+            args.update(kw)
+            x, y = args.pop("x"), args.pop("y")
+            with pytest.raises(err) as exc:
+                if one:
+                    compute_horizon(target, x, y, **args)
+                else:
+                    horizon_arrays(target, [x], [y], **args)
+            msgs.append(str(exc.value))
+    assert len(set(msgs)) == 1, msgs
+
+
+def test_engine_input_checks_and_isolation(tmp_path):
+    from gisvis.horizon import HorizonEngine
+    from gisvis.rasterio_io import write_raster
+
+    with pytest.raises(ParameterError):
+        HorizonEngine((np.zeros((3, 3)), Grid(0, 3, 1.0, 4, 3, CRS)))
+    with pytest.raises(ParameterError):
+        HorizonEngine((np.zeros((3, 3)),))
+    with pytest.raises(InputFormatError):
+        HorizonEngine(tmp_path / "missing.tif")
+    dsm, g = _engine_scene()
+    dsm = np.where(np.isfinite(dsm), dsm, np.nan)
+    eng = HorizonEngine((dsm, g))
+    x, y = g.x0 + 50.3, g.y_top - 60.7
+    before = eng.horizon(x, y, max_distance_m=30)
+    dsm[:] = 0.0  # the engine holds its own copy
+    assert eng.horizon(x, y, max_distance_m=30) == before
+    assert not eng.dsm.flags.writeable
+    with pytest.raises(ParameterError):
+        HorizonEngine(eng)
+    # from a file: equal to the one-shot call on the same file
+    dsm2, _ = _engine_scene()
+    p = write_raster(tmp_path / "dsm.tif", np.where(np.isfinite(dsm2), dsm2, np.nan), g,
+                     nodata=-9999.0)
+    ref = compute_horizons(p, [x], [y], max_distance_m=30, station_ids=[""])[0]
+    assert HorizonEngine(p).horizon(x, y, max_distance_m=30) == ref
+    assert compute_horizon(p, x, y, max_distance_m=30) == ref
+
+
+def test_many_nodata_cells_keep_edge_flags():
+    # More than 200,000 nodata cells in the window used to drop the nodata
+    # list, so rays stopped by the early exit missed the nodata beyond.
+    from gisvis.horizon import HorizonEngine
+
+    n = 1000
+    rng = np.random.default_rng(0)
+    dsm = np.zeros((n, n))
+    dsm[rng.random((n, n)) < 0.3] = np.nan
+    g = Grid(0.0, float(n), 1.0, n, n, CRS)
+    xs, ys = np.array([300.5, 700.5]), np.array([300.5, 700.5])
+    for x, y in zip(xs, ys):  # a clean yard walled in 5 m around each station
+        r, c = int(g.y_top - y), int(x)
+        dsm[r - 8:r + 9, c - 8:c + 9] = 0.0
+        dsm[r - 5:r + 6, c - 5] = dsm[r - 5:r + 6, c + 5] = 50.0
+        dsm[r - 5, c - 5:c + 6] = dsm[r + 5, c - 5:c + 6] = 50.0
+    assert np.isnan(dsm).sum() > 200_000
+    kw = dict(step_deg=45, max_distance_m=290)
+    outs = [horizon_arrays((dsm, g), xs, ys, **kw),
+            horizon_arrays((dsm, g), xs, ys, _fast=False, **kw),
+            horizon_arrays(HorizonEngine((dsm, g)), xs, ys, **kw)]
+    ref = R.ray_mask(dsm, g, xs[0], ys[0], outs[0]["observer"][0, 2], outs[0]["az_deg"], 290)
+    assert ref["edge"].all()
+    for o in outs:
+        np.testing.assert_array_equal(o["edge"][0], ref["edge"])
+        np.testing.assert_allclose(o["el_deg"][0], ref["el_deg"], atol=1e-9)
+
+
+def test_engine_serves_load_dsm_and_candidate_grids():
+    from gisvis.horizon import HorizonEngine, horizon_grid
+
+    dsm, g = _engine_scene()
+    eng = HorizonEngine((dsm, g))
+    arr, grid = load_dsm(eng)
+    np.testing.assert_array_equal(arr, np.where(np.isfinite(dsm), dsm, np.nan))
+    assert grid == g
+    x, y = g.x0 + 60.3, g.y_top - 70.1
+    a = horizon_grid(eng, x, y, half_width_m=2, spacing_m=1.0, step_deg=10, max_distance_m=20)
+    b = horizon_grid((dsm, g), x, y, half_width_m=2, spacing_m=1.0, step_deg=10,
+                     max_distance_m=20)
+    np.testing.assert_array_equal(a.el_deg, b.el_deg)
+    np.testing.assert_array_equal(a.edge, b.edge)
