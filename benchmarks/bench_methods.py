@@ -374,11 +374,16 @@ def summarise(df, sid):
         xs = df[f"{m}_xs"].to_numpy(float)
         d = np.hypot(dx, dy)
         ok = np.isfinite(d)
-        out.append({"scenario": sid, "method": m, "n": int(ok.sum()),
+        # An unsolved session counts as a failure, not as a missing sample.
+        d_all = np.where(ok, d, np.inf)
+        med_all = np.median(d_all) if len(d_all) else np.nan
+        out.append({"scenario": sid, "method": m, "n": int(ok.sum()), "n_sessions": len(d),
                     "median_2d_m": np.median(d[ok]) if ok.any() else np.nan,
+                    "median_2d_all_m": med_all,
                     "p95_2d_m": np.percentile(d[ok], 95) if ok.any() else np.nan,
                     "median_xs_m": np.median(np.abs(xs[ok])) if ok.any() else np.nan,
-                    "within5_xs_pct": 100 * np.mean(np.abs(xs[ok]) <= 5) if ok.any() else np.nan,
+                    "within5_xs_pct": 100 * np.mean(np.abs(np.where(ok, xs, np.inf)) <= 5)
+                    if len(d) else np.nan,
                     "los_acc_pct": 100 * np.nanmean(df[f"{m}_acc"]) if df[f"{m}_acc"].notna().any()
                     else np.nan})
     return pd.DataFrame(out)
@@ -392,12 +397,16 @@ def print_table(tab, initial="fix"):
     what = "phone Fix session mean" if initial == "fix" else "WLS-all session mean"
     print(f"\n## Accuracy (session positions; initial position: {what}; cross-street: N-S on the "
           "campus, across the street axis in Delft)\n")
-    print("| scenario | method | n | median 2D (m) | p95 2D (m) | median cross-street (m) "
-          "| cross-street <= 5 m | LOS/NLOS accuracy |")
-    print("|---|---|---:|---:|---:|---:|---:|---:|")
+    print("(solved = sessions with a position; the second median and the <= 5 m share count an "
+          "unsolved session as a failure)\n")
+    print("| scenario | method | solved | median 2D (m) | median 2D, unsolved = fail (m) | p95 2D (m) "
+          "| median cross-street (m) | cross-street <= 5 m | LOS/NLOS accuracy |")
+    print("|---|---|---:|---:|---:|---:|---:|---:|---:|")
     for r in tab.itertuples():
-        print(f"| {r.scenario} | {r.method} | {r.n} | {r.median_2d_m:.2f} | {r.p95_2d_m:.2f} | "
-              f"{r.median_xs_m:.2f} | {_pct(r.within5_xs_pct)} | {_pct(r.los_acc_pct)} |")
+        med_all = "fail" if r.median_2d_all_m == np.inf else f"{r.median_2d_all_m:.2f}"
+        print(f"| {r.scenario} | {r.method} | {r.n}/{r.n_sessions} | {r.median_2d_m:.2f} | {med_all} | "
+              f"{r.p95_2d_m:.2f} | {r.median_xs_m:.2f} | {_pct(r.within5_xs_pct)} | "
+              f"{_pct(r.los_acc_pct)} |")
 
 
 def main(argv=None):

@@ -440,6 +440,76 @@ def block_max_finite(dsm, shift):
 
 
 @njit(cache=True)
+def block_prep(dsm, shift):
+    """Block maxima and per-block nodata counts in one pass (``+-inf`` count as nodata).
+
+    Returns ``(bm, bcnt)``: ``bm`` as :func:`block_max_finite` of the DSM with
+    every non-finite cell made NaN, ``bcnt[br, bc]`` the number of
+    non-finite cells of each ``2**shift`` square block.
+    """
+    nrow, ncol = dsm.shape
+    b = 1 << shift
+    nbr = (nrow + b - 1) >> shift
+    nbc = (ncol + b - 1) >> shift
+    bm = np.full((nbr, nbc), -np.inf)
+    bcnt = np.zeros((nbr, nbc), np.int64)
+    acc = np.empty(ncol)
+    cnt = np.empty(ncol, np.int64)
+    for br in range(nbr):
+        acc[:] = -np.inf
+        cnt[:] = 0
+        for r in range(br << shift, min((br + 1) << shift, nrow)):
+            # Element-wise over a row (vectorises); NaN compares false.
+            for c in range(ncol):
+                h = dsm[r, c]
+                m = acc[c]
+                fin = abs(h) < np.inf
+                acc[c] = h if (h > m) & fin else m
+                cnt[c] += not fin
+        for bc in range(nbc):
+            m = -np.inf
+            n = 0
+            for c in range(bc << shift, min((bc + 1) << shift, ncol)):
+                m = acc[c] if acc[c] > m else m
+                n += cnt[c]
+            bm[br, bc] = m
+            bcnt[br, bc] = n
+    return bm, bcnt
+
+
+@njit(cache=True)
+def block_nodata_cells(dsm, shift, bcnt):
+    """Rows and columns of the non-finite cells, row by row (as :func:`nan_cells`),
+    reading only the blocks of :func:`block_prep` that hold any.
+
+    Returns ``(rr, cc, n_inf)`` with ``n_inf`` the number of +-inf cells.
+    """
+    nrow, ncol = dsm.shape
+    nbr, nbc = bcnt.shape
+    n = 0
+    for br in range(nbr):
+        for bc in range(nbc):
+            n += bcnt[br, bc]
+    rr = np.empty(n, np.int64)
+    cc = np.empty(n, np.int64)
+    m = 0
+    n_inf = 0
+    for br in range(nbr):
+        for r in range(br << shift, min((br + 1) << shift, nrow)):
+            for bc in range(nbc):
+                if bcnt[br, bc] == 0:
+                    continue
+                for c in range(bc << shift, min((bc + 1) << shift, ncol)):
+                    h = dsm[r, c]
+                    if not abs(h) < np.inf:
+                        rr[m] = r
+                        cc[m] = c
+                        m += 1
+                        n_inf += h == h
+    return rr, cc, n_inf
+
+
+@njit(cache=True)
 def _station_rays(dsm, u0, v0, z0, res, dir_e, dir_n, t_max, hmax, a, has_nan, nan_r, nan_c,
                   bmax, bshift, sbm, sshift, o_tan, o_d, o_e, o_n, o_h, o_edge):
     cap = int(1.5 * t_max / (1 << sshift)) + 16

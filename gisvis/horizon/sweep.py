@@ -419,25 +419,44 @@ def _ray_data(arr, sshift):
     flags (it did above 200,000 nodata cells).  Each station keeps only the
     cells in its range and scans on where more than 256 are.
     """
+    return _ray_data_inf(arr, sshift)[0]
+
+
+def _ray_data_inf(arr, sshift):
+    """:func:`_ray_data` of ``arr`` with its +-inf cells taken as NaN (nodata).
+
+    Returns ``(rays, n_inf)``; where ``n_inf > 0`` the caller must replace
+    the +-inf cells of ``arr`` by NaN before tracing (``rays`` already
+    describes that array).  With ``sshift > 0`` one pass gives the block
+    maxima and per-block nodata counts, and the nodata list reads only the
+    blocks that hold nodata.
+    """
+    n_inf = 0
     if sshift > 0:
-        # One pass: block maxima (nodata ignored) and the nodata count.
-        sbm, n_nan = K.block_max_finite(arr, sshift)
+        sbm, bcnt = K.block_prep(arr, sshift)
         hmax = float(sbm.max())
+        has_nan = bool(bcnt.any())
+        nan_r = nan_c = _NO_CELLS
+        if has_nan:
+            nan_r, nan_c, n_inf = K.block_nodata_cells(arr, sshift, bcnt)
         if hmax == -math.inf:
-            hmax = math.nan  # all nodata
+            hmax = 0.0  # all nodata
     else:
+        if K.any_inf(arr):
+            n_inf = 1
+            arr = np.where(np.isfinite(arr), arr, np.nan)
         sbm = np.zeros((1, 1))
         flat = arr.ravel()
         hmax = float(np.fmax.reduce(flat))  # ignores NaN
         n_nan = int(np.count_nonzero(np.isnan(flat))) if math.isnan(float(flat.sum())) else 0
-    has_nan = n_nan > 0
-    if math.isnan(hmax):
-        hmax = 0.0
-    nan_r = nan_c = _NO_CELLS
-    if has_nan:
-        nan_r, nan_c = K.nan_cells(arr, n_nan)
+        has_nan = n_nan > 0
+        if math.isnan(hmax):
+            hmax = 0.0
+        nan_r = nan_c = _NO_CELLS
+        if has_nan:
+            nan_r, nan_c = K.nan_cells(arr, n_nan)
     bmax = block_max(arr, BLOCK_SHIFT) if BLOCK_SHIFT > 0 else np.zeros((1, 1))
-    return _RayData(sbm, sshift, hmax, has_nan, nan_r, nan_c, bmax)
+    return _RayData(sbm, sshift, hmax, has_nan, nan_r, nan_c, bmax), n_inf
 
 
 def _max_height(arr):
@@ -809,7 +828,10 @@ def horizon_arrays(dsm, xs, ys, *, zs=None, heights=None, observer_height_m: flo
                                progress, chunk_size)
         dsm = (dsm._arr, dsm.grid)
     arr, grid = _load_dsm(dsm, xs, ys, rad, not _fast)
-    if _fast:
+    rays = pyr = None
+    if _fast and mode == "ray":
+        arr_full, arr, r_off, c_off, rays = _crop(arr, grid, xs, ys, rad, True)
+    elif _fast:
         arr_full, arr, r_off, c_off = _crop(arr, grid, xs, ys, rad)
     else:
         arr_full, r_off, c_off = arr, 0, 0
@@ -827,7 +849,6 @@ def horizon_arrays(dsm, xs, ys, *, zs=None, heights=None, observer_height_m: flo
     res = float(grid.res)
     us = np.where(valid, (xs - grid.x0) / res, 0.0)
     vs = np.where(valid, (grid.y_top - ys) / res, 0.0)
-    rays = pyr = None
     if _fast:
         # Only the window within range of the stations matters (``arr`` is
         # already cropped to it); shifting by whole cells keeps every ray's
@@ -837,8 +858,6 @@ def horizon_arrays(dsm, xs, ys, *, zs=None, heights=None, observer_height_m: flo
         if mode == "sector":
             pyr = K.build_pyramid(arr, _pyramid_levels(arr.shape))
             rays = _RayData(None, 0, _max_height(arr), False, _NO_CELLS, _NO_CELLS, None)
-        else:
-            rays = _ray_data(arr, SUFFIX_SHIFT)
     else:
         hmax = float(arr.max())
         has_nan = math.isnan(hmax)
@@ -855,9 +874,13 @@ def horizon_arrays(dsm, xs, ys, *, zs=None, heights=None, observer_height_m: flo
                   observer_height_m, progress, chunk_size)
 
 
-def _crop(arr, grid, xs, ys, rad):
+def _crop(arr, grid, xs, ys, rad, ray_data=False):
     """``(arr_full, window, r_off, c_off)``: the window within ``rad`` of the
-    stations, +-inf replaced by NaN there (they only matter there)."""
+    stations, +-inf replaced by NaN there (they only matter there).
+
+    With ``ray_data`` also the window's :func:`_ray_data` (its first pass
+    finds the +-inf cells, so there is no separate check).
+    """
     arr_full = arr
     xa = np.atleast_1d(np.asarray(xs, float)).ravel()
     ya = np.atleast_1d(np.asarray(ys, float)).ravel()
@@ -866,13 +889,21 @@ def _crop(arr, grid, xs, ys, rad):
         vv, uu = grid.rowcol(xa, ya)
         ok = np.isfinite(uu) & np.isfinite(vv)
         arr, r_off, c_off = _window(arr, uu, vv, ok, rad / float(grid.res))
-    if K.any_inf(arr):
+    rays = None
+    if ray_data:
+        rays, n_inf = _ray_data_inf(arr, SUFFIX_SHIFT)
+        has_inf = n_inf > 0
+    else:
+        has_inf = K.any_inf(arr)
+    if has_inf:
         arr = np.where(np.isfinite(arr), arr, np.nan)
         if r_off == 0 and c_off == 0 and arr.shape == arr_full.shape:
             arr_full = arr
         else:
             arr_full = arr_full.copy()
             arr_full[r_off:r_off + arr.shape[0], c_off:c_off + arr.shape[1]] = arr
+    if ray_data:
+        return arr_full, arr, r_off, c_off, rays
     return arr_full, arr, r_off, c_off
 
 
@@ -1082,8 +1113,7 @@ def compute_horizon(dsm, x: float, y: float, *, z: float | None = None,
         step, n_az, rad = _check_options(step_deg, max_distance_m, mode, edge_policy, north,
                                          refraction_coeff, observer_height_m)
         arr, grid = _load_dsm(dsm, [x], [y], rad, False)
-        arr_full, win, r_off, c_off = _crop(arr, grid, [x], [y], rad)
-        rays = _ray_data(win, SUFFIX_SHIFT)
+        arr_full, win, r_off, c_off, rays = _crop(arr, grid, [x], [y], rad, True)
         return _ray_one(arr_full, win, grid, tuple(float(b) for b in grid.bounds), r_off,
                         c_off, rays, lambda u, v, t: (rays.has_nan, rays.nan_r, rays.nan_c),
                         lambda xs, ys: meridian_convergence(grid.crs, xs, ys),

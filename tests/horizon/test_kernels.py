@@ -281,6 +281,37 @@ def test_block_max_finite_equals_numpy():
                 assert bm[br, bc] == (np.nanmax(blk) if np.isfinite(blk).any() else -np.inf)
 
 
+@pytest.mark.parametrize("nan_frac", [0.0, 0.002, 0.1, 1.0])
+def test_block_prep_and_nodata_list_equal_numpy(nan_frac):
+    # One pass: block maxima of the finite cells and per-block counts of the
+    # non-finite ones; the nodata list reads only counted blocks, row by row.
+    rng = np.random.default_rng(41)
+    for shape, shift in (((37, 50), 2), ((64, 64), 5), ((5, 70), 4), ((100, 33), 5)):
+        dsm = rng.uniform(-5, 30, shape)
+        dsm[rng.random(shape) < nan_frac] = np.nan
+        if nan_frac:
+            dsm[0, 1] = np.inf
+            dsm[-1, -1] = -np.inf
+        bm, bcnt = K.block_prep(dsm, shift)
+        b = 1 << shift
+        assert bm.shape == bcnt.shape == (-(-shape[0] // b), -(-shape[1] // b))
+        clean = np.where(np.isfinite(dsm), dsm, np.nan)
+        np.testing.assert_array_equal(bm, K.block_max_finite(clean, shift)[0])
+        for br in range(bm.shape[0]):
+            for bc in range(bm.shape[1]):
+                blk = dsm[br * b:(br + 1) * b, bc * b:(bc + 1) * b]
+                assert bcnt[br, bc] == (~np.isfinite(blk)).sum()
+        rr, cc, n_inf = K.block_nodata_cells(dsm, shift, bcnt)
+        er, ec = np.nonzero(~np.isfinite(dsm))
+        np.testing.assert_array_equal(rr, er)
+        np.testing.assert_array_equal(cc, ec)
+        assert n_inf == np.isinf(dsm).sum()
+        if not np.isinf(dsm).any():
+            nr, nc = K.nan_cells(dsm, int(np.isnan(dsm).sum()))
+            np.testing.assert_array_equal(rr, nr)
+            np.testing.assert_array_equal(cc, nc)
+
+
 def _rays(dsm, us, vs, zs, res, de, dn, t_max, hmax, a, sbm, sshift):
     n = us.size
     outs = [np.full((n, de.size), np.nan) for _ in range(5)] + [np.zeros((n, de.size), bool)]

@@ -419,6 +419,29 @@ def test_window_crop_and_pruning_equal_plain_kernels(mode):
     assert fast["edge"][1].any()  # near the border
 
 
+@pytest.mark.parametrize("inf", [False, True])
+def test_one_shot_prep_equals_plain_kernels(inf):
+    # The one-shot path finds +-inf, block maxima and nodata in one pass over
+    # its window; every output equals the plain kernels (which replace +-inf
+    # up front) for stations with and without nodata or +-inf in range.
+    dsm, g = _engine_scene()
+    if not inf:
+        dsm = np.where(np.isfinite(dsm), dsm, np.nan)
+    xs, ys = _engine_stations(dsm, g, k=10, seed=5)
+    xs = np.append(xs, [g.x0 + 61.3, g.x0 + 5.1])  # beside the +inf and the -inf cell
+    ys = np.append(ys, [g.y_top - 60.2, g.y_top - 3.2])
+    for kw in (dict(step_deg=3.0, max_distance_m=20.0), dict(step_deg=8.0, max_distance_m=6.0,
+                                                             curvature=True)):
+        plain = horizon_arrays((dsm, g), xs, ys, _fast=False, **kw)
+        for i, (x, y) in enumerate(zip(xs, ys)):
+            m = compute_horizon((dsm, g), x, y, **kw)
+            for key, v in (("el_deg", m.el_deg), ("dist_m", m.dist_m), ("x_m", m.x_m),
+                           ("y_m", m.y_m), ("z_m", m.z_m), ("edge", m.edge)):
+                np.testing.assert_array_equal(v, plain[key][i], err_msg=f"{key} {i}")
+        fast = horizon_arrays((dsm, g), xs, ys, **kw)
+        _arrays_equal(fast, plain)
+
+
 @pytest.mark.parametrize("nan_frac", [0.0, 0.02])
 def test_block_suffix_exit_changes_nothing(monkeypatch, nan_frac):
     # The per-ray block bound (SUFFIX_SHIFT) only stops rays sooner; every
