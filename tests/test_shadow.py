@@ -27,14 +27,7 @@ EYE_M = 1.5
 
 def canyon_dsm():
     """The box scene as a 0.5 m DSM (box edges on cell edges) and its Grid."""
-    n = int(SIZE / RES)
-    g = Grid(X0, Y0 + SIZE, RES, n, n, "EPSG:28992")
-    xs, ys = g.cell_centers()
-    uu, vv = np.meshgrid(xs - X0, ys - Y0)
-    z = np.zeros((n, n))
-    for u0, u1, v0, v1, h in BOXES:
-        z[(uu > u0) & (uu < u1) & (vv > v0) & (vv < v1)] = h
-    return z, g
+    return flat_dsm(BOXES)
 
 
 def in_box(x, y, margin=0.0):
