@@ -136,7 +136,7 @@ def trace_ray(dsm, u0, v0, z0, res, de, dn, t_max, dh_max, a, has_nan, nan_r, na
     """
     dummy = np.zeros(1)
     return _trace_core(dsm, u0, v0, z0, res, de, dn, t_max, dh_max, a, has_nan, nan_r, nan_c,
-                       n_nan, bmax, bshift, np.zeros((1, 1)), 0, dummy, dummy, dummy)
+                       n_nan, bmax, bshift, np.zeros((1, 1)), 0, dummy, dummy, dummy, -1.0)
 
 
 @njit(cache=True)
@@ -208,8 +208,65 @@ def ray_block_suffix(sbm, sshift, u0, v0, du, dv, t_end, z0, res, s_t, s_m, s_u)
 
 
 @njit(cache=True)
+def _ray_seed(dsm, u0, v0, du, dv, z0, res, t_seed, t_end, a):
+    """A lower bound of a ray's horizon from cells near ``t_seed`` (cells) on it.
+
+    The cells holding the ray points at ``t_seed - 0.5, t_seed, t_seed + 0.5``
+    are evaluated as the traversal does (their interval from the slab
+    method, not the traversal's sums, hence rounding ~1e-13) and the best
+    value is lowered by a relative 1e-9 (+1e-15): strictly below what the
+    traversal will compute for that cell, so that the traversal, started
+    from it, still meets and picks every cell it would pick unseeded (same
+    ties).  Slivers (< 1e-6 cells of ray), corner touches, the observer's
+    cells and nodata are not used.  ``-inf`` if no cell qualifies.
+    """
+    nrow, ncol = dsm.shape
+    best = -np.inf
+    for j in range(3):
+        t = t_seed + 0.5 * (j - 1)
+        if t <= 1e-3 or t >= t_end:
+            continue
+        c = int(math.floor(u0 + du * t))
+        r = int(math.floor(v0 + dv * t))
+        if r < 0 or r >= nrow or c < 0 or c >= ncol:
+            continue
+        h = dsm[r, c]
+        if h != h:
+            continue
+        ti = 0.0
+        to = t_end
+        if du != 0.0:
+            ta = (c - u0) / du
+            tb = (c + 1 - u0) / du
+            if ta > tb:
+                ta, tb = tb, ta
+            ti = ta if ta > ti else ti
+            to = tb if tb < to else to
+        elif not (c < u0 < c + 1):
+            continue
+        if dv != 0.0:
+            ta = (r - v0) / dv
+            tb = (r + 1 - v0) / dv
+            if ta > tb:
+                ta, tb = tb, ta
+            ti = ta if ta > ti else ti
+            to = tb if tb < to else to
+        elif not (r < v0 < r + 1):
+            continue
+        if ti <= 1e-6 or to - ti < 1e-6:
+            continue
+        num, d = _target(h, z0, ti * res, to * res, a)
+        v = num / d
+        if v > best:
+            best = v
+    if best > -np.inf:
+        best = best - (1e-9 * abs(best) + 1e-15)
+    return best
+
+
+@njit(cache=True)
 def _trace_core(dsm, u0, v0, z0, res, de, dn, t_max, dh_max, a, has_nan, nan_r, nan_c,
-                n_nan, bmax, bshift, sbm, sshift, s_t, s_m, s_u):
+                n_nan, bmax, bshift, sbm, sshift, s_t, s_m, s_u, t_seed):
     """Exact horizon of one ray by cell-by-cell traversal (Amanatides-Woo).
 
     Parameters are in cell units except ``z0``/``dh_max`` (metres) and ``res``
@@ -235,7 +292,16 @@ def _trace_core(dsm, u0, v0, z0, res, de, dn, t_max, dh_max, a, has_nan, nan_r, 
     each block of ``2**sshift`` cells: the early exit then uses the maximum
     of the blocks still ahead on the ray (:func:`ray_block_suffix`, scratch
     ``s_t, s_m``) instead of ``dh_max``, which stops rays much sooner on
-    sloped ground (exact for the same reason).
+    sloped ground (exact for the same reason); and where the rest of the
+    current entry cannot beat the maximum but a later one might, the ray
+    steps to the entry's last cell without reading the cells in between
+    (each axis's crossing times are the same running sums, so every later
+    ``t`` is bit-identical; nodata stepped over is found with the list,
+    so this needs ``n_nan >= 0`` when ``has_nan``).
+
+    ``t_seed > 0`` (cells) starts the maximum from :func:`_ray_seed` of the
+    cells near that distance (a strict lower bound of a cell of this ray:
+    same result, same ties); ``<= 0`` starts from ``-inf``.
     """
     nrow, ncol = dsm.shape
     bsize = 1 << bshift
@@ -253,10 +319,14 @@ def _trace_core(dsm, u0, v0, z0, res, de, dn, t_max, dh_max, a, has_nan, nan_r, 
     best_d = np.nan
     best_h = np.nan
     scan_only = False
+    skipped = False  # cells stepped over unread (nodata checked at the end)
+    d_far = d_end  # farthest distance of a cell of the current entry
     n_sfx = 0
     j_sfx = 0
     nxt_t = np.inf  # t_in from which the suffix entry must advance
     ahead = -np.inf  # bound of tan(el) beyond the current entry
+    if t_seed > 0.0:
+        best = _ray_seed(dsm, u0, v0, du, dv, z0, res, t_seed, t_end, a)
     if sshift > 0:
         n_sfx = ray_block_suffix(sbm, sshift, u0, v0, du, dv, t_end, z0, res, s_t, s_m, s_u)
         if n_sfx > 0:
@@ -327,8 +397,12 @@ def _trace_core(dsm, u0, v0, z0, res, de, dn, t_max, dh_max, a, has_nan, nan_r, 
                     # each at its own distance.
                     dh_max = s_m[j_sfx] - z0
                     ahead = s_u[j_sfx + 1] if j_sfx + 1 < n_sfx else -np.inf
-                bd = d_in if dh_max > 0.0 else d_end
-                if ahead <= best and dh_max <= best * bd:
+                    # Below the eye the entry's farthest cell binds: its exit.
+                    d_far = (s_t[j_sfx] + 1e-6) * res if j_sfx < n_sfx - 1 else d_end
+                    d_far = d_far if d_far < d_end else d_end
+                bd = d_in if dh_max > 0.0 else d_far
+                low = dh_max <= best * bd  # nothing left in this entry can win
+                if low and ahead <= best:
                     if not has_nan:
                         break
                     if n_nan >= 0:
@@ -336,6 +410,47 @@ def _trace_core(dsm, u0, v0, z0, res, de, dn, t_max, dh_max, a, has_nan, nan_r, 
                             edge = _nan_on_ray(u0, v0, du, dv, t_end, nan_r, nan_c, n_nan)
                         break
                     scan_only = True
+                elif low and (n_nan >= 0 or not has_nan) and t_out < nxt_t and t_out < t_end:
+                    # Step (without reading) to the entry's last cell: the
+                    # same steps as below, so every t stays bit-identical.
+                    # Skipped cells, corner side cells included, lie inside
+                    # the entry's blocks; nodata among them is found by the
+                    # list at the end.
+                    lim = nxt_t if nxt_t < t_end else t_end
+                    # Each axis's crossings are running sums that do not
+                    # depend on the interleaving: take those before lim per
+                    # axis (no unpredictable branch per cell).
+                    px = -np.inf
+                    nx = 0
+                    while tmx < lim:
+                        px = tmx
+                        tmx += tdx
+                        nx += 1
+                    py = -np.inf
+                    ny = 0
+                    while tmy < lim:
+                        py = tmy
+                        tmy += tdy
+                        ny += 1
+                    # A corner pair straddling lim is one step of the traversal.
+                    if ny > 0 and abs(tmx - py) <= CORNER_EPS:
+                        px = tmx
+                        tmx += tdx
+                        nx += 1
+                    elif nx > 0 and abs(tmy - px) <= CORNER_EPS:
+                        py = tmy
+                        tmy += tdy
+                        ny += 1
+                    c += sc * nx
+                    r += sr * ny
+                    # The traversal's t_in: its last step's time (a corner
+                    # step's is the smaller of the pair).
+                    if nx > 0 and ny > 0 and abs(px - py) <= CORNER_EPS:
+                        t_in = px if px < py else py
+                    else:
+                        t_in = px if px > py else py
+                    skipped = True
+                    continue
                 else:
                     t_o = t_out if t_out < t_end else t_end
                     num, d = _target(h, z0, d_in, t_o * res, a)
@@ -376,12 +491,14 @@ def _trace_core(dsm, u0, v0, z0, res, de, dn, t_max, dh_max, a, has_nan, nan_r, 
         if r < 0 or r >= nrow or c < 0 or c >= ncol:
             break
         t_in = t_out
+    if skipped and has_nan and not edge:
+        edge = _nan_on_ray(u0, v0, du, dv, t_end, nan_r, nan_c, n_nan)
     return best, best_d, best_h, edge
 
 
 @njit(cache=True)
 def trace(dsm, u0, v0, z0, res, de, dn, t_max, dh_max, a, has_nan, nan_r, nan_c, n_nan,
-          bmax, bshift, sbm, sshift, s_t, s_m, s_u):
+          bmax, bshift, sbm, sshift, s_t, s_m, s_u, t_seed):
     """:func:`trace_ray` with closed cells also for rays along a grid line.
 
     A ray running exactly along a cell edge touches the cells on both sides;
@@ -389,17 +506,17 @@ def trace(dsm, u0, v0, z0, res, de, dn, t_max, dh_max, a, has_nan, nan_r, nan_c,
     """
     if de == 0.0 and abs(u0 - math.floor(u0 + 0.5)) <= LINE_EPS:
         p = _trace_core(dsm, u0 - LINE_NUDGE, v0, z0, res, de, dn, t_max, dh_max, a, has_nan,
-                       nan_r, nan_c, n_nan, bmax, bshift, sbm, sshift, s_t, s_m, s_u)
+                       nan_r, nan_c, n_nan, bmax, bshift, sbm, sshift, s_t, s_m, s_u, t_seed)
         q = _trace_core(dsm, u0 + LINE_NUDGE, v0, z0, res, de, dn, t_max, dh_max, a, has_nan,
-                       nan_r, nan_c, n_nan, bmax, bshift, sbm, sshift, s_t, s_m, s_u)
+                       nan_r, nan_c, n_nan, bmax, bshift, sbm, sshift, s_t, s_m, s_u, t_seed)
     elif dn == 0.0 and abs(v0 - math.floor(v0 + 0.5)) <= LINE_EPS:
         p = _trace_core(dsm, u0, v0 - LINE_NUDGE, z0, res, de, dn, t_max, dh_max, a, has_nan,
-                       nan_r, nan_c, n_nan, bmax, bshift, sbm, sshift, s_t, s_m, s_u)
+                       nan_r, nan_c, n_nan, bmax, bshift, sbm, sshift, s_t, s_m, s_u, t_seed)
         q = _trace_core(dsm, u0, v0 + LINE_NUDGE, z0, res, de, dn, t_max, dh_max, a, has_nan,
-                       nan_r, nan_c, n_nan, bmax, bshift, sbm, sshift, s_t, s_m, s_u)
+                       nan_r, nan_c, n_nan, bmax, bshift, sbm, sshift, s_t, s_m, s_u, t_seed)
     else:
         return _trace_core(dsm, u0, v0, z0, res, de, dn, t_max, dh_max, a, has_nan, nan_r,
-                         nan_c, n_nan, bmax, bshift, sbm, sshift, s_t, s_m, s_u)
+                         nan_c, n_nan, bmax, bshift, sbm, sshift, s_t, s_m, s_u, t_seed)
     edge = p[3] or q[3]
     if q[0] > p[0] or (q[0] == p[0] and q[1] < p[1]):
         return q[0], q[1], q[2], edge
@@ -511,7 +628,7 @@ def block_nodata_cells(dsm, shift, bcnt):
 
 @njit(cache=True)
 def _station_rays(dsm, u0, v0, z0, res, dir_e, dir_n, t_max, hmax, a, has_nan, nan_r, nan_c,
-                  bmax, bshift, sbm, sshift, o_tan, o_d, o_e, o_n, o_h, o_edge):
+                  bmax, bshift, sbm, sshift, seeded, o_tan, o_d, o_e, o_n, o_h, o_edge):
     cap = int(1.5 * t_max / (1 << sshift)) + 16
     s_t = np.empty(cap)
     s_m = np.empty(cap)
@@ -521,11 +638,16 @@ def _station_rays(dsm, u0, v0, z0, res, dir_e, dir_n, t_max, hmax, a, has_nan, n
     n_nan = -1
     if has_nan:
         n_nan = near_nan_cells(nan_r, nan_c, u0, v0, t_max + 2.0, near_r, near_c)
+    t_seed = -1.0
     for k in range(dir_e.shape[0]):
         de = dir_e[k]
         dn = dir_n[k]
+        # The neighbouring azimuth's obstruction, a few cells over, seeds the
+        # maximum (a valid lower bound: see _ray_seed).
         t, d, h, e = trace(dsm, u0, v0, z0, res, de, dn, t_max, hmax - z0, a, has_nan,
-                           near_r, near_c, n_nan, bmax, bshift, sbm, sshift, s_t, s_m, s_u)
+                           near_r, near_c, n_nan, bmax, bshift, sbm, sshift, s_t, s_m, s_u,
+                           t_seed)
+        t_seed = d / res if seeded and d == d else -1.0
         o_tan[k] = t
         o_d[k] = d
         o_e[k] = de * d
@@ -536,33 +658,36 @@ def _station_rays(dsm, u0, v0, z0, res, dir_e, dir_n, t_max, hmax, a, has_nan, n
 
 @njit(cache=True, parallel=True)
 def batch_rays(dsm, us, vs, zs, res, dir_e, dir_n, dir_idx, t_max, hmax, a, has_nan,
-               nan_r, nan_c, bmax, bshift, sbm, sshift, o_tan, o_d, o_e, o_n, o_h, o_edge):
+               nan_r, nan_c, bmax, bshift, sbm, sshift, seeded, o_tan, o_d, o_e, o_n, o_h,
+               o_edge):
     """Ray-mode horizons of many stations; stations run in parallel.
 
     ``dir_e/dir_n`` have shape (m, n_az); station ``i`` uses row
-    ``dir_idx[i]``.  Stations with a NaN ``zs`` are left untouched.
+    ``dir_idx[i]``.  Stations with a NaN ``zs`` are left untouched.  With
+    ``seeded`` each ray starts from a lower bound taken at the previous
+    azimuth's obstruction distance (:func:`_ray_seed`; same results).
     """
     for i in prange(us.shape[0]):
         if zs[i] != zs[i]:
             continue
         j = dir_idx[i]
         _station_rays(dsm, us[i], vs[i], zs[i], res, dir_e[j], dir_n[j], t_max, hmax, a,
-                      has_nan, nan_r, nan_c, bmax, bshift, sbm, sshift, o_tan[i], o_d[i],
-                      o_e[i], o_n[i], o_h[i], o_edge[i])
+                      has_nan, nan_r, nan_c, bmax, bshift, sbm, sshift, seeded, o_tan[i],
+                      o_d[i], o_e[i], o_n[i], o_h[i], o_edge[i])
 
 
 @njit(cache=True)
 def batch_rays_serial(dsm, us, vs, zs, res, dir_e, dir_n, dir_idx, t_max, hmax, a,
-                      has_nan, nan_r, nan_c, bmax, bshift, sbm, sshift, o_tan, o_d, o_e, o_n,
-                      o_h, o_edge):
+                      has_nan, nan_r, nan_c, bmax, bshift, sbm, sshift, seeded, o_tan, o_d,
+                      o_e, o_n, o_h, o_edge):
     """Serial :func:`batch_rays`, for a handful of stations."""
     for i in range(us.shape[0]):
         if zs[i] != zs[i]:
             continue
         j = dir_idx[i]
         _station_rays(dsm, us[i], vs[i], zs[i], res, dir_e[j], dir_n[j], t_max, hmax, a,
-                      has_nan, nan_r, nan_c, bmax, bshift, sbm, sshift, o_tan[i], o_d[i],
-                      o_e[i], o_n[i], o_h[i], o_edge[i])
+                      has_nan, nan_r, nan_c, bmax, bshift, sbm, sshift, seeded, o_tan[i],
+                      o_d[i], o_e[i], o_n[i], o_h[i], o_edge[i])
 
 
 # --------------------------------------------------------------------------

@@ -551,8 +551,8 @@ def _ray_one(arr_full, win, grid, bounds, r_off, c_off, rays, nan_near, converge
     o_edge = np.zeros((1, n_az), bool)
     K.batch_rays_serial(win, np.array([u]), np.array([v]), np.array([z0]), res, de, dn,
                         np.zeros(1, np.int64), t_max, rays.hmax, a, has_nan, nan_r, nan_c,
-                        rays.bmax, BLOCK_SHIFT, rays.sbm, rays.sshift, o_tan, o_d, o_e, o_n,
-                        o_h, o_edge)
+                        rays.bmax, BLOCK_SHIFT, rays.sbm, rays.sshift, True, o_tan, o_d, o_e,
+                        o_n, o_h, o_edge)
     edge = o_edge[0]
     el = np.degrees(np.arctan(o_tan[0]))  # -inf -> -90: nothing seen
     if edge_policy == "zero":
@@ -944,7 +944,7 @@ def _solve(arr, grid, xs, ys, z, hts, given, valid, conv, us, vs, rays, pyr, fas
                 kern(arr, us[sl].copy(), vs[sl].copy(), zc, res, de, dn,
                      np.ascontiguousarray(idx[sl]), rad / res, rays.hmax, a, rays.has_nan,
                      rays.nan_r, rays.nan_c, rays.bmax, BLOCK_SHIFT, rays.sbm, rays.sshift,
-                     o_tan[sl], o_d[sl], o_e[sl], o_n[sl], o_h[sl], o_edge[sl])
+                     bool(fast), o_tan[sl], o_d[sl], o_e[sl], o_n[sl], o_h[sl], o_edge[sl])
             elif fast:
                 kern = K.batch_sectors_fast if e - s >= 8 else K.batch_sectors_fast_serial
                 kern(arr, pyr[0], pyr[1], pyr[2], pyr[3], pyr[4], us[sl].copy(),

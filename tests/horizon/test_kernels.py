@@ -312,14 +312,15 @@ def test_block_prep_and_nodata_list_equal_numpy(nan_frac):
             np.testing.assert_array_equal(cc, nc)
 
 
-def _rays(dsm, us, vs, zs, res, de, dn, t_max, hmax, a, sbm, sshift):
+def _rays(dsm, us, vs, zs, res, de, dn, t_max, hmax, a, sbm, sshift, seeded=False,
+          parallel=False):
     n = us.size
     outs = [np.full((n, de.size), np.nan) for _ in range(5)] + [np.zeros((n, de.size), bool)]
     nan = np.isnan(dsm)
     nan_r, nan_c = (np.ascontiguousarray(v, dtype=np.int64) for v in np.nonzero(nan))
-    K.batch_rays_serial(dsm, us, vs, zs, res, de[None, :], dn[None, :], np.zeros(n, np.int64),
-                        t_max, hmax, a, bool(nan.any()), nan_r, nan_c, NOB, 0, sbm, sshift,
-                        *outs)
+    kern = K.batch_rays if parallel else K.batch_rays_serial
+    kern(dsm, us, vs, zs, res, de[None, :], dn[None, :], np.zeros(n, np.int64), t_max, hmax, a,
+         bool(nan.any()), nan_r, nan_c, NOB, 0, sbm, sshift, seeded, *outs)
     return outs
 
 
@@ -351,9 +352,11 @@ def test_suffix_bounded_exit_equals_unbounded(seed, nan_frac):
         for shift in (1, 3, 5):
             sbm, _ = K.block_max_finite(dsm, shift)
             got = _rays(dsm, us, vs, zs, res, de, dn, 70.0, hmax, a, sbm, shift)
-            for g, w, q in zip(got, ref, glob):
+            seeded = _rays(dsm, us, vs, zs, res, de, dn, 70.0, hmax, a, sbm, shift, True)
+            for g, w, q, sd in zip(got, ref, glob, seeded):
                 np.testing.assert_array_equal(g, w)
                 np.testing.assert_array_equal(g, q)
+                np.testing.assert_array_equal(sd, w)
 
 
 @pytest.mark.parametrize("w", [1, 2, 5, 8, 23, 40, 64])
@@ -384,3 +387,63 @@ def test_chunk_boxes_hold_their_cells():
             assert np.all((drow[sl] >= cbr[cstart[k] + q]) & (drow[sl] < cbr[cstart[k] + q] + ch))
             assert np.all((dcol[sl] >= cbc[cstart[k] + q]) & (dcol[sl] < cbc[cstart[k] + q] + ch))
         assert start[k] + (cstart[k + 1] - cstart[k]) * ch >= start[k + 1]
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+@pytest.mark.parametrize("nan_frac", [0.0, 0.01, 0.3])  # 0.3: > 256 nodata cells, scan mode
+def test_seeded_rays_equal_unseeded_bit_for_bit(seed, nan_frac):
+    # Each ray starts from a lower bound taken at the previous azimuth's
+    # obstruction distance and then steps over suffix entries that cannot
+    # win; every output must equal the plain traversal (no early exit, no
+    # seed) exactly.  Quantised heights at cell-centre and corner stations
+    # make exact ties (nearest cell wins) common.
+    rng = np.random.default_rng(500 + seed)
+    shape = (96, 104)
+    rr, _ = np.mgrid[0:shape[0], 0:shape[1]]
+    dsm = np.round(0.02 * rr + rng.uniform(0, 1, shape))  # rising ground, integer heights
+    for _ in range(25):
+        r, c = rng.integers(0, shape[0] - 8, 2)
+        dsm[r:r + rng.integers(1, 8), c:c + rng.integers(1, 8)] = float(rng.integers(3, 25))
+    dsm[rng.random(shape) < nan_frac] = np.nan
+    dsm[30:33, 60:62] = np.nan
+    res = 0.5
+    de, dn = _directions(np.radians(np.arange(0, 360, 1.5)))
+    us = np.concatenate([[50.5, 20.5, 50.0, 71.0], rng.uniform(5, 99, 8)])
+    vs = np.concatenate([[45.5, 70.5, 45.0, 20.0], rng.uniform(5, 91, 8)])
+    zs = np.concatenate([[1.0, 2.0, 1.5, 4.0], rng.uniform(0, 12, 8)])  # some on the plateaus
+    hmax = float(np.nanmax(dsm))
+    for a in (0.0, 0.02):
+        plain = _rays(dsm, us, vs, zs, res, de, dn, 80.0, np.inf, a, NOB, 0)
+        if a == 0.0:
+            plain0 = plain
+        for shift in (2, 5):
+            sbm, _ = K.block_max_finite(dsm, shift)
+            for par in (False, True):
+                got = _rays(dsm, us, vs, zs, res, de, dn, 80.0, hmax, a, sbm, shift, True, par)
+                for g, w in zip(got, plain):
+                    np.testing.assert_array_equal(g, w)
+    # and the plain traversal against the brute force
+    grid = Grid(0.0, shape[0] * res, res, shape[1], shape[0], None)
+    for i in (0, 4):
+        ref = R.ray_mask(dsm, grid, us[i] * res, (shape[0] - vs[i]) * res, zs[i],
+                         np.arange(0, 360, 1.5), 40.0)
+        np.testing.assert_allclose(np.degrees(np.arctan(plain0[0][i])), ref["el_deg"],
+                                   atol=1e-9)
+        np.testing.assert_array_equal(plain0[5][i], ref["edge"])
+
+
+def test_ray_seed_is_a_strict_lower_bound():
+    # _ray_seed's value is strictly below the traversal's value of some cell
+    # of the same ray, so the seeded maximum is never above the true one.
+    rng = np.random.default_rng(8)
+    dsm = rng.uniform(0, 20, (60, 60))
+    for k in range(200):
+        u, v = rng.uniform(10, 50, 2)
+        az = rng.uniform(0, 2 * np.pi)
+        du, dv = np.sin(az), -np.cos(az)
+        t = rng.uniform(0.1, 30)
+        z0 = rng.uniform(0, 25)
+        s = K._ray_seed(dsm, u, v, du, dv, z0, 0.5, t, 40.0, 0.0)
+        full = K.trace_ray(dsm, u, v, z0, 0.5, du, -dv, 40.0, np.inf, 0.0, False, NONE, NONE,
+                           -1, NOB, 0)
+        assert s < full[0] or s == -np.inf

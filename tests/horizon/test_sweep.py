@@ -684,3 +684,35 @@ def test_engine_serves_load_dsm_and_candidate_grids():
                      max_distance_m=20)
     np.testing.assert_array_equal(a.el_deg, b.el_deg)
     np.testing.assert_array_equal(a.edge, b.edge)
+
+
+def test_campus_fast_paths_equal_plain_kernels_exactly():
+    # The bundled campus (rising ground, buildings, trees): batch (seeded,
+    # suffix-skipping), one-shot (fused window prep) and engine equal the
+    # plain kernels bit for bit.
+    from gisvis import sample
+    from gisvis.horizon import HorizonEngine
+
+    dsm, g = load_dsm(sample.sample_paths()["dsm"])
+    stations = sample.campus_stations()
+    rng = np.random.default_rng(4)
+    xs = np.concatenate([[s["x_m"] for s in stations], g.x0 + rng.uniform(60, 240, 30)])
+    ys = np.concatenate([[s["y_m"] for s in stations], g.y_top - rng.uniform(60, 240, 30)])
+    ok = np.isfinite(observer_z(dsm, g, xs, ys))
+    xs, ys = xs[ok], ys[ok]
+    plain = horizon_arrays((dsm, g), xs, ys, _fast=False)
+    fast = horizon_arrays((dsm, g), xs, ys)
+    eng = HorizonEngine((dsm, g))
+    for key in ("el_deg", "dist_m", "x_m", "y_m", "z_m", "edge"):
+        np.testing.assert_array_equal(fast[key], plain[key], err_msg=key)
+    for i in range(len(stations)):
+        for m in (compute_horizon((dsm, g), xs[i], ys[i]), eng.horizon(xs[i], ys[i])):
+            for key, v in (("el_deg", m.el_deg), ("dist_m", m.dist_m), ("x_m", m.x_m),
+                           ("y_m", m.y_m), ("z_m", m.z_m), ("edge", m.edge)):
+                np.testing.assert_array_equal(v, plain[key][i], err_msg=key)
+    # (a random station: the campus stations sit on cell corners, where rays
+    # at 45 degrees leave the grid exactly through its corner)
+    ref = R.ray_mask(dsm, g, xs[-1], ys[-1], plain["observer"][-1, 2], plain["az_deg"][::15],
+                     300.0)
+    np.testing.assert_allclose(plain["el_deg"][-1, ::15], ref["el_deg"], atol=1e-9)
+    np.testing.assert_array_equal(plain["edge"][-1, ::15], ref["edge"])
