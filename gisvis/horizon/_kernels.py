@@ -100,7 +100,8 @@ def _nan_on_ray(u0, v0, du, dv, t_end, nan_r, nan_c, n):
             ta = 0.0
         if tb > t_end:
             tb = t_end
-        if ta <= tb + CORNER_EPS and ta < t_end and ta > CORNER_EPS:
+        # Touched only within CORNER_EPS of the end: out (see _trace_core).
+        if ta <= tb + CORNER_EPS and ta < t_end - CORNER_EPS and ta > CORNER_EPS:
             return True
     return False
 
@@ -265,6 +266,44 @@ def _ray_seed(dsm, u0, v0, du, dv, z0, res, t_seed, t_end, a):
 
 
 @njit(cache=True)
+def _exit_corner(dsm, u0, v0, du, dv, z0, res, t_leave, a, best, best_d, best_h):
+    """Side cells of a ray that leaves the DSM exactly through a cell corner.
+
+    The traversal stops at the DSM's edge, but the in-grid side cell of such
+    a corner is touched at the corner point (closed cells), at ``t_leave``
+    (cells).  Evaluated independently of any early exit (two reads); being
+    the farthest points, they win only strictly (ties keep nearer cells).
+    Nodata there needs no flag: the ray leaves the DSM, so ``edge`` is set.
+    """
+    if du == 0.0 or dv == 0.0 or t_leave <= CORNER_EPS:
+        return best, best_d, best_h
+    nrow, ncol = dsm.shape
+    cu = math.floor(u0 + du * t_leave + 0.5)
+    cv = math.floor(v0 + dv * t_leave + 0.5)
+    # A corner: both grid lines are crossed within CORNER_EPS of the exit.
+    if abs((cu - u0) / du - t_leave) > CORNER_EPS or abs((cv - v0) / dv - t_leave) > CORNER_EPS:
+        return best, best_d, best_h
+    sc = 1 if du > 0.0 else -1
+    sr = 1 if dv > 0.0 else -1
+    c = int(cu) - 1 if sc > 0 else int(cu)  # the cell the ray leaves from
+    r = int(cv) - 1 if sr > 0 else int(cv)
+    dc = t_leave * res
+    for k in range(2):
+        rr = r if k == 0 else r + sr
+        cc = c + sc if k == 0 else c
+        if rr < 0 or rr >= nrow or cc < 0 or cc >= ncol:
+            continue
+        h = dsm[rr, cc]
+        if h == h:
+            num, d = _target(h, z0, dc, dc, a)
+            if num > best * d:
+                best = num / d
+                best_d = d
+                best_h = h
+    return best, best_d, best_h
+
+
+@njit(cache=True)
 def _trace_core(dsm, u0, v0, z0, res, de, dn, t_max, dh_max, a, has_nan, nan_r, nan_c,
                 n_nan, bmax, bshift, sbm, sshift, s_t, s_m, s_u, t_seed):
     """Exact horizon of one ray by cell-by-cell traversal (Amanatides-Woo).
@@ -276,7 +315,10 @@ def _trace_core(dsm, u0, v0, z0, res, de, dn, t_max, dh_max, a, has_nan, nan_r, 
 
     Returns ``(tan_el, dist_m, h, edge)``; ``tan_el = -inf`` when no cell was
     seen.  Cells containing the observer are skipped.  A ray through a cell
-    corner also touches the two side cells at the corner point.
+    corner also touches the two side cells at the corner point, also where
+    it leaves the DSM through a corner (:func:`_exit_corner`).  The range is
+    half-open: a cell touched only within ``CORNER_EPS`` of ``t_max`` (e.g.
+    the side cells of a corner exactly at ``max_distance_m``) is out.
 
     With nodata in the DSM (``has_nan``), the rest of a ray stopped by the
     early exit must still be checked for nodata (``edge``): against the list
@@ -410,13 +452,14 @@ def _trace_core(dsm, u0, v0, z0, res, de, dn, t_max, dh_max, a, has_nan, nan_r, 
                             edge = _nan_on_ray(u0, v0, du, dv, t_end, nan_r, nan_c, n_nan)
                         break
                     scan_only = True
-                elif low and (n_nan >= 0 or not has_nan) and t_out < nxt_t and t_out < t_end:
+                elif (low and (n_nan >= 0 or not has_nan) and t_out < nxt_t
+                      and t_out < t_end - CORNER_EPS):
                     # Step (without reading) to the entry's last cell: the
                     # same steps as below, so every t stays bit-identical.
                     # Skipped cells, corner side cells included, lie inside
                     # the entry's blocks; nodata among them is found by the
                     # list at the end.
-                    lim = nxt_t if nxt_t < t_end else t_end
+                    lim = nxt_t if nxt_t < t_end - CORNER_EPS else t_end - CORNER_EPS
                     # Each axis's crossings are running sums that do not
                     # depend on the interleaving: take those before lim per
                     # axis (no unpredictable branch per cell).
@@ -458,8 +501,8 @@ def _trace_core(dsm, u0, v0, z0, res, de, dn, t_max, dh_max, a, has_nan, nan_r, 
                         best = num / d
                         best_d = d
                         best_h = h
-        if t_out >= t_end:
-            break
+        if t_out >= t_end - CORNER_EPS:
+            break  # a corner at the DSM's edge is left to _exit_corner
         if abs(tmx - tmy) <= CORNER_EPS and t_out > CORNER_EPS:
             # Corner: the two side cells are touched at the corner point.
             for k in range(2):
@@ -491,6 +534,9 @@ def _trace_core(dsm, u0, v0, z0, res, de, dn, t_max, dh_max, a, has_nan, nan_r, 
         if r < 0 or r >= nrow or c < 0 or c >= ncol:
             break
         t_in = t_out
+    if t_leave < t_max - CORNER_EPS:
+        best, best_d, best_h = _exit_corner(dsm, u0, v0, du, dv, z0, res, t_leave, a,
+                                            best, best_d, best_h)
     if skipped and has_nan and not edge:
         edge = _nan_on_ray(u0, v0, du, dv, t_end, nan_r, nan_c, n_nan)
     return best, best_d, best_h, edge
@@ -768,7 +814,8 @@ def grid_rays(dsm, rows, cols, zs, res, dir_e, dir_n, start, dcol, drow, tin, to
     """Ray-mode horizons of nodes at cell centres ``(rows[i], cols[i])``.
 
     Each node's horizon is a gather over the shared offset table; the result
-    equals :func:`trace_ray` from the same cell centre.
+    equals :func:`trace_ray` from the same cell centre (half-open range,
+    exit-corner side cells by :func:`_exit_corner`).
     """
     nrow, ncol = dsm.shape
     for i in prange(rows.shape[0]):
@@ -795,8 +842,8 @@ def grid_rays(dsm, rows, cols, zs, res, dir_e, dir_n, start, dcol, drow, tin, to
             scan_only = False
             for m in range(start[k], start[k + 1]):
                 t_i = tin[m]
-                if t_i >= t_end:
-                    break
+                if t_i >= t_end - CORNER_EPS:
+                    break  # half-open range (as _trace_core); exit corner below
                 if t_i <= CORNER_EPS:
                     continue
                 r = r0 + drow[m]
@@ -826,6 +873,9 @@ def grid_rays(dsm, rows, cols, zs, res, dir_e, dir_n, start, dcol, drow, tin, to
                     best = num / d
                     best_d = d
                     best_h = h
+            if t_leave < t_max - CORNER_EPS:
+                best, best_d, best_h = _exit_corner(dsm, u0, v0, de, -dn, z0, res, t_leave, a,
+                                                    best, best_d, best_h)
             o_tan[i, k] = best
             o_d[i, k] = best_d
             o_e[i, k] = de * best_d
@@ -1107,6 +1157,7 @@ def batch_sectors(dsm, us, vs, zs, res, az0s, step, n_az, rad, hmax, a, has_nan,
 # --------------------------------------------------------------------------
 
 GRID_CHUNK = 8  # offset-table entries per chunk (their cells fit an 8 x 8 box)
+GRID_GROUP = 8  # chunks per group: one tile bound skips the rest of a group
 SEED_REACH = 1  # seed cells: table entries within this many of a neighbour's
 
 
@@ -1240,7 +1291,7 @@ def _seed_at(dsm, r0, c0, z0, res, s0, s1, mc, tin, tout, drow, dcol, t_end, a, 
     hi = mc + SEED_REACH + 1 if mc + SEED_REACH + 1 < s1 else s1
     for m in range(lo, hi):
         t_i = tin[m]
-        if t_i >= t_end or t_i <= CORNER_EPS:
+        if t_i >= t_end - CORNER_EPS or t_i <= CORNER_EPS:
             continue
         r = r0 + drow[m]
         c = c0 + dcol[m]
@@ -1283,10 +1334,17 @@ def grid_rays_seeded(dsm, wt, wn, wf, tile, tile_cells, rows, cols, zs, res, dir
       the nearest cell of equal tangent wins);
     * per tile and chunk of ``GRID_CHUNK`` table entries, a bound from
       ``wt`` (:func:`window_max_sq` over ``tile_cells + GRID_CHUNK``) and the
-      tile's lowest eye: skip the chunk, and stop once no chunk ahead can
-      beat the maximum; ``wn`` (same windows of the nodata mask) keeps
-      chunks that may hold nodata in play until ``edge`` is known;
+      tile's lowest eye: skip the chunk (or the rest of its group of
+      ``GRID_GROUP`` chunks, from the group's largest bound), and stop once
+      no chunk ahead can beat the maximum; ``wn`` (same windows of the
+      nodata mask) keeps chunks that may hold nodata in play until ``edge``
+      is known;
     * per node and chunk, the same from ``wf`` (windows of ``GRID_CHUNK``).
+
+    Like :func:`grid_rays` and the per-station traversal, the range is
+    half-open (cells touched only within ``CORNER_EPS`` of the end are out)
+    and a ray leaving the DSM through a cell corner also sees the in-grid
+    side cell there (:func:`_exit_corner`).
     """
     nrow, ncol = dsm.shape
     ny, nx = zs.shape
@@ -1302,11 +1360,23 @@ def grid_rays_seeded(dsm, wt, wn, wf, tile, tile_cells, rows, cols, zs, res, dir
         ahead = np.empty(n_chunk_max + 1)
         cnan = np.zeros(n_chunk_max, np.bool_)
         nsuf = np.zeros(n_chunk_max + 1, np.bool_)
+        n_grp_max = (n_chunk_max + GRID_GROUP - 1) // GRID_GROUP
+        gu = np.empty(n_grp_max)
+        gnan = np.zeros(n_grp_max, np.bool_)
         seed_m = np.full((ny, nx), -1, np.int64)
         s0 = start[k]
         s1 = start[k + 1]
         g0 = cstart[k]
         n_chunks = cstart[k + 1] - g0
+        # Per chunk (contiguous): t of its first entry, near / far distance (m).
+        cti = np.empty(n_chunks)
+        cdn = np.empty(n_chunks)
+        cdf = np.empty(n_chunks)
+        for q in range(n_chunks):
+            m0 = s0 + q * GRID_CHUNK
+            cti[q] = tin[m0]
+            cdn[q] = tin[m0] * res
+            cdf[q] = tout[min(m0 + GRID_CHUNK, s1) - 1] * res
         de = dir_e[k]
         dn = dir_n[k]
         for ty in range(0, ny, tile):
@@ -1335,6 +1405,17 @@ def grid_rays_seeded(dsm, wt, wn, wf, tile, tile_cells, rows, cols, zs, res, dir
                 for q in range(n_chunks - 1, -1, -1):
                     ahead[q] = cu[q] if cu[q] > ahead[q + 1] else ahead[q + 1]
                     nsuf[q] = nsuf[q + 1] or cnan[q]
+                for g in range((n_chunks + GRID_GROUP - 1) // GRID_GROUP):
+                    qa = g * GRID_GROUP
+                    qe = min(qa + GRID_GROUP, n_chunks)
+                    gm = -np.inf
+                    gn = False
+                    for q in range(qa, qe):
+                        if cu[q] > gm:
+                            gm = cu[q]
+                        gn = gn or cnan[q]
+                    gu[g] = gm
+                    gnan[g] = gn
                 for iy in range(ty, ey):
                     for ix in range(tx, ex):
                         z0 = zs[iy, ix]
@@ -1372,8 +1453,7 @@ def grid_rays_seeded(dsm, wt, wn, wf, tile, tile_cells, rows, cols, zs, res, dir
                         scan_only = False  # max settled; only looking for nodata
                         q = 0
                         while q < n_chunks:
-                            m0 = s0 + q * GRID_CHUNK
-                            if tin[m0] >= t_end:
+                            if cti[q] >= t_end:
                                 break
                             if not scan_only and ahead[q] <= best:
                                 if has_nan and not edge and nsuf[q]:
@@ -1388,26 +1468,27 @@ def grid_rays_seeded(dsm, wt, wn, wf, tile, tile_cells, rows, cols, zs, res, dir
                                     continue
                             elif edge or not cnan[q]:
                                 if cu[q] <= best:
-                                    q += 1
+                                    g = q // GRID_GROUP
+                                    if gu[g] <= best and (edge or not gnan[g]):
+                                        q = (g + 1) * GRID_GROUP  # rest of the group
+                                    else:
+                                        q += 1
                                     continue
                                 rr = r0 + cbr[g0 + q]
                                 cc = c0 + cbc[g0 + q]
                                 if 0 <= rr < nrow and 0 <= cc < ncol:
                                     fb = wf[rr, cc] - z0
-                                    if fb > 0.0:
-                                        skip = fb <= best * (tin[m0] * res)
-                                    else:
-                                        m1 = min(m0 + GRID_CHUNK, s1)
-                                        skip = fb <= best * (tout[m1 - 1] * res)
+                                    skip = fb <= best * (cdn[q] if fb > 0.0 else cdf[q])
                                     if skip:
                                         q += 1
                                         continue
+                            m0 = s0 + q * GRID_CHUNK
                             m1 = min(m0 + GRID_CHUNK, s1)
                             done = False
                             for m in range(m0, m1):
                                 t_i = tin[m]
-                                if t_i >= t_end:
-                                    done = True
+                                if t_i >= t_end - CORNER_EPS:
+                                    done = True  # half-open range; exit corner below
                                     break
                                 if t_i <= CORNER_EPS:
                                     continue
@@ -1435,6 +1516,9 @@ def grid_rays_seeded(dsm, wt, wn, wf, tile, tile_cells, rows, cols, zs, res, dir
                             q += 1
                         if best_m < 0:
                             best = -np.inf  # no cell in range (a seed is always met again)
+                        if t_leave < t_max - CORNER_EPS:
+                            best, best_d, _ = _exit_corner(dsm, c0 + 0.5, r0 + 0.5, de, -dn, z0,
+                                                           res, t_leave, a, best, best_d, 0.0)
                         seed_m[iy, ix] = best_m - s0 if best_m >= 0 else -1
                         o_tan[iy, ix, k] = best
                         o_d[iy, ix, k] = best_d

@@ -41,7 +41,10 @@ def ray_horizon(dsm, grid, x, y, z0, az_deg, max_distance_m, *, curvature=False,
 
     The closed box of *every* cell is intersected with the ray by the slab
     method; cells touched only at ``t = 0`` contain the observer and are
-    skipped.
+    skipped.  A cell counts if the ray touches it before ``max_distance_m``
+    (half-open: touched only within 1e-8 cells of it does not count); the
+    DSM's edge is no limit for its own cells, so the side cell of a corner
+    through which the ray leaves the DSM counts at that corner.
 
     Parameters
     ----------
@@ -90,7 +93,10 @@ def ray_horizon(dsm, grid, x, y, z0, az_deg, max_distance_m, *, curvature=False,
     ay, by = slab(v0, dv, rows.astype(float), rows + 1.0)
     t_in = np.maximum(np.maximum(ax, ay), 0.0)
     t_out = np.minimum(np.minimum(bx, by), t_end)
-    hit = (t_in <= t_out + CORNER_EPS) & (t_in < t_end) & (t_in > CORNER_EPS)
+    # Closed cells: a cell touched only at a corner counts, also where the
+    # ray leaves the DSM through that corner (t_in == t_leave).  The range
+    # is half-open: touched only within CORNER_EPS of t_max is out.
+    hit = (t_in <= t_out + CORNER_EPS) & (t_in < t_max - CORNER_EPS) & (t_in > CORNER_EPS)
     if not hit.any():
         return dict(el_deg=-90.0, dist_m=np.nan, z_m=np.nan, edge=edge)
     order = np.argsort(t_in[hit], kind="stable")

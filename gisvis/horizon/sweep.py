@@ -31,7 +31,10 @@ Geometry
   point (farthest).  Cells are visited exactly, one by one (Amanatides-Woo),
   not by fixed-step sampling; a ray through a cell corner also touches the
   two side cells at the corner point, and a ray exactly along a grid line
-  sees the cells on both sides (closed cells).  **The cells containing the
+  sees the cells on both sides (closed cells).  The DSM edge is no range
+  limit for its own cells: where a ray leaves the DSM through a corner, the
+  in-grid side cell at that corner counts.  The range is half-open: a cell
+  touched only at exactly ``max_distance_m`` does not.  **The cells containing the
   observer are skipped** (one cell; two or four when the observer stands
   exactly on a cell edge or corner): the phone stands on them.  The
   brute-force reference (:mod:`gisvis.horizon._reference`) follows the same

@@ -218,3 +218,46 @@ def test_seeded_grid_ties_resolve_to_nearest_cell():
     # Along the axes both compute distances exactly, so the tied cell chosen
     # must be the same; on diagonals they differ in the last bit.
     np.testing.assert_array_equal(hg.dist_m.reshape(-1, 8)[:, ::2], ref["dist_m"][:, ::2])
+
+
+@pytest.mark.parametrize("nan_frac", [0.0, 0.004])
+def test_long_rays_group_skips_equal_plain_kernel(nan_frac):
+    # Rays of many chunk groups (GRID_GROUP chunks each): tall towers far out
+    # keep some groups in play, low ground lets whole groups be skipped.
+    rng = np.random.default_rng(31)
+    n = 320
+    dsm = rng.uniform(0, 0.4, (n, n))
+    for _ in range(40):
+        r, c = rng.integers(0, n - 12, 2)
+        dsm[r:r + rng.integers(3, 12), c:c + rng.integers(3, 12)] = rng.uniform(3, 60)
+    if nan_frac:
+        dsm[rng.random(dsm.shape) < nan_frac] = np.nan
+    g = Grid(85000.0, 447600.0, 0.5, n, n, CRS)
+    x, y = 85080.2, 447519.7
+    dsm[158:164, 158:164] = 0.1  # keep the nodes on open ground
+    kw = dict(step_deg=2.0, max_distance_m=75.0, curvature=bool(nan_frac))
+    hg = horizon_grid((dsm, g), x, y, half_width_m=4, spacing_m=1.0, **kw)
+    plain = horizon_grid((dsm, g), x, y, half_width_m=4, spacing_m=1.0, _fast=False, **kw)
+    assert hg.valid.sum() > 60
+    np.testing.assert_array_equal(hg.el_deg, plain.el_deg)
+    np.testing.assert_array_equal(hg.dist_m, plain.dist_m)
+    np.testing.assert_array_equal(hg.edge, plain.edge)
+    _fields_equal(hg, _per_node(dsm, g, hg, **kw), hg.valid.ravel())
+
+
+@pytest.mark.parametrize("fast", [True, False])
+def test_grid_rays_leaving_through_dsm_corners_equal_per_node(fast):
+    # 45-degree rays from cell centres leave the DSM exactly through cell
+    # corners; the in-grid side cell there counts (as per node), and cells
+    # touched only at max_distance_m do not (half-open range).
+    rng = np.random.default_rng(41)
+    n = 30
+    dsm = rng.integers(0, 12, (n, n)).astype(float)
+    g = Grid(85000.0, 447600.0, 0.5, n, n, CRS)
+    for rad in (40.0, 2.5 * np.sqrt(2.0)):
+        kw = dict(step_deg=45.0, max_distance_m=rad, observer_height_m=1.5)
+        hg = horizon_grid((dsm, g), 85003.6, 447596.4, half_width_m=3.0, spacing_m=0.5,
+                          _fast=fast, **kw)
+        ok = hg.valid.ravel()
+        assert ok.sum() > 100 and hg.edge[hg.valid].any()
+        _fields_equal(hg, _per_node(dsm, g, hg, **kw), ok)

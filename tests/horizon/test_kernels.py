@@ -1,5 +1,7 @@
 """Numba kernels against the plain-numpy / shapely brute force (``_reference``)."""
 
+import math
+
 import numpy as np
 import pytest
 
@@ -447,3 +449,65 @@ def test_ray_seed_is_a_strict_lower_bound():
         full = K.trace_ray(dsm, u, v, z0, 0.5, du, -dv, 40.0, np.inf, 0.0, False, NONE, NONE,
                            -1, NOB, 0)
         assert s < full[0] or s == -np.inf
+
+
+@pytest.mark.parametrize("nan_frac", [0.0, 0.05, 0.4])  # 0.4: > 256 nodata cells, scan mode
+def test_exit_corner_side_cell_on_every_kernel_path(nan_frac):
+    # Rays from cell corners leave the DSM through corners of its edge; the
+    # in-grid side cell there is touched at the corner point and must count
+    # on every path (block jumps, suffix bound, suffix steps, seeds), also
+    # when it lies in another block than the last cell crossed (column 24:
+    # a block boundary for shifts 1-3).
+    rng = np.random.default_rng(41)
+    shape = (24, 40)
+    rr, cc = np.mgrid[0:shape[0], 0:shape[1]]
+    dsm = 5.0 - 0.2 * (rr + cc) + rng.uniform(0, 0.1, shape)
+    dsm[rng.random(shape) < nan_frac] = np.nan
+    dsm[23, 24] = dsm[23, 23] + 0.3 if np.isfinite(dsm[23, 23]) else 0.0
+    dsm[8, 8] = dsm[8, 7] = dsm[7, 8] = dsm[7, 7] = 1.0  # the observer's cells
+    res = 0.5
+    grid = Grid(0.0, shape[0] * res, res, shape[1], shape[0], "EPSG:28992")
+    az = np.arange(0, 360, 45.0)
+    de, dn = _directions(np.radians(az))
+    us = np.array([8.0, 8.0, 30.0, 16.0])
+    vs = np.array([8.0, 12.0, 20.0, 4.0])
+    zs = np.array([6.0, 3.0, 2.0, -1.0])
+    for t_max in (80.0, 16 * np.sqrt(2)):  # past the edge / ending on the exit corner
+        refs = [R.ray_mask(dsm, grid, u * res, grid.y_top - v * res, z, az, t_max * res)
+                for u, v, z in zip(us, vs, zs)]
+        hmax = float(np.nanmax(dsm))
+        variants = [_rays(dsm, us, vs, zs, res, de, dn, t_max, hmax, 0.0, NOB, 0)]
+        for shift in (1, 3, 5):
+            sbm, _ = K.block_max_finite(dsm, shift)
+            variants.append(_rays(dsm, us, vs, zs, res, de, dn, t_max, hmax, 0.0, sbm, shift))
+            variants.append(_rays(dsm, us, vs, zs, res, de, dn, t_max, hmax, 0.0, sbm, shift,
+                                  True))
+        for got in variants:
+            tan, dist, _, _, h, edge = got
+            for i, ref in enumerate(refs):
+                np.testing.assert_allclose(np.degrees(np.arctan(tan[i])), ref["el_deg"],
+                                           atol=1e-9)
+                np.testing.assert_allclose(dist[i], ref["dist_m"], atol=1e-9)
+                np.testing.assert_array_equal(h[i], ref["z_m"])
+                np.testing.assert_array_equal(edge[i], ref["edge"])
+        # Block jumps of the plain traversal (bmax, 2**bshift blocks).
+        nan = np.isnan(dsm)
+        nr, nc = (np.ascontiguousarray(v, dtype=np.int64) for v in np.nonzero(nan))
+        n_nan = nr.size if nr.size <= 256 else -1
+        dummy = np.zeros(1)
+        for bshift in (2, 3):
+            bmax = block_max(dsm, bshift)
+            for i in range(us.size):
+                for k in range(az.size):
+                    # trace: rays along grid lines (0, 90, ...) see both sides.
+                    t, d, h, e = K.trace(dsm, us[i], vs[i], zs[i], res, de[k], dn[k], t_max,
+                                         hmax - zs[i], 0.0, bool(nan.any()), nr, nc, n_nan,
+                                         bmax, bshift, NOB, 0, dummy, dummy, dummy, -1.0)
+                    assert math.degrees(math.atan(t)) == pytest.approx(
+                        refs[i]["el_deg"][k], abs=1e-9)
+                    assert e == refs[i]["edge"][k]
+    # The first observer's 135-degree ray: the side cell (23, 24) sets it.
+    ref = R.ray_horizon(dsm, grid, 8 * res, grid.y_top - 8 * res, 6.0, 135.0, 40.0)
+    if np.isfinite(dsm[23, 24]):
+        assert ref["z_m"] == dsm[23, 24]
+        assert ref["dist_m"] == pytest.approx(16 * np.sqrt(2) * res, abs=1e-9)
