@@ -559,3 +559,38 @@ def test_non_finite_initial_position_raises():
     with pytest.raises(ParameterError):
         S.shadow_match(open_sky_session(n_epochs=2), flat_dsm(), (float("nan"), Y0 + 100.0),
                        half_width_m=2.0, obs_north="grid")
+
+
+def test_cli_flat_fallback_on_the_open_field_session(tmp_path):
+    """Open sky: the CLI returns the initial position and says so; --no-flat-fallback gives the
+    classic mean of the max-score pixels of the written surface instead."""
+    import rasterio
+    from click.testing import CliRunner
+
+    from gisvis.cli.main import cli
+    from gisvis.sample import campus_stations, sample_paths
+
+    ses = sample_paths()["dsm"].parent / "sessions" / "open_field"
+    if not (ses / "gnss_log.txt.gz").exists():
+        pytest.skip("sample sessions not built")
+    st = {s["station_id"]: s for s in campus_stations()}["OF1"]
+    x0, y0 = st["x_m"] + 0.4, st["y_m"] - 0.3  # off the candidate lattice
+    base = ["shadow-match", str(ses / "gnss_log.txt.gz"), "--nav", str(ses / "nav.rnx.gz"),
+            "--dsm", str(sample_paths()["dsm"]), "--initial", f"{x0},{y0}", "--half-width", "10"]
+
+    def pos(out):
+        words = out.split()
+        return float(words[words.index("position") + 1]), float(words[words.index("position") + 2])
+
+    r = CliRunner().invoke(cli, base + ["-o", str(tmp_path / "a.tif")])
+    assert r.exit_code == 0, r.output
+    assert "fallback: flat score surface" in r.output
+    assert pos(r.output) == pytest.approx((x0, y0), abs=1e-3)
+    r = CliRunner().invoke(cli, base + ["--no-flat-fallback", "-o", str(tmp_path / "b.tif")])
+    assert r.exit_code == 0, r.output
+    assert "fallback" not in r.output
+    with rasterio.open(tmp_path / "b.tif") as src:
+        a = src.read(1, masked=True)
+        rr, cc = np.nonzero(a.filled(-np.inf) >= a.max() - 1e-3)
+        xs, ys = rasterio.transform.xy(src.transform, rr, cc, offset="center")
+    assert pos(r.output) == pytest.approx((np.mean(xs), np.mean(ys)), abs=1e-3)

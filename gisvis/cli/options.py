@@ -131,4 +131,13 @@ def shadow_match_options(f):
                      help="Mean of the max-score nodes, or softmax-weighted mean."),
         click.option("--per-epoch", "per_epoch", is_flag=True, default=False,
                      help="Write one band per epoch instead of the session score."),
+        click.option("--flat-fallback/--no-flat-fallback", "flat_fallback", default=True,
+                     show_default=True,
+                     help="Return the initial position when the score surface is flat (open sky)."),
+        click.option("--flat-share", "flat_share", type=float, default=0.5, show_default=True,
+                     help="Flat when the max-score nodes are at least this share of the candidates."),
+        click.option("--flat-contrast", "flat_contrast", type=float, default=1.0,
+                     show_default=True,
+                     help="Flat when the best node explains fewer satellites per epoch than this "
+                          "more than the median node."),
     ])

@@ -5,7 +5,9 @@ Thin wrapper over :func:`gisvis.shadow.shadow_match`: ``read_android`` ->
 written as a GeoTIFF and the position printed.  Options map to the parameters
 of the same meaning (``--half-width`` -> ``half_width_m``, ``--spacing`` ->
 ``spacing_m``, ``--mask`` -> ``mask_deg``, ``--cn0-mid`` -> ``cn0_mid_dbhz``,
-``--cn0-scale`` -> ``cn0_scale_db``, ``--cn0-mid-slope`` -> ``cn0_mid_slope_db``).
+``--cn0-scale`` -> ``cn0_scale_db``, ``--cn0-mid-slope`` -> ``cn0_mid_slope_db``,
+``--flat-fallback/--no-flat-fallback``, ``--flat-share``, ``--flat-contrast`` -> the
+flat-surface fallback's parameters of the same names).
 """
 
 from __future__ import annotations
@@ -43,7 +45,8 @@ def shadow_match():
 @quiet_opt
 @click.pass_context
 def shadow_match_session(ctx, log, nav, dsm, initial, half_width_m, spacing_m, mask_deg, cn0_mid_dbhz,
-                 cn0_scale_db, cn0_mid_slope_db, estimator, per_epoch, output, overwrite, quiet):
+                 cn0_scale_db, cn0_mid_slope_db, estimator, per_epoch, flat_fallback, flat_share,
+                 flat_contrast, output, overwrite, quiet):
     """Shadow-match the session in LOG against DSM; write the score surface to OUTPUT."""
     from ..provenance import check_output
     from ..shadow import shadow_match_log
@@ -53,12 +56,16 @@ def shadow_match_session(ctx, log, nav, dsm, initial, half_width_m, spacing_m, m
     res, xy = shadow_match_log(log, list(nav), dsm, initial=initial, half_width_m=half_width_m,
                                spacing_m=spacing_m, mask_deg=mask_deg, cn0_mid_dbhz=cn0_mid_dbhz,
                                cn0_scale_db=cn0_scale_db, cn0_mid_slope_db=cn0_mid_slope_db,
-                               estimator=estimator, per_epoch=per_epoch)
+                               estimator=estimator, per_epoch=per_epoch,
+                               flat_fallback=flat_fallback, flat_share=flat_share,
+                               flat_contrast=flat_contrast)
     res.write_geotiff(output, per_epoch=per_epoch, overwrite=overwrite)
     if show:
         click.echo(f"initial {xy[0]:.3f} {xy[1]:.3f}")
     click.echo(f"position {res.x:.3f} {res.y:.3f}  spread {res.spread_m:.2f} m  "
                f"best nodes {res.n_best}  candidates {res.params['n_candidates']}")
+    if res.fallback:
+        click.echo(f"fallback: {res.fallback_reason}")
 
 
 @shadow_match.command("batch")
@@ -73,7 +80,8 @@ def shadow_match_session(ctx, log, nav, dsm, initial, half_width_m, spacing_m, m
 @session_batch_options("Output folder: <session_id>.tif/.json and shadow_summary.csv/.gpkg.")
 @click.pass_context
 def batch(ctx, sessions, nav, dsm, initial, half_width_m, spacing_m, mask_deg, cn0_mid_dbhz,
-          cn0_scale_db, cn0_mid_slope_db, estimator, per_epoch, out_dir, errors, summary_format,
+          cn0_scale_db, cn0_mid_slope_db, estimator, per_epoch, flat_fallback, flat_share,
+          flat_contrast, out_dir, errors, summary_format,
           workers, scheduler, resume, overwrite, quiet):
     """Shadow-match every session of SESSIONS into the folder OUTPUT.
 
@@ -94,6 +102,7 @@ def batch(ctx, sessions, nav, dsm, initial, half_width_m, spacing_m, mask_deg, c
             half_width_m=half_width_m, spacing_m=spacing_m, mask_deg=mask_deg,
             cn0_mid_dbhz=cn0_mid_dbhz, cn0_scale_db=cn0_scale_db,
             cn0_mid_slope_db=cn0_mid_slope_db, estimator=estimator, per_epoch=per_epoch,
+            flat_fallback=flat_fallback, flat_share=flat_share, flat_contrast=flat_contrast,
             client=client, resume=resume, overwrite=overwrite, progress=show, errors=errors,
             summary_format=summary_format)
     echo_session_batch(ctx, summary, table, show, f".{summary_format}")
