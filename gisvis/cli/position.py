@@ -74,6 +74,9 @@ def _add_session_options(f, with_truth):
         click.option("--drift", "drift", type=click.Choice(["median", "velocity", "none"]),
                      default="median", show_default=True,
                      help="Clock-drift removal of the Prc series."),
+        click.option("--uncertainty-radius", "uncertainty_radius_m", type=float, default=None,
+                     help="Label satellites with uncertainty-aware masks over this error radius "
+                          "(m) around the initial position instead of the single mask (needs --dsm)."),
     ]
     truth = [click.option("--truth-crs", "truth_crs", default=None,
                           help="CRS of the truth (default the DSM's).")]
@@ -105,7 +108,8 @@ def position():
 @quiet_opt
 @click.pass_context
 def position_session(ctx, log, nav, sp3, clk, dsm, initial, initial_crs, truth, truth_crs, crs, mask_deg, corr_min,
-             observer_height_m, step_deg, max_distance_m, mode, weights, drift, output, overwrite, quiet):
+             observer_height_m, step_deg, max_distance_m, mode, weights, drift, uncertainty_radius_m, output,
+             overwrite, quiet):
     """All-satellite WLS and shadow-matching solutions of the static session LOG.
 
     Writes OUTPUT (.gpkg, layers in the DSM's CRS), a WGS 84 .geojson copy and a
@@ -125,7 +129,8 @@ def position_session(ctx, log, nav, sp3, clk, dsm, initial, initial_crs, truth, 
                          initial=init, initial_crs=initial_crs, truth=tr, truth_crs=truth_crs, crs=crs,
                          mask_deg=mask_deg, corr_min=corr_min, observer_height_m=observer_height_m,
                          step_deg=step_deg, max_distance_m=max_distance_m, mode=mode, weights=weights,
-                         drift=drift, output=output, overwrite=overwrite, quiet=not show)
+                         drift=drift, uncertainty_radius_m=uncertainty_radius_m, output=output,
+                         overwrite=overwrite, quiet=not show)
     if quiet:
         return
     for w in caught:
@@ -156,7 +161,8 @@ def position_session(ctx, log, nav, sp3, clk, dsm, initial, initial_crs, truth, 
                        "sessions_summary.csv/.gpkg.")
 @click.pass_context
 def batch(ctx, sessions, nav, sp3, clk, dsm, initial, initial_crs, truth_crs, crs, mask_deg, corr_min,
-          observer_height_m, step_deg, max_distance_m, mode, weights, drift, out_dir, errors,
+          observer_height_m, step_deg, max_distance_m, mode, weights, drift, uncertainty_radius_m, out_dir,
+          errors,
           summary_format, workers, scheduler, resume, overwrite, quiet):
     """Position every session of SESSIONS into the folder OUTPUT.
 
@@ -180,6 +186,6 @@ def batch(ctx, sessions, nav, sp3, clk, dsm, initial, initial_crs, truth_crs, cr
             dsm=dsm, initial=initial, initial_crs=initial_crs, truth_crs=truth_crs, crs=crs,
             mask_deg=mask_deg, corr_min=corr_min, observer_height_m=observer_height_m,
             step_deg=step_deg, max_distance_m=max_distance_m, mode=mode, weights=weights, drift=drift,
-            client=client, resume=resume, overwrite=overwrite, progress=show, errors=errors,
+            uncertainty_radius_m=uncertainty_radius_m, client=client, resume=resume, overwrite=overwrite, progress=show, errors=errors,
             summary_format=summary_format)
     echo_session_batch(ctx, summary, table, show, f"{SUMMARY_NAME}.{summary_format}")

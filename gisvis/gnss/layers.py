@@ -26,6 +26,10 @@ provenance (software, parameters, input hashes) in its metadata tables
   (``kind="epoch"``); only with a truth;
 * ``skymask_footprint, skymask_glyph, skyline, barrier_points`` -- the sky
   mask (:meth:`gisvis.skymask.SkyMask.to_geodataframes`), only with a DSM;
+* ``uskymask_footprint, uskymask_glyph, uskymask_region`` -- inner, outer
+  and band polygons of the uncertainty-aware masks and the error region
+  (:meth:`gisvis.uncertainty.UncertainSkyMask.to_geodataframes`), only with
+  ``uncertainty_radius_m``;
 * ``satellites`` -- Point per satellite track sample on the sky glyph around
   the station (one every ``track_step_s`` = 10 s per satellite plus the last
   point of each track by default; ``track_step_s=None`` keeps every epoch),
@@ -73,7 +77,9 @@ __all__ = ["output_paths", "check_position_outputs", "position_layers", "summary
 
 FORMAT = "gisvis-position"
 SPATIAL_LAYERS = ("station", "truth", "initial_position", "fixes", "means", "error_vectors", "skymask_footprint",
-                  "skymask_glyph", "skyline", "barrier_points", "satellites")
+                  "skymask_glyph", "skyline", "barrier_points", "uskymask_footprint", "uskymask_glyph",
+                  "uskymask_region", "satellites")
+_USKY_LAYERS = ("uskymask_footprint", "uskymask_glyph", "uskymask_region")
 TABLE_LAYERS = ("classification", "sv_classes", "accuracy")
 _SKY_LAYERS = ("skymask_footprint", "skymask_glyph", "skyline", "barrier_points")
 #: Default thinning of the satellite tracks (seconds between points of a track).
@@ -319,6 +325,13 @@ def position_layers(result, *, glyph_scale_m: float | None = None, epoch_vectors
     if sky is not None:
         for k in _SKY_LAYERS:
             out[k] = sky[k]
+    um = getattr(result, "uncertain_skymask", None)
+    if um is not None:
+        ug = um.to_geodataframes(scale_m=scale)
+        for k in _USKY_LAYERS:
+            g = ug[k][ug[k].geometry.notna()]  # an unbuildable band polygon is left out
+            if len(g):
+                out[k] = g
     out["satellites"] = _satellites(result, scale, track_step_s)
 
     out["classification"] = result.final_table.copy()

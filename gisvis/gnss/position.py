@@ -169,6 +169,9 @@ class PositionResult:
         Inter-system biases estimated from ``wls_all``
         (:meth:`gisvis.gnss.wls.IsbEstimate.to_json`: ``ref, isb_m,
         n_epochs, mad_m``); None with ``clocks="single"``.
+    uncertain_skymask : gisvis.uncertainty.UncertainSkyMask or None
+        Inner/outer masks over the initial position's error circle (only with
+        ``uncertainty_radius_m``).
     outputs : dict
         Written files (``gpkg``, ``geojson``, ``json``), empty when none.
     """
@@ -198,6 +201,7 @@ class PositionResult:
     outputs: dict = field(default_factory=dict)
     cpu_timings: dict = field(default_factory=dict)
     isb_m: dict | None = None
+    uncertain_skymask: object = None
 
     def summary(self) -> dict:
         """The ``OUT.json`` summary (see :func:`gisvis.gnss.layers.summary_dict`)."""
@@ -367,8 +371,8 @@ def run_position_table(obs_table, *, dsm=None, initial="fix", initial_crs=None, 
                        mode: str = "sector", weights: str = "sigma", drift: str = "median",
                        clocks: str = "constellation", station_id: str = "station", output=None,
                        overwrite: bool = False, quiet: bool = True, track_step_s: float | None = 10.0,
-                       selected_clocks: str = "held-isb", _stages=None, _params=None,
-                       _inputs=()) -> PositionResult:
+                       selected_clocks: str = "held-isb", uncertainty_radius_m: float | None = None,
+                       _stages=None, _params=None, _inputs=()) -> PositionResult:
     """Steps 2-7 of :func:`run_position` on a measurement table with satellite states.
 
     Parameters
@@ -409,6 +413,13 @@ def run_position_table(obs_table, *, dsm=None, initial="fix", initial_crs=None, 
         Receiver clock groups of the WLS.
     selected_clocks : {"held-isb", "constellation"}, default "held-isb"
         Clock model of the selected solution (module docstring, step 6).
+    uncertainty_radius_m : float, optional
+        Label satellites with the uncertainty-aware masks over this error
+        radius around the initial position instead of the single mask at it
+        (:func:`gisvis.uncertainty.uncertain_skymask`,
+        :func:`~gisvis.uncertainty.combine_with_uncertainty` with its
+        re-admission fallback: at least 4 satellites and a GDOP <= 10, else the
+        single-mask selection).  Needs ``dsm``.
     station_id : str, default "station"
     output : path-like, optional
         ``OUT.gpkg``: also write the GeoPackage, its ``.geojson`` copy and the
@@ -443,6 +454,13 @@ def run_position_table(obs_table, *, dsm=None, initial="fix", initial_crs=None, 
         raise ParameterError(f"obs_table must be a pandas DataFrame, got {type(obs_table).__name__}")
     init = _parse_initial(initial)
     _check_selected_clocks(selected_clocks)
+    if uncertainty_radius_m is not None:
+        if not (isinstance(uncertainty_radius_m, (int, float, np.integer, np.floating))
+                and math.isfinite(uncertainty_radius_m) and uncertainty_radius_m > 0):
+            raise ParameterError(f"uncertainty_radius_m must be a positive number, got "
+                                 f"{uncertainty_radius_m!r}")
+        if dsm is None:
+            raise ParameterError("uncertainty_radius_m needs a dsm")
     for name, v in (("mask_deg", mask_deg), ("corr_min", corr_min), ("observer_height_m", observer_height_m)):
         if not (isinstance(v, (int, float, np.integer, np.floating)) and math.isfinite(v)):
             raise ParameterError(f"{name} must be a finite number, got {v!r}")
@@ -550,7 +568,7 @@ def run_position_table(obs_table, *, dsm=None, initial="fix", initial_crs=None, 
         ini = st.run("initial", initial_position)
 
         # 5. sky mask, prediction, Table 1
-        mask = pred = pred_sv = combined = None
+        mask = pred = pred_sv = combined = umask = None
 
         def skymask():
             from gisvis.gnss.predict import predict_visibility
@@ -568,11 +586,23 @@ def run_position_table(obs_table, *, dsm=None, initial="fix", initial_crs=None, 
                                       "sky_visible": (ps["pred_class"] == "visible").to_numpy(bool),
                                       "sky_visible_frac": ps["visible_fraction"].to_numpy(float),
                                       "sky_margin_med_deg": ps["margin_median_deg"].to_numpy(float)})
-            comb = CL.combine_with_skymask(classes, predicted, corr_min=corr_min, prc_series=series)
-            return m, pe, ps, comb
+            if uncertainty_radius_m is None:
+                comb = CL.combine_with_skymask(classes, predicted, corr_min=corr_min, prc_series=series)
+                return m, pe, ps, comb, None
+            from gisvis.uncertainty import (combine_with_uncertainty, predict_with_uncertainty,
+                                            uncertain_skymask)
+
+            um = uncertain_skymask(dsm, ini["x_m"], ini["y_m"], radius_m=float(uncertainty_radius_m),
+                                   observer_height_m=observer_height_m, step_deg=step_deg,
+                                   max_distance_m=max_distance_m, station_id=station_id)
+            comb = combine_with_uncertainty(
+                classes, predict_with_uncertainty(obs, um), corr_min=corr_min, prc_series=series,
+                min_selected=4, single_predicted=predicted, geometry=obs,
+                clocks="held" if selected_clocks == "held-isb" else "constellation")
+            return m, pe, ps, comb, um
 
         if dsm is not None:
-            mask, pred, pred_sv, combined = st.run("skymask", skymask)
+            mask, pred, pred_sv, combined, umask = st.run("skymask", skymask)
             # The station: the sky-mask observer (its height from the DSM + eye height).
             station = {"station_id": station_id, "x_m": float(mask.observer[0]),
                        "y_m": float(mask.observer[1]), "z_m": float(mask.observer[2])}
@@ -658,6 +688,7 @@ def run_position_table(obs_table, *, dsm=None, initial="fix", initial_crs=None, 
         "truth": None if truth is None else [float(v) for v in truth],
         "truth_crs": None if truth_crs is None else str(truth_crs), "crs": rcrs.to_string(),
         "mask_deg": float(mask_deg), "corr_min": float(corr_min), "observer_height_m": float(observer_height_m),
+        "uncertainty_radius_m": None if uncertainty_radius_m is None else float(uncertainty_radius_m),
         "step_deg": float(step_deg), "max_distance_m": float(max_distance_m), "mode": mode,
         "weights": weights, "drift": drift, "clocks": clocks, "selected_clocks": selected_clocks,
         "station_id": station_id,
@@ -667,7 +698,8 @@ def run_position_table(obs_table, *, dsm=None, initial="fix", initial_crs=None, 
                          prc=series, skymask=mask, prediction=pred, prediction_sv=pred_sv, combined=combined,
                          sv_table=sv_tab, final_table=ftab, accuracy=rep, initial=ini, station=station,
                          truth=txyh, crs=rcrs, counts=counts, params=params, inputs=inputs, timings=st.t,
-                         cpu_timings=st.cpu, isb_m=None if isb is None else isb.to_json())
+                         cpu_timings=st.cpu, isb_m=None if isb is None else isb.to_json(),
+                         uncertain_skymask=umask)
     try:
         if output is not None:
             from gisvis.gnss.layers import write_position_outputs
@@ -688,7 +720,7 @@ def run_position(log, *, nav=None, sp3=None, clk=None, dsm=None, initial="fix", 
                  weights: str = "sigma", drift: str = "median", output=None, overwrite: bool = False,
                  quiet: bool = False, crs=None, clocks: str = "constellation",
                  station_id: str | None = None, track_step_s: float | None = 10.0,
-                 selected_clocks: str = "held-isb") -> PositionResult:
+                 selected_clocks: str = "held-isb", uncertainty_radius_m: float | None = None) -> PositionResult:
     """Position a static phone session: all-satellite WLS and the shadow-matching selection.
 
     Parameters
@@ -731,6 +763,13 @@ def run_position(log, *, nav=None, sp3=None, clk=None, dsm=None, initial="fix", 
         Clock model of the selected solution: inter-system biases from the
         all-satellite WLS held fixed, or one clock per constellation
         estimated from the selected satellites alone (module docstring).
+    uncertainty_radius_m : float, optional
+        Label satellites with the uncertainty-aware masks over this error
+        radius around the initial position instead of the single mask at it
+        (:func:`gisvis.uncertainty.uncertain_skymask`,
+        :func:`~gisvis.uncertainty.combine_with_uncertainty` with its
+        re-admission fallback: at least 4 satellites and a GDOP <= 10, else the
+        single-mask selection).  Needs ``dsm``.
     station_id : str, optional
         Default: the log file's stem (``"station"`` for tables).
     track_step_s : float or None, default 10
@@ -788,6 +827,7 @@ def run_position(log, *, nav=None, sp3=None, clk=None, dsm=None, initial="fix", 
                                   max_distance_m=max_distance_m, mode=mode, weights=weights, drift=drift,
                                   clocks=clocks, station_id=station_id, output=output, overwrite=overwrite,
                                   quiet=True, track_step_s=track_step_s, selected_clocks=selected_clocks,
+                                  uncertainty_radius_m=uncertainty_radius_m,
                                   _stages=st, _params=params,
                                   _inputs=inputs)
     finally:

@@ -13,7 +13,10 @@ from pyproj import CRS as PCRS
 from pyproj import Transformer
 
 from gisvis.errors import ParameterError
-from gisvis.gnss.layers import SPATIAL_LAYERS, position_layers
+from gisvis.gnss.layers import _USKY_LAYERS, SPATIAL_LAYERS, position_layers
+
+# Written by every run with a DSM; the uncertainty-mask layers only with uncertainty_radius_m.
+BASE_LAYERS = tuple(n for n in SPATIAL_LAYERS if n not in _USKY_LAYERS)
 from gisvis.gnss.position import run_position
 from gisvis.skymask import DEFAULT_GLYPH_SCALE_M, read_gpkg_provenance
 
@@ -57,9 +60,9 @@ def _coords(geom):
 
 def test_every_layer_is_in_the_dsm_crs_with_the_expected_counts(written):
     r, out, _, L = written
-    expect = set(SPATIAL_LAYERS) | {"classification", "sv_classes", "accuracy"}
+    expect = set(BASE_LAYERS) | {"classification", "sv_classes", "accuracy"}
     assert set(L) == expect
-    for name in SPATIAL_LAYERS:
+    for name in BASE_LAYERS:
         assert PCRS(L[name].crs) == PCRS(CRS), name
     assert len(L["station"]) == 1 and L["station"]["station_id"].iloc[0] == r.station["station_id"]
     assert len(L["truth"]) == 1 and len(L["initial_position"]) == 1
@@ -99,7 +102,7 @@ def test_geojson_is_pyprojs_transform_of_the_geopackage(written):
     by_layer = {}
     for f in gj["features"]:
         by_layer.setdefault(f["properties"]["layer"], []).append(f)
-    for name in SPATIAL_LAYERS:
+    for name in BASE_LAYERS:
         feats = by_layer[name]
         assert len(feats) == len(L[name]), name
         for f, geom in zip(feats, L[name].geometry):
