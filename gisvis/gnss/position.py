@@ -764,12 +764,8 @@ def run_position(log, *, nav=None, sp3=None, clk=None, dsm=None, initial="fix", 
         all-satellite WLS held fixed, or one clock per constellation
         estimated from the selected satellites alone (module docstring).
     uncertainty_radius_m : float, optional
-        Label satellites with the uncertainty-aware masks over this error
-        radius around the initial position instead of the single mask at it
-        (:func:`gisvis.uncertainty.uncertain_skymask`,
-        :func:`~gisvis.uncertainty.combine_with_uncertainty` with its
-        re-admission fallback: at least 4 satellites and a GDOP <= 10, else the
-        single-mask selection).  Needs ``dsm``.
+        Uncertainty-aware labelling over this error radius (m); see
+        :func:`run_position_table`.
     station_id : str, optional
         Default: the log file's stem (``"station"`` for tables).
     track_step_s : float or None, default 10
