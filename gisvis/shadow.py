@@ -98,6 +98,7 @@ from pathlib import Path
 import numpy as np
 
 from . import _shadow_kernels as K
+from ._validate import finite as _finite
 from .errors import (ClippedWarning, CoverageError, InsufficientSatellitesError, ParameterError)
 from .grid import Grid
 
@@ -119,17 +120,6 @@ __all__ = [
 ESTIMATORS = ("max-mean", "weighted")
 _BLOCK_M = 5.0
 _BLOCK_PCT = 10.0
-
-
-def _finite(name, v, *, positive=False, nonneg=False):
-    try:
-        f = float(v)
-    except (TypeError, ValueError):
-        raise ParameterError(f"{name} must be a number, got {v!r}") from None
-    if not math.isfinite(f) or (positive and f <= 0) or (nonneg and f < 0):
-        cond = " > 0" if positive else (" >= 0" if nonneg else "")
-        raise ParameterError(f"{name} must be a finite number{cond}, got {v!r}")
-    return f
 
 
 def p_los_from_cn0(cn0_dbhz, *, cn0_mid_dbhz: float = 35.0, cn0_scale_db: float = 3.0):

@@ -87,6 +87,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ._validate import finite as _finite
 from .errors import CoverageError, ParameterError
 from .skymask import DEFAULT_GLYPH_SCALE_M, SkyMask
 
@@ -95,17 +96,6 @@ __all__ = ["UncertainSkyMask", "uncertain_skymask", "predict_with_uncertainty",
 
 CLASSES = ("visible", "blocked", "uncertain")
 LAYERS = ("uskymask_footprint", "uskymask_glyph", "uskymask_region", "uskymask_nodes")
-
-
-def _finite(name, v, *, positive=False, nonneg=False):
-    try:
-        f = float(v)
-    except (TypeError, ValueError):
-        raise ParameterError(f"{name} must be a number, got {v!r}") from None
-    if not math.isfinite(f) or (positive and f <= 0) or (nonneg and f < 0):
-        raise ParameterError(f"{name} must be a finite number{' > 0' if positive else ''}, "
-                             f"got {v!r}")
-    return f
 
 
 def _region(radius_m, covariance, k_sigma):
