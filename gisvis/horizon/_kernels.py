@@ -573,42 +573,12 @@ NAN_LIST_MAX = 256  # nodata cells in range checked per ray instead of scanning 
 
 
 @njit(cache=True)
-def block_max_finite(dsm, shift):
-    """Maximum height of each ``2**shift`` square block, nodata ignored (-inf if none).
-
-    Returns ``(bm, n_nan)`` with ``n_nan`` the number of nodata cells.
-    """
-    nrow, ncol = dsm.shape
-    b = 1 << shift
-    nbr = (nrow + b - 1) >> shift
-    nbc = (ncol + b - 1) >> shift
-    bm = np.full((nbr, nbc), -np.inf)
-    acc = np.empty(ncol)
-    n_nan = 0
-    for br in range(nbr):
-        acc[:] = -np.inf
-        for r in range(br << shift, min((br + 1) << shift, nrow)):
-            # Element-wise over a row (vectorises); NaN compares false: ignored.
-            for c in range(ncol):
-                h = dsm[r, c]
-                m = acc[c]
-                acc[c] = h if h > m else m
-                n_nan += h != h
-        for bc in range(nbc):
-            m = -np.inf
-            for c in range(bc << shift, min((bc + 1) << shift, ncol)):
-                m = acc[c] if acc[c] > m else m
-            bm[br, bc] = m
-    return bm, n_nan
-
-
-@njit(cache=True)
 def block_prep(dsm, shift):
     """Block maxima and per-block nodata counts in one pass (``+-inf`` count as nodata).
 
-    Returns ``(bm, bcnt)``: ``bm`` as :func:`block_max_finite` of the DSM with
-    every non-finite cell made NaN, ``bcnt[br, bc]`` the number of
-    non-finite cells of each ``2**shift`` square block.
+    Returns ``(bm, bcnt)``: ``bm[br, bc]`` the maximum height of the finite
+    cells of each ``2**shift`` square block (-inf if none), ``bcnt[br, bc]``
+    the number of its non-finite cells.
     """
     nrow, ncol = dsm.shape
     b = 1 << shift

@@ -267,22 +267,6 @@ def test_pruned_sector_ties_pick_the_plain_walks_cell():
             assert same.mean() > 0.9
 
 
-def test_block_max_finite_equals_numpy():
-    rng = np.random.default_rng(31)
-    for shape, shift in (((37, 50), 2), ((64, 64), 5), ((5, 70), 4)):
-        dsm = rng.uniform(-5, 30, shape)
-        dsm[rng.random(shape) < 0.1] = np.nan
-        dsm[:4, :4] = np.nan  # an all-nodata block at shift 2
-        bm, n_nan = K.block_max_finite(dsm, shift)
-        assert n_nan == np.isnan(dsm).sum()
-        b = 1 << shift
-        assert bm.shape == (-(-shape[0] // b), -(-shape[1] // b))
-        for br in range(bm.shape[0]):
-            for bc in range(bm.shape[1]):
-                blk = dsm[br * b:(br + 1) * b, bc * b:(bc + 1) * b]
-                assert bm[br, bc] == (np.nanmax(blk) if np.isfinite(blk).any() else -np.inf)
-
-
 @pytest.mark.parametrize("nan_frac", [0.0, 0.002, 0.1, 1.0])
 def test_block_prep_and_nodata_list_equal_numpy(nan_frac):
     # One pass: block maxima of the finite cells and per-block counts of the
@@ -292,16 +276,17 @@ def test_block_prep_and_nodata_list_equal_numpy(nan_frac):
         dsm = rng.uniform(-5, 30, shape)
         dsm[rng.random(shape) < nan_frac] = np.nan
         if nan_frac:
+            dsm[:4, :4] = np.nan  # an all-nodata block at shift 2
             dsm[0, 1] = np.inf
             dsm[-1, -1] = -np.inf
         bm, bcnt = K.block_prep(dsm, shift)
         b = 1 << shift
         assert bm.shape == bcnt.shape == (-(-shape[0] // b), -(-shape[1] // b))
-        clean = np.where(np.isfinite(dsm), dsm, np.nan)
-        np.testing.assert_array_equal(bm, K.block_max_finite(clean, shift)[0])
         for br in range(bm.shape[0]):
             for bc in range(bm.shape[1]):
                 blk = dsm[br * b:(br + 1) * b, bc * b:(bc + 1) * b]
+                fin = blk[np.isfinite(blk)]
+                assert bm[br, bc] == (fin.max() if fin.size else -np.inf)
                 assert bcnt[br, bc] == (~np.isfinite(blk)).sum()
         rr, cc, n_inf = K.block_nodata_cells(dsm, shift, bcnt)
         er, ec = np.nonzero(~np.isfinite(dsm))
@@ -352,7 +337,7 @@ def test_suffix_bounded_exit_equals_unbounded(seed, nan_frac):
         ref = _rays(dsm, us, vs, zs, res, de, dn, 70.0, np.inf, a, NOB, 0)  # no exit
         glob = _rays(dsm, us, vs, zs, res, de, dn, 70.0, hmax, a, NOB, 0)
         for shift in (1, 3, 5):
-            sbm, _ = K.block_max_finite(dsm, shift)
+            sbm, _ = K.block_prep(dsm, shift)
             got = _rays(dsm, us, vs, zs, res, de, dn, 70.0, hmax, a, sbm, shift)
             seeded = _rays(dsm, us, vs, zs, res, de, dn, 70.0, hmax, a, sbm, shift, True)
             for g, w, q, sd in zip(got, ref, glob, seeded):
@@ -419,7 +404,7 @@ def test_seeded_rays_equal_unseeded_bit_for_bit(seed, nan_frac):
         if a == 0.0:
             plain0 = plain
         for shift in (2, 5):
-            sbm, _ = K.block_max_finite(dsm, shift)
+            sbm, _ = K.block_prep(dsm, shift)
             for par in (False, True):
                 got = _rays(dsm, us, vs, zs, res, de, dn, 80.0, hmax, a, sbm, shift, True, par)
                 for g, w in zip(got, plain):
@@ -478,7 +463,7 @@ def test_exit_corner_side_cell_on_every_kernel_path(nan_frac):
         hmax = float(np.nanmax(dsm))
         variants = [_rays(dsm, us, vs, zs, res, de, dn, t_max, hmax, 0.0, NOB, 0)]
         for shift in (1, 3, 5):
-            sbm, _ = K.block_max_finite(dsm, shift)
+            sbm, _ = K.block_prep(dsm, shift)
             variants.append(_rays(dsm, us, vs, zs, res, de, dn, t_max, hmax, 0.0, sbm, shift))
             variants.append(_rays(dsm, us, vs, zs, res, de, dn, t_max, hmax, 0.0, sbm, shift,
                                   True))
