@@ -614,6 +614,34 @@ def _station_attrs(m: SkyMask, scale_m: float) -> dict:
     return rec
 
 
+def _common_crs(masks):
+    """``(list(masks), crs)``; every mask must carry the same CRS."""
+    masks = list(masks)
+    if not masks:
+        raise ParameterError("no sky masks given")
+    crs = masks[0].crs
+    if crs is None:
+        raise CRSError("cannot build layers: the SkyMask has no CRS")
+    for m in masks[1:]:
+        if m.crs is None or not m.crs == crs:
+            raise CRSError(f"station {m.station_id!r} has a different CRS than "
+                           f"{masks[0].station_id!r}; reproject first")
+    return masks, crs
+
+
+def _mask_shapes(masks, scale_m):
+    """Footprint, glyph and skyline of each mask (None where one cannot be built)."""
+    def geom_or_none(fn):
+        try:
+            return fn()
+        except DegenerateGeometryError:
+            return None
+
+    return ([geom_or_none(m.footprint) for m in masks],
+            [geom_or_none(lambda m=m: m.glyph(scale_m)) for m in masks],
+            [geom_or_none(m.skyline) for m in masks])
+
+
 def skymasks_to_geodataframes(masks, *, scale_m: float = DEFAULT_GLYPH_SCALE_M) -> dict:
     """GeoPackage layers for several masks (all in the CRS of the first).
 
@@ -641,32 +669,14 @@ def skymasks_to_geodataframes(masks, *, scale_m: float = DEFAULT_GLYPH_SCALE_M) 
     import shapely
     from shapely import Point
 
-    masks = list(masks)
-    if not masks:
-        raise ParameterError("no sky masks given")
-    crs = masks[0].crs
-    if crs is None:
-        raise CRSError("cannot build layers: the SkyMask has no CRS")
-    for m in masks[1:]:
-        if m.crs is None or not m.crs == crs:
-            raise CRSError(f"station {m.station_id!r} has a different CRS than "
-                           f"{masks[0].station_id!r}; reproject first")
-
-    def geom_or_none(fn):
-        try:
-            return fn()
-        except DegenerateGeometryError:
-            return None
-
+    masks, crs = _common_crs(masks)
+    footprints, glyphs, skylines = _mask_shapes(masks, scale_m)
     attrs = [_station_attrs(m, scale_m) for m in masks]
     out = {}
-    out["skymask_footprint"] = gpd.GeoDataFrame(
-        attrs, geometry=[geom_or_none(m.footprint) for m in masks], crs=crs)
-    out["skymask_glyph"] = gpd.GeoDataFrame(
-        attrs, geometry=[geom_or_none(lambda m=m: m.glyph(scale_m)) for m in masks], crs=crs)
+    out["skymask_footprint"] = gpd.GeoDataFrame(attrs, geometry=footprints, crs=crs)
+    out["skymask_glyph"] = gpd.GeoDataFrame(attrs, geometry=glyphs, crs=crs)
     out["skyline"] = gpd.GeoDataFrame(
-        {"station_id": [m.station_id for m in masks]},
-        geometry=[geom_or_none(m.skyline) for m in masks], crs=crs)
+        {"station_id": [m.station_id for m in masks]}, geometry=skylines, crs=crs)
     # One frame from concatenated columns (a frame per station costs more
     # than the station's rays); same columns, dtypes and index as concatenating
     # each mask's to_frame() with its station_id in front.

@@ -34,7 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import CheckpointError, EmptyInputError, InputFormatError, ParameterError
+from ..errors import CheckpointError, EmptyInputError, InputFormatError
 from ..provenance import atomic_output
 
 __all__ = ["PARQUET_SUFFIXES", "is_parquet", "skymasks_to_table", "read_skymasks_parquet",
@@ -70,31 +70,16 @@ def skymasks_to_table(masks, *, scale_m: float):
     import geopandas as gpd
     from shapely import Point
 
-    from ..errors import DegenerateGeometryError
-    from ..skymask import _crs_wkt, _station_attrs
+    from ..skymask import _common_crs, _crs_wkt, _mask_shapes, _station_attrs
 
-    masks = list(masks)
-    if not masks:
-        raise ParameterError("no sky masks given")
-    crs = masks[0].crs
-    for m in masks[1:]:
-        if m.crs is None or not m.crs == crs:
-            raise ParameterError(f"station {m.station_id!r} has a different CRS than "
-                                 f"{masks[0].station_id!r}")
-
-    def geom_or_none(fn):
-        try:
-            return fn()
-        except DegenerateGeometryError:
-            return None
-
+    masks, crs = _common_crs(masks)
+    footprints, glyphs, skylines = _mask_shapes(masks, scale_m)
     wkt = _crs_wkt(crs)
     rows = [dict(_station_attrs(m, scale_m), crs_wkt=wkt) for m in masks]
     gdf = gpd.GeoDataFrame(rows, geometry=[Point(*m.observer) for m in masks], crs=crs)
-    gdf["footprint"] = gpd.GeoSeries([geom_or_none(m.footprint) for m in masks], crs=crs)
-    gdf["glyph"] = gpd.GeoSeries([geom_or_none(lambda m=m: m.glyph(scale_m)) for m in masks],
-                                 crs=crs)
-    gdf["skyline"] = gpd.GeoSeries([geom_or_none(m.skyline) for m in masks], crs=crs)
+    gdf["footprint"] = gpd.GeoSeries(footprints, crs=crs)
+    gdf["glyph"] = gpd.GeoSeries(glyphs, crs=crs)
+    gdf["skyline"] = gpd.GeoSeries(skylines, crs=crs)
     for k in ARRAY_COLUMNS:
         dt = bool if k == "edge" else np.float64
         gdf[k] = [np.asarray(getattr(m, k), dt) for m in masks]
