@@ -1252,13 +1252,14 @@ def _ubound(hm, z0, d_near, d_far):
 
 
 @njit(cache=True)
-def _seed_at(dsm, r0, c0, z0, res, s0, s1, mc, tin, tout, drow, dcol, t_end, a, sn, sd):
+def _seed_at(dsm, r0, c0, z0, res, s0, s1, m_lo, m_hi, tin, tout, drow, dcol, t_end, a, sn,
+             sd):
     """Raise the seed ``sn / sd`` (num, distance; ``sd`` NaN = none) with the
-    cells of table entries ``mc +- SEED_REACH`` on the ray of node ``(r0, c0)``,
-    each evaluated exactly as the traversal does."""
+    cells of table entries ``m_lo - SEED_REACH ... m_hi + SEED_REACH`` on the
+    ray of node ``(r0, c0)``, each evaluated exactly as the traversal does."""
     nrow, ncol = dsm.shape
-    lo = mc - SEED_REACH if mc - SEED_REACH > s0 else s0
-    hi = mc + SEED_REACH + 1 if mc + SEED_REACH + 1 < s1 else s1
+    lo = m_lo - SEED_REACH if m_lo - SEED_REACH > s0 else s0
+    hi = m_hi + SEED_REACH + 1 if m_hi + SEED_REACH + 1 < s1 else s1
     for m in range(lo, hi):
         t_i = tin[m]
         if t_i >= t_end - CORNER_EPS or t_i <= CORNER_EPS:
@@ -1278,30 +1279,100 @@ def _seed_at(dsm, r0, c0, z0, res, s0, s1, mc, tin, tout, drow, dcol, t_end, a, 
     return sn, sd
 
 
+@njit(cache=True, inline="always")  # a call per ray costs ~10 %
+def _node_seed(dsm, seed_m, iy, ix, r0, c0, z0, res, s0, s1, tin, tout, drow, dcol, t_end, a):
+    """Seed tangent of node ``(iy, ix)`` from the obstruction entries of its
+    left, upper and upper-right neighbours (``-inf``: none), lowered by a
+    relative 1e-9 so that it stays strictly below the cell it came from."""
+    ny, nx = seed_m.shape
+    ma = seed_m[iy, ix - 1] if ix > 0 else -1
+    mb = seed_m[iy - 1, ix] if iy > 0 else -1
+    mc = seed_m[iy - 1, ix + 1] if iy > 0 and ix + 1 < nx else -1
+    mn = 1 << 62
+    mx = -1
+    for mm in (ma, mb, mc):
+        if mm >= 0:
+            mn = min(mn, mm)
+            mx = max(mx, mm)
+    sn = 0.0
+    sd = np.nan
+    if mx < 0:
+        return -np.inf
+    if mx - mn <= 2 * SEED_REACH + 3:  # usual case: one span holds all three
+        sn, sd = _seed_at(dsm, r0, c0, z0, res, s0, s1, s0 + mn, s0 + mx, tin, tout, drow, dcol,
+                          t_end, a, sn, sd)
+    else:
+        for mm in (ma, mb, mc):
+            if mm >= 0:
+                sn, sd = _seed_at(dsm, r0, c0, z0, res, s0, s1, s0 + mm, s0 + mm, tin, tout,
+                                  drow, dcol, t_end, a, sn, sd)
+    if sd != sd:
+        return -np.inf
+    v = sn / sd
+    mg = 1e-9 * abs(v)
+    return v - (mg if mg > 1e-200 else 1e-200)
+
+
+@njit(cache=True, inline="always")  # a call per ray costs ~10 %
+def _chunk_exact(dsm, r0, c0, z0, res, m0, m1, tin, tout, drow, dcol, t_end, a, scan_only,
+                 best, best_d, best_m, edge):
+    """Per-entry traversal of one chunk with every check (range ends, DSM
+    bounds, curvature).  Returns ``(best, best_d, best_m, edge, done)``;
+    ``done``: the range ended inside the chunk, or (``scan_only``) nodata
+    was met."""
+    nrow, ncol = dsm.shape
+    for m in range(m0, m1):
+        t_i = tin[m]
+        if t_i >= t_end - CORNER_EPS:
+            return best, best_d, best_m, edge, True  # half-open range
+        if t_i <= CORNER_EPS:
+            continue
+        r = r0 + drow[m]
+        c = c0 + dcol[m]
+        if r < 0 or r >= nrow or c < 0 or c >= ncol:
+            continue
+        h = dsm[r, c]
+        if h != h:
+            edge = True
+            if scan_only:
+                return best, best_d, best_m, edge, True
+            continue
+        if scan_only:
+            continue
+        t_o = tout[m] if tout[m] < t_end else t_end
+        num, d = _target(h, z0, t_i * res, t_o * res, a)
+        if num > best * d:
+            best = num / d
+            best_d = d
+            best_m = m
+    return best, best_d, best_m, edge, False
+
+
 @njit(cache=True, parallel=True)
-def grid_rays_seeded(dsm, wt, wn, wf, tile, tile_cells, rows, cols, zs, res, dir_e, dir_n,
+def grid_rays_seeded(dsm, wt, wn, wfp, pad, tile, tile_cells, rows, cols, zs, res, dir_e, dir_n,
                      start, dcol, drow, tin, tout, cstart, cbr, cbc, t_max, a, has_nan,
                      az_order, o_tan, o_d, o_edge):
     """Ray-mode horizons of a grid of nodes at cell centres; equals :func:`grid_rays`.
 
-    Node ``(iy, ix)`` sits at cell ``(rows[iy], cols[ix])`` with eye height
-    ``zs[iy, ix]`` (NaN: skipped); outputs have shape ``(ny, nx, n_az)``
-    (``o_tan``, ``o_d`` in metres, ``o_edge``).  Azimuths run in parallel,
-    in the order ``az_order`` (a permutation: interleaved, so that each
-    thread's share of the range mixes directions and the load balances);
-    per azimuth the nodes go tile by tile (``tile`` x ``tile`` nodes whose
-    cells span ``tile_cells`` rows/columns), row by row inside a tile.
+    Node ``(iy, ix)`` sits at cell ``(rows[iy], cols[ix])`` of the C-ordered
+    ``dsm`` with eye height ``zs[iy, ix]`` (NaN: skipped); outputs have shape
+    ``(ny, nx, n_az)`` (``o_tan``, ``o_d`` in metres, ``o_edge``).  Azimuths
+    run in parallel, in the order ``az_order`` (a permutation: interleaved,
+    so that each thread's share of the range mixes directions and the load
+    balances); per azimuth the nodes go tile by tile (``tile`` x ``tile``
+    nodes whose cells span ``tile_cells`` rows/columns), row by row inside a
+    tile.
 
     Pruning, all exact:
 
-    * seed: the best of the cells of this node's own ray within
-      ``SEED_REACH`` table entries of the obstruction entries of its left,
-      upper and upper-right neighbours, lowered by a relative 1e-9.  That
-      value is strictly below the cell's own, so the traversal meets that
-      cell (or a better one) again: every pruning below only drops cells that
-      cannot beat the current maximum, and once the running maximum passes
-      the seed the traversal is the unseeded one (same cell, same ties:
-      the nearest cell of equal tangent wins);
+    * seed (:func:`_node_seed`): the best of the cells of this node's own ray
+      within ``SEED_REACH`` table entries of the obstruction entries of its
+      left, upper and upper-right neighbours, lowered by a relative 1e-9.
+      That value is strictly below the cell's own, so the traversal meets
+      that cell (or a better one) again: every pruning below only drops
+      cells that cannot beat the current maximum, and once the running
+      maximum passes the seed the traversal is the unseeded one (same cell,
+      same ties: the nearest cell of equal tangent wins);
     * per tile and chunk of ``GRID_CHUNK`` table entries, a bound from
       ``wt`` (:func:`window_max_sq` over ``tile_cells + GRID_CHUNK``) and the
       tile's lowest eye: skip the chunk (or the rest of its group of
@@ -1309,12 +1380,18 @@ def grid_rays_seeded(dsm, wt, wn, wf, tile, tile_cells, rows, cols, zs, res, dir
       no chunk ahead can beat the maximum; ``wn`` (same windows of the
       nodata mask) keeps chunks that may hold nodata in play until ``edge``
       is known;
-    * per node and chunk, the same from ``wf`` (windows of ``GRID_CHUNK``).
+    * per node and chunk, the same from ``wfp``: windows of ``GRID_CHUNK``
+      over the DSM padded by ``pad`` (>= ``GRID_CHUNK``) NaN cells on every
+      side, so that a chunk's box is always inside it and the look-up needs
+      no bounds test.
 
-    Like :func:`grid_rays` and the per-station traversal, the range is
-    half-open (cells touched only within ``CORNER_EPS`` of the end are out)
-    and a ray leaving the DSM through a cell corner also sees the in-grid
-    side cell there (:func:`_exit_corner`).
+    A chunk wholly inside the range (so inside the DSM) is read through flat
+    offsets without per-cell checks; the first and last chunks of a ray and
+    curved-Earth runs take the checked path (:func:`_chunk_exact`).  Like
+    :func:`grid_rays` and the per-station traversal, the range is half-open
+    (cells touched only within ``CORNER_EPS`` of the end are out) and a ray
+    leaving the DSM through a cell corner also sees the in-grid side cell
+    there (:func:`_exit_corner`).
     """
     nrow, ncol = dsm.shape
     ny, nx = zs.shape
@@ -1324,6 +1401,13 @@ def grid_rays_seeded(dsm, wt, wn, wf, tile, tile_cells, rows, cols, zs, res, dir
         if cstart[k + 1] - cstart[k] > n_chunk_max:
             n_chunk_max = cstart[k + 1] - cstart[k]
     wbox = tile_cells + GRID_CHUNK
+    dsf = dsm.ravel()
+    wff = wfp.ravel()
+    ncp = ncol + 2 * pad
+    doff = drow.astype(np.int64) * ncol + dcol.astype(np.int64)  # flat cell offsets
+    cbo = cbr * ncp + cbc  # flat chunk-box offsets in the padded frame
+    din = tin * res
+    dout = tout * res
     for j in prange(n_az):
         k = az_order[j]
         cu = np.empty(n_chunk_max)
@@ -1338,17 +1422,30 @@ def grid_rays_seeded(dsm, wt, wn, wf, tile, tile_cells, rows, cols, zs, res, dir
         s1 = start[k + 1]
         g0 = cstart[k]
         n_chunks = cstart[k + 1] - g0
-        # Per chunk (contiguous): t of its first entry, near / far distance (m).
+        # Per chunk: t of its first entry, near / far distance (m), and t_in,
+        # t_out of its last entry (is the chunk wholly in range?).
         cti = np.empty(n_chunks)
         cdn = np.empty(n_chunks)
         cdf = np.empty(n_chunks)
+        ctl = np.empty(n_chunks)
+        cto = np.empty(n_chunks)
         for q in range(n_chunks):
             m0 = s0 + q * GRID_CHUNK
+            m1 = min(m0 + GRID_CHUNK, s1)
             cti[q] = tin[m0]
-            cdn[q] = tin[m0] * res
-            cdf[q] = tout[min(m0 + GRID_CHUNK, s1) - 1] * res
+            cdn[q] = din[m0]
+            cdf[q] = dout[m1 - 1]
+            ctl[q] = tin[m1 - 1]
+            cto[q] = tout[m1 - 1]
         de = dir_e[k]
         dn = dir_n[k]
+        # Where each node column / row leaves the DSM along this azimuth.
+        tlx = np.empty(nx)
+        tly = np.empty(ny)
+        for ix in range(nx):
+            tlx[ix] = _setup_axis(cols[ix] + 0.5, de, ncol)[4]
+        for iy in range(ny):
+            tly[iy] = _setup_axis(rows[iy] + 0.5, -dn, nrow)[4]
         for ty in range(0, ny, tile):
             for tx in range(0, nx, tile):
                 ey = min(ty + tile, ny)
@@ -1360,24 +1457,32 @@ def grid_rays_seeded(dsm, wt, wn, wf, tile, tile_cells, rows, cols, zs, res, dir
                             zmin = zs[iy, ix]
                 if zmin == np.inf:
                     continue  # no valid node (seed_m stays -1)
+                # Chunks any node of the tile can reach before its range ends.
+                t_far = 0.0
+                for iy in range(ty, ey):
+                    for ix in range(tx, ex):
+                        tl = tlx[ix] if tlx[ix] < tly[iy] else tly[iy]
+                        tl = tl if tl < t_max else t_max
+                        if tl > t_far:
+                            t_far = tl
+                nq = 0
+                while nq < n_chunks and cti[nq] < t_far:
+                    nq += 1
                 tr = rows[ty]
                 tc = cols[tx]
-                for q in range(n_chunks):
-                    m0 = s0 + q * GRID_CHUNK
-                    m1 = min(m0 + GRID_CHUNK, s1)
+                for q in range(nq):
                     rr = tr + cbr[g0 + q]
                     cc = tc + cbc[g0 + q]
                     cnan[q] = has_nan and _wlook(wn, rr, cc, wbox) > 0.0
-                    cu[q] = _ubound(_wlook(wt, rr, cc, wbox), zmin, tin[m0] * res,
-                                    tout[m1 - 1] * res)
-                ahead[n_chunks] = -np.inf
-                nsuf[n_chunks] = False
-                for q in range(n_chunks - 1, -1, -1):
+                    cu[q] = _ubound(_wlook(wt, rr, cc, wbox), zmin, cdn[q], cdf[q])
+                ahead[nq] = -np.inf
+                nsuf[nq] = False
+                for q in range(nq - 1, -1, -1):
                     ahead[q] = cu[q] if cu[q] > ahead[q + 1] else ahead[q + 1]
                     nsuf[q] = nsuf[q + 1] or cnan[q]
-                for g in range((n_chunks + GRID_GROUP - 1) // GRID_GROUP):
+                for g in range((nq + GRID_GROUP - 1) // GRID_GROUP):
                     qa = g * GRID_GROUP
-                    qe = min(qa + GRID_GROUP, n_chunks)
+                    qe = min(qa + GRID_GROUP, nq)
                     gm = -np.inf
                     gn = False
                     for q in range(qa, qe):
@@ -1393,36 +1498,18 @@ def grid_rays_seeded(dsm, wt, wn, wf, tile, tile_cells, rows, cols, zs, res, dir
                             continue
                         r0 = rows[iy]
                         c0 = cols[ix]
-                        _, _, _, _, tlx = _setup_axis(c0 + 0.5, de, ncol)
-                        _, _, _, _, tly = _setup_axis(r0 + 0.5, -dn, nrow)
-                        t_leave = tlx if tlx < tly else tly
+                        t_leave = tlx[ix] if tlx[ix] < tly[iy] else tly[iy]
                         edge = t_leave < t_max
                         t_end = t_max if t_max < t_leave else t_leave
-                        sn = 0.0
-                        sd = np.nan
-                        # Neighbours' obstruction entries (left, up, up-right; -1: none).
-                        ma = seed_m[iy, ix - 1] if ix > 0 else -1
-                        mb = seed_m[iy - 1, ix] if iy > 0 else -1
-                        mc = seed_m[iy - 1, ix + 1] if iy > 0 and ix + 1 < nx else -1
-                        if ma >= 0:
-                            sn, sd = _seed_at(dsm, r0, c0, z0, res, s0, s1, s0 + ma, tin, tout,
-                                              drow, dcol, t_end, a, sn, sd)
-                        if mb >= 0 and mb != ma:
-                            sn, sd = _seed_at(dsm, r0, c0, z0, res, s0, s1, s0 + mb, tin, tout,
-                                              drow, dcol, t_end, a, sn, sd)
-                        if mc >= 0 and mc != ma and mc != mb:
-                            sn, sd = _seed_at(dsm, r0, c0, z0, res, s0, s1, s0 + mc, tin, tout,
-                                              drow, dcol, t_end, a, sn, sd)
-                        best = -np.inf
-                        if sd == sd:
-                            v = sn / sd
-                            mg = 1e-9 * abs(v)
-                            best = v - (mg if mg > 1e-200 else 1e-200)
+                        base = r0 * ncol + c0
+                        basep = (r0 + pad) * ncp + c0 + pad
+                        best = _node_seed(dsm, seed_m, iy, ix, r0, c0, z0, res, s0, s1, tin,
+                                          tout, drow, dcol, t_end, a)
                         best_d = np.nan
                         best_m = -1
                         scan_only = False  # max settled; only looking for nodata
                         q = 0
-                        while q < n_chunks:
+                        while q < nq:
                             if cti[q] >= t_end:
                                 break
                             if not scan_only and ahead[q] <= best:
@@ -1444,45 +1531,35 @@ def grid_rays_seeded(dsm, wt, wn, wf, tile, tile_cells, rows, cols, zs, res, dir
                                     else:
                                         q += 1
                                     continue
-                                rr = r0 + cbr[g0 + q]
-                                cc = c0 + cbc[g0 + q]
-                                if 0 <= rr < nrow and 0 <= cc < ncol:
-                                    fb = wf[rr, cc] - z0
-                                    skip = fb <= best * (cdn[q] if fb > 0.0 else cdf[q])
-                                    if skip:
-                                        q += 1
-                                        continue
+                                fb = wff[np.uint64(basep + cbo[g0 + q])] - z0
+                                if fb <= best * (cdn[q] if fb > 0.0 else cdf[q]):
+                                    q += 1
+                                    continue
                             m0 = s0 + q * GRID_CHUNK
                             m1 = min(m0 + GRID_CHUNK, s1)
-                            done = False
-                            for m in range(m0, m1):
-                                t_i = tin[m]
-                                if t_i >= t_end - CORNER_EPS:
-                                    done = True  # half-open range; exit corner below
+                            if (not scan_only and a == 0.0 and cti[q] > CORNER_EPS
+                                    and cdn[q] >= MIN_DIST_M and ctl[q] < t_end - CORNER_EPS
+                                    and cto[q] <= t_end):
+                                # Wholly in range, so inside the DSM; flat
+                                # unsigned indices skip negative-index fix-ups.
+                                for m in range(m0, m1):
+                                    mu = np.uint64(m)
+                                    h = dsf[np.uint64(base + doff[mu])]
+                                    if h != h:
+                                        edge = True
+                                        continue
+                                    dh = h - z0  # = _target's num for a == 0
+                                    d = din[mu] if dh >= 0.0 else dout[mu]
+                                    if dh > best * d:
+                                        best = dh / d
+                                        best_d = d
+                                        best_m = m
+                            else:
+                                best, best_d, best_m, edge, done = _chunk_exact(
+                                    dsm, r0, c0, z0, res, m0, m1, tin, tout, drow, dcol, t_end,
+                                    a, scan_only, best, best_d, best_m, edge)
+                                if done:
                                     break
-                                if t_i <= CORNER_EPS:
-                                    continue
-                                r = r0 + drow[m]
-                                c = c0 + dcol[m]
-                                if r < 0 or r >= nrow or c < 0 or c >= ncol:
-                                    continue
-                                h = dsm[r, c]
-                                if h != h:
-                                    edge = True
-                                    if scan_only:
-                                        done = True
-                                        break
-                                    continue
-                                if scan_only:
-                                    continue
-                                t_o = tout[m] if tout[m] < t_end else t_end
-                                num, d = _target(h, z0, t_i * res, t_o * res, a)
-                                if num > best * d:
-                                    best = num / d
-                                    best_d = d
-                                    best_m = m
-                            if done:
-                                break
                             q += 1
                         if best_m < 0:
                             best = -np.inf  # no cell in range (a seed is always met again)

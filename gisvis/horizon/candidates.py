@@ -290,7 +290,12 @@ def _grid_ray_mode(arr, rows, cols, rr, cg, z, res, de, dn, t_max, a, step_cells
     wt = K.window_max_sq(sub, wbox)
     wn = (K.window_max_sq(np.isnan(sub).astype(np.float64), wbox) if has_nan
           else np.zeros((1, 1)))
-    wf = K.window_max_sq(sub, K.GRID_CHUNK)
+    # Per-node chunk bounds: windows over the DSM padded with NaN (ignored),
+    # so every chunk box of a ray still in range lies inside the array.
+    cpad = K.GRID_CHUNK
+    padded = np.full((sub.shape[0] + 2 * cpad, sub.shape[1] + 2 * cpad), np.nan)
+    padded[cpad:-cpad, cpad:-cpad] = sub
+    wfp = K.window_max_sq(padded, K.GRID_CHUNK)
     cstart, cbr, cbc = K.chunk_boxes(start, drow, dcol)
     # Thread t of T gets azimuths t, t + T, ...: every share mixes directions.
     n_thr = max(1, min(numba.get_num_threads(), n_az))
@@ -298,7 +303,7 @@ def _grid_ray_mode(arr, rows, cols, rr, cg, z, res, de, dn, t_max, a, step_cells
     o_tan = np.empty((ny, nx, n_az))
     o_d = np.empty((ny, nx, n_az))
     o_edge = np.empty((ny, nx, n_az), bool)
-    K.grid_rays_seeded(sub, wt, wn, wf, TILE, tile_cells, (rows - r_lo).astype(np.int64),
+    K.grid_rays_seeded(sub, wt, wn, wfp, cpad, TILE, tile_cells, (rows - r_lo).astype(np.int64),
                        (cols - c_lo).astype(np.int64), np.ascontiguousarray(z), res, de, dn,
                        start, dcol, drow, tin, tout, cstart, cbr, cbc, t_max, a, has_nan,
                        az_order.astype(np.int64), o_tan, o_d, o_edge)
