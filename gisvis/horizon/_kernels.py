@@ -1554,6 +1554,32 @@ def grid_rays_seeded(dsm, wt, wn, wfp, pad, tile, tile_cells, rows, cols, zs, re
                                         best = dh / d
                                         best_d = d
                                         best_m = m
+                            elif not scan_only and a == 0.0 and cti[q] > CORNER_EPS and \
+                                    cdn[q] >= MIN_DIST_M:
+                                # The range ends in this chunk: same, up to its end.
+                                t_lim = t_end - CORNER_EPS
+                                d_end = t_end * res
+                                done = False
+                                for m in range(m0, m1):
+                                    mu = np.uint64(m)
+                                    if tin[mu] >= t_lim:
+                                        done = True
+                                        break
+                                    h = dsf[np.uint64(base + doff[mu])]
+                                    if h != h:
+                                        edge = True
+                                        continue
+                                    dh = h - z0
+                                    if dh >= 0.0:
+                                        d = din[mu]
+                                    else:
+                                        d = dout[mu] if tout[mu] < t_end else d_end
+                                    if dh > best * d:
+                                        best = dh / d
+                                        best_d = d
+                                        best_m = m
+                                if done:
+                                    break
                             else:
                                 best, best_d, best_m, edge, done = _chunk_exact(
                                     dsm, r0, c0, z0, res, m0, m1, tin, tout, drow, dcol, t_end,
