@@ -1131,37 +1131,32 @@ GRID_GROUP = 8  # chunks per group: one tile bound skips the rest of a group
 SEED_REACH = 1  # seed cells: table entries within this many of a neighbour's
 
 
-@njit(cache=True, parallel=True)
-def window_max_sq(a, w):
-    """``out[r, c] = max(a[r:r+w, c:c+w])`` (clipped to the array), NaN ignored.
-
-    Same shape as ``a``; ``-inf`` where a window holds no number.  Doubling
-    (sparse-table) passes, so the cost grows with ``log2(w)``, not ``w``.
-    """
-    nrow, ncol = a.shape
-    tmp = np.empty((nrow, ncol))
-    out = np.empty((nrow, ncol))
+@njit(cache=True)
+def _pow2_below(w):
+    """Largest power of two <= ``w`` (>= 1)."""
     p = 1
     while 2 * p <= w:
         p *= 2
-    for r in prange(nrow):
-        buf = np.empty(ncol)
-        for c in range(ncol):
-            h = a[r, c]
-            buf[c] = h if h == h else -np.inf
-        s = 1
-        while s < p:
-            for c in range(ncol - s):
-                x = buf[c + s]
-                if x > buf[c]:
-                    buf[c] = x
-            s *= 2
-        for c in range(ncol):
-            m = buf[c]
-            c2 = c + w - p
-            if c2 < ncol and buf[c2] > m:
-                m = buf[c2]
-            tmp[r, c] = m
+    return p
+
+
+@njit(cache=True)
+def _row_emit(buf, w, p, out_row):
+    """``out_row[c] = max(buf[c : c + w])`` from ``buf`` holding windows of ``p``."""
+    n = buf.shape[0]
+    for c in range(n):
+        m = buf[c]
+        c2 = c + w - p
+        if c2 < n and buf[c2] > m:
+            m = buf[c2]
+        out_row[c] = m
+
+
+@njit(cache=True, parallel=True)
+def _col_windows(tmp, w, out):
+    """``out[r, c] = max(tmp[r : r + w, c])`` (clipped), doubling over rows."""
+    nrow, ncol = tmp.shape
+    p = _pow2_below(w)
     for cb in prange((ncol + 63) // 64):  # 64-column strips: rows stay in cache
         ca = cb * 64
         ce = min(ca + 64, ncol)
@@ -1184,7 +1179,94 @@ def window_max_sq(a, w):
                 if r2 < nrow and buf[r2, c] > m:
                     m = buf[r2, c]
                 out[r, c + ca] = m
+
+
+@njit(cache=True)
+def _double(buf, s):
+    """One doubling step: ``buf[c] = max(buf[c], buf[c + s])``."""
+    for c in range(buf.shape[0] - s):
+        x = buf[c + s]
+        if x > buf[c]:
+            buf[c] = x
+
+
+@njit(cache=True, parallel=True)
+def window_max_sq(a, w):
+    """``out[r, c] = max(a[r:r+w, c:c+w])`` (clipped to the array), NaN ignored.
+
+    Same shape as ``a``; ``-inf`` where a window holds no number.  Doubling
+    (sparse-table) passes, so the cost grows with ``log2(w)``, not ``w``.
+    """
+    nrow, ncol = a.shape
+    tmp = np.empty((nrow, ncol))
+    out = np.empty((nrow, ncol))
+    p = _pow2_below(w)
+    for r in prange(nrow):
+        buf = np.empty(ncol)
+        for c in range(ncol):
+            h = a[r, c]
+            buf[c] = h if h == h else -np.inf
+        s = 1
+        while s < p:
+            _double(buf, s)
+            s *= 2
+        _row_emit(buf, w, p, tmp[r])
+    _col_windows(tmp, w, out)
     return out
+
+
+@njit(cache=True, parallel=True)
+def window_max_pad(a, pad, w_small, w_big, with_nan):
+    """Square-window maxima of ``a`` as if padded with ``pad`` NaN cells per side.
+
+    Returns ``(small, big, nan_big)``, each of shape ``(nrow + 2 pad, ncol +
+    2 pad)`` in the padded frame (padded cell ``(R, C)`` is ``a[R - pad,
+    C - pad]``): :func:`window_max_sq` of the padded array for windows
+    ``w_small`` and ``w_big`` (``w_small <= w_big``), and, when
+    ``with_nan``, for ``w_big`` over its nodata mask (1.0 where ``a`` is
+    NaN; otherwise a (1, 1) zero).  One pass over ``a`` feeds all three.
+    """
+    nrow, ncol = a.shape
+    nr = nrow + 2 * pad
+    nc = ncol + 2 * pad
+    p1 = _pow2_below(w_small)
+    p2 = _pow2_below(w_big)
+    t1 = np.empty((nr, nc))
+    t2 = np.empty((nr, nc))
+    tn = np.empty((nr, nc)) if with_nan else np.zeros((1, 1))
+    for rr in prange(nr):
+        r = rr - pad
+        buf = np.full(nc, -np.inf)
+        nb = np.zeros(nc if with_nan else 1)
+        if 0 <= r < nrow:
+            for c in range(ncol):
+                h = a[r, c]
+                if h == h:
+                    buf[c + pad] = h
+                elif with_nan:
+                    nb[c + pad] = 1.0
+        s = 1
+        while True:
+            if s == p1:
+                _row_emit(buf, w_small, p1, t1[rr])
+            if s >= p2:
+                break
+            _double(buf, s)
+            if with_nan:
+                _double(nb, s)
+            s *= 2
+        _row_emit(buf, w_big, p2, t2[rr])
+        if with_nan:
+            _row_emit(nb, w_big, p2, tn[rr])
+    small = np.empty((nr, nc))
+    big = np.empty((nr, nc))
+    _col_windows(t1, w_small, small)
+    _col_windows(t2, w_big, big)
+    if with_nan:
+        nan_big = np.empty((nr, nc))
+        _col_windows(tn, w_big, nan_big)
+        return small, big, nan_big
+    return small, big, tn
 
 
 @njit(cache=True)
@@ -1374,16 +1456,17 @@ def grid_rays_seeded(dsm, wt, wn, wfp, pad, tile, tile_cells, rows, cols, zs, re
       maximum passes the seed the traversal is the unseeded one (same cell,
       same ties: the nearest cell of equal tangent wins);
     * per tile and chunk of ``GRID_CHUNK`` table entries, a bound from
-      ``wt`` (:func:`window_max_sq` over ``tile_cells + GRID_CHUNK``) and the
-      tile's lowest eye: skip the chunk (or the rest of its group of
+      ``wt`` (windows of ``tile_cells + GRID_CHUNK``) and the tile's lowest
+      eye: skip the chunk (or the rest of its group of
       ``GRID_GROUP`` chunks, from the group's largest bound), and stop once
       no chunk ahead can beat the maximum; ``wn`` (same windows of the
       nodata mask) keeps chunks that may hold nodata in play until ``edge``
       is known;
-    * per node and chunk, the same from ``wfp``: windows of ``GRID_CHUNK``
-      over the DSM padded by ``pad`` (>= ``GRID_CHUNK``) NaN cells on every
-      side, so that a chunk's box is always inside it and the look-up needs
-      no bounds test.
+    * per node and chunk, the same from ``wfp`` (windows of ``GRID_CHUNK``),
+      whose look-up needs no bounds test: ``wt``, ``wn`` and ``wfp`` are
+      :func:`window_max_pad` windows over the DSM padded by ``pad`` (>=
+      ``GRID_CHUNK``) NaN cells on every side, so that the box of a chunk
+      whose first cell is in range always lies inside them.
 
     A chunk wholly inside the range (so inside the DSM) is read through flat
     offsets without per-cell checks; the first and last chunks of a ray and
@@ -1471,8 +1554,8 @@ def grid_rays_seeded(dsm, wt, wn, wfp, pad, tile, tile_cells, rows, cols, zs, re
                 tr = rows[ty]
                 tc = cols[tx]
                 for q in range(nq):
-                    rr = tr + cbr[g0 + q]
-                    cc = tc + cbc[g0 + q]
+                    rr = tr + pad + cbr[g0 + q]  # padded frame
+                    cc = tc + pad + cbc[g0 + q]
                     cnan[q] = has_nan and _wlook(wn, rr, cc, wbox) > 0.0
                     cu[q] = _ubound(_wlook(wt, rr, cc, wbox), zmin, cdn[q], cdf[q])
                 ahead[nq] = -np.inf

@@ -239,7 +239,7 @@ refraction_coeff
             o_tan[bad] = np.nan
             o_d[bad] = np.nan
             o_edge[bad] = False
-        el = np.degrees(np.arctan(o_tan))
+        el = np.degrees(np.arctan(o_tan, out=o_tan), out=o_tan)  # in place: o_tan is ours
         if edge_policy == "zero":
             el = np.where(o_edge, np.maximum(el, 0.0), el)
         elif edge_policy == "unknown":
@@ -286,16 +286,10 @@ def _grid_ray_mode(arr, rows, cols, rr, cg, z, res, de, dn, t_max, a, step_cells
     sub = np.ascontiguousarray(arr[r_lo:r_hi, c_lo:c_hi])
     has_nan = bool(np.isnan(sub).any())
     tile_cells = (TILE - 1) * step_cells + 1
-    wbox = tile_cells + K.GRID_CHUNK
-    wt = K.window_max_sq(sub, wbox)
-    wn = (K.window_max_sq(np.isnan(sub).astype(np.float64), wbox) if has_nan
-          else np.zeros((1, 1)))
-    # Per-node chunk bounds: windows over the DSM padded with NaN (ignored),
-    # so every chunk box of a ray still in range lies inside the array.
+    # Tile and per-node chunk bounds, in a frame padded with NaN (ignored) so
+    # that every chunk box of a ray still in range lies inside the arrays.
     cpad = K.GRID_CHUNK
-    padded = np.full((sub.shape[0] + 2 * cpad, sub.shape[1] + 2 * cpad), np.nan)
-    padded[cpad:-cpad, cpad:-cpad] = sub
-    wfp = K.window_max_sq(padded, K.GRID_CHUNK)
+    wfp, wt, wn = K.window_max_pad(sub, cpad, K.GRID_CHUNK, tile_cells + K.GRID_CHUNK, has_nan)
     cstart, cbr, cbc = K.chunk_boxes(start, drow, dcol)
     # Thread t of T gets azimuths t, t + T, ...: every share mixes directions.
     n_thr = max(1, min(numba.get_num_threads(), n_az))

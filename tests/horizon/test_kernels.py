@@ -352,14 +352,35 @@ def test_window_max_sq_equals_numpy(w):
     a = rng.normal(size=(37, 53))
     a[rng.random(a.shape) < 0.1] = np.nan
     a[:4, :9] = np.nan
-    out = K.window_max_sq(a, w)
+    np.testing.assert_array_equal(K.window_max_sq(a, w), _window_max_brute(a, w))
+
+
+def _window_max_brute(a, w):
     ref = np.full(a.shape, -np.inf)
     for r in range(a.shape[0]):
         for c in range(a.shape[1]):
             blk = a[r:r + w, c:c + w]
             if np.isfinite(blk).any():
                 ref[r, c] = np.nanmax(blk)
-    np.testing.assert_array_equal(out, ref)
+    return ref
+
+
+@pytest.mark.parametrize("pad, w_small, w_big", [(0, 1, 1), (8, 8, 23), (3, 5, 40), (8, 8, 8)])
+@pytest.mark.parametrize("with_nan", [False, True])
+def test_window_max_pad_equals_explicit_padding(pad, w_small, w_big, with_nan):
+    rng = np.random.default_rng(pad + w_big)
+    a = rng.normal(size=(29, 41))
+    a[rng.random(a.shape) < 0.1] = np.nan
+    a[-3:, :7] = np.nan
+    padded = np.pad(a, pad, constant_values=np.nan)
+    small, big, nan_big = K.window_max_pad(a, pad, w_small, w_big, with_nan)
+    np.testing.assert_array_equal(small, _window_max_brute(padded, w_small))
+    np.testing.assert_array_equal(big, _window_max_brute(padded, w_big))
+    if with_nan:
+        mask = np.isnan(padded) & (np.pad(np.ones(a.shape), pad) > 0)  # the pad is not nodata
+        np.testing.assert_array_equal(nan_big, _window_max_brute(mask.astype(float), w_big))
+    else:
+        assert nan_big.shape == (1, 1)
 
 
 def test_chunk_boxes_hold_their_cells():
