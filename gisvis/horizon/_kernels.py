@@ -1673,8 +1673,15 @@ def grid_rays_seeded(dsm, wt, wn, wfp, pad, tile, tile_cells, rows, cols, zs, re
                         if best_m < 0:
                             best = -np.inf  # no cell in range (a seed is always met again)
                         if t_leave < t_max - CORNER_EPS:
-                            best, best_d, _ = _exit_corner(dsm, c0 + 0.5, r0 + 0.5, de, -dn, z0,
-                                                           res, t_leave, a, best, best_d, 0.0)
+                            # A corner exit needs both exit coordinates on grid lines
+                            # (to ~1e-8); most rays fail this cheap test.
+                            ue = c0 + 0.5 + de * t_leave
+                            ve = r0 + 0.5 - dn * t_leave
+                            if (abs(ue - math.floor(ue + 0.5)) < 1e-6
+                                    and abs(ve - math.floor(ve + 0.5)) < 1e-6):
+                                best, best_d, _ = _exit_corner(dsm, c0 + 0.5, r0 + 0.5, de, -dn,
+                                                               z0, res, t_leave, a, best, best_d,
+                                                               0.0)
                         seed_m[iy, ix] = best_m - s0 if best_m >= 0 else -1
                         o_tan[iy, ix, k] = best
                         o_d[iy, ix, k] = best_d
