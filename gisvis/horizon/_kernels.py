@@ -303,6 +303,41 @@ def _exit_corner(dsm, u0, v0, du, dv, z0, res, t_leave, a, best, best_d, best_h)
     return best, best_d, best_h
 
 
+@njit(cache=True, inline="always")  # a call per ray costs ~10 %
+def _chunk_exact(dsm, r0, c0, z0, res, m0, m1, tin, tout, drow, dcol, t_end, a, scan_only,
+                 best, best_d, best_m, edge):
+    """Per-entry traversal of one chunk with every check (range ends, DSM
+    bounds, curvature).  Returns ``(best, best_d, best_m, edge, done)``;
+    ``done``: the range ended inside the chunk, or (``scan_only``) nodata
+    was met."""
+    nrow, ncol = dsm.shape
+    for m in range(m0, m1):
+        t_i = tin[m]
+        if t_i >= t_end - CORNER_EPS:
+            return best, best_d, best_m, edge, True  # half-open range
+        if t_i <= CORNER_EPS:
+            continue
+        r = r0 + drow[m]
+        c = c0 + dcol[m]
+        if r < 0 or r >= nrow or c < 0 or c >= ncol:
+            continue
+        h = dsm[r, c]
+        if h != h:
+            edge = True
+            if scan_only:
+                return best, best_d, best_m, edge, True
+            continue
+        if scan_only:
+            continue
+        t_o = tout[m] if tout[m] < t_end else t_end
+        num, d = _target(h, z0, t_i * res, t_o * res, a)
+        if num > best * d:
+            best = num / d
+            best_d = d
+            best_m = m
+    return best, best_d, best_m, edge, False
+
+
 @njit(cache=True)
 def _trace_core(dsm, u0, v0, z0, res, de, dn, t_max, dh_max, a, has_nan, nan_r, nan_c,
                 n_nan, bmax, bshift, sbm, sshift, s_t, s_m, s_u, t_seed):
@@ -808,41 +843,24 @@ def grid_rays(dsm, rows, cols, zs, res, dir_e, dir_n, start, dcol, drow, tin, to
             d_end = t_end * res
             best = -np.inf
             best_d = np.nan
-            best_h = np.nan
+            best_m = -1
             scan_only = False
-            for m in range(start[k], start[k + 1]):
-                t_i = tin[m]
-                if t_i >= t_end - CORNER_EPS:
-                    break  # half-open range (as _trace_core); exit corner below
-                if t_i <= CORNER_EPS:
-                    continue
-                r = r0 + drow[m]
-                c = c0 + dcol[m]
-                if r < 0 or r >= nrow or c < 0 or c >= ncol:
-                    continue
-                h = dsm[r, c]
-                if h != h:
-                    edge = True
-                    if scan_only:
-                        break
-                    continue
-                if scan_only:
-                    continue
-                d_in = t_i * res
-                bd = d_in if dh_max > 0.0 else d_end
-                if dh_max <= best * bd:
+            m = start[k]
+            while m < start[k + 1]:
+                # Nothing higher than hmax: once that cannot win, only nodata matters.
+                bd = tin[m] * res if dh_max > 0.0 else d_end
+                if not scan_only and dh_max <= best * bd:
                     if not has_nan:
                         break
                     scan_only = True
-                    continue
-                t_o = tout[m]
-                if t_o > t_end:
-                    t_o = t_end
-                num, d = _target(h, z0, d_in, t_o * res, a)
-                if num > best * d:
-                    best = num / d
-                    best_d = d
-                    best_h = h
+                m1 = min(m + GRID_CHUNK, start[k + 1])
+                best, best_d, best_m, edge, done = _chunk_exact(
+                    dsm, r0, c0, z0, res, m, m1, tin, tout, drow, dcol, t_end, a, scan_only,
+                    best, best_d, best_m, edge)
+                if done:
+                    break
+                m = m1
+            best_h = dsm[r0 + drow[best_m], c0 + dcol[best_m]] if best_m >= 0 else np.nan
             if t_leave < t_max - CORNER_EPS:
                 best, best_d, best_h = _exit_corner(dsm, u0, v0, de, -dn, z0, res, t_leave, a,
                                                     best, best_d, best_h)
@@ -1393,41 +1411,6 @@ def _node_seed(dsm, seed_m, iy, ix, r0, c0, z0, res, s0, s1, tin, tout, drow, dc
     v = sn / sd
     mg = 1e-9 * abs(v)
     return v - (mg if mg > 1e-200 else 1e-200)
-
-
-@njit(cache=True, inline="always")  # a call per ray costs ~10 %
-def _chunk_exact(dsm, r0, c0, z0, res, m0, m1, tin, tout, drow, dcol, t_end, a, scan_only,
-                 best, best_d, best_m, edge):
-    """Per-entry traversal of one chunk with every check (range ends, DSM
-    bounds, curvature).  Returns ``(best, best_d, best_m, edge, done)``;
-    ``done``: the range ended inside the chunk, or (``scan_only``) nodata
-    was met."""
-    nrow, ncol = dsm.shape
-    for m in range(m0, m1):
-        t_i = tin[m]
-        if t_i >= t_end - CORNER_EPS:
-            return best, best_d, best_m, edge, True  # half-open range
-        if t_i <= CORNER_EPS:
-            continue
-        r = r0 + drow[m]
-        c = c0 + dcol[m]
-        if r < 0 or r >= nrow or c < 0 or c >= ncol:
-            continue
-        h = dsm[r, c]
-        if h != h:
-            edge = True
-            if scan_only:
-                return best, best_d, best_m, edge, True
-            continue
-        if scan_only:
-            continue
-        t_o = tout[m] if tout[m] < t_end else t_end
-        num, d = _target(h, z0, t_i * res, t_o * res, a)
-        if num > best * d:
-            best = num / d
-            best_d = d
-            best_m = m
-    return best, best_d, best_m, edge, False
 
 
 @njit(cache=True, parallel=True)
