@@ -1351,39 +1351,16 @@ def _ubound(hm, z0, d_near, d_far):
     return v + 1e-12 * abs(v)  # head-room for rounding: never prune a tie
 
 
-@njit(cache=True)
-def _seed_at(dsm, r0, c0, z0, res, s0, s1, m_lo, m_hi, tin, tout, drow, dcol, t_end, a, sn,
-             sd):
-    """Raise the seed ``sn / sd`` (num, distance; ``sd`` NaN = none) with the
-    cells of table entries ``m_lo - SEED_REACH ... m_hi + SEED_REACH`` on the
-    ray of node ``(r0, c0)``, each evaluated exactly as the traversal does."""
-    nrow, ncol = dsm.shape
-    lo = m_lo - SEED_REACH if m_lo - SEED_REACH > s0 else s0
-    hi = m_hi + SEED_REACH + 1 if m_hi + SEED_REACH + 1 < s1 else s1
-    for m in range(lo, hi):
-        t_i = tin[m]
-        if t_i >= t_end - CORNER_EPS or t_i <= CORNER_EPS:
-            continue
-        r = r0 + drow[m]
-        c = c0 + dcol[m]
-        if r < 0 or r >= nrow or c < 0 or c >= ncol:
-            continue
-        h = dsm[r, c]
-        if h != h:
-            continue
-        t_o = tout[m] if tout[m] < t_end else t_end
-        num, d = _target(h, z0, t_i * res, t_o * res, a)
-        if sd != sd or num * sd > sn * d:
-            sn = num
-            sd = d
-    return sn, sd
-
-
 @njit(cache=True, inline="always")  # a call per ray costs ~10 %
 def _node_seed(dsm, seed_m, iy, ix, r0, c0, z0, res, s0, s1, tin, tout, drow, dcol, t_end, a):
-    """Seed tangent of node ``(iy, ix)`` from the obstruction entries of its
-    left, upper and upper-right neighbours (``-inf``: none), lowered by a
-    relative 1e-9 so that it stays strictly below the cell it came from."""
+    """Seed tangent of node ``(iy, ix)`` (``-inf``: none).
+
+    The best of the cells of this node's own ray within ``SEED_REACH`` table
+    entries of the obstruction entries of its left, upper and upper-right
+    neighbours (one span when they are close), each evaluated exactly as the
+    traversal does, lowered by a relative 1e-9 so that it stays strictly
+    below the cell it came from.
+    """
     ny, nx = seed_m.shape
     ma = seed_m[iy, ix - 1] if ix > 0 else -1
     mb = seed_m[iy - 1, ix] if iy > 0 else -1
@@ -1394,23 +1371,30 @@ def _node_seed(dsm, seed_m, iy, ix, r0, c0, z0, res, s0, s1, tin, tout, drow, dc
         if mm >= 0:
             mn = min(mn, mm)
             mx = max(mx, mm)
-    sn = 0.0
-    sd = np.nan
     if mx < 0:
         return -np.inf
-    if mx - mn <= 2 * SEED_REACH + 3:  # usual case: one span holds all three
-        sn, sd = _seed_at(dsm, r0, c0, z0, res, s0, s1, s0 + mn, s0 + mx, tin, tout, drow, dcol,
-                          t_end, a, sn, sd)
-    else:
-        for mm in (ma, mb, mc):
-            if mm >= 0:
-                sn, sd = _seed_at(dsm, r0, c0, z0, res, s0, s1, s0 + mm, s0 + mm, tin, tout,
-                                  drow, dcol, t_end, a, sn, sd)
-    if sd != sd:
+    best = -np.inf
+    bd = np.nan
+    bm = -1
+    for j in range(3):
+        if mx - mn <= 2 * SEED_REACH + 3:  # usual case: one span holds all three
+            if j > 0:
+                break
+            lo = mn
+            hi = mx
+        else:
+            lo = (ma, mb, mc)[j]
+            hi = lo
+            if lo < 0:
+                continue
+        lo = max(s0 + lo - SEED_REACH, s0)
+        hi = min(s0 + hi + SEED_REACH + 1, s1)
+        best, bd, bm, _, _ = _chunk_exact(dsm, r0, c0, z0, res, lo, hi, tin, tout, drow, dcol,
+                                          t_end, a, False, best, bd, bm, False)
+    if bm < 0:
         return -np.inf
-    v = sn / sd
-    mg = 1e-9 * abs(v)
-    return v - (mg if mg > 1e-200 else 1e-200)
+    mg = 1e-9 * abs(best)
+    return best - (mg if mg > 1e-200 else 1e-200)
 
 
 @njit(cache=True, parallel=True)
