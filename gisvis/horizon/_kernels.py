@@ -338,6 +338,36 @@ def _chunk_exact(dsm, r0, c0, z0, res, m0, m1, tin, tout, drow, dcol, t_end, a, 
     return best, best_d, best_m, edge, False
 
 
+@njit(cache=True, inline="always")
+def _chunk_flat(dsf, base, z0, m0, m1, tin, tout, din, dout, doff, t_end, res, best, best_d,
+                best_m, edge):
+    """:func:`_chunk_exact` for flat Earth on entries ``m0:m1`` that start
+    beyond ``CORNER_EPS`` and ``MIN_DIST_M``: cells entered before the range
+    end lie inside the DSM, so they are read from the C-ordered ``dsf`` at
+    ``base + doff[m]`` with no bounds test (``din``, ``dout``: ``tin``,
+    ``tout`` in metres).  Same results and return value."""
+    t_lim = t_end - CORNER_EPS
+    d_end = t_end * res
+    for m in range(m0, m1):
+        mu = np.uint64(m)
+        if tin[mu] >= t_lim:
+            return best, best_d, best_m, edge, True
+        h = dsf[np.uint64(base + doff[mu])]
+        if h != h:
+            edge = True
+            continue
+        dh = h - z0  # = _target's num for a == 0
+        if dh >= 0.0:
+            d = din[mu]
+        else:
+            d = dout[mu] if tout[mu] < t_end else d_end
+        if dh > best * d:
+            best = dh / d
+            best_d = d
+            best_m = m
+    return best, best_d, best_m, edge, False
+
+
 @njit(cache=True)
 def _trace_core(dsm, u0, v0, z0, res, de, dn, t_max, dh_max, a, has_nan, nan_r, nan_c,
                 n_nan, bmax, bshift, sbm, sshift, s_t, s_m, s_u, t_seed):
@@ -1352,7 +1382,8 @@ def _ubound(hm, z0, d_near, d_far):
 
 
 @njit(cache=True, inline="always")  # a call per ray costs ~10 %
-def _node_seed(dsm, seed_m, iy, ix, r0, c0, z0, res, s0, s1, tin, tout, drow, dcol, t_end, a):
+def _node_seed(dsm, dsf, base, seed_m, iy, ix, r0, c0, z0, res, s0, s1, tin, tout, din, dout,
+               drow, dcol, doff, t_end, a):
     """Seed tangent of node ``(iy, ix)`` (``-inf``: none).
 
     The best of the cells of this node's own ray within ``SEED_REACH`` table
@@ -1389,8 +1420,12 @@ def _node_seed(dsm, seed_m, iy, ix, r0, c0, z0, res, s0, s1, tin, tout, drow, dc
                 continue
         lo = max(s0 + lo - SEED_REACH, s0)
         hi = min(s0 + hi + SEED_REACH + 1, s1)
-        best, bd, bm, _, _ = _chunk_exact(dsm, r0, c0, z0, res, lo, hi, tin, tout, drow, dcol,
-                                          t_end, a, False, best, bd, bm, False)
+        if a == 0.0 and tin[lo] > CORNER_EPS and din[lo] >= MIN_DIST_M:
+            best, bd, bm, _, _ = _chunk_flat(dsf, base, z0, lo, hi, tin, tout, din, dout, doff,
+                                             t_end, res, best, bd, bm, False)
+        else:
+            best, bd, bm, _, _ = _chunk_exact(dsm, r0, c0, z0, res, lo, hi, tin, tout, drow,
+                                              dcol, t_end, a, False, best, bd, bm, False)
     if bm < 0:
         return -np.inf
     mg = 1e-9 * abs(best)
@@ -1553,8 +1588,8 @@ def grid_rays_seeded(dsm, wt, wn, wfp, pad, tile, tile_cells, rows, cols, zs, re
                         t_end = t_max if t_max < t_leave else t_leave
                         base = r0 * ncol + c0
                         basep = (r0 + pad) * ncp + c0 + pad
-                        best = _node_seed(dsm, seed_m, iy, ix, r0, c0, z0, res, s0, s1, tin,
-                                          tout, drow, dcol, t_end, a)
+                        best = _node_seed(dsm, dsf, base, seed_m, iy, ix, r0, c0, z0, res, s0,
+                                          s1, tin, tout, din, dout, drow, dcol, doff, t_end, a)
                         best_d = np.nan
                         best_m = -1
                         scan_only = False  # max settled; only looking for nodata
@@ -1605,29 +1640,10 @@ def grid_rays_seeded(dsm, wt, wn, wfp, pad, tile, tile_cells, rows, cols, zs, re
                                         best_d = d
                                         best_m = m
                             elif not scan_only and a == 0.0 and cti[q] > CORNER_EPS and \
-                                    cdn[q] >= MIN_DIST_M:
-                                # The range ends in this chunk: same, up to its end.
-                                t_lim = t_end - CORNER_EPS
-                                d_end = t_end * res
-                                done = False
-                                for m in range(m0, m1):
-                                    mu = np.uint64(m)
-                                    if tin[mu] >= t_lim:
-                                        done = True
-                                        break
-                                    h = dsf[np.uint64(base + doff[mu])]
-                                    if h != h:
-                                        edge = True
-                                        continue
-                                    dh = h - z0
-                                    if dh >= 0.0:
-                                        d = din[mu]
-                                    else:
-                                        d = dout[mu] if tout[mu] < t_end else d_end
-                                    if dh > best * d:
-                                        best = dh / d
-                                        best_d = d
-                                        best_m = m
+                                    cdn[q] >= MIN_DIST_M:  # the range ends in this chunk
+                                best, best_d, best_m, edge, done = _chunk_flat(
+                                    dsf, base, z0, m0, m1, tin, tout, din, dout, doff, t_end, res,
+                                    best, best_d, best_m, edge)
                                 if done:
                                     break
                             else:
