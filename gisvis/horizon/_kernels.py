@@ -1595,36 +1595,37 @@ def grid_rays_seeded(dsm, wt, wn, wfp, pad, tile, tile_cells, rows, cols, zs, re
                         scan_only = False  # max settled; only looking for nodata
                         q = 0
                         while q < nq:
-                            if cti[q] >= t_end:
+                            qu = np.uint64(q)  # unsigned: no negative-index fix-ups
+                            if cti[qu] >= t_end:
                                 break
-                            if not scan_only and ahead[q] <= best:
-                                if has_nan and not edge and nsuf[q]:
+                            if not scan_only and ahead[qu] <= best:
+                                if has_nan and not edge and nsuf[qu]:
                                     scan_only = True
                                 else:
                                     break
                             if scan_only:
-                                if not nsuf[q]:
+                                if not nsuf[qu]:
                                     break
-                                if not cnan[q]:
+                                if not cnan[qu]:
                                     q += 1
                                     continue
-                            elif edge or not cnan[q]:
-                                if cu[q] <= best:
+                            elif edge or not cnan[qu]:
+                                if cu[qu] <= best:
                                     g = q // GRID_GROUP
                                     if gu[g] <= best and (edge or not gnan[g]):
                                         q = (g + 1) * GRID_GROUP  # rest of the group
                                     else:
                                         q += 1
                                     continue
-                                fb = wff[np.uint64(basep + cbo[g0 + q])] - z0
-                                if fb <= best * (cdn[q] if fb > 0.0 else cdf[q]):
+                                fb = wff[np.uint64(basep + cbo[np.uint64(g0 + q)])] - z0
+                                if fb <= best * (cdn[qu] if fb > 0.0 else cdf[qu]):
                                     q += 1
                                     continue
                             m0 = s0 + q * GRID_CHUNK
                             m1 = min(m0 + GRID_CHUNK, s1)
-                            if (not scan_only and a == 0.0 and cti[q] > CORNER_EPS
-                                    and cdn[q] >= MIN_DIST_M and ctl[q] < t_end - CORNER_EPS
-                                    and cto[q] <= t_end):
+                            if (not scan_only and a == 0.0 and cti[qu] > CORNER_EPS
+                                    and cdn[qu] >= MIN_DIST_M and ctl[qu] < t_end - CORNER_EPS
+                                    and cto[qu] <= t_end):
                                 # Wholly in range, so inside the DSM; flat
                                 # unsigned indices skip negative-index fix-ups.
                                 for m in range(m0, m1):
@@ -1639,8 +1640,8 @@ def grid_rays_seeded(dsm, wt, wn, wfp, pad, tile, tile_cells, rows, cols, zs, re
                                         best = dh / d
                                         best_d = d
                                         best_m = m
-                            elif not scan_only and a == 0.0 and cti[q] > CORNER_EPS and \
-                                    cdn[q] >= MIN_DIST_M:  # the range ends in this chunk
+                            elif not scan_only and a == 0.0 and cti[qu] > CORNER_EPS and \
+                                    cdn[qu] >= MIN_DIST_M:  # the range ends in this chunk
                                 best, best_d, best_m, edge, done = _chunk_flat(
                                     dsf, base, z0, m0, m1, tin, tout, din, dout, doff, t_end, res,
                                     best, best_d, best_m, edge)
