@@ -1354,16 +1354,6 @@ def chunk_boxes(start, drow, dcol):
 
 
 @njit(cache=True)
-def _wlook(wm, r, c, w):
-    """Upper bound of the maximum over rows [r, r+w) x cols [c, c+w) from
-    :func:`window_max_sq` ``wm`` of window ``w`` (-inf if wholly outside)."""
-    nrow, ncol = wm.shape
-    if r + w <= 0 or c + w <= 0 or r >= nrow or c >= ncol:
-        return -np.inf
-    return wm[r if r > 0 else 0, c if c > 0 else 0]
-
-
-@njit(cache=True)
 def _ubound(hm, z0, d_near, d_far):
     """Upper bound of tan(el) of cell tops <= ``hm`` at distances [d_near, d_far].
 
@@ -1464,11 +1454,13 @@ def grid_rays_seeded(dsm, wt, wn, wfp, pad, tile, tile_cells, rows, cols, zs, re
       no chunk ahead can beat the maximum; ``wn`` (same windows of the
       nodata mask) keeps chunks that may hold nodata in play until ``edge``
       is known;
-    * per node and chunk, the same from ``wfp`` (windows of ``GRID_CHUNK``),
-      whose look-up needs no bounds test: ``wt``, ``wn`` and ``wfp`` are
-      :func:`window_max_pad` windows over the DSM padded by ``pad`` (>=
-      ``GRID_CHUNK``) NaN cells on every side, so that the box of a chunk
-      whose first cell is in range always lies inside them.
+    * per node and chunk, the same from ``wfp`` (windows of ``GRID_CHUNK``).
+
+    ``wt``, ``wn`` and ``wfp`` are :func:`window_max_pad` windows over the DSM
+    padded by ``pad`` (>= ``tile_cells + GRID_CHUNK``) NaN cells on every
+    side: the node and tile boxes of a chunk whose first cell is in range
+    (for some valid node of the tile) lie inside them, so look-ups need no
+    bounds test.
 
     A chunk wholly inside the range (so inside the DSM) is read through flat
     offsets without per-cell checks; the first and last chunks of a ray and
@@ -1491,6 +1483,11 @@ def grid_rays_seeded(dsm, wt, wn, wfp, pad, tile, tile_cells, rows, cols, zs, re
     ncp = ncol + 2 * pad
     doff = drow.astype(np.int64) * ncol + dcol.astype(np.int64)  # flat cell offsets
     cbo = cbr * ncp + cbc  # flat chunk-box offsets in the padded frame
+    cbt = cbo  # the same for tile boxes (from the tile's first node)
+    wtf = wt.ravel()
+    wnf = wn.ravel()
+    if pad < wbox:
+        raise ValueError("grid_rays_seeded needs pad >= tile_cells + GRID_CHUNK")
     din = tin * res
     dout = tout * res
     for j in prange(n_az):
@@ -1546,6 +1543,8 @@ def grid_rays_seeded(dsm, wt, wn, wfp, pad, tile, tile_cells, rows, cols, zs, re
                 t_far = 0.0
                 for iy in range(ty, ey):
                     for ix in range(tx, ex):
+                        if zs[iy, ix] != zs[iy, ix]:
+                            continue  # only valid nodes: they lie inside the DSM
                         tl = tlx[ix] if tlx[ix] < tly[iy] else tly[iy]
                         tl = tl if tl < t_max else t_max
                         if tl > t_far:
@@ -1555,11 +1554,15 @@ def grid_rays_seeded(dsm, wt, wn, wfp, pad, tile, tile_cells, rows, cols, zs, re
                     nq += 1
                 tr = rows[ty]
                 tc = cols[tx]
+                # Chunk q's first cell is in the DSM for some valid node of the
+                # tile, so its tile box starts within wbox - 2 cells of the DSM:
+                # inside the padded frame (pad >= wbox), no bounds test.
+                tb = (tr + pad) * ncp + tc + pad
                 for q in range(nq):
-                    rr = tr + pad + cbr[g0 + q]  # padded frame
-                    cc = tc + pad + cbc[g0 + q]
-                    cnan[q] = has_nan and _wlook(wn, rr, cc, wbox) > 0.0
-                    cu[q] = _ubound(_wlook(wt, rr, cc, wbox), zmin, cdn[q], cdf[q])
+                    qu = np.uint64(q)
+                    o = np.uint64(tb + cbt[np.uint64(g0 + q)])
+                    cnan[qu] = has_nan and wnf[o] > 0.0
+                    cu[qu] = _ubound(wtf[o], zmin, cdn[qu], cdf[qu])
                 ahead[nq] = -np.inf
                 nsuf[nq] = False
                 for q in range(nq - 1, -1, -1):

@@ -288,7 +288,7 @@ def _grid_ray_mode(arr, rows, cols, rr, cg, z, res, de, dn, t_max, a, step_cells
     tile_cells = (TILE - 1) * step_cells + 1
     # Tile and per-node chunk bounds, in a frame padded with NaN (ignored) so
     # that every chunk box of a ray still in range lies inside the arrays.
-    cpad = K.GRID_CHUNK
+    cpad = tile_cells + K.GRID_CHUNK  # >= any tile box reaching into the DSM
     wfp, wt, wn = K.window_max_pad(sub, cpad, K.GRID_CHUNK, tile_cells + K.GRID_CHUNK, has_nan)
     cstart, cbr, cbc = K.chunk_boxes(start, drow, dcol)
     # Thread t of T gets azimuths t, t + T, ...: every share mixes directions.
