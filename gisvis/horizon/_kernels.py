@@ -1383,9 +1383,10 @@ def _node_seed(dsm, dsf, base, seed_m, iy, ix, r0, c0, z0, res, s0, s1, tin, tou
     below the cell it came from.
     """
     ny, nx = seed_m.shape
-    ma = seed_m[iy, ix - 1] if ix > 0 else -1
-    mb = seed_m[iy - 1, ix] if iy > 0 else -1
-    mc = seed_m[iy - 1, ix + 1] if iy > 0 and ix + 1 < nx else -1
+    u1 = np.uint64(1)
+    ma = seed_m[iy, ix - u1] if ix > 0 else -1  # iy, ix unsigned
+    mb = seed_m[iy - u1, ix] if iy > 0 else -1
+    mc = seed_m[iy - u1, ix + u1] if iy > 0 and ix + 1 < nx else -1
     mn = 1 << 62
     mx = -1
     for mm in (ma, mb, mc):
@@ -1492,6 +1493,7 @@ def grid_rays_seeded(dsm, wt, wn, wfp, pad, tile, tile_cells, rows, cols, zs, re
     dout = tout * res
     for j in prange(n_az):
         k = az_order[j]
+        ku = np.uint64(k)
         cu = np.empty(n_chunk_max)
         ahead = np.empty(n_chunk_max + 1)
         cnan = np.zeros(n_chunk_max, np.bool_)
@@ -1580,18 +1582,20 @@ def grid_rays_seeded(dsm, wt, wn, wfp, pad, tile, tile_cells, rows, cols, zs, re
                     gu[g] = gm
                     gnan[g] = gn
                 for iy in range(ty, ey):
+                    iyu = np.uint64(iy)
                     for ix in range(tx, ex):
-                        z0 = zs[iy, ix]
+                        ixu = np.uint64(ix)
+                        z0 = zs[iyu, ixu]
                         if z0 != z0:
                             continue
-                        r0 = rows[iy]
-                        c0 = cols[ix]
-                        t_leave = tlx[ix] if tlx[ix] < tly[iy] else tly[iy]
+                        r0 = rows[iyu]
+                        c0 = cols[ixu]
+                        t_leave = tlx[ixu] if tlx[ixu] < tly[iyu] else tly[iyu]
                         edge = t_leave < t_max
                         t_end = t_max if t_max < t_leave else t_leave
                         base = r0 * ncol + c0
                         basep = (r0 + pad) * ncp + c0 + pad
-                        best = _node_seed(dsm, dsf, base, seed_m, iy, ix, r0, c0, z0, res, s0,
+                        best = _node_seed(dsm, dsf, base, seed_m, iyu, ixu, r0, c0, z0, res, s0,
                                           s1, tin, tout, din, dout, drow, dcol, doff, t_end, a)
                         best_d = np.nan
                         best_m = -1
@@ -1669,10 +1673,10 @@ def grid_rays_seeded(dsm, wt, wn, wfp, pad, tile, tile_cells, rows, cols, zs, re
                                 best, best_d, _ = _exit_corner(dsm, c0 + 0.5, r0 + 0.5, de, -dn,
                                                                z0, res, t_leave, a, best, best_d,
                                                                0.0)
-                        seed_m[iy, ix] = best_m - s0 if best_m >= 0 else -1
-                        o_tan[iy, ix, k] = best
-                        o_d[iy, ix, k] = best_d
-                        o_edge[iy, ix, k] = edge
+                        seed_m[iyu, ixu] = best_m - s0 if best_m >= 0 else -1
+                        o_tan[iyu, ixu, ku] = best
+                        o_d[iyu, ixu, ku] = best_d
+                        o_edge[iyu, ixu, ku] = edge
 
 
 # --------------------------------------------------------------------------
