@@ -71,31 +71,27 @@ def _setup_axis(p0, dp, n):
 
 
 @njit(cache=True)
+def _cell_slab(p0, dp, cell, strict):
+    """Ray parameters ``(ta, tb)`` over which ``p0 + dp * t`` lies in
+    ``[cell, cell + 1]`` (slab method).  For ``dp == 0`` all or nothing:
+    ``(-inf, inf)`` when ``p0`` is in the slab (strictly inside if
+    ``strict``), else the empty ``(inf, -inf)``."""
+    if dp == 0.0:
+        inside = (cell < p0 < cell + 1) if strict else (cell <= p0 <= cell + 1)
+        return (-np.inf, np.inf) if inside else (np.inf, -np.inf)
+    ta = (cell - p0) / dp
+    tb = (cell + 1 - p0) / dp
+    return (ta, tb) if ta <= tb else (tb, ta)
+
+
+@njit(cache=True)
 def _nan_on_ray(u0, v0, du, dv, t_end, nan_r, nan_c, n):
     """Does the ray (closed cells, observer's cells excluded) touch a listed cell?"""
     for i in range(n):
-        c = nan_c[i]
-        r = nan_r[i]
-        if du == 0.0:
-            if u0 < c or u0 > c + 1:
-                continue
-            ta = -np.inf
-            tb = np.inf
-        else:
-            ta = (c - u0) / du
-            tb = (c + 1 - u0) / du
-            if ta > tb:
-                ta, tb = tb, ta
-        if dv == 0.0:
-            if v0 < r or v0 > r + 1:
-                continue
-        else:
-            sa = (r - v0) / dv
-            sb = (r + 1 - v0) / dv
-            if sa > sb:
-                sa, sb = sb, sa
-            ta = ta if ta > sa else sa
-            tb = tb if tb < sb else sb
+        ta, tb = _cell_slab(u0, du, nan_c[i], False)
+        sa, sb = _cell_slab(v0, dv, nan_r[i], False)
+        ta = ta if ta > sa else sa
+        tb = tb if tb < sb else sb
         if ta < 0.0:
             ta = 0.0
         if tb > t_end:
@@ -234,26 +230,10 @@ def _ray_seed(dsm, u0, v0, du, dv, z0, res, t_seed, t_end, a):
         h = dsm[r, c]
         if h != h:
             continue
-        ti = 0.0
-        to = t_end
-        if du != 0.0:
-            ta = (c - u0) / du
-            tb = (c + 1 - u0) / du
-            if ta > tb:
-                ta, tb = tb, ta
-            ti = ta if ta > ti else ti
-            to = tb if tb < to else to
-        elif not (c < u0 < c + 1):
-            continue
-        if dv != 0.0:
-            ta = (r - v0) / dv
-            tb = (r + 1 - v0) / dv
-            if ta > tb:
-                ta, tb = tb, ta
-            ti = ta if ta > ti else ti
-            to = tb if tb < to else to
-        elif not (r < v0 < r + 1):
-            continue
+        ta, tb = _cell_slab(u0, du, c, True)
+        sa, sb = _cell_slab(v0, dv, r, True)
+        ti = max(0.0, ta, sa)
+        to = min(t_end, tb, sb)
         if ti <= 1e-6 or to - ti < 1e-6:
             continue
         num, d = _target(h, z0, ti * res, to * res, a)
