@@ -305,8 +305,10 @@ def test_load_dsm_path_reads_window(tmp_path):
     np.testing.assert_array_equal(a.edge, b.edge)
 
 
-@pytest.mark.parametrize("kw, err", [
+# Bad input and its specific error (on a 20 m flat scene with nodata at (3.5, 16.5)).
+BAD_INPUT = [
     (dict(x=500.0), CoverageError),
+    (dict(x=float("nan")), CoverageError),
     (dict(x=3.5, y=16.5), NodataError),
     (dict(step_deg=7), ParameterError),
     (dict(step_deg=0), ParameterError),
@@ -317,7 +319,11 @@ def test_load_dsm_path_reads_window(tmp_path):
     (dict(edge_policy="hide"), ParameterError),
     (dict(north="magnetic"), ParameterError),
     (dict(refraction_coeff=1.5), ParameterError),
-])
+    (dict(observer_height_m=float("inf")), ParameterError),
+]
+
+
+@pytest.mark.parametrize("kw, err", BAD_INPUT)
 def test_bad_input(kw, err):
     dsm, g = flat_scene(size_m=20, res=1.0)
     dsm[3, 3] = np.nan
@@ -579,19 +585,7 @@ def test_engine_equals_brute_force():
         assert s.el_deg[k] == pytest.approx(ref["el_deg"], abs=1e-9)
 
 
-@pytest.mark.parametrize("kw, err", [
-    (dict(x=500.0), CoverageError),
-    (dict(x=float("nan")), CoverageError),
-    (dict(x=3.5, y=16.5), NodataError),
-    (dict(step_deg=7), ParameterError),
-    (dict(max_distance_m=-5), ParameterError),
-    (dict(mode="cone"), ParameterError),
-    (dict(mode="sector", step_deg=120), ParameterError),
-    (dict(edge_policy="hide"), ParameterError),
-    (dict(north="magnetic"), ParameterError),
-    (dict(refraction_coeff=1.5), ParameterError),
-    (dict(observer_height_m=float("inf")), ParameterError),
-])
+@pytest.mark.parametrize("kw, err", BAD_INPUT)
 def test_engine_errors_match_one_shot(kw, err):
     from gisvis.horizon import HorizonEngine
 
