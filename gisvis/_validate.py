@@ -17,3 +17,16 @@ def finite(name, v, *, positive=False, nonneg=False) -> float:
         cond = " > 0" if positive else (" >= 0" if nonneg else "")
         raise ParameterError(f"{name} must be a finite number{cond}, got {v!r}")
     return f
+
+
+def sat_rows(table, key, name):
+    """Satellite directions of a measurement-like table: a copy of its columns
+    ``key, sv, az_deg, el_deg``, ``sv`` as str, one row per ``(key, sv)``
+    (the first).  ``name`` names the table in the error."""
+    cols = [key, "sv", "az_deg", "el_deg"]
+    miss = [c for c in cols if c not in table.columns]
+    if miss:
+        raise ParameterError(f"{name} lacks column(s) {miss}")
+    t = table[cols].copy()
+    t["sv"] = t["sv"].astype(str)
+    return t.drop_duplicates([key, "sv"])

@@ -99,6 +99,7 @@ import numpy as np
 
 from . import _shadow_kernels as K
 from ._validate import finite as _finite
+from ._validate import sat_rows
 from .errors import (ClippedWarning, CoverageError, InsufficientSatellitesError, ParameterError)
 from .grid import Grid
 
@@ -381,12 +382,7 @@ def measurement_arrays(obs, *, mask_deg: float = 15.0, cn0_mid_dbhz: float = 35.
     t = t.sort_values([key, "sv", "_c"], ascending=[True, True, False], kind="stable")
     t = t.drop_duplicates([key, "sv"], keep="first").drop(columns="_c")
     if expected is not None:
-        miss = [c for c in (key, "sv", "az_deg", "el_deg") if c not in expected.columns]
-        if miss:
-            raise ParameterError(f"expected lacks column(s) {miss}")
-        ex = expected[[key, "sv", "az_deg", "el_deg"]].copy()
-        ex["sv"] = ex["sv"].astype(str)
-        ex = ex.drop_duplicates([key, "sv"])
+        ex = sat_rows(expected, key, "expected")
         ex = ex.merge(t[[key, "sv"]], on=[key, "sv"], how="left", indicator=True)
         ex = ex[ex["_merge"] == "left_only"].drop(columns="_merge")
         ex["cn0_dbhz"] = np.nan

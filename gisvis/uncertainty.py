@@ -88,6 +88,7 @@ from pathlib import Path
 import numpy as np
 
 from ._validate import finite as _finite
+from ._validate import sat_rows
 from .errors import CoverageError, ParameterError
 from .skymask import DEFAULT_GLYPH_SCALE_M, SkyMask
 
@@ -625,12 +626,7 @@ def _geometry_arrays(geometry):
     if not isinstance(geometry, pd.DataFrame):
         raise ParameterError("geometry must be the measurement table (a DataFrame)")
     key = "gps_time_ns" if "gps_time_ns" in geometry.columns else "epoch"
-    miss = [c for c in (key, "sv", "az_deg", "el_deg") if c not in geometry.columns]
-    if miss:
-        raise ParameterError(f"geometry lacks column(s) {miss}")
-    t = geometry[[key, "sv", "az_deg", "el_deg"]].copy()
-    t["sv"] = t["sv"].astype(str)
-    t = t.drop_duplicates([key, "sv"])
+    t = sat_rows(geometry, key, "geometry")
     t = t[np.isfinite(t["az_deg"].to_numpy(float)) & np.isfinite(t["el_deg"].to_numpy(float))]
     a, e = np.radians(t["az_deg"].to_numpy(float)), np.radians(t["el_deg"].to_numpy(float))
     u = np.column_stack([np.cos(e) * np.sin(a), np.cos(e) * np.cos(a), np.sin(e)])
