@@ -1464,7 +1464,6 @@ def grid_rays_seeded(dsm, wt, wn, wfp, pad, tile, tile_cells, rows, cols, zs, re
     ncp = ncol + 2 * pad
     doff = drow.astype(np.int64) * ncol + dcol.astype(np.int64)  # flat cell offsets
     cbo = cbr * ncp + cbc  # flat chunk-box offsets in the padded frame
-    cbt = cbo  # the same for tile boxes (from the tile's first node)
     wtf = wt.ravel()
     wnf = wn.ravel()
     if pad < wbox:
@@ -1542,7 +1541,7 @@ def grid_rays_seeded(dsm, wt, wn, wfp, pad, tile, tile_cells, rows, cols, zs, re
                 tb = (tr + pad) * ncp + tc + pad
                 for q in range(nq):
                     qu = np.uint64(q)
-                    o = np.uint64(tb + cbt[np.uint64(g0 + q)])
+                    o = np.uint64(tb + cbo[np.uint64(g0 + q)])  # tile box from its first node
                     cnan[qu] = has_nan and wnf[o] > 0.0
                     cu[qu] = _ubound(wtf[o], zmin, cdn[qu], cdf[qu])
                 ahead[nq] = -np.inf

@@ -235,7 +235,7 @@ refraction_coeff
         o_tan, o_d, o_edge = _grid_ray_mode(arr, rows, cols, rr, cg, z, res, de, dn, t_max, a,
                                             step_cells, _fast)
         bad = ~valid.ravel()
-        if bad.any():
+        if bad.any():  # NaN stays NaN through the conversion and edge policies below
             o_tan[bad] = np.nan
             o_d[bad] = np.nan
             o_edge[bad] = False
@@ -244,8 +244,6 @@ refraction_coeff
             el = np.where(o_edge, np.maximum(el, 0.0), el)
         elif edge_policy == "unknown":
             el = np.where(o_edge, np.nan, el)
-        if bad.any():
-            el[bad] = np.nan
         el = el.reshape(shape)
         dist = o_d.reshape(shape)
         edge = o_edge.reshape(shape)
