@@ -825,7 +825,7 @@ def build_offset_table(dir_e, dir_n, t_max):
 
 @njit(cache=True, parallel=True)
 def grid_rays(dsm, rows, cols, zs, res, dir_e, dir_n, start, dcol, drow, tin, tout,
-              t_max, hmax, a, has_nan, o_tan, o_d, o_e, o_n, o_h, o_edge):
+              t_max, hmax, a, has_nan, o_tan, o_d, o_edge):
     """Ray-mode horizons of nodes at cell centres ``(rows[i], cols[i])``.
 
     Each node's horizon is a gather over the shared offset table; the result
@@ -870,15 +870,11 @@ def grid_rays(dsm, rows, cols, zs, res, dir_e, dir_n, start, dcol, drow, tin, to
                 if done:
                     break
                 m = m1
-            best_h = dsm[r0 + drow[best_m], c0 + dcol[best_m]] if best_m >= 0 else np.nan
             if t_leave < t_max - CORNER_EPS:
-                best, best_d, best_h = _exit_corner(dsm, u0, v0, de, -dn, z0, res, t_leave, a,
-                                                    best, best_d, best_h)
+                best, best_d, _ = _exit_corner(dsm, u0, v0, de, -dn, z0, res, t_leave, a,
+                                               best, best_d, 0.0)
             o_tan[i, k] = best
             o_d[i, k] = best_d
-            o_e[i, k] = de * best_d
-            o_n[i, k] = dn * best_d
-            o_h[i, k] = best_h
             o_edge[i, k] = edge
 
 

@@ -269,11 +269,12 @@ def _grid_ray_mode(arr, rows, cols, rr, cg, z, res, de, dn, t_max, a, step_cells
         # Nodes outside the DSM carry a NaN z and are skipped; clip their cell.
         r = np.clip(rr.ravel(), 0, nrow - 1).astype(np.int64)
         c = np.clip(cg.ravel(), 0, ncol - 1).astype(np.int64)
-        outs = [np.empty((zf.size, n_az)) for _ in range(5)]
+        o_tan = np.empty((zf.size, n_az))
+        o_d = np.empty((zf.size, n_az))
         o_edge = np.empty((zf.size, n_az), bool)
         K.grid_rays(arr, r, c, zf, res, de, dn, start, dcol, drow, tin, tout, t_max, hmax, a,
-                    has_nan, *outs, o_edge)
-        return outs[0], outs[1], o_edge
+                    has_nan, o_tan, o_d, o_edge)
+        return o_tan, o_d, o_edge
     # Only cells within range of the nodes matter: crop (whole-cell shifts
     # keep the arithmetic exact).
     pad = int(math.ceil(t_max)) + 2

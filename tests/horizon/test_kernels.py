@@ -133,7 +133,7 @@ def test_offset_table_equals_trace_ray():
     cols = np.array([25, 40, 2], np.int64)
     zs = np.array([7.0, 20.0, 1.0])
     n, n_az = 3, de.size
-    outs = [np.full((n, n_az), np.nan) for _ in range(5)]
+    outs = [np.full((n, n_az), np.nan) for _ in range(2)]
     edge = np.zeros((n, n_az), bool)
     hmax = float(dsm.max())
     K.grid_rays(dsm, rows, cols, zs, grid.res, de, dn, start, dcol, drow, tin, tout, 18.0,
