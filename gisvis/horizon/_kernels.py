@@ -245,6 +245,31 @@ def _ray_seed(dsm, u0, v0, du, dv, z0, res, t_seed, t_end, a):
     return best
 
 
+@njit(cache=True, inline="always")
+def _side_cells(dsm, r, c, sr, sc, z0, dc, a, evaluate, best, best_d, best_h):
+    """The two side cells ``(r, c + sc)`` and ``(r + sr, c)`` that a ray
+    touches at a cell corner ``dc`` metres away; with ``evaluate``, each
+    in-grid one with data may raise the maximum (strictly).  Returns
+    ``(best, best_d, best_h, nodata_seen)``."""
+    nrow, ncol = dsm.shape
+    nan_seen = False
+    for k in range(2):
+        rr = r if k == 0 else r + sr
+        cc = c + sc if k == 0 else c
+        if rr < 0 or rr >= nrow or cc < 0 or cc >= ncol:
+            continue
+        h = dsm[rr, cc]
+        if h != h:
+            nan_seen = True
+        elif evaluate:
+            num, d = _target(h, z0, dc, dc, a)
+            if num > best * d:
+                best = num / d
+                best_d = d
+                best_h = h
+    return best, best_d, best_h, nan_seen
+
+
 @njit(cache=True)
 def _exit_corner(dsm, u0, v0, du, dv, z0, res, t_leave, a, best, best_d, best_h):
     """Side cells of a ray that leaves the DSM exactly through a cell corner.
@@ -257,7 +282,6 @@ def _exit_corner(dsm, u0, v0, du, dv, z0, res, t_leave, a, best, best_d, best_h)
     """
     if du == 0.0 or dv == 0.0 or t_leave <= CORNER_EPS:
         return best, best_d, best_h
-    nrow, ncol = dsm.shape
     cu = math.floor(u0 + du * t_leave + 0.5)
     cv = math.floor(v0 + dv * t_leave + 0.5)
     # A corner: both grid lines are crossed within CORNER_EPS of the exit.
@@ -267,19 +291,8 @@ def _exit_corner(dsm, u0, v0, du, dv, z0, res, t_leave, a, best, best_d, best_h)
     sr = 1 if dv > 0.0 else -1
     c = int(cu) - 1 if sc > 0 else int(cu)  # the cell the ray leaves from
     r = int(cv) - 1 if sr > 0 else int(cv)
-    dc = t_leave * res
-    for k in range(2):
-        rr = r if k == 0 else r + sr
-        cc = c + sc if k == 0 else c
-        if rr < 0 or rr >= nrow or cc < 0 or cc >= ncol:
-            continue
-        h = dsm[rr, cc]
-        if h == h:
-            num, d = _target(h, z0, dc, dc, a)
-            if num > best * d:
-                best = num / d
-                best_d = d
-                best_h = h
+    best, best_d, best_h, _ = _side_cells(dsm, r, c, sr, sc, z0, t_leave * res, a, True, best,
+                                          best_d, best_h)
     return best, best_d, best_h
 
 
@@ -550,21 +563,9 @@ def _trace_core(dsm, u0, v0, z0, res, de, dn, t_max, dh_max, a, has_nan, nan_r, 
             break  # a corner at the DSM's edge is left to _exit_corner
         if abs(tmx - tmy) <= CORNER_EPS and t_out > CORNER_EPS:
             # Corner: the two side cells are touched at the corner point.
-            for k in range(2):
-                rr = r if k == 0 else r + sr
-                cc = c + sc if k == 0 else c
-                if rr < 0 or rr >= nrow or cc < 0 or cc >= ncol:
-                    continue
-                h = dsm[rr, cc]
-                if h != h:
-                    edge = True
-                elif not scan_only:
-                    dc = t_out * res
-                    num, d = _target(h, z0, dc, dc, a)
-                    if num > best * d:
-                        best = num / d
-                        best_d = d
-                        best_h = h
+            best, best_d, best_h, nan_seen = _side_cells(dsm, r, c, sr, sc, z0, t_out * res, a,
+                                                         not scan_only, best, best_d, best_h)
+            edge = edge or nan_seen
         if abs(tmx - tmy) <= CORNER_EPS:
             c += sc
             r += sr
