@@ -1216,28 +1216,33 @@ def _double(buf, s):
 
 
 @njit(cache=True, parallel=True)
-def window_max_sq(a, w):
-    """``out[r, c] = max(a[r:r+w, c:c+w])`` (clipped to the array), NaN ignored.
-
-    Same shape as ``a``; ``-inf`` where a window holds no number.  Doubling
-    (sparse-table) passes, so the cost grows with ``log2(w)``, not ``w``.
-    """
-    nrow, ncol = a.shape
-    tmp = np.empty((nrow, ncol))
-    out = np.empty((nrow, ncol))
-    p = _pow2_below(w)
-    for r in prange(nrow):
-        buf = np.empty(ncol)
-        for c in range(ncol):
-            h = a[r, c]
-            buf[c] = h if h == h else -np.inf
-        s = 1
-        while s < p:
-            _double(buf, s)
-            s *= 2
-        _row_emit(buf, w, p, tmp[r])
-    _col_windows(tmp, w, out)
-    return out
+def _widen(small, w_s, w_b, tmp, out):
+    """``out[r, c]`` = max of ``small`` (windows of ``w_s``) over offsets
+    ``0, w_s, 2 w_s, ..., w_b - w_s`` in both axes, clipped: windows of
+    ``w_b >= w_s``.  ``tmp`` (same shape) is scratch."""
+    nr, nc = small.shape
+    n_off = (w_b + w_s - 1) // w_s
+    for r in prange(nr):
+        src = small[r]
+        row = tmp[r]
+        row[:] = src
+        for i in range(1, n_off):
+            o = min(i * w_s, w_b - w_s)
+            for c in range(nc - o):
+                x = src[c + o]
+                if x > row[c]:
+                    row[c] = x
+    for r in prange(nr):
+        row = out[r]
+        row[:] = tmp[r]
+        for i in range(1, n_off):
+            o = min(i * w_s, w_b - w_s)
+            if r + o < nr:
+                src = tmp[r + o]
+                for c in range(nc):
+                    x = src[c]
+                    if x > row[c]:
+                        row[c] = x
 
 
 @njit(cache=True, parallel=True)
@@ -1246,18 +1251,19 @@ def window_max_pad(a, pad, w_small, w_big, with_nan):
 
     Returns ``(small, big, nan_big)``, each of shape ``(nrow + 2 pad, ncol +
     2 pad)`` in the padded frame (padded cell ``(R, C)`` is ``a[R - pad,
-    C - pad]``): :func:`window_max_sq` of the padded array for windows
-    ``w_small`` and ``w_big`` (``w_small <= w_big``), and, when
-    ``with_nan``, for ``w_big`` over its nodata mask (1.0 where ``a`` is
-    NaN; otherwise a (1, 1) zero).  One pass over ``a`` feeds all three.
+    C - pad]``): ``small[R, C]`` is the maximum of the padded array over
+    rows ``R : R + w_small`` and columns ``C : C + w_small`` (clipped to the
+    frame; NaN ignored; ``-inf`` if none), ``big`` the same for ``w_big``
+    (``w_small <= w_big``), and, when ``with_nan``, ``nan_big`` the
+    ``w_big`` windows of the nodata mask (1.0 where ``a`` is NaN;
+    otherwise a (1, 1) zero).  ``small`` comes from doubling (sparse-table)
+    passes, ``big`` from maxima of a few ``small`` windows.
     """
     nrow, ncol = a.shape
     nr = nrow + 2 * pad
     nc = ncol + 2 * pad
     p1 = _pow2_below(w_small)
-    p2 = _pow2_below(w_big)
     t1 = np.empty((nr, nc))
-    t2 = np.empty((nr, nc))
     tn = np.empty((nr, nc)) if with_nan else np.zeros((1, 1))
     for rr in prange(nr):
         r = rr - pad
@@ -1271,25 +1277,22 @@ def window_max_pad(a, pad, w_small, w_big, with_nan):
                 elif with_nan:
                     nb[c + pad] = 1.0
         s = 1
-        while True:
-            if s == p1:
-                _row_emit(buf, w_small, p1, t1[rr])
-            if s >= p2:
-                break
+        while s < p1:
             _double(buf, s)
             if with_nan:
                 _double(nb, s)
             s *= 2
-        _row_emit(buf, w_big, p2, t2[rr])
+        _row_emit(buf, w_small, p1, t1[rr])
         if with_nan:
-            _row_emit(nb, w_big, p2, tn[rr])
+            _row_emit(nb, w_small, p1, tn[rr])
     small = np.empty((nr, nc))
     big = np.empty((nr, nc))
     _col_windows(t1, w_small, small)
-    _col_windows(t2, w_big, big)
+    _widen(small, w_small, w_big, t1, big)  # t1 is free again: scratch
     if with_nan:
         nan_big = np.empty((nr, nc))
-        _col_windows(tn, w_big, nan_big)
+        _col_windows(tn, w_small, nan_big)
+        _widen(nan_big, w_small, w_big, tn, nan_big)
         return small, big, nan_big
     return small, big, tn
 
@@ -1969,6 +1972,21 @@ def batch_sectors_fast(dsm, hmx, nanf, off, pnr, pnc, us, vs, zs, res, az0s, ste
         sector_station_fast(dsm, hmx, nanf, off, pnr, pnc, us[i], vs[i], zs[i], res, az0s[i],
                             step, n_az, rad, hmax, a, o_tan[i], o_d[i], o_e[i], o_n[i],
                             o_h[i], o_edge[i])
+
+
+@njit(cache=True, parallel=True)
+def tan_to_deg(t):
+    """``t[i] = degrees(atan(t[i]))`` in place (1-D); threads only for large arrays.
+
+    libm's ``atan`` like the brute-force reference (and numpy on AVX2).
+    """
+    n = t.shape[0]
+    if n < 1 << 14:  # a thread launch costs more
+        for i in range(n):
+            t[i] = math.degrees(math.atan(t[i]))
+    else:
+        for i in prange(n):
+            t[i] = math.degrees(math.atan(t[i]))
 
 
 @njit(cache=True)

@@ -31,6 +31,7 @@ from .sweep import (
     _check_options,
     _directions,
     _finite_number,
+    _tan_to_deg,
     horizon_arrays,
     load_dsm,
     meridian_convergence,
@@ -239,7 +240,7 @@ refraction_coeff
             o_tan[bad] = np.nan
             o_d[bad] = np.nan
             o_edge[bad] = False
-        el = np.degrees(np.arctan(o_tan, out=o_tan), out=o_tan)  # in place: o_tan is ours
+        el = _tan_to_deg(o_tan)  # in place: o_tan is ours
         if edge_policy == "zero":
             el = np.where(o_edge, np.maximum(el, 0.0), el)
         elif edge_policy == "unknown":

@@ -161,6 +161,18 @@ def _check_options(step_deg, max_distance_m, mode, edge_policy, north, refractio
     return step, int(round(n)), rad
 
 
+def _tan_to_deg(t):
+    """``degrees(atan(t))``, in place on the C-contiguous float64 array ``t``.
+
+    ``-inf`` gives -90 (nothing seen).  Every path (station, batch, grid)
+    converts through this one kernel, so they agree bit for bit.
+    """
+    if not t.flags.c_contiguous:
+        raise ValueError("_tan_to_deg needs a C-contiguous array")
+    K.tan_to_deg(t.reshape(-1))  # a view: converts t
+    return t
+
+
 def azimuths(step_deg: float = 1.0) -> np.ndarray:
     """Output azimuths ``0, step, ..., 360 - step`` (degrees).
 
@@ -557,7 +569,7 @@ def _ray_one(arr_full, win, grid, bounds, r_off, c_off, rays, nan_near, converge
                         rays.bmax, BLOCK_SHIFT, rays.sbm, rays.sshift, True, o_tan, o_d, o_e,
                         o_n, o_h, o_edge)
     edge = o_edge[0]
-    el = np.degrees(np.arctan(o_tan[0]))  # -inf -> -90: nothing seen
+    el = _tan_to_deg(o_tan[0])
     if edge_policy == "zero":
         el = np.where(edge, np.maximum(el, 0.0), el)
     elif edge_policy == "unknown":
@@ -965,7 +977,7 @@ def _solve(arr, grid, xs, ys, z, hts, given, valid, conv, us, vs, rays, pyr, fas
         if bar is not None:
             bar.close()
 
-    el = np.degrees(np.arctan(o_tan))  # -inf -> -90: nothing seen
+    el = _tan_to_deg(o_tan)  # o_tan is ours: converted in place
     if edge_policy == "zero":
         el = np.where(o_edge, np.maximum(el, 0.0), el)
     elif edge_policy == "unknown":

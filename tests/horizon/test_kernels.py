@@ -346,15 +346,6 @@ def test_suffix_bounded_exit_equals_unbounded(seed, nan_frac):
                 np.testing.assert_array_equal(sd, w)
 
 
-@pytest.mark.parametrize("w", [1, 2, 5, 8, 23, 40, 64])
-def test_window_max_sq_equals_numpy(w):
-    rng = np.random.default_rng(w)
-    a = rng.normal(size=(37, 53))
-    a[rng.random(a.shape) < 0.1] = np.nan
-    a[:4, :9] = np.nan
-    np.testing.assert_array_equal(K.window_max_sq(a, w), _window_max_brute(a, w))
-
-
 def _window_max_brute(a, w):
     ref = np.full(a.shape, -np.inf)
     for r in range(a.shape[0]):
@@ -365,7 +356,8 @@ def _window_max_brute(a, w):
     return ref
 
 
-@pytest.mark.parametrize("pad, w_small, w_big", [(0, 1, 1), (8, 8, 23), (3, 5, 40), (8, 8, 8)])
+@pytest.mark.parametrize("pad, w_small, w_big", [(0, 1, 1), (8, 8, 23), (3, 5, 40), (8, 8, 8),
+                                                 (2, 3, 7), (0, 8, 64), (4, 2, 3)])
 @pytest.mark.parametrize("with_nan", [False, True])
 def test_window_max_pad_equals_explicit_padding(pad, w_small, w_big, with_nan):
     rng = np.random.default_rng(pad + w_big)
