@@ -642,7 +642,8 @@ def _mask_shapes(masks, scale_m):
             [geom_or_none(m.skyline) for m in masks])
 
 
-def skymasks_to_geodataframes(masks, *, scale_m: float = DEFAULT_GLYPH_SCALE_M) -> dict:
+def skymasks_to_geodataframes(masks, *, scale_m: float = DEFAULT_GLYPH_SCALE_M,
+                              layers=LAYERS) -> dict:
     """GeoPackage layers for several masks (all in the CRS of the first).
 
     Parameters
@@ -651,6 +652,8 @@ def skymasks_to_geodataframes(masks, *, scale_m: float = DEFAULT_GLYPH_SCALE_M) 
         Masks sharing one CRS.
     scale_m : float
         Glyph scale (see :meth:`SkyMask.glyph`).
+    layers : sequence of str
+        The layers to build (a subset of :data:`LAYERS`; default all).
 
     Returns
     -------
@@ -666,38 +669,87 @@ def skymasks_to_geodataframes(masks, *, scale_m: float = DEFAULT_GLYPH_SCALE_M) 
     """
     import geopandas as gpd
     import pandas as pd
-    import shapely
     from shapely import Point
 
+    bad = [n for n in layers if n not in LAYERS]
+    if bad:
+        raise ParameterError(f"unknown layer(s) {bad}; choose from {list(LAYERS)}")
     masks, crs = _common_crs(masks)
-    footprints, glyphs, skylines = _mask_shapes(masks, scale_m)
-    attrs = [_station_attrs(m, scale_m) for m in masks]
     out = {}
-    out["skymask_footprint"] = gpd.GeoDataFrame(attrs, geometry=footprints, crs=crs)
-    out["skymask_glyph"] = gpd.GeoDataFrame(attrs, geometry=glyphs, crs=crs)
-    out["skyline"] = gpd.GeoDataFrame(
-        {"station_id": [m.station_id for m in masks]}, geometry=skylines, crs=crs)
-    # One frame from concatenated columns (a frame per station costs more
-    # than the station's rays); same columns, dtypes and index as concatenating
-    # each mask's to_frame() with its station_id in front.
+    if {"skymask_footprint", "skymask_glyph", "skyline", "station"} & set(layers):
+        attrs = [_station_attrs(m, scale_m) for m in masks]
+    if {"skymask_footprint", "skymask_glyph", "skyline"} & set(layers):
+        footprints, glyphs, skylines = _mask_shapes(masks, scale_m)
+        out["skymask_footprint"] = gpd.GeoDataFrame(attrs, geometry=footprints, crs=crs)
+        out["skymask_glyph"] = gpd.GeoDataFrame(attrs, geometry=glyphs, crs=crs)
+        out["skyline"] = gpd.GeoDataFrame(
+            {"station_id": [m.station_id for m in masks]}, geometry=skylines, crs=crs)
+    if "barrier_points" in layers:
+        cols, geoms = _barrier_columns(masks)
+        out["barrier_points"] = gpd.GeoDataFrame(pd.DataFrame(cols), geometry=geoms, crs=crs)
+    if "station" in layers:
+        st = [dict(a, crs_wkt=_crs_wkt(crs)) for a in attrs]
+        out["station"] = gpd.GeoDataFrame(st, geometry=[Point(*m.observer) for m in masks],
+                                          crs=crs)
+    return {n: out[n] for n in layers}
+
+
+def _barrier_columns(masks):
+    """``(columns, points)`` of the barrier-point layer of ``masks``.
+
+    One set of concatenated columns (a frame per station costs more than the
+    station's rays): ``station_id`` and :data:`_FRAME_COLUMNS`, and a Point Z
+    per azimuth (None where the point is unknown).
+    """
+    import shapely
+
     ids = np.empty(len(masks), dtype=object)
     ids[:] = [m.station_id for m in masks]
     cols = {"station_id": np.repeat(ids, [m.n for m in masks])}
     for k in _FRAME_COLUMNS:
         cols[k] = np.concatenate([getattr(m, k) for m in masks])
-    bp = pd.DataFrame(cols)
-    xyz = bp[["x_m", "y_m", "z_m"]].to_numpy(np.float64)
-    geoms = shapely.points(xyz)  # vectorised: one Point Z per azimuth
+    xyz = np.column_stack([cols["x_m"], cols["y_m"], cols["z_m"]]).astype(np.float64)
+    geoms = shapely.points(xyz)  # vectorised
     geoms[~np.isfinite(xyz).all(axis=1)] = None
-    out["barrier_points"] = gpd.GeoDataFrame(bp, geometry=geoms, crs=crs)
-    st = [dict(a, crs_wkt=_crs_wkt(crs)) for a in attrs]
-    out["station"] = gpd.GeoDataFrame(st, geometry=[Point(*m.observer) for m in masks], crs=crs)
-    return out
+    return cols, geoms
+
+
+def _stream_barrier_points(path: Path, mask_lists, crs, layer: str) -> int:
+    """Write the barrier-point layer of every mask in ``mask_lists`` (an
+    iterable of mask lists) as one new layer of ``path``, in one GDAL session.
+
+    Streaming keeps memory to one list while GDAL builds the spatial index
+    once at the end: appending to a layer that has one fires its R-tree
+    triggers row by row, 2-3x slower.  Same columns, types and geometry as
+    :func:`skymasks_to_geodataframes`.  Returns the number of rows.
+    """
+    import pyarrow as pa
+    import shapely
+    from pyogrio.raw import write_arrow
+
+    fields = [pa.field("station_id", pa.string())]
+    fields += [pa.field(k, pa.bool_() if k == "edge" else pa.float64()) for k in _FRAME_COLUMNS]
+    schema = pa.schema(fields + [pa.field("geom", pa.binary())])
+    n_rows = [0]
+
+    def batches():
+        for masks in mask_lists:
+            if not masks:
+                continue
+            cols, geoms = _barrier_columns(masks)
+            cols["geom"] = shapely.to_wkb(geoms)  # None stays null
+            n_rows[0] += len(geoms)
+            yield pa.record_batch([pa.array(cols[f.name], f.type) for f in schema],
+                                  schema=schema)
+
+    write_arrow(pa.RecordBatchReader.from_batches(schema, batches()), path, layer=layer,
+                driver="GPKG", geometry_name="geom", geometry_type="Point Z",
+                crs=_crs_wkt(crs), append=path.exists())
+    return n_rows[0]
 
 
 def _append_layers(path: Path, layers: dict, layer_prefix: str, append: bool):
-    for name in LAYERS:
-        gdf = layers[name]
+    for name, gdf in layers.items():
         gdf.to_file(path, layer=layer_prefix + name, driver="GPKG", engine="pyogrio",
                     mode="a" if (append or path.exists()) else "w")
 

@@ -70,7 +70,7 @@ _Z_ALIASES = ("z_m", "z", "elevation", "elev", "altitude", "alt")
 _H_ALIASES = ("height_m", "height", "observer_height_m", "obs_h_m", "antenna_height",
               "ant_height", "hgt")
 _MANIFEST_VERSION = 2  # 2: chunk hashes
-_FLUSH_ROWS = 200_000  # barrier points buffered before a GeoPackage append
+_FLUSH_STATIONS = 2_000  # stations buffered before a GeoPackage append of their polygons
 
 
 def _pick(columns, aliases):
@@ -620,8 +620,8 @@ def pd_records(df):
 
 def _assemble(output, ck, st, src, stations, kw, chunk_size, scale_m, dsm_id, overwrite):
     """Write the GeoPackage from the recorded chunks, each station once (atomic)."""
-    from ..skymask import DEFAULT_GLYPH_SCALE_M, LAYERS, _append_layers, _gpkg_add_metadata
-    from ..skymask import skymasks_to_geodataframes
+    from ..skymask import (DEFAULT_GLYPH_SCALE_M, LAYERS, _append_layers, _gpkg_add_metadata,
+                           _stream_barrier_points, skymasks_to_geodataframes)
 
     scale_m = DEFAULT_GLYPH_SCALE_M if scale_m is None else scale_m
     ids = st["station_id"].to_numpy()
@@ -629,25 +629,36 @@ def _assemble(output, ck, st, src, stations, kw, chunk_size, scale_m, dsm_id, ov
                          "glyph_scale_m": scale_m},
                         [p for p in (src.path, stations) if isinstance(p, (str, os.PathLike))])
     record["dsm"] = dsm_id
-    seen, wanted = set(), set(ids)
+    wanted = set(ids)
     if output.suffix.lower() == ".parquet":  # GeoParquet: one row per station (gisvis.scale)
         from ..scale.geoparquet import assemble_horizon_parquet
         return assemble_horizon_parquet(output, ck, wanted, record, scale_m, overwrite)
+
+    def mask_lists(seen):
+        """Each recorded chunk's masks, each station once."""
+        for name in sorted(ck.chunks, key=int):
+            ms = []
+            for m in _masks_from_npz(io.BytesIO(ck.read_part(name))):
+                if m.station_id not in seen and m.station_id in wanted:
+                    seen.add(m.station_id)
+                    ms.append(m)
+            yield ms
+
+    small = [n for n in LAYERS if n != "barrier_points"]  # one row per station
     with atomic_output(output, overwrite) as tmp:
+        seen = set()
         buf = []
 
         def flush():
             if buf:
-                _append_layers(tmp, skymasks_to_geodataframes(buf, scale_m=scale_m), "",
-                               append=tmp.exists())
+                _append_layers(tmp, skymasks_to_geodataframes(buf, scale_m=scale_m,
+                                                              layers=small), "", tmp.exists())
+                crs.append(buf[0].crs)
                 buf.clear()
-        for name in sorted(ck.chunks, key=int):
-            for m in _masks_from_npz(io.BytesIO(ck.read_part(name))):
-                if m.station_id not in seen and m.station_id in wanted:
-                    seen.add(m.station_id)
-                    buf.append(m)
-            # few large appends: each GeoPackage write call has a fixed cost
-            if sum(m.n for m in buf) >= _FLUSH_ROWS:
+        crs = []
+        for ms in mask_lists(seen):
+            buf.extend(ms)
+            if len(buf) >= _FLUSH_STATIONS:  # few appends: each write call has a fixed cost
                 flush()
         flush()
         if not tmp.exists():
@@ -656,4 +667,6 @@ def _assemble(output, ck, st, src, stations, kw, chunk_size, scale_m, dsm_id, ov
         if missing:  # cannot happen unless the manifest was edited by hand
             raise CheckpointError(f"{len(missing)} station(s) missing from the checkpoint: "
                                   f"{_list_ids(sorted(missing))}")
+        # The big layer in a second pass over the chunks, streamed in one session.
+        _stream_barrier_points(tmp, mask_lists(set()), crs[0], "barrier_points")
         _gpkg_add_metadata(tmp, record, list(LAYERS))

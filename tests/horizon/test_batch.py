@@ -139,6 +139,47 @@ def test_layers_counts_crs_and_provenance(tmp_path, dsm_path, stations_csv):
     assert not work_dir_for(out).exists()
 
 
+def test_streamed_barrier_points_equal_the_geopandas_layer(tmp_path, dsm_path, stations_csv,
+                                                           station_table, monkeypatch):
+    """The batch streams its big layer through Arrow; it must read back like the
+    GeoDataFrame that skymasks_to_geodataframes builds from masks computed in
+    memory on the whole DSM, and every layer keeps an R-tree spatial index."""
+    import sqlite3
+
+    import pyogrio
+
+    from gisvis.skymask import skymasks_to_geodataframes
+
+    monkeypatch.setattr(B, "_FLUSH_STATIONS", 7)  # the small layers in several appends
+    out = run(dsm_path, stations_csv, tmp_path / "out.gpkg", step_deg=3.0)
+    assert sorted(by_id(out)) == sorted(station_table["Name"])
+    whole = (scene(), GRID)
+    masks = [compute_horizon(whole, r.Easting, r.Northing, max_distance_m=MAXD, step_deg=3.0,
+                             station_id=r.Name) for r in station_table.itertuples()]
+    ref = skymasks_to_geodataframes(masks, layers=["barrier_points"])["barrier_points"]
+    got = pyogrio.read_dataframe(out, layer="barrier_points")
+    got = got.sort_values(["station_id", "az_deg"], kind="stable").reset_index(drop=True)
+    ref = ref.sort_values(["station_id", "az_deg"], kind="stable").reset_index(drop=True)
+    assert list(got.columns) == list(ref.columns)
+    for c in ref.columns.drop("geometry"):
+        assert got[c].dtype == ref[c].dtype, c
+        np.testing.assert_array_equal(got[c].to_numpy(), ref[c].to_numpy())
+    assert got.geometry.isna().sum() == ref.geometry.isna().sum()
+    ok = ~ref.geometry.isna().to_numpy()
+    assert got.geometry[ok].has_z.all()
+    np.testing.assert_array_equal(got.geometry[ok].get_coordinates(include_z=True).to_numpy(),
+                                  ref.geometry[ok].get_coordinates(include_z=True).to_numpy())
+    con = sqlite3.connect(out)
+    try:
+        idx = {r[0] for r in con.execute("SELECT table_name FROM gpkg_extensions "
+                                         "WHERE extension_name = 'gpkg_rtree_index'")}
+        n_bp = con.execute("SELECT count(*) FROM rtree_barrier_points_geom").fetchone()[0]
+    finally:
+        con.close()
+    assert idx == set(LAYERS)
+    assert n_bp == int(ok.sum())
+
+
 def test_windows_are_bounded(tmp_path, dsm_path, stations_csv, monkeypatch):
     seen = []
     orig = B._DSM.read
