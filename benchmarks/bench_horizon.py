@@ -119,6 +119,43 @@ def grass_seconds(tif, epsg, xs, ys, step_deg=1.0, max_distance_m=300.0):
     return np.array(ts) if len(ts) == np.atleast_1d(xs).size else None
 
 
+def whitebox_seconds(dsm, grid, xs, ys, max_distance_m=300.0):
+    """Wall time per station of whitebox-workflows ``skyline_analysis`` (1 deg
+    steps, eye 1.5 m above the DSM), all stations in one call on a raster read
+    beforehand, or None when whitebox-workflows is not installed.
+
+    It reads only plain (untiled, uncompressed) GeoTIFFs correctly, so the DSM
+    is written as one first (excluded from the time, like the raster read).
+    """
+    try:
+        import whitebox_workflows as wbw
+    except ImportError:
+        return None
+    import tempfile
+
+    import geopandas as gpd
+    import rasterio
+    import shapely
+
+    with tempfile.TemporaryDirectory() as tmp:
+        tif, pts = Path(tmp, "dsm.tif"), Path(tmp, "pts.shp")
+        with rasterio.open(tif, "w", driver="GTiff", width=grid.width, height=grid.height,
+                           count=1, dtype="float32", crs=grid.crs.to_wkt(), nodata=-9999.0,
+                           transform=grid.transform) as dst:
+            dst.write(np.where(np.isnan(dsm), -9999.0, dsm).astype(np.float32), 1)
+        gpd.GeoDataFrame({"id": np.arange(len(xs))}, geometry=shapely.points(xs, ys),
+                         crs=grid.crs).to_file(pts)
+        env = wbw.WbEnvironment()
+        env.verbose = False
+        ras, vec = env.read_raster(str(tif)), env.read_vector(str(pts))
+        t = time.perf_counter()
+        env.skyline_analysis(ras, vec, max_dist=max_distance_m, observer_hgt_offset=1.5,
+                             output_as_polygons=False, az_fraction=1.0,
+                             output_path=str(Path(tmp, "sky.shp")),
+                             report_path=str(Path(tmp, "report.html")))
+        return (time.perf_counter() - t) / len(xs)
+
+
 def street_points(dsm, grid, k, seed=1):
     """Random ground-level points (lowest 40 % of the heights) away from the border."""
     rng = np.random.default_rng(seed)
@@ -271,6 +308,7 @@ def main(argv=None):
     suffix = []
     engine_rows = []
     grass_rows = []
+    wbw_rows = []
     e2e = []
     for name, (dsm, grid), tif, epsg in scenes():
         xs, ys = street_points(dsm, grid, n_batch)
@@ -330,6 +368,9 @@ def main(argv=None):
         ts = best_of(lambda: [compute_horizon((dsm, grid), xs[2 + i], ys[2 + i], mode="sector")
                               for i in range(ns)], reps=2) / ns
         tgr = grass_seconds(tif, epsg, sx[:ng], sy[:ng])
+        twb = whitebox_seconds(dsm, grid, sx[:ng], sy[:ng])
+        if twb is not None:
+            wbw_rows.append((name, ng, twb, t1g.mean()))
         if tgr is not None:
             grass_rows.append((name, tgr, t1g))
             tgr = tgr.sum() / ng
@@ -402,6 +443,10 @@ def main(argv=None):
               + ", ".join(f"{a * 1e3:.0f}/{b * 1e3:.2f} ms = {a / b:.0f}x"
                           for a, b in zip(tgr, t1g))
               + f"; all {tgr.sum() / t1g.sum():.0f}x")
+    for name, ng, twb, t1g in wbw_rows:
+        print(f"whitebox-workflows skyline_analysis / HorizonEngine per station, {name} "
+              f"({ng} stations in one call): {twb * 1e3:.0f}/{t1g * 1e3:.2f} ms = "
+              f"{twb / t1g:.0f}x")
     print("\nbefore (previous kernels, _fast=False) / after, same process:")
     hdr2 = (f"{'scene':<26}{'1 st old':>10}{'new':>8}{'x':>6}{'batch old':>11}{'new':>8}"
             f"{'x':>6}{'grid old':>10}{'new':>8}{'x':>6}{'sector old':>12}{'new':>9}{'x':>6}")
