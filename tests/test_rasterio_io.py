@@ -3,6 +3,7 @@ import json
 import numpy as np
 import pytest
 import rasterio
+from rasterio.transform import Affine
 
 from gisvis.errors import CRSError, InputFormatError, OutputExistsError
 from gisvis.grid import Grid, to_crs
@@ -70,7 +71,7 @@ def test_corrupt_raster(tmp_path, grid):
 def test_raster_without_crs_read(tmp_path):
     p = tmp_path / "nocrs.tif"
     with rasterio.open(p, "w", driver="GTiff", width=3, height=3, count=1, dtype="float32",
-                       transform=rasterio.transform.from_origin(0, 3, 1, 1)) as dst:
+                       transform=Affine(1, 0, 0, 0, -1, 3)) as dst:  # from_origin warns
         dst.write(np.zeros((1, 3, 3), np.float32))
     with pytest.raises(CRSError, match="no CRS"):
         read_raster(p)
