@@ -126,14 +126,14 @@ def near_nan_cells(nan_r, nan_c, u0, v0, t_max, out_r, out_c):
 
 @njit(cache=True)
 def trace_ray(dsm, u0, v0, z0, res, de, dn, t_max, dh_max, a, has_nan, nan_r, nan_c,
-              n_nan, bmax, bshift):
+              n_nan):
     """Exact horizon of one ray by cell-by-cell traversal (Amanatides-Woo).
 
     :func:`_trace_core` without the per-ray suffix bound; see there.
     """
     dummy = np.zeros(1)
     return _trace_core(dsm, u0, v0, z0, res, de, dn, t_max, dh_max, a, has_nan, nan_r, nan_c,
-                       n_nan, bmax, bshift, np.zeros((1, 1)), 0, dummy, dummy, dummy, -1.0)
+                       n_nan, np.zeros((1, 1)), 0, dummy, dummy, dummy, -1.0)
 
 
 @njit(cache=True)
@@ -363,7 +363,7 @@ def _chunk_flat(dsf, base, z0, m0, m1, tin, tout, din, dout, doff, t_end, res, b
 
 @njit(cache=True)
 def _trace_core(dsm, u0, v0, z0, res, de, dn, t_max, dh_max, a, has_nan, nan_r, nan_c,
-                n_nan, bmax, bshift, sbm, sshift, s_t, s_m, s_u, t_seed):
+                n_nan, sbm, sshift, s_t, s_m, s_u, t_seed):
     """Exact horizon of one ray by cell-by-cell traversal (Amanatides-Woo).
 
     Parameters are in cell units except ``z0``/``dh_max`` (metres) and ``res``
@@ -383,11 +383,6 @@ def _trace_core(dsm, u0, v0, z0, res, de, dn, t_max, dh_max, a, has_nan, nan_r, 
     ``nan_r[:n_nan], nan_c[:n_nan]`` of nodata cells in range when
     ``n_nan >= 0``, else by scanning on.
 
-    With ``bshift > 0``, ``bmax`` holds the maximum height of each block of
-    ``2**bshift`` x ``2**bshift`` cells (+inf where it holds nodata): the ray
-    jumps over every block none of whose cells can rise above the current
-    maximum (exact, like the early exit).
-
     With ``sshift > 0``, ``sbm`` holds the maximum height (nodata ignored) of
     each block of ``2**sshift`` cells: the early exit then uses the maximum
     of the blocks still ahead on the ray (:func:`ray_block_suffix`, scratch
@@ -404,9 +399,6 @@ def _trace_core(dsm, u0, v0, z0, res, de, dn, t_max, dh_max, a, has_nan, nan_r, 
     same result, same ties); ``<= 0`` starts from ``-inf``.
     """
     nrow, ncol = dsm.shape
-    bsize = 1 << bshift
-    nbc = bmax.shape[1]
-    cur_b = -1
     du = de
     dv = -dn
     c, sc, tmx, tdx, tlx = _setup_axis(u0, du, ncol)
@@ -434,51 +426,6 @@ def _trace_core(dsm, u0, v0, z0, res, de, dn, t_max, dh_max, a, has_nan, nan_r, 
     t_in = 0.0
     while True:
         t_out = tmx if tmx < tmy else tmy
-        if bshift > 0 and not scan_only and t_in > CORNER_EPS:
-            br = r >> bshift
-            bc = c >> bshift
-            bid = br * nbc + bc
-            if bid != cur_b:
-                cur_b = bid
-                bm = bmax[br, bc] - z0
-                # When does the ray leave this block?
-                tex = np.inf
-                if sc > 0:
-                    tex = tmx + ((bc << bshift) + bsize - 1 - c) * tdx
-                elif sc < 0:
-                    tex = tmx + (c - (bc << bshift)) * tdx
-                tey = np.inf
-                if sr > 0:
-                    tey = tmy + ((br << bshift) + bsize - 1 - r) * tdy
-                elif sr < 0:
-                    tey = tmy + (r - (br << bshift)) * tdy
-                tb = tex if tex < tey else tey
-                if bm > 0.0:
-                    skip = bm <= best * (t_in * res)
-                else:
-                    skip = bm <= best * ((tb if tb < t_end else t_end) * res)
-                if skip:
-                    if tb >= t_end - CORNER_EPS:
-                        break  # the ray ends in this block
-                    # Jump to the block's last cell on the ray.
-                    lim = tb - CORNER_EPS
-                    kx = 0
-                    if tmx < lim:
-                        kx = int(math.ceil((lim - tmx) / tdx))
-                    ky = 0
-                    if tmy < lim:
-                        ky = int(math.ceil((lim - tmy) / tdy))
-                    if kx + ky > 0:
-                        lx = tmx + (kx - 1) * tdx if kx > 0 else 0.0
-                        ly = tmy + (ky - 1) * tdy if ky > 0 else 0.0
-                        if kx > 0:  # (0 * inf would be NaN)
-                            c += sc * kx
-                            tmx += kx * tdx
-                        if ky > 0:
-                            r += sr * ky
-                            tmy += ky * tdy
-                        t_in = lx if lx > ly else ly
-                        t_out = tmx if tmx < tmy else tmy
         if t_in > CORNER_EPS:  # cells touching the observer are skipped
             h = dsm[r, c]
             if h != h:
@@ -590,7 +537,7 @@ def _trace_core(dsm, u0, v0, z0, res, de, dn, t_max, dh_max, a, has_nan, nan_r, 
 
 @njit(cache=True)
 def trace(dsm, u0, v0, z0, res, de, dn, t_max, dh_max, a, has_nan, nan_r, nan_c, n_nan,
-          bmax, bshift, sbm, sshift, s_t, s_m, s_u, t_seed):
+          sbm, sshift, s_t, s_m, s_u, t_seed):
     """:func:`trace_ray` with closed cells also for rays along a grid line.
 
     A ray running exactly along a cell edge touches the cells on both sides;
@@ -598,17 +545,17 @@ def trace(dsm, u0, v0, z0, res, de, dn, t_max, dh_max, a, has_nan, nan_r, nan_c,
     """
     if de == 0.0 and abs(u0 - math.floor(u0 + 0.5)) <= LINE_EPS:
         p = _trace_core(dsm, u0 - LINE_NUDGE, v0, z0, res, de, dn, t_max, dh_max, a, has_nan,
-                       nan_r, nan_c, n_nan, bmax, bshift, sbm, sshift, s_t, s_m, s_u, t_seed)
+                       nan_r, nan_c, n_nan, sbm, sshift, s_t, s_m, s_u, t_seed)
         q = _trace_core(dsm, u0 + LINE_NUDGE, v0, z0, res, de, dn, t_max, dh_max, a, has_nan,
-                       nan_r, nan_c, n_nan, bmax, bshift, sbm, sshift, s_t, s_m, s_u, t_seed)
+                       nan_r, nan_c, n_nan, sbm, sshift, s_t, s_m, s_u, t_seed)
     elif dn == 0.0 and abs(v0 - math.floor(v0 + 0.5)) <= LINE_EPS:
         p = _trace_core(dsm, u0, v0 - LINE_NUDGE, z0, res, de, dn, t_max, dh_max, a, has_nan,
-                       nan_r, nan_c, n_nan, bmax, bshift, sbm, sshift, s_t, s_m, s_u, t_seed)
+                       nan_r, nan_c, n_nan, sbm, sshift, s_t, s_m, s_u, t_seed)
         q = _trace_core(dsm, u0, v0 + LINE_NUDGE, z0, res, de, dn, t_max, dh_max, a, has_nan,
-                       nan_r, nan_c, n_nan, bmax, bshift, sbm, sshift, s_t, s_m, s_u, t_seed)
+                       nan_r, nan_c, n_nan, sbm, sshift, s_t, s_m, s_u, t_seed)
     else:
         return _trace_core(dsm, u0, v0, z0, res, de, dn, t_max, dh_max, a, has_nan, nan_r,
-                         nan_c, n_nan, bmax, bshift, sbm, sshift, s_t, s_m, s_u, t_seed)
+                         nan_c, n_nan, sbm, sshift, s_t, s_m, s_u, t_seed)
     edge = p[3] or q[3]
     if q[0] > p[0] or (q[0] == p[0] and q[1] < p[1]):
         return q[0], q[1], q[2], edge
@@ -690,7 +637,7 @@ def block_nodata_cells(dsm, shift, bcnt):
 
 @njit(cache=True)
 def _station_rays(dsm, u0, v0, z0, res, dir_e, dir_n, t_max, hmax, a, has_nan, nan_r, nan_c,
-                  bmax, bshift, sbm, sshift, seeded, o_tan, o_d, o_e, o_n, o_h, o_edge):
+                  sbm, sshift, seeded, o_tan, o_d, o_e, o_n, o_h, o_edge):
     cap = int(1.5 * t_max / (1 << sshift)) + 16
     s_t = np.empty(cap)
     s_m = np.empty(cap)
@@ -707,7 +654,7 @@ def _station_rays(dsm, u0, v0, z0, res, dir_e, dir_n, t_max, hmax, a, has_nan, n
         # The neighbouring azimuth's obstruction, a few cells over, seeds the
         # maximum (a valid lower bound: see _ray_seed).
         t, d, h, e = trace(dsm, u0, v0, z0, res, de, dn, t_max, hmax - z0, a, has_nan,
-                           near_r, near_c, n_nan, bmax, bshift, sbm, sshift, s_t, s_m, s_u,
+                           near_r, near_c, n_nan, sbm, sshift, s_t, s_m, s_u,
                            t_seed)
         t_seed = d / res if seeded and d == d else -1.0
         o_tan[k] = t
@@ -720,7 +667,7 @@ def _station_rays(dsm, u0, v0, z0, res, dir_e, dir_n, t_max, hmax, a, has_nan, n
 
 @njit(cache=True, parallel=True)
 def batch_rays(dsm, us, vs, zs, res, dir_e, dir_n, dir_idx, t_max, hmax, a, has_nan,
-               nan_r, nan_c, bmax, bshift, sbm, sshift, seeded, o_tan, o_d, o_e, o_n, o_h,
+               nan_r, nan_c, sbm, sshift, seeded, o_tan, o_d, o_e, o_n, o_h,
                o_edge):
     """Ray-mode horizons of many stations; stations run in parallel.
 
@@ -734,13 +681,13 @@ def batch_rays(dsm, us, vs, zs, res, dir_e, dir_n, dir_idx, t_max, hmax, a, has_
             continue
         j = dir_idx[i]
         _station_rays(dsm, us[i], vs[i], zs[i], res, dir_e[j], dir_n[j], t_max, hmax, a,
-                      has_nan, nan_r, nan_c, bmax, bshift, sbm, sshift, seeded, o_tan[i],
+                      has_nan, nan_r, nan_c, sbm, sshift, seeded, o_tan[i],
                       o_d[i], o_e[i], o_n[i], o_h[i], o_edge[i])
 
 
 @njit(cache=True)
 def batch_rays_serial(dsm, us, vs, zs, res, dir_e, dir_n, dir_idx, t_max, hmax, a,
-                      has_nan, nan_r, nan_c, bmax, bshift, sbm, sshift, seeded, o_tan, o_d,
+                      has_nan, nan_r, nan_c, sbm, sshift, seeded, o_tan, o_d,
                       o_e, o_n, o_h, o_edge):
     """Serial :func:`batch_rays`, for a handful of stations."""
     for i in range(us.shape[0]):
@@ -748,7 +695,7 @@ def batch_rays_serial(dsm, us, vs, zs, res, dir_e, dir_n, dir_idx, t_max, hmax, 
             continue
         j = dir_idx[i]
         _station_rays(dsm, us[i], vs[i], zs[i], res, dir_e[j], dir_n[j], t_max, hmax, a,
-                      has_nan, nan_r, nan_c, bmax, bshift, sbm, sshift, seeded, o_tan[i],
+                      has_nan, nan_r, nan_c, sbm, sshift, seeded, o_tan[i],
                       o_d[i], o_e[i], o_n[i], o_h[i], o_edge[i])
 
 

@@ -307,24 +307,10 @@ def observer_z(dsm, grid, x, y):
     return np.where(inside, z, np.nan)
 
 
-# Rays can jump over 2**BLOCK_SHIFT square blocks that cannot raise their
-# horizon (exact; tested).  Off: 3-5x slower on the benchmark scenes (block
-# shifts 2-4): the per-ray bookkeeping costs more than the cells it skips.
-BLOCK_SHIFT = 0
 # Ray-mode early exits use the maximum height of the 2**SUFFIX_SHIFT square
 # blocks still ahead on each ray instead of the window's maximum (exact;
 # tested).  0 turns this off (the benchmark compares both).
 SUFFIX_SHIFT = 5
-
-
-def block_max(dsm, shift):
-    """Maximum height of each ``2**shift`` square block of cells (+inf if it holds nodata)."""
-    b = 1 << shift
-    nrow, ncol = dsm.shape
-    nbr, nbc = -(-nrow // b), -(-ncol // b)
-    pad = np.full((nbr * b, nbc * b), -np.inf)
-    pad[:nrow, :ncol] = np.where(np.isnan(dsm), np.inf, dsm)
-    return np.ascontiguousarray(pad.reshape(nbr, b, nbc, b).max(axis=(1, 3)))
 
 
 def _pyramid_levels(shape):
@@ -420,7 +406,6 @@ class _RayData:
     has_nan: bool
     nan_r: np.ndarray
     nan_c: np.ndarray
-    bmax: np.ndarray
 
 
 _NO_CELLS = np.zeros(0, np.int64)
@@ -470,8 +455,7 @@ def _ray_data_inf(arr, sshift):
         nan_r = nan_c = _NO_CELLS
         if has_nan:
             nan_r, nan_c = K.nan_cells(arr, n_nan)
-    bmax = block_max(arr, BLOCK_SHIFT) if BLOCK_SHIFT > 0 else np.zeros((1, 1))
-    return _RayData(sbm, sshift, hmax, has_nan, nan_r, nan_c, bmax), n_inf
+    return _RayData(sbm, sshift, hmax, has_nan, nan_r, nan_c), n_inf
 
 
 def _max_height(arr):
@@ -566,7 +550,7 @@ def _ray_one(arr_full, win, grid, bounds, r_off, c_off, rays, nan_near, converge
     o_edge = np.zeros((1, n_az), bool)
     K.batch_rays_serial(win, np.array([u]), np.array([v]), np.array([z0]), res, de, dn,
                         np.zeros(1, np.int64), t_max, rays.hmax, a, has_nan, nan_r, nan_c,
-                        rays.bmax, BLOCK_SHIFT, rays.sbm, rays.sshift, True, o_tan, o_d, o_e,
+                        rays.sbm, rays.sshift, True, o_tan, o_d, o_e,
                         o_n, o_h, o_edge)
     edge = o_edge[0]
     el = _tan_to_deg(o_tan[0])
@@ -759,7 +743,7 @@ class HorizonEngine:
             win, r_off, c_off = _window(arr, uu, vv, np.isfinite(uu) & np.isfinite(vv),
                                         rad / res)
             pyr = K.build_pyramid(win, _pyramid_levels(win.shape))
-            rays = _RayData(None, 0, _max_height(win), False, _NO_CELLS, _NO_CELLS, None)
+            rays = _RayData(None, 0, _max_height(win), False, _NO_CELLS, _NO_CELLS)
         conv = np.zeros(xs.size)
         if north == "true":
             if grid.crs is None:
@@ -872,7 +856,7 @@ def horizon_arrays(dsm, xs, ys, *, zs=None, heights=None, observer_height_m: flo
         vs = np.where(valid, vs - r_off, 0.0)
         if mode == "sector":
             pyr = K.build_pyramid(arr, _pyramid_levels(arr.shape))
-            rays = _RayData(None, 0, _max_height(arr), False, _NO_CELLS, _NO_CELLS, None)
+            rays = _RayData(None, 0, _max_height(arr), False, _NO_CELLS, _NO_CELLS)
     else:
         hmax = float(arr.max())
         has_nan = math.isnan(hmax)
@@ -882,8 +866,7 @@ def horizon_arrays(dsm, xs, ys, *, zs=None, heights=None, observer_height_m: flo
             hmax = float(np.nanmax(arr)) if not nan_mask.all() else 0.0
             nan_r, nan_c = (np.ascontiguousarray(v, dtype=np.int64)
                             for v in np.nonzero(nan_mask))
-        bmax = block_max(arr, BLOCK_SHIFT) if BLOCK_SHIFT > 0 else np.zeros((1, 1))
-        rays = _RayData(np.zeros((1, 1)), 0, hmax, has_nan, nan_r, nan_c, bmax)
+        rays = _RayData(np.zeros((1, 1)), 0, hmax, has_nan, nan_r, nan_c)
     return _solve(arr, grid, xs, ys, z, hts, given, valid, conv, us, vs, rays, pyr, _fast,
                   step, n_az, rad, mode, edge_policy, north, curvature, refraction_coeff,
                   observer_height_m, progress, chunk_size)
@@ -958,7 +941,7 @@ def _solve(arr, grid, xs, ys, z, hts, given, valid, conv, us, vs, rays, pyr, fas
                 kern = K.batch_rays if e - s >= 8 else K.batch_rays_serial
                 kern(arr, us[sl].copy(), vs[sl].copy(), zc, res, de, dn,
                      np.ascontiguousarray(idx[sl]), rad / res, rays.hmax, a, rays.has_nan,
-                     rays.nan_r, rays.nan_c, rays.bmax, BLOCK_SHIFT, rays.sbm, rays.sshift,
+                     rays.nan_r, rays.nan_c, rays.sbm, rays.sshift,
                      bool(fast), o_tan[sl], o_d[sl], o_e[sl], o_n[sl], o_h[sl], o_edge[sl])
             elif fast:
                 kern = K.batch_sectors_fast if e - s >= 8 else K.batch_sectors_fast_serial

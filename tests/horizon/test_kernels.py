@@ -9,10 +9,10 @@ from gisvis.grid import Grid
 from gisvis.horizon import _kernels as K
 from gisvis.horizon import _reference as R
 from gisvis.horizon import compute_horizon
-from gisvis.horizon.sweep import _directions, block_max
+from gisvis.horizon.sweep import _directions
 
 NONE = np.zeros(0, np.int64)
-NOB = np.zeros((1, 1))  # no block maxima: bshift 0
+NOB = np.zeros((1, 1))  # no suffix block maxima: sshift 0
 
 
 def _scene(seed, shape=(40, 46), res=0.5, nan_frac=0.0):
@@ -85,19 +85,13 @@ def test_early_exit_is_exact():
     x, y = _observer(dsm, grid, np.random.default_rng(9))
     v, u = grid.rowcol(x, y)
     de, dn = _directions(np.radians(np.arange(0, 360, 7.0)))
-    bmax = block_max(dsm, 3)
     for k in range(de.size):
         fast = K.trace_ray(dsm, u, v, 3.0, grid.res, de[k], dn[k], 40.0,
-                           np.nanmax(dsm) - 3.0, 0.0, False, NONE, NONE, -1, NOB, 0)
+                           np.nanmax(dsm) - 3.0, 0.0, False, NONE, NONE, -1)
         # hmax = +inf disables the early exit.
         slow = K.trace_ray(dsm, u, v, 3.0, grid.res, de[k], dn[k], 40.0, np.inf, 0.0, False,
-                           NONE, NONE, -1, NOB, 0)
+                           NONE, NONE, -1)
         assert fast[:3] == slow[:3]
-        # Jumping over 8 x 8 blocks that cannot matter is exact too.
-        blocks = K.trace_ray(dsm, u, v, 3.0, grid.res, de[k], dn[k], 40.0,
-                             np.nanmax(dsm) - 3.0, 0.0, False, NONE, NONE, -1, bmax, 3)
-        assert blocks[0] == pytest.approx(slow[0], abs=1e-12)
-        assert blocks[1] == pytest.approx(slow[1], abs=1e-9)
 
 
 @pytest.mark.parametrize("seed", [0, 1])
@@ -141,8 +135,7 @@ def test_offset_table_equals_trace_ray():
     for i in range(n):
         for k in range(n_az):
             t, d, h, e = K.trace_ray(dsm, cols[i] + 0.5, rows[i] + 0.5, zs[i], grid.res, de[k],
-                                     dn[k], 18.0, hmax - zs[i], 0.0, False, NONE, NONE, -1,
-                                     NOB, 0)
+                                     dn[k], 18.0, hmax - zs[i], 0.0, False, NONE, NONE, -1)
             assert abs(outs[0][i, k] - t) <= 1e-12 * max(1, abs(t))
             assert e == edge[i, k]
 
@@ -153,7 +146,7 @@ def test_360_equals_0():
     v, u = grid.rowcol(x, y)
     de, dn = _directions(np.radians(np.array([0.0, 360.0, 720.0])))
     res = [K.trace_ray(dsm, u, v, 4.0, grid.res, de[k], dn[k], 30.0, 30.0, 0.0, False, NONE,
-                       NONE, -1, NOB, 0)
+                       NONE, -1)
            for k in range(3)]
     assert res[0] == res[1] == res[2]
     r0 = R.ray_horizon(dsm, grid, x, y, 4.0, 0.0, 15.0)
@@ -307,7 +300,7 @@ def _rays(dsm, us, vs, zs, res, de, dn, t_max, hmax, a, sbm, sshift, seeded=Fals
     nan_r, nan_c = (np.ascontiguousarray(v, dtype=np.int64) for v in np.nonzero(nan))
     kern = K.batch_rays if parallel else K.batch_rays_serial
     kern(dsm, us, vs, zs, res, de[None, :], dn[None, :], np.zeros(n, np.int64), t_max, hmax, a,
-         bool(nan.any()), nan_r, nan_c, NOB, 0, sbm, sshift, seeded, *outs)
+         bool(nan.any()), nan_r, nan_c, sbm, sshift, seeded, *outs)
     return outs
 
 
@@ -445,7 +438,7 @@ def test_ray_seed_is_a_strict_lower_bound():
         z0 = rng.uniform(0, 25)
         s = K._ray_seed(dsm, u, v, du, dv, z0, 0.5, t, 40.0, 0.0)
         full = K.trace_ray(dsm, u, v, z0, 0.5, du, -dv, 40.0, np.inf, 0.0, False, NONE, NONE,
-                           -1, NOB, 0)
+                           -1)
         assert s < full[0] or s == -np.inf
 
 
@@ -453,9 +446,9 @@ def test_ray_seed_is_a_strict_lower_bound():
 def test_exit_corner_side_cell_on_every_kernel_path(nan_frac):
     # Rays from cell corners leave the DSM through corners of its edge; the
     # in-grid side cell there is touched at the corner point and must count
-    # on every path (block jumps, suffix bound, suffix steps, seeds), also
-    # when it lies in another block than the last cell crossed (column 24:
-    # a block boundary for shifts 1-3).
+    # on every path (plain, suffix bound, suffix steps, seeds), also when it
+    # lies in another suffix block than the last cell crossed (column 24: a
+    # block boundary for shifts 1-3).
     rng = np.random.default_rng(41)
     shape = (24, 40)
     rr, cc = np.mgrid[0:shape[0], 0:shape[1]]
@@ -488,22 +481,20 @@ def test_exit_corner_side_cell_on_every_kernel_path(nan_frac):
                 np.testing.assert_allclose(dist[i], ref["dist_m"], atol=1e-9)
                 np.testing.assert_array_equal(h[i], ref["z_m"])
                 np.testing.assert_array_equal(edge[i], ref["edge"])
-        # Block jumps of the plain traversal (bmax, 2**bshift blocks).
+        # The plain traversal with the nodata list.
         nan = np.isnan(dsm)
         nr, nc = (np.ascontiguousarray(v, dtype=np.int64) for v in np.nonzero(nan))
         n_nan = nr.size if nr.size <= 256 else -1
         dummy = np.zeros(1)
-        for bshift in (2, 3):
-            bmax = block_max(dsm, bshift)
-            for i in range(us.size):
-                for k in range(az.size):
-                    # trace: rays along grid lines (0, 90, ...) see both sides.
-                    t, d, h, e = K.trace(dsm, us[i], vs[i], zs[i], res, de[k], dn[k], t_max,
-                                         hmax - zs[i], 0.0, bool(nan.any()), nr, nc, n_nan,
-                                         bmax, bshift, NOB, 0, dummy, dummy, dummy, -1.0)
-                    assert math.degrees(math.atan(t)) == pytest.approx(
-                        refs[i]["el_deg"][k], abs=1e-9)
-                    assert e == refs[i]["edge"][k]
+        for i in range(us.size):
+            for k in range(az.size):
+                # trace: rays along grid lines (0, 90, ...) see both sides.
+                t, d, h, e = K.trace(dsm, us[i], vs[i], zs[i], res, de[k], dn[k], t_max,
+                                     hmax - zs[i], 0.0, bool(nan.any()), nr, nc, n_nan,
+                                     NOB, 0, dummy, dummy, dummy, -1.0)
+                assert math.degrees(math.atan(t)) == pytest.approx(
+                    refs[i]["el_deg"][k], abs=1e-9)
+                assert e == refs[i]["edge"][k]
     # The first observer's 135-degree ray: the side cell (23, 24) sets it.
     ref = R.ray_horizon(dsm, grid, 8 * res, grid.y_top - 8 * res, 6.0, 135.0, 40.0)
     if np.isfinite(dsm[23, 24]):
