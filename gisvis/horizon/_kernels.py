@@ -70,6 +70,17 @@ def _setup_axis(p0, dp, n):
     return cell, 0, np.inf, np.inf, np.inf
 
 
+@njit(cache=True, inline="always")
+def _dda_step(c, r, sc, sr, tmx, tmy, tdx, tdy, corner):
+    """One Amanatides-Woo step: ``(c, r, tmx, tmy)`` of the next cell, across
+    the column line, the row line, or both at once at a ``corner``."""
+    if corner:
+        return c + sc, r + sr, tmx + tdx, tmy + tdy
+    if tmx < tmy:
+        return c + sc, r, tmx + tdx, tmy
+    return c, r + sr, tmx, tmy + tdy
+
+
 @njit(cache=True)
 def _cell_slab(p0, dp, cell, strict):
     """Ray parameters ``(ta, tb)`` over which ``p0 + dp * t`` lies in
@@ -173,17 +184,7 @@ def ray_block_suffix(sbm, sshift, u0, v0, du, dv, t_end, z0, res, s_t, s_m, s_u)
         n += 1
         if t_out >= tb_end:
             break
-        if corner:
-            c += sc
-            r += sr
-            tmx += tdx
-            tmy += tdy
-        elif tmx < tmy:
-            c += sc
-            tmx += tdx
-        else:
-            r += sr
-            tmy += tdy
+        c, r, tmx, tmy = _dda_step(c, r, sc, sr, tmx, tmy, tdx, tdy, corner)
         if r < 0 or r >= nbr or c < 0 or c >= nbc:
             break
     nxt = -np.inf
@@ -513,17 +514,8 @@ def _trace_core(dsm, u0, v0, z0, res, de, dn, t_max, dh_max, a, has_nan, nan_r, 
             best, best_d, best_h, nan_seen = _side_cells(dsm, r, c, sr, sc, z0, t_out * res, a,
                                                          not scan_only, best, best_d, best_h)
             edge = edge or nan_seen
-        if abs(tmx - tmy) <= CORNER_EPS:
-            c += sc
-            r += sr
-            tmx += tdx
-            tmy += tdy
-        elif tmx < tmy:
-            c += sc
-            tmx += tdx
-        else:
-            r += sr
-            tmy += tdy
+        c, r, tmx, tmy = _dda_step(c, r, sc, sr, tmx, tmy, tdx, tdy,
+                                   abs(tmx - tmy) <= CORNER_EPS)
         if r < 0 or r >= nrow or c < 0 or c >= ncol:
             break
         t_in = t_out
@@ -746,7 +738,8 @@ def build_offset_table(dir_e, dir_n, t_max):
             first = False
             if t_out >= t_max:
                 break
-            if abs(tmx - tmy) <= CORNER_EPS:
+            corner = abs(tmx - tmy) <= CORNER_EPS
+            if corner:
                 dcol[m] = c + sc
                 drow[m] = r
                 tin[m] = t_out
@@ -756,16 +749,7 @@ def build_offset_table(dir_e, dir_n, t_max):
                 tin[m + 1] = t_out
                 tout[m + 1] = t_out
                 m += 2
-                c += sc
-                r += sr
-                tmx += tdx
-                tmy += tdy
-            elif tmx < tmy:
-                c += sc
-                tmx += tdx
-            else:
-                r += sr
-                tmy += tdy
+            c, r, tmx, tmy = _dda_step(c, r, sc, sr, tmx, tmy, tdx, tdy, corner)
             t_in = t_out
     start[n_az] = m
     return start, dcol[:m].copy(), drow[:m].copy(), tin[:m].copy(), tout[:m].copy()
@@ -1728,12 +1712,7 @@ def _seed_ray(dsm, u0, v0, z0, res, de, dn, t_max, dh_max, a):
                     bc = c
         if t_out >= t_end:
             break
-        if tmx < tmy:
-            c += sc
-            tmx += tdx
-        else:
-            r += sr
-            tmy += tdy
+        c, r, tmx, tmy = _dda_step(c, r, sc, sr, tmx, tmy, tdx, tdy, False)
         if r < 0 or r >= nrow or c < 0 or c >= ncol:
             break
         t_in = t_out
