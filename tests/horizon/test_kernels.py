@@ -500,3 +500,15 @@ def test_exit_corner_side_cell_on_every_kernel_path(nan_frac):
     if np.isfinite(dsm[23, 24]):
         assert ref["z_m"] == dsm[23, 24]
         assert ref["dist_m"] == pytest.approx(16 * np.sqrt(2) * res, abs=1e-9)
+
+
+@pytest.mark.parametrize("n", [7, 1 << 14, (1 << 14) + 5, 200_003])  # serial and threaded
+def test_tan_to_deg_equals_math(n):
+    rng = np.random.default_rng(n)
+    t = rng.standard_normal(n) * rng.choice([1e-3, 0.3, 30.0], n)
+    t[:5] = [-np.inf, np.inf, 0.0, -0.0, np.nan]
+    ref = np.array([math.degrees(math.atan(v)) for v in t])
+    got = t.copy()
+    K.tan_to_deg(got)
+    np.testing.assert_array_equal(got, ref)  # bit for bit, NaN stays NaN
+    assert got[0] == -90.0 and got[1] == 90.0
