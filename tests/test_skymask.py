@@ -454,3 +454,17 @@ def test_barrier_mesh_keeps_a_non_ascii_crs():
     mesh = m.barrier_mesh()
     assert mesh.n_cells == n
     assert CRS.from_wkt(str(mesh.field_data["crs_wkt"][0])) == CRS("EPSG:5186")
+
+
+def test_layer_subset_equals_full_build():
+    from gisvis.skymask import skymasks_to_geodataframes
+
+    masks = [wall_mask(station_id="a"), make_mask(20.0, station_id="b", x0=X0 + 50)]
+    full = skymasks_to_geodataframes(masks)
+    assert list(full) == list(LAYERS)
+    part = skymasks_to_geodataframes(masks, layers=["station", "barrier_points"])
+    assert list(part) == ["station", "barrier_points"]
+    for name in part:
+        assert part[name].equals(full[name])
+    with pytest.raises(ParameterError, match="unknown layer"):
+        skymasks_to_geodataframes(masks, layers=["skyline", "roofs"])
