@@ -1083,7 +1083,7 @@ def batch_sectors(dsm, us, vs, zs, res, az0s, step, n_az, rad, hmax, a, has_nan,
 # --------------------------------------------------------------------------
 
 GRID_CHUNK = 8  # offset-table entries per chunk (their cells fit an 8 x 8 box)
-GRID_GROUP = 8  # chunks per group: one tile bound skips the rest of a group
+GRID_GROUP = 8  # chunks per group: one tile bound skips a whole group
 SEED_REACH = 1  # seed cells: table entries within this many of a neighbour's
 
 
@@ -1361,11 +1361,10 @@ def grid_rays_seeded(dsm, wt, wn, wfp, pad, tile, tile_cells, rows, cols, zs, re
       same ties: the nearest cell of equal tangent wins);
     * per tile and chunk of ``GRID_CHUNK`` table entries, a bound from
       ``wt`` (windows of ``tile_cells + GRID_CHUNK``) and the tile's lowest
-      eye: skip the chunk (or the rest of its group of
-      ``GRID_GROUP`` chunks, from the group's largest bound), and stop once
-      no chunk ahead can beat the maximum; ``wn`` (same windows of the
-      nodata mask) keeps chunks that may hold nodata in play until ``edge``
-      is known;
+      eye: a group of ``GRID_GROUP`` chunks is skipped when its largest
+      bound cannot beat the maximum, and the ray stops once no chunk ahead
+      can; ``wn`` (same windows of the nodata mask) keeps chunks that may
+      hold nodata in play until ``edge`` is known;
     * per node and chunk, the same from ``wfp`` (windows of ``GRID_CHUNK``).
 
     ``wt``, ``wn`` and ``wfp`` are :func:`window_max_pad` windows over the DSM
@@ -1527,13 +1526,13 @@ def grid_rays_seeded(dsm, wt, wn, wfp, pad, tile, tile_cells, rows, cols, zs, re
                                     q += 1
                                     continue
                             elif edge or not cnan[qu]:
-                                if cu[qu] <= best:
+                                if q % GRID_GROUP == 0:
+                                    # Tile bounds per group only: per chunk they
+                                    # cost more than the node test they spare.
                                     g = q // GRID_GROUP
                                     if gu[g] <= best and (edge or not gnan[g]):
-                                        q = (g + 1) * GRID_GROUP  # rest of the group
-                                    else:
-                                        q += 1
-                                    continue
+                                        q += GRID_GROUP
+                                        continue
                                 fb = wff[np.uint64(basep + cbo[np.uint64(g0 + q)])] - z0
                                 if fb <= best * (cdn[qu] if fb > 0.0 else cdf[qu]):
                                     q += 1
