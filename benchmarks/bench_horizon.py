@@ -124,8 +124,8 @@ def whitebox_seconds(dsm, grid, xs, ys, max_distance_m=300.0):
     steps, eye 1.5 m above the DSM), all stations in one call on a raster read
     beforehand, or None when whitebox-workflows is not installed.
 
-    It reads only plain (untiled, uncompressed) GeoTIFFs correctly, so the DSM
-    is written as one first (excluded from the time, like the raster read).
+    It misreads compressed GeoTIFFs, so the DSM is first written uncompressed
+    (excluded from the time, like the raster read).
     """
     try:
         import whitebox_workflows as wbw
@@ -134,15 +134,13 @@ def whitebox_seconds(dsm, grid, xs, ys, max_distance_m=300.0):
     import tempfile
 
     import geopandas as gpd
-    import rasterio
     import shapely
+
+    from gisvis.rasterio_io import write_raster
 
     with tempfile.TemporaryDirectory() as tmp:
         tif, pts = Path(tmp, "dsm.tif"), Path(tmp, "pts.shp")
-        with rasterio.open(tif, "w", driver="GTiff", width=grid.width, height=grid.height,
-                           count=1, dtype="float32", crs=grid.crs.to_wkt(), nodata=-9999.0,
-                           transform=grid.transform) as dst:
-            dst.write(np.where(np.isnan(dsm), -9999.0, dsm).astype(np.float32), 1)
+        write_raster(tif, dsm, grid, compress="none")
         gpd.GeoDataFrame({"id": np.arange(len(xs))}, geometry=shapely.points(xs, ys),
                          crs=grid.crs).to_file(pts)
         env = wbw.WbEnvironment()

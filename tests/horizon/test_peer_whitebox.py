@@ -21,9 +21,10 @@ What whitebox-workflows 2.0 gives and how it is compared:
 * The eye is set to the station's DSM cell + 1.5 m on both sides
   (``observer_hgt_offset=1.5``; ``compute_horizon(z=...)``).
 
-Skipped when whitebox-workflows is not installed.  It does not read the
-tiled, deflate-compressed GeoTIFFs that gisvis writes (it sees garbage
-values), so the DSM is handed over as a plain striped GeoTIFF.
+Skipped when whitebox-workflows is not installed.  It misreads compressed
+GeoTIFFs (deflate or LZW with the floating-point predictor: it sees values of
+~1e-38), so the DSM is handed over uncompressed (``write_raster(...,
+compress="none")``).
 """
 
 import math
@@ -35,6 +36,7 @@ import pytest
 
 from gisvis.grid import Grid, to_crs
 from gisvis.horizon import compute_horizon, load_dsm
+from gisvis.rasterio_io import write_raster
 
 wbw = pytest.importorskip("whitebox_workflows", reason="whitebox-workflows not installed")
 
@@ -42,15 +44,11 @@ wbw = pytest.importorskip("whitebox_workflows", reason="whitebox-workflows not i
 def skyline_distances(dsm, grid, x, y, height_m, max_dist_m):
     """whitebox-workflows' horizon distance (m) at compass azimuths 0, 1, ..., 359."""
     import geopandas as gpd
-    import rasterio
     import shapely
 
     with tempfile.TemporaryDirectory() as tmp:
         tif, pts, out = Path(tmp, "dsm.tif"), Path(tmp, "pts.shp"), Path(tmp, "sky.shp")
-        with rasterio.open(tif, "w", driver="GTiff", width=grid.width, height=grid.height,
-                           count=1, dtype="float32", crs=grid.crs.to_wkt(), nodata=-9999.0,
-                           transform=grid.transform) as dst:
-            dst.write(np.where(np.isnan(dsm), -9999.0, dsm).astype(np.float32), 1)
+        write_raster(tif, dsm, grid, compress="none")  # it misreads compressed tiles
         gpd.GeoDataFrame({"id": [1]}, geometry=[shapely.Point(x, y)], crs=grid.crs).to_file(pts)
         env = wbw.WbEnvironment()
         env.verbose = False
