@@ -653,9 +653,7 @@ def _assemble(output, ck, st, src, stations, kw, chunk_size, scale_m, dsm_id, ov
             if buf:
                 _append_layers(tmp, skymasks_to_geodataframes(buf, scale_m=scale_m,
                                                               layers=small), "", tmp.exists())
-                crs.append(buf[0].crs)
                 buf.clear()
-        crs = []
         for ms in mask_lists(seen):
             buf.extend(ms)
             if len(buf) >= _FLUSH_STATIONS:  # few appends: each write call has a fixed cost
@@ -668,5 +666,5 @@ def _assemble(output, ck, st, src, stations, kw, chunk_size, scale_m, dsm_id, ov
             raise CheckpointError(f"{len(missing)} station(s) missing from the checkpoint: "
                                   f"{_list_ids(sorted(missing))}")
         # The big layer in a second pass over the chunks, streamed in one session.
-        _stream_barrier_points(tmp, mask_lists(set()), crs[0], "barrier_points")
+        _stream_barrier_points(tmp, mask_lists(set()), src.grid.crs, "barrier_points")
         _gpkg_add_metadata(tmp, record, list(LAYERS))
