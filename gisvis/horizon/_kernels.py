@@ -1123,10 +1123,7 @@ def _col_windows(tmp, w, out):
         s = 1
         while s < p:
             for r in range(nrow - s):
-                for c in range(ce - ca):
-                    x = buf[r + s, c]
-                    if x > buf[r, c]:
-                        buf[r, c] = x
+                _max_into(buf[r], buf[r + s])
             s *= 2
         for r in range(nrow):
             r2 = r + w - p
@@ -1137,13 +1134,20 @@ def _col_windows(tmp, w, out):
                 out[r, c + ca] = m
 
 
+@njit(cache=True, inline="always")
+def _max_into(dst, src):
+    """``dst[c] = max(dst[c], src[c])`` in ascending ``c`` (``src`` may be
+    ``dst`` shifted forward)."""
+    for c in range(dst.shape[0]):
+        x = src[c]
+        if x > dst[c]:
+            dst[c] = x
+
+
 @njit(cache=True)
 def _double(buf, s):
     """One doubling step: ``buf[c] = max(buf[c], buf[c + s])``."""
-    for c in range(buf.shape[0] - s):
-        x = buf[c + s]
-        if x > buf[c]:
-            buf[c] = x
+    _max_into(buf[:max(buf.shape[0] - s, 0)], buf[s:])
 
 
 @njit(cache=True, parallel=True)
@@ -1159,21 +1163,14 @@ def _widen(small, w_s, w_b, tmp, out):
         row[:] = src
         for i in range(1, n_off):
             o = min(i * w_s, w_b - w_s)
-            for c in range(nc - o):
-                x = src[c + o]
-                if x > row[c]:
-                    row[c] = x
+            _max_into(row[:max(nc - o, 0)], src[o:])
     for r in prange(nr):
         row = out[r]
         row[:] = tmp[r]
         for i in range(1, n_off):
             o = min(i * w_s, w_b - w_s)
             if r + o < nr:
-                src = tmp[r + o]
-                for c in range(nc):
-                    x = src[c]
-                    if x > row[c]:
-                        row[c] = x
+                _max_into(row, tmp[r + o])
 
 
 @njit(cache=True, parallel=True)
