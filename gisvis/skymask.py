@@ -714,14 +714,14 @@ def _barrier_columns(masks):
     return cols, geoms
 
 
-def _stream_barrier_points(path: Path, mask_lists, crs, layer: str) -> int:
+def _stream_barrier_points(path: Path, mask_lists, crs, layer: str) -> None:
     """Write the barrier-point layer of every mask in ``mask_lists`` (an
     iterable of mask lists) as one new layer of ``path``, in one GDAL session.
 
     Streaming keeps memory to one list while GDAL builds the spatial index
     once at the end: appending to a layer that has one fires its R-tree
     triggers row by row, 2-3x slower.  Same columns, types and geometry as
-    :func:`skymasks_to_geodataframes`.  Returns the number of rows.
+    :func:`skymasks_to_geodataframes`.
     """
     import pyarrow as pa
     import shapely
@@ -730,7 +730,6 @@ def _stream_barrier_points(path: Path, mask_lists, crs, layer: str) -> int:
     fields = [pa.field("station_id", pa.string())]
     fields += [pa.field(k, pa.bool_() if k == "edge" else pa.float64()) for k in _FRAME_COLUMNS]
     schema = pa.schema(fields + [pa.field("geom", pa.binary())])
-    n_rows = [0]
 
     def batches():
         for masks in mask_lists:
@@ -738,14 +737,12 @@ def _stream_barrier_points(path: Path, mask_lists, crs, layer: str) -> int:
                 continue
             cols, geoms = _barrier_columns(masks)
             cols["geom"] = shapely.to_wkb(geoms)  # None stays null
-            n_rows[0] += len(geoms)
             yield pa.record_batch([pa.array(cols[f.name], f.type) for f in schema],
                                   schema=schema)
 
     write_arrow(pa.RecordBatchReader.from_batches(schema, batches()), path, layer=layer,
                 driver="GPKG", geometry_name="geom", geometry_type="Point Z",
                 crs=_crs_wkt(crs), append=path.exists())
-    return n_rows[0]
 
 
 def _append_layers(path: Path, layers: dict, layer_prefix: str, append: bool):
