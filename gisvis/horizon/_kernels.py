@@ -1076,15 +1076,14 @@ def batch_sectors(dsm, us, vs, zs, res, az0s, step, n_az, rad, hmax, a, has_nan,
 
 # --------------------------------------------------------------------------
 # Candidate grids, seeded: neighbouring nodes see nearly the same horizon, so
-# each node's ray starts from the best of a few cells of its *own* ray near
-# its neighbours' obstructions; shared (per tile) and per-node block bounds
+# each node's ray starts from the better of two cells of its *own* ray, at
+# its neighbours' obstruction entries; shared (per tile) and per-node block bounds
 # then skip almost every chunk of the offset table.  Exact: see
 # :func:`grid_rays_seeded`.
 # --------------------------------------------------------------------------
 
 GRID_CHUNK = 8  # offset-table entries per chunk (their cells fit an 8 x 8 box)
 GRID_GROUP = 8  # chunks per group: one tile bound skips a whole group
-SEED_REACH = 1  # seed cells: table entries within this many of a neighbour's
 
 
 @njit(cache=True)
@@ -1280,50 +1279,34 @@ def _ubound(hm, z0, d_near, d_far):
 
 
 @njit(cache=True, inline="always")  # a call per ray costs ~10 %
-def _node_seed(dsm, dsf, base, seed_m, iy, ix, r0, c0, z0, res, s0, s1, tin, tout, din, dout,
-               drow, dcol, doff, t_end, a):
+def _node_seed(dsm, dsf, base, seed_m, iy, ix, r0, c0, z0, res, s0, tin, tout, din, dout, drow,
+               dcol, doff, t_end, a):
     """Seed tangent of node ``(iy, ix)`` (``-inf``: none).
 
-    The best of the cells of this node's own ray within ``SEED_REACH`` table
-    entries of the obstruction entries of its left, upper and upper-right
-    neighbours (one span when they are close), each evaluated exactly as the
-    traversal does, lowered by a relative 1e-9 so that it stays strictly
-    below the cell it came from.
+    The better of two cells of this node's own ray: those at the table
+    entries of its left and upper neighbours' obstructions (the upper one
+    alone in the first column), each evaluated exactly as the traversal
+    does, lowered by a relative 1e-9 so that it stays strictly below the
+    cell it came from.  Two single cells: spans around them, or a third
+    neighbour, find better seeds but cost more than they save.
     """
-    ny, nx = seed_m.shape
     u1 = np.uint64(1)
-    ma = seed_m[iy, ix - u1] if ix > 0 else -1  # iy, ix unsigned
-    mb = seed_m[iy - u1, ix] if iy > 0 else -1
-    mc = seed_m[iy - u1, ix + u1] if iy > 0 and ix + 1 < nx else -1
-    mn = 1 << 62
-    mx = -1
-    for mm in (ma, mb, mc):
-        if mm >= 0:
-            mn = min(mn, mm)
-            mx = max(mx, mm)
-    if mx < 0:
-        return -np.inf
     best = -np.inf
     bd = np.nan
     bm = -1
-    for j in range(3):
-        if mx - mn <= 2 * SEED_REACH + 3:  # usual case: one span holds all three
-            if j > 0:
-                break
-            lo = mn
-            hi = mx
+    for j in range(2):
+        if j == 0:  # iy, ix unsigned
+            mm = seed_m[iy, ix - u1] if ix > 0 else (seed_m[iy - u1, ix] if iy > 0 else -1)
         else:
-            lo = (ma, mb, mc)[j]
-            hi = lo
-            if lo < 0:
-                continue
-        lo = max(s0 + lo - SEED_REACH, s0)
-        hi = min(s0 + hi + SEED_REACH + 1, s1)
-        if a == 0.0 and tin[lo] > CORNER_EPS and din[lo] >= MIN_DIST_M:
-            best, bd, bm, _, _ = _chunk_flat(dsf, base, z0, lo, hi, tin, tout, din, dout, doff,
+            mm = seed_m[iy - u1, ix] if iy > 0 and ix > 0 else -1
+        if mm < 0:
+            continue
+        m = s0 + mm
+        if a == 0.0 and tin[m] > CORNER_EPS and din[m] >= MIN_DIST_M:
+            best, bd, bm, _, _ = _chunk_flat(dsf, base, z0, m, m + 1, tin, tout, din, dout, doff,
                                              t_end, res, best, bd, bm, False)
         else:
-            best, bd, bm, _, _ = _chunk_exact(dsm, r0, c0, z0, res, lo, hi, tin, tout, drow,
+            best, bd, bm, _, _ = _chunk_exact(dsm, r0, c0, z0, res, m, m + 1, tin, tout, drow,
                                               dcol, t_end, a, False, best, bd, bm, False)
     if bm < 0:
         return -np.inf
@@ -1348,9 +1331,9 @@ def grid_rays_seeded(dsm, wt, wn, wfp, pad, tile, tile_cells, rows, cols, zs, re
 
     Pruning, all exact:
 
-    * seed (:func:`_node_seed`): the best of the cells of this node's own ray
-      within ``SEED_REACH`` table entries of the obstruction entries of its
-      left, upper and upper-right neighbours, lowered by a relative 1e-9.
+    * seed (:func:`_node_seed`): the better of the cells of this node's own
+      ray at the table entries of its left and upper neighbours'
+      obstructions, lowered by a relative 1e-9.
       That value is strictly below the cell's own, so the traversal meets
       that cell (or a better one) again: every pruning below only drops
       cells that cannot beat the current maximum, and once the running
@@ -1502,7 +1485,7 @@ def grid_rays_seeded(dsm, wt, wn, wfp, pad, tile, tile_cells, rows, cols, zs, re
                         base = r0 * ncol + c0
                         basep = (r0 + pad) * ncp + c0 + pad
                         best = _node_seed(dsm, dsf, base, seed_m, iyu, ixu, r0, c0, z0, res, s0,
-                                          s1, tin, tout, din, dout, drow, dcol, doff, t_end, a)
+                                          tin, tout, din, dout, drow, dcol, doff, t_end, a)
                         best_d = np.nan
                         best_m = -1
                         scan_only = False  # max settled; only looking for nodata
@@ -1531,7 +1514,9 @@ def grid_rays_seeded(dsm, wt, wn, wfp, pad, tile, tile_cells, rows, cols, zs, re
                                         q += GRID_GROUP
                                         continue
                                 fb = wff[np.uint64(basep + cbo[np.uint64(g0 + q)])] - z0
-                                if fb <= best * (cdn[qu] if fb > 0.0 else cdf[qu]):
+                                dnq = cdn[qu]
+                                dfq = cdf[qu]
+                                if fb <= best * (dnq if fb > 0.0 else dfq):
                                     q += 1
                                     continue
                             m0 = s0 + q * GRID_CHUNK
@@ -1548,7 +1533,9 @@ def grid_rays_seeded(dsm, wt, wn, wfp, pad, tile, tile_cells, rows, cols, zs, re
                                         edge = True
                                         continue
                                     dh = h - z0  # = _target's num for a == 0
-                                    d = din[mu] if dh >= 0.0 else dout[mu]
+                                    di = din[mu]  # both loaded: a select, not a branch
+                                    do = dout[mu]
+                                    d = di if dh >= 0.0 else do
                                     if dh > best * d:
                                         best = dh / d
                                         best_d = d
