@@ -7,7 +7,8 @@ sees the grid from the same sub-cell offset: for each azimuth the list of
 cells a ray crosses (column/row offsets and entry/exit distances) is the
 same for all nodes, and a node's horizon is a gather over that shared table.
 Neighbouring nodes see nearly the same horizon, so each node's ray is seeded
-with the best cell of its own ray near its neighbours' obstructions, and
+with the better of two cells of its own ray, at the table entries of its
+left and upper neighbours' obstructions, and
 block bounds (shared per tile of nodes, and per node) then skip nearly all
 of the table (:func:`._kernels.grid_rays_seeded`).  The result equals
 :func:`gisvis.horizon.sweep.compute_horizon` in ray mode at each node, bit
