@@ -1,5 +1,6 @@
 """Execute the notebooks (in a temp folder) and check that every cell ran and figures show."""
 
+import json
 import shutil
 import time
 from pathlib import Path
@@ -16,6 +17,11 @@ NOTEBOOKS = sorted(NB_DIR.glob("*.ipynb"))
 
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=[p.stem for p in NOTEBOOKS])
 def test_notebook_runs(path, tmp_path):
+    # Every cell has an id (nbformat 4.5). Checked on the file itself: the
+    # reader fills missing ids in, with a warning.
+    raw = json.loads(path.read_text(encoding="utf-8"))
+    missing = [i for i, c in enumerate(raw["cells"]) if "id" not in c]
+    assert not missing, f"{path.name}: cells {missing} have no id"
     nb = nbformat.read(path, as_version=4)
     # committed without outputs
     assert all(not c.get("outputs") for c in nb.cells if c.cell_type == "code"), \
