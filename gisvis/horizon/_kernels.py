@@ -1082,7 +1082,7 @@ def batch_sectors(dsm, us, vs, zs, res, az0s, step, n_az, rad, hmax, a, has_nan,
 # :func:`grid_rays_seeded`.
 # --------------------------------------------------------------------------
 
-GRID_CHUNK = 8  # offset-table entries per chunk (their cells fit an 8 x 8 box)
+GRID_CHUNK = 12  # offset-table entries per chunk (their cells fit a 12 x 12 box); 8: -4-9 %
 GRID_GROUP = 8  # chunks per group: one tile bound skips a whole group
 
 
@@ -1314,6 +1314,23 @@ def _node_seed(dsm, dsf, base, seed_m, iy, ix, r0, c0, z0, res, s0, tin, tout, d
     return best - (mg if mg > 1e-200 else 1e-200)
 
 
+@njit(cache=True, inline="always")
+def _flat_entry(dsf, base, z0, m, din, dout, doff, best, best_d, best_m, edge):
+    """One entry of a chunk wholly in range (flat Earth): :func:`_chunk_flat`'s
+    step without the range test.  Returns ``(best, best_d, best_m, edge)``."""
+    mu = np.uint64(m)
+    h = dsf[np.uint64(base + doff[mu])]
+    if h != h:
+        return best, best_d, best_m, True
+    dh = h - z0  # = _target's num for a == 0
+    di = din[mu]  # both loaded: a select, not a branch
+    do = dout[mu]
+    d = di if dh >= 0.0 else do
+    if dh > best * d:
+        return dh / d, d, m, edge
+    return best, best_d, best_m, edge
+
+
 @njit(cache=True, parallel=True)
 def grid_rays_seeded(dsm, wt, wn, wfp, pad, tile, tile_cells, rows, cols, zs, res, dir_e, dir_n,
                      start, dcol, drow, tin, tout, cstart, cbr, cbc, t_max, a, has_nan,
@@ -1526,20 +1543,17 @@ def grid_rays_seeded(dsm, wt, wn, wfp, pad, tile, tile_cells, rows, cols, zs, re
                                     and cto[qu] <= t_end):
                                 # Wholly in range, so inside the DSM; flat
                                 # unsigned indices skip negative-index fix-ups.
-                                for m in range(m0, m1):
-                                    mu = np.uint64(m)
-                                    h = dsf[np.uint64(base + doff[mu])]
-                                    if h != h:
-                                        edge = True
-                                        continue
-                                    dh = h - z0  # = _target's num for a == 0
-                                    di = din[mu]  # both loaded: a select, not a branch
-                                    do = dout[mu]
-                                    d = di if dh >= 0.0 else do
-                                    if dh > best * d:
-                                        best = dh / d
-                                        best_d = d
-                                        best_m = m
+                                if m1 - m0 == GRID_CHUNK:
+                                    # A constant trip count: unrolled (Delft +6-11 %).
+                                    for e in range(GRID_CHUNK):
+                                        best, best_d, best_m, edge = _flat_entry(
+                                            dsf, base, z0, m0 + e, din, dout, doff, best, best_d,
+                                            best_m, edge)
+                                else:
+                                    for m in range(m0, m1):
+                                        best, best_d, best_m, edge = _flat_entry(
+                                            dsf, base, z0, m, din, dout, doff, best, best_d,
+                                            best_m, edge)
                             elif not scan_only and a == 0.0 and cti[qu] > CORNER_EPS and \
                                     cdn[qu] >= MIN_DIST_M:  # the range ends in this chunk
                                 best, best_d, best_m, edge, done = _chunk_flat(
