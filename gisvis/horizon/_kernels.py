@@ -1339,7 +1339,10 @@ def grid_rays_seeded(dsm, wt, wn, wfp, pad, tile, tile_cells, rows, cols, zs, re
 
     Node ``(iy, ix)`` sits at cell ``(rows[iy], cols[ix])`` of the C-ordered
     ``dsm`` with eye height ``zs[iy, ix]`` (NaN: skipped); outputs have shape
-    ``(ny, nx, n_az)`` (``o_tan``, ``o_d`` in metres, ``o_edge``).  Azimuths
+    ``(n_az, ny, nx)`` (``o_tan``, ``o_d`` in metres, ``o_edge``): azimuth
+    first, so that each azimuth's writes are contiguous (node-major writes,
+    one cache line per ray and array, cost 4-5 % of the kernel; see
+    :func:`az_to_node_major`).  Azimuths
     run in parallel, in the order ``az_order`` (a permutation: interleaved,
     so that each thread's share of the range mixes directions and the load
     balances); per azimuth the nodes go tile by tile (``tile`` x ``tile``
@@ -1581,9 +1584,9 @@ def grid_rays_seeded(dsm, wt, wn, wfp, pad, tile, tile_cells, rows, cols, zs, re
                                                                z0, res, t_leave, a, best, best_d,
                                                                0.0)
                         seed_m[iyu, ixu] = best_m - s0 if best_m >= 0 else -1
-                        o_tan[iyu, ixu, ku] = best
-                        o_d[iyu, ixu, ku] = best_d
-                        o_edge[iyu, ixu, ku] = edge
+                        o_tan[ku, iyu, ixu] = best
+                        o_d[ku, iyu, ixu] = best_d
+                        o_edge[ku, iyu, ixu] = edge
 
 
 # --------------------------------------------------------------------------
@@ -1906,10 +1909,30 @@ def tan_to_deg(t):
     n = t.shape[0]
     if n < 1 << 14:  # a thread launch costs more
         for i in range(n):
-            t[i] = math.degrees(math.atan(t[i]))
+            t[i] = _deg(t[i])
     else:
         for i in prange(n):
-            t[i] = math.degrees(math.atan(t[i]))
+            t[i] = _deg(t[i])
+
+
+@njit(cache=True, inline="always")
+def _deg(t):
+    """The one tangent -> degrees conversion (every path agrees bit for bit)."""
+    return math.degrees(math.atan(t))
+
+
+@njit(cache=True, parallel=True)
+def az_to_node_major(tan, dist, edge, el_out, d_out, e_out):
+    """Azimuth-major ``(n_az, n)`` grid outputs to node-major ``(n, n_az)``:
+    ``el_out[i, k] = degrees(atan(tan[k, i]))`` (as :func:`tan_to_deg`),
+    ``d_out[i, k] = dist[k, i]``, ``e_out[i, k] = edge[k, i]``."""
+    n_az, n = tan.shape
+    for b in prange((n + 7) // 8):  # 8 nodes: one cache line of each source row
+        for i in range(8 * b, min(8 * b + 8, n)):
+            for k in range(n_az):
+                el_out[i, k] = _deg(tan[k, i])
+                d_out[i, k] = dist[k, i]
+                e_out[i, k] = edge[k, i]
 
 
 @njit(cache=True)

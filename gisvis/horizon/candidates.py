@@ -234,14 +234,13 @@ refraction_coeff
         de, dn = _directions(np.radians(az - conv))
         t_max = rad / res
         a = (1.0 - refraction_coeff) / (2.0 * EARTH_RADIUS_M) if curvature else 0.0
-        o_tan, o_d, o_edge = _grid_ray_mode(arr, rows, cols, rr, cg, z, res, de, dn, t_max, a,
-                                            step_cells, _fast)
+        el, o_d, o_edge = _grid_ray_mode(arr, rows, cols, rr, cg, z, res, de, dn, t_max, a,
+                                         step_cells, _fast)
         bad = ~valid.ravel()
-        if bad.any():  # NaN stays NaN through the conversion and edge policies below
-            o_tan[bad] = np.nan
+        if bad.any():  # NaN stays NaN through the edge policies below
+            el[bad] = np.nan
             o_d[bad] = np.nan
             o_edge[bad] = False
-        el = _tan_to_deg(o_tan)  # in place: o_tan is ours
         if edge_policy == "zero":
             el = np.where(o_edge, np.maximum(el, 0.0), el)
         elif edge_policy == "unknown":
@@ -254,8 +253,8 @@ refraction_coeff
 
 
 def _grid_ray_mode(arr, rows, cols, rr, cg, z, res, de, dn, t_max, a, step_cells, fast):
-    """Ray-mode kernels on the node grid; returns ``(tan, dist_m, edge)``, shape
-    ``(ny * nx, n_az)``, filled at valid nodes (finite ``z``).
+    """Ray-mode kernels on the node grid; returns ``(el_deg, dist_m, edge)``,
+    shape ``(ny * nx, n_az)``, filled at valid nodes (finite ``z``).
 
     ``fast``: True -> :func:`._kernels.grid_rays_seeded`; False -> the plain
     gather :func:`._kernels.grid_rays` (reference).  Same results.
@@ -276,7 +275,7 @@ def _grid_ray_mode(arr, rows, cols, rr, cg, z, res, de, dn, t_max, a, step_cells
         o_edge = np.empty((zf.size, n_az), bool)
         K.grid_rays(arr, r, c, zf, res, de, dn, start, dcol, drow, tin, tout, t_max, hmax, a,
                     has_nan, o_tan, o_d, o_edge)
-        return o_tan, o_d, o_edge
+        return _tan_to_deg(o_tan), o_d, o_edge  # in place: o_tan is ours
     # Only cells within range of the nodes matter: crop (whole-cell shifts
     # keep the arithmetic exact).
     pad = int(math.ceil(t_max)) + 2
@@ -295,12 +294,18 @@ def _grid_ray_mode(arr, rows, cols, rr, cg, z, res, de, dn, t_max, a, step_cells
     # Thread t of T gets azimuths t, t + T, ...: every share mixes directions.
     n_thr = max(1, min(numba.get_num_threads(), n_az))
     az_order = np.concatenate([np.arange(t, n_az, n_thr) for t in range(n_thr)])
-    o_tan = np.empty((ny, nx, n_az))
-    o_d = np.empty((ny, nx, n_az))
-    o_edge = np.empty((ny, nx, n_az), bool)
+    # Azimuth-major in the kernel (contiguous writes per azimuth), node-major out.
+    a_tan = np.empty((n_az, ny, nx))
+    a_d = np.empty((n_az, ny, nx))
+    a_edge = np.empty((n_az, ny, nx), bool)
     K.grid_rays_seeded(sub, wt, wn, wfp, cpad, TILE, tile_cells, (rows - r_lo).astype(np.int64),
                        (cols - c_lo).astype(np.int64), np.ascontiguousarray(z), res, de, dn,
                        start, dcol, drow, tin, tout, cstart, cbr, cbc, t_max, a, has_nan,
-                       az_order.astype(np.int64), o_tan, o_d, o_edge)
-    return o_tan.reshape(-1, n_az), o_d.reshape(-1, n_az), o_edge.reshape(-1, n_az)
+                       az_order.astype(np.int64), a_tan, a_d, a_edge)
+    el = np.empty((ny * nx, n_az))
+    o_d = np.empty((ny * nx, n_az))
+    o_edge = np.empty((ny * nx, n_az), bool)
+    K.az_to_node_major(a_tan.reshape(n_az, -1), a_d.reshape(n_az, -1), a_edge.reshape(n_az, -1),
+                       el, o_d, o_edge)
+    return el, o_d, o_edge
 

@@ -512,3 +512,20 @@ def test_tan_to_deg_equals_math(n):
     K.tan_to_deg(got)
     np.testing.assert_array_equal(got, ref)  # bit for bit, NaN stays NaN
     assert got[0] == -90.0 and got[1] == 90.0
+
+
+@pytest.mark.parametrize("n_az, n", [(1, 1), (360, 13), (7, 3721)])  # partial 8-node blocks
+def test_az_to_node_major_equals_transpose(n_az, n):
+    rng = np.random.default_rng(n)
+    tan = rng.standard_normal((n_az, n)) * 3.0
+    tan.flat[:3] = [-np.inf, np.nan, 0.0][:tan.size]
+    dist = rng.uniform(0.0, 300.0, (n_az, n))
+    edge = rng.random((n_az, n)) < 0.5
+    el = np.full((n, n_az), -1.0)
+    d = np.full((n, n_az), -1.0)
+    e = np.zeros((n, n_az), bool)
+    K.az_to_node_major(tan, dist, edge, el, d, e)
+    ref = np.array([[math.degrees(math.atan(v)) for v in row] for row in tan.T])
+    np.testing.assert_array_equal(el, ref)  # the same conversion as tan_to_deg, bit for bit
+    np.testing.assert_array_equal(d, dist.T)
+    np.testing.assert_array_equal(e, edge.T)
