@@ -333,6 +333,22 @@ def _chunk_exact(dsm, r0, c0, z0, res, m0, m1, tin, tout, drow, dcol, t_end, a, 
 
 
 @njit(cache=True, inline="always")
+def _flat_entry(dsf, base, z0, m, d_near, d_far, doff, best, best_d, best_m, edge):
+    """One flat-Earth entry ``m`` read at ``base + doff[m]``, with its
+    entry/exit distances ``d_near``/``d_far`` (m): the step of
+    :func:`_chunk_flat` and of the grid kernel's chunks wholly in range.
+    Returns ``(best, best_d, best_m, edge)``."""
+    h = dsf[np.uint64(base + doff[np.uint64(m)])]
+    if h != h:
+        return best, best_d, best_m, True
+    dh = h - z0  # = _target's num for a == 0
+    d = d_near if dh >= 0.0 else d_far  # both already loaded: a select, not a branch
+    if dh > best * d:
+        return dh / d, d, m, edge
+    return best, best_d, best_m, edge
+
+
+@njit(cache=True, inline="always")
 def _chunk_flat(dsf, base, z0, m0, m1, tin, tout, din, dout, doff, t_end, res, best, best_d,
                 best_m, edge):
     """:func:`_chunk_exact` for flat Earth on entries ``m0:m1`` that start
@@ -346,19 +362,9 @@ def _chunk_flat(dsf, base, z0, m0, m1, tin, tout, din, dout, doff, t_end, res, b
         mu = np.uint64(m)
         if tin[mu] >= t_lim:
             return best, best_d, best_m, edge, True
-        h = dsf[np.uint64(base + doff[mu])]
-        if h != h:
-            edge = True
-            continue
-        dh = h - z0  # = _target's num for a == 0
-        if dh >= 0.0:
-            d = din[mu]
-        else:
-            d = dout[mu] if tout[mu] < t_end else d_end
-        if dh > best * d:
-            best = dh / d
-            best_d = d
-            best_m = m
+        best, best_d, best_m, edge = _flat_entry(
+            dsf, base, z0, m, din[mu], dout[mu] if tout[mu] < t_end else d_end, doff, best,
+            best_d, best_m, edge)
     return best, best_d, best_m, edge, False
 
 
@@ -1314,23 +1320,6 @@ def _node_seed(dsm, dsf, base, seed_m, iy, ix, r0, c0, z0, res, s0, tin, tout, d
     return best - (mg if mg > 1e-200 else 1e-200)
 
 
-@njit(cache=True, inline="always")
-def _flat_entry(dsf, base, z0, m, din, dout, doff, best, best_d, best_m, edge):
-    """One entry of a chunk wholly in range (flat Earth): :func:`_chunk_flat`'s
-    step without the range test.  Returns ``(best, best_d, best_m, edge)``."""
-    mu = np.uint64(m)
-    h = dsf[np.uint64(base + doff[mu])]
-    if h != h:
-        return best, best_d, best_m, True
-    dh = h - z0  # = _target's num for a == 0
-    di = din[mu]  # both loaded: a select, not a branch
-    do = dout[mu]
-    d = di if dh >= 0.0 else do
-    if dh > best * d:
-        return dh / d, d, m, edge
-    return best, best_d, best_m, edge
-
-
 @njit(cache=True, parallel=True)
 def grid_rays_seeded(dsm, wt, wn, wfp, pad, tile, tile_cells, rows, cols, zs, res, dir_e, dir_n,
                      start, dcol, drow, tin, tout, cstart, cbr, cbc, t_max, a, has_nan,
@@ -1549,14 +1538,16 @@ def grid_rays_seeded(dsm, wt, wn, wfp, pad, tile, tile_cells, rows, cols, zs, re
                                 if m1 - m0 == GRID_CHUNK:
                                     # A constant trip count: unrolled (Delft +6-11 %).
                                     for e in range(GRID_CHUNK):
+                                        mu = np.uint64(m0 + e)
                                         best, best_d, best_m, edge = _flat_entry(
-                                            dsf, base, z0, m0 + e, din, dout, doff, best, best_d,
-                                            best_m, edge)
+                                            dsf, base, z0, m0 + e, din[mu], dout[mu], doff, best,
+                                            best_d, best_m, edge)
                                 else:
                                     for m in range(m0, m1):
+                                        mu = np.uint64(m)
                                         best, best_d, best_m, edge = _flat_entry(
-                                            dsf, base, z0, m, din, dout, doff, best, best_d,
-                                            best_m, edge)
+                                            dsf, base, z0, m, din[mu], dout[mu], doff, best,
+                                            best_d, best_m, edge)
                             elif not scan_only and a == 0.0 and cti[qu] > CORNER_EPS and \
                                     cdn[qu] >= MIN_DIST_M:  # the range ends in this chunk
                                 best, best_d, best_m, edge, done = _chunk_flat(
