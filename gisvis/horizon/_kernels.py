@@ -1088,7 +1088,7 @@ def batch_sectors(dsm, us, vs, zs, res, az0s, step, n_az, rad, hmax, a, has_nan,
 # :func:`grid_rays_seeded`.
 # --------------------------------------------------------------------------
 
-GRID_CHUNK = 12  # offset-table entries per chunk (their cells fit a 12 x 12 box); 8: -4-9 %
+GRID_CHUNK = 12  # offset-table entries per chunk (their cells fit a 12 x 12 box; 8: 4-9 % slower)
 GRID_GROUP = 8  # chunks per group: one tile bound skips a whole group
 
 
@@ -1290,8 +1290,8 @@ def _node_seed(dsm, dsf, base, seed_m, iy, ix, r0, c0, z0, res, s0, tin, tout, d
     """Seed tangent of node ``(iy, ix)`` (``-inf``: none).
 
     The better of two cells of this node's own ray: those at the table
-    entries of its left and upper neighbours' obstructions (the upper one
-    alone in the first column), each evaluated exactly as the traversal
+    entries of its left and upper neighbours' obstructions (those it has),
+    each evaluated exactly as the traversal
     does, lowered by a relative 1e-9 so that it stays strictly below the
     cell it came from.  Two single cells: spans around them, or a third
     neighbour, find better seeds but cost more than they save.
@@ -1300,11 +1300,9 @@ def _node_seed(dsm, dsf, base, seed_m, iy, ix, r0, c0, z0, res, s0, tin, tout, d
     best = -np.inf
     bd = np.nan
     bm = -1
-    for j in range(2):
-        if j == 0:  # iy, ix unsigned
-            mm = seed_m[iy, ix - u1] if ix > 0 else (seed_m[iy - u1, ix] if iy > 0 else -1)
-        else:
-            mm = seed_m[iy - u1, ix] if iy > 0 and ix > 0 else -1
+    left = seed_m[iy, ix - u1] if ix > 0 else -1  # iy, ix unsigned
+    up = seed_m[iy - u1, ix] if iy > 0 else -1
+    for mm in (left, up):
         if mm < 0:
             continue
         m = s0 + mm
