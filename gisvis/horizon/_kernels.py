@@ -1090,6 +1090,12 @@ def batch_sectors(dsm, us, vs, zs, res, az0s, step, n_az, rad, hmax, a, has_nan,
 
 GRID_CHUNK = 12  # offset-table entries per chunk (their cells fit a 12 x 12 box; 8: 4-9 % slower)
 GRID_GROUP = 8  # chunks per group: one tile bound skips a whole group
+# Node-bound window shapes (rows, columns).  A chunk's cells span r rows and
+# c columns with r + c <= 13 (each entry steps one row or one column), so its
+# bound is read from the smallest of these that holds its box instead of the
+# 12 x 12 square: on Delft that leaves 2.0 chunks per ray that the final
+# maximum cannot prune, against 3.1 (exact boxes: 1.8, at 12 windows' cost).
+GRID_SHAPES = np.array([(3, 12), (5, 10), (7, 7), (10, 5), (12, 3), (12, 12)], np.int64)
 
 
 @njit(cache=True)
@@ -1234,10 +1240,12 @@ def window_max_pad(a, pad, w_small, w_big, with_nan):
 def chunk_boxes(start, drow, dcol):
     """Top-left offsets of the cell box of each ``GRID_CHUNK``-entry chunk.
 
-    Returns ``(cstart, cbr, cbc)``: the chunks of azimuth ``k`` are
+    Returns ``(cstart, cbr, cbc, csh)``: the chunks of azimuth ``k`` are
     ``cstart[k]:cstart[k+1]`` (chunk ``q`` holds entries ``start[k] +
     q * GRID_CHUNK ...``) and their cells lie in rows ``cbr + [0, GRID_CHUNK)``
-    and columns ``cbc + [0, GRID_CHUNK)`` relative to the node.
+    and columns ``cbc + [0, GRID_CHUNK)`` relative to the node; more tightly,
+    in rows ``cbr + [0, R)`` and columns ``cbc + [0, C)`` with ``(R, C) =
+    GRID_SHAPES[csh]``, the smallest of those shapes that holds them.
     """
     n_az = start.shape[0] - 1
     cstart = np.zeros(n_az + 1, np.int64)
@@ -1245,6 +1253,7 @@ def chunk_boxes(start, drow, dcol):
         cstart[k + 1] = cstart[k] + (start[k + 1] - start[k] + GRID_CHUNK - 1) // GRID_CHUNK
     cbr = np.empty(cstart[n_az], np.int64)
     cbc = np.empty(cstart[n_az], np.int64)
+    csh = np.empty(cstart[n_az], np.int64)
     for k in range(n_az):
         for q in range(cstart[k + 1] - cstart[k]):
             m0 = start[k] + q * GRID_CHUNK
@@ -1263,7 +1272,111 @@ def chunk_boxes(start, drow, dcol):
                 raise ValueError("offset-table chunk wider than GRID_CHUNK cells")
             cbr[cstart[k] + q] = rlo
             cbc[cstart[k] + q] = clo
-    return cstart, cbr, cbc
+            best = -1
+            for i in range(GRID_SHAPES.shape[0]):
+                nr_i = GRID_SHAPES[i, 0]
+                nc_i = GRID_SHAPES[i, 1]
+                if nr_i > rhi - rlo and nc_i > chi - clo and (
+                        best < 0 or nr_i * nc_i < GRID_SHAPES[best, 0] * GRID_SHAPES[best, 1]):
+                    best = i
+            csh[cstart[k] + q] = best  # the last shape (the square) always fits
+    return cstart, cbr, cbc, csh
+
+
+@njit(cache=True, inline="always")
+def _vmax(dst, a, b, n):
+    """``dst[:n] = max(a[:n], b[:n])`` (a select LLVM turns into SIMD maxima)."""
+    for c in range(n):
+        x = a[c]
+        y = b[c]
+        dst[c] = x if x > y else y
+
+
+@njit(cache=True)
+def _up32(x):
+    """Smallest float32 >= ``x`` (a bound stays a bound)."""
+    f = np.float32(x)
+    if f < x:
+        f = np.nextafter(f, np.float32(np.inf))
+    return f
+
+
+@njit(cache=True, parallel=True)
+def window_max_shapes(a, pad, shapes):
+    """Rectangular-window maxima of ``a`` padded with ``pad`` NaN cells per side.
+
+    Returns ``out`` (float32, shape ``(n_shapes, nrow + 2 pad, ncol + 2 pad)``):
+    ``out[s, R, C]`` is the maximum of the padded array over rows
+    ``R : R + shapes[s, 0]`` and columns ``C : C + shapes[s, 1]`` (clipped to
+    the frame; NaN ignored; ``-inf`` if none), rounded *up* to float32: half
+    the memory of float64, and still an upper bound.  Widths and heights are
+    at most 32.  Row maxima of widths 1, 2, 4, 8, 16 are built once; each
+    shape then takes two of them per row and doubles over rows, in strips of
+    rows that stay in cache.
+    """
+    nrow, ncol = a.shape
+    nr = nrow + 2 * pad
+    nc = ncol + 2 * pad
+    ns = shapes.shape[0]
+    n_lev = 1
+    for s in range(ns):
+        if shapes[s, 0] > 32 or shapes[s, 1] > 32 or shapes[s, 0] < 1 or shapes[s, 1] < 1:
+            raise ValueError("window shapes must lie in 1..32")
+        while (1 << n_lev) <= shapes[s, 1]:
+            n_lev += 1
+    rm = np.empty((n_lev, nr, nc), np.float32)  # rm[l]: row windows of width 2**l
+    for rr in prange(nr):
+        r = rr - pad
+        row = rm[0, rr]
+        row[:] = -np.inf
+        if 0 <= r < nrow:
+            for c in range(ncol):
+                h = a[r, c]
+                if h == h:
+                    row[c + pad] = _up32(h)
+        for lev in range(1, n_lev):
+            sh = 1 << (lev - 1)
+            src = rm[lev - 1, rr]
+            dst = rm[lev, rr]
+            m = max(nc - sh, 0)
+            _vmax(dst, src, src[min(sh, nc):], m)
+            dst[m:] = src[m:]  # clipped at the frame's right edge
+    out = np.empty((ns, nr, nc), np.float32)
+    strip = 32
+    n_strip = (nr + strip - 1) // strip
+    for j in prange(ns * n_strip):
+        s = j // n_strip
+        r0 = (j - s * n_strip) * strip
+        r1 = min(r0 + strip, nr)
+        hgt = shapes[s, 0]
+        wid = shapes[s, 1]
+        lw = 0
+        while (2 << lw) <= wid:
+            lw += 1
+        ow = min(wid - (1 << lw), nc)  # width wid = two windows of 2**lw, ow apart
+        ph = 1
+        while 2 * ph <= hgt:
+            ph *= 2
+        nb = min(r1 + hgt - 1, nr) - r0
+        buf = np.empty((nb, nc), np.float32)
+        for i in range(nb):
+            src = rm[lw, r0 + i]
+            b = buf[i]
+            _vmax(b, src, src[ow:], nc - ow)
+            b[nc - ow:] = src[nc - ow:]
+        st = 1
+        while st < ph:  # buf[i] <- rows i .. i + 2 st - 1
+            for i in range(nb - st):
+                _vmax(buf[i], buf[i], buf[i + st], nc)
+            st *= 2
+        for rr in range(r0, r1):
+            i = rr - r0
+            i2 = i + hgt - ph
+            if i2 < nb:
+                _vmax(out[s, rr], buf[i], buf[i2], nc)
+            else:
+                out[s, rr, :] = buf[i]
+    return out
 
 
 @njit(cache=True)
@@ -1319,8 +1432,8 @@ def _node_seed(dsm, dsf, base, seed_m, iy, ix, r0, c0, z0, res, s0, tin, tout, d
 
 
 @njit(cache=True, parallel=True)
-def grid_rays_seeded(dsm, wt, wn, wfp, pad, tile, tile_cells, rows, cols, zs, res, dir_e, dir_n,
-                     start, dcol, drow, tin, tout, cstart, cbr, cbc, t_max, a, has_nan,
+def grid_rays_seeded(dsm, wt, wn, wsh, pad, tile, tile_cells, rows, cols, zs, res, dir_e, dir_n,
+                     start, dcol, drow, tin, tout, cstart, cbr, cbc, csh, t_max, a, has_nan,
                      az_order, o_tan, o_d, o_edge):
     """Ray-mode horizons of a grid of nodes at cell centres; equals :func:`grid_rays`.
 
@@ -1352,13 +1465,17 @@ def grid_rays_seeded(dsm, wt, wn, wfp, pad, tile, tile_cells, rows, cols, zs, re
       bound cannot beat the maximum, and the ray stops once no chunk ahead
       can; ``wn`` (same windows of the nodata mask) keeps chunks that may
       hold nodata in play until ``edge`` is known;
-    * per node and chunk, the same from ``wfp`` (windows of ``GRID_CHUNK``).
+    * per node and chunk, the same from ``wsh[csh[chunk]]``: float32
+      windows (rounded up) of the smallest of :data:`GRID_SHAPES` that
+      holds the chunk's cells (:func:`chunk_boxes`), rather than its
+      ``GRID_CHUNK`` square, which holds three times as many cells
+      (Delft +7 %, Göteborg +8 %).
 
-    ``wt``, ``wn`` and ``wfp`` are :func:`window_max_pad` windows over the DSM
-    padded by ``pad`` (>= ``tile_cells + GRID_CHUNK``) NaN cells on every
-    side: the node and tile boxes of a chunk whose first cell is in range
-    (for some valid node of the tile) lie inside them, so look-ups need no
-    bounds test.
+    ``wt``, ``wn`` (:func:`window_max_pad`) and ``wsh``
+    (:func:`window_max_shapes`) are windows over the DSM padded by ``pad``
+    (>= ``tile_cells + GRID_CHUNK``) NaN cells on every side: the node and
+    tile boxes of a chunk whose first cell is in range (for some valid node
+    of the tile) lie inside them, so look-ups need no bounds test.
 
     A chunk wholly inside the range (so inside the DSM) is read through flat
     offsets without per-cell checks; the first and last chunks of a ray and
@@ -1377,10 +1494,13 @@ def grid_rays_seeded(dsm, wt, wn, wfp, pad, tile, tile_cells, rows, cols, zs, re
             n_chunk_max = cstart[k + 1] - cstart[k]
     wbox = tile_cells + GRID_CHUNK
     dsf = dsm.ravel()
-    wff = wfp.ravel()
+    wff = wsh.ravel()
     ncp = ncol + 2 * pad
+    if wsh.shape[1] != nrow + 2 * pad or wsh.shape[2] != ncp:
+        raise ValueError("grid_rays_seeded: wsh is not in the padded frame")
     doff = drow.astype(np.int64) * ncol + dcol.astype(np.int64)  # flat cell offsets
     cbo = cbr * ncp + cbc  # flat chunk-box offsets in the padded frame
+    cso = csh * (wsh.shape[1] * ncp) + cbo  # the same in the chunk's own window
     wtf = wt.ravel()
     wnf = wn.ravel()
     if pad < wbox:
@@ -1520,7 +1640,7 @@ def grid_rays_seeded(dsm, wt, wn, wfp, pad, tile, tile_cells, rows, cols, zs, re
                                     if gu[g] <= best and (edge or not gnan[g]):
                                         q += GRID_GROUP
                                         continue
-                                fb = wff[np.uint64(basep + cbo[np.uint64(g0 + q)])] - z0
+                                fb = wff[np.uint64(basep + cso[np.uint64(g0 + q)])] - z0
                                 dnq = cdn[qu]
                                 dfq = cdf[qu]
                                 if fb <= best * (dnq if fb > 0.0 else dfq):

@@ -289,8 +289,10 @@ def _grid_ray_mode(arr, rows, cols, rr, cg, z, res, de, dn, t_max, a, step_cells
     # Tile and per-node chunk bounds, in a frame padded with NaN (ignored) so
     # that every chunk box of a ray still in range lies inside the arrays.
     cpad = tile_cells + K.GRID_CHUNK  # >= any tile box reaching into the DSM
-    wfp, wt, wn = K.window_max_pad(sub, cpad, K.GRID_CHUNK, tile_cells + K.GRID_CHUNK, has_nan)
-    cstart, cbr, cbc = K.chunk_boxes(start, drow, dcol)
+    _, wt, wn = K.window_max_pad(sub, cpad, K.GRID_CHUNK, tile_cells + K.GRID_CHUNK, has_nan)
+    cstart, cbr, cbc, csh = K.chunk_boxes(start, drow, dcol)
+    used, csh = np.unique(csh, return_inverse=True)  # windows only for shapes in use
+    wsh = K.window_max_shapes(sub, cpad, K.GRID_SHAPES[used])
     # Thread t of T gets azimuths t, t + T, ...: every share mixes directions.
     n_thr = max(1, min(numba.get_num_threads(), n_az))
     az_order = np.concatenate([np.arange(t, n_az, n_thr) for t in range(n_thr)])
@@ -298,9 +300,10 @@ def _grid_ray_mode(arr, rows, cols, rr, cg, z, res, de, dn, t_max, a, step_cells
     a_tan = np.empty((n_az, ny, nx))
     a_d = np.empty((n_az, ny, nx))
     a_edge = np.empty((n_az, ny, nx), bool)
-    K.grid_rays_seeded(sub, wt, wn, wfp, cpad, TILE, tile_cells, (rows - r_lo).astype(np.int64),
+    K.grid_rays_seeded(sub, wt, wn, wsh, cpad, TILE, tile_cells, (rows - r_lo).astype(np.int64),
                        (cols - c_lo).astype(np.int64), np.ascontiguousarray(z), res, de, dn,
-                       start, dcol, drow, tin, tout, cstart, cbr, cbc, t_max, a, has_nan,
+                       start, dcol, drow, tin, tout, cstart, cbr, cbc,
+                       csh.astype(np.int64).ravel(), t_max, a, has_nan,
                        az_order.astype(np.int64), a_tan, a_d, a_edge)
     el = np.empty((ny * nx, n_az))
     o_d = np.empty((ny * nx, n_az))

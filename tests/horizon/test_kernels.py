@@ -339,11 +339,11 @@ def test_suffix_bounded_exit_equals_unbounded(seed, nan_frac):
                 np.testing.assert_array_equal(sd, w)
 
 
-def _window_max_brute(a, w):
+def _window_max_brute(a, w, w_cols=None):
     ref = np.full(a.shape, -np.inf)
     for r in range(a.shape[0]):
         for c in range(a.shape[1]):
-            blk = a[r:r + w, c:c + w]
+            blk = a[r:r + w, c:c + (w if w_cols is None else w_cols)]
             if np.isfinite(blk).any():
                 ref[r, c] = np.nanmax(blk)
     return ref
@@ -368,18 +368,60 @@ def test_window_max_pad_equals_explicit_padding(pad, w_small, w_big, with_nan):
         assert nan_big.shape == (1, 1)
 
 
+@pytest.mark.parametrize("shape, pad", [((29, 41), 0), ((29, 41), 5), ((3, 2), 1), ((40, 7), 30)])
+def test_window_max_shapes_equal_brute_force_rounded_up(shape, pad):
+    rng = np.random.default_rng(shape[0] + pad)
+    a = rng.normal(scale=100.0, size=shape)  # float64 values off the float32 grid
+    a[rng.random(shape) < 0.1] = np.nan
+    a[0, 0] = 2.5  # exact in float32: must stay exact
+    padded = np.pad(a, pad, constant_values=np.nan)
+    shapes = np.array([(1, 1), (3, 12), (12, 3), (7, 7), (32, 5), (2, 32), (12, 12)], np.int64)
+    out = K.window_max_shapes(a, pad, shapes)
+    assert out.dtype == np.float32 and out.shape == (len(shapes),) + padded.shape
+    for s, (h, w) in enumerate(shapes):
+        ref = _window_max_brute(padded, h, w)
+        got = out[s].astype(np.float64)
+        np.testing.assert_array_equal(np.isneginf(got), np.isneginf(ref))
+        fin = np.isfinite(ref)
+        # The smallest float32 at or above the float64 maximum.
+        assert np.all(got[fin] >= ref[fin])
+        below = np.nextafter(out[s], np.float32(-np.inf)).astype(np.float64)
+        assert np.all(below[fin] < ref[fin])
+    assert out[0, pad, pad] == 2.5
+
+
+def test_window_max_shapes_rejects_oversized_shapes():
+    with pytest.raises(ValueError, match="1..32"):
+        K.window_max_shapes(np.zeros((4, 4)), 0, np.array([(33, 1)], np.int64))
+
+
 def test_chunk_boxes_hold_their_cells():
     de, dn = _directions(np.radians(np.arange(0, 360, 0.7)))
     start, dcol, drow, tin, tout = K.build_offset_table(de, dn, 40.0)
-    cstart, cbr, cbc = K.chunk_boxes(start, drow, dcol)
+    cstart, cbr, cbc, csh = K.chunk_boxes(start, drow, dcol)
     ch = K.GRID_CHUNK
+    areas = K.GRID_SHAPES[:, 0] * K.GRID_SHAPES[:, 1]
     for k in range(de.size):
         for q in range(cstart[k + 1] - cstart[k]):
+            g = cstart[k] + q
             sl = slice(start[k] + q * ch, min(start[k] + (q + 1) * ch, start[k + 1]))
             assert sl.start < sl.stop
-            assert np.all((drow[sl] >= cbr[cstart[k] + q]) & (drow[sl] < cbr[cstart[k] + q] + ch))
-            assert np.all((dcol[sl] >= cbc[cstart[k] + q]) & (dcol[sl] < cbc[cstart[k] + q] + ch))
+            assert np.all((drow[sl] >= cbr[g]) & (drow[sl] < cbr[g] + ch))
+            assert np.all((dcol[sl] >= cbc[g]) & (dcol[sl] < cbc[g] + ch))
+            # The chunk's own window shape holds its cells, and no smaller one does.
+            n_r, n_c = K.GRID_SHAPES[csh[g]]
+            assert np.all((drow[sl] < cbr[g] + n_r) & (dcol[sl] < cbc[g] + n_c))
+            span_r = drow[sl].max() - cbr[g] + 1
+            span_c = dcol[sl].max() - cbc[g] + 1
+            fits = (K.GRID_SHAPES[:, 0] >= span_r) & (K.GRID_SHAPES[:, 1] >= span_c)
+            assert areas[csh[g]] == areas[fits].min()
+            assert drow[sl].min() == cbr[g] and dcol[sl].min() == cbc[g]
         assert start[k] + (cstart[k + 1] - cstart[k]) * ch >= start[k + 1]
+    # On a 1-degree table almost every chunk gets a window well below the square.
+    de, dn = _directions(np.radians(np.arange(360.0)))
+    start, dcol, drow, _, _ = K.build_offset_table(de, dn, 600.0)
+    csh = K.chunk_boxes(start, drow, dcol)[3]
+    assert np.mean(areas[csh] <= 50) > 0.99
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
