@@ -1099,144 +1099,6 @@ GRID_SHAPES = np.array([(3, 12), (5, 10), (7, 7), (10, 5), (12, 3), (12, 12)], n
 
 
 @njit(cache=True)
-def _pow2_below(w):
-    """Largest power of two <= ``w`` (>= 1)."""
-    p = 1
-    while 2 * p <= w:
-        p *= 2
-    return p
-
-
-@njit(cache=True)
-def _row_emit(buf, w, p, out_row):
-    """``out_row[c] = max(buf[c : c + w])`` from ``buf`` holding windows of ``p``."""
-    n = buf.shape[0]
-    for c in range(n):
-        m = buf[c]
-        c2 = c + w - p
-        if c2 < n and buf[c2] > m:
-            m = buf[c2]
-        out_row[c] = m
-
-
-@njit(cache=True, parallel=True)
-def _col_windows(tmp, w, out):
-    """``out[r, c] = max(tmp[r : r + w, c])`` (clipped), doubling over rows."""
-    nrow, ncol = tmp.shape
-    p = _pow2_below(w)
-    for cb in prange((ncol + 63) // 64):  # 64-column strips: rows stay in cache
-        ca = cb * 64
-        ce = min(ca + 64, ncol)
-        buf = np.empty((nrow, ce - ca))
-        for r in range(nrow):
-            for c in range(ca, ce):
-                buf[r, c - ca] = tmp[r, c]
-        s = 1
-        while s < p:
-            for r in range(nrow - s):
-                _max_into(buf[r], buf[r + s])
-            s *= 2
-        for r in range(nrow):
-            r2 = r + w - p
-            for c in range(ce - ca):
-                m = buf[r, c]
-                if r2 < nrow and buf[r2, c] > m:
-                    m = buf[r2, c]
-                out[r, c + ca] = m
-
-
-@njit(cache=True, inline="always")
-def _max_into(dst, src):
-    """``dst[c] = max(dst[c], src[c])`` in ascending ``c`` (``src`` may be
-    ``dst`` shifted forward)."""
-    for c in range(dst.shape[0]):
-        x = src[c]
-        if x > dst[c]:
-            dst[c] = x
-
-
-@njit(cache=True)
-def _double(buf, s):
-    """One doubling step: ``buf[c] = max(buf[c], buf[c + s])``."""
-    _max_into(buf[:max(buf.shape[0] - s, 0)], buf[s:])
-
-
-@njit(cache=True, parallel=True)
-def _widen(small, w_s, w_b, tmp, out):
-    """``out[r, c]`` = max of ``small`` (windows of ``w_s``) over offsets
-    ``0, w_s, 2 w_s, ..., w_b - w_s`` in both axes, clipped: windows of
-    ``w_b >= w_s``.  ``tmp`` (same shape) is scratch."""
-    nr, nc = small.shape
-    n_off = (w_b + w_s - 1) // w_s
-    for r in prange(nr):
-        src = small[r]
-        row = tmp[r]
-        row[:] = src
-        for i in range(1, n_off):
-            o = min(i * w_s, w_b - w_s)
-            _max_into(row[:max(nc - o, 0)], src[o:])
-    for r in prange(nr):
-        row = out[r]
-        row[:] = tmp[r]
-        for i in range(1, n_off):
-            o = min(i * w_s, w_b - w_s)
-            if r + o < nr:
-                _max_into(row, tmp[r + o])
-
-
-@njit(cache=True, parallel=True)
-def window_max_pad(a, pad, w_small, w_big, with_nan):
-    """Square-window maxima of ``a`` as if padded with ``pad`` NaN cells per side.
-
-    Returns ``(small, big, nan_big)``, each of shape ``(nrow + 2 pad, ncol +
-    2 pad)`` in the padded frame (padded cell ``(R, C)`` is ``a[R - pad,
-    C - pad]``): ``small[R, C]`` is the maximum of the padded array over
-    rows ``R : R + w_small`` and columns ``C : C + w_small`` (clipped to the
-    frame; NaN ignored; ``-inf`` if none), ``big`` the same for ``w_big``
-    (``w_small <= w_big``), and, when ``with_nan``, ``nan_big`` the
-    ``w_big`` windows of the nodata mask (1.0 where ``a`` is NaN;
-    otherwise a (1, 1) zero).  ``small`` comes from doubling (sparse-table)
-    passes, ``big`` from maxima of a few ``small`` windows.
-    """
-    nrow, ncol = a.shape
-    nr = nrow + 2 * pad
-    nc = ncol + 2 * pad
-    p1 = _pow2_below(w_small)
-    t1 = np.empty((nr, nc))
-    tn = np.empty((nr, nc)) if with_nan else np.zeros((1, 1))
-    for rr in prange(nr):
-        r = rr - pad
-        buf = np.full(nc, -np.inf)
-        nb = np.zeros(nc if with_nan else 1)
-        if 0 <= r < nrow:
-            for c in range(ncol):
-                h = a[r, c]
-                if h == h:
-                    buf[c + pad] = h
-                elif with_nan:
-                    nb[c + pad] = 1.0
-        s = 1
-        while s < p1:
-            _double(buf, s)
-            if with_nan:
-                _double(nb, s)
-            s *= 2
-        _row_emit(buf, w_small, p1, t1[rr])
-        if with_nan:
-            _row_emit(nb, w_small, p1, tn[rr])
-    small = np.empty((nr, nc))
-    big = np.empty((nr, nc))
-    _col_windows(t1, w_small, small)
-    _widen(small, w_small, w_big, t1, big)  # t1 is free again: scratch
-    if with_nan:
-        nan_big = np.empty((nr, nc))
-        _col_windows(tn, w_small, nan_big)
-        _widen(nan_big, w_small, w_big, tn, nan_big)
-        return small, big, nan_big
-    return small, big, tn
-
-
-@njit(cache=True)
 def chunk_boxes(start, drow, dcol):
     """Top-left offsets of the cell box of each ``GRID_CHUNK``-entry chunk.
 
@@ -1309,10 +1171,9 @@ def window_max_shapes(a, pad, shapes):
     ``out[s, R, C]`` is the maximum of the padded array over rows
     ``R : R + shapes[s, 0]`` and columns ``C : C + shapes[s, 1]`` (clipped to
     the frame; NaN ignored; ``-inf`` if none), rounded *up* to float32: half
-    the memory of float64, and still an upper bound.  Widths and heights are
-    at most 32.  Row maxima of widths 1, 2, 4, 8, 16 are built once; each
-    shape then takes two of them per row and doubles over rows, in strips of
-    rows that stay in cache.
+    the memory of float64, and still an upper bound.  Row maxima of widths
+    1, 2, 4, ... are built once; each shape then takes two of them per row
+    and doubles over rows, in strips of rows that stay in cache.
     """
     nrow, ncol = a.shape
     nr = nrow + 2 * pad
@@ -1320,8 +1181,8 @@ def window_max_shapes(a, pad, shapes):
     ns = shapes.shape[0]
     n_lev = 1
     for s in range(ns):
-        if shapes[s, 0] > 32 or shapes[s, 1] > 32 or shapes[s, 0] < 1 or shapes[s, 1] < 1:
-            raise ValueError("window shapes must lie in 1..32")
+        if shapes[s, 0] < 1 or shapes[s, 1] < 1:
+            raise ValueError("window shapes must be at least 1 x 1")
         while (1 << n_lev) <= shapes[s, 1]:
             n_lev += 1
     rm = np.empty((n_lev, nr, nc), np.float32)  # rm[l]: row windows of width 2**l
@@ -1471,8 +1332,8 @@ def grid_rays_seeded(dsm, wt, wn, wsh, pad, tile, tile_cells, rows, cols, zs, re
       ``GRID_CHUNK`` square, which holds three times as many cells
       (Delft +7 %, Göteborg +8 %).
 
-    ``wt``, ``wn`` (:func:`window_max_pad`) and ``wsh``
-    (:func:`window_max_shapes`) are windows over the DSM padded by ``pad``
+    ``wt`` (the DSM), ``wn`` (its nodata mask; a dummy unless ``has_nan``)
+    and ``wsh`` are :func:`window_max_shapes` windows padded by ``pad``
     (>= ``tile_cells + GRID_CHUNK``) NaN cells on every side: the node and
     tile boxes of a chunk whose first cell is in range (for some valid node
     of the tile) lie inside them, so look-ups need no bounds test.

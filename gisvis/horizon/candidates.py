@@ -288,11 +288,17 @@ def _grid_ray_mode(arr, rows, cols, rr, cg, z, res, de, dn, t_max, a, step_cells
     tile_cells = (TILE - 1) * step_cells + 1
     # Tile and per-node chunk bounds, in a frame padded with NaN (ignored) so
     # that every chunk box of a ray still in range lies inside the arrays.
-    cpad = tile_cells + K.GRID_CHUNK  # >= any tile box reaching into the DSM
-    _, wt, wn = K.window_max_pad(sub, cpad, K.GRID_CHUNK, tile_cells + K.GRID_CHUNK, has_nan)
+    wbox = tile_cells + K.GRID_CHUNK  # tile box of a chunk
+    cpad = wbox  # >= any tile box reaching into the DSM
     cstart, cbr, cbc, csh = K.chunk_boxes(start, drow, dcol)
     used, csh = np.unique(csh, return_inverse=True)  # windows only for shapes in use
-    wsh = K.window_max_shapes(sub, cpad, K.GRID_SHAPES[used])
+    win = K.window_max_shapes(sub, cpad, np.vstack([K.GRID_SHAPES[used], [(wbox, wbox)]]))
+    wsh, wt = win[:-1], win[-1]
+    if has_nan:
+        wn = K.window_max_shapes(np.isnan(sub).astype(np.float64), cpad,
+                                 np.array([(wbox, wbox)], np.int64))[0]
+    else:
+        wn = np.zeros((1, 1), np.float32)  # not read
     # Thread t of T gets azimuths t, t + T, ...: every share mixes directions.
     n_thr = max(1, min(numba.get_num_threads(), n_az))
     az_order = np.concatenate([np.arange(t, n_az, n_thr) for t in range(n_thr)])

@@ -349,25 +349,6 @@ def _window_max_brute(a, w, w_cols=None):
     return ref
 
 
-@pytest.mark.parametrize("pad, w_small, w_big", [(0, 1, 1), (8, 8, 23), (3, 5, 40), (8, 8, 8),
-                                                 (2, 3, 7), (0, 8, 64), (4, 2, 3)])
-@pytest.mark.parametrize("with_nan", [False, True])
-def test_window_max_pad_equals_explicit_padding(pad, w_small, w_big, with_nan):
-    rng = np.random.default_rng(pad + w_big)
-    a = rng.normal(size=(29, 41))
-    a[rng.random(a.shape) < 0.1] = np.nan
-    a[-3:, :7] = np.nan
-    padded = np.pad(a, pad, constant_values=np.nan)
-    small, big, nan_big = K.window_max_pad(a, pad, w_small, w_big, with_nan)
-    np.testing.assert_array_equal(small, _window_max_brute(padded, w_small))
-    np.testing.assert_array_equal(big, _window_max_brute(padded, w_big))
-    if with_nan:
-        mask = np.isnan(padded) & (np.pad(np.ones(a.shape), pad) > 0)  # the pad is not nodata
-        np.testing.assert_array_equal(nan_big, _window_max_brute(mask.astype(float), w_big))
-    else:
-        assert nan_big.shape == (1, 1)
-
-
 @pytest.mark.parametrize("shape, pad", [((29, 41), 0), ((29, 41), 5), ((3, 2), 1), ((40, 7), 30)])
 def test_window_max_shapes_equal_brute_force_rounded_up(shape, pad):
     rng = np.random.default_rng(shape[0] + pad)
@@ -375,7 +356,8 @@ def test_window_max_shapes_equal_brute_force_rounded_up(shape, pad):
     a[rng.random(shape) < 0.1] = np.nan
     a[0, 0] = 2.5  # exact in float32: must stay exact
     padded = np.pad(a, pad, constant_values=np.nan)
-    shapes = np.array([(1, 1), (3, 12), (12, 3), (7, 7), (32, 5), (2, 32), (12, 12)], np.int64)
+    shapes = np.array([(1, 1), (3, 12), (12, 3), (7, 7), (32, 5), (2, 32), (12, 12), (27, 27),
+                       (41, 41), (83, 3)], np.int64)
     out = K.window_max_shapes(a, pad, shapes)
     assert out.dtype == np.float32 and out.shape == (len(shapes),) + padded.shape
     for s, (h, w) in enumerate(shapes):
@@ -390,9 +372,9 @@ def test_window_max_shapes_equal_brute_force_rounded_up(shape, pad):
     assert out[0, pad, pad] == 2.5
 
 
-def test_window_max_shapes_rejects_oversized_shapes():
-    with pytest.raises(ValueError, match="1..32"):
-        K.window_max_shapes(np.zeros((4, 4)), 0, np.array([(33, 1)], np.int64))
+def test_window_max_shapes_rejects_empty_shapes():
+    with pytest.raises(ValueError, match="1 x 1"):
+        K.window_max_shapes(np.zeros((4, 4)), 0, np.array([(3, 0)], np.int64))
 
 
 def test_chunk_boxes_hold_their_cells():
