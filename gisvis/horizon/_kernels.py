@@ -1090,11 +1090,13 @@ def batch_sectors(dsm, us, vs, zs, res, az0s, step, n_az, rad, hmax, a, has_nan,
 
 GRID_CHUNK = 12  # offset-table entries per chunk (their cells fit a 12 x 12 box; 8: 4-9 % slower)
 GRID_GROUP = 8  # chunks per group: one tile bound skips a whole group
-# Node-bound window shapes (rows, columns).  A chunk's cells span r rows and
-# c columns with r + c <= 13 (each entry steps one row or one column), so its
-# bound is read from the smallest of these that holds its box instead of the
-# 12 x 12 square: on Delft that leaves 2.0 chunks per ray that the final
-# maximum cannot prune, against 3.1 (exact boxes: 1.8, at 12 windows' cost).
+# Node-bound window shapes (rows, columns).  A chunk's cells nearly always span
+# r rows and c columns with r + c <= 13 (each entry steps one row or one
+# column), so its bound is read from the smallest of these that holds its box
+# instead of the 12 x 12 square (last: it always fits).  With the final maximum
+# as the seed, 2.0 chunks per Delft ray would still pass, against 3.1 with the
+# square (exact boxes, 12 windows: 1.8).  Measured: 3, 7 or 12 shapes were
+# 0.99-1.01x of these 5; tile bounds shaped the same way, 0.99-1.01x.
 GRID_SHAPES = np.array([(3, 12), (5, 10), (7, 7), (10, 5), (12, 3), (12, 12)], np.int64)
 
 

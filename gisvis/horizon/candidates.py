@@ -9,8 +9,9 @@ same for all nodes, and a node's horizon is a gather over that shared table.
 Neighbouring nodes see nearly the same horizon, so each node's ray is seeded
 with the better of two cells of its own ray, at the table entries of its
 left and upper neighbours' obstructions, and
-block bounds (shared per tile of nodes, and per node) then skip nearly all
-of the table (:func:`._kernels.grid_rays_seeded`).  The result equals
+block bounds (shared per tile of nodes, and per node from maxima over the
+smallest of a few rectangles that holds each chunk's cells) then skip nearly
+all of the table (:func:`._kernels.grid_rays_seeded`).  The result equals
 :func:`gisvis.horizon.sweep.compute_horizon` in ray mode at each node, bit
 for bit (sector mode runs the per-station sector kernel on every node).
 """
