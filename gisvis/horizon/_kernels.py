@@ -1332,7 +1332,7 @@ def grid_rays_seeded(dsm, wt, wn, wsh, pad, tile, tile_cells, rows, cols, zs, re
       windows (rounded up) of the smallest of :data:`GRID_SHAPES` that
       holds the chunk's cells (:func:`chunk_boxes`), rather than its
       ``GRID_CHUNK`` square, which holds three times as many cells
-      (Delft +7 %, Göteborg +8 %).
+      (A/B against the square: Delft +6 %, Göteborg +10 %).
 
     ``wt`` (the DSM), ``wn`` (its nodata mask; a dummy unless ``has_nan``)
     and ``wsh`` are :func:`window_max_shapes` windows padded by ``pad``

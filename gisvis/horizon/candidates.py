@@ -285,18 +285,20 @@ def _grid_ray_mode(arr, rows, cols, rr, cg, z, res, de, dn, t_max, a, step_cells
     c_lo = max(int(cols.min()) - pad, 0)
     c_hi = min(int(cols.max()) + pad + 1, ncol)
     sub = np.ascontiguousarray(arr[r_lo:r_hi, c_lo:c_hi])
-    has_nan = bool(np.isnan(sub).any())
+    nodata = np.isnan(sub)
+    has_nan = bool(nodata.any())
     tile_cells = (TILE - 1) * step_cells + 1
     # Tile and per-node chunk bounds, in a frame padded with NaN (ignored) so
-    # that every chunk box of a ray still in range lies inside the arrays.
-    wbox = tile_cells + K.GRID_CHUNK  # tile box of a chunk
-    cpad = wbox  # >= any tile box reaching into the DSM
+    # that every chunk box of a ray still in range lies inside the arrays:
+    # the pad is the side of a chunk's tile box, so any that reaches into the
+    # DSM fits.
+    wbox = tile_cells + K.GRID_CHUNK
     cstart, cbr, cbc, csh = K.chunk_boxes(start, drow, dcol)
     used, csh = np.unique(csh, return_inverse=True)  # windows only for shapes in use
-    win = K.window_max_shapes(sub, cpad, np.vstack([K.GRID_SHAPES[used], [(wbox, wbox)]]))
+    win = K.window_max_shapes(sub, wbox, np.vstack([K.GRID_SHAPES[used], [(wbox, wbox)]]))
     wsh, wt = win[:-1], win[-1]
     if has_nan:
-        wn = K.window_max_shapes(np.isnan(sub).astype(np.float64), cpad,
+        wn = K.window_max_shapes(nodata.astype(np.float64), wbox,
                                  np.array([(wbox, wbox)], np.int64))[0]
     else:
         wn = np.zeros((1, 1), np.float32)  # not read
@@ -307,7 +309,7 @@ def _grid_ray_mode(arr, rows, cols, rr, cg, z, res, de, dn, t_max, a, step_cells
     a_tan = np.empty((n_az, ny, nx))
     a_d = np.empty((n_az, ny, nx))
     a_edge = np.empty((n_az, ny, nx), bool)
-    K.grid_rays_seeded(sub, wt, wn, wsh, cpad, TILE, tile_cells, (rows - r_lo).astype(np.int64),
+    K.grid_rays_seeded(sub, wt, wn, wsh, wbox, TILE, tile_cells, (rows - r_lo).astype(np.int64),
                        (cols - c_lo).astype(np.int64), np.ascontiguousarray(z), res, de, dn,
                        start, dcol, drow, tin, tout, cstart, cbr, cbc,
                        csh.astype(np.int64).ravel(), t_max, a, has_nan,
