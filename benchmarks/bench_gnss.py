@@ -32,8 +32,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_gnss_parse import build_log, per_row_reference, timeit  # noqa: E402
 from bench_gnss_states import python_states  # noqa: E402
 
-from gisvis.gnss.android import read_android  # noqa: E402
-from gisvis.gnss.nav import read_nav  # noqa: E402
+from gisvis.gnss.readers.android import read_android  # noqa: E402
+from gisvis.gnss.readers.nav import read_nav  # noqa: E402
 from gisvis.gnss.observables import compute_observables  # noqa: E402
 from gisvis.gnss.orbits import sv_states  # noqa: E402
 

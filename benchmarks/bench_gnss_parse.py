@@ -2,9 +2,9 @@
 
 1. Android raw log: a one-hour, 1 Hz, 40-signal GnssLogger log is built from the
    real rows of ``pixel6.txt`` (times shifted per epoch, written to a temp file),
-   then parsed by :func:`gisvis.gnss.android.read_android` and by a per-row
+   then parsed by :func:`gisvis.gnss.readers.android.read_android` and by a per-row
    reference (split each line, Python floats/ints, pseudorange per row).
-2. RINEX 3 observations: ``pixel6.23o`` with :func:`gisvis.gnss.rinex_obs.read_rinex_obs`
+2. RINEX 3 observations: ``pixel6.23o`` with :func:`gisvis.gnss.readers.rinex_obs.read_rinex_obs`
    and, when importable, ``georinex.load``.
 
 Run: ``python benchmarks/bench_gnss_parse.py [--epochs 3600] [--repeat 3]``.
@@ -21,8 +21,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from gisvis.gnss.android import read_android
-from gisvis.gnss.rinex_obs import read_rinex_obs
+from gisvis.gnss.readers.android import read_android
+from gisvis.gnss.readers.rinex_obs import read_rinex_obs
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "gnss"
 C = 299_792_458.0

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from gisvis.gnss.nav import read_nav
+from gisvis.gnss.readers.nav import read_nav
 from gisvis.gnss.orbits import sv_states
 
 NAV_DIR = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "gnss" / "rinex" / "nav"

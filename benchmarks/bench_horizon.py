@@ -136,7 +136,7 @@ def whitebox_seconds(dsm, grid, xs, ys, max_distance_m=300.0):
     import geopandas as gpd
     import shapely
 
-    from gisvis.rasterio_io import write_raster
+    from gisvis.io.raster import write_raster
 
     with tempfile.TemporaryDirectory() as tmp:
         tif, pts = Path(tmp, "dsm.tif"), Path(tmp, "pts.shp")
@@ -204,7 +204,7 @@ def batch_end_to_end(tif, xs, ys, epsg):
 
     import pandas as pd
 
-    from gisvis.scale.horizon import run_horizon_batch
+    from gisvis.batch._horizon_task import run_horizon_batch
 
     with tempfile.TemporaryDirectory() as tmp:
         csv = Path(tmp) / "stations.csv"

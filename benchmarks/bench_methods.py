@@ -169,7 +169,7 @@ def delft_dsm(out_dir):
 
     from gisvis.dem.build import points_to_dem
     from gisvis.pointcloud import read_points
-    from gisvis.rasterio_io import write_raster
+    from gisvis.io.raster import write_raster
 
     tiles = [SHARED / "lidar" / f"ahn3_cropped_{k}.laz" for k in (1, 2)]
     if not all(t.exists() for t in tiles):
@@ -225,12 +225,12 @@ def scenes(names, tmp):
 
 def run_scenario(sid, seeds, dsm, *, truth_xy=None, cross_az_deg=0.0, radius_m=None, verbose=False,
                  selected_clocks="held-isb", initial="fix"):
-    from gisvis.gnss import classify as C
+    from gisvis.method import classify as C
     from gisvis.horizon import compute_horizon
     from gisvis.gnss.wls import estimate_isb
-    from gisvis.rasterio_io import open_raster_grid
+    from gisvis.io.raster import open_raster_grid
     from gisvis.simulate import simulate_session
-    from gisvis.uncertainty import (combine_with_uncertainty, predict_with_uncertainty,
+    from gisvis.method.uncertainty import (combine_with_uncertainty, predict_with_uncertainty,
                                     uncertain_skymask)
 
     crs = open_raster_grid(dsm)[0].crs

@@ -36,7 +36,7 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 from bench_wls import session as wls_session  # noqa: E402
 
 from gisvis.gnss import wls as W  # noqa: E402
-from gisvis.gnss.position import STAGES, run_position  # noqa: E402
+from gisvis.pipelines.position import STAGES, run_position  # noqa: E402
 
 
 def chain(env, out_dir, i):

@@ -55,7 +55,7 @@ DSM_VERSION = 2  # bump when make_dsm changes, so a stale cached DSM is not reus
 
 def make_dsm(path, size, seed=0):
     from gisvis.grid import Grid, to_crs
-    from gisvis.rasterio_io import raster_window_writer
+    from gisvis.io.raster import raster_window_writer
 
     g = Grid(0.0, size * 0.5, 0.5, size, size, to_crs(RD))
     rng = np.random.default_rng(seed)
@@ -97,8 +97,8 @@ def make_stations(path, size, n, seed=1):
 
 
 def _child_horizon(dsm, stations, out, workers, step_deg, max_distance_m, tiling="auto"):
-    from gisvis.scale.executors import peak_rss_mb
-    from gisvis.scale.horizon import run_horizon_batch
+    from gisvis.batch.executors import peak_rss_mb
+    from gisvis.batch._horizon_task import run_horizon_batch
 
     kw = {} if workers == 0 else {"workers": workers}
     if tiling == "legacy":
@@ -113,15 +113,15 @@ def _child_horizon(dsm, stations, out, workers, step_deg, max_distance_m, tiling
 
 
 PHASES = (  # (module, attribute, label) timed by --profile
-    ("gisvis.horizon.batch", "read_stations", "read stations"),
-    ("gisvis.horizon.batch:_DSM", "identity", "DSM SHA-256 (run key)"),
-    ("gisvis.horizon.batch:_DSM", "values_at", "nodata check (per-station reads)"),
-    ("gisvis.rasterio_io", "read_raster", "window read + decode + float64/NaN"),
+    ("gisvis.batch.horizons", "read_stations", "read stations"),
+    ("gisvis.batch.horizons:_DSM", "identity", "DSM SHA-256 (run key)"),
+    ("gisvis.batch.horizons:_DSM", "values_at", "nodata check (per-station reads)"),
+    ("gisvis.io.raster", "read_raster", "window read + decode + float64/NaN"),
     ("gisvis.horizon.sweep", "compute_horizons", "kernel (compute_horizons)"),
-    ("gisvis.horizon.batch", "_chunk_bytes", "part bytes (npz)"),
-    ("gisvis.scale.checkpoint", "write_part", "part write + fsync"),
-    ("gisvis.scale.checkpoint:Checkpoint", "record", "journal line + fsync"),
-    ("gisvis.horizon.batch", "_assemble", "final merge (all parts -> output)"),
+    ("gisvis.batch.horizons", "_chunk_bytes", "part bytes (npz)"),
+    ("gisvis.batch.checkpoint", "write_part", "part write + fsync"),
+    ("gisvis.batch.checkpoint:Checkpoint", "record", "journal line + fsync"),
+    ("gisvis.batch.horizons", "_assemble", "final merge (all parts -> output)"),
 )
 
 
@@ -147,7 +147,7 @@ def _child_profile(dsm, stations, out, step_deg, max_distance_m, tiling):
                 times[_label] = times.get(_label, 0.0) + time.perf_counter() - t0
                 calls[_label] = calls.get(_label, 0) + 1
         setattr(owner, attr, timed)
-    import gisvis.rasterio_io as rio
+    import gisvis.io.raster as rio
     rr = rio.read_raster
 
     def counting(path, window=None):
@@ -161,10 +161,10 @@ def _child_profile(dsm, stations, out, step_deg, max_distance_m, tiling):
 
 
 def _child_dem(inp, out, streamed, tile_size_m):
-    from gisvis.scale.executors import peak_rss_mb
+    from gisvis.batch.executors import peak_rss_mb
     t0 = time.perf_counter()
     if streamed:
-        from gisvis.scale.dem import run_dem_streamed
+        from gisvis.batch.dem_streamed import run_dem_streamed
         run_dem_streamed(inp, out, tile_size_m=tile_size_m, progress=False, overwrite=True,
                          cog=True)
     else:
@@ -361,7 +361,7 @@ def main(argv=None):
             if ref is None:
                 ref = work / f"dem_{n}_ref.tif"
                 rr = child("_child_dem", laz, ref, False, a.dem_tile)
-                from gisvis.rasterio_io import read_raster
+                from gisvis.io.raster import read_raster
                 x, _ = read_raster(out)
                 y, _ = read_raster(ref)
                 same = np.array_equal(np.isnan(x), np.isnan(y))

@@ -10,10 +10,13 @@ from importlib import import_module as _import_module
 
 __version__ = "0.1.0"
 
-__all__ = ["__version__", "errors", "grid", "pointcloud", "dem", "horizon"]
+_SUBPACKAGES = ("errors", "grid", "provenance", "io", "pointcloud", "skymask", "sample", "dem",
+                "horizon", "gnss", "method", "shadow", "simulate", "pipelines", "batch", "viz",
+                "report")
+__all__ = ["__version__", *_SUBPACKAGES]
 
 
 def __getattr__(name):
-    if name in {"errors", "grid", "pointcloud", "dem", "horizon", "provenance", "sample"}:
+    if name in _SUBPACKAGES:
         return _import_module(f"gisvis.{name}")
     raise AttributeError(f"module 'gisvis' has no attribute {name!r}")

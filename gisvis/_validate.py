@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 
-from .errors import ParameterError
+from gisvis.errors import ParameterError
 
 
 def finite(name, v, *, positive=False, nonneg=False) -> float:

@@ -6,10 +6,10 @@ Stages, in order, each writing into ``out_dir``:
    (``campus_dsm.tif``, :func:`gisvis.dem.build.build_dem`).
 2. **Horizons** -- sky masks of the sample stations (``skymasks.gpkg`` in
    EPSG:5186, ``skymasks.geojson`` in WGS 84,
-   :func:`gisvis.horizon.batch.horizon_batch`).
+   :func:`gisvis.batch.horizons.horizon_batch`).
 3. **GNSS** -- for each shipped session (``sample_dem/sessions/<env>``, the
    four environments of :data:`gisvis.simulate.scenario.SCENARIOS`):
-   :func:`gisvis.gnss.position.run_position` with the DSM of stage 1, the
+   :func:`gisvis.pipelines.position.run_position` with the DSM of stage 1, the
    phone's fix as the initial position and the session's truth (mean of
    ``truth.csv``) -> ``<env>/position.gpkg`` + ``.geojson`` + ``.json``; the
    observables table (:func:`gisvis.gnss.observables.write_observables`,
@@ -39,8 +39,8 @@ import time
 import warnings
 from pathlib import Path
 
-from .errors import OutputExistsError
-from .provenance import atomic_output
+from gisvis.errors import OutputExistsError
+from gisvis.provenance import atomic_output
 
 __all__ = ["run_demo", "demo_outputs", "SESSION_ENVIRONMENTS", "SHADOW_PARAMS"]
 
@@ -58,7 +58,7 @@ _HORIZON = {"max_distance_m": 300.0, "step_deg": 1.0, "mode": "sector"}
 def _shadow_module():
     """:mod:`gisvis.shadow` when it provides ``shadow_match``, else None."""
     try:
-        from . import shadow
+        from gisvis import shadow
     except ImportError:
         return None
     return shadow if hasattr(shadow, "shadow_match") else None
@@ -128,7 +128,7 @@ def _session_files(session_dir: Path):
         for name in (stem, stem + ".gz"):
             if (session_dir / name).is_file():
                 return session_dir / name
-        from .errors import InputNotFoundError
+        from gisvis.errors import InputNotFoundError
         raise InputNotFoundError(f"{session_dir}: no {stem}[.gz]")
 
     return pick("gnss_log.txt"), pick("nav.rnx")
@@ -138,9 +138,9 @@ def _run_session(env, session_dir, dsm, paths, overwrite):
     """Stage 3 for one session; returns its summary entry."""
     import numpy as np
 
-    from .gnss.observables import compute_observables, write_observables
-    from .gnss.position import run_position
-    from .simulate.scenario import SCENARIOS
+    from gisvis.gnss.observables import compute_observables, write_observables
+    from gisvis.pipelines.position import run_position
+    from gisvis.simulate.scenario import SCENARIOS
 
     log, nav = _session_files(session_dir)
     truth, truth_crs = _truth_xyz(session_dir)
@@ -189,7 +189,7 @@ def _shadow_stage(sh, res, dsm, truth, score_path, overwrite):
     """Grid shadow matching around the initial position, the score GeoTIFF, the hybrid."""
     import numpy as np
 
-    from .errors import GisvisError
+    from gisvis.errors import GisvisError
 
     xy0 = (res.initial["x_m"], res.initial["y_m"])
     with warnings.catch_warnings():
@@ -253,11 +253,11 @@ def run_demo(out_dir="demo_out", *, overwrite: bool = False, quiet: bool = False
     OutputExistsError
         If an output exists and ``overwrite`` is False (checked before any work).
     """
-    from .dem.build import build_dem
-    from .horizon.batch import horizon_batch, read_stations
-    from .report import build_report, write_run_figures
-    from .sample import sample_paths
-    from .viz.styles import style_outputs
+    from gisvis.dem.build import build_dem
+    from gisvis.batch.horizons import horizon_batch, read_stations
+    from gisvis.report import build_report, write_run_figures
+    from gisvis.sample import sample_paths
+    from gisvis.viz.styles import style_outputs
 
     src = sample_paths()
     out = Path(out_dir)

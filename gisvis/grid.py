@@ -16,7 +16,7 @@ import numpy as np
 from affine import Affine
 from pyproj import CRS
 
-from .errors import CRSError, ParameterError
+from gisvis.errors import CRSError, ParameterError
 
 __all__ = ["Grid", "aligned_grid", "to_crs"]
 

@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 import pyproj
 
-from .errors import (
+from gisvis.errors import (
     CRSError,
     EmptyInputError,
     GisvisError,
@@ -26,8 +26,8 @@ from .errors import (
     InputNotFoundError,
     ParameterError,
 )
-from .grid import to_crs
-from .provenance import atomic_output
+from gisvis.grid import to_crs
+from gisvis.provenance import atomic_output
 
 __all__ = [
     "PointCloud",

@@ -15,7 +15,7 @@ import os
 import tempfile
 from pathlib import Path
 
-from .errors import OutputExistsError, OutputWriteError
+from gisvis.errors import OutputExistsError, OutputWriteError
 
 __all__ = ["file_sha256", "provenance", "provenance_json", "atomic_output", "check_output"]
 
@@ -44,7 +44,7 @@ def provenance(params: dict, inputs=()) -> dict:
     dict
         ``{"software": "gisvis X.Y.Z", "params": {...}, "inputs": [...]}``.
     """
-    from . import __version__
+    from gisvis import __version__
 
     rec_inputs = []
     for p in inputs:

@@ -18,10 +18,10 @@ with everything inline (CSS, figures as base64 PNG; no external links):
   ΔD and the rate of improvement);
 * any ``figures/scene3d_*.png`` (3D screenshots).
 
-Positioning sessions are the outputs of :func:`gisvis.gnss.position.run_position`
+Positioning sessions are the outputs of :func:`gisvis.pipelines.position.run_position`
 (``gisvis position``) in the folder or its direct subfolders: an ``OUT.json``
 with ``"format": "gisvis-position"`` and the ``OUT.gpkg`` it names
-(:mod:`gisvis.gnss.layers`).  What is read from them:
+(:mod:`gisvis.pipelines.position_layers`).  What is read from them:
 
 =========================  =======================================================
 ``OUT.json``               ``station_id``, ``solutions``, ``classification``
@@ -59,8 +59,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import InputFormatError, ParameterError
-from .provenance import atomic_output, check_output
+from gisvis.errors import InputFormatError, ParameterError
+from gisvis.provenance import atomic_output, check_output
 
 __all__ = ["build_report", "write_run_figures", "write_demo_figures", "scan_run",
            "read_session_outputs", "accuracy_table", "SOLUTION_LABELS", "SESSION_LAYERS"]
@@ -99,7 +99,7 @@ def read_session_outputs(json_path) -> dict:
     ----------
     json_path : path-like
         The ``OUT.json`` summary written by
-        :func:`gisvis.gnss.layers.write_position_outputs`.
+        :func:`gisvis.pipelines.position_layers.write_position_outputs`.
 
     Returns
     -------
@@ -117,7 +117,7 @@ def read_session_outputs(json_path) -> dict:
     """
     import pyogrio
 
-    from .skymask import read_skymasks
+    from gisvis.skymask import read_skymasks
 
     jp = Path(json_path)
     meta = _position_json(jp)
@@ -166,7 +166,7 @@ def scan_run(run_dir, *, summary: dict | None = None) -> dict:
         GeoPackages that are not sessions), ``provenance`` ({gpkg: [records]}),
         ``sessions`` (list of :func:`read_session_outputs` dicts).
     """
-    from .skymask import read_gpkg_provenance, read_skymasks
+    from gisvis.skymask import read_gpkg_provenance, read_skymasks
 
     run = Path(run_dir)
     if not run.is_dir():
@@ -308,7 +308,7 @@ def _short(v) -> str:
 
 
 def _img_html(fig, caption: str, dpi: float = 100.0) -> str:
-    from .viz._figure import figure_png_bytes
+    from gisvis.viz._figure import figure_png_bytes
 
     data = base64.b64encode(figure_png_bytes(fig, dpi=dpi)).decode("ascii")
     return (f'<figure><img alt="{html.escape(caption)}" src="data:image/png;base64,{data}">'
@@ -402,7 +402,7 @@ def _session_obs(sess):
     """Per-epoch observables (rows with satellite states) for the signal figures, or None."""
     if sess["observables"] is None:
         return None
-    from .gnss.observables import read_observables
+    from gisvis.gnss.observables import read_observables
 
     obs = read_observables(sess["observables"])
     if "eph_ok" in obs.columns:
@@ -435,9 +435,9 @@ def _run_figures(info):
     ``"session"`` (key: session name); ``draw()`` makes the Figure (or a dict
     of them for the signal figures, expanded here).
     """
-    from .viz.mapfig import map_figure
-    from .viz.signals import signal_figures
-    from .viz.skyplot import skyplot
+    from gisvis.viz.mapfig import map_figure
+    from gisvis.viz.signals import signal_figures
+    from gisvis.viz.skyplot import skyplot
 
     masks = info["masks"]
     sessions = info["sessions"]
@@ -549,14 +549,14 @@ def write_run_figures(run_dir, *, overwrite: bool = False, scene: bool = True,
     info = scan_run(run_dir, summary=summary)
     out_dir = Path(run_dir) / "figures"
     out_dir.mkdir(exist_ok=True)
-    from .viz._figure import save_figure
+    from gisvis.viz._figure import save_figure
 
     written = {}
     for _, _, name, _, fig in _expand(_run_figures(info)):
         written[name] = save_figure(fig, out_dir / name, overwrite=overwrite, dpi=dpi)
         fig.clear()
     if scene and info["dsm"] is not None and (info["masks"] or info["sessions"]):
-        from .viz.scene3d import rendering_available, scene3d
+        from gisvis.viz.scene3d import rendering_available, scene3d
 
         sess = next((s for s in info["sessions"] if s["mask"] is not None), None)
         tracks = los = None
@@ -731,7 +731,7 @@ def build_report(run_dir, output=None, *, overwrite: bool = False, title: str | 
     OutputExistsError
         ``output`` exists and ``overwrite`` is False.
     """
-    from . import __version__
+    from gisvis import __version__
 
     run = Path(run_dir)
     output = Path(output) if output is not None else run / "report.html"

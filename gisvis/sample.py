@@ -17,14 +17,12 @@ cloud that fall inside it.
 
 from __future__ import annotations
 
-import csv
-import datetime as _dt
 import math
 from pathlib import Path
 
 import numpy as np
 
-from .errors import InputFormatError, ParameterError
+from gisvis.errors import InputFormatError, ParameterError
 
 __all__ = [
     "CAMPUS_CRS",
@@ -40,7 +38,6 @@ __all__ = [
     "campus_trees",
     "campus_stations",
     "campus_point_cloud",
-    "make_sample_scene",
     "sample_paths",
 ]
 
@@ -63,7 +60,7 @@ CLASS_HIGH_VEGETATION = 5
 CLASS_BUILDING = 6
 
 _SAMPLE_DIR = Path(__file__).resolve().parents[1] / "sample_dem"
-_FILE_NAMES = {
+FILE_NAMES = {
     "laz": "campus.laz",
     "dsm": "campus_dsm.tif",
     "dtm": "campus_dtm.tif",
@@ -276,7 +273,8 @@ def campus_surface(x, y) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 # --------------------------------------------------------------------- point cloud
 
-def _check_bbox(bbox):
+def check_bbox(bbox):
+    """Validate a ``(xmin, ymin, xmax, ymax)`` crop of the campus (default: the whole campus)."""
     if bbox is None:
         return CAMPUS_BOUNDS
     try:
@@ -336,7 +334,7 @@ def campus_point_cloud(*, density_per_m2: float = DENSITY_PER_M2, seed: int = SE
     if not (0.0 <= ground_fraction_under_canopy <= 1.0):
         raise ParameterError("ground_fraction_under_canopy must lie in [0, 1], "
                              f"got {ground_fraction_under_canopy!r}")
-    xmin, ymin, xmax, ymax = _check_bbox(bbox)
+    xmin, ymin, xmax, ymax = check_bbox(bbox)
     n = max(1, round(TILE_M * math.sqrt(density_per_m2)))  # pulses per tile side
     cell = TILE_M / n
     ntiles = int(round(CAMPUS_SIZE_M / TILE_M))
@@ -391,133 +389,6 @@ def campus_point_cloud(*, density_per_m2: float = DENSITY_PER_M2, seed: int = SE
     }
 
 
-def _write_laz(path, pts: dict, *, overwrite: bool) -> Path:
-    import laspy
-    import pyproj
-
-    from .provenance import atomic_output
-
-    header = laspy.LasHeader(point_format=6, version="1.4")
-    header.scales = np.array([LAS_SCALE_M] * 3)
-    header.offsets = np.array([CAMPUS_ORIGIN[0], CAMPUS_ORIGIN[1], 0.0])
-    header.add_crs(pyproj.CRS(CAMPUS_CRS))
-    # Fixed metadata so regeneration is byte-identical.
-    header.creation_date = _dt.date(2024, 1, 1)
-    header.generating_software = "gisvis sample scene"
-    header.system_identifier = "gisvis synthetic"
-    las = laspy.LasData(header)
-    las.x = pts["x"]
-    las.y = pts["y"]
-    las.z = pts["z"]
-    las.classification = pts["classification"]
-    las.return_number = pts["return_number"]
-    las.number_of_returns = pts["number_of_returns"]
-    las.intensity = pts["intensity"]
-    with atomic_output(path, overwrite) as tmp:
-        las.write(str(tmp), do_compress=True, laz_backend=laspy.LazBackend.Lazrs)
-    return Path(path)
-
-
-def _analytic_raster(path, *, dtm: bool, bbox, overwrite: bool) -> Path:
-    """Rasterise the analytic surface at 0.5 m cell centres (fallback without the DEM stage)."""
-    from .grid import aligned_grid
-    from .provenance import provenance_json
-    from .rasterio_io import write_raster
-
-    xmin, ymin, xmax, ymax = bbox
-    grid = aligned_grid(xmin, ymin, xmax - 1e-9, ymax - 1e-9, 0.5, CAMPUS_CRS)
-    xs, ys = grid.cell_centers()
-    z_dsm, z_dtm, _ = campus_surface(xs[None, :], ys[:, None])
-    tags = {"gisvis_provenance": provenance_json(
-        {"source": "gisvis.sample.campus_surface (analytic)", "surface": "dtm" if dtm else "dsm",
-         "res_m": 0.5})}
-    return write_raster(path, z_dtm if dtm else z_dsm, grid, tags=tags, overwrite=overwrite)
-
-
-def _write_stations(csv_path, prj_path, *, overwrite: bool) -> None:
-    from pyproj import CRS
-
-    from .provenance import atomic_output
-
-    with atomic_output(csv_path, overwrite) as tmp:
-        with open(tmp, "w", newline="", encoding="utf-8") as f:
-            w = csv.writer(f, lineterminator="\n")
-            w.writerow(["station_id", "x_m", "y_m", "height_m", "environment"])
-            for s in campus_stations():
-                w.writerow([s["station_id"], f"{s['x_m']:.3f}", f"{s['y_m']:.3f}",
-                            f"{s['height_m']:.2f}", s["environment"]])
-    with atomic_output(prj_path, overwrite) as tmp:
-        tmp.write_text(CRS(CAMPUS_CRS).to_wkt("WKT2_2019") + "\n", encoding="utf-8")
-
-
-def make_sample_scene(out_dir, *, density_per_m2: float = DENSITY_PER_M2, seed: int = SEED,
-                      noise_m: float = NOISE_M, bbox=None, dsm: bool = True, dtm: bool = True,
-                      dsm_source: str = "pointcloud", overwrite: bool = False,
-                      quiet: bool = True) -> dict[str, Path]:
-    """Generate the sample scene's files into a folder.
-
-    With the defaults this reproduces the committed ``sample_dem/`` files.
-
-    Parameters
-    ----------
-    out_dir : path-like
-        Existing folder to write into.
-    density_per_m2, seed, noise_m, bbox
-        Point-cloud parameters, see :func:`campus_point_cloud`.
-    dsm, dtm : bool
-        Also write ``campus_dsm.tif`` (all points) and ``campus_dtm.tif``
-        (class 2 only), 0.5 m.
-    dsm_source : {"pointcloud", "analytic"}
-        ``"pointcloud"`` builds the rasters from the LAZ with
-        :func:`gisvis.dem.build.build_dem` (TIN, 0.5 m); ``"analytic"``
-        samples :func:`campus_surface` at the cell centres.
-    overwrite : bool
-        Replace existing files.
-    quiet : bool
-        Silence progress output of the DEM stage.
-
-    Returns
-    -------
-    dict of pathlib.Path
-        Keys ``laz``, ``stations``, ``stations_prj`` and, when written, ``dsm``, ``dtm``.
-    """
-    from .provenance import check_output
-
-    if dsm_source not in ("pointcloud", "analytic"):
-        raise ParameterError(f"dsm_source must be 'pointcloud' or 'analytic', got {dsm_source!r}")
-    out_dir = Path(out_dir)
-    if not out_dir.is_dir():
-        raise ParameterError(f"output folder {out_dir} does not exist")
-    bbox = _check_bbox(bbox)
-    paths = {k: out_dir / v for k, v in _FILE_NAMES.items()}
-    if not dsm:
-        paths.pop("dsm")
-    if not dtm:
-        paths.pop("dtm")
-    for p in paths.values():  # fail before doing any work
-        check_output(p, overwrite)
-    build_dem = None
-    if dsm_source == "pointcloud" and (dsm or dtm):
-        try:
-            from .dem.build import build_dem
-        except ImportError as exc:
-            raise ParameterError("dsm_source='pointcloud' needs gisvis.dem.build "
-                                 f"({exc}); use dsm_source='analytic'") from None
-
-    pts = campus_point_cloud(density_per_m2=density_per_m2, seed=seed, noise_m=noise_m, bbox=bbox)
-    _write_laz(paths["laz"], pts, overwrite=overwrite)
-    for key, classes in (("dsm", None), ("dtm", [CLASS_GROUND])):
-        if key not in paths:
-            continue
-        if build_dem is None:
-            _analytic_raster(paths[key], dtm=key == "dtm", bbox=bbox, overwrite=overwrite)
-        else:
-            build_dem(paths["laz"], paths[key], res_m=0.5, crs=CAMPUS_CRS, method="tin",
-                      classes=classes, dedup="max", overwrite=overwrite, quiet=quiet)
-    _write_stations(paths["stations"], paths["stations_prj"], overwrite=overwrite)
-    return paths
-
-
 def sample_paths() -> dict[str, Path]:
     """Paths of the bundled sample files in the repository's ``sample_dem/``.
 
@@ -531,13 +402,13 @@ def sample_paths() -> dict[str, Path]:
     InputFormatError
         If the files are missing (e.g. gisvis installed without the repository):
         regenerate them with ``python sample_dem/make_sample.py`` or
-        :func:`make_sample_scene`.
+        :func:`gisvis.make_sample.make_sample_scene`.
     """
-    paths = {k: _SAMPLE_DIR / v for k, v in _FILE_NAMES.items()}
+    paths = {k: _SAMPLE_DIR / v for k, v in FILE_NAMES.items()}
     missing = [p.name for p in paths.values() if not p.is_file()]
     if missing:
         raise InputFormatError(
             f"sample scene files missing in {_SAMPLE_DIR}: {', '.join(missing)}; run "
             "`python sample_dem/make_sample.py` in a gisvis checkout, or call "
-            "gisvis.sample.make_sample_scene(out_dir) to write them elsewhere")
+            "gisvis.make_sample.make_sample_scene(out_dir) to write them elsewhere")
     return paths

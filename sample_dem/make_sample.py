@@ -12,7 +12,7 @@ instead (for use without the DEM stage).
 import sys
 from pathlib import Path
 
-from gisvis.sample import make_sample_scene
+from gisvis.make_sample import make_sample_scene
 
 
 def main(argv=None) -> int:

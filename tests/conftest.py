@@ -29,3 +29,11 @@ def delft_laz(shared_data) -> Path:
 def sample_dir() -> Path:
     """The bundled synthetic sample scene."""
     return SAMPLE_DIR
+
+
+@pytest.fixture
+def rng():
+    """A seeded generator (the DEM tests' synthetic point clouds)."""
+    import numpy as np
+
+    return np.random.default_rng(20240607)

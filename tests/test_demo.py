@@ -50,7 +50,7 @@ def test_every_listed_output_exists_and_summary_lists_them(demo_dir, summary):
 
 def test_dsm_equals_build_dem_on_the_laz(demo_dir, tmp_path):
     from gisvis.dem.build import build_dem
-    from gisvis.rasterio_io import read_raster
+    from gisvis.io.raster import read_raster
 
     ref = build_dem(sample_paths()["laz"], tmp_path / "ref.tif", res_m=0.5, method="tin",
                     max_edge_m=5.0, quiet=True)
@@ -132,7 +132,7 @@ def test_session_accuracy_equals_recomputation_from_fixes(demo_dir, summary, env
 
 @pytest.mark.parametrize("env", SESSION_ENVIRONMENTS)
 def test_shadow_position_is_the_mean_of_the_max_score_nodes(demo_dir, summary, env):
-    from gisvis.rasterio_io import read_raster
+    from gisvis.io.raster import read_raster
 
     sh = summary["sessions"][env].get("shadow")
     if sh is None:

@@ -37,8 +37,8 @@ def run_dir(tmp_path_factory):
     import pyogrio  # noqa: F401  (the session layers are read with it)
 
     from gisvis.gnss.observables import compute_observables, write_observables
-    from gisvis.gnss.position import run_position
-    from gisvis.horizon.batch import horizon_batch
+    from gisvis.pipelines.position import run_position
+    from gisvis.batch.horizons import horizon_batch
     from gisvis.sample import campus_stations, sample_paths
 
     run = tmp_path_factory.mktemp("run")

@@ -16,7 +16,7 @@ from shapely.geometry import LineString, Point, Polygon
 from gisvis import sample
 from gisvis.errors import InputFormatError, OutputExistsError, ParameterError
 from gisvis.grid import to_crs
-from gisvis.rasterio_io import read_raster
+from gisvis.io.raster import read_raster
 
 laspy = pytest.importorskip("laspy")
 
@@ -28,7 +28,7 @@ TOL_M = 0.05
 
 @pytest.fixture(scope="module")
 def committed(sample_dir):
-    paths = {k: sample_dir / v for k, v in sample._FILE_NAMES.items()}
+    paths = {k: sample_dir / v for k, v in sample.FILE_NAMES.items()}
     missing = [p.name for p in paths.values() if not p.is_file()]
     if missing:
         pytest.fail(f"committed sample files missing: {missing}; run python sample_dem/make_sample.py")

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import click
 
-from .options import crs_opt, echo_dashboard, overwrite_opt, progress_enabled, quiet_opt
+from gisvis.cli.options import crs_opt, echo_dashboard, overwrite_opt, progress_enabled, quiet_opt
 
 
 def _parse_classes(ctx, param, value):
@@ -43,7 +43,7 @@ def dem():
                    "--streamed, a local dask cluster of N single-threaded workers.")
 @click.option("--streamed", is_flag=True, default=False,
               help="Stream the cloud through per-tile spill files (bounded memory for 10^8 "
-                   "points; gisvis.scale.dem.build_dem_streamed); --tile-size default 250.")
+                   "points; gisvis.batch.dem_streamed.build_dem_streamed); --tile-size default 250.")
 @click.option("--buffer", "buffer_m", type=float, default=None,
               help="With --streamed: points beyond each tile edge in its TIN, m (default "
                    "max(10 x spacing, 4 x res, 3 x max-edge)).")
@@ -59,8 +59,8 @@ def dem():
 def build(ctx, input, output, res_m, crs, method, classes, max_edge_m, dedup, tile_size_m,
           workers, streamed, buffer_m, scheduler, cog, tin_output, overwrite, quiet):
     """Build a DEM/DSM GeoTIFF from a LAS/LAZ/PLY/XYZ point cloud INPUT."""
-    from ..dem import build_dem
-    from ..errors import ParameterError
+    from gisvis.dem import build_dem
+    from gisvis.errors import ParameterError
 
     if streamed:
         return _build_streamed(ctx, input, output, res_m, crs, method, classes, max_edge_m, dedup,
@@ -79,10 +79,10 @@ def build(ctx, input, output, res_m, crs, method, classes, max_edge_m, dedup, ti
 
 def _build_streamed(ctx, input, output, res_m, crs, method, classes, max_edge_m, dedup,
                     tile_size_m, workers, buffer_m, scheduler, cog, tin_output, overwrite, quiet):
-    """``--streamed``: :func:`gisvis.scale.dem.build_dem_streamed` (tiles in-process or on dask)."""
-    from ..errors import ParameterError
-    from ..scale.dem import run_dem_streamed
-    from ..scale.executors import open_client
+    """``--streamed``: :func:`gisvis.batch.dem_streamed.build_dem_streamed` (tiles in-process or on dask)."""
+    from gisvis.errors import ParameterError
+    from gisvis.batch.dem_streamed import run_dem_streamed
+    from gisvis.batch.executors import open_client
 
     if tin_output is not None:
         raise ParameterError("--tin-output is not available with --streamed (no whole TIN)")

@@ -2,7 +2,7 @@
 
 import click
 
-from .options import overwrite_opt, progress_enabled, quiet_opt
+from gisvis.cli.options import overwrite_opt, progress_enabled, quiet_opt
 
 
 @click.command("demo")
@@ -13,7 +13,7 @@ from .options import overwrite_opt, progress_enabled, quiet_opt
 @click.pass_context
 def demo(ctx, out_dir, overwrite, quiet):
     """Run every stage on the sample scene and write the outputs into OUT."""
-    from ..demo import run_demo
+    from gisvis.demo import run_demo
 
     paths = run_demo(out_dir, overwrite=overwrite, quiet=not progress_enabled(ctx, quiet))
     for name, path in paths.items():

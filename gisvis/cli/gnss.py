@@ -2,8 +2,8 @@
 
 Thin wrappers over :func:`gisvis.gnss.observables.compute_observables` /
 :func:`~gisvis.gnss.observables.write_observables` and
-:func:`gisvis.gnss.predict.predict_visibility` /
-:func:`~gisvis.gnss.predict.write_visibility`; options carry the parameter
+:func:`gisvis.method.predict.predict_visibility` /
+:func:`~gisvis.method.predict.write_visibility`; options carry the parameter
 names (``--nav`` -> ``nav``, ``--receiver`` -> ``receiver``,
 ``--keep-invalid`` -> ``keep_invalid``, ``--interp`` -> ``interp``...).
 """
@@ -14,7 +14,7 @@ from pathlib import Path
 
 import click
 
-from .options import output_opt, overwrite_opt, quiet_opt
+from gisvis.cli.options import output_opt, overwrite_opt, quiet_opt
 
 
 @click.group("gnss")
@@ -23,7 +23,7 @@ def gnss():
 
 
 def _parse_receiver(text):
-    from ..errors import ParameterError
+    from gisvis.errors import ParameterError
 
     t = text.strip().lower()
     if t == "auto":
@@ -60,9 +60,9 @@ def observables(log, nav, sp3, clk, receiver, keep_invalid, output, overwrite, q
     LOG is a GnssLogger raw log or a RINEX 3 observation file; OUTPUT is .csv
     (with a .json provenance sidecar) or .parquet.
     """
-    from ..errors import ParameterError
-    from ..gnss.observables import compute_observables, write_observables
-    from ..provenance import check_output
+    from gisvis.errors import ParameterError
+    from gisvis.gnss.observables import compute_observables, write_observables
+    from gisvis.provenance import check_output
 
     ext = Path(output).suffix.lower()
     if ext not in (".csv", ".parquet"):
@@ -121,9 +121,9 @@ def predict(obs_table, skymask, station_id, interp, rule, min_fraction, summary_
 
     OBS is a table written by 'gisvis gnss observables' (.csv or .parquet).
     """
-    from ..gnss.observables import read_observables
-    from ..gnss.predict import predict_visibility, write_visibility
-    from ..skymask import read_skymask
+    from gisvis.gnss.observables import read_observables
+    from gisvis.method.predict import predict_visibility, write_visibility
+    from gisvis.skymask import read_skymask
 
     table = read_observables(obs_table)
     mask = read_skymask(skymask, station_id=station_id)

@@ -1,7 +1,7 @@
 """``gisvis horizon``: sky masks of one point, of a station table, of a candidate grid.
 
 Thin wrappers: each option maps to the parameter of the same meaning of
-:func:`gisvis.horizon.compute_horizon`, :func:`gisvis.horizon.batch.horizon_batch`
+:func:`gisvis.horizon.compute_horizon`, :func:`gisvis.batch.horizons.horizon_batch`
 and :func:`gisvis.horizon.horizon_grid` (``--height`` -> ``observer_height_m``,
 ``--step`` -> ``step_deg``, ``--max-distance`` -> ``max_distance_m``,
 ``--half-width`` -> ``half_width_m``, ``--spacing`` -> ``spacing_m``).
@@ -13,7 +13,7 @@ from pathlib import Path
 
 import click
 
-from .options import (crs_opt, echo_dashboard, executor_options, output_opt, overwrite_opt,
+from gisvis.cli.options import (crs_opt, echo_dashboard, executor_options, output_opt, overwrite_opt,
                       progress_enabled, quiet_opt, resume_opt)
 
 _MASK_EXTS = (".csv", ".gpkg", ".geojson", ".ply", ".vtk", ".vtp")
@@ -67,9 +67,9 @@ def horizon():
 def point(ctx, dsm, x, y, z, observer_height_m, step_deg, max_distance_m, mode, edge_policy,
           north, curvature, refraction_coeff, station_id, scale_m, output, overwrite, quiet):
     """Sky mask of one observer; OUTPUT .csv, .gpkg, .geojson, .ply, .vtk or .vtp."""
-    from ..errors import ParameterError
-    from ..horizon import compute_horizon
-    from ..provenance import check_output
+    from gisvis.errors import ParameterError
+    from gisvis.horizon import compute_horizon
+    from gisvis.provenance import check_output
 
     ext = Path(output).suffix.lower()
     if ext not in _MASK_EXTS:
@@ -93,7 +93,7 @@ def point(ctx, dsm, x, y, z, observer_height_m, step_deg, max_distance_m, mode, 
 @click.option("--chunk-size", "chunk_size", type=int, default=None,
               help="Stations per chunk (one DSM window and one checkpoint each); default "
                    "automatic: 4 x max-distance tiles within a memory budget "
-                   "(gisvis.scale.partition.auto_tiling).")
+                   "(gisvis.batch.partition.auto_tiling).")
 @click.option("--glyph-scale", "scale_m", type=float, default=None,
               help="Sky-plot glyph radius, m (default 10).")
 @output_opt
@@ -110,8 +110,8 @@ def batch(ctx, dsm, stations, crs, observer_height_m, step_deg, max_distance_m, 
     Without --workers/--scheduler the stations run in this process (numba
     threads); a rerun after an interruption resumes from OUTPUT.work/.
     """
-    from ..scale.executors import open_client
-    from ..scale.horizon import run_horizon_batch
+    from gisvis.batch.executors import open_client
+    from gisvis.batch._horizon_task import run_horizon_batch
 
     show = progress_enabled(ctx, quiet)
     with open_client(workers=workers, scheduler=scheduler) as client:
@@ -143,9 +143,9 @@ def batch(ctx, dsm, stations, crs, observer_height_m, step_deg, max_distance_m, 
 def grid(ctx, dsm, x, y, half_width_m, spacing_m, observer_height_m, step_deg, max_distance_m,
          mode, edge_policy, north, curvature, refraction_coeff, output, overwrite, quiet):
     """Horizons of a square grid of candidate positions; OUTPUT .npz or .nc."""
-    from ..errors import ParameterError
-    from ..horizon import horizon_grid
-    from ..provenance import check_output
+    from gisvis.errors import ParameterError
+    from gisvis.horizon import horizon_grid
+    from gisvis.provenance import check_output
 
     if Path(output).suffix not in (".npz", ".nc"):
         raise ParameterError(f"{output}: output must end in .npz or .nc")

@@ -15,7 +15,7 @@ from importlib import import_module
 
 import click
 
-from .. import __version__
+from gisvis import __version__
 
 # name -> "module:attribute"; one thin module per command (rasterio's rio layout).
 COMMANDS = {
@@ -47,7 +47,7 @@ class GisvisGroup(click.Group):
             return None
 
     def invoke(self, ctx):
-        from ..errors import GisvisError
+        from gisvis.errors import GisvisError
         try:
             return super().invoke(ctx)
         except (GisvisError, OSError, MemoryError) as exc:

@@ -1,6 +1,6 @@
 """``gisvis position``: the two solutions, the accuracy report and the map layers of a session.
 
-A thin wrapper over :func:`gisvis.gnss.position.run_position`; options carry
+A thin wrapper over :func:`gisvis.pipelines.position.run_position`; options carry
 its parameter names (``--mask-deg`` -> ``mask_deg``, ``--corr-min`` ->
 ``corr_min``, ``--height`` -> ``observer_height_m``...).
 """
@@ -9,12 +9,12 @@ from __future__ import annotations
 
 import click
 
-from .options import (DefaultCommandGroup, echo_dashboard, echo_session_batch, output_opt,
+from gisvis.cli.options import (DefaultCommandGroup, echo_dashboard, echo_session_batch, output_opt,
                       overwrite_opt, progress_enabled, quiet_opt, session_batch_options)
 
 
 def _numbers(text, n, what):
-    from ..errors import ParameterError
+    from gisvis.errors import ParameterError
 
     try:
         v = tuple(float(t) for t in text.split(","))
@@ -117,8 +117,8 @@ def position_session(ctx, log, nav, sp3, clk, dsm, initial, initial_crs, truth, 
     """
     import warnings
 
-    from ..errors import GisvisWarning
-    from ..gnss.position import run_position
+    from gisvis.errors import GisvisWarning
+    from gisvis.pipelines.position import run_position
 
     init = _initial(initial)
     tr = _numbers(truth, (2, 3), "--truth") if truth else None
@@ -170,13 +170,13 @@ def batch(ctx, sessions, nav, sp3, clk, dsm, initial, initial_crs, truth_crs, cr
     optionally nav.rnx[.gz], truth.csv + session.json) or a CSV with a 'log'
     column and optionally session_id, nav, sp3, clk, dsm, initial,
     initial_crs, truth_x, truth_y, truth_z, truth_crs (see
-    gisvis.scale.position.read_sessions).  --nav/--dsm/--initial apply to
+    gisvis.batch.positions.read_sessions).  --nav/--dsm/--initial apply to
     sessions that name none.  Without --workers/--scheduler the sessions run
     in this process; a rerun after an interruption resumes from
     OUTPUT/sessions_summary.work/.  Exit status 1 when a session failed.
     """
-    from ..scale.executors import open_client
-    from ..scale.position import SUMMARY_NAME, run_position_batch
+    from gisvis.batch.executors import open_client
+    from gisvis.batch.positions import SUMMARY_NAME, run_position_batch
 
     show = progress_enabled(ctx, quiet)
     with open_client(workers=workers, scheduler=scheduler) as client:

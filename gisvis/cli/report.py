@@ -2,7 +2,7 @@
 
 import click
 
-from .options import overwrite_opt
+from gisvis.cli.options import overwrite_opt
 
 
 @click.command("report")
@@ -17,10 +17,10 @@ from .options import overwrite_opt
 @overwrite_opt
 def report(run_dir, output, title, figures, style, overwrite):
     """Write the HTML report of RUN_DIR (figures and tables inline)."""
-    from ..report import build_report, write_run_figures
+    from gisvis.report import build_report, write_run_figures
 
     if style:
-        from ..viz.styles import style_outputs
+        from gisvis.viz.styles import style_outputs
         for path, what in style_outputs(run_dir).items():
             click.echo(f"styled {path}: {len(what)} layer(s)")
     if figures:

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import click
 
-from .options import (DefaultCommandGroup, echo_dashboard, echo_session_batch, overwrite_opt,
+from gisvis.cli.options import (DefaultCommandGroup, echo_dashboard, echo_session_batch, overwrite_opt,
                       progress_enabled, quiet_opt, session_batch_options, shadow_match_options)
 
 
@@ -48,8 +48,8 @@ def shadow_match_session(ctx, log, nav, dsm, initial, half_width_m, spacing_m, m
                  cn0_scale_db, cn0_mid_slope_db, estimator, per_epoch, flat_fallback, flat_share,
                  flat_contrast, output, overwrite, quiet):
     """Shadow-match the session in LOG against DSM; write the score surface to OUTPUT."""
-    from ..provenance import check_output
-    from ..shadow import shadow_match_log
+    from gisvis.provenance import check_output
+    from gisvis.shadow import shadow_match_log
 
     check_output(output, overwrite)
     show = progress_enabled(ctx, quiet)
@@ -91,8 +91,8 @@ def batch(ctx, sessions, nav, dsm, initial, half_width_m, spacing_m, mask_deg, c
     all.  A rerun after an interruption resumes from
     OUTPUT/shadow_summary.work/.  Exit status 1 when a session failed.
     """
-    from ..scale.executors import open_client
-    from ..scale.shadow import run_shadow_batch
+    from gisvis.batch.executors import open_client
+    from gisvis.batch.shadow_matches import run_shadow_batch
 
     show = progress_enabled(ctx, quiet)
     with open_client(workers=workers, scheduler=scheduler) as client:

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import click
 
-from .options import overwrite_opt, progress_enabled, quiet_opt
+from gisvis.cli.options import overwrite_opt, progress_enabled, quiet_opt
 
 
 @click.command("simulate")
@@ -39,8 +39,8 @@ from .options import overwrite_opt, progress_enabled, quiet_opt
 def simulate(ctx, dsm, x, y, start, duration_s, rate_hz, nav, phone, seed, observer_height_m, mask_deg,
              no_reflections, compress, out_dir, overwrite, quiet):
     """Simulate a GnssLogger session at (X, Y) on DSM and write it to OUT_DIR."""
-    from ..errors import OutputExistsError
-    from ..simulate.scenario import session_files, simulate_session, write_session
+    from gisvis.errors import OutputExistsError
+    from gisvis.simulate.scenario import session_files, simulate_session, write_session
 
     if not overwrite:
         existing = [str(p) for p in session_files(out_dir, compress=compress).values() if p.exists()]

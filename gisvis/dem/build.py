@@ -46,10 +46,10 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import DegenerateGeometryError, EmptyInputError, ParameterError
-from ..grid import Grid, aligned_grid, to_crs
-from . import _kernels as K
-from .tin import TIN, _triangulate_local, _unpack, dedup_points, DEDUP_METHODS
+from gisvis.errors import DegenerateGeometryError, EmptyInputError, ParameterError
+from gisvis.grid import Grid, aligned_grid, to_crs
+from gisvis.dem import _kernels as K
+from gisvis.dem.tin import TIN, _triangulate_local, _unpack, dedup_points, DEDUP_METHODS
 
 __all__ = ["tin_to_raster", "points_to_dem", "build_dem", "METHODS", "AUTO_TILE_POINTS"]
 
@@ -657,9 +657,9 @@ def build_dem(input, output, *, res_m: float = 0.5, crs=None, method: str = "tin
     DegenerateGeometryError, OutputExistsError, OutputWriteError
         No partial output is left behind on any error.
     """
-    from .. import pointcloud
-    from ..provenance import check_output, provenance_json
-    from ..rasterio_io import write_raster
+    from gisvis import pointcloud
+    from gisvis.provenance import check_output, provenance_json
+    from gisvis.io.raster import write_raster
 
     _check_params(res_m, method, dedup, max_edge_m, tile_size_m)
     output = Path(output)
@@ -695,7 +695,7 @@ def build_dem(input, output, *, res_m: float = 0.5, crs=None, method: str = "tin
     if tile_size_m is None:
         cloud = pointcloud.read_points(input, crs=crs, classes=classes)
         if tin_output is not None:
-            from .tin import build_tin
+            from gisvis.dem.tin import build_tin
             tin = build_tin(cloud, crs=file_crs, dedup=dedup, max_edge_m=max_edge_m,
                             origin=_lower_left(grid))
             dem = tin_to_raster(tin, grid)
@@ -730,7 +730,7 @@ class _FilePoints:
         self.path, self.crs, self.classes, self.dedup = path, crs, classes, dedup
 
     def __call__(self, b):
-        from .. import pointcloud
+        from gisvis import pointcloud
 
         xs, ys, zs = [], [], []
         try:
@@ -751,8 +751,8 @@ def _build_tiled(input, output, grid, crs, classes, max_edge_m, dedup, tile_size
                  overwrite, quiet, tags, workers):
     from tqdm.auto import tqdm
 
-    from .. import pointcloud
-    from ..rasterio_io import raster_window_writer
+    from gisvis import pointcloud
+    from gisvis.io.raster import raster_window_writer
 
     need_hull = max_edge_m is None
     extent = _Extent(None)

@@ -14,9 +14,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import DegenerateGeometryError, EmptyInputError, InputFormatError, ParameterError
-from ..grid import to_crs
-from . import _kernels as K
+from gisvis.errors import DegenerateGeometryError, EmptyInputError, InputFormatError, ParameterError
+from gisvis.grid import to_crs
+from gisvis.dem import _kernels as K
 
 __all__ = ["TIN", "build_tin", "dedup_points", "boundary_from_triangles", "DEDUP_METHODS"]
 
@@ -85,8 +85,8 @@ class TIN:
             Unsupported extension.
         OutputExistsError, OutputWriteError
         """
-        from ..errors import OutputWriteError
-        from ..provenance import atomic_output
+        from gisvis.errors import OutputWriteError
+        from gisvis.provenance import atomic_output
 
         path = Path(path)
         if path.suffix.lower() not in (".ply", ".vtk", ".vtp"):

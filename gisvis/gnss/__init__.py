@@ -1,44 +1,29 @@
-"""GNSS stage of gisvis: measurements, satellite states, geometry.
+"""GNSS engine (layer 4): file readers, satellite states, geometry, WLS.
 
-Submodules load on first use, so ``import gisvis.gnss`` stays cheap:
+It knows nothing of the paper's method (that is :mod:`gisvis.method`).  Submodules load on
+first use, so ``import gisvis.gnss`` stays cheap:
 
-* :mod:`gisvis.gnss.android` -- ``read_android``: Android GnssLogger raw logs
-  (``Raw``/``Fix``/``Status`` records) -> per-signal pseudorange table.
-* :mod:`gisvis.gnss.rinex_obs` -- ``read_rinex_obs``: RINEX 3 observation files
-  -> the same table schema.
-* :mod:`gisvis.gnss.signals` -- constellation / signal naming tables and
-  ``normalize_sv``: the one satellite-naming convention ("G10", "R7", "J193").
-* :mod:`gisvis.gnss.constants` -- c, Earth rotation rates, GM (one definition each).
-* :mod:`gisvis.gnss.observables` -- ``compute_observables``: log + nav/SP3 ->
-  table with satellite states, clock, iono/tropo, el/az (``write_observables``).
-* :mod:`gisvis.gnss.predict` -- ``predict_visibility``: el/az vs a sky mask.
+* :mod:`gisvis.gnss.readers` -- GnssLogger logs, RINEX obs / nav, SP3 / CLK.
+* :mod:`gisvis.gnss.signals` -- constellation and signal naming (``G10``, ``R7``, ``J193``).
+* :mod:`gisvis.gnss.constants`, :mod:`gisvis.gnss.timesys` -- constants, time scales.
+* :mod:`gisvis.gnss.orbits` -- broadcast ephemeris selection and satellite states.
+* :mod:`gisvis.gnss.geometry` -- transmit time, Sagnac, iono / tropo, el / az.
+* :mod:`gisvis.gnss.observables` -- ``compute_observables``: log + orbits -> the
+  measurement table with satellite states, el / az and corrections.
+* :mod:`gisvis.gnss.wls` -- weighted least squares position, clocks and velocity.
+* :mod:`gisvis.gnss.accuracy` -- errors and statistics against a truth point.
 """
 
-from importlib import import_module as _import_module
+from gisvis._lazy import attach
 
-_LAZY_FUNCS = {
-    "read_android": "gisvis.gnss.android",
-    "AndroidLog": "gisvis.gnss.android",
-    "read_rinex_obs": "gisvis.gnss.rinex_obs",
-    "read_nav": "gisvis.gnss.nav",
-    "add_sv_states": "gisvis.gnss.geometry",
-    "add_el_az": "gisvis.gnss.geometry",
-    "compute_observables": "gisvis.gnss.observables",
-    "write_observables": "gisvis.gnss.observables",
-    "read_observables": "gisvis.gnss.observables",
-    "Observables": "gisvis.gnss.observables",
-    "predict_visibility": "gisvis.gnss.predict",
-    "normalize_sv": "gisvis.gnss.signals",
-}
-_SUBMODULES = {
-    "android", "rinex_obs", "signals", "nav", "sp3", "orbits", "geometry", "timesys",
-    "observables", "predict", "constants",
-}
-
-
-def __getattr__(name):
-    if name in _LAZY_FUNCS:
-        return getattr(_import_module(_LAZY_FUNCS[name]), name)
-    if name in _SUBMODULES:
-        return _import_module(f"gisvis.gnss.{name}")
-    raise AttributeError(f"module 'gisvis.gnss' has no attribute {name!r}")
+__getattr__, __dir__, __all__ = attach(__name__, {
+    "read_android": "readers.android", "AndroidLog": "readers.android",
+    "read_rinex_obs": "readers.rinex_obs", "read_nav": "readers.nav",
+    "read_sp3": "readers.sp3", "read_clk": "readers.sp3",
+    "add_sv_states": "geometry", "add_el_az": "geometry",
+    "compute_observables": "observables", "write_observables": "observables",
+    "read_observables": "observables", "Observables": "observables",
+    "solve_wls": "wls", "solve_velocity": "wls", "session_mean": "wls",
+    "normalize_sv": "signals",
+}, submodules=("readers", "signals", "orbits", "geometry", "timesys", "observables",
+               "constants", "wls", "accuracy"))

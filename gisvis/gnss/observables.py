@@ -3,9 +3,9 @@
 :func:`compute_observables` glues the readers and models of :mod:`gisvis.gnss`:
 
 1. the log is read by content (``RINEX VERSION / TYPE`` on the first line:
-   :func:`~gisvis.gnss.rinex_obs.read_rinex_obs`; ``# Raw,`` header / ``Raw,``
-   records: :func:`~gisvis.gnss.android.read_android`; plain or gzip); an already read
-   :class:`~gisvis.gnss.android.AndroidLog` or measurement DataFrame is accepted too;
+   :func:`~gisvis.gnss.readers.rinex_obs.read_rinex_obs`; ``# Raw,`` header / ``Raw,``
+   records: :func:`~gisvis.gnss.readers.android.read_android`; plain or gzip); an already read
+   :class:`~gisvis.gnss.readers.android.AndroidLog` or measurement DataFrame is accepted too;
 2. navigation (``nav``), precise orbit (``sp3``) and clock (``clk``) files are
    read (a path or a list of paths each; already read objects pass through);
 3. the receiver position is resolved (``receiver=``, see below);
@@ -90,7 +90,7 @@ class Observables:
         reader plus :data:`GEOMETRY_COLUMNS`.
     filter_report : pandas.DataFrame
         Rows rejected by the reader, ``reason, count, n_failing`` (Android:
-        :attr:`gisvis.gnss.android.AndroidLog.filter_report`; RINEX: rows
+        :attr:`gisvis.gnss.readers.android.AndroidLog.filter_report`; RINEX: rows
         without a code observation).
     ephemeris_report : pandas.DataFrame
         One row per satellite with a valid pseudorange: ``sv, constellation,
@@ -101,9 +101,9 @@ class Observables:
     receiver_source : str
         ``"given"``, ``"fix mean (GPS, n=12)"``, ``"wls median (n=30)"`` or ``"none"``.
     fix : pandas.DataFrame or None
-        The log's own ``Fix`` records (:attr:`gisvis.gnss.android.AndroidLog.fix`;
+        The log's own ``Fix`` records (:attr:`gisvis.gnss.readers.android.AndroidLog.fix`;
         None for a RINEX log, a table or a log without Fix lines), e.g. for the phone's Fix mean
-        (``initial="fix"`` of :func:`gisvis.gnss.position.run_position`).
+        (``initial="fix"`` of :func:`gisvis.pipelines.position.run_position`).
     source : str
         The log read (or ``"<AndroidLog>"``/``"<DataFrame>"``).
     params : dict
@@ -156,7 +156,7 @@ class Observables:
 
 def _sniff(path: Path) -> str:
     """"rinex" or "android" by content (gzip inflated); the extension only breaks a tie."""
-    from gisvis.gnss._io import head_bytes, logical_suffix
+    from gisvis.gnss.readers._text import head_bytes, logical_suffix
 
     head = head_bytes(path, 65536)
     first = head.split(b"\n", 1)[0]
@@ -190,7 +190,7 @@ def read_measurements(log, *, keep_invalid=False):
     source : str
     kind : {"android", "rinex", "table"}
     """
-    from gisvis.gnss.android import AndroidLog, read_android
+    from gisvis.gnss.readers.android import AndroidLog, read_android
 
     if isinstance(log, AndroidLog):
         return log.raw, log.filter_report, log.fix, log.source, "android"
@@ -204,7 +204,7 @@ def read_measurements(log, *, keep_invalid=False):
     if _sniff(path) == "android":
         a = read_android(path, keep_invalid=keep_invalid)
         return a.raw, a.filter_report, a.fix, str(path), "android"
-    from gisvis.gnss.rinex_obs import read_rinex_obs
+    from gisvis.gnss.readers.rinex_obs import read_rinex_obs
 
     t = read_rinex_obs(path)
     no_code = ~np.isfinite(t["pseudorange_m"].to_numpy(np.float64))
@@ -226,8 +226,8 @@ def _as_list(paths):
 
 
 def _load_products(nav, sp3, clk):
-    from gisvis.gnss.nav import NavData, read_nav
-    from gisvis.gnss.sp3 import ClkData, SP3Data, read_clk, read_sp3
+    from gisvis.gnss.readers.nav import NavData, read_nav
+    from gisvis.gnss.readers.sp3 import ClkData, SP3Data, read_clk, read_sp3
 
     files = []
 
@@ -646,7 +646,7 @@ def read_observables(path):
     ------
     InputNotFoundError, InputFormatError
     """
-    from gisvis.gnss._io import is_gzip_file, logical_suffix, read_bytes
+    from gisvis.gnss.readers._text import is_gzip_file, logical_suffix, read_bytes
 
     path = Path(path)
     if not path.is_file():

@@ -29,7 +29,7 @@ import pandas as pd
 from gisvis.errors import EphemerisError, ParameterError
 from gisvis.gnss import _kernels as K
 from gisvis.gnss.constants import C_MPS, GM_BDS, GM_GAL, GM_GPS, OMEGA_E, OMEGA_E_BDS
-from gisvis.gnss.nav import NavData
+from gisvis.gnss.readers.nav import NavData
 from gisvis.gnss.signals import normalize_sv
 
 __all__ = ["sv_states", "select_ephemeris", "DEFAULT_MAX_AGE_S", "SYSTEM_CONSTANTS", "STATE_COLUMNS"]
@@ -223,7 +223,7 @@ def sv_states(nav: NavData, sv, gps_time_s, *, carrier_hz=None, max_age_s=None, 
     Parameters
     ----------
     nav : NavData
-        From :func:`gisvis.gnss.nav.read_nav`.
+        From :func:`gisvis.gnss.readers.nav.read_nav`.
     sv : array_like of str, shape (N,)
         Satellite names, canonical ("G5", "R7", "E21", "C16", "J194") or any
         spelling :func:`gisvis.gnss.signals.normalize_sv` accepts ("G05", "J02").

@@ -794,7 +794,7 @@ def solve_two(obs: pd.DataFrame, selected, *, selected_clocks: str = "held-isb",
     ----------
     obs : pandas.DataFrame
     selected : iterable of str, or DataFrame with columns ``sv`` and ``final``
-        Selected satellites (a :func:`gisvis.gnss.classify.combine_with_skymask`
+        Selected satellites (a :func:`gisvis.method.classify.combine_with_skymask`
         table: rows with ``final == "selected"``).
     selected_clocks : {"held-isb", "constellation"}, default "held-isb"
         ``"held-isb"``: the selected solution holds the inter-system biases

@@ -4,8 +4,8 @@ Public functions live in :mod:`.sweep` (single stations and batches) and
 :mod:`.candidates` (dense candidate grids around a position).
 """
 
-from .candidates import HorizonGrid, horizon_grid
-from .sweep import (
+from gisvis.horizon.candidates import HorizonGrid, candidate_horizons, horizon_azimuth, horizon_grid
+from gisvis.horizon.sweep import (
     EDGE_POLICIES,
     HorizonEngine,
     MODES,
@@ -25,6 +25,8 @@ __all__ = [
     "NORTHS",
     "HorizonEngine",
     "HorizonGrid",
+    "candidate_horizons",
+    "horizon_azimuth",
     "azimuths",
     "compute_horizon",
     "compute_horizons",

@@ -19,16 +19,18 @@ for bit (sector mode runs the per-station sector kernel on every node).
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numba
 import numpy as np
 
-from ..errors import CoverageError, CRSError, ParameterError
-from ..provenance import atomic_output
-from . import _kernels as K
-from .sweep import (
+from gisvis._validate import finite as _finite
+from gisvis.errors import ClippedWarning, CoverageError, CRSError, ParameterError
+from gisvis.provenance import atomic_output
+from gisvis.horizon import _kernels as K
+from gisvis.horizon.sweep import (
     EARTH_RADIUS_M,
     _check_options,
     _directions,
@@ -40,7 +42,7 @@ from .sweep import (
     observer_z,
 )
 
-__all__ = ["HorizonGrid", "horizon_grid"]
+__all__ = ["HorizonGrid", "horizon_grid", "candidate_horizons", "horizon_azimuth"]
 
 TILE = 8  # nodes per tile side for the shared chunk bounds
 
@@ -128,7 +130,7 @@ class HorizonGrid:
         """Read a grid written by :meth:`save` (``.npz``)."""
         import json
 
-        from ..grid import to_crs
+        from gisvis.grid import to_crs
 
         with np.load(path, allow_pickle=False) as f:
             wkt = str(f["crs_wkt"])
@@ -321,3 +323,166 @@ def _grid_ray_mode(arr, rows, cols, rr, cg, z, res, de, dn, t_max, a, step_cells
                        el, o_d, o_edge)
     return el, o_d, o_edge
 
+
+# --------------------------------------------------------------------------- clipped grids
+
+_BLOCK_M = 5.0  # block side of the low-percentile ground estimate
+_BLOCK_PCT = 10.0
+
+NORTHS = ("true", "grid")
+
+
+def horizon_azimuth(az_deg, obs_north, horizon_north, crs, x, y):
+    """Satellite azimuths in the horizon's north reference.
+
+    ``add_el_az`` gives true azimuths; horizons are grid-north by default.
+    A true azimuth ``T`` is the grid azimuth ``T - convergence``
+    (:func:`gisvis.horizon.sweep.meridian_convergence` at ``(x, y)``; it
+    varies by ~1e-5 deg over a 100 m grid).
+    """
+    if obs_north not in NORTHS:
+        raise ParameterError(f"obs_north must be one of {NORTHS}, got {obs_north!r}")
+    az = np.asarray(az_deg, dtype=np.float64)
+    if obs_north == horizon_north:
+        return az
+    if crs is None:
+        from gisvis.errors import CRSError
+        raise CRSError("converting true to grid azimuths needs a DSM with a CRS "
+                       "(or pass obs_north='grid')")
+    from gisvis.horizon.sweep import meridian_convergence
+    conv = float(meridian_convergence(crs, [x], [y])[0])
+    return az - conv if obs_north == "true" else az + conv
+
+
+def _dsm_grid(dsm):
+    from gisvis.horizon.sweep import load_dsm
+
+    if isinstance(dsm, tuple):
+        return load_dsm(dsm)[1]
+    from gisvis.io.raster import open_raster_grid
+    return open_raster_grid(dsm)[0]
+
+
+def _ground_at(dsm, dtm, xs, ys, window_m):
+    """Ground height under each node (DTM, or the blocked low-percentile estimate)."""
+    from scipy.ndimage import minimum_filter
+
+    from gisvis.horizon.sweep import load_dsm, observer_z
+
+    xx, yy = np.meshgrid(xs, ys)
+    if dtm is not None:
+        arr, g = load_dsm(dtm, x=[xs.min(), xs.max()], y=[ys.min(), ys.max()],
+                          max_distance_m=1.0)
+        return observer_z(arr, g, xx.ravel(), yy.ravel()).reshape(xx.shape)
+    arr, g = load_dsm(dsm, x=[xs.min(), xs.max()], y=[ys.min(), ys.max()],
+                      max_distance_m=window_m + _BLOCK_M)
+    b = max(int(round(_BLOCK_M / g.res)), 1)
+    nr, nc = -(-arr.shape[0] // b), -(-arr.shape[1] // b)
+    pad = np.full((nr * b, nc * b), np.nan)
+    pad[:arr.shape[0], :arr.shape[1]] = arr
+    blocks = pad.reshape(nr, b, nc, b).transpose(0, 2, 1, 3).reshape(nr, nc, b * b)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN blocks
+        low = np.nanpercentile(blocks, _BLOCK_PCT, axis=2)
+    low = np.where(np.isfinite(low), low, np.inf)
+    w = 2 * int(math.ceil(window_m / (b * g.res))) + 1
+    gmin = minimum_filter(low, size=w, mode="nearest")
+    r, c = g.rowcol(xx, yy)
+    br = np.clip(np.floor(r).astype(np.int64) // b, 0, nr - 1)
+    bc = np.clip(np.floor(c).astype(np.int64) // b, 0, nc - 1)
+    out = gmin[br, bc]
+    return np.where(np.isfinite(out), out, np.nan)
+
+
+def candidate_horizons(dsm, x, y, *, half_width_m: float = 30.0, spacing_m: float = 1.0,
+                       dtm=None, building_height_m: float = 2.0, ground_window_m: float = 40.0,
+                       **horizon_kwargs):
+    """Horizons of the candidate grid, clipped to the DSM, with building nodes flagged.
+
+    Parameters
+    ----------
+    dsm : path-like or (ndarray, Grid)
+    x, y : float
+        Grid centre (snapped to the DSM cell centre containing it).
+    half_width_m, spacing_m : float
+        See :func:`gisvis.horizon.candidates.horizon_grid`.
+    dtm : path-like or (ndarray, Grid), optional
+        Bare-ground model for the building test (default: estimated).
+    building_height_m : float
+        A node whose DSM is more than this above the ground is dropped.
+    ground_window_m : float
+        Half width of the ground-estimate neighbourhood.
+    **horizon_kwargs
+        ``observer_height_m, step_deg, max_distance_m, mode, edge_policy,
+        north, curvature, refraction_coeff`` for ``horizon_grid``.
+
+    Returns
+    -------
+    hgrid : gisvis.horizon.HorizonGrid
+        Covering the part of the requested grid inside the DSM.
+    candidate : ndarray of bool, shape (ny, nx)
+        Valid and not in a building.
+
+    Raises
+    ------
+    CoverageError
+        The whole grid lies outside the DSM.
+
+    Warns
+    -----
+    ClippedWarning
+        Part of the grid lies outside the DSM.
+    """
+    hw = _finite("half_width_m", half_width_m, nonneg=True)
+    sp = _finite("spacing_m", spacing_m, positive=True)
+    x = _finite("x", x)
+    y = _finite("y", y)
+    bh = _finite("building_height_m", building_height_m, positive=True)
+    gw = _finite("ground_window_m", ground_window_m, positive=True)
+    g = _dsm_grid(dsm)
+    step = int(round(sp / g.res))
+    if step < 1 or abs(sp / g.res - step) > 1e-6:
+        raise ParameterError(f"spacing_m ({sp}) must be a whole multiple of the DSM cell "
+                             f"size ({g.res})")
+    nk = int(math.floor(hw / sp + 1e-9))
+    r, c = g.rowcol(x, y)
+    cc, rc = int(math.floor(c)), int(math.floor(r))
+
+    def inside_range(centre, n):
+        ks = np.arange(-nk, nk + 1)
+        idx = centre + ks * step
+        ok = ks[(idx >= 0) & (idx < n)]
+        return (int(ok.min()), int(ok.max())) if ok.size else None
+
+    kx = inside_range(cc, g.width)
+    ky = inside_range(rc, g.height)
+    if kx is None or ky is None:
+        raise CoverageError(f"the candidate grid around ({x:.3f}, {y:.3f}) "
+                            f"(+-{hw:g} m) lies entirely outside the DSM")
+    n_req = (2 * nk + 1) ** 2
+    n_in = (kx[1] - kx[0] + 1) * (ky[1] - ky[0] + 1)
+    if n_in < n_req:
+        warnings.warn(f"candidate grid clipped to the DSM: {n_in} of {n_req} nodes inside",
+                      ClippedWarning, stacklevel=3)
+    # Centre the engine's square grid on an inside node and cut out the clipped rectangle.
+    jx = min(max(0, kx[0]), kx[1])
+    jy = min(max(0, ky[0]), ky[1])
+    ext = max(kx[1] - jx, jx - kx[0], ky[1] - jy, jy - ky[0])
+    xc = g.x0 + (cc + jx * step + 0.5) * g.res
+    yc = g.y_top - (rc + jy * step + 0.5) * g.res
+    hg = horizon_grid(dsm, xc, yc, half_width_m=ext * sp, spacing_m=sp, **horizon_kwargs)
+    n_e = len(hg.xs) // 2
+    cols = slice(n_e + kx[0] - jx, n_e + kx[1] - jx + 1)
+    rows = slice(n_e + ky[0] - jy, n_e + ky[1] - jy + 1)
+    if cols.stop - cols.start != len(hg.xs) or rows.stop - rows.start != len(hg.ys):
+        import dataclasses
+        hg = dataclasses.replace(
+            hg, xs=hg.xs[cols], ys=hg.ys[rows], el_deg=hg.el_deg[rows, cols],
+            dist_m=hg.dist_m[rows, cols], edge=hg.edge[rows, cols], z_m=hg.z_m[rows, cols],
+            valid=hg.valid[rows, cols], params={**hg.params, "x": x, "y": y, "half_width_m": hw})
+    surf = hg.z_m - float(hg.params["observer_height_m"])
+    ground = _ground_at(dsm, dtm, hg.xs, hg.ys, gw)
+    with np.errstate(invalid="ignore"):
+        building = surf - ground > bh
+    cand = hg.valid & ~building
+    return hg, cand

@@ -99,9 +99,9 @@ import numbers
 import numpy as np
 from pyproj import CRS
 
-from ..errors import CoverageError, CRSError, NodataError, ParameterError
-from ..grid import Grid, to_crs
-from . import _kernels as K
+from gisvis.errors import CoverageError, CRSError, NodataError, ParameterError
+from gisvis.grid import Grid, to_crs
+from gisvis.horizon import _kernels as K
 
 __all__ = [
     "HorizonEngine",
@@ -244,7 +244,7 @@ def _load_dsm(dsm, x, y, max_distance_m, check_inf):
         if grid.crs is not None and not isinstance(grid.crs, CRS):
             grid = dataclasses.replace(grid, crs=to_crs(grid.crs))
         return np.ascontiguousarray(arr), grid
-    from ..rasterio_io import open_raster_grid, read_raster
+    from gisvis.io.raster import open_raster_grid, read_raster
 
     window = None
     if x is not None and y is not None and max_distance_m is not None:
@@ -511,7 +511,7 @@ def _ray_one(arr_full, win, grid, bounds, r_off, c_off, rays, nan_near, converge
     ``convergence(xs, ys)`` and ``grid_dirs(n_az, step)`` as
     :func:`meridian_convergence` and :func:`_directions` of the grid azimuths.
     """
-    from ..skymask import SkyMask
+    from gisvis.skymask import SkyMask
 
     surf = _observer_z_one(arr_full, grid, bounds, x, y)
     if math.isnan(surf):
@@ -583,7 +583,7 @@ class HorizonEngine:
     cells and the pyproj objects for ``north="true"`` are made here once,
     instead of on every call.  Pass the engine wherever a ``dsm`` is
     expected (:func:`compute_horizon`, :func:`compute_horizons`,
-    :func:`horizon_arrays`, :func:`gisvis.horizon.batch.horizon_batch`), or
+    :func:`horizon_arrays`, :func:`gisvis.batch.horizons.horizon_batch`), or
     call :meth:`horizon`.  Results are identical to the one-shot calls.
 
     Parameters
@@ -978,7 +978,7 @@ def _solve(arr, grid, xs, ys, z, hts, given, valid, conv, us, vs, rays, pyr, fas
 
 
 def _masks_from_arrays(out, station_ids):
-    from ..skymask import SkyMask
+    from gisvis.skymask import SkyMask
 
     masks = []
     crs = out["crs"]

@@ -5,7 +5,7 @@ synthetic (or real) five-constellation sky: direct signals are tested by exact
 ray casting through the DSM cells, blocked signals arrive by specular
 reflection off DSM walls (image method) or are lost, and a phone profile adds
 C/N0, noise, clock bias/drift and inter-system biases.  The result is written
-as an Android GnssLogger v3 log that :func:`gisvis.gnss.android.read_android`
+as an Android GnssLogger v3 log that :func:`gisvis.gnss.readers.android.read_android`
 reads back, with the ephemeris (RINEX 3), the truth and per-signal labels.
 
 Submodules load on first use:

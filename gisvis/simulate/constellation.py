@@ -26,7 +26,7 @@ orbit elements are given in the inertial frame that coincides with ECEF at
 (GPS/Galileo/QZSS at GPS hours, BeiDou at BDT hours), health 0, small clock
 parameters.  Values are rounded to the 13 significant digits of a RINEX
 ``D19.12`` field, so writing the ephemeris and reading it back with
-:func:`gisvis.gnss.nav.read_nav` gives identical records.
+:func:`gisvis.gnss.readers.nav.read_nav` gives identical records.
 """
 
 from __future__ import annotations
@@ -42,7 +42,7 @@ import pandas as pd
 from gisvis.errors import ParameterError
 from gisvis.gnss import timesys as ts
 from gisvis.gnss.constants import GLO_AE_M, GLO_GM, GLO_J2, GLO_OMEGA_E
-from gisvis.gnss.nav import KEPLER_COLUMNS, NavData, read_nav
+from gisvis.gnss.readers.nav import KEPLER_COLUMNS, NavData, read_nav
 from gisvis.gnss.orbits import SYSTEM_CONSTANTS
 
 __all__ = [
@@ -377,7 +377,7 @@ def synthetic_nav(start_gps_s: float, *, duration_s: float = 3600.0, seed: int =
     Returns
     -------
     NavData
-        As :func:`gisvis.gnss.nav.read_nav` returns it (it is read back from
+        As :func:`gisvis.gnss.readers.nav.read_nav` returns it (it is read back from
         the RINEX 3 text of :func:`write_rinex3_nav`); ``files`` is
         ``["<synthetic seed=N>"]``; GPS Klobuchar coefficients and 18 leap
         seconds in the header.
@@ -489,7 +489,7 @@ def write_rinex3_nav(nav: NavData, path, *, overwrite: bool = False) -> Path:
     Parameters
     ----------
     nav : NavData
-        From :func:`synthetic_nav` or :func:`gisvis.gnss.nav.read_nav`
+        From :func:`synthetic_nav` or :func:`gisvis.gnss.readers.nav.read_nav`
         (GPS, GLONASS, Galileo, BeiDou, QZSS records).
     path : path-like
         Output file; a name ending in ``.gz`` is gzip-compressed (``read_nav``

@@ -145,7 +145,7 @@ def phone_fixes(raw: pd.DataFrame, nav, *, q_h_m2ps: float, q_v_m2ps: float, flo
     Parameters
     ----------
     raw : pandas.DataFrame
-        Measurement table as :func:`gisvis.gnss.android.read_android` gives it.
+        Measurement table as :func:`gisvis.gnss.readers.android.read_android` gives it.
     nav : NavData
     q_h_m2ps, q_v_m2ps : float
         Process noise of the horizontal axes and of the up axis (m^2/s).

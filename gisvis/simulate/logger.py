@@ -6,7 +6,7 @@ nanoseconds and ``BiasNanos`` a fraction in (0, 1].  Each measurement's
 pseudorange is encoded in the integer ``ReceivedSvTimeNanos`` (modulo the
 week, the BeiDou week in BDT, or the GLONASS day in UTC(SU) + 3 h) plus a
 sub-nanosecond ``TimeOffsetNanos`` in [-0.5, 0.5], so that
-:func:`gisvis.gnss.android.read_android` recovers the simulated pseudorange
+:func:`gisvis.gnss.readers.android.read_android` recovers the simulated pseudorange
 to float64 precision (~1e-8 m).
 """
 
@@ -161,10 +161,10 @@ def format_gnss_log(epochs, raw, fixes=None, status=None, *, model="simulated", 
 
 
 def read_log(path, **kwargs):
-    """Alias of :func:`gisvis.gnss.android.read_android` (which opens gzip logs itself).
+    """Alias of :func:`gisvis.gnss.readers.android.read_android` (which opens gzip logs itself).
 
     Kept for callers of the simulator API; new code calls ``read_android``.
     """
-    from gisvis.gnss.android import read_android
+    from gisvis.gnss.readers.android import read_android
 
     return read_android(path, **kwargs)

@@ -54,7 +54,7 @@ from gisvis.errors import (
 from gisvis.gnss import orbits
 from gisvis.gnss import timesys as ts
 from gisvis.gnss.geometry import crs_to_ecef, ecef_to_geodetic, el_az, klobuchar_m, sagnac_rotate, tropo_m
-from gisvis.gnss.nav import NavData, read_nav
+from gisvis.gnss.readers.nav import NavData, read_nav
 from gisvis.simulate import propagation as P
 from gisvis.simulate.logger import encode_received_sv_time, format_gnss_log
 from gisvis.simulate.phone import get_phone
@@ -89,7 +89,7 @@ class Session:
     Attributes
     ----------
     raw : pandas.DataFrame
-        The measurement table exactly as :func:`gisvis.gnss.android.read_android`
+        The measurement table exactly as :func:`gisvis.gnss.readers.android.read_android`
         parses the written log (valid rows only).
     labels : pandas.DataFrame
         One row per epoch x satellite above the mask x signal: ``gps_time_ns``
@@ -113,7 +113,7 @@ class Session:
         The simulated rows written to the log (incl. invalid ones) with the
         simulated ``pseudorange_m`` / ``prr_mps`` before encoding.
     fixes : pandas.DataFrame
-        The phone's ``Fix`` records as :func:`gisvis.gnss.android.read_android`
+        The phone's ``Fix`` records as :func:`gisvis.gnss.readers.android.read_android`
         parses the written log (rounded as logged).
     phone_fix : pandas.DataFrame
         The same fixes unrounded, one row per epoch (NaN before the first
@@ -567,7 +567,7 @@ def _glonass_channels(nav):
 
 
 def _parse_text(text):
-    from gisvis.gnss.android import read_android
+    from gisvis.gnss.readers.android import read_android
 
     fd, tmp = tempfile.mkstemp(suffix=".txt")
     try:
@@ -672,11 +672,11 @@ def read_session(session_dir):
     Returns
     -------
     dict
-        ``log`` (:class:`gisvis.gnss.android.AndroidLog`), ``nav``
+        ``log`` (:class:`gisvis.gnss.readers.android.AndroidLog`), ``nav``
         (NavData), ``truth``, ``labels`` (DataFrames), ``meta`` (dict).
     """
     from gisvis.errors import InputNotFoundError
-    from gisvis.gnss.android import read_android
+    from gisvis.gnss.readers.android import read_android
 
     d = Path(session_dir)
     pick = {}

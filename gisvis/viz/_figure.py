@@ -8,8 +8,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from ..errors import ParameterError
-from ..provenance import atomic_output, check_output
+from gisvis.errors import ParameterError
+from gisvis.provenance import atomic_output, check_output
 
 #: Final satellite classes (sky mask x signal classification), in legend order.
 SV_CLASSES = ("selected", "candidate accepted", "candidate rejected", "excluded by signal",

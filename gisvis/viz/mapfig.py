@@ -12,9 +12,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import ParameterError
-from ..grid import Grid
-from ._figure import new_figure, solution_color
+from gisvis.errors import ParameterError
+from gisvis.grid import Grid
+from gisvis.viz._figure import new_figure, solution_color
 
 __all__ = ["map_figure", "hillshade", "load_grid_array", "STATION_COLOR"]
 
@@ -24,7 +24,7 @@ STATION_COLOR = "#FFD400"
 def load_grid_array(src):
     """``(array, Grid)`` from a GeoTIFF path or an ``(array, Grid)`` pair."""
     if isinstance(src, (str, Path)):
-        from ..rasterio_io import read_raster
+        from gisvis.io.raster import read_raster
         return read_raster(src)
     if isinstance(src, tuple) and len(src) == 2 and isinstance(src[1], Grid):
         a = np.asarray(src[0], dtype=np.float64)
@@ -75,7 +75,7 @@ def _xy_table(df, crs, what):
 
 def _station_points(stations, crs):
     """[(id, x, y)] from SkyMasks, a table, or (id, x, y) tuples."""
-    from ..skymask import SkyMask
+    from gisvis.skymask import SkyMask
 
     if stations is None:
         return []
@@ -194,7 +194,7 @@ def map_figure(dsm, *, stations=None, fixes=None, means=None, truth=None, score=
     """
     from matplotlib.lines import Line2D
 
-    from ..grid import to_crs
+    from gisvis.grid import to_crs
 
     a, grid = load_grid_array(dsm)
     crs = None if grid.crs is None else to_crs(grid.crs)

@@ -29,8 +29,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import OutputExistsError, ParameterError
-from ..provenance import atomic_output, check_output
+from gisvis.errors import OutputExistsError, ParameterError
+from gisvis.provenance import atomic_output, check_output
 
 __all__ = ["scene3d", "rendering_available", "write_vtm", "sv_unit_vectors", "LOS_COLOR",
            "NLOS_COLOR"]
@@ -101,7 +101,7 @@ def _sv_table(sv_dirs):
 def _surface_from_dsm(dsm, centre, radius_m, max_points):
     import pyvista as pv
 
-    from .mapfig import load_grid_array
+    from gisvis.viz.mapfig import load_grid_array
 
     if isinstance(dsm, pv.DataSet):
         return dsm.copy()
@@ -259,7 +259,7 @@ def scene3d(dsm, mask, *, sv_dirs=None, los=None, screenshot=None, scene_file=No
     """
     import pyvista as pv
 
-    from ..skymask import SkyMask
+    from gisvis.skymask import SkyMask
 
     masks = [mask] if isinstance(mask, SkyMask) else list(mask)
     if not masks or not all(isinstance(m, SkyMask) for m in masks):

@@ -13,8 +13,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..errors import ParameterError
-from ._figure import new_figure
+from gisvis.errors import ParameterError
+from gisvis.viz._figure import new_figure
 
 __all__ = ["signal_figures", "invisible_satellites", "VISIBLE_COLOR", "INVISIBLE_COLOR"]
 
@@ -25,8 +25,8 @@ INVISIBLE_COLOR = "#D55E00"
 def invisible_satellites(chars) -> set:
     """Signal-invisible satellites of a classification table.
 
-    ``chars`` is a :func:`~gisvis.gnss.classify.classify_signals` table
-    (``signal_visible``), a :func:`~gisvis.gnss.classify.combine_with_skymask`
+    ``chars`` is a :func:`~gisvis.method.classify.classify_signals` table
+    (``signal_visible``), a :func:`~gisvis.method.classify.combine_with_skymask`
     table (``final``: the excluded ones count as invisible), or an iterable of
     names.
     """
@@ -47,7 +47,7 @@ def _with_prc(obs):
     if "prc_mps" in obs.columns:
         return obs
     try:
-        from ..gnss.classify import prc_series
+        from gisvis.method.classify import prc_series
         return prc_series(obs)
     except Exception:  # no Prc possible (no Doppler / satellite states): C/N0 only
         return None
@@ -97,7 +97,7 @@ def signal_figures(obs, chars=None) -> dict:
     ----------
     obs : pandas.DataFrame
         Per-epoch measurements: ``gps_time_ns, sv, cn0_dbhz, el_deg`` and
-        either ``prc_mps`` (e.g. :func:`~gisvis.gnss.classify.prc_series`
+        either ``prc_mps`` (e.g. :func:`~gisvis.method.classify.prc_series`
         output) or what ``prc_series`` needs to compute it; without Prc only
         the C/N0 panels are drawn.
     chars : pandas.DataFrame, optional

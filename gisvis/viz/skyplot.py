@@ -9,7 +9,7 @@ and the outer circle -- is shaded; uncertainty bands (an object with
 Satellite classes
 -----------------
 Tracks are coloured by the satellite's final class (:data:`SV_CLASSES`),
-derived from :func:`gisvis.gnss.classify.combine_with_skymask` by
+derived from :func:`gisvis.method.classify.combine_with_skymask` by
 :func:`final_classes`:
 
 =====================  ===============================================
@@ -31,8 +31,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..errors import ParameterError
-from ._figure import CLASS_COLORS, SV_CLASSES, new_figure
+from gisvis.errors import ParameterError
+from gisvis.viz._figure import CLASS_COLORS, SV_CLASSES, new_figure
 
 __all__ = ["skyplot", "final_classes", "MASK_COLOR", "MASK_ALPHA", "BAND_COLOR"]
 
@@ -48,7 +48,7 @@ def final_classes(classes) -> dict:
     Parameters
     ----------
     classes : DataFrame, Series or dict
-        A :func:`~gisvis.gnss.classify.combine_with_skymask` table (columns
+        A :func:`~gisvis.method.classify.combine_with_skymask` table (columns
         ``sv, category, final, sky_visible``), the ``sv_classes`` layer of a
         position GeoPackage (``sv, category, final_class, sky_class``), a
         table with ``sv`` and ``cls`` columns, or a mapping ``sv -> class``.
@@ -69,7 +69,7 @@ def final_classes(classes) -> dict:
         if "sv" not in classes.columns:
             raise ParameterError("classes table needs an 'sv' column")
         if "final_class" in classes.columns and "final" not in classes.columns:
-            # the sv_classes layer of a position GeoPackage (gisvis.gnss.layers)
+            # the sv_classes layer of a position GeoPackage (gisvis.pipelines.position_layers)
             classes = classes.assign(
                 final=classes["final_class"].astype(str),
                 sky_visible=(classes["sky_class"].astype(str) == "visible")

@@ -9,8 +9,8 @@ QGIS opens a layer with its default style when one is stored
   :func:`write_raster_qml` and :func:`write_vector_qml`.
 
 Known layers (matched by name, a prefix such as ``batch_`` allowed) and the
-fields their styles use -- those of the :func:`gisvis.gnss.position.run_position`
-GeoPackage (:mod:`gisvis.gnss.layers`) and of the sky-mask batches:
+fields their styles use -- those of the :func:`gisvis.pipelines.position.run_position`
+GeoPackage (:mod:`gisvis.pipelines.position_layers`) and of the sky-mask batches:
 
 ==================  ========  ===================================================
 layer               geometry  style
@@ -47,9 +47,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import InputFormatError, ParameterError
-from ..provenance import atomic_output
-from ._figure import CLASS_COLORS, SV_CLASSES
+from gisvis.errors import InputFormatError, ParameterError
+from gisvis.provenance import atomic_output
+from gisvis.viz._figure import CLASS_COLORS
 
 __all__ = ["style_gpkg", "write_raster_qml", "write_vector_qml", "layer_qml", "raster_qml",
            "style_outputs", "known_layer", "STYLE_NAME", "LAYER_STYLES", "SOLUTIONS",
@@ -352,7 +352,7 @@ def write_raster_qml(tif, kind: str = "dsm", *, overwrite: bool = True) -> Path:
     -------
     pathlib.Path
     """
-    from ..rasterio_io import read_raster
+    from gisvis.io.raster import read_raster
 
     tif = Path(tif)
     if not tif.is_file():

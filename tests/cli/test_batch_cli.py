@@ -14,8 +14,8 @@ import pytest
 from click.testing import CliRunner
 
 from gisvis.cli.main import cli
-from gisvis.gnss.position import run_position
-from gisvis.rasterio_io import read_raster
+from gisvis.pipelines.position import run_position
+from gisvis.io.raster import read_raster
 
 distributed = pytest.importorskip("distributed")
 

@@ -7,7 +7,7 @@ from click.testing import CliRunner
 
 from gisvis.cli.main import cli
 from gisvis.gnss.observables import compute_observables, read_observables
-from gisvis.gnss.predict import predict_visibility
+from gisvis.method.predict import predict_visibility
 from gisvis.skymask import SkyMask
 
 RD = "EPSG:28992"

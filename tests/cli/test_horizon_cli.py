@@ -8,7 +8,7 @@ from click.testing import CliRunner
 from gisvis.cli.main import cli
 from gisvis.grid import Grid, to_crs
 from gisvis.horizon import HorizonGrid, compute_horizon, horizon_grid
-from gisvis.rasterio_io import write_raster
+from gisvis.io.raster import write_raster
 from gisvis.skymask import read_skymask, read_skymasks
 
 RD = "EPSG:28992"

@@ -10,7 +10,7 @@ import rasterio
 from gisvis.dem import build_dem, points_to_dem
 from gisvis.errors import (CRSError, DegenerateGeometryError, EmptyInputError, InputFormatError,
                            OutputExistsError, OutputWriteError, ParameterError)
-from gisvis.rasterio_io import read_raster
+from gisvis.io.raster import read_raster
 
 from dem_reference import X0, Y0, write_las
 

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from gisvis.dem import build_dem, dedup_points, points_to_dem
-from gisvis.rasterio_io import read_raster
+from gisvis.io.raster import read_raster
 
 pytestmark = pytest.mark.slow
 

@@ -10,7 +10,7 @@ from gisvis.gnss.geometry import (
     OMEGA_E, add_el_az, add_sv_states, crs_to_ecef, ecef_to_crs, ecef_to_geodetic, el_az, geodetic_to_ecef,
     klobuchar_m, sagnac_rotate, tropo_m,
 )
-from gisvis.gnss.nav import read_nav
+from gisvis.gnss.readers.nav import read_nav
 from gisvis.gnss.timesys import C_MPS
 
 RX_MTV = np.array([-2696236.766, -4297680.734, 3852385.341])  # Google's WLS fix, Mountain View

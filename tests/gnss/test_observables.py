@@ -18,9 +18,9 @@ import pandas as pd
 import pytest
 
 from gisvis.errors import (EphemerisError, InputFormatError, OutputExistsError, ParameterError)
-from gisvis.gnss.android import read_android
+from gisvis.gnss.readers.android import read_android
 from gisvis.gnss.geometry import add_sv_states, geodetic_to_ecef, sagnac_rotate
-from gisvis.gnss.nav import read_nav
+from gisvis.gnss.readers.nav import read_nav
 from gisvis.gnss.observables import (GEOMETRY_COLUMNS, _product_names, compute_observables,
                                      read_observables, write_observables)
 from gisvis.provenance import file_sha256

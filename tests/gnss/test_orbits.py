@@ -8,7 +8,7 @@ import pytest
 
 from gisvis.errors import EphemerisError, ParameterError
 from gisvis.gnss import _kernels as K
-from gisvis.gnss.nav import read_nav
+from gisvis.gnss.readers.nav import read_nav
 from gisvis.gnss.orbits import _glonass_params, _kepler_params, sv_states
 from gisvis.gnss.timesys import C_MPS
 

@@ -157,7 +157,7 @@ def test_corner_observer_on_random_dsm_equals_bruteforce():
 
 def test_campus_of1_diagonal_exit_corner():
     sample = pytest.importorskip("gisvis.sample")
-    from gisvis.rasterio_io import read_raster
+    from gisvis.io.raster import read_raster
     from gisvis.horizon import observer_z
 
     from gisvis.errors import InputFormatError

@@ -36,7 +36,7 @@ import pytest
 
 from gisvis.grid import Grid, to_crs
 from gisvis.horizon import compute_horizon, load_dsm
-from gisvis.rasterio_io import write_raster
+from gisvis.io.raster import write_raster
 
 wbw = pytest.importorskip("whitebox_workflows", reason="whitebox-workflows not installed")
 

@@ -286,7 +286,7 @@ def test_errors_mask_mode():
 
 
 def test_load_dsm_path_reads_window(tmp_path):
-    from gisvis.rasterio_io import write_raster
+    from gisvis.io.raster import write_raster
 
     rng = np.random.default_rng(2)
     dsm = rng.uniform(0, 20, (200, 240))
@@ -609,7 +609,7 @@ def test_engine_errors_match_one_shot(kw, err):
 
 def test_engine_input_checks_and_isolation(tmp_path):
     from gisvis.horizon import HorizonEngine
-    from gisvis.rasterio_io import write_raster
+    from gisvis.io.raster import write_raster
 
     with pytest.raises(ParameterError):
         HorizonEngine((np.zeros((3, 3)), Grid(0, 3, 1.0, 4, 3, CRS)))

@@ -6,7 +6,7 @@ import pytest
 
 from gisvis.gnss import timesys as ts
 from gisvis.gnss.geometry import ecef_to_geodetic, el_az, geodetic_to_ecef
-from gisvis.gnss.nav import read_nav
+from gisvis.gnss.readers.nav import read_nav
 from gisvis.gnss.orbits import sv_states
 from gisvis.simulate.constellation import (
     BDS_GEO_SLOTS_DEG, glonass_truth_ecef, synthetic_constellation, synthetic_nav, truth_ecef, write_rinex3_nav,

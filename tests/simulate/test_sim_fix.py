@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from gisvis.errors import ParameterError
-from gisvis.gnss.android import read_android
+from gisvis.gnss.readers.android import read_android
 from gisvis.gnss.geometry import add_sv_states, ecef_to_geodetic, geodetic_to_ecef
 from gisvis.gnss.wls import primary_signals, session_mean, solve_wls, wls_epoch
 from gisvis.simulate.fix import enu_rotation, filter_positions

@@ -7,7 +7,7 @@ import pandas as pd
 import pytest
 
 from gisvis.errors import CoverageError, InsufficientSatellitesError, OutputExistsError, ParameterError
-from gisvis.gnss.android import read_android
+from gisvis.gnss.readers.android import read_android
 from gisvis.gnss.geometry import add_sv_states
 from gisvis.horizon.sweep import load_dsm, meridian_convergence
 from gisvis.sample import campus_stations
@@ -166,7 +166,7 @@ def test_shipped_gzip_session_reads_directly(sample_dir, env):
     read_nav's records with no conversion; the states' elevation/azimuth from the truth
     position reproduce the simulator's labels (written to 0.1 deg)."""
     from gisvis.gnss.geometry import add_el_az
-    from gisvis.gnss.nav import read_nav
+    from gisvis.gnss.readers.nav import read_nav
 
     d = sample_dir / "sessions" / env
     log = read_android(d / "gnss_log.txt.gz")

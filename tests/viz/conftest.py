@@ -20,7 +20,7 @@ def demo_run(tmp_path_factory):
     import shutil
 
     from gisvis.demo import _HORIZON, _gpkg_to_geojson
-    from gisvis.horizon.batch import horizon_batch, read_stations
+    from gisvis.batch.horizons import horizon_batch, read_stations
     from gisvis.sample import sample_paths
 
     src = sample_paths()

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from gisvis.grid import Grid, to_crs
-from gisvis.rasterio_io import write_raster
+from gisvis.io.raster import write_raster
 from gisvis.viz.styles import (LAYER_STYLES, STYLE_NAME, known_layer, layer_qml, raster_qml,
                                style_gpkg, style_outputs, write_raster_qml)
 
@@ -167,7 +167,7 @@ def test_qgis_opens_styled_outputs(demo_run, tmp_path):
         pytest.skip("PyQGIS not available (apt-get install qgis python3-qgis)")
     import geopandas as gpd
 
-    from gisvis.rasterio_io import read_raster
+    from gisvis.io.raster import read_raster
     run = tmp_path / "run"
     shutil.copytree(demo_run, run)
     style_outputs(run)

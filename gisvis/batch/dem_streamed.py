@@ -1,0 +1,425 @@
+"""Streamed city-size DEM build: spill points to per-tile files, then grid tile by tile.
+
+:func:`build_dem_streamed` turns a point cloud of 10^8 points into a tiled
+(COG) GeoTIFF with bounded memory:
+
+1. **Spill pass.**  The file is read once in chunks
+   (:func:`gisvis.pointcloud.iter_point_chunks`).  Each point is appended to
+   the temporary binary file of every output tile whose buffered bounds
+   (tile grown by ``buffer_m``) contain it, so a tile's file holds exactly the
+   points its triangulation needs.  Memory: one chunk.
+2. **Tile pass.**  Each tile loads its file and calls the public
+   :func:`gisvis.dem.build.points_to_dem` on the tile's grid (same cell
+   centres as the whole grid: the grid is aligned to multiples of ``res_m``).
+   Tiles run in-process or on dask (``client=`` / ``workers=`` /
+   ``scheduler=``; workers then need the spill folder, which lies beside the
+   output, under the same path).  Memory: one tile plus buffer.
+3. Finished tiles are written window by window with
+   :func:`gisvis.io.raster.raster_window_writer` (atomic; COG by default).
+
+The result equals the untiled :func:`gisvis.dem.build.build_dem` bit for
+bit: each tile is rasterized by the same verified tile engine as
+:func:`~gisvis.dem.build.build_dem`'s tiling (``gisvis.dem.build._TileEngine``:
+every triangle that sets an interior cell has a circumdisk that reaches no
+unseen part of the data's convex hull, and the buffer doubles until that
+holds).  The buffer starts at ``buffer_m`` (default ``max(10 * spacing,
+4 * res_m, 3 * max_edge_m)``, spacing = mean point spacing from the header
+count); the spill files hold a little more (``buffer_m + 2 * res_m``), so a
+tile whose first buffer verifies reads only its own file, and a tile whose
+buffer has to grow gathers the points of its neighbours' files (each point
+from the file of the tile it lies in, so none twice).  Sparse or very uneven
+clouds only cost time, never correctness; ``method="max"`` needs no buffer.
+The convex hull (for clouds without ``max_edge_m``) is accumulated during the
+spill pass.  Exactly cocircular points, where the Delaunay triangulation is
+not unique, are the one case this cannot cover (as for ``build_dem``).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+import shutil
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from gisvis.errors import DegenerateGeometryError, ParameterError
+from gisvis.grid import Grid, aligned_grid, to_crs
+
+__all__ = ["build_dem_streamed", "run_dem_streamed"]
+
+logger = logging.getLogger(__name__)
+
+
+def _positive(name, v, allow_none=False):
+    if v is None and allow_none:
+        return None
+    if isinstance(v, bool) or not isinstance(v, (int, float, np.number)) or not math.isfinite(v) \
+            or v <= 0:
+        raise ParameterError(f"{name} must be a positive number, got {v!r}")
+    return float(v)
+
+
+def _tile_windows(grid: Grid, n: int):
+    nty, ntx = math.ceil(grid.height / n), math.ceil(grid.width / n)
+    out = []
+    for ty in range(nty):
+        for tx in range(ntx):
+            r0, c0 = ty * n, tx * n
+            out.append((ty * ntx + tx, (r0, c0, min(n, grid.height - r0), min(n, grid.width - c0))))
+    return out, nty, ntx
+
+
+def _core_tiles(x, y, grid, tile_m, nty, ntx):
+    """(ty, tx) of the tile each point lies in (points on the far edges: the last tile)."""
+    tx = np.clip(np.floor((x - grid.x0) / tile_m), 0, ntx - 1).astype(np.int64)
+    ty = np.clip(np.floor((grid.y_top - y) / tile_m), 0, nty - 1).astype(np.int64)
+    return ty, tx
+
+
+def _spill(input, spill, grid, n, nty, ntx, buf, crs, classes, chunk_size, progress,
+           extent=None, need_hull=False):
+    """Append every point to the file of each tile whose buffered bounds hold it.
+
+    ``extent`` (a ``gisvis.dem.build._Extent``), when given, grows by every
+    chunk (bounding box, count and, with ``need_hull``, the convex hull).
+    """
+    from tqdm.auto import tqdm
+
+    from gisvis import pointcloud
+
+    tile_m = n * grid.res
+    span = int(math.ceil(2 * buf / tile_m)) + 1
+    counts = np.zeros(nty * ntx, np.int64)
+    n_read = 0
+    t0 = time.perf_counter()
+    with tqdm(desc="spill points", unit="pt", unit_scale=True, disable=not progress) as bar:
+        for part in pointcloud.iter_point_chunks(input, chunk_size=chunk_size, crs=crs,
+                                                 classes=classes):
+            x, y, z = part.x, part.y, part.z
+            n_read += x.size
+            if extent is not None:
+                extent.merge(x, y, need_hull)
+            xyz = np.column_stack((x, y, z))
+            tx_lo = np.clip(np.floor((x - buf - grid.x0) / tile_m), 0, ntx - 1).astype(np.int64)
+            tx_hi = np.clip(np.floor((x + buf - grid.x0) / tile_m), 0, ntx - 1).astype(np.int64)
+            ty_lo = np.clip(np.floor((grid.y_top - y - buf) / tile_m), 0, nty - 1).astype(np.int64)
+            ty_hi = np.clip(np.floor((grid.y_top - y + buf) / tile_m), 0, nty - 1).astype(np.int64)
+            tids, rows = [], []
+            for oy in range(span):
+                ty = ty_lo + oy
+                oky = ty <= ty_hi
+                for ox in range(span):
+                    tx = tx_lo + ox
+                    ok = oky & (tx <= tx_hi)
+                    idx = np.flatnonzero(ok)
+                    tids.append(ty[idx] * ntx + tx[idx])
+                    rows.append(idx)
+            tid = np.concatenate(tids)
+            row = np.concatenate(rows)
+            order = np.argsort(tid, kind="stable")
+            tid, row = tid[order], row[order]
+            uniq, starts = np.unique(tid, return_index=True)
+            ends = np.append(starts[1:], tid.size)
+            for t, a, b in zip(uniq, starts, ends):
+                with open(spill / f"{t}.bin", "ab") as f:
+                    xyz[row[a:b]].tofile(f)
+                counts[t] += b - a
+            bar.update(x.size)
+    logger.info("spilled %d points into %d tile files (%.2fx) in %.1f s", n_read,
+                int((counts > 0).sum()), counts.sum() / max(n_read, 1), time.perf_counter() - t0)
+    return counts, n_read
+
+
+class _SpillPoints:
+    """``points_in(bounds)`` for the tile engine, served from the spill files.
+
+    A class rather than a closure so that dask can ship it to a worker.
+    Bounds inside the tile's own spill region are served from its own file;
+    wider bounds (a grown buffer) gather, from each tile file they touch,
+    the points lying in that tile, so no point is taken twice.
+    """
+
+    def __init__(self, spill, grid_args, n, nty, ntx, spill_buf, tid, dedup):
+        self.spill, self.grid_args, self.n = str(spill), grid_args, n
+        self.nty, self.ntx, self.spill_buf, self.tid, self.dedup = nty, ntx, spill_buf, tid, dedup
+        self.files_read = 0
+        self._own = None
+
+    def _load(self, t):
+        path = os.path.join(self.spill, f"{t}.bin")
+        if not os.path.exists(path):
+            return np.empty((0, 3))
+        self.files_read += 1
+        return np.fromfile(path, dtype=np.float64).reshape(-1, 3)
+
+    def __call__(self, b):
+        from gisvis.dem.tin import dedup_points
+
+        g = Grid(*self.grid_args)
+        tile_m = self.n * g.res
+        ty, tx = divmod(self.tid, self.ntx)
+        # own spill region (tile grown by spill_buf), less a cell for rounding
+        sb = self.spill_buf - g.res
+        ox0, oy1 = g.x0 + tx * tile_m, g.y_top - ty * tile_m
+        own = (ox0 - sb, oy1 - tile_m - sb, ox0 + tile_m + sb, oy1 + sb)
+        if b[0] >= own[0] and b[1] >= own[1] and b[2] <= own[2] and b[3] <= own[3]:
+            if self._own is None:
+                self._own = self._load(self.tid)
+            xyz = self._own
+        else:
+            tx0, tx1 = (int(np.clip(np.floor((v - g.x0) / tile_m), 0, self.ntx - 1))
+                        for v in (b[0], b[2]))
+            ty0, ty1 = (int(np.clip(np.floor((g.y_top - v) / tile_m), 0, self.nty - 1))
+                        for v in (b[3], b[1]))
+            parts = []
+            for t_y in range(ty0, ty1 + 1):
+                for t_x in range(tx0, tx1 + 1):
+                    a = self._load(t_y * self.ntx + t_x)
+                    if len(a):
+                        cy, cx = _core_tiles(a[:, 0], a[:, 1], g, tile_m, self.nty, self.ntx)
+                        parts.append(a[(cy == t_y) & (cx == t_x)])
+            xyz = np.concatenate(parts) if parts else np.empty((0, 3))
+        m = ((xyz[:, 0] >= b[0]) & (xyz[:, 0] <= b[2]) & (xyz[:, 1] >= b[1])
+             & (xyz[:, 1] <= b[3]))
+        x, y, z = xyz[m, 0].copy(), xyz[m, 1].copy(), xyz[m, 2].copy()
+        return dedup_points(x, y, z, self.dedup)
+
+
+def _dem_tile(item, grid_args, method, max_edge_m, dedup, workers, tin=None):
+    """Rasterize one tile from its spill file -> (float32 array, meta).
+
+    ``tin`` = ``(extent, buffer_m, spill_buf, n, nty, ntx, serial, spill_dir)`` for
+    ``method="tin"``: the tile goes through the verified tile engine.
+    """
+    from gisvis.dem.build import _TileEngine, points_to_dem
+    from gisvis.batch.executors import peak_rss_mb
+
+    (tid, window), path = item
+    g = Grid(*grid_args)
+    tg = g.window(*window)
+    h, w = window[2], window[3]
+    t0 = time.perf_counter()
+    n_pts = 0
+    retries = 0
+    out = np.full((h, w), np.nan, np.float32)
+    if method == "tin" and tin is not None:
+        extent, buffer_m, spill_buf, n, nty, ntx, serial, spill_dir = tin
+        if path is not None and os.path.exists(path):
+            n_pts = os.path.getsize(path) // 24
+        engine = _TileEngine(g, max_edge_m, extent, buffer_m=buffer_m, serial=serial)
+        points_in = _SpillPoints(spill_dir, grid_args, n, nty, ntx, spill_buf, tid, dedup)
+        try:
+            out = engine.run(window, points_in).astype(np.float32)
+        except DegenerateGeometryError:
+            pass  # too few distinct points in the whole cloud: nodata
+        retries = engine.retries
+    elif path is not None and os.path.exists(path):
+        xyz = np.fromfile(path, dtype=np.float64).reshape(-1, 3)
+        n_pts = len(xyz)
+        if n_pts >= 1:
+            try:
+                dem, _ = points_to_dem((xyz[:, 0].copy(), xyz[:, 1].copy(), xyz[:, 2].copy()),
+                                       method=method, max_edge_m=max_edge_m, dedup=dedup,
+                                       grid=tg, workers=workers)
+                out = dem.astype(np.float32)
+            except DegenerateGeometryError:
+                pass  # collinear or too few distinct points: the tile stays nodata
+        del xyz
+    return out, {"points": n_pts, "seconds": time.perf_counter() - t0, "pid": os.getpid(),
+                 "peak_rss_mb": peak_rss_mb(), "retries": retries}
+
+
+def _dem_tile_task(item, grid_args, method, max_edge_m, dedup, workers, single_thread,
+                   tin=None):
+    if single_thread:
+        import numba
+        numba.set_num_threads(1)
+    return _dem_tile(item, grid_args, method, max_edge_m, dedup, workers, tin)
+
+
+def build_dem_streamed(input, output, *, res_m: float = 0.5, crs=None, method: str = "tin",
+                       classes=None, max_edge_m=None, tile_size_m: float = 250.0,
+                       buffer_m=None, cog: bool = True, overwrite: bool = False, client=None,
+                       workers: int | None = None, scheduler: str | None = None,
+                       progress: bool = True, dedup: str = "max",
+                       chunk_size: int = 2_000_000) -> Path:
+    """Build a DEM/DSM GeoTIFF from a point cloud too large for memory.
+
+    Parameters
+    ----------
+    input : path-like
+        LAS/LAZ (streamed) or another format :func:`gisvis.pointcloud.read_points`
+        reads (loaded once, then sliced).
+    output : path-like
+        Output GeoTIFF (tiled, deflate, nodata -9999; COG unless ``cog=False``).
+    res_m : float
+        Cell size, m.
+    crs : optional
+        CRS of the input when the file has none.
+    method : {"tin", "max"}
+        As in :func:`gisvis.dem.build.points_to_dem`.
+    classes : sequence of int, optional
+        Keep only these ASPRS classes.
+    max_edge_m : float, optional
+        Triangles with a longer edge leave their cells nodata.
+    tile_size_m : float
+        Side of the processing tiles (rounded to whole cells).
+    buffer_m : float, optional
+        First buffer of each tile's triangulation (points beyond the tile's
+        edge); default ``max(10 * spacing, 4 * res_m, 3 * max_edge_m)`` (0 for
+        ``"max"``).  A tile whose triangles cannot be verified with it doubles
+        it (module docstring), so a small value costs time, not accuracy.
+    cog : bool
+        Write a Cloud Optimized GeoTIFF.
+    overwrite : bool
+        Replace an existing output.
+    client, workers, scheduler
+        Run the tiles on dask (at most one; see
+        :func:`gisvis.batch.executors.get_executor`); default in-process.
+    progress : bool
+        tqdm bars for the spill and the tiles.
+    dedup : {"max", "min", "mean"}
+        Height kept where points share x, y.
+    chunk_size : int
+        Points read per chunk in the spill pass.
+
+    Returns
+    -------
+    pathlib.Path
+        ``output``; its ``gisvis_provenance`` tag records the parameters.
+
+    Raises
+    ------
+    ParameterError, CRSError, EmptyInputError, InputFormatError,
+    DegenerateGeometryError, OutputExistsError
+        No partial output (and no spill folder) is left behind on error.
+    """
+    return run_dem_streamed(input, output, res_m=res_m, crs=crs, method=method, classes=classes,
+                            max_edge_m=max_edge_m, tile_size_m=tile_size_m, buffer_m=buffer_m,
+                            cog=cog, overwrite=overwrite, client=client, workers=workers,
+                            scheduler=scheduler, progress=progress, dedup=dedup,
+                            chunk_size=chunk_size).output
+
+
+def run_dem_streamed(input, output, **kw):
+    """:func:`build_dem_streamed` returning a :class:`~gisvis.batch.executors.RunSummary`.
+
+    ``n_items`` counts points read, ``recomputed_partitions`` the tiles whose
+    buffer had to grow to verify, ``worker_peak_rss_mb`` maps process id to
+    peak resident memory (MiB) of every process that ran tiles (this one
+    included when in-process).
+    """
+    from tqdm.auto import tqdm
+
+    from gisvis import pointcloud
+    from gisvis.dem.build import METHODS
+    from gisvis.provenance import check_output, provenance_json
+    from gisvis.io.raster import raster_window_writer
+    from gisvis.batch.executors import RunSummary, _check_exclusive, get_executor, peak_rss_mb
+
+    opts = dict(res_m=0.5, crs=None, method="tin", classes=None, max_edge_m=None,
+                tile_size_m=250.0, buffer_m=None, cog=True, overwrite=False, client=None,
+                workers=None, scheduler=None, progress=True, dedup="max", chunk_size=2_000_000)
+    unknown = set(kw) - set(opts)
+    if unknown:
+        raise ParameterError(f"unknown keyword(s): {sorted(unknown)}")
+    opts.update(kw)
+    t_start = time.perf_counter()
+    res_m = _positive("res_m", opts["res_m"])
+    tile_size_m = _positive("tile_size_m", opts["tile_size_m"])
+    max_edge_m = _positive("max_edge_m", opts["max_edge_m"], allow_none=True)
+    method = opts["method"]
+    if method not in METHODS:
+        raise ParameterError(f"method must be one of {METHODS}, got {method!r}")
+    if opts["buffer_m"] is not None and not (math.isfinite(opts["buffer_m"])
+                                             and opts["buffer_m"] >= 0):
+        raise ParameterError(f"buffer_m must be >= 0, got {opts['buffer_m']!r}")
+    _check_exclusive(opts["client"], opts["workers"], opts["scheduler"])
+    output = Path(output)
+    check_output(output, opts["overwrite"])
+    classes = None if opts["classes"] is None else [int(c) for c in opts["classes"]]
+
+    bounds, n_header, file_crs = pointcloud.read_header_bounds(input, crs=opts["crs"])
+    file_crs = to_crs(file_crs)
+    grid = aligned_grid(*bounds, res_m, file_crs)
+    area = max((bounds[2] - bounds[0]) * (bounds[3] - bounds[1]), res_m ** 2)
+    spacing = math.sqrt(area / max(n_header, 1))
+    if opts["buffer_m"] is not None:
+        buf = float(opts["buffer_m"])
+    elif method == "max":
+        buf = 0.0
+    else:
+        buf = max(10 * spacing, 4 * res_m, 3 * max_edge_m if max_edge_m else 0.0)
+    n = max(1, int(round(tile_size_m / res_m)))
+    tiles, nty, ntx = _tile_windows(grid, n)
+    params = {"step": "dem.build_streamed", "res_m": res_m, "crs": file_crs.to_string(),
+              "method": method, "classes": classes, "max_edge_m": max_edge_m,
+              "dedup": opts["dedup"], "tile_size_m": n * res_m, "buffer_m": buf,
+              "nodata": -9999.0}
+    tags = {"gisvis_provenance": provenance_json(params, [input])}
+    summary = RunSummary(output=output, n_partitions=len(tiles))
+    progress = opts["progress"]
+
+    spill = Path(tempfile.mkdtemp(prefix=f".{output.name}.spill.", dir=output.parent))
+    try:
+        extent = None
+        spill_buf = buf
+        if method == "tin":
+            from gisvis.dem.build import _Extent
+            extent = _Extent(None)
+            if max_edge_m is not None:  # the engine's emptiness argument needs this much
+                buf = max(buf, max_edge_m + res_m)
+            spill_buf = buf + 2 * res_m  # a margin so a first-try tile reads only its file
+        counts, n_read = _spill(input, spill, grid, n, nty, ntx, spill_buf, opts["crs"],
+                                classes, int(opts["chunk_size"]), progress, extent=extent,
+                                need_hull=max_edge_m is None)
+        summary.n_items = int(n_read)
+        items = [((tid, win), str(spill / f"{tid}.bin") if counts[tid] else None)
+                 for tid, win in tiles]
+        grid_args = (grid.x0, grid.y_top, grid.res, grid.width, grid.height, grid.crs)
+        any_value = False
+        n_grown = 0
+        t0 = time.perf_counter()
+        with get_executor(client=opts["client"], workers=opts["workers"],
+                          scheduler=opts["scheduler"]) as ex:
+            summary.executor = getattr(ex, "label", ex.kind)
+            summary.n_workers = ex.n_workers
+            summary.dashboard_link = ex.dashboard_link
+            dask = ex.kind == "dask"
+            # in-process: let points_to_dem fork its own workers; on dask one process per task
+            tin = None if method != "tin" else (extent, buf, spill_buf, n, nty, ntx, dask,
+                                                 str(spill))
+            args = (grid_args, method, max_edge_m, opts["dedup"], 1 if dask else None, dask, tin)
+            with raster_window_writer(output, grid, tags=tags, cog=opts["cog"],
+                                      overwrite=opts["overwrite"]) as dst, \
+                    tqdm(total=len(items), desc="DEM tiles", unit="tile",
+                         disable=not progress) as bar:
+                for ((tid, win), _), (arr, meta) in ex.map_unordered(
+                        _dem_tile_task, items, *args,
+                        max_in_flight=2 * ex.n_workers + 2):
+                    any_value = any_value or bool(np.isfinite(arr).any())
+                    dst.write_window(arr, win[0], win[1])
+                    n_grown += meta.get("retries", 0) > 0
+                    pid = meta["pid"]
+                    summary.worker_peak_rss_mb[pid] = max(
+                        summary.worker_peak_rss_mb.get(pid, 0.0), meta["peak_rss_mb"])
+                    bar.update(1)
+                if not any_value:
+                    raise DegenerateGeometryError(
+                        f"{input}: no cell centre lies in a triangle (points nearly collinear, "
+                        f"or max_edge_m too small for the point spacing)")
+        summary.compute_seconds = time.perf_counter() - t0
+        summary.n_computed = int(n_read)
+        summary.recomputed_partitions = int(n_grown)  # tiles whose buffer had to grow
+    finally:
+        shutil.rmtree(spill, ignore_errors=True)
+    summary.worker_peak_rss_mb.setdefault(os.getpid(), peak_rss_mb())
+    summary.seconds = time.perf_counter() - t_start
+    logger.info("streamed DEM: %d points, %d tiles of %d x %d cells (buffer %.1f m, grown "
+                "for %d tiles), %.1f s, peak RSS %.0f MiB", summary.n_items, len(tiles), n, n,
+                buf, n_grown, summary.seconds, max(summary.worker_peak_rss_mb.values()))
+    return summary

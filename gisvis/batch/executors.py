@@ -1,0 +1,372 @@
+"""Where partitions run: in-process, a LocalCluster, or an existing dask cluster.
+
+Three executors give identical results (each partition is computed by the
+same function on the same inputs; only the place differs):
+
+* **in-process** (default): partitions run one after another in the calling
+  process; numba kernels use all its threads.
+* ``workers=N``: a :class:`distributed.LocalCluster` of ``N`` worker
+  *processes* with one thread each is started for the call and closed after.
+* ``scheduler="tcp://host:port"``: connect to a running dask scheduler
+  (``dask scheduler`` + ``dask worker ... --nthreads 1``); the workers must
+  see the same file paths (shared file system) and have gisvis installed.
+* ``client=``: an existing :class:`distributed.Client` (it is not closed).
+
+On dask, every task sets ``numba.set_num_threads(1)`` (and a LocalCluster
+starts its workers with ``NUMBA_NUM_THREADS=1``), so ``N`` workers use ``N``
+cores and do not oversubscribe.
+
+Plugging a batch in
+-------------------
+:func:`map_partitions` is the generic layer: give it a function, a list of
+:class:`~gisvis.batch.partition.Partition` and optionally a
+:class:`~gisvis.batch.checkpoint.Checkpoint`.  With a checkpoint the function
+must return ``(part_bytes, meta)``: the bytes are written as the partition's
+part file *on the worker* (atomically, hashed) and only the hash and ``meta``
+travel back; the client records the partition (one fsync'd journal line) as
+soon as it arrives.  Partitions already recorded (and verified) are skipped.  A future
+``position batch`` or ``shadow-match batch`` partitions its epochs or
+stations, writes a function ``f(partition, *args) -> (bytes, meta)``, and
+assembles the final output from :meth:`Checkpoint.read_part`, exactly as
+:func:`gisvis.batch.horizons.horizon_batch` does.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import os
+import resource
+import time
+from dataclasses import dataclass, field
+
+from gisvis.errors import ParameterError
+
+__all__ = ["InProcessExecutor", "DaskExecutor", "get_executor", "open_client",
+           "map_partitions", "RunSummary", "peak_rss_mb", "reset_peak_rss"]
+
+logger = logging.getLogger(__name__)
+
+
+def reset_peak_rss() -> bool:
+    """Reset this process's resident-memory high-water mark (Linux >= 4.0); False if not possible."""
+    try:
+        with open("/proc/self/clear_refs", "w") as f:
+            f.write("5")
+        return True
+    except OSError:
+        return False
+
+
+def peak_rss_mb() -> float:
+    """Peak resident memory, MiB: since the last :func:`reset_peak_rss` where Linux
+    allows it (``VmHWM``), else since the process started (``getrusage``)."""
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) / 1024.0
+    except (OSError, ValueError, IndexError):
+        pass
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # KiB on Linux
+
+
+@dataclass
+class RunSummary:
+    """What a partitioned run did (logged at INFO at the end of a batch)."""
+
+    output: object = None
+    n_items: int = 0
+    n_partitions: int = 0
+    n_computed: int = 0
+    resumed_partitions: int = 0
+    resumed_items: int = 0
+    recomputed_partitions: int = 0
+    seconds: float = 0.0
+    compute_seconds: float = 0.0
+    executor: str = "in-process"
+    n_workers: int = 1
+    dashboard_link: str | None = None
+    max_window_cells: int = 0
+    worker_peak_rss_mb: dict = field(default_factory=dict)
+
+    @property
+    def items_per_s(self) -> float:
+        """Computed items per second of compute phase."""
+        return self.n_computed / self.compute_seconds if self.compute_seconds > 0 else 0.0
+
+    def line(self, unit: str = "stations") -> str:
+        """One human-readable line."""
+        mem = (f", worker peak RSS {max(self.worker_peak_rss_mb.values()):.0f} MiB"
+               if self.worker_peak_rss_mb else "")
+        return (f"{self.n_items} {unit} in {self.n_partitions} partitions "
+                f"({self.resumed_partitions} resumed, {self.recomputed_partitions} recomputed) "
+                f"on {self.executor} x{self.n_workers}: {self.seconds:.1f} s, "
+                f"{self.items_per_s:.1f} {unit}/s{mem}")
+
+
+# -- task wrapper (runs on the worker) --------------------------------------------------------
+def _run_task(func, part, path, single_thread, *args):
+    """Run ``func(part, *args)`` on a worker; write its part file when ``path`` is set."""
+    t0 = time.perf_counter()
+    reset_peak_rss()  # so the reported peak is this task's, not an earlier one's
+    if single_thread:
+        import numba
+        numba.set_num_threads(1)
+    result = func(part, *args)
+    if path is None:
+        return result
+    from gisvis.batch.checkpoint import write_part
+    data, meta = result
+    sha = write_part(path, data)
+    meta = dict(meta or {})
+    meta.setdefault("seconds", time.perf_counter() - t0)
+    meta["pid"] = os.getpid()
+    meta["peak_rss_mb"] = peak_rss_mb()
+    meta["nbytes"] = len(data)
+    return sha, meta
+
+
+class InProcessExecutor:
+    """Run tasks one after another in this process."""
+
+    kind = "in-process"
+    client = None
+    dashboard_link = None
+    n_workers = 1
+
+    def scatter(self, obj):
+        return obj
+
+    def map_unordered(self, fn, items, *args, max_in_flight=None):
+        """Yield ``(item, fn(item, *args))`` lazily, in order."""
+        for it in items:
+            yield it, fn(it, *args)
+
+
+class DaskExecutor:
+    """Run tasks on a dask.distributed cluster through ``client``."""
+
+    kind = "dask"
+
+    def __init__(self, client, label: str = "dask"):
+        self.client = client
+        self.label = label
+
+    @property
+    def dashboard_link(self):
+        try:
+            return self.client.dashboard_link
+        except Exception:  # no dashboard (bokeh missing or disabled)
+            return None
+
+    @property
+    def n_workers(self) -> int:
+        return len(self.client.scheduler_info().get("workers", {})) or 1
+
+    def scatter(self, obj):
+        return self.client.scatter(obj, broadcast=True)
+
+    def map_unordered(self, fn, items, *args, max_in_flight: int | None = None):
+        """Submit the items; yield ``(item, result)`` as they finish.
+
+        At most ``max_in_flight`` tasks are queued at once (default: all), so
+        large results never pile up on the workers.  A task whose worker dies
+        is rescheduled by dask; a task raising an exception cancels the rest
+        and re-raises here.
+        """
+        from distributed import as_completed
+
+        items = list(items)
+        if not items:
+            return
+        token = os.urandom(4).hex()
+        name = getattr(fn, "__name__", "task")
+        limit = len(items) if max_in_flight is None else max(1, int(max_in_flight))
+        futs = {}
+        queue = iter(enumerate(items))
+
+        def submit_next(ac=None):
+            nxt = next(queue, None)
+            if nxt is None:
+                return None
+            i, it = nxt
+            f = self.client.submit(fn, it, *args, key=f"gisvis-{name}-{token}-{i}", pure=False)
+            futs[f.key] = (f, it)
+            if ac is not None:
+                ac.add(f)
+            return f
+
+        first = [f for f in (submit_next() for _ in range(limit)) if f is not None]
+        ac = as_completed(first)
+        try:
+            for f in ac:
+                res = f.result()
+                _, it = futs.pop(f.key)
+                submit_next(ac)
+                yield it, res
+                f.release()
+        finally:
+            pending = [f for f, _ in futs.values() if not f.done()]
+            if pending:
+                self.client.cancel(pending)
+
+
+def _check_exclusive(client, workers, scheduler):
+    given = [n for n, v in (("client", client), ("workers", workers), ("scheduler", scheduler))
+             if v is not None]
+    if len(given) > 1:
+        raise ParameterError(f"give at most one of client=, workers=, scheduler= (got "
+                             f"{', '.join(given)})")
+    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int)
+                                or workers < 1):
+        raise ParameterError(f"workers must be a positive integer, got {workers!r}")
+    if scheduler is not None and not isinstance(scheduler, str):
+        raise ParameterError(f"scheduler must be an address string such as "
+                             f"'tcp://host:8786', got {scheduler!r}")
+
+
+def _import_distributed():
+    try:
+        import distributed
+    except ImportError:  # pragma: no cover - dask is a dependency
+        raise ParameterError("workers=/scheduler= need dask.distributed: "
+                             "pip install 'dask[distributed]'") from None
+    return distributed
+
+
+@contextlib.contextmanager
+def open_client(workers: int | None = None, scheduler: str | None = None,
+                memory_limit="auto"):
+    """A :class:`distributed.Client` for ``workers`` local processes or a ``scheduler``.
+
+    Yields None when neither is given (in-process).  A LocalCluster is started
+    with one thread and ``NUMBA_NUM_THREADS=1`` per worker process and closed
+    on exit; a client of a remote scheduler is closed (the cluster is left
+    running).  The dashboard link is logged at INFO.
+    """
+    _check_exclusive(None, workers, scheduler)
+    if workers is None and scheduler is None:
+        yield None
+        return
+    distributed = _import_distributed()
+    if scheduler is not None:
+        try:
+            client = distributed.Client(scheduler, timeout="20s")
+        except (OSError, TimeoutError) as exc:
+            raise ParameterError(f"cannot connect to dask scheduler {scheduler}: {exc}") \
+                from None
+        with client:
+            _log_dashboard(client)
+            yield client
+        return
+    env = {"NUMBA_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1",
+           "OPENBLAS_NUM_THREADS": "1"}
+    with contextlib.ExitStack() as stack:
+        cluster = stack.enter_context(distributed.LocalCluster(
+            n_workers=workers, threads_per_worker=1, processes=True, memory_limit=memory_limit,
+            dashboard_address=":0", env=env, silence_logs=logging.ERROR))
+        client = stack.enter_context(distributed.Client(cluster))
+        _log_dashboard(client)
+        yield client
+
+
+def _log_dashboard(client):
+    try:
+        link = client.dashboard_link
+    except Exception:
+        link = None
+    if link:
+        logger.info("dask dashboard: %s", link)
+
+
+@contextlib.contextmanager
+def get_executor(client=None, workers=None, scheduler=None):
+    """The executor for ``client=`` / ``workers=`` / ``scheduler=`` (at most one).
+
+    Yields an :class:`InProcessExecutor` when none is given, else a
+    :class:`DaskExecutor`; a cluster or client it created is closed on exit.
+
+    Raises
+    ------
+    ParameterError
+        More than one given, a bad worker count, or an unreachable scheduler.
+    """
+    _check_exclusive(client, workers, scheduler)
+    if client is not None:
+        yield DaskExecutor(client, "dask client")
+        return
+    if workers is None and scheduler is None:
+        yield InProcessExecutor()
+        return
+    with open_client(workers=workers, scheduler=scheduler) as c:
+        yield DaskExecutor(c, "LocalCluster" if workers is not None else scheduler)
+
+
+def map_partitions(func, partitions, *, args=(), client=None, executor=None, checkpoint=None,
+                   keys=None, progress: bool = False, desc: str = "partitions"):
+    """Run ``func(partition, *args)`` over partitions, optionally checkpointed.
+
+    Parameters
+    ----------
+    func : callable
+        A module-level function (it is pickled to the workers).  With a
+        checkpoint it must return ``(part_bytes, meta_dict)``.
+    partitions : sequence of Partition
+        Work units (``.name`` and ``.ids`` / ``.data`` as the function needs).
+    args : tuple
+        Extra arguments; dask futures (e.g. from ``executor.scatter``) are
+        resolved on the worker.
+    client : distributed.Client, optional
+        Run on this cluster (ignored when ``executor`` is given).
+    executor : InProcessExecutor or DaskExecutor, optional
+        From :func:`get_executor`; default in-process or ``client``.
+    checkpoint : Checkpoint, optional
+        Skip partitions it records; write each result's bytes as a part file
+        and record the partition (with ``ids(partition)`` items) on arrival.
+    keys : callable, optional
+        ``keys(partition) -> (ids, item_keys)`` for the checkpoint record;
+        default ``(partition.ids, None)``.
+    progress : bool
+        tqdm bar over partitions.
+    desc : str
+        Bar label.
+
+    Yields
+    ------
+    (Partition, result)
+        ``result`` is ``func``'s return value, or with a checkpoint the
+        ``meta`` dict (plus ``pid``, ``peak_rss_mb``, ``seconds``,
+        ``nbytes``), in completion order.
+    """
+    from tqdm.auto import tqdm
+
+    ex = executor
+    stack = contextlib.ExitStack()
+    if ex is None:
+        ex = stack.enter_context(get_executor(client=client))
+    with stack:
+        todo = [p for p in partitions
+                if checkpoint is None or p.name not in checkpoint.chunks]
+        single = ex.kind == "dask"
+
+        def path_of(p):
+            return None if checkpoint is None else str(checkpoint.part_path(p.name))
+
+        # (partition, path) pairs travel as one item so the wrapper stays generic
+        items = [(p, path_of(p)) for p in todo]
+        with tqdm(total=len(partitions), initial=len(partitions) - len(todo), desc=desc,
+                  unit="part", disable=not progress) as bar:
+            for (p, _), res in ex.map_unordered(_run_item, items, func, single, *args):
+                if checkpoint is not None:
+                    sha, meta = res
+                    ids, item_keys = keys(p) if keys else (getattr(p, "ids", None), None)
+                    checkpoint.record(p.name, ids or [], sha, item_keys)
+                    res = meta
+                bar.update(1)
+                yield p, res
+
+
+def _run_item(item, func, single_thread, *args):
+    part, path = item
+    return _run_task(func, part, path, single_thread, *args)

@@ -1,0 +1,16 @@
+"""GNSS file readers (layer 4): each format into a tidy table, nothing computed from it.
+
+* :mod:`.android` -- Android GnssLogger raw logs (v1.4 to v3) -> per-signal pseudoranges.
+* :mod:`.rinex_obs` -- RINEX 3 observation files -> the same table.
+* :mod:`.nav` -- RINEX 2 / 3 broadcast navigation files.
+* :mod:`.sp3` -- SP3 precise orbits and RINEX clock files (and their interpolation).
+"""
+
+from gisvis._lazy import attach
+
+__getattr__, __dir__, __all__ = attach(__name__, {
+    "read_android": "android", "AndroidLog": "android",
+    "read_rinex_obs": "rinex_obs",
+    "read_nav": "nav", "NavData": "nav",
+    "read_sp3": "sp3", "read_clk": "sp3", "SP3Data": "sp3", "ClkData": "sp3",
+}, submodules=("android", "rinex_obs", "nav", "sp3"))

@@ -1,0 +1,187 @@
+"""GeoTIFF reading and writing with rasterio (tiled, compressed, CRS, nodata, COG).
+
+This is the one place where gisvis touches GDAL rasters, so the DEM stage, the
+horizon stage and later stages share CRS handling, nodata conventions and
+provenance tags.  In memory, nodata is always NaN (float32/float64).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from gisvis.errors import CRSError, InputFormatError, ParameterError
+from gisvis.grid import Grid
+from gisvis.provenance import atomic_output
+
+__all__ = ["write_raster", "raster_window_writer", "read_raster", "open_raster_grid", "NODATA"]
+
+NODATA = -9999.0
+
+
+def write_raster(path, array, grid: Grid, *, nodata: float = NODATA, tags: dict | None = None,
+                 cog: bool = False, overwrite: bool = False, blocksize: int = 256,
+                 compress: str = "deflate") -> Path:
+    """Write a single-band float raster atomically as a tiled, compressed GeoTIFF.
+
+    Parameters
+    ----------
+    path : path-like
+        Output ``.tif``.
+    array : ndarray, shape (grid.height, grid.width)
+        Values; NaN marks nodata.
+    grid : Grid
+        Georeferencing; ``grid.crs`` must be set.
+    nodata : float
+        Value written for NaN cells.
+    tags : dict, optional
+        Dataset tags (values are JSON-encoded unless already ``str``), e.g.
+        ``{"gisvis_provenance": provenance_json(...)}``.
+    cog : bool
+        Write a Cloud Optimized GeoTIFF (GDAL COG driver, with overviews).
+    overwrite : bool
+        Replace an existing file.
+    blocksize : int
+        Tile size in pixels (multiple of 16).
+    compress : str
+        GDAL compression.
+
+    Returns
+    -------
+    pathlib.Path
+    """
+    array = np.asarray(array)
+    if array.shape != grid.shape:
+        raise ParameterError(f"array shape {array.shape} != grid shape {grid.shape}")
+    with raster_window_writer(path, grid, nodata=nodata, tags=tags, cog=cog, overwrite=overwrite,
+                              blocksize=blocksize, compress=compress) as dst:
+        dst.write_window(array, 0, 0)
+    return Path(path)
+
+
+def _open(path):
+    import rasterio
+    from rasterio.errors import RasterioIOError
+
+    p = Path(path)
+    if not p.exists():
+        raise InputFormatError(f"{p}: no such file")
+    try:
+        return rasterio.open(p)
+    except RasterioIOError as exc:
+        raise InputFormatError(f"{p}: not a readable raster ({exc})") from None
+
+
+def open_raster_grid(path) -> tuple[Grid, float | None]:
+    """Read only the georeferencing of a raster: its :class:`Grid` and nodata value.
+
+    Raises
+    ------
+    InputFormatError
+        Unreadable file.
+    CRSError
+        The raster has no CRS.
+    """
+    with _open(path) as src:
+        if src.crs is None:
+            raise CRSError(f"{path}: raster has no CRS; assign one, e.g. "
+                           f"gdal_edit.py -a_srs EPSG:XXXX {path}")
+        return Grid.from_transform(src.transform, src.width, src.height, src.crs), src.nodata
+
+
+def read_raster(path, window: tuple[int, int, int, int] | None = None) -> tuple[np.ndarray, Grid]:
+    """Read band 1 of a raster as float64 with NaN for nodata.
+
+    Parameters
+    ----------
+    path : path-like
+        GeoTIFF or any GDAL raster with a CRS.
+    window : (row_off, col_off, height, width), optional
+        Read only this window (clipped to the raster).  Only the needed blocks are
+        read, so rasters larger than memory work.
+
+    Returns
+    -------
+    array : ndarray, shape (rows, cols), float64
+    grid : Grid
+        Georeferencing of the returned array (the window's, if given).
+    """
+    from rasterio.windows import Window
+
+    grid, nodata = open_raster_grid(path)
+    with _open(path) as src:
+        if window is None:
+            r0, c0, h, w = 0, 0, src.height, src.width
+        else:
+            r0, c0, h, w = window
+            r1, c1 = min(r0 + h, src.height), min(c0 + w, src.width)
+            r0, c0 = max(r0, 0), max(c0, 0)
+            h, w = max(r1 - r0, 0), max(c1 - c0, 0)
+        try:
+            a = src.read(1, window=Window(c0, r0, w, h), masked=False).astype(np.float64)
+        except Exception as exc:
+            raise InputFormatError(f"{path}: cannot read raster data ({exc})") from None
+    if nodata is not None:
+        a[a == nodata] = np.nan
+    a[~np.isfinite(a)] = np.nan
+    return a, grid.window(r0, c0, h, w)
+
+
+class _WindowWriter:
+    """Handle yielded by :func:`raster_window_writer`."""
+
+    def __init__(self, dst, nodata):
+        self._dst = dst
+        self._nodata = nodata
+
+    def write_window(self, array, row_off: int, col_off: int) -> None:
+        """Write ``array`` (NaN = nodata) with its top-left cell at (row_off, col_off)."""
+        from rasterio.windows import Window
+
+        a = np.asarray(array)
+        data = np.where(np.isfinite(a), a, self._nodata).astype(np.float32)
+        self._dst.write(data, 1, window=Window(col_off, row_off, a.shape[1], a.shape[0]))
+
+
+def raster_window_writer(path, grid: Grid, *, nodata: float = NODATA, tags: dict | None = None,
+                         cog: bool = False, overwrite: bool = False, blocksize: int = 256,
+                         compress: str = "deflate"):
+    """Context manager writing a raster window by window, atomically.
+
+    Same file layout as :func:`write_raster` (tiled, compressed, CRS, nodata,
+    tags, optional COG), for rasters larger than memory.  Yields an object with
+    ``write_window(array, row_off, col_off)``; the file appears at ``path`` only
+    when the block exits without error.
+    """
+    import contextlib
+
+    import rasterio
+
+    if grid.crs is None:
+        raise CRSError("refusing to write a GeoTIFF without a CRS")
+    profile = dict(driver="GTiff", width=grid.width, height=grid.height, count=1,
+                   dtype="float32", crs=grid.crs.to_wkt(), transform=grid.transform,
+                   nodata=nodata, tiled=True, blockxsize=blocksize, blockysize=blocksize,
+                   compress=compress, predictor=3, BIGTIFF="IF_SAFER")
+    str_tags = {k: (v if isinstance(v, str) else json.dumps(v, default=str))
+                for k, v in (tags or {}).items()}
+
+    @contextlib.contextmanager
+    def _cm():
+        with atomic_output(path, overwrite) as tmp:
+            src = tmp.with_name(tmp.name + ".src.tif") if cog else tmp
+            try:
+                with rasterio.open(src, "w", **profile) as dst:
+                    dst.update_tags(**str_tags)
+                    yield _WindowWriter(dst, nodata)
+                if cog:
+                    from rasterio.shutil import copy as rio_copy
+                    rio_copy(src, tmp, driver="COG", compress=compress.upper(),
+                             blocksize=blocksize, predictor="YES", overview_resampling="nearest")
+            finally:
+                if cog:
+                    src.unlink(missing_ok=True)
+
+    return _cm()

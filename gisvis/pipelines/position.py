@@ -1,0 +1,926 @@
+"""End-to-end positioning of a static phone session: all-satellite WLS vs shadow-matching selection.
+
+:func:`run_position` is the ``gisvis position`` tool (paper sections 2.5 and
+3.2, Tables 17-22).  From a raw log to the two solutions, the accuracy report
+and the map layers:
+
+1. **Observables** -- :func:`gisvis.gnss.observables.compute_observables`
+   (satellite states, clock, iono/tropo, el/az).  The el/az are computed from
+   its ``receiver="auto"`` position (the phone's Fix mean, else a coarse WLS):
+   a few tens of metres change an elevation by < 0.001 deg.  Only rows with a
+   valid ephemeris are used.
+2. **All-satellite WLS** per epoch (``"wls_all"``, the paper's "WLS"):
+   :func:`gisvis.gnss.wls.solve_wls` with ``weights`` (default ``"sigma"``, the
+   paper's pseudorange standard deviations), one signal per satellite, one
+   receiver clock per constellation; plus the velocity / clock drift
+   (:func:`~gisvis.gnss.wls.solve_velocity`) when the table has rates.  An
+   epoch with too few satellites is flagged and skipped (counted in the
+   summary); :class:`~gisvis.errors.InsufficientSatellitesError` when none
+   can be solved.
+3. **Signal characteristics and classification** (EA, Prc std, C/N0 std):
+   :func:`~gisvis.method.classify.signal_characteristics` (lines of sight from
+   the per-epoch WLS fixes, clock drift removed by ``drift``) and
+   :func:`~gisvis.method.classify.classify_signals`.  A single-epoch log raises
+   :class:`~gisvis.errors.ParameterError` (no standard deviation exists).
+4. **Initial position** (``initial=``): ``"fix"`` -- the mean of the phone's
+   own Fix records (GPS provider preferred, as
+   :func:`~gisvis.gnss.observables.compute_observables` does; the paper used
+   the phone's initial coordinates); when the log has no usable Fix record it
+   falls back to ``"wls"`` with a :class:`~gisvis.errors.GisvisWarning`;
+   ``"wls"`` -- the session mean of the all-satellite WLS; ``(x, y)`` -- a
+   point in ``initial_crs`` (default the DSM's CRS; required without a DSM).
+5. **Sky mask** (with ``dsm``): :func:`gisvis.horizon.sweep.compute_horizon`
+   at the initial position's map ``(x, y)``, eye height = DSM surface +
+   ``observer_height_m`` (as in the paper); per-satellite prediction by
+   :func:`gisvis.method.predict.predict_visibility` (class ``"visible"`` ->
+   predicted visible; ``"unknown"`` -> not); Table 1 combination with the
+   candidate correlation (:func:`~gisvis.method.classify.combine_with_skymask`,
+   ``corr_min``).  A station outside the DSM raises
+   :class:`~gisvis.errors.CoverageError`.
+6. **Selected WLS** (``"selected"``, the paper's "SM technique") with the
+   satellites whose final class is ``"selected"``.  With
+   ``selected_clocks="held-isb"`` (default) the inter-system biases are
+   estimated from the all-satellite fixes
+   (:func:`gisvis.gnss.wls.estimate_isb`: median over the converged epochs
+   of ``clock_<g> - clock_<ref>``, ref GPS) and held fixed, so the selected
+   solution has 4 unknowns (position + one clock) instead of 3 + number of
+   constellations: in a canyon 5 selected satellites of 4 constellations
+   still give a fix.  Selected satellites of a group without an ISB
+   estimate (never solved in ``wls_all``) are dropped and counted
+   (``counts["selected_sats_no_isb"]``).  ``"constellation"`` estimates one
+   clock per constellation from the selected satellites alone (the paper's
+   literal method).  Epochs with < 4 usable satellites are skipped and
+   counted.  Without ``dsm`` there is
+   no sky mask, hence no shadow-matching selection: only ``"wls_all"`` and
+   the signal classification are reported (``selected`` is None).  When the
+   selected satellites cannot give any fix, ``selected`` is None as well
+   (warning).
+   Both solutions flag nonsense epochs (``outlier``: not converged, GDOP >
+   50, or > 1 km from the reference -- the all-satellite median fix for
+   ``wls_all``, the initial position for ``selected``; see
+   :func:`gisvis.gnss.wls.solve_wls`); they are left out of the session
+   means and counted (``counts["<solution>_outliers"]``).
+7. **Accuracy** against ``truth`` (optional): session means, per-epoch
+   horizontal errors and :func:`gisvis.gnss.accuracy.accuracy_report`
+   (ΔX, ΔY, ΔD, ΔH, Eq. 7 rate of improvement) in the report CRS: the DSM's
+   projected CRS, or ``crs=`` when given, else (no DSM) the WGS 84 / UTM
+   zone of the initial position.
+
+:func:`run_position_table` runs steps 2-7 on a measurement table that
+already holds the satellite states (e.g. Google's GSDC ``device_gnss.csv``
+states); :func:`run_position` uses it.  Outputs (``output=``) are written by
+:mod:`gisvis.pipelines.position_layers`.  :func:`position_batch` loops over many sessions,
+resumably.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from gisvis.errors import (CoverageError, CRSError, GisvisError, GisvisWarning,
+                           InsufficientSatellitesError, ParameterError)
+
+__all__ = ["PositionResult", "run_position", "run_position_table", "position_batch", "SOLUTIONS",
+           "STAGES", "report_crs"]
+
+#: Solution names (the paper's "WLS" and "SM technique").
+SOLUTIONS = ("wls_all", "selected")
+#: Stages timed in :attr:`PositionResult.timings` (and shown by the progress bar).
+STAGES = ("observables", "wls_all", "classify", "initial", "skymask", "selected", "accuracy", "write")
+_TABLE_STAGES = STAGES[1:7]
+_INITIAL = ("fix", "wls")
+_SELECTED_CLOCKS = ("held-isb", "constellation")
+
+
+@dataclass
+class PositionResult:
+    """Everything :func:`run_position` computes.
+
+    Attributes
+    ----------
+    obs : pandas.DataFrame
+        The measurement table used (rows with satellite states).
+    fixes : dict
+        ``"wls_all"`` and ``"selected"`` -> per-epoch fixes
+        (:func:`gisvis.gnss.wls.solve_wls`); ``"selected"`` is None without
+        a DSM or when the selection gives no fix.
+    means : dict
+        Same keys -> :func:`gisvis.gnss.wls.session_mean` dicts (or None),
+        plus ``x_m, y_m`` in :attr:`crs`.
+    errors : dict
+        Same keys -> per-epoch errors (:func:`gisvis.gnss.accuracy.fix_errors`)
+        or None (no truth / no solution).
+    velocity : pandas.DataFrame or None
+        :func:`gisvis.gnss.wls.solve_velocity` of the all-satellite fixes
+        (None when the table has no rates).
+    characteristics : pandas.DataFrame
+        :func:`gisvis.method.classify.classify_signals` output (one row per
+        observed satellite).
+    prc : pandas.DataFrame
+        :func:`gisvis.method.classify.prc_series`.
+    skymask : gisvis.skymask.SkyMask or None
+    prediction : pandas.DataFrame or None
+        Per-epoch sky-mask prediction (:func:`gisvis.method.predict.predict_visibility`).
+    prediction_sv : pandas.DataFrame or None
+        Its per-satellite summary.
+    combined : pandas.DataFrame or None
+        :func:`gisvis.method.classify.combine_with_skymask` (Table 1).
+    sv_table : pandas.DataFrame
+        One row per satellite: ``sv, constellation, el_deg, prc_std_mps,
+        cn0_std_dbhz, sky_class, sig_class, sig_reason, corr, category,
+        final_class, final_reason`` (the sky / final fields are ``""``
+        without a DSM).
+    final_table : pandas.DataFrame
+        Selected satellites in the Tables 17/19/21 layout
+        (``GPS, GLO, QZS, BDS, GAL``); without a DSM, the signal-visible ones.
+    accuracy : pandas.DataFrame or None
+        :func:`gisvis.gnss.accuracy.accuracy_report` (None without truth).
+    initial : dict
+        ``source, x_m, y_m, h_m, lat_deg, lon_deg, x_ecef_m, y_ecef_m, z_ecef_m``.
+    station : dict
+        ``station_id, x_m, y_m, z_m`` (sky-mask observer, or the initial
+        position without a DSM).
+    truth : tuple or None
+        ``(x_m, y_m, h_m)`` in :attr:`crs` (``h_m`` NaN for a 2D truth).
+    crs : pyproj.CRS
+        Projected CRS of the report and of the GeoPackage.
+    counts : dict
+        ``n_epochs`` and, per solution, solved / skipped / outlier epochs
+        (``<solution>_solved``, ``_skipped``, ``_outliers``), plus
+        ``selected_sats_no_isb`` (selected satellites dropped for want of an
+        ISB estimate).
+    params : dict
+        Parameters of the run (JSON-ready), for provenance.
+    inputs : list of str
+        Input files (hashed into the provenance).
+    timings : dict
+        Stage -> seconds (see :data:`STAGES`).
+    cpu_timings : dict
+        Stage -> process CPU seconds (all threads; tells contention on a
+        shared machine apart from work).
+    isb_m : dict or None
+        Inter-system biases estimated from ``wls_all``
+        (:meth:`gisvis.gnss.wls.IsbEstimate.to_json`: ``ref, isb_m,
+        n_epochs, mad_m``); None with ``clocks="single"``.
+    uncertain_skymask : gisvis.method.uncertainty.UncertainSkyMask or None
+        Inner/outer masks over the initial position's error circle (only with
+        ``uncertainty_radius_m``).
+    outputs : dict
+        Written files (``gpkg``, ``geojson``, ``json``), empty when none.
+    """
+
+    obs: pd.DataFrame
+    fixes: dict
+    means: dict
+    errors: dict
+    velocity: pd.DataFrame | None
+    characteristics: pd.DataFrame
+    prc: pd.DataFrame
+    skymask: object
+    prediction: pd.DataFrame | None
+    prediction_sv: pd.DataFrame | None
+    combined: pd.DataFrame | None
+    sv_table: pd.DataFrame
+    final_table: pd.DataFrame
+    accuracy: pd.DataFrame | None
+    initial: dict
+    station: dict
+    truth: tuple | None
+    crs: object
+    counts: dict
+    params: dict = field(default_factory=dict)
+    inputs: list = field(default_factory=list)
+    timings: dict = field(default_factory=dict)
+    outputs: dict = field(default_factory=dict)
+    cpu_timings: dict = field(default_factory=dict)
+    isb_m: dict | None = None
+    uncertain_skymask: object = None
+
+    def summary(self) -> dict:
+        """The ``OUT.json`` summary (see :func:`gisvis.pipelines.position_layers.summary_dict`)."""
+        from gisvis.pipelines.position_layers import summary_dict
+
+        return summary_dict(self)
+
+
+# --------------------------------------------------------------------------- helpers
+
+class _Stages:
+    """Times stages and drives an optional tqdm bar."""
+
+    def __init__(self, names, quiet):
+        self.t = {}
+        self.cpu = {}
+        self.bar = None
+        if not quiet:
+            from tqdm.auto import tqdm
+
+            self.bar = tqdm(total=len(names), desc="position", unit="stage", leave=False)
+
+    def run(self, name, fn, *a, **kw):
+        if self.bar is not None:
+            self.bar.set_postfix_str(name)
+        t0, c0 = time.perf_counter(), time.process_time()
+        try:
+            return fn(*a, **kw)
+        finally:
+            self.t[name] = self.t.get(name, 0.0) + time.perf_counter() - t0
+            self.cpu[name] = self.cpu.get(name, 0.0) + time.process_time() - c0
+            if self.bar is not None:
+                self.bar.update(1)
+
+    def close(self):
+        if self.bar is not None:
+            self.bar.close()
+
+
+def report_crs(dsm_crs=None, crs=None, lon_deg=None, lat_deg=None):
+    """The projected CRS of a report: ``crs``, else the DSM's, else the UTM zone at (lon, lat).
+
+    Raises
+    ------
+    CRSError
+        The chosen CRS is not projected.
+    """
+    from gisvis.grid import to_crs
+
+    if crs is not None:
+        c = to_crs(crs)
+    elif dsm_crs is not None:
+        c = to_crs(dsm_crs)
+    else:
+        from pyproj.aoi import AreaOfInterest
+        from pyproj.database import query_utm_crs_info
+
+        info = query_utm_crs_info(datum_name="WGS 84", area_of_interest=AreaOfInterest(
+            lon_deg, lat_deg, lon_deg, lat_deg))
+        if not info:
+            raise CRSError(f"no UTM zone for lon {lon_deg}, lat {lat_deg}; pass crs=")
+        c = to_crs(f"{info[0].auth_name}:{info[0].code}")
+    if not c.is_projected:
+        raise CRSError(f"the report needs a projected CRS (metres), got {c.name!r}")
+    return c
+
+
+def _usable_rows(obs):
+    """Rows with satellite states (and a valid measurement)."""
+    from gisvis.gnss import wls as W
+
+    W._require(obs, ["gps_time_ns", "sv", "pseudorange_m", *W._SV_POS], "run_position_table")
+    keep = np.isfinite(obs[list(W._SV_POS)].to_numpy(np.float64)).all(axis=1)
+    keep &= np.isfinite(obs["pseudorange_m"].to_numpy(np.float64))
+    for c in ("eph_ok", "valid"):
+        if c in obs.columns:
+            keep &= obs[c].fillna(False).to_numpy(bool)
+    return obs.loc[keep].reset_index(drop=True)
+
+
+def _check_selected_clocks(v):
+    if v not in _SELECTED_CLOCKS:
+        raise ParameterError(f"selected_clocks must be 'held-isb' or 'constellation', got {v!r}")
+
+
+def _parse_initial(initial):
+    if isinstance(initial, str):
+        if initial not in _INITIAL:
+            raise ParameterError(f"initial must be 'fix', 'wls' or (x, y), got {initial!r}")
+        return initial
+    try:
+        xy = tuple(float(v) for v in initial)
+    except (TypeError, ValueError):
+        raise ParameterError(f"initial must be 'fix', 'wls' or (x, y), got {initial!r}") from None
+    if len(xy) not in (2, 3) or not all(math.isfinite(v) for v in xy):
+        raise ParameterError(f"initial point must be 2 finite numbers (x, y), got {initial!r}")
+    return xy[:2]
+
+
+def _phone_fix_ecef(phone_fix):
+    """ECEF of the phone's Fix records (table) or an ECEF point; None when unusable."""
+    if phone_fix is None:
+        return None, ""
+    if isinstance(phone_fix, pd.DataFrame):
+        from gisvis.gnss.observables import _fix_mean
+
+        return _fix_mean(phone_fix)
+    r = np.asarray(phone_fix, dtype=np.float64).reshape(-1)
+    if r.shape != (3,) or not np.isfinite(r).all():
+        raise ParameterError(f"phone_fix must be a Fix table or ECEF (x, y, z), got {phone_fix!r}")
+    return r, "fix mean"
+
+
+def _to_ecef_from_map(x, y, h, crs):
+    from gisvis.gnss.geometry import crs_to_ecef
+
+    e = crs_to_ecef(x, y, h, crs)
+    return np.array([float(np.asarray(v)) for v in e])
+
+
+def _map_xy(lat_deg, lon_deg, crs, transformer=None):
+    """WGS 84 -> map (x, y); pass ``transformer`` (EPSG:4326 -> crs) to reuse one (~5 ms to build)."""
+    if transformer is None:
+        from pyproj import Transformer
+
+        transformer = Transformer.from_crs("EPSG:4326", crs, always_xy=True)
+    x, y = transformer.transform(lon_deg, lat_deg)
+    return float(x), float(y)
+
+
+def _sv_table(classes, combined, pred_sv):
+    """One row per satellite with the short field names of the layers."""
+    if combined is not None:
+        d = combined.copy()
+        sky = dict(zip(pred_sv["sv"].astype(str), pred_sv["pred_class"].astype(str))) \
+            if pred_sv is not None else {}
+        d["sky_class"] = [sky.get(s, "unknown") for s in d["sv"].astype(str)]
+        d["sig_class"] = np.where(~d["observed"].to_numpy(bool), "not observed",
+                                  np.where(d["signal_visible"].to_numpy(bool), "visible", "invisible"))
+        d["sig_reason"] = d["signal_reason"].fillna("").astype(str)
+        d["corr"] = d["candidate_corr"].astype(float)
+        d["final_class"] = d["final"].astype(str)
+        d["final_reason"] = d["final_reason"].astype(str)
+        d["category"] = d["category"].astype(str)
+    else:
+        d = classes.copy()
+        d["sky_class"] = ""
+        d["sig_class"] = np.where(d["signal_visible"].to_numpy(bool), "visible", "invisible")
+        d["sig_reason"] = d["signal_reason"].astype(str)
+        d["corr"] = np.nan
+        d["category"] = ""
+        d["final_class"] = ""
+        d["final_reason"] = ""
+    cols = ["sv", "constellation", "el_deg", "prc_std_mps", "cn0_std_dbhz", "sky_class", "sig_class",
+            "sig_reason", "corr", "category", "final_class", "final_reason"]
+    out = d[cols].copy()
+    out["sv"] = out["sv"].astype(str)
+    out["constellation"] = out["constellation"].astype(str)
+    return out.reset_index(drop=True)
+
+
+# --------------------------------------------------------------------------- table driver
+
+def run_position_table(obs_table, *, dsm=None, initial="fix", initial_crs=None, phone_fix=None,
+                       truth=None, truth_crs=None, crs=None, mask_deg: float = 15.0, corr_min: float = 0.4,
+                       observer_height_m: float = 1.5, step_deg: float = 1.0, max_distance_m: float = 300.0,
+                       mode: str = "sector", weights: str = "sigma", drift: str = "median",
+                       clocks: str = "constellation", station_id: str = "station", output=None,
+                       overwrite: bool = False, quiet: bool = True, track_step_s: float | None = 10.0,
+                       selected_clocks: str = "held-isb", uncertainty_radius_m: float | None = None,
+                       _stages=None, _params=None, _inputs=()) -> PositionResult:
+    """Steps 2-7 of :func:`run_position` on a measurement table with satellite states.
+
+    Parameters
+    ----------
+    obs_table : pandas.DataFrame
+        One row per epoch x satellite x signal with ``gps_time_ns, sv,
+        pseudorange_m, sv_x_m, sv_y_m, sv_z_m`` and, for the classification,
+        ``el_deg, az_deg, cn0_dbhz, prr_mps, sv_vx_mps, sv_vy_mps, sv_vz_mps``
+        (``sv_clock_m, iono_m, tropo_m, sv_clock_drift_mps,
+        pseudorange_sigma_m, prr_sigma_mps, constellation, signal,
+        carrier_hz`` as available; rows with ``eph_ok``/``valid`` False or NaN
+        states are dropped).
+    dsm : path-like or (ndarray, Grid), optional
+        Surface model; enables the sky mask and the ``"selected"`` solution.
+    initial : {"fix", "wls"} or (x, y), default "fix"
+        Initial position (module docstring).  ``"fix"`` needs ``phone_fix``
+        (else falls back to ``"wls"`` with a warning).
+    initial_crs : CRS-like, optional
+        CRS of an ``(x, y)`` initial point (default the DSM's).
+    phone_fix : pandas.DataFrame or array_like (3,), optional
+        The phone's Fix records (:attr:`gisvis.gnss.observables.Observables.fix`,
+        :attr:`gisvis.gnss.readers.android.AndroidLog.fix`) or their mean ECEF.
+    truth : (x, y) or (x, y, h), optional
+        Truth point in ``truth_crs`` (``h`` ellipsoidal for a meaningful ΔH).
+    truth_crs : CRS-like, optional
+        Default the report CRS.
+    crs : CRS-like, optional
+        Report CRS (default the DSM's, else the UTM zone of the initial position).
+    mask_deg, corr_min : float
+        Elevation mask of the signal classification (15 deg) and candidate
+        correlation threshold (0.4), paper sections 2.5.4 and 3.2.
+    observer_height_m, step_deg, max_distance_m, mode
+        Sky-mask options (:func:`gisvis.horizon.sweep.compute_horizon`).
+    weights : {"sigma", "cn0_el", "equal"}, default "sigma"
+    drift : {"median", "velocity", "none"}, default "median"
+        Clock-drift removal of the Prc series.
+    clocks : {"constellation", "signal", "single"}, default "constellation"
+        Receiver clock groups of the WLS.
+    selected_clocks : {"held-isb", "constellation"}, default "held-isb"
+        Clock model of the selected solution (module docstring, step 6).
+    uncertainty_radius_m : float, optional
+        Label satellites with the uncertainty-aware masks over this error
+        radius around the initial position instead of the single mask at it
+        (:func:`gisvis.method.uncertainty.uncertain_skymask`,
+        :func:`~gisvis.method.uncertainty.combine_with_uncertainty` with its
+        re-admission fallback: at least 4 satellites and a GDOP <= 10, else the
+        single-mask selection).  Needs ``dsm``.
+    station_id : str, default "station"
+    output : path-like, optional
+        ``OUT.gpkg``: also write the GeoPackage, its ``.geojson`` copy and the
+        ``.json`` summary (:func:`gisvis.pipelines.position_layers.write_position_outputs`).
+    overwrite : bool, default False
+    quiet : bool, default True
+        No progress bar.
+    track_step_s : float or None, default 10
+        Seconds between the points of a satellite track in the ``satellites``
+        layer (:func:`gisvis.pipelines.position_layers.position_layers`); None: every epoch.
+
+    Returns
+    -------
+    PositionResult
+
+    Raises
+    ------
+    ParameterError
+        Bad options, missing columns, a single-epoch session.
+    InsufficientSatellitesError
+        No epoch can be solved with all satellites.
+    CoverageError, NodataError
+        The station lies outside the DSM / on nodata.
+    CRSError
+        A non-projected report CRS.
+    """
+    from gisvis.method import classify as CL
+    from gisvis.gnss import wls as W
+    from gisvis.gnss.accuracy import accuracy_report, fix_errors, truth_point
+
+    if not isinstance(obs_table, pd.DataFrame):
+        raise ParameterError(f"obs_table must be a pandas DataFrame, got {type(obs_table).__name__}")
+    init = _parse_initial(initial)
+    _check_selected_clocks(selected_clocks)
+    if uncertainty_radius_m is not None:
+        if not (isinstance(uncertainty_radius_m, (int, float, np.integer, np.floating))
+                and math.isfinite(uncertainty_radius_m) and uncertainty_radius_m > 0):
+            raise ParameterError(f"uncertainty_radius_m must be a positive number, got "
+                                 f"{uncertainty_radius_m!r}")
+        if dsm is None:
+            raise ParameterError("uncertainty_radius_m needs a dsm")
+    for name, v in (("mask_deg", mask_deg), ("corr_min", corr_min), ("observer_height_m", observer_height_m)):
+        if not (isinstance(v, (int, float, np.integer, np.floating)) and math.isfinite(v)):
+            raise ParameterError(f"{name} must be a finite number, got {v!r}")
+    from gisvis.pipelines.position_layers import _check_track_step
+
+    _check_track_step(track_step_s)
+    if output is not None:
+        from gisvis.pipelines.position_layers import check_position_outputs
+
+        check_position_outputs(output, overwrite)  # fail before any work
+    dsm_name = str(dsm) if isinstance(dsm, (str, Path)) else (None if dsm is None else "<array>")
+    inputs = list(_inputs)
+    if isinstance(dsm, (str, Path)) and str(dsm) not in inputs:
+        inputs.append(str(dsm))
+    own = _stages is None
+    st = _Stages(_TABLE_STAGES, quiet) if own else _stages
+    try:
+        obs = _usable_rows(obs_table)
+        if obs.empty:
+            raise InsufficientSatellitesError("no measurement with satellite states: nothing to solve")
+        n_sv = obs["sv"].nunique()
+        if n_sv < 4:
+            raise InsufficientSatellitesError(
+                f"only {n_sv} satellite(s) with states in the whole session; a fix needs >= 4")
+        n_epochs = int(obs["gps_time_ns"].nunique())
+        if n_epochs < 2:
+            raise ParameterError(
+                f"the session has {n_epochs} epoch; the signal classification needs >= 2 epochs "
+                "(standard deviations over time)")
+        fx_ecef, fx_source = _phone_fix_ecef(phone_fix)
+
+        # 2. all-satellite WLS + velocity
+        def wls_all():
+            f = W.solve_wls(obs, weights=weights, clocks=clocks, initial_ecef=fx_ecef)
+            vel = None
+            if {"prr_mps", *W._SV_VEL} <= set(obs.columns):
+                try:
+                    vel = W.solve_velocity(obs, f, weights="sigma" if "prr_sigma_mps" in obs else "equal")
+                except InsufficientSatellitesError:
+                    vel = None
+            return f, vel
+
+        f_all, vel = st.run("wls_all", wls_all)
+        m_all = W.session_mean(f_all)
+        isb = None
+        if clocks != "single":
+            try:
+                isb = W.estimate_isb(f_all)
+            except InsufficientSatellitesError:  # no converged epoch: nothing to hold
+                isb = None
+
+        # 3. signal characteristics + classification
+        def classify():
+            chars, ser = CL.signal_characteristics(obs, mask_deg=mask_deg, drift=drift, receiver=f_all,
+                                                   return_series=True)
+            return CL.classify_signals(chars), ser
+
+        classes, series = st.run("classify", classify)
+
+        # report CRS (needs the DSM grid or the position)
+        dsm_crs = None
+        if dsm is not None:
+            from gisvis.horizon.sweep import load_dsm
+
+            dsm_arr, dsm_grid = load_dsm(dsm)
+            dsm = (dsm_arr, dsm_grid)
+            dsm_crs = dsm_grid.crs
+            if dsm_crs is None:
+                raise CRSError("the DSM has no CRS; the sky mask and the report need a projected CRS")
+        rcrs = report_crs(dsm_crs, crs, m_all["lon_deg"], m_all["lat_deg"])
+        from pyproj import Transformer
+
+        to_map = Transformer.from_crs("EPSG:4326", rcrs, always_xy=True)  # one for the whole run
+
+        # 4. initial position
+        def initial_position():
+            source = init
+            if init == "fix":
+                if fx_ecef is None:
+                    warnings.warn("initial='fix' but the log has no usable Fix record; using the "
+                                  "all-satellite WLS session mean", GisvisWarning, stacklevel=3)
+                    source = "wls"
+                else:
+                    from gisvis.gnss.geometry import ecef_to_geodetic
+
+                    lat, lon, h = (float(np.asarray(v)) for v in ecef_to_geodetic(*fx_ecef))
+                    x, y = _map_xy(lat, lon, rcrs, to_map)
+                    return {"source": fx_source or "fix", "x_m": x, "y_m": y, "h_m": h, "lat_deg": lat,
+                            "lon_deg": lon}
+            if source == "wls":
+                x, y = _map_xy(m_all["lat_deg"], m_all["lon_deg"], rcrs, to_map)
+                return {"source": f"wls mean (n={m_all['n_epochs']})", "x_m": x, "y_m": y,
+                        "h_m": m_all["h_m"], "lat_deg": m_all["lat_deg"], "lon_deg": m_all["lon_deg"]}
+            from gisvis.grid import to_crs
+            from pyproj import Transformer
+
+            icrs = to_crs(initial_crs) if initial_crs is not None else dsm_crs
+            if icrs is None:
+                raise ParameterError("an (x, y) initial point without a DSM needs initial_crs")
+            lon, lat = Transformer.from_crs(icrs, "EPSG:4326", always_xy=True).transform(*init)
+            x, y = _map_xy(lat, lon, rcrs, to_map)
+            return {"source": "given", "x_m": x, "y_m": y, "h_m": m_all["h_m"], "lat_deg": float(lat),
+                    "lon_deg": float(lon)}
+
+        ini = st.run("initial", initial_position)
+
+        # 5. sky mask, prediction, Table 1
+        mask = pred = pred_sv = combined = umask = None
+
+        def skymask():
+            from gisvis.method.predict import predict_visibility
+            from gisvis.horizon.sweep import compute_horizon
+
+            try:
+                m = compute_horizon(dsm, ini["x_m"], ini["y_m"], observer_height_m=observer_height_m,
+                                    step_deg=step_deg, max_distance_m=max_distance_m, mode=mode,
+                                    station_id=station_id)
+            except CoverageError as exc:
+                raise type(exc)(f"initial position ({ini['source']}) at x={ini['x_m']:.2f}, "
+                                f"y={ini['y_m']:.2f} cannot carry a sky mask: {exc}") from None
+            pe, ps = predict_visibility(obs, m)
+            predicted = pd.DataFrame({"sv": ps["sv"].astype(str),
+                                      "sky_visible": (ps["pred_class"] == "visible").to_numpy(bool),
+                                      "sky_visible_frac": ps["visible_fraction"].to_numpy(float),
+                                      "sky_margin_med_deg": ps["margin_median_deg"].to_numpy(float)})
+            if uncertainty_radius_m is None:
+                comb = CL.combine_with_skymask(classes, predicted, corr_min=corr_min, prc_series=series)
+                return m, pe, ps, comb, None
+            from gisvis.method.uncertainty import (combine_with_uncertainty, predict_with_uncertainty,
+                                            uncertain_skymask)
+
+            um = uncertain_skymask(dsm, ini["x_m"], ini["y_m"], radius_m=float(uncertainty_radius_m),
+                                   observer_height_m=observer_height_m, step_deg=step_deg,
+                                   max_distance_m=max_distance_m, station_id=station_id)
+            comb = combine_with_uncertainty(
+                classes, predict_with_uncertainty(obs, um), corr_min=corr_min, prc_series=series,
+                min_selected=4, single_predicted=predicted, geometry=obs,
+                clocks="held" if selected_clocks == "held-isb" else "constellation")
+            return m, pe, ps, comb, um
+
+        if dsm is not None:
+            mask, pred, pred_sv, combined, umask = st.run("skymask", skymask)
+            # The station: the sky-mask observer (its height from the DSM + eye height).
+            station = {"station_id": station_id, "x_m": float(mask.observer[0]),
+                       "y_m": float(mask.observer[1]), "z_m": float(mask.observer[2])}
+            if ini["source"] == "given":
+                ini["h_m"] = float(mask.observer[2])  # DSM heights taken as ellipsoidal
+        else:
+            st.t["skymask"] = 0.0
+            station = {"station_id": station_id, "x_m": ini["x_m"], "y_m": ini["y_m"], "z_m": ini["h_m"]}
+        ecef = _to_ecef_from_map(ini["x_m"], ini["y_m"], ini["h_m"], rcrs)
+        ini.update(x_ecef_m=float(ecef[0]), y_ecef_m=float(ecef[1]), z_ecef_m=float(ecef[2]))
+
+        # 6. selected WLS
+        def selected():
+            if combined is None:
+                return None
+            sel = combined.loc[combined["final"] == "selected", "sv"].astype(str).tolist()
+            kw = {}
+            if selected_clocks == "held-isb" and clocks != "single":
+                if isb is None:
+                    warnings.warn("no inter-system bias could be estimated from wls_all; 'selected' "
+                                  "is left out", GisvisWarning, stacklevel=3)
+                    return None
+                kw["isb_m"] = dict(isb)
+            try:
+                f = W.solve_wls(obs, weights=weights, clocks=clocks, sats=sel, initial_ecef=ecef,
+                                reference_ecef=ecef, **kw)
+                W.session_mean(f)  # raises when every solved epoch is flagged
+                return f
+            except InsufficientSatellitesError as exc:
+                warnings.warn(f"the {len(sel)} selected satellite(s) give no fix ({exc}); "
+                              "'selected' is left out", GisvisWarning, stacklevel=3)
+                return None
+
+        f_sel = st.run("selected", selected)
+
+        # 7. means, errors, accuracy
+        def accuracy():
+            fixes = {"wls_all": f_all, "selected": f_sel}
+            means, errs = {}, {}
+            txyh = None
+            if truth is not None:
+                txyh = truth_point(truth, truth_crs if truth_crs is not None else rcrs, rcrs)
+            for k, f in fixes.items():
+                if f is None:
+                    means[k] = errs[k] = None
+                    continue
+                mm = dict(W.session_mean(f))
+                mm["x_m"], mm["y_m"] = _map_xy(mm["lat_deg"], mm["lon_deg"], rcrs, to_map)
+                ok = np.isfinite(f["x_ecef_m"].to_numpy(float))
+                mm["n_sats_median"] = float(np.median(f["n_sats"].to_numpy()[ok])) if ok.any() else np.nan
+                means[k] = mm
+                errs[k] = fix_errors(f, txyh, rcrs) if txyh is not None else None
+            rep = None
+            if truth is not None:
+                rep = accuracy_report(fixes, truth, truth_crs=truth_crs if truth_crs is not None else rcrs,
+                                      crs=rcrs)
+            return fixes, means, errs, txyh, rep
+
+        fixes, means, errs, txyh, rep = st.run("accuracy", accuracy)
+    except BaseException:
+        if own:
+            st.close()
+        raise
+
+    sv_tab = _sv_table(classes, combined, pred_sv)
+    if combined is not None:
+        ftab = CL.final_table(combined)
+    else:
+        ftab = CL.final_table(pd.DataFrame({"sv": classes["sv"], "final": np.where(
+            classes["signal_visible"].to_numpy(bool), "selected", "excluded")}))
+    counts = {"n_epochs": n_epochs}
+    for k, f in fixes.items():
+        counts[f"{k}_solved"] = int(f.attrs.get("n_solved", 0)) if f is not None else 0
+        counts[f"{k}_skipped"] = int(f.attrs.get("n_skipped", 0)) if f is not None else n_epochs
+        counts[f"{k}_outliers"] = int(f.attrs.get("n_outliers", 0)) if f is not None else 0
+    f_sel_ = fixes.get("selected")
+    counts["selected_sats_no_isb"] = int(f_sel_.attrs.get("n_sats_no_isb", 0)) if f_sel_ is not None else 0
+    params = dict(_params or {})
+    params.update({
+        "dsm": params.get("dsm", dsm_name),
+        "initial": init if isinstance(init, str) else list(init),
+        "initial_crs": None if initial_crs is None else str(initial_crs),
+        "truth": None if truth is None else [float(v) for v in truth],
+        "truth_crs": None if truth_crs is None else str(truth_crs), "crs": rcrs.to_string(),
+        "mask_deg": float(mask_deg), "corr_min": float(corr_min), "observer_height_m": float(observer_height_m),
+        "uncertainty_radius_m": None if uncertainty_radius_m is None else float(uncertainty_radius_m),
+        "step_deg": float(step_deg), "max_distance_m": float(max_distance_m), "mode": mode,
+        "weights": weights, "drift": drift, "clocks": clocks, "selected_clocks": selected_clocks,
+        "station_id": station_id,
+        "track_step_s": None if track_step_s is None else float(track_step_s),
+    })
+    res = PositionResult(obs=obs, fixes=fixes, means=means, errors=errs, velocity=vel, characteristics=classes,
+                         prc=series, skymask=mask, prediction=pred, prediction_sv=pred_sv, combined=combined,
+                         sv_table=sv_tab, final_table=ftab, accuracy=rep, initial=ini, station=station,
+                         truth=txyh, crs=rcrs, counts=counts, params=params, inputs=inputs, timings=st.t,
+                         cpu_timings=st.cpu, isb_m=None if isb is None else isb.to_json(),
+                         uncertain_skymask=umask)
+    try:
+        if output is not None:
+            from gisvis.pipelines.position_layers import write_position_outputs
+
+            res.outputs = st.run("write", write_position_outputs, res, output, overwrite=overwrite,
+                                 track_step_s=track_step_s)
+    finally:
+        if own:
+            st.close()
+    return res
+
+
+# --------------------------------------------------------------------------- log driver
+
+def run_position(log, *, nav=None, sp3=None, clk=None, dsm=None, initial="fix", initial_crs=None, truth=None,
+                 truth_crs=None, mask_deg: float = 15.0, corr_min: float = 0.4, observer_height_m: float = 1.5,
+                 step_deg: float = 1.0, max_distance_m: float = 300.0, mode: str = "sector",
+                 weights: str = "sigma", drift: str = "median", output=None, overwrite: bool = False,
+                 quiet: bool = False, crs=None, clocks: str = "constellation",
+                 station_id: str | None = None, track_step_s: float | None = 10.0,
+                 selected_clocks: str = "held-isb", uncertainty_radius_m: float | None = None) -> PositionResult:
+    """Position a static phone session: all-satellite WLS and the shadow-matching selection.
+
+    Parameters
+    ----------
+    log : path-like, AndroidLog or pandas.DataFrame
+        GnssLogger raw log (plain or gzip) or RINEX 3 observation file.
+    nav, sp3, clk : path-like or list of them, optional
+        Broadcast navigation / precise orbit / clock files
+        (:func:`gisvis.gnss.observables.compute_observables`; ``nav`` or
+        ``sp3`` is needed).
+    dsm : path-like or (ndarray, Grid), optional
+        Surface model (projected CRS); without it only ``"wls_all"`` and the
+        signal classification are computed.
+    initial : {"fix", "wls"} or (x, y), default "fix"
+    initial_crs : CRS-like, optional
+        CRS of an ``(x, y)`` initial point; default the DSM's.
+    truth : (x, y) or (x, y, h), optional
+        Truth point (e.g. VRS / total station) in ``truth_crs``.
+    truth_crs : CRS-like, optional
+        Default the report CRS (the DSM's).
+    mask_deg : float, default 15
+    corr_min : float, default 0.4
+    observer_height_m : float, default 1.5
+    step_deg : float, default 1
+    max_distance_m : float, default 300
+    mode : {"ray", "sector"}, default "sector"
+    weights : {"sigma", "cn0_el", "equal"}, default "sigma"
+    drift : {"median", "velocity", "none"}, default "median"
+    output : path-like, optional
+        ``OUT.gpkg`` (layers in the report CRS) plus ``OUT.geojson`` (WGS 84)
+        and ``OUT.json`` (summary), written atomically by
+        :func:`gisvis.pipelines.position_layers.write_position_outputs`.
+    overwrite : bool, default False
+    quiet : bool, default False
+        No progress bar.
+    crs : CRS-like, optional
+        Report CRS override (module docstring).
+    clocks : {"constellation", "signal", "single"}, default "constellation"
+    selected_clocks : {"held-isb", "constellation"}, default "held-isb"
+        Clock model of the selected solution: inter-system biases from the
+        all-satellite WLS held fixed, or one clock per constellation
+        estimated from the selected satellites alone (module docstring).
+    uncertainty_radius_m : float, optional
+        Uncertainty-aware labelling over this error radius (m); see
+        :func:`run_position_table`.
+    station_id : str, optional
+        Default: the log file's stem (``"station"`` for tables).
+    track_step_s : float or None, default 10
+        Thinning of the satellite tracks in the outputs (see
+        :func:`run_position_table`); None keeps a point per epoch.
+
+    Returns
+    -------
+    PositionResult
+
+    Raises
+    ------
+    InputNotFoundError, InputFormatError, EmptyInputError, EphemerisError
+        Unreadable log / products, no usable ephemeris.
+    ParameterError, InsufficientSatellitesError, CoverageError, CRSError
+        See :func:`run_position_table`.
+    OutputExistsError, OutputWriteError
+        An output exists without ``overwrite``, or cannot be written
+        (checked before any work).
+    """
+    from gisvis.gnss.observables import compute_observables
+
+    from gisvis.pipelines.position_layers import _check_track_step
+
+    init = _parse_initial(initial)
+    _check_selected_clocks(selected_clocks)
+    _check_track_step(track_step_s)
+    if output is not None:
+        from gisvis.pipelines.position_layers import check_position_outputs
+
+        check_position_outputs(output, overwrite)
+    if station_id is None:
+        station_id = Path(str(log)).name.split(".")[0] if isinstance(log, (str, Path)) else "station"
+        if station_id in ("gnss_log", "") and isinstance(log, (str, Path)):
+            station_id = Path(str(log)).resolve().parent.name or "station"
+    st = _Stages(STAGES, quiet)
+    try:
+        # compute_observables reads plain and gzip logs itself (by content).
+        obs = st.run("observables", compute_observables, log, nav=nav, sp3=sp3, clk=clk, receiver="auto")
+        # initial="fix": the mean of the log's own Fix records (None without any), the same
+        # mean compute_observables took as its receiver.
+        phone_fix = _phone_fix_ecef(obs.fix)[0] if obs.fix is not None else None
+        inputs = [p for p in obs.inputs if Path(p).is_file()]
+        source = obs.source
+        if isinstance(log, (str, Path)) and Path(log).is_file() and str(Path(log)) not in inputs:
+            inputs.insert(0, str(log))
+            source = str(log)
+        params = {"log": source, "nav": obs.params.get("nav"), "sp3": obs.params.get("sp3"),
+                  "clk": obs.params.get("clk"), "dsm": str(dsm) if isinstance(dsm, (str, Path)) else
+                  (None if dsm is None else "<array>"), "receiver_source": obs.receiver_source,
+                  "ephemeris_summary": obs.ephemeris_summary()}
+        return run_position_table(obs.table, dsm=dsm, initial=init, initial_crs=initial_crs, phone_fix=phone_fix,
+                                  truth=truth, truth_crs=truth_crs, crs=crs, mask_deg=mask_deg,
+                                  corr_min=corr_min, observer_height_m=observer_height_m, step_deg=step_deg,
+                                  max_distance_m=max_distance_m, mode=mode, weights=weights, drift=drift,
+                                  clocks=clocks, station_id=station_id, output=output, overwrite=overwrite,
+                                  quiet=True, track_step_s=track_step_s, selected_clocks=selected_clocks,
+                                  uncertainty_radius_m=uncertainty_radius_m,
+                                  _stages=st, _params=params,
+                                  _inputs=inputs)
+    finally:
+        st.close()
+
+
+# --------------------------------------------------------------------------- batch
+
+def _complete(json_path: Path) -> bool:
+    """A summary written by a finished run (the last, atomic write of a session)."""
+    import json
+
+    try:
+        rec = json.loads(json_path.read_text())
+    except (OSError, ValueError):
+        return False
+    if rec.get("format") != "gisvis-position":
+        return False
+    outs = rec.get("outputs", {})
+    return all((json_path.parent / outs[k]).is_file() for k in ("gpkg", "geojson") if k in outs)
+
+
+def position_batch(sessions, out_dir, *, nav=None, dsm=None, overwrite: bool = False, quiet: bool = True,
+                   errors: str = "continue", **kwargs) -> pd.DataFrame:
+    """Run :func:`run_position` over many sessions, in process, resumably.
+
+    Parameters
+    ----------
+    sessions : path-like or iterable of dict
+        A folder of session folders (each with ``gnss_log.txt[.gz]``,
+        ``nav.rnx[.gz]`` and optionally the simulator's ``truth.csv`` +
+        ``session.json``: the truth is the mean of its ``x_m, y_m, h_m`` in
+        the session's CRS); a CSV with columns ``log`` and optionally
+        ``session_id, nav, sp3, clk, dsm, initial, initial_crs, truth_x,
+        truth_y, truth_z, truth_crs`` (relative paths from the CSV's folder);
+        or a list of such dicts.
+    out_dir : path-like
+        Receives ``<session_id>.gpkg/.geojson/.json``; created if missing.
+    nav, dsm : optional
+        Defaults for sessions that do not name their own.
+    overwrite : bool, default False
+        Recompute sessions that are complete.  Without it a complete session
+        (its ``.json`` exists and names existing outputs) is skipped; an
+        incomplete one (no ``.json``) is recomputed, replacing stray outputs.
+    quiet : bool, default True
+        No progress bar over the sessions.
+    errors : {"continue", "raise"}, default "continue"
+        A failing session (gisvis error) is recorded and the loop goes on,
+        or the error propagates.
+    **kwargs
+        Passed to :func:`run_position`.
+
+    Returns
+    -------
+    pandas.DataFrame
+        One row per session: ``session_id, status`` (``"done" | "skipped" |
+        "failed"``), ``output, error, seconds``.
+    """
+    if errors not in ("continue", "raise"):
+        raise ParameterError(f"errors must be 'continue' or 'raise', got {errors!r}")
+    from gisvis.batch.sessions import read_sessions
+
+    recs = read_sessions(sessions)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    rows = []
+    it = recs
+    if not quiet:
+        from tqdm.auto import tqdm
+
+        it = tqdm(recs, desc="sessions", unit="session")
+    for r in it:
+        sid = r["session_id"]
+        gpkg = out / f"{sid}.gpkg"
+        js = gpkg.with_suffix(".json")
+        if not overwrite and _complete(js):
+            rows.append({"session_id": sid, "status": "skipped", "output": str(gpkg), "error": "", "seconds": 0.0})
+            continue
+        t0 = time.perf_counter()
+        kw = dict(kwargs)
+        if r["truth"] is not None:
+            kw.setdefault("truth", r["truth"])
+            if r["truth_crs"]:
+                kw.setdefault("truth_crs", r["truth_crs"])
+        if r["initial"]:
+            ini = r["initial"]
+            kw.setdefault("initial", ini if ini in _INITIAL else [float(v) for v in ini.split(",")])
+        if r["initial_crs"]:
+            kw.setdefault("initial_crs", r["initial_crs"])
+        try:
+            run_position(r["log"], nav=r["nav"] or nav, sp3=r["sp3"], clk=r["clk"],
+                         dsm=r["dsm"] or dsm, output=gpkg, overwrite=True, quiet=True, station_id=sid, **kw)
+            rows.append({"session_id": sid, "status": "done", "output": str(gpkg), "error": "",
+                         "seconds": time.perf_counter() - t0})
+        except GisvisError as exc:
+            if errors == "raise":
+                raise
+            rows.append({"session_id": sid, "status": "failed", "output": "", "error": str(exc),
+                         "seconds": time.perf_counter() - t0})
+    return pd.DataFrame(rows, columns=["session_id", "status", "output", "error", "seconds"])

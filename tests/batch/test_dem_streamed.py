@@ -1,0 +1,127 @@
+"""Streamed DEM build: equals the untiled build_dem; tiles on dask give the same raster."""
+
+import numpy as np
+import pytest
+
+from gisvis.dem.build import build_dem
+from gisvis.errors import OutputExistsError, ParameterError
+from gisvis.grid import to_crs
+from gisvis.pointcloud import PointCloud, write_las
+from gisvis.io.raster import read_raster
+from gisvis.batch.dem_streamed import build_dem_streamed, run_dem_streamed
+
+
+@pytest.fixture(scope="module")
+def laz(tmp_path_factory):
+    rng = np.random.default_rng(0)
+    n = 60_000
+    x = rng.uniform(1000, 1120, n)
+    y = rng.uniform(5000, 5090, n)
+    z = 10 + 3 * np.sin(x / 7) + 12 * (((x // 20) % 2) * ((y // 20) % 2))
+    p = tmp_path_factory.mktemp("dem") / "a.laz"
+    write_las(p, PointCloud(x, y, z, crs=to_crs("EPSG:28992")))
+    return p
+
+
+@pytest.fixture(scope="module")
+def reference(laz, tmp_path_factory):
+    out = tmp_path_factory.mktemp("ref") / "ref.tif"
+    build_dem(laz, out, res_m=0.5, quiet=True, workers=1)  # untiled: one triangulation
+    return read_raster(out)
+
+
+def same(a, b):
+    assert a.shape == b.shape
+    assert np.array_equal(np.isnan(a), np.isnan(b))
+    assert np.nanmax(np.abs(a - b)) <= 1e-4  # float32 file; untiled vs tiled are bit-equal
+
+
+def test_streamed_equals_untiled(tmp_path, laz, reference):
+    s = run_dem_streamed(laz, tmp_path / "s.tif", tile_size_m=25.0, progress=False, cog=False)
+    got, g = read_raster(tmp_path / "s.tif")
+    assert g == reference[1]
+    same(got, reference[0])
+    assert s.n_items == 60_000 and s.n_partitions == 5 * 4
+
+
+def test_streamed_on_dask_equals_in_process(tmp_path, laz, reference, client):
+    out = build_dem_streamed(laz, tmp_path / "d.tif", tile_size_m=30.0, progress=False,
+                             client=client)
+    got, _ = read_raster(out)
+    same(got, reference[0])
+    import rasterio
+    with rasterio.open(out) as src:  # a tiled COG
+        assert src.profile["tiled"]
+        assert src.tags(ns="IMAGE_STRUCTURE").get("LAYOUT") == "COG"
+
+
+def test_max_method_exact(tmp_path, laz):
+    ref_p = tmp_path / "m_ref.tif"
+    build_dem(laz, ref_p, res_m=1.0, method="max", quiet=True)
+    out = build_dem_streamed(laz, tmp_path / "m.tif", res_m=1.0, method="max",
+                             tile_size_m=17.0, progress=False, cog=False)
+    a, _ = read_raster(ref_p)
+    b, _ = read_raster(out)
+    assert np.array_equal(a, b, equal_nan=True)
+
+
+def test_bad_arguments(tmp_path, laz):
+    with pytest.raises(ParameterError):
+        build_dem_streamed(laz, tmp_path / "x.tif", tile_size_m=0, progress=False)
+    with pytest.raises(ParameterError):
+        build_dem_streamed(laz, tmp_path / "x.tif", method="idw", progress=False)
+    with pytest.raises(ParameterError, match="at most one"):
+        build_dem_streamed(laz, tmp_path / "x.tif", workers=2, scheduler="tcp://x:1",
+                           progress=False)
+    (tmp_path / "e.tif").write_bytes(b"keep")
+    with pytest.raises(OutputExistsError):
+        build_dem_streamed(laz, tmp_path / "e.tif", progress=False)
+    assert (tmp_path / "e.tif").read_bytes() == b"keep"
+    assert not list(tmp_path.glob(".*spill*"))
+
+
+@pytest.fixture(scope="module")
+def gap_laz(tmp_path_factory):
+    """Uneven cloud: an 8 m wide empty canal across a tile border and a sparse corner."""
+    rng = np.random.default_rng(5)
+    x = rng.uniform(0, 100, 30_000)
+    y = rng.uniform(0, 75, 30_000)
+    keep = (np.abs(x - 50) > 4) & ~((x > 75) & (y > 50) & (rng.random(x.size) < 0.97))
+    x, y = x[keep] + 2000, y[keep] + 6000
+    z = 5 + 0.1 * x - 2000 * 0.1 + 4 * np.cos(y / 5) + 8 * ((x // 10) % 2)
+    p = tmp_path_factory.mktemp("gap") / "gap.laz"
+    write_las(p, PointCloud(x, y, z, crs=to_crs("EPSG:28992")))
+    return p
+
+
+@pytest.mark.parametrize("max_edge_m", [None, 3.0])
+def test_too_small_buffer_is_grown_until_verified(tmp_path, gap_laz, max_edge_m, client):
+    """With buffer_m far too small for the canal, tiles still equal the untiled build."""
+    from gisvis.dem.build import points_to_dem
+    from gisvis.pointcloud import read_points
+
+    ref_p = tmp_path / "ref.tif"
+    build_dem(gap_laz, ref_p, res_m=0.5, quiet=True, workers=1, max_edge_m=max_edge_m)
+    ref, grid = read_raster(ref_p)
+    # the cloud really needs more buffer: unverified tiles with 0.5 m differ from the truth
+    pc = read_points(gap_laz)
+    naive = np.full(grid.shape, np.nan)
+    n = 50  # 25 m tiles
+    for r0 in range(0, grid.height, n):
+        for c0 in range(0, grid.width, n):
+            tg = grid.window(r0, c0, min(n, grid.height - r0), min(n, grid.width - c0))
+            b = tg.bounds
+            m = ((pc.x >= b[0] - 0.5) & (pc.x <= b[2] + 0.5) & (pc.y >= b[1] - 0.5)
+                 & (pc.y <= b[3] + 0.5))
+            naive[r0:r0 + tg.height, c0:c0 + tg.width] = points_to_dem(
+                (pc.x[m], pc.y[m], pc.z[m]), grid=tg, max_edge_m=max_edge_m)[0]
+    naive = naive.astype(np.float32).astype(float)
+    assert not np.array_equal(naive, ref, equal_nan=True)
+    for kw in ({}, {"client": client}):
+        s = run_dem_streamed(gap_laz, tmp_path / f"s{len(kw)}.tif", tile_size_m=25.0,
+                             buffer_m=0.5, max_edge_m=max_edge_m, progress=False, cog=False,
+                             **kw)
+        got, g = read_raster(s.output)
+        assert g == grid
+        assert np.array_equal(got, ref, equal_nan=True)  # bit for bit (both float32 files)
+        assert s.recomputed_partitions > 0  # some tile buffers had to grow
