@@ -308,7 +308,7 @@ def _short(v) -> str:
 
 
 def _img_html(fig, caption: str, dpi: float = 100.0) -> str:
-    from gisvis.viz._figure import figure_png_bytes
+    from gisvis.viz.figure import figure_png_bytes
 
     data = base64.b64encode(figure_png_bytes(fig, dpi=dpi)).decode("ascii")
     return (f'<figure><img alt="{html.escape(caption)}" src="data:image/png;base64,{data}">'
@@ -549,7 +549,7 @@ def write_run_figures(run_dir, *, overwrite: bool = False, scene: bool = True,
     info = scan_run(run_dir, summary=summary)
     out_dir = Path(run_dir) / "figures"
     out_dir.mkdir(exist_ok=True)
-    from gisvis.viz._figure import save_figure
+    from gisvis.viz.figure import save_figure
 
     written = {}
     for _, _, name, _, fig in _expand(_run_figures(info)):

@@ -153,7 +153,7 @@ def test_session_skyplot_colours_tracks_by_final_class(run_dir):
     from matplotlib.colors import to_hex
 
     from gisvis.report import _run_figures
-    from gisvis.viz._figure import CLASS_COLORS
+    from gisvis.viz.figure import CLASS_COLORS
     from gisvis.viz.skyplot import final_classes
 
     info = scan_run(run_dir)

@@ -1,7 +1,10 @@
-"""Figures, 3D scenes and QGIS styles for reviewing gisvis results.
+"""Review layer (10): figures, 3D scenes and QGIS styles of gisvis results.
 
-Submodules (matplotlib / pyvista are imported only when a function runs):
+It reads results and draws them; it computes nothing new.  Submodules (matplotlib and
+pyvista are imported only when a function runs):
 
+* :mod:`gisvis.viz.figure` -- :func:`new_figure`, :func:`save_figure` (PNG + SVG,
+  atomic), :func:`figure_png_bytes`, the satellite class colours (``CLASS_COLORS``)
 * :mod:`gisvis.viz.skyplot` -- :func:`skyplot` (paper Fig. 6 style sky plot)
 * :mod:`gisvis.viz.mapfig` -- :func:`map_figure` (hillshade map with results)
 * :mod:`gisvis.viz.signals` -- :func:`signal_figures` (paper Figs. 7-10)
@@ -11,31 +14,16 @@ Submodules (matplotlib / pyvista are imported only when a function runs):
 Figures use matplotlib's object-oriented API only (no pyplot state, no rcParams).
 """
 
-from __future__ import annotations
+from gisvis._lazy import attach
 
-from importlib import import_module
-
-__all__ = ["skyplot", "final_classes", "map_figure", "hillshade", "signal_figures",
-           "scene3d", "rendering_available", "save_figure", "style_gpkg", "write_raster_qml",
-           "write_vector_qml", "style_outputs"]
-
-_WHERE = {
+__getattr__, __dir__, __all__ = attach(__name__, {
+    "new_figure": "figure", "save_figure": "figure", "figure_png_bytes": "figure",
+    "figure_rgba": "figure", "solution_color": "figure", "CLASS_COLORS": "figure",
+    "SV_CLASSES": "figure", "SOLUTION_COLORS": "figure",
     "skyplot": "skyplot", "final_classes": "skyplot",
     "map_figure": "mapfig", "hillshade": "mapfig",
     "signal_figures": "signals",
     "scene3d": "scene3d", "rendering_available": "scene3d",
-    "save_figure": "_figure",
     "style_gpkg": "styles", "write_raster_qml": "styles", "write_vector_qml": "styles",
     "style_outputs": "styles",
-}
-
-
-def __getattr__(name):  # lazy: importing gisvis.viz loads neither matplotlib nor pyvista
-    mod = _WHERE.get(name)
-    if mod is None:
-        raise AttributeError(f"module 'gisvis.viz' has no attribute {name!r}")
-    return getattr(import_module(f"{__name__}.{mod}"), name)
-
-
-def __dir__():
-    return sorted(list(globals()) + __all__)
+}, submodules=("figure", "skyplot", "mapfig", "signals", "scene3d", "styles"))

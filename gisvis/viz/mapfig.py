@@ -14,7 +14,7 @@ import numpy as np
 
 from gisvis.errors import ParameterError
 from gisvis.grid import Grid
-from gisvis.viz._figure import new_figure, solution_color
+from gisvis.viz.figure import new_figure, solution_color
 
 __all__ = ["map_figure", "hillshade", "load_grid_array", "STATION_COLOR"]
 

@@ -14,7 +14,7 @@ from __future__ import annotations
 import numpy as np
 
 from gisvis.errors import ParameterError
-from gisvis.viz._figure import new_figure
+from gisvis.viz.figure import new_figure
 
 __all__ = ["signal_figures", "invisible_satellites", "VISIBLE_COLOR", "INVISIBLE_COLOR"]
 

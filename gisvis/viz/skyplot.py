@@ -32,7 +32,7 @@ from __future__ import annotations
 import numpy as np
 
 from gisvis.errors import ParameterError
-from gisvis.viz._figure import CLASS_COLORS, SV_CLASSES, new_figure
+from gisvis.viz.figure import CLASS_COLORS, SV_CLASSES, new_figure
 
 __all__ = ["skyplot", "final_classes", "MASK_COLOR", "MASK_ALPHA", "BAND_COLOR"]
 

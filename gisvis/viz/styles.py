@@ -49,7 +49,7 @@ import numpy as np
 
 from gisvis.errors import InputFormatError, ParameterError
 from gisvis.provenance import atomic_output
-from gisvis.viz._figure import CLASS_COLORS
+from gisvis.viz.figure import CLASS_COLORS
 
 __all__ = ["style_gpkg", "write_raster_qml", "write_vector_qml", "layer_qml", "raster_qml",
            "style_outputs", "known_layer", "STYLE_NAME", "LAYER_STYLES", "SOLUTIONS",

@@ -9,7 +9,7 @@ from matplotlib.colors import to_rgb
 
 from gisvis.errors import OutputExistsError, ParameterError
 from gisvis.grid import Grid
-from gisvis.viz._figure import figure_rgba, save_figure
+from gisvis.viz.figure import figure_rgba, save_figure
 from gisvis.viz.mapfig import STATION_COLOR, hillshade, map_figure
 
 

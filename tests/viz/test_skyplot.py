@@ -6,7 +6,7 @@ import pytest
 from matplotlib.colors import to_rgb
 
 from gisvis.errors import ParameterError
-from gisvis.viz._figure import CLASS_COLORS, figure_rgba, new_figure
+from gisvis.viz.figure import CLASS_COLORS, figure_rgba, new_figure
 from gisvis.viz.skyplot import MASK_ALPHA, MASK_COLOR, final_classes, skyplot
 
 from viz_helpers import make_mask

@@ -1,4 +1,9 @@
-"""Figure plumbing shared by the viz modules: OO matplotlib, atomic saving, class colours.
+"""Figure plumbing of the review layer (10): OO matplotlib, atomic saving, class colours.
+
+Every figure of :mod:`gisvis.viz` and :mod:`gisvis.report` starts from :func:`new_figure`
+and is written by :func:`save_figure` (PNG + SVG, atomically, never over an existing file
+without ``overwrite=True``) or embedded with :func:`figure_png_bytes`.  The satellite class
+colours are the same in the sky plots, the maps, the report and the QGIS styles.
 
 Only the object-oriented API is used (``matplotlib.figure.Figure`` with an Agg
 canvas), so nothing here touches pyplot's global state or ``rcParams``.
@@ -10,6 +15,9 @@ from pathlib import Path
 
 from gisvis.errors import ParameterError
 from gisvis.provenance import atomic_output, check_output
+
+__all__ = ["SV_CLASSES", "CLASS_COLORS", "SOLUTION_COLORS", "solution_color", "new_figure",
+           "figure_rgba", "save_figure", "figure_png_bytes"]
 
 #: Final satellite classes (sky mask x signal classification), in legend order.
 SV_CLASSES = ("selected", "candidate accepted", "candidate rejected", "excluded by signal",
@@ -33,12 +41,40 @@ _EXTRA = ("#009E73", "#E69F00", "#56B4E9", "#F0E442")
 
 
 def solution_color(name: str, i: int = 0) -> str:
-    """Colour of a solution: fixed for the known names, cycling otherwise."""
+    """Colour of a solution: fixed for the known names, cycling otherwise.
+
+    Parameters
+    ----------
+    name : str
+        Solution name (``"wls_all"``, ``"selected"``, ``"truth"``, ...).
+    i : int
+        Index of an unknown name among the unknown ones: picks the colour of the cycle.
+
+    Returns
+    -------
+    str
+        A ``#RRGGBB`` colour.
+    """
     return SOLUTION_COLORS.get(str(name), _EXTRA[i % len(_EXTRA)])
 
 
 def new_figure(figsize=(6.0, 6.0), dpi: float = 100.0, polar: bool = False):
-    """A fresh ``Figure`` with an Agg canvas and one axes (polar if asked)."""
+    """A fresh ``Figure`` with an Agg canvas and one axes (polar if asked).
+
+    Parameters
+    ----------
+    figsize : tuple of float
+        ``(width, height)`` in inches.
+    dpi : float
+        Resolution of the canvas.
+    polar : bool
+        A polar axes (sky plots) instead of a Cartesian one.
+
+    Returns
+    -------
+    fig : matplotlib.figure.Figure
+    ax : matplotlib.axes.Axes
+    """
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
@@ -49,7 +85,18 @@ def new_figure(figsize=(6.0, 6.0), dpi: float = 100.0, polar: bool = False):
 
 
 def figure_rgba(fig):
-    """Render ``fig`` and return its pixels, ``(H, W, 4)`` uint8 (a copy)."""
+    """Render a figure and return its pixels.
+
+    Parameters
+    ----------
+    fig : matplotlib.figure.Figure
+        A figure; one without an Agg canvas gets one.
+
+    Returns
+    -------
+    ndarray, shape (H, W, 4), uint8
+        The RGBA pixels (a copy).
+    """
     import numpy as np
 
     if fig.canvas is None or not hasattr(fig.canvas, "buffer_rgba"):
@@ -98,7 +145,19 @@ def save_figure(fig, path_stem, *, overwrite: bool = False, dpi: float = 150.0,
 
 
 def figure_png_bytes(fig, dpi: float = 110.0) -> bytes:
-    """The figure as PNG bytes (for embedding)."""
+    """The figure as PNG bytes (for embedding in the HTML report).
+
+    Parameters
+    ----------
+    fig : matplotlib.figure.Figure
+    dpi : float
+        Resolution of the PNG.
+
+    Returns
+    -------
+    bytes
+        The PNG file's content.
+    """
     import io
 
     buf = io.BytesIO()
