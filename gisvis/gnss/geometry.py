@@ -268,7 +268,7 @@ def add_sv_states(obs_df, nav=None, sp3=None, clk=None, receiver_ecef=None, *, m
             from gisvis.gnss.readers.sp3 import _sp3_states_rel
 
             return _sp3_states_rel(sp3, sv, float(t_ref), t_rel, clk)
-        out, ok, _ = orbits._states_rel(nav, sv, float(t_ref), t_rel, f, max_age_s)
+        out, ok, _ = orbits.sv_states_rel(nav, sv, float(t_ref), t_rel, f, max_age_s)
         return out, ok
 
     t_tx = t_tx_sv.copy()

@@ -32,7 +32,7 @@ from gisvis.gnss.constants import C_MPS, GM_BDS, GM_GAL, GM_GPS, OMEGA_E, OMEGA_
 from gisvis.gnss.readers.nav import NavData
 from gisvis.gnss.signals import normalize_sv
 
-__all__ = ["sv_states", "select_ephemeris", "DEFAULT_MAX_AGE_S", "SYSTEM_CONSTANTS", "STATE_COLUMNS"]
+__all__ = ["sv_states", "sv_states_rel", "select_ephemeris", "DEFAULT_MAX_AGE_S", "SYSTEM_CONSTANTS", "STATE_COLUMNS"]
 
 #: Largest accepted |t - toe| per system (seconds); beyond it the row is flagged.
 DEFAULT_MAX_AGE_S = {"G": 7200.0, "J": 7200.0, "E": 14400.0, "C": 3600.0, "R": 1800.0}
@@ -172,8 +172,42 @@ def _glonass_params(rec: pd.DataFrame, t_ref: float) -> np.ndarray:
     return p
 
 
-def _states_rel(nav, sv, t_ref, dt, carrier_hz=None, max_age_s=None, use_unhealthy=False):
-    """Core: states at ``t_ref + dt`` (t_ref integer seconds, dt small floats)."""
+def sv_states_rel(nav, sv, t_ref, dt, carrier_hz=None, max_age_s=None, use_unhealthy=False):
+    """Satellite states at ``t_ref + dt`` as arrays: :func:`sv_states` without the table.
+
+    The time is split into an integer reference and small offsets so that callers who
+    iterate on the transmit time (the light-time loops of :mod:`gisvis.gnss.geometry` and
+    :mod:`gisvis.simulate.scenario`) keep full float64 precision on ``dt``.
+
+    Parameters
+    ----------
+    nav : NavData
+        From :func:`gisvis.gnss.readers.nav.read_nav`.
+    sv : ndarray of str, shape (N,)
+        Canonical satellite names.
+    t_ref : float
+        Reference GPS time in whole seconds.
+    dt : ndarray of float, shape (N,)
+        Offsets from ``t_ref`` (s).
+    carrier_hz, max_age_s, use_unhealthy
+        As in :func:`sv_states`.
+
+    Returns
+    -------
+    states : ndarray, shape (N, 8)
+        The columns of :data:`STATE_COLUMNS`; NaN where ``ok`` is False.
+    ok : ndarray of bool, shape (N,)
+        A valid ephemeris was found.
+    age : ndarray of float, shape (N,)
+        ``t - toe`` of the chosen record (s).
+
+    Raises
+    ------
+    EphemerisError
+        No row at all has a valid ephemeris.
+    ParameterError
+        ``sv`` and ``dt`` are not 1-D of equal length.
+    """
     sv = np.asarray(sv)
     dt = np.asarray(dt, dtype=np.float64)
     if sv.shape != dt.shape or sv.ndim != 1:
@@ -259,7 +293,7 @@ def sv_states(nav: NavData, sv, gps_time_s, *, carrier_hz=None, max_age_s=None, 
     sv = np.atleast_1d(np.asarray(sv))
     finite = t[np.isfinite(t)]
     t_ref = float(np.floor(np.median(finite))) if len(finite) else 0.0
-    out, ok, age = _states_rel(nav, sv, t_ref, t - t_ref, carrier_hz, max_age_s, use_unhealthy)
+    out, ok, age = sv_states_rel(nav, sv, t_ref, t - t_ref, carrier_hz, max_age_s, use_unhealthy)
     df = pd.DataFrame(out, columns=STATE_COLUMNS)
     df["eph_ok"] = ok
     df["toe_age_s"] = age

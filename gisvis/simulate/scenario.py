@@ -305,7 +305,7 @@ def simulate_session(dsm, truth_xy=None, *, start_gps_s=None, start=DEFAULT_STAR
     tau = np.full(len(ek), 0.075)
     try:
         for _ in range(4):
-            st, ok, _a = orbits._states_rel(nav, sv_row, t_ref, dt_rx - tau)
+            st, ok, _a = orbits.sv_states_rel(nav, sv_row, t_ref, dt_rx - tau)
             pos = sagnac_rotate(np.nan_to_num(st[:, :3]), tau)
             tau = np.linalg.norm(pos - P_rx, axis=1) / C_MPS
     except EphemerisError as e:
@@ -370,7 +370,7 @@ def simulate_session(dsm, truth_xy=None, *, start_gps_s=None, start=DEFAULT_STAR
     mp_extra = np.where(los_r, tr["extra_m"][jj], np.nan)  # a coexisting reflection of a direct signal
 
     # Satellite states for each signal (group delay depends on the carrier).
-    st_s, _, _ = orbits._states_rel(nav, sv_row[rows_all], t_ref, dt_rx[rows_all] - tau[rows_all], carrier)
+    st_s, _, _ = orbits.sv_states_rel(nav, sv_row[rows_all], t_ref, dt_rx[rows_all] - tau[rows_all], carrier)
     sat = sagnac_rotate(st_s[:, :3], tau[rows_all])
     satv = sagnac_rotate(st_s[:, 3:6], tau[rows_all])
     rxp = rx[e_row]

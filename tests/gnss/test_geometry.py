@@ -43,7 +43,7 @@ def test_light_time_round_trip_recovers_truth(nav):
     b_rx = 3.1e-4  # receiver clock error, s
     tau = np.full(len(svs), 0.07)
     for _ in range(20):
-        st, ok, _ = orbits._states_rel(nav, svs, t_ref, t_rx_true - tau)
+        st, ok, _ = orbits.sv_states_rel(nav, svs, t_ref, t_rx_true - tau)
         p = sagnac_rotate(st[:, :3], tau)
         tau = np.linalg.norm(p - RX_MTV, axis=1) / C_MPS
     pr = C_MPS * tau + C_MPS * b_rx - st[:, 6]
