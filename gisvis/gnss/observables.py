@@ -156,7 +156,7 @@ class Observables:
 
 def _sniff(path: Path) -> str:
     """"rinex" or "android" by content (gzip inflated); the extension only breaks a tie."""
-    from gisvis.gnss.readers._text import head_bytes, logical_suffix
+    from gisvis.gnss.readers.text import head_bytes, logical_suffix
 
     head = head_bytes(path, 65536)
     first = head.split(b"\n", 1)[0]
@@ -646,7 +646,7 @@ def read_observables(path):
     ------
     InputNotFoundError, InputFormatError
     """
-    from gisvis.gnss.readers._text import is_gzip_file, logical_suffix, read_bytes
+    from gisvis.gnss.readers.text import is_gzip_file, logical_suffix, read_bytes
 
     path = Path(path)
     if not path.is_file():

@@ -4,6 +4,7 @@
 * :mod:`.rinex_obs` -- RINEX 3 observation files -> the same table.
 * :mod:`.nav` -- RINEX 2 / 3 broadcast navigation files.
 * :mod:`.sp3` -- SP3 precise orbits and RINEX clock files (and their interpolation).
+* :mod:`.text` -- plain or gzip text input, recognised by content, for all of them.
 """
 
 from gisvis._lazy import attach
@@ -13,4 +14,4 @@ __getattr__, __dir__, __all__ = attach(__name__, {
     "read_rinex_obs": "rinex_obs",
     "read_nav": "nav", "NavData": "nav",
     "read_sp3": "sp3", "read_clk": "sp3", "SP3Data": "sp3", "ClkData": "sp3",
-}, submodules=("android", "rinex_obs", "nav", "sp3"))
+}, submodules=("android", "rinex_obs", "nav", "sp3", "text"))

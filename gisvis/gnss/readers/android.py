@@ -44,7 +44,7 @@ import numpy as np
 import pandas as pd
 
 from gisvis.errors import EmptyInputError, InputFormatError, ParameterError
-from gisvis.gnss.readers._text import read_bytes
+from gisvis.gnss.readers.text import read_bytes
 from gisvis.gnss.constants import C_MPS
 from gisvis.gnss.constants import DAY_NS as _DAY_NS
 from gisvis.gnss.constants import WEEK_NS as _WEEK_NS

@@ -24,7 +24,7 @@ import pandas as pd
 
 from gisvis.errors import EmptyInputError, InputFormatError
 from gisvis.gnss import timesys as ts
-from gisvis.gnss.readers._text import open_text
+from gisvis.gnss.readers.text import open_text
 from gisvis.gnss.signals import normalize_sv, sv_sort_key
 
 __all__ = ["NavData", "read_nav", "KEPLER_COLUMNS", "GLONASS_COLUMNS"]

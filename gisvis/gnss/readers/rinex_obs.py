@@ -22,7 +22,7 @@ import numpy as np
 import pandas as pd
 
 from gisvis.errors import EmptyInputError, InputFormatError
-from gisvis.gnss.readers._text import open_text
+from gisvis.gnss.readers.text import open_text
 from gisvis.gnss.constants import C_MPS
 from gisvis.gnss.signals import (
     carrier_frequency_hz,

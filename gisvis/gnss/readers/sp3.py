@@ -26,7 +26,7 @@ import pandas as pd
 from gisvis.errors import EmptyInputError, EphemerisError, InputFormatError, ParameterError
 from gisvis.gnss import _kernels as K
 from gisvis.gnss import timesys as ts
-from gisvis.gnss.readers._text import open_text
+from gisvis.gnss.readers.text import open_text
 from gisvis.gnss.orbits import STATE_COLUMNS
 from gisvis.gnss.signals import _normalize_one, normalize_sv, sv_sort_key
 

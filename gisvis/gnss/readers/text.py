@@ -1,4 +1,8 @@
-"""Reading GNSS text files, plain or gzip-compressed (private).
+"""Reading GNSS text files, plain or gzip-compressed (layer 4, the readers' input).
+
+Every reader of :mod:`gisvis.gnss.readers` and the format sniffing of
+:func:`gisvis.gnss.observables.compute_observables` open their files through these
+functions, so a ``.gz`` file reads like the plain one everywhere.
 
 Compression is recognised by content (the gzip magic bytes ``1f 8b``), never
 by the file name, so ``gnss_log.txt.gz``, ``BRDC00IGS_R_...rnx.gz`` and a
@@ -19,12 +23,31 @@ _GZIP_MAGIC = b"\x1f\x8b"
 
 
 def is_gzip(raw: bytes) -> bool:
-    """Whether ``raw`` starts with the gzip magic bytes."""
+    """Whether ``raw`` starts with the gzip magic bytes.
+
+    Parameters
+    ----------
+    raw : bytes
+        The start of a file (two bytes are enough).
+
+    Returns
+    -------
+    bool
+    """
     return raw[:2] == _GZIP_MAGIC
 
 
 def is_gzip_file(path) -> bool:
-    """Whether the file at ``path`` is gzip-compressed (by its first two bytes)."""
+    """Whether the file at ``path`` is gzip-compressed (by its first two bytes).
+
+    Parameters
+    ----------
+    path : path-like
+
+    Returns
+    -------
+    bool
+    """
     with open(path, "rb") as f:
         return is_gzip(f.read(2))
 
@@ -38,6 +61,16 @@ def _check(path, what):
 
 def read_bytes(path, *, what: str = "file") -> bytes:
     """The whole content of ``path``, inflated when it is gzip.
+
+    Parameters
+    ----------
+    path : path-like
+    what : str
+        What the file is, for the error message (``"GnssLogger log"``).
+
+    Returns
+    -------
+    bytes
 
     Raises
     ------
@@ -59,8 +92,25 @@ def read_bytes(path, *, what: str = "file") -> bytes:
 def open_text(path, *, what: str = "file", encoding: str = "ascii", errors: str = "replace") -> str:
     """The text of ``path`` (plain or gzip), decoded.
 
-    With ``errors="strict"`` an undecodable byte raises InputFormatError
-    naming the file, instead of UnicodeDecodeError.
+    Parameters
+    ----------
+    path : path-like
+    what : str
+        What the file is, for the error message.
+    encoding, errors : str
+        As in :meth:`bytes.decode`.  With ``errors="strict"`` an undecodable byte raises
+        InputFormatError naming the file, instead of UnicodeDecodeError.
+
+    Returns
+    -------
+    str
+
+    Raises
+    ------
+    InputNotFoundError
+        ``path`` is not a file.
+    InputFormatError
+        A corrupt gzip file, or undecodable bytes with ``errors="strict"``.
     """
     raw = read_bytes(path, what=what)
     try:
@@ -70,7 +120,23 @@ def open_text(path, *, what: str = "file", encoding: str = "ascii", errors: str 
 
 
 def head_bytes(path, n: int = 65536) -> bytes:
-    """Up to ``n`` leading bytes of the (inflated) content, for content sniffing."""
+    """Up to ``n`` leading bytes of the (inflated) content, for content sniffing.
+
+    Parameters
+    ----------
+    path : path-like
+    n : int
+        How many bytes at most.
+
+    Returns
+    -------
+    bytes
+
+    Raises
+    ------
+    InputFormatError
+        A corrupt or truncated gzip file.
+    """
     path = Path(path)
     with open(path, "rb") as f:
         head = f.read(max(n, 2))
@@ -84,7 +150,17 @@ def head_bytes(path, n: int = 65536) -> bytes:
 
 
 def logical_suffix(path) -> str:
-    """Lower-case extension with a trailing ``.gz`` removed (``x.txt.gz`` -> ``.txt``)."""
+    """Lower-case extension with a trailing ``.gz`` removed (``x.txt.gz`` -> ``.txt``).
+
+    Parameters
+    ----------
+    path : path-like
+
+    Returns
+    -------
+    str
+        The extension with its dot, ``""`` when there is none.
+    """
     p = Path(path)
     if p.suffix.lower() == ".gz":
         p = p.with_suffix("")
