@@ -78,6 +78,10 @@ from gisvis.gnss import _wls_kernels as K
 __all__ = [
     "C_MPS",
     "OMEGA_E",
+    "SV_POS_COLS",
+    "SV_VEL_COLS",
+    "column_or",
+    "require_columns",
     "corrected_pseudorange",
     "primary_signals",
     "wls_epoch",
@@ -98,8 +102,9 @@ _STATUS = {K.OK: "ok", K.INSUFFICIENT: "insufficient", K.NOT_CONVERGED: "not_con
 #: Fewest epochs solved by the parallel kernel (below, one thread: same results, less overhead).
 _PARALLEL_MIN_EPOCHS = 1000
 _STATUS_NAMES = np.array([_STATUS[k] for k in range(len(_STATUS))], dtype=object)
-_SV_POS = ("sv_x_m", "sv_y_m", "sv_z_m")
-_SV_VEL = ("sv_vx_mps", "sv_vy_mps", "sv_vz_mps")
+#: Satellite ECEF position and velocity columns of the measurement table.
+SV_POS_COLS = ("sv_x_m", "sv_y_m", "sv_z_m")
+SV_VEL_COLS = ("sv_vx_mps", "sv_vy_mps", "sv_vz_mps")
 
 
 # --------------------------------------------------------------------------- helpers
@@ -123,13 +128,43 @@ def ecef_to_geodetic(x_m, y_m, z_m):
     return np.degrees(lat), np.degrees(lon), h
 
 
-def _col(obs, name, default=0.0):
+def column_or(obs, name, default=0.0):
+    """A column of a table as float64, or ``default`` everywhere when it is absent.
+
+    Parameters
+    ----------
+    obs : pandas.DataFrame
+    name : str
+        Column name.
+    default : float
+        Value of every row when the column is missing (corrections default to 0).
+
+    Returns
+    -------
+    ndarray of float64, shape (len(obs),)
+    """
     if name in obs.columns:
         return obs[name].to_numpy(np.float64)
     return np.full(len(obs), default, dtype=np.float64)
 
 
-def _require(obs, cols, what):
+def require_columns(obs, cols, what):
+    """Check that a measurement table is a DataFrame with the given columns.
+
+    Parameters
+    ----------
+    obs : pandas.DataFrame
+        The table to check.
+    cols : iterable of str
+        Columns that must be present.
+    what : str
+        The caller's name, which starts the error message.
+
+    Raises
+    ------
+    ParameterError
+        ``obs`` is not a DataFrame, or lacks some of ``cols`` (all missing ones are named).
+    """
     if not isinstance(obs, pd.DataFrame):
         raise ParameterError(f"{what} expects a pandas DataFrame measurement table, got {type(obs).__name__}")
     missing = [c for c in cols if c not in obs.columns]
@@ -139,9 +174,9 @@ def _require(obs, cols, what):
 
 def corrected_pseudorange(obs: pd.DataFrame) -> np.ndarray:
     """``pseudorange_m + sv_clock_m - iono_m - tropo_m`` (missing/NaN corrections = 0)."""
-    _require(obs, ["pseudorange_m"], "corrected_pseudorange")
+    require_columns(obs, ["pseudorange_m"], "corrected_pseudorange")
     pr = obs["pseudorange_m"].to_numpy(np.float64)
-    clk, iono, tropo = (np.nan_to_num(_col(obs, c)) for c in ("sv_clock_m", "iono_m", "tropo_m"))
+    clk, iono, tropo = (np.nan_to_num(column_or(obs, c)) for c in ("sv_clock_m", "iono_m", "tropo_m"))
     return pr + clk - iono - tropo
 
 
@@ -156,7 +191,7 @@ def primary_signals(obs: pd.DataFrame) -> np.ndarray:
     (satellite, signal) pairs, counted with ``np.bincount``, one lexicographic
     sort of the pairs.
     """
-    _require(obs, ["sv"], "primary_signals")
+    require_columns(obs, ["sv"], "primary_signals")
     n = len(obs)
     if "signal" not in obs.columns:
         return np.ones(n, bool)
@@ -164,7 +199,7 @@ def primary_signals(obs: pd.DataFrame) -> np.ndarray:
         return np.zeros(0, bool)
     sv_code, _ = pd.factorize(obs["sv"], use_na_sentinel=True)
     sig_code, sig_uni = pd.factorize(obs["signal"].astype(str), use_na_sentinel=True)
-    f = _col(obs, "carrier_hz", 0.0)
+    f = column_or(obs, "carrier_hz", 0.0)
     ok = (sv_code >= 0) & (sig_code >= 0)        # groupby drops missing keys
     keep = np.zeros(n, bool)
     if not ok.any():
@@ -474,7 +509,7 @@ def solve_wls(obs: pd.DataFrame, *, weights: str = "sigma", sats=None, signals: 
     InsufficientSatellitesError
         No epoch has enough usable measurements.
     """
-    _require(obs, ["gps_time_ns", "sv", "pseudorange_m", *_SV_POS], "solve_wls")
+    require_columns(obs, ["gps_time_ns", "sv", "pseudorange_m", *SV_POS_COLS], "solve_wls")
     if len(obs) == 0:
         raise InsufficientSatellitesError("empty measurement table: no epoch can be solved")
     if signals not in ("primary", "all"):
@@ -485,7 +520,7 @@ def solve_wls(obs: pd.DataFrame, *, weights: str = "sigma", sats=None, signals: 
         raise ParameterError(f"tol_m must be > 0, got {tol_m!r}")
     obs = obs.reset_index(drop=True)
     pr = corrected_pseudorange(obs)
-    S = obs[list(_SV_POS)].to_numpy(np.float64)
+    S = obs[list(SV_POS_COLS)].to_numpy(np.float64)
     w = _weights(obs, weights, cn0_el_params)
     for nm, v in (("max_offset_m", max_offset_m), ("max_gdop", max_gdop)):
         if v is not None and not (isinstance(v, (int, float, np.integer, np.floating)) and v > 0):
@@ -563,7 +598,7 @@ def solve_wls(obs: pd.DataFrame, *, weights: str = "sigma", sats=None, signals: 
 def _receiver_per_row(obs, receiver):
     """Receiver ECEF per obs row from a (3,) point, an (N, 3) array or a fixes table."""
     if isinstance(receiver, pd.DataFrame):
-        _require(receiver, ["gps_time_ns", "x_ecef_m", "y_ecef_m", "z_ecef_m"], "receiver fixes")
+        require_columns(receiver, ["gps_time_ns", "x_ecef_m", "y_ecef_m", "z_ecef_m"], "receiver fixes")
         f = receiver.set_index("gps_time_ns")[["x_ecef_m", "y_ecef_m", "z_ecef_m"]]
         return f.reindex(obs["gps_time_ns"].to_numpy()).to_numpy(np.float64)
     r = np.asarray(receiver, dtype=np.float64)
@@ -577,7 +612,7 @@ def _receiver_per_row(obs, receiver):
 def line_of_sight(obs: pd.DataFrame, receiver) -> np.ndarray:
     """Unit vectors receiver -> satellite, shape (N, 3) (NaN where unknown)."""
     rx = _receiver_per_row(obs, receiver)
-    d = obs[list(_SV_POS)].to_numpy(np.float64) - rx
+    d = obs[list(SV_POS_COLS)].to_numpy(np.float64) - rx
     with np.errstate(invalid="ignore", divide="ignore"):
         return d / np.linalg.norm(d, axis=1)[:, None]
 
@@ -610,11 +645,11 @@ def solve_velocity(obs: pd.DataFrame, receiver, *, sats=None, signals: str = "pr
     InsufficientSatellitesError
         No epoch has 4 usable rates.
     """
-    _require(obs, ["gps_time_ns", "sv", "prr_mps", *_SV_POS, *_SV_VEL], "solve_velocity")
+    require_columns(obs, ["gps_time_ns", "sv", "prr_mps", *SV_POS_COLS, *SV_VEL_COLS], "solve_velocity")
     obs = obs.reset_index(drop=True)
     u = line_of_sight(obs, receiver)
-    vs = obs[list(_SV_VEL)].to_numpy(np.float64)
-    y = obs["prr_mps"].to_numpy(np.float64) + np.nan_to_num(_col(obs, "sv_clock_drift_mps")) \
+    vs = obs[list(SV_VEL_COLS)].to_numpy(np.float64)
+    y = obs["prr_mps"].to_numpy(np.float64) + np.nan_to_num(column_or(obs, "sv_clock_drift_mps")) \
         - np.einsum("ij,ij->i", vs, u)
     if weights == "sigma":
         if "prr_sigma_mps" not in obs.columns:
@@ -690,7 +725,7 @@ def session_mean(fixes: pd.DataFrame) -> dict:
     InsufficientSatellitesError
         No solved epoch, or every solved epoch is an outlier.
     """
-    _require(fixes, ["x_ecef_m", "y_ecef_m", "z_ecef_m"], "session_mean")
+    require_columns(fixes, ["x_ecef_m", "y_ecef_m", "z_ecef_m"], "session_mean")
     fin = np.isfinite(fixes["x_ecef_m"].to_numpy(np.float64))
     bad = fixes["outlier"].fillna(False).to_numpy(bool) if "outlier" in fixes.columns else np.zeros(len(fixes), bool)
     f = fixes[fin & ~bad]
@@ -754,7 +789,7 @@ def estimate_isb(fixes: pd.DataFrame, ref: str | None = None) -> IsbEstimate:
     InsufficientSatellitesError
         No converged epoch with a clock.
     """
-    _require(fixes, ["status"], "estimate_isb")
+    require_columns(fixes, ["status"], "estimate_isb")
     if fixes.attrs.get("clock_model") == "held-isb":
         raise ParameterError("estimate_isb needs fixes with estimated clocks, not held-ISB ones")
     cols = [c for c in fixes.columns if c.startswith("clock_") and c.endswith("_m")]

@@ -89,7 +89,7 @@ def _const_of(sv):
 _PRC_COLUMNS = frozenset((
     "gps_time_ns", "sv", "constellation", "signal", "carrier_hz", "prr_mps", "prr_sigma_mps", "pseudorange_m",
     "pseudorange_sigma_m", "sv_clock_m", "iono_m", "tropo_m", "sv_clock_drift_mps", "tx_time_gps_s", "cn0_dbhz",
-    "el_deg", *_wls._SV_POS, *_wls._SV_VEL))
+    "el_deg", *_wls.SV_POS_COLS, *_wls.SV_VEL_COLS))
 
 
 def _sort_codes(values):
@@ -133,7 +133,7 @@ def prc_series(obs: pd.DataFrame, *, method: str = "geometry", drift: str = "med
         ``gps_time_ns, sv, constellation, signal, prc_raw_mps, drift_mps,
         prc_mps, cn0_dbhz, el_deg`` (the last two NaN when absent).
     """
-    _wls._require(obs, ["gps_time_ns", "sv", "prr_mps"], "prc_series")
+    _wls.require_columns(obs, ["gps_time_ns", "sv", "prr_mps"], "prc_series")
     if method not in ("geometry", "delta_pr"):
         raise ParameterError(f"method must be 'geometry' or 'delta_pr', got {method!r}")
     if drift not in ("median", "velocity", "none"):
@@ -154,12 +154,12 @@ def prc_series(obs: pd.DataFrame, *, method: str = "geometry", drift: str = "med
     drift_v = None
 
     if method == "geometry":
-        _wls._require(obs, [*_wls._SV_POS, *_wls._SV_VEL], "prc_series(method='geometry')")
+        _wls.require_columns(obs, [*_wls.SV_POS_COLS, *_wls.SV_VEL_COLS], "prc_series(method='geometry')")
         if receiver is None:
             receiver = _wls.solve_wls(obs, weights="sigma" if "pseudorange_sigma_m" in obs else "equal",
                                       signals="all")
         u = _wls.line_of_sight(obs, receiver)
-        vs = obs[list(_wls._SV_VEL)].to_numpy(np.float64)
+        vs = obs[list(_wls.SV_VEL_COLS)].to_numpy(np.float64)
         if drift == "velocity":
             vel, res = _wls.solve_velocity(obs, receiver, signals="all", residuals=True,
                                            weights="sigma" if "prr_sigma_mps" in obs else "equal")
@@ -169,7 +169,7 @@ def prc_series(obs: pd.DataFrame, *, method: str = "geometry", drift: str = "med
             raw = res.to_numpy(np.float64) + d - np.einsum("ij,ij->i", vr, u)
             drift_v = d - np.einsum("ij,ij->i", vr, u)
         else:
-            raw = prr + np.nan_to_num(_wls._col(obs, "sv_clock_drift_mps")) - np.einsum("ij,ij->i", vs, u)
+            raw = prr + np.nan_to_num(_wls.column_or(obs, "sv_clock_drift_mps")) - np.einsum("ij,ij->i", vs, u)
             if velocity is not None:
                 if isinstance(velocity, pd.DataFrame):
                     vu = velocity.set_index("gps_time_ns")[["vx_mps", "vy_mps", "vz_mps"]].reindex(t)
@@ -178,7 +178,7 @@ def prc_series(obs: pd.DataFrame, *, method: str = "geometry", drift: str = "med
                     vu = np.broadcast_to(np.asarray(velocity, dtype=np.float64), (len(obs), 3))
                 raw = raw + np.einsum("ij,ij->i", vu, u)
     else:
-        _wls._require(obs, ["pseudorange_m"], "prc_series(method='delta_pr')")
+        _wls.require_columns(obs, ["pseudorange_m"], "prc_series(method='delta_pr')")
         pr = obs["pseudorange_m"].to_numpy(np.float64)
         sv = obs["sv"].to_numpy()
         same = np.zeros(len(obs), bool)
@@ -198,7 +198,7 @@ def prc_series(obs: pd.DataFrame, *, method: str = "geometry", drift: str = "med
                           else _const_of(obs["sv"])),
         "signal": obs["signal"].astype(str).to_numpy() if "signal" in obs else "",
         "prc_raw_mps": raw,
-        "cn0_dbhz": _wls._col(obs, "cn0_dbhz", np.nan), "el_deg": _wls._col(obs, "el_deg", np.nan),
+        "cn0_dbhz": _wls.column_or(obs, "cn0_dbhz", np.nan), "el_deg": _wls.column_or(obs, "el_deg", np.nan),
     })
     if drift_v is None:
         if drift == "median":
@@ -250,7 +250,7 @@ def signal_characteristics(obs: pd.DataFrame, *, mask_deg: float = 15.0, drift: 
     ParameterError
         A single-epoch session, ``min_epochs < 2``, or missing columns.
     """
-    _wls._require(obs, ["gps_time_ns", "sv", "cn0_dbhz", "el_deg"], "signal_characteristics")
+    _wls.require_columns(obs, ["gps_time_ns", "sv", "cn0_dbhz", "el_deg"], "signal_characteristics")
     if not (isinstance(min_epochs, (int, np.integer)) and min_epochs >= 2):
         raise ParameterError(f"min_epochs must be an integer >= 2, got {min_epochs!r}")
     if not np.isfinite(mask_deg) or not -90 <= mask_deg <= 90:
@@ -315,7 +315,7 @@ def classify_signals(chars: pd.DataFrame, *, mask_deg: float | None = None, prc_
         ``"Prc+C/N0"`` (or the ``rule``'s label) or ``"epochs"``).  ``attrs``: ``prc_avg_mps``,
         ``cn0_avg_dbhz``, ``mask_deg``.
     """
-    _wls._require(chars, ["sv", "el_deg", "prc_std_mps", "cn0_std_dbhz"], "classify_signals")
+    _wls.require_columns(chars, ["sv", "el_deg", "prc_std_mps", "cn0_std_dbhz"], "classify_signals")
     if mask_deg is None:
         mask_deg = chars.attrs.get("mask_deg", 15.0)
     out = chars.copy()
@@ -389,7 +389,7 @@ def predict_from_skymask(obs: pd.DataFrame, skymask, *, interp: str = "linear",
     """
     from gisvis.method.predict import predict_visibility
 
-    _wls._require(obs, ["sv", "az_deg", "el_deg"], "predict_from_skymask")
+    _wls.require_columns(obs, ["sv", "az_deg", "el_deg"], "predict_from_skymask")
     if "gps_time_ns" not in obs.columns:
         obs = obs.assign(gps_time_ns=np.arange(len(obs), dtype=np.int64))
     _, per_sv = predict_visibility(obs, skymask, interp=interp, rule=rule, min_fraction=min_fraction,
@@ -442,7 +442,7 @@ def _mean_corr(wide, cand, common, min_overlap):
 
 def _predicted_frame(predicted):
     if isinstance(predicted, pd.DataFrame):
-        _wls._require(predicted, ["sv", "sky_visible"], "combine_with_skymask(predicted)")
+        _wls.require_columns(predicted, ["sv", "sky_visible"], "combine_with_skymask(predicted)")
         p = predicted.copy()
         p["sv"] = p["sv"].astype(str)
         return p, False
@@ -488,7 +488,7 @@ def combine_with_skymask(classes: pd.DataFrame, predicted, *, corr_min: float = 
         "excluded"``) and ``final_reason``.  ``attrs``: ``n_common``,
         ``n_candidates``, ``n_selected``, ``corr_min``.
     """
-    _wls._require(classes, ["sv", "signal_visible", "signal_reason"], "combine_with_skymask")
+    _wls.require_columns(classes, ["sv", "signal_visible", "signal_reason"], "combine_with_skymask")
     if not -1 <= corr_min <= 1:
         raise ParameterError(f"corr_min must be in [-1, 1], got {corr_min!r}")
     pred, names_only = _predicted_frame(predicted)
@@ -590,7 +590,7 @@ def classify_windows(obs: pd.DataFrame, window_s: float, *, mask_deg: float = 15
         (boolean, NA where the window could not be classified, or the row's
         signal is not its satellite's primary one) and ``signal_reason``.
     """
-    _wls._require(obs, ["gps_time_ns", "sv"], "classify_windows")
+    _wls.require_columns(obs, ["gps_time_ns", "sv"], "classify_windows")
     if not window_s > 0:
         raise ParameterError(f"window_s must be > 0, got {window_s!r}")
     t = obs["gps_time_ns"].to_numpy(np.int64)

@@ -273,8 +273,8 @@ def _usable_rows(obs):
     """Rows with satellite states (and a valid measurement)."""
     from gisvis.gnss import wls as W
 
-    W._require(obs, ["gps_time_ns", "sv", "pseudorange_m", *W._SV_POS], "run_position_table")
-    keep = np.isfinite(obs[list(W._SV_POS)].to_numpy(np.float64)).all(axis=1)
+    W.require_columns(obs, ["gps_time_ns", "sv", "pseudorange_m", *W.SV_POS_COLS], "run_position_table")
+    keep = np.isfinite(obs[list(W.SV_POS_COLS)].to_numpy(np.float64)).all(axis=1)
     keep &= np.isfinite(obs["pseudorange_m"].to_numpy(np.float64))
     for c in ("eph_ok", "valid"):
         if c in obs.columns:
@@ -496,7 +496,7 @@ def run_position_table(obs_table, *, dsm=None, initial="fix", initial_crs=None, 
         def wls_all():
             f = W.solve_wls(obs, weights=weights, clocks=clocks, initial_ecef=fx_ecef)
             vel = None
-            if {"prr_mps", *W._SV_VEL} <= set(obs.columns):
+            if {"prr_mps", *W.SV_VEL_COLS} <= set(obs.columns):
                 try:
                     vel = W.solve_velocity(obs, f, weights="sigma" if "prr_sigma_mps" in obs else "equal")
                 except InsufficientSatellitesError:
