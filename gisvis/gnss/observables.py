@@ -58,6 +58,7 @@ from gisvis.errors import (EmptyInputError, EphemerisError, InputFormatError, In
                            InsufficientSatellitesError, ParameterError)
 
 __all__ = [
+    "fix_mean_ecef",
     "Observables",
     "compute_observables",
     "write_observables",
@@ -306,8 +307,23 @@ def _validate_rx(r, what="receiver"):
     return r
 
 
-def _fix_mean(fixes):
-    """Mean ECEF of usable Fix records, GPS provider preferred; None without any."""
+def fix_mean_ecef(fixes):
+    """Mean ECEF position of a log's usable ``Fix`` records, the GPS provider preferred.
+
+    Parameters
+    ----------
+    fixes : pandas.DataFrame or None
+        The ``Fix`` records of a GnssLogger log (``lat_deg, lon_deg, alt_m`` and, when
+        present, ``provider``).  Rows with non-finite or out-of-range coordinates are
+        skipped; when some rows come from the ``GPS`` provider only those are used.
+
+    Returns
+    -------
+    ecef : ndarray, shape (3,), or None
+        The mean position (m, WGS 84 ECEF); None without a usable record.
+    label : str
+        Where it came from, e.g. ``"fix mean (GPS, n=300)"`` (``""`` with None).
+    """
     if fixes is None or len(fixes) == 0 or not {"lat_deg", "lon_deg", "alt_m"} <= set(fixes.columns):
         return None, ""
     f = fixes
@@ -428,7 +444,7 @@ def compute_observables(log, *, nav=None, sp3=None, clk=None, receiver="auto", k
     rx_source = "none"
     rx = None
     if isinstance(receiver, str):  # auto
-        rx, rx_source = _fix_mean(fixes)
+        rx, rx_source = fix_mean_ecef(fixes)
         if rx is None:
             # Two passes: without a receiver (no atmosphere, rough Sagnac), then
             # with the first position's iono/tropo and light time (~10 m better).
@@ -529,16 +545,9 @@ def _ephemeris_report(out, has_pr, nav_names, nav, sp3, no_clk):
         else:
             reasons.append("outside the ephemeris validity (age limit / orbit span)")
     rep["reason"] = reasons
-    return _sort_by_sv(rep)
+    from gisvis.gnss.signals import sort_by_sv
 
-
-def _sort_by_sv(df):
-    """Rows ordered GPS, GLONASS, QZSS, BeiDou, Galileo, then by number (the paper's tables)."""
-    from gisvis.gnss.signals import sv_sort_key
-
-    keys = [sv_sort_key(s) for s in df["sv"]]
-    order = sorted(range(len(keys)), key=keys.__getitem__)
-    return df.iloc[order].reset_index(drop=True)
+    return sort_by_sv(rep)
 
 
 # --------------------------------------------------------------------------- files

@@ -31,6 +31,7 @@ import pandas as pd
 from gisvis.errors import InputFormatError
 
 __all__ = [
+    "sort_by_sv",
     "ANDROID_CONSTELLATIONS",
     "CONSTELLATION_NAMES",
     "constellation_letter",
@@ -205,6 +206,25 @@ def sv_sort_key(sv):
     letter = _LETTER_ALIASES.get(letter, letter)
     digits = "".join(ch for ch in s[1:] if ch.isdigit())
     return (_SYSTEM_ORDER.get(letter, 9), int(digits) if digits else 0, s)
+
+
+def sort_by_sv(df):
+    """Rows of a table ordered by :func:`sv_sort_key` of its ``sv`` column (the paper's tables).
+
+    Parameters
+    ----------
+    df : pandas.DataFrame
+        A table with an ``sv`` column.
+
+    Returns
+    -------
+    pandas.DataFrame
+        The rows in GPS, GLONASS, QZSS, BeiDou, Galileo order, then by number (a stable
+        sort), with a fresh 0..N-1 index.
+    """
+    keys = [sv_sort_key(s) for s in df["sv"]]
+    order = sorted(range(len(keys)), key=keys.__getitem__)
+    return df.iloc[order].reset_index(drop=True)
 
 
 def svid_from_rinex_prn(constellation, prn):

@@ -166,7 +166,7 @@ def predict_visibility(obs_table, skymask, *, interp="linear", rule="majority", 
 
 
 def _summary(d, geo, known, vis, rule, min_fraction, station):
-    from gisvis.gnss.observables import _sort_by_sv
+    from gisvis.gnss.signals import sort_by_sv
 
     rows = []
     sv_all = d["sv"].to_numpy()
@@ -213,7 +213,7 @@ def _summary(d, geo, known, vis, rule, min_fraction, station):
     out = pd.DataFrame(rows, columns=cols)
     for c in ("n_epochs", "n_predicted", "n_no_geometry", "n_mask_unknown", "t_start_gps_ns", "t_end_gps_ns"):
         out[c] = out[c].astype(np.int64)
-    return _sort_by_sv(out)
+    return sort_by_sv(out)
 
 
 def write_visibility(per_epoch, path, *, per_sv=None, summary_path=None, overwrite=False, params=None,

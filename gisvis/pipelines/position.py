@@ -306,9 +306,9 @@ def _phone_fix_ecef(phone_fix):
     if phone_fix is None:
         return None, ""
     if isinstance(phone_fix, pd.DataFrame):
-        from gisvis.gnss.observables import _fix_mean
+        from gisvis.gnss.observables import fix_mean_ecef
 
-        return _fix_mean(phone_fix)
+        return fix_mean_ecef(phone_fix)
     r = np.asarray(phone_fix, dtype=np.float64).reshape(-1)
     if r.shape != (3,) or not np.isfinite(r).all():
         raise ParameterError(f"phone_fix must be a Fix table or ECEF (x, y, z), got {phone_fix!r}")
