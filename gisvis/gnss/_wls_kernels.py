@@ -14,6 +14,9 @@ import numpy as np
 from numba import njit, prange
 
 from gisvis.gnss.constants import C_MPS, OMEGA_E
+
+# WGS 84, for the Bowring latitude the compiled epoch loop needs inline; everywhere
+# else the one ECEF -> geodetic conversion is gisvis.geo.ecef_to_geodetic.
 _WGS84_A = 6378137.0
 _WGS84_E2 = 6.69437999014e-3
 

@@ -16,8 +16,8 @@
   and the Black & Eisner mapping ``1.001 / sqrt(0.002001 + sin^2 el)``
   (~1/sin el above 10 deg, finite at the horizon); NaN below the horizon.
 * Frames: ECEF <-> geodetic (WGS 84, EPSG:4978 / EPSG:4979) and any map CRS
-  through pyproj; el/az by the standard ENU rotation, azimuth clockwise from
-  north in [0, 360), elevation in degrees.
+  are :mod:`gisvis.geo`'s (re-exported here); el/az by the standard ENU
+  rotation, azimuth clockwise from north in [0, 360), elevation in degrees.
 """
 
 from __future__ import annotations
@@ -25,6 +25,8 @@ from __future__ import annotations
 import numpy as np
 
 from gisvis.errors import EphemerisError, ParameterError
+# The frames are core primitives; re-exported here, where the GNSS code has always found them.
+from gisvis.geo import crs_to_ecef, ecef_to_crs, ecef_to_geodetic, geodetic_to_ecef
 from gisvis.gnss import orbits
 from gisvis.gnss.constants import C_MPS, OMEGA_E, SECONDS_PER_WEEK
 
@@ -44,44 +46,6 @@ __all__ = [
 ]
 
 F_L1_HZ = 1575.42e6
-
-
-def _transformer(src, dst):
-    from pyproj import Transformer
-
-    return Transformer.from_crs(src, dst, always_xy=True)
-
-
-def ecef_to_geodetic(x_m, y_m, z_m):
-    """WGS 84 ECEF -> ``(lat_deg, lon_deg, h_m)`` (ellipsoidal height), via pyproj."""
-    lon, lat, h = _transformer("EPSG:4978", "EPSG:4979").transform(
-        np.asarray(x_m, float), np.asarray(y_m, float), np.asarray(z_m, float)
-    )
-    return lat, lon, h
-
-
-def geodetic_to_ecef(lat_deg, lon_deg, h_m):
-    """``(lat_deg, lon_deg, h_m)`` on WGS 84 -> ECEF ``(x_m, y_m, z_m)``."""
-    return _transformer("EPSG:4979", "EPSG:4978").transform(
-        np.asarray(lon_deg, float), np.asarray(lat_deg, float), np.asarray(h_m, float)
-    )
-
-
-def ecef_to_crs(x_m, y_m, z_m, crs):
-    """ECEF -> map coordinates of ``crs`` plus ellipsoidal height: ``(x, y, h_m)``."""
-    from gisvis.grid import to_crs
-
-    lat, lon, h = ecef_to_geodetic(x_m, y_m, z_m)
-    x, y = _transformer("EPSG:4326", to_crs(crs)).transform(lon, lat)
-    return x, y, h
-
-
-def crs_to_ecef(x, y, h_m, crs):
-    """Map coordinates of ``crs`` and ellipsoidal height -> ECEF ``(x_m, y_m, z_m)``."""
-    from gisvis.grid import to_crs
-
-    lon, lat = _transformer(to_crs(crs), "EPSG:4326").transform(np.asarray(x, float), np.asarray(y, float))
-    return geodetic_to_ecef(lat, lon, h_m)
 
 
 def _rx_array(receiver_ecef, n):

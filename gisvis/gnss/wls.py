@@ -73,6 +73,7 @@ import numpy as np
 import pandas as pd
 
 from gisvis.errors import InsufficientSatellitesError, ParameterError
+from gisvis.geo import ecef_to_geodetic
 from gisvis.gnss import _wls_kernels as K
 
 __all__ = [
@@ -108,25 +109,6 @@ SV_VEL_COLS = ("sv_vx_mps", "sv_vy_mps", "sv_vz_mps")
 
 
 # --------------------------------------------------------------------------- helpers
-
-def ecef_to_geodetic(x_m, y_m, z_m):
-    """WGS 84 ECEF -> ``(lat_deg, lon_deg, h_m)``, closed form (Bowring, < 1 mm near Earth).
-
-    NaN in, NaN out.  Vectorised over arrays of any equal shape.
-    """
-    x, y, z = (np.asarray(v, dtype=np.float64) for v in (x_m, y_m, z_m))
-    a, e2 = K._WGS84_A, K._WGS84_E2
-    b = a * np.sqrt(1 - e2)
-    ep2 = e2 / (1 - e2)
-    p = np.hypot(x, y)
-    th = np.arctan2(z * a, p * b)
-    lat = np.arctan2(z + ep2 * b * np.sin(th) ** 3, p - e2 * a * np.cos(th) ** 3)
-    lon = np.arctan2(y, x)
-    n = a / np.sqrt(1 - e2 * np.sin(lat) ** 2)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        h = np.where(np.abs(np.cos(lat)) > 1e-9, p / np.cos(lat) - n, np.abs(z) - b)
-    return np.degrees(lat), np.degrees(lon), h
-
 
 def column_or(obs, name, default=0.0):
     """A column of a table as float64, or ``default`` everywhere when it is absent.

@@ -28,17 +28,17 @@ import numpy as np
 
 from gisvis._validate import finite as _finite
 from gisvis.errors import ClippedWarning, CoverageError, CRSError, ParameterError
+from gisvis.geo import grid_to_true_az, meridian_convergence, true_to_grid_az
+from gisvis.io.raster import open_raster_grid, read_dsm
 from gisvis.provenance import atomic_output
 from gisvis.horizon import _kernels as K
 from gisvis.horizon.sweep import (
     EARTH_RADIUS_M,
     _check_options,
     _directions,
-    _finite_number,
     _tan_to_deg,
     horizon_arrays,
     load_dsm,
-    meridian_convergence,
     observer_z,
 )
 
@@ -178,12 +178,10 @@ refraction_coeff
     """
     step, n_az, rad = _check_options(step_deg, max_distance_m, mode, edge_policy, north,
                                      refraction_coeff, observer_height_m)
-    hw = _finite_number("half_width_m", half_width_m)
-    if hw < 0:
-        raise ParameterError(f"half_width_m must be >= 0, got {half_width_m!r}")
-    sp = _finite_number("spacing_m", spacing_m, positive=True)
-    x = _finite_number("x", x)
-    y = _finite_number("y", y)
+    hw = _finite("half_width_m", half_width_m, nonneg=True)
+    sp = _finite("spacing_m", spacing_m, positive=True)
+    x = _finite("x", x)
+    y = _finite("y", y)
     pad = hw + rad
     arr, grid = load_dsm(dsm, x=[x - hw, x + hw], y=[y - hw, y + hw], max_distance_m=rad)
     res = float(grid.res)
@@ -336,9 +334,8 @@ def horizon_azimuth(az_deg, obs_north, horizon_north, crs, x, y):
     """Satellite azimuths in the horizon's north reference.
 
     ``add_el_az`` gives true azimuths; horizons are grid-north by default.
-    A true azimuth ``T`` is the grid azimuth ``T - convergence``
-    (:func:`gisvis.horizon.sweep.meridian_convergence` at ``(x, y)``; it
-    varies by ~1e-5 deg over a 100 m grid).
+    The turn is :func:`gisvis.geo.true_to_grid_az` (or its inverse) at
+    ``(x, y)``; the convergence varies by ~1e-5 deg over a 100 m grid.
     """
     if obs_north not in NORTHS:
         raise ParameterError(f"obs_north must be one of {NORTHS}, got {obs_north!r}")
@@ -346,20 +343,17 @@ def horizon_azimuth(az_deg, obs_north, horizon_north, crs, x, y):
     if obs_north == horizon_north:
         return az
     if crs is None:
-        from gisvis.errors import CRSError
         raise CRSError("converting true to grid azimuths needs a DSM with a CRS "
                        "(or pass obs_north='grid')")
-    from gisvis.horizon.sweep import meridian_convergence
-    conv = float(meridian_convergence(crs, [x], [y])[0])
-    return az - conv if obs_north == "true" else az + conv
+    if obs_north == "true":
+        return true_to_grid_az(az, crs, x, y)
+    return grid_to_true_az(az, crs, x, y)
 
 
 def _dsm_grid(dsm):
-    from gisvis.horizon.sweep import load_dsm
-
+    """The DSM's :class:`~gisvis.grid.Grid` without reading a file's cells."""
     if isinstance(dsm, tuple):
-        return load_dsm(dsm)[1]
-    from gisvis.io.raster import open_raster_grid
+        return read_dsm(dsm)[1]
     return open_raster_grid(dsm)[0]
 
 

@@ -20,10 +20,9 @@ Geometry
   ``k = 0 .. 360/step_deg - 1`` (``step_deg`` must divide 360).  With
   ``north="true"`` the output azimuths are true-north multiples of the step:
   the rays are cast at grid azimuths ``k * step_deg - gamma`` where
-  ``gamma`` is pyproj's meridian convergence at the observer
-  (``Proj(crs).get_factors(lon, lat).meridian_convergence``; the grid
-  azimuth of true north is ``-gamma``, which the tests verify by projecting
-  a point slightly north).
+  ``gamma`` is the meridian convergence at the observer
+  (:func:`gisvis.geo.meridian_convergence`; the grid azimuth of true north
+  is ``-gamma``, which the tests verify by projecting a point slightly north).
 * **Ray mode** (default).  The horizon at azimuth ``az`` is the maximum
   elevation angle to any point of any cell top that the horizontal ray
   crosses within ``max_distance_m``.  Over a crossed cell the best point is
@@ -84,7 +83,7 @@ Geometry
   would keep.  The plain kernels stay available (``_fast=False``) and the
   tests check that both agree.
 * **Reuse.**  :class:`HorizonEngine` prepares a DSM once (read, +-inf
-  replaced, block maxima, nodata list, pyproj objects) for many calls; every
+  replaced, block maxima, nodata list) for many calls; every
   public function accepts it in place of ``dsm`` and returns the same
   numbers as the one-shot call (the kernels' arithmetic does not depend on
   the window offset, and the early-exit bounds are exact).
@@ -99,16 +98,18 @@ import numbers
 import numpy as np
 from pyproj import CRS
 
+from gisvis._validate import finite, one_of, positive_int
 from gisvis.errors import CoverageError, CRSError, NodataError, ParameterError
-from gisvis.grid import Grid, to_crs
+from gisvis.geo import meridian_convergence
+from gisvis.grid import to_crs
 from gisvis.horizon import _kernels as K
+from gisvis.io.raster import read_dsm
 
 __all__ = [
     "HorizonEngine",
     "load_dsm",
     "observer_z",
     "azimuths",
-    "meridian_convergence",
     "compute_horizon",
     "compute_horizons",
     "horizon_arrays",
@@ -128,36 +129,22 @@ NORTHS = ("grid", "true")
 # validation helpers
 # --------------------------------------------------------------------------
 
-def _finite_number(name, value, *, positive=False):
-    if isinstance(value, bool) or not isinstance(value, numbers.Real):
-        raise ParameterError(f"{name} must be a number, got {value!r}")
-    value = float(value)
-    if not math.isfinite(value):
-        raise ParameterError(f"{name} must be finite, got {value!r}")
-    if positive and value <= 0:
-        raise ParameterError(f"{name} must be > 0, got {value!r}")
-    return value
-
-
 def _check_options(step_deg, max_distance_m, mode, edge_policy, north, refraction_coeff,
                    observer_height_m):
-    step = _finite_number("step_deg", step_deg, positive=True)
+    step = finite("step_deg", step_deg, positive=True)
     n = 360.0 / step
     if step > 360 or abs(n - round(n)) > 1e-9:
         raise ParameterError(f"step_deg must divide 360, got {step_deg!r}")
-    rad = _finite_number("max_distance_m", max_distance_m, positive=True)
-    if mode not in MODES:
-        raise ParameterError(f"mode must be one of {MODES}, got {mode!r}")
+    rad = finite("max_distance_m", max_distance_m, positive=True)
+    one_of("mode", mode, MODES)
     if mode == "sector" and step > 90:
         raise ParameterError(f"sector mode needs step_deg <= 90, got {step_deg!r}")
-    if edge_policy not in EDGE_POLICIES:
-        raise ParameterError(f"edge_policy must be one of {EDGE_POLICIES}, got {edge_policy!r}")
-    if north not in NORTHS:
-        raise ParameterError(f"north must be one of {NORTHS}, got {north!r}")
-    k = _finite_number("refraction_coeff", refraction_coeff)
+    one_of("edge_policy", edge_policy, EDGE_POLICIES)
+    one_of("north", north, NORTHS)
+    k = finite("refraction_coeff", refraction_coeff)
     if not 0 <= k < 1:
         raise ParameterError(f"refraction_coeff must be in [0, 1), got {refraction_coeff!r}")
-    _finite_number("observer_height_m", observer_height_m)
+    finite("observer_height_m", observer_height_m)
     return step, int(round(n)), rad
 
 
@@ -201,6 +188,9 @@ def _directions(az_rad):
 def load_dsm(dsm, *, x=None, y=None, max_distance_m=None):
     """Get a DSM as ``(float64 array with NaN = nodata, Grid)``.
 
+    :func:`gisvis.io.raster.read_dsm` (the one DSM loader), which also takes a
+    :class:`HorizonEngine`.
+
     Parameters
     ----------
     dsm : path-like, (ndarray, Grid) or HorizonEngine
@@ -232,38 +222,9 @@ def _load_dsm(dsm, x, y, max_distance_m, check_inf):
     (the caller handles them in the window it uses)."""
     if isinstance(dsm, HorizonEngine):
         return dsm._arr, dsm.grid  # shared with the engine: callers only read it
-    if isinstance(dsm, tuple):
-        if len(dsm) != 2 or not isinstance(dsm[1], Grid):
-            raise ParameterError("dsm must be a path or a tuple (array, Grid)")
-        arr = np.asarray(dsm[0], dtype=np.float64)
-        grid = dsm[1]
-        if arr.ndim != 2 or arr.shape != grid.shape:
-            raise ParameterError(f"DSM array shape {arr.shape} != grid shape {grid.shape}")
-        if check_inf and K.any_inf(arr):
-            arr = np.where(np.isfinite(arr), arr, np.nan)
-        if grid.crs is not None and not isinstance(grid.crs, CRS):
-            grid = dataclasses.replace(grid, crs=to_crs(grid.crs))
-        return np.ascontiguousarray(arr), grid
-    from gisvis.io.raster import open_raster_grid, read_raster
-
-    window = None
-    if x is not None and y is not None and max_distance_m is not None:
-        rad = _finite_number("max_distance_m", max_distance_m, positive=True)
-        grid, _ = open_raster_grid(dsm)
-        xs = np.atleast_1d(np.asarray(x, float))
-        ys = np.atleast_1d(np.asarray(y, float))
-        if xs.size and np.isfinite(xs).all() and np.isfinite(ys).all():
-            pad = rad + grid.res
-            r0 = int(math.floor((grid.y_top - (ys.max() + pad)) / grid.res))
-            r1 = int(math.ceil((grid.y_top - (ys.min() - pad)) / grid.res))
-            c0 = int(math.floor((xs.min() - pad - grid.x0) / grid.res))
-            c1 = int(math.ceil((xs.max() + pad - grid.x0) / grid.res))
-            r0, c0 = max(r0, 0), max(c0, 0)
-            r1, c1 = min(r1, grid.height), min(c1, grid.width)
-            if r1 > r0 and c1 > c0:
-                window = (r0, c0, r1 - r0, c1 - c0)
-    arr, grid = read_raster(dsm, window=window)
-    return np.ascontiguousarray(arr), grid
+    if max_distance_m is not None:
+        finite("max_distance_m", max_distance_m, positive=True)
+    return read_dsm(dsm, x=x, y=y, margin_m=max_distance_m, finite=check_inf)
 
 
 def observer_z(dsm, grid, x, y):
@@ -337,24 +298,6 @@ def _window(arr, us, vs, valid, t_max):
     if (r0, c0, r1, c1) == (0, 0, nrow, ncol) or r1 <= r0 or c1 <= c0:
         return arr, 0, 0  # whole DSM, or every station far outside it
     return np.ascontiguousarray(arr[r0:r1, c0:c1]), r0, c0
-
-
-def meridian_convergence(crs, x, y) -> np.ndarray:
-    """pyproj's meridian convergence (degrees) at map points.
-
-    The grid azimuth of true north is minus this value, so a true azimuth
-    ``T`` is the grid azimuth ``T - convergence``.
-    """
-    import pyproj
-
-    crs = to_crs(crs)
-    if crs.is_geographic:
-        raise CRSError("horizons need a projected CRS (metres), got a geographic one")
-    tr = pyproj.Transformer.from_crs(crs, crs.geodetic_crs, always_xy=True)
-    lon, lat = tr.transform(np.atleast_1d(np.asarray(x, float)),
-                            np.atleast_1d(np.asarray(y, float)))
-    f = pyproj.Proj(crs).get_factors(lon, lat)
-    return np.atleast_1d(np.asarray(f.meridian_convergence, float))
 
 
 def _stations(grid, dsm, xs, ys, zs, heights, observer_height_m, errors):
@@ -509,7 +452,7 @@ def _ray_one(arr_full, win, grid, bounds, r_off, c_off, rays, nan_near, converge
     ``win`` is ``arr_full`` cropped at ``(r_off, c_off)``; ``nan_near(u, v,
     t_max)`` gives ``(has_nan, nan_r, nan_c)`` in window cells;
     ``convergence(xs, ys)`` and ``grid_dirs(n_az, step)`` as
-    :func:`meridian_convergence` and :func:`_directions` of the grid azimuths.
+    :func:`gisvis.geo.meridian_convergence` and :func:`_directions` of the grid azimuths.
     """
     from gisvis.skymask import SkyMask
 
@@ -579,9 +522,9 @@ class HorizonEngine:
     """A DSM prepared once for many horizon computations.
 
     Opening the DSM, replacing +-inf by nodata, its 32 x 32 block maxima
-    (the rays' exact early exit), its maximum height, the list of its nodata
-    cells and the pyproj objects for ``north="true"`` are made here once,
-    instead of on every call.  Pass the engine wherever a ``dsm`` is
+    (the rays' exact early exit), its maximum height and the list of its nodata
+    cells are made here once, instead of on every call (the pyproj objects for
+    ``north="true"`` are cached per thread by :mod:`gisvis.geo`).  Pass the engine wherever a ``dsm`` is
     expected (:func:`compute_horizon`, :func:`compute_horizons`,
     :func:`horizon_arrays`, :func:`gisvis.batch.horizons.horizon_batch`), or
     call :meth:`horizon`.  Results are identical to the one-shot calls.
@@ -609,9 +552,7 @@ class HorizonEngine:
     Notes
     -----
     The engine holds about 1.03 times the DSM's float64 size, plus 16 bytes
-    per nodata cell.  It is not thread-safe for concurrent first use of
-    ``north="true"`` (the pyproj objects are made lazily); the computations
-    themselves only read it.
+    per nodata cell.  The computations only read it, so threads may share it.
 
     Examples
     --------
@@ -637,7 +578,6 @@ class HorizonEngine:
         # nodata cells are listed row by row: the first one of each row
         self._nan_row0 = np.searchsorted(self._rays.nan_r, np.arange(arr.shape[0] + 1))
         self._dirs = {}
-        self._pyproj = None
 
     @property
     def dsm(self) -> np.ndarray:
@@ -659,20 +599,8 @@ class HorizonEngine:
         return d
 
     def _convergence(self, xs, ys):
-        """:func:`meridian_convergence` with pyproj's objects made once."""
-        if self._pyproj is None:
-            import pyproj
-
-            crs = self.grid.crs
-            if crs.is_geographic:
-                raise CRSError("horizons need a projected CRS (metres), got a geographic one")
-            self._pyproj = (pyproj.Transformer.from_crs(crs, crs.geodetic_crs, always_xy=True),
-                            pyproj.Proj(crs))
-        tr, proj = self._pyproj
-        lon, lat = tr.transform(np.atleast_1d(np.asarray(xs, float)),
-                                np.atleast_1d(np.asarray(ys, float)))
-        f = proj.get_factors(lon, lat)
-        return np.atleast_1d(np.asarray(f.meridian_convergence, float))
+        """:func:`gisvis.geo.meridian_convergence` in the DSM's CRS."""
+        return meridian_convergence(self.grid.crs, xs, ys)
 
     def _nan_near(self, us, vs, t_max):
         """Nodata cells within reach of the points (a superset of what the
@@ -816,10 +744,8 @@ def horizon_arrays(dsm, xs, ys, *, zs=None, heights=None, observer_height_m: flo
     """
     step, n_az, rad = _check_options(step_deg, max_distance_m, mode, edge_policy, north,
                                      refraction_coeff, observer_height_m)
-    if errors not in ("raise", "mask"):
-        raise ParameterError(f"errors must be 'raise' or 'mask', got {errors!r}")
-    if not isinstance(chunk_size, numbers.Integral) or chunk_size < 1:
-        raise ParameterError(f"chunk_size must be a positive integer, got {chunk_size!r}")
+    one_of("errors", errors, ("raise", "mask"))
+    positive_int("chunk_size", chunk_size)
     if isinstance(dsm, HorizonEngine):
         if _fast:
             return dsm._arrays(xs, ys, zs, heights, observer_height_m, step, n_az, rad, mode,

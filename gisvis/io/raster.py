@@ -7,16 +7,21 @@ provenance tags.  In memory, nodata is always NaN (float32/float64).
 
 from __future__ import annotations
 
+import dataclasses
 import json
+import math
 from pathlib import Path
 
 import numpy as np
+
+from pyproj import CRS
 
 from gisvis.errors import CRSError, InputFormatError, ParameterError
 from gisvis.grid import Grid
 from gisvis.provenance import atomic_output
 
-__all__ = ["write_raster", "raster_window_writer", "read_raster", "open_raster_grid", "NODATA"]
+__all__ = ["write_raster", "raster_window_writer", "read_raster", "read_dsm", "open_raster_grid",
+           "NODATA"]
 
 NODATA = -9999.0
 
@@ -127,6 +132,79 @@ def read_raster(path, window: tuple[int, int, int, int] | None = None) -> tuple[
         a[a == nodata] = np.nan
     a[~np.isfinite(a)] = np.nan
     return a, grid.window(r0, c0, h, w)
+
+
+def read_dsm(dsm, *, x=None, y=None, margin_m=None, finite: bool = True):
+    """A surface model (or any single-band raster) as ``(float64 array, Grid)``, NaN = nodata.
+
+    The one DSM loader of gisvis: the horizon engines, the simulator, the shadow matcher
+    and the map figures all open their rasters here.
+
+    Parameters
+    ----------
+    dsm : path-like or (ndarray, Grid)
+        A raster file, or an array of shape ``(grid.height, grid.width)`` and its
+        :class:`~gisvis.grid.Grid`.
+    x, y : float or array-like, optional
+        Points of interest in the raster's CRS.  With a path and ``margin_m``, only the
+        window within ``margin_m`` + 1 cell of the points is read (whole raster if the
+        points are not all finite or the window is empty).
+    margin_m : float, optional
+        Half width of that window beyond the points' bounding box (> 0).
+    finite : bool, default True
+        Replace +-inf of an array input by NaN.  False leaves them (a caller that
+        replaces them only in the window it uses); a file's non-finite cells are always
+        NaN.
+
+    Returns
+    -------
+    array : ndarray, shape (M, N), float64, C-contiguous
+        A new array for a file; for an array input, the caller's own array when it is
+        already C-contiguous float64 without +-inf (do not modify it).
+    grid : Grid
+        Its georeferencing (the window's when windowed); ``grid.crs`` a pyproj CRS.
+
+    Raises
+    ------
+    InputFormatError
+        Unreadable raster.
+    ParameterError
+        Not a path or ``(array, Grid)``; array and grid shapes disagree; bad ``margin_m``.
+    """
+    from gisvis._validate import finite
+    from gisvis.grid import to_crs
+
+    if isinstance(dsm, tuple):
+        if len(dsm) != 2 or not isinstance(dsm[1], Grid):
+            raise ParameterError("dsm must be a path or a tuple (array, Grid)")
+        arr = np.asarray(dsm[0], dtype=np.float64)
+        grid = dsm[1]
+        if arr.ndim != 2 or arr.shape != grid.shape:
+            raise ParameterError(f"DSM array shape {arr.shape} != grid shape {grid.shape}")
+        if finite and arr.size and (np.fmax.reduce(arr, axis=None) == np.inf
+                                    or np.fmin.reduce(arr, axis=None) == -np.inf):
+            arr = np.where(np.isfinite(arr), arr, np.nan)
+        if grid.crs is not None and not isinstance(grid.crs, CRS):
+            grid = dataclasses.replace(grid, crs=to_crs(grid.crs))
+        return np.ascontiguousarray(arr), grid
+    window = None
+    if x is not None and y is not None and margin_m is not None:
+        rad = finite("margin_m", margin_m, positive=True)
+        grid, _ = open_raster_grid(dsm)
+        xs = np.atleast_1d(np.asarray(x, float))
+        ys = np.atleast_1d(np.asarray(y, float))
+        if xs.size and np.isfinite(xs).all() and np.isfinite(ys).all():
+            pad = rad + grid.res
+            r0 = int(math.floor((grid.y_top - (ys.max() + pad)) / grid.res))
+            r1 = int(math.ceil((grid.y_top - (ys.min() - pad)) / grid.res))
+            c0 = int(math.floor((xs.min() - pad - grid.x0) / grid.res))
+            c1 = int(math.ceil((xs.max() + pad - grid.x0) / grid.res))
+            r0, c0 = max(r0, 0), max(c0, 0)
+            r1, c1 = min(r1, grid.height), min(c1, grid.width)
+            if r1 > r0 and c1 > c0:
+                window = (r0, c0, r1 - r0, c1 - c0)
+    arr, grid = read_raster(dsm, window=window)
+    return np.ascontiguousarray(arr), grid
 
 
 class _WindowWriter:

@@ -132,10 +132,9 @@ def _grid_bearing_deg(result) -> float:
     """Grid bearing of true north at the station (what turns a true azimuth into a map one)."""
     if result.prediction is not None:
         return float(result.prediction.attrs.get("north_offset_deg", 0.0))
-    from gisvis.horizon.sweep import meridian_convergence
+    from gisvis.geo import meridian_convergence
 
-    return -float(np.asarray(meridian_convergence(result.crs, result.station["x_m"], result.station["y_m"]))
-                  .ravel()[0])
+    return -float(meridian_convergence(result.crs, result.station["x_m"], result.station["y_m"])[0])
 
 
 def _nan_none(v):

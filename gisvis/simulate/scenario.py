@@ -53,7 +53,8 @@ from gisvis.errors import (
 )
 from gisvis.gnss import orbits
 from gisvis.gnss import timesys as ts
-from gisvis.gnss.geometry import crs_to_ecef, ecef_to_geodetic, el_az, klobuchar_m, sagnac_rotate, tropo_m
+from gisvis.geo import crs_to_ecef, ecef_to_geodetic, meridian_convergence
+from gisvis.gnss.geometry import el_az, klobuchar_m, sagnac_rotate, tropo_m
 from gisvis.gnss.readers.nav import NavData, read_nav
 from gisvis.simulate import propagation as P
 from gisvis.simulate.logger import encode_received_sv_time, format_gnss_log
@@ -146,9 +147,9 @@ def _start_gps(start, start_gps_s):
 
 
 def _load_dsm(dsm):
-    from gisvis.horizon.sweep import load_dsm
+    from gisvis.io.raster import read_dsm
 
-    arr, grid = load_dsm(dsm)
+    arr, grid = read_dsm(dsm)
     if grid.crs is None:
         raise CRSError("the DSM has no CRS; the simulator needs one to place the receiver on Earth")
     return arr, grid
@@ -288,8 +289,6 @@ def simulate_session(dsm, truth_xy=None, *, start_gps_s=None, start=DEFAULT_STAR
     vel = np.zeros_like(rx)
     if n_ep > 1 and track is not None:
         vel = np.gradient(rx, t_rel, axis=0)
-    from gisvis.horizon.sweep import meridian_convergence
-
     conv = meridian_convergence(grid.crs, x, y)
 
     svs = np.array(_usable_svs(nav), dtype=object)
