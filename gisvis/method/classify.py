@@ -1,6 +1,8 @@
-"""Satellite classification by signal characteristics, and its combination with a sky mask.
+"""Satellite classification by signal characteristics (layer 5, the method).
 
-The decision chain of the paper (sections 2.2.2, 2.2.3, 2.5, 3.2, Table 1):
+Steps 1 and 2 of the paper's decision chain (sections 2.2.2, 2.2.3, 2.5.4);
+step 3 lives in :mod:`gisvis.method.combine`, and :func:`gisvis.method.run.run_method`
+chains them all:
 
 1. **Signal characteristics** per satellite over a static session
    (:func:`signal_characteristics`): the median elevation angle (EA), the
@@ -10,12 +12,9 @@ The decision chain of the paper (sections 2.2.2, 2.2.3, 2.5, 3.2, Table 1):
    averages of the two standard deviations are taken over the other
    satellites, and a satellite whose Prc std **and** C/N0 std are both >= their
    averages is invisible (reason ``"Prc+C/N0"``).
-3. **Combination with the sky mask** (:func:`combine_with_skymask`, Table 1):
-   predicted visible and signal-visible -> selected (``"common"``); predicted
-   invisible but signal-visible -> *candidate*, selected when the mean Pearson
-   correlation of its Prc series with the common satellites' series is
-   >= ``corr_min`` (0.4); not observed, or signal-invisible -> excluded even if
-   predicted visible.
+3. **Combination with the sky mask** (Table 1 and the candidate correlation,
+   :func:`gisvis.method.combine.combine_with_skymask`), which correlates the
+   Prc series computed here.
 
 Prc (Eq. 4-6)
 -------------
@@ -69,16 +68,8 @@ __all__ = [
     "prc_series",
     "signal_characteristics",
     "classify_signals",
-    "predict_from_skymask",
-    "candidate_correlation",
-    "combine_with_skymask",
-    "final_table",
     "classify_windows",
-    "CONSTELLATION_COLUMNS",
 ]
-
-#: Constellation letter -> column of the paper's Tables 17, 19, 21 (B/Q: paper letters).
-CONSTELLATION_COLUMNS = {"G": "GPS", "R": "GLO", "J": "QZS", "Q": "QZS", "C": "BDS", "B": "BDS", "E": "GAL"}
 
 
 def _const_of(sv):
@@ -234,7 +225,7 @@ def signal_characteristics(obs: pd.DataFrame, *, mask_deg: float = 15.0, drift: 
         Fewest values for a standard deviation.
     return_series : bool, default False
         Also return the :func:`prc_series` table (needed for the candidate
-        correlations of :func:`combine_with_skymask`).
+        correlations of :func:`gisvis.method.combine.combine_with_skymask`).
 
     Returns
     -------
@@ -343,235 +334,6 @@ def classify_signals(chars: pd.DataFrame, *, mask_deg: float | None = None, prc_
     out.attrs.update(chars.attrs)
     out.attrs.update(prc_avg_mps=prc_avg, cn0_avg_dbhz=cn0_avg, mask_deg=float(mask_deg))
     return out
-
-
-# --------------------------------------------------------------------------- sky mask
-
-def predict_from_skymask(obs: pd.DataFrame, skymask, *, interp: str = "linear",
-                         min_fraction: float = 0.5, rule: str = "majority",
-                         correct_north: bool = False) -> pd.DataFrame:
-    """Sky-mask prediction per satellite, in the columns :func:`combine_with_skymask` takes.
-
-    A thin adapter over :func:`gisvis.method.predict.predict_visibility` (the one
-    implementation): one prediction per (epoch, satellite), epochs whose
-    direction or mask is unknown are left out (not counted as invisible), and
-    a satellite without any predicted epoch is ``sky_visible`` NA (class
-    ``"unknown"``; :func:`combine_with_skymask` treats it as not predicted
-    visible, i.e. a candidate).
-
-    Parameters
-    ----------
-    obs : pandas.DataFrame
-        With ``sv, az_deg, el_deg`` per row; ``gps_time_ns`` groups the rows
-        of one epoch (without it every row is its own epoch).
-    skymask : gisvis.skymask.SkyMask
-        Anything with ``is_visible(az_deg, el_deg, interp=) -> (visible, margin_deg)``.
-    interp : {"linear", "nearest", "max"}, default "linear"
-    min_fraction : float, default 0.5
-        ``rule="majority"``: a satellite is predicted visible when at least
-        this fraction of its predicted epochs is above the mask.
-    rule : {"majority", "mean"}, default "majority"
-        See :func:`~gisvis.method.predict.predict_visibility`.
-    correct_north : bool, default False
-        False: ``az_deg`` is already in the mask's north reference (the
-        callers of this function convert it, e.g. with
-        :func:`gisvis.horizon.horizon_azimuth`).  True: ``az_deg`` is a true
-        azimuth, turned into the mask's grid azimuth by the meridian
-        convergence (:func:`~gisvis.method.predict.true_north_grid_bearing_deg`).
-
-    Returns
-    -------
-    pandas.DataFrame
-        ``sv, sky_visible_frac`` (visible fraction of the predicted epochs),
-        ``sky_margin_med_deg`` (median margin ``el - mask``), ``sky_visible``
-        (nullable boolean), ``sky_class`` (``"visible" | "invisible" |
-        "unknown"``), ``n_predicted``; satellites ordered as the paper's tables.
-    """
-    from gisvis.method.predict import predict_visibility
-
-    _wls.require_columns(obs, ["sv", "az_deg", "el_deg"], "predict_from_skymask")
-    if "gps_time_ns" not in obs.columns:
-        obs = obs.assign(gps_time_ns=np.arange(len(obs), dtype=np.int64))
-    _, per_sv = predict_visibility(obs, skymask, interp=interp, rule=rule, min_fraction=min_fraction,
-                                   correct_north=correct_north)
-    cls = per_sv["pred_class"].to_numpy()
-    out = pd.DataFrame({
-        "sv": per_sv["sv"].astype(str).to_numpy(),
-        "sky_visible_frac": per_sv["visible_fraction"].to_numpy(np.float64),
-        "sky_margin_med_deg": per_sv["margin_median_deg"].to_numpy(np.float64),
-        "sky_visible": pd.array(np.where(cls == "unknown", None, cls == "visible"), dtype="boolean"),
-        "sky_class": cls,
-        "n_predicted": per_sv["n_predicted"].to_numpy(np.int64),
-    })
-    out.attrs.update(per_sv.attrs)
-    return _sorted(out)
-
-
-# --------------------------------------------------------------------------- combination
-
-def candidate_correlation(series: pd.DataFrame, candidate: str, common, *, column: str = "prc_raw_mps",
-                          min_overlap: int = 3) -> float:
-    """Mean Pearson correlation of a candidate's Prc series with the common satellites' series.
-
-    Each pair uses the epochs where both series are finite (at least
-    ``min_overlap``, both non-constant); pairs that fail are skipped.  NaN
-    when no pair qualifies.
-    """
-    wide = series.pivot_table(index="gps_time_ns", columns="sv", values=column, aggfunc="mean")
-    return _mean_corr(wide, candidate, list(common), min_overlap)
-
-
-def _mean_corr(wide, cand, common, min_overlap):
-    if cand not in wide.columns:
-        return np.nan
-    a = wide[cand].to_numpy(np.float64)
-    rs = []
-    for s in common:
-        if s == cand or s not in wide.columns:
-            continue
-        b = wide[s].to_numpy(np.float64)
-        m = np.isfinite(a) & np.isfinite(b)
-        if m.sum() < min_overlap:
-            continue
-        x, y = a[m] - a[m].mean(), b[m] - b[m].mean()
-        den = np.sqrt((x * x).sum() * (y * y).sum())
-        if den > 0:
-            rs.append(float((x * y).sum() / den))
-    return float(np.mean(rs)) if rs else np.nan
-
-
-def _predicted_frame(predicted):
-    if isinstance(predicted, pd.DataFrame):
-        _wls.require_columns(predicted, ["sv", "sky_visible"], "combine_with_skymask(predicted)")
-        p = predicted.copy()
-        p["sv"] = p["sv"].astype(str)
-        return p, False
-    if isinstance(predicted, pd.Series) and predicted.dtype == bool:
-        return pd.DataFrame({"sv": predicted.index.astype(str), "sky_visible": predicted.to_numpy()}), False
-    names = [predicted] if isinstance(predicted, str) else list(predicted)
-    return pd.DataFrame({"sv": [str(s) for s in names], "sky_visible": True}), True
-
-
-def combine_with_skymask(classes: pd.DataFrame, predicted, *, corr_min: float = 0.4, prc_series=None,
-                         candidate_corr=None, corr_column: str = "prc_raw_mps",
-                         min_overlap: int = 3) -> pd.DataFrame:
-    """Table 1: combine the sky-mask prediction with the signal classification.
-
-    Parameters
-    ----------
-    classes : pandas.DataFrame
-        :func:`classify_signals` output (the observed satellites).
-    predicted : DataFrame, bool Series or iterable of str
-        Sky-mask prediction: a :func:`predict_from_skymask` table, a bool
-        Series indexed by satellite, or the names of the predicted-visible
-        satellites (every other observed satellite is then predicted
-        invisible).
-    corr_min : float, default 0.4
-        Mean correlation at which a candidate is selected (section 3.2).
-    prc_series : pandas.DataFrame, optional
-        :func:`prc_series` table for the candidate correlations.
-    candidate_corr : dict, optional
-        Precomputed mean correlations ``{sv: r}`` (take precedence).
-    corr_column : str, default "prc_raw_mps"
-        Series column correlated (module docstring).
-    min_overlap : int, default 3
-        Fewest shared epochs per pair.
-
-    Returns
-    -------
-    pandas.DataFrame
-        One row per satellite observed or predicted: ``sv, constellation,
-        observed, sky_visible, sky_visible_frac, sky_margin_med_deg,
-        signal_visible, signal_reason, el_deg, prc_std_mps, cn0_std_dbhz,
-        category`` (``"common" | "candidate" | "signal-invisible" |
-        "not observed"``), ``candidate_corr, final`` (``"selected" |
-        "excluded"``) and ``final_reason``.  ``attrs``: ``n_common``,
-        ``n_candidates``, ``n_selected``, ``corr_min``.
-    """
-    _wls.require_columns(classes, ["sv", "signal_visible", "signal_reason"], "combine_with_skymask")
-    if not -1 <= corr_min <= 1:
-        raise ParameterError(f"corr_min must be in [-1, 1], got {corr_min!r}")
-    pred, names_only = _predicted_frame(predicted)
-    cl = classes.copy()
-    cl["sv"] = cl["sv"].astype(str)
-    keep = [c for c in ("sky_visible_frac", "sky_margin_med_deg") if c in pred.columns]
-    df = cl.merge(pred[["sv", "sky_visible", *keep]], on="sv", how="outer", indicator=True)
-    df["observed"] = df["_merge"].isin(["both", "left_only"])
-    if names_only:
-        df["sky_visible"] = df["sky_visible"].fillna(False)
-    df = df.drop(columns="_merge")
-    for c in ("sky_visible_frac", "sky_margin_med_deg", "el_deg", "prc_std_mps", "cn0_std_dbhz"):
-        if c not in df.columns:
-            df[c] = np.nan
-    if "constellation" not in df.columns:
-        df["constellation"] = _const_of(df["sv"])
-    df["constellation"] = df["constellation"].fillna(pd.Series(_const_of(df["sv"]), index=df.index))
-    sky = df["sky_visible"].astype("boolean")
-    sig = df["signal_visible"].astype("boolean").fillna(False).to_numpy(bool)
-    obs_ = df["observed"].to_numpy(bool)
-    skyv = sky.fillna(False).to_numpy(bool)
-    df["sky_visible"] = skyv  # unknown prediction = not predicted visible (a candidate)
-    cat = np.where(~obs_, "not observed", np.where(~sig, "signal-invisible",
-                                                   np.where(skyv, "common", "candidate")))
-    df["category"] = cat
-    common = df.loc[cat == "common", "sv"].tolist()
-    corr = np.full(len(df), np.nan)
-    wide = None
-    if prc_series is not None:
-        wide = prc_series.pivot_table(index="gps_time_ns", columns="sv", values=corr_column, aggfunc="mean")
-    for i in np.flatnonzero(cat == "candidate"):
-        s = df["sv"].iat[i]
-        if candidate_corr is not None and s in candidate_corr:
-            corr[i] = float(candidate_corr[s])
-        elif wide is not None and common:
-            corr[i] = _mean_corr(wide, s, common, min_overlap)
-    df["candidate_corr"] = corr
-    final = np.where(cat == "common", "selected", "excluded")
-    reason = np.empty(len(df), dtype=object)
-    sr = df["signal_reason"].fillna("").astype(str).to_numpy()
-    for i in range(len(df)):
-        if cat[i] == "not observed":
-            reason[i] = "not observed"
-        elif cat[i] == "signal-invisible":
-            reason[i] = f"signal invisible ({sr[i]})"
-        elif cat[i] == "common":
-            reason[i] = "common"
-        elif not common:
-            reason[i] = "candidate: no common satellites"
-        elif not np.isfinite(corr[i]):
-            reason[i] = "candidate: no correlation"
-        elif corr[i] >= corr_min:
-            final[i] = "selected"
-            reason[i] = f"candidate corr {corr[i]:.2f} >= {corr_min:g}"
-        else:
-            reason[i] = f"candidate corr {corr[i]:.2f} < {corr_min:g}"
-    df["final"] = final
-    df["final_reason"] = reason
-    cols = ["sv", "constellation", "observed", "sky_visible", "sky_visible_frac", "sky_margin_med_deg",
-            "signal_visible", "signal_reason", "el_deg", "prc_std_mps", "cn0_std_dbhz", "category",
-            "candidate_corr", "final", "final_reason"]
-    df["signal_visible"] = df["signal_visible"].astype("boolean").fillna(False).astype(bool)
-    df["signal_reason"] = df["signal_reason"].fillna("not observed")
-    out = _sorted(df[cols])
-    out.attrs.update(n_common=len(common), n_candidates=int((cat == "candidate").sum()),
-                     n_selected=int((final == "selected").sum()), corr_min=float(corr_min))
-    return out
-
-
-def final_table(combined: pd.DataFrame) -> pd.DataFrame:
-    """Selected satellites in the layout of the paper's Tables 17, 19, 21.
-
-    Columns ``GPS, GLO, QZS, BDS, GAL``; each column lists that
-    constellation's selected satellites from the top, padded with ``""``.
-    """
-    sel = _sorted(combined[combined["final"] == "selected"][["sv"]].copy())
-    cols = {k: [] for k in ("GPS", "GLO", "QZS", "BDS", "GAL")}
-    for s in sel["sv"]:
-        col = CONSTELLATION_COLUMNS.get(s[:1])
-        if col:
-            cols[col].append(s)
-    n = max((len(v) for v in cols.values()), default=0)
-    return pd.DataFrame({k: v + [""] * (n - len(v)) for k, v in cols.items()})
 
 
 def classify_windows(obs: pd.DataFrame, window_s: float, *, mask_deg: float = 15.0, rule: str = "both",

@@ -1,6 +1,6 @@
 """Sky-mask visibility prediction: satellite elevation/azimuth per epoch vs a station's horizon.
 
-:func:`predict_visibility` is the one implementation of the paper's "visible
+Layer 5 (the method), paper section 2.4.  :func:`predict_visibility` is the one implementation of the paper's "visible
 satellite by sky mask method" (Tables 6, 10, 14): per epoch, a satellite is
 predicted visible when its elevation is above the mask elevation at its
 azimuth (:meth:`gisvis.skymask.SkyMask.is_visible`, margin ``el - mask``,
@@ -24,18 +24,20 @@ classed ``"visible"`` / ``"invisible"``.
   ``min_fraction`` (0.5; a tie counts as visible) of the predicted epochs are
   visible; ``"mean"`` -- visible when the mean margin over the predicted epochs
   is > 0.  A satellite without any predicted epoch is ``"unknown"``.
+
+:func:`predict_from_skymask` gives the per-satellite table in the columns that
+:func:`gisvis.method.combine.combine_with_skymask` (Table 1) takes.
 """
 
 from __future__ import annotations
-
-import math
 
 import numpy as np
 import pandas as pd
 
 from gisvis.errors import ParameterError
 
-__all__ = ["predict_visibility", "write_visibility", "true_north_grid_bearing_deg", "RULES"]
+__all__ = ["predict_visibility", "predict_from_skymask", "write_visibility", "true_north_grid_bearing_deg",
+           "RULES"]
 
 RULES = ("majority", "mean")
 
@@ -44,18 +46,15 @@ def true_north_grid_bearing_deg(skymask) -> float:
     """Azimuth to add to a true-north azimuth to get the mask's azimuth (degrees).
 
     0 for true-north masks, masks without CRS or with a geographic CRS; else
-    the grid bearing of true north at the observer (meridian convergence).
+    the grid bearing of true north at the observer, minus the meridian
+    convergence (:func:`gisvis.geo.meridian_convergence`).
     """
     if skymask.params.get("north", "grid") == "true" or skymask.crs is None or skymask.crs.is_geographic:
         return 0.0
-    from pyproj import Transformer
+    from gisvis.geo import meridian_convergence
 
     x0, y0 = skymask.observer[:2]
-    to_ll = Transformer.from_crs(skymask.crs, "EPSG:4326", always_xy=True)
-    to_xy = Transformer.from_crs("EPSG:4326", skymask.crs, always_xy=True)
-    lon, lat = to_ll.transform(x0, y0)
-    x1, y1 = to_xy.transform(lon, lat + 1e-4)
-    return math.degrees(math.atan2(x1 - x0, y1 - y0))
+    return -float(meridian_convergence(skymask.crs, [x0], [y0])[0])
 
 
 def _circ_mean_deg(a):
@@ -163,6 +162,68 @@ def predict_visibility(obs_table, skymask, *, interp="linear", rule="majority", 
     per_sv = _summary(d, geo, known, vis, rule, min_fraction, station)
     per_sv.attrs.update(attrs)
     return d, per_sv
+
+
+def predict_from_skymask(obs: pd.DataFrame, skymask, *, interp: str = "linear",
+                         min_fraction: float = 0.5, rule: str = "majority",
+                         correct_north: bool = False) -> pd.DataFrame:
+    """Sky-mask prediction per satellite, in the columns :func:`gisvis.method.combine.combine_with_skymask` takes.
+
+    A thin adapter over :func:`predict_visibility` (the one
+    implementation): one prediction per (epoch, satellite), epochs whose
+    direction or mask is unknown are left out (not counted as invisible), and
+    a satellite without any predicted epoch is ``sky_visible`` NA (class
+    ``"unknown"``; :func:`gisvis.method.combine.combine_with_skymask` treats it as not predicted
+    visible, i.e. a candidate).
+
+    Parameters
+    ----------
+    obs : pandas.DataFrame
+        With ``sv, az_deg, el_deg`` per row; ``gps_time_ns`` groups the rows
+        of one epoch (without it every row is its own epoch).
+    skymask : gisvis.skymask.SkyMask
+        Anything with ``is_visible(az_deg, el_deg, interp=) -> (visible, margin_deg)``.
+    interp : {"linear", "nearest", "max"}, default "linear"
+    min_fraction : float, default 0.5
+        ``rule="majority"``: a satellite is predicted visible when at least
+        this fraction of its predicted epochs is above the mask.
+    rule : {"majority", "mean"}, default "majority"
+        See :func:`predict_visibility`.
+    correct_north : bool, default False
+        False: ``az_deg`` is already in the mask's north reference (the
+        callers of this function convert it, e.g. with
+        :func:`gisvis.horizon.horizon_azimuth`).  True: ``az_deg`` is a true
+        azimuth, turned into the mask's grid azimuth by the meridian
+        convergence (:func:`true_north_grid_bearing_deg`).
+
+    Returns
+    -------
+    pandas.DataFrame
+        ``sv, sky_visible_frac`` (visible fraction of the predicted epochs),
+        ``sky_margin_med_deg`` (median margin ``el - mask``), ``sky_visible``
+        (nullable boolean), ``sky_class`` (``"visible" | "invisible" |
+        "unknown"``), ``n_predicted``; satellites ordered as the paper's tables.
+    """
+    missing = [c for c in ("sv", "az_deg", "el_deg") if c not in obs.columns]
+    if missing:
+        raise ParameterError(f"predict_from_skymask: obs lacks column(s) {missing}")
+    if "gps_time_ns" not in obs.columns:
+        obs = obs.assign(gps_time_ns=np.arange(len(obs), dtype=np.int64))
+    _, per_sv = predict_visibility(obs, skymask, interp=interp, rule=rule, min_fraction=min_fraction,
+                                   correct_north=correct_north)
+    cls = per_sv["pred_class"].to_numpy()
+    out = pd.DataFrame({
+        "sv": per_sv["sv"].astype(str).to_numpy(),
+        "sky_visible_frac": per_sv["visible_fraction"].to_numpy(np.float64),
+        "sky_margin_med_deg": per_sv["margin_median_deg"].to_numpy(np.float64),
+        "sky_visible": pd.array(np.where(cls == "unknown", None, cls == "visible"), dtype="boolean"),
+        "sky_class": cls,
+        "n_predicted": per_sv["n_predicted"].to_numpy(np.int64),
+    })
+    out.attrs.update(per_sv.attrs)
+    from gisvis.method.classify import _sorted
+
+    return _sorted(out)
 
 
 def _summary(d, geo, known, vis, rule, min_fraction, station):

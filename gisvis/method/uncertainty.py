@@ -24,7 +24,7 @@ inner; ``pad_m=0`` samples the region itself.
 Prediction: :func:`predict_with_uncertainty` labels satellites ``visible``
 (above inner), ``blocked`` (below outer) or ``uncertain``.  Uncertain
 satellites are reported as ``sky_visible=False`` with ``sky_uncertain=True``,
-so :func:`gisvis.method.classify.combine_with_skymask` makes the signal-visible
+so :func:`gisvis.method.combine.combine_with_skymask` makes the signal-visible
 ones *candidates* and runs the paper's Prc correlation test on them;
 :func:`combine_with_uncertainty` does that and, by default
 (``blocked="exclude"``), excludes signal-visible satellites that are surely
@@ -33,49 +33,14 @@ blocked instead of testing them.  Each satellite also gets
 the horizon (mean over its epochs) -- its LOS probability for a phone
 anywhere in the region.
 
-Too few satellites (fallback)
------------------------------
-In a deep canyon the inner mask of a 10 m region is almost the zenith, so
-nearly every satellite is ``uncertain``, few or none are *common* (visible
-and signal-visible), and the correlation test -- which needs common
-satellites as its reference -- rejects every candidate: the selection leaves
-fewer satellites than a fix needs.  A selection is *too small* when it has
-fewer than ``min_selected`` satellites (default 4: position + one clock, the
-need with the inter-system biases held, ``solve_wls(isb_m=...)``; pass ``3 +``
-the number of constellations for one clock per constellation) or, when the
-measurement table is given (``geometry=``), when its median GDOP over the
-epochs exceeds ``max_gdop`` (default 10, the end of the "moderate" class of
-the usual DOP scale: four satellites near the zenith are "enough" yet turn
-the metre-level code errors of a phone into tens of metres, and
-:func:`gisvis.gnss.wls.solve_wls` discards fixes above GDOP 50 altogether.
-On the simulated high-rise canyon, 10 seeds, stopping the re-admission at
-GDOP 50 instead of 10 gave 7.2 m instead of about 2.7 m median error, with
-100 m outliers).
-:func:`combine_with_uncertainty` then
-
-1. **re-admits** signal-visible ``uncertain`` candidates that the
-   correlation test excluded, best evidence first, one at a time until the
-   selection is no longer too small.  The evidence, in this order (ties go to the
-   next key; NaN ranks last): ``sky_los_frac`` (the geometry's own LOS
-   probability over the region), the mean correlation ``candidate_corr``
-   with the common satellites (the paper's test, where it could be run),
-   the mean C/N0 ``cn0_mean_dbhz``, then the satellite name;
-2. if even all re-admissible satellites leave it too small, falls back to
-   the paper's **single-mask selection** (``single_predicted=``, the
-   :func:`~gisvis.method.classify.predict_from_skymask` table at the initial
-   position) when that one is not too small;
-3. otherwise keeps the selection with every re-admissible satellite, flagged
-   ``"insufficient"``.
-
-Signal-invisible satellites and surely blocked ones are never re-admitted:
-the fallback relaxes only the step that lacks a reference (the correlation
-test), not the evidence against a satellite.
-
-The table records it: ``readmitted`` (bool), ``readmit_rank`` and
-``final_reason``; ``attrs`` hold ``fallback`` (``"none" | "readmit" |
-"single-mask" | "insufficient"``), ``n_selected_raw``, ``n_readmitted``,
-``readmitted`` (names), ``n_readmissible``, ``min_selected``, ``n_selected``,
-``max_gdop``, ``gdop_raw`` and ``gdop`` (NaN without ``geometry``).
+Too few satellites
+------------------
+In a deep canyon the inner mask of a 10 m region is almost the zenith, so few
+or no satellites are *common* and the correlation test rejects every
+candidate.  :func:`combine_with_uncertainty` then re-admits uncertain-band
+candidates by evidence, else uses the single-mask selection: the rule, its
+order of evidence and the attributes it records are
+:func:`gisvis.method.select.ensure_enough` (module :mod:`gisvis.method.select`).
 ``min_selected=None`` (or 0) keeps the raw rule.
 """
 
@@ -88,12 +53,11 @@ from pathlib import Path
 import numpy as np
 
 from gisvis._validate import finite as _finite
-from gisvis._validate import sat_rows
 from gisvis.errors import CoverageError, ParameterError
 from gisvis.skymask import DEFAULT_GLYPH_SCALE_M, SkyMask
 
 __all__ = ["UncertainSkyMask", "uncertain_skymask", "predict_with_uncertainty",
-           "combine_with_uncertainty", "session_gdop", "region_nodes", "CLASSES", "FALLBACKS"]
+           "combine_with_uncertainty", "region_nodes", "CLASSES"]
 
 CLASSES = ("visible", "blocked", "uncertain")
 LAYERS = ("uskymask_footprint", "uskymask_glyph", "uskymask_region", "uskymask_nodes")
@@ -453,7 +417,7 @@ def predict_with_uncertainty(obs, umask: UncertainSkyMask, *, interp: str = "lin
     Returns
     -------
     pandas.DataFrame
-        The columns of :func:`gisvis.method.classify.predict_from_skymask`
+        The columns of :func:`gisvis.method.predict.predict_from_skymask`
         (``sv, sky_visible_frac, sky_margin_med_deg, sky_visible``; fraction
         and margin against the inner mask) plus ``sky_blocked_frac``,
         ``sky_uncertain`` (bool), ``sky_class`` (``visible|blocked|uncertain``)
@@ -484,22 +448,17 @@ def predict_with_uncertainty(obs, umask: UncertainSkyMask, *, interp: str = "lin
     g["sky_visible"] = vis
     g["sky_uncertain"] = ~vis & ~blk
     g["sky_class"] = np.where(vis, "visible", np.where(blk, "blocked", "uncertain"))
-    try:
-        from gisvis.method.classify import _sorted
-        g = _sorted(g)
-    except ImportError:  # classify not available: keep name order
-        g = g.sort_values("sv").reset_index(drop=True)
+    from gisvis.method.classify import _sorted
+
+    g = _sorted(g)
     return g[["sv", "sky_visible_frac", "sky_margin_med_deg", "sky_visible", "sky_blocked_frac",
               "sky_uncertain", "sky_class", "sky_los_frac"]]
-
-
-FALLBACKS = ("none", "readmit", "single-mask", "insufficient")
 
 
 def combine_with_uncertainty(classes, predicted, *, blocked: str = "exclude",
                              min_selected: int | None = 4, single_predicted=None, geometry=None,
                              max_gdop: float = 10.0, clocks: str = "held", **kwargs):
-    """:func:`gisvis.method.classify.combine_with_skymask` with the uncertain band.
+    """:func:`gisvis.method.combine.combine_with_skymask` with the uncertain band.
 
     Parameters
     ----------
@@ -514,14 +473,14 @@ def combine_with_uncertainty(classes, predicted, *, blocked: str = "exclude",
         satellite.
     min_selected : int or None, default 4
         Fewest satellites the selection must leave; below it the fallback of
-        the module docstring ("Too few satellites") re-admits uncertain-band
+        :func:`gisvis.method.select.ensure_enough` re-admits uncertain-band
         candidates, then uses ``single_predicted``.  4 suits a WLS with the
         inter-system biases held (one clock); give ``3 +`` the number of
         constellations for one clock per constellation.  ``None`` or 0: the
         raw rule, no fallback.
     single_predicted : pandas.DataFrame, optional
         The paper's single-mask prediction at the initial position
-        (:func:`gisvis.method.classify.predict_from_skymask`), the second
+        (:func:`gisvis.method.predict.predict_from_skymask`), the second
         fallback; without it the fallback stops at the re-admission.
     geometry : pandas.DataFrame, optional
         The measurement table (``sv, az_deg, el_deg`` and ``gps_time_ns`` or
@@ -559,29 +518,12 @@ def combine_with_uncertainty(classes, predicted, *, blocked: str = "exclude",
         Bad ``blocked``, ``min_selected``, ``max_gdop``, ``clocks`` or
         ``geometry``.
     """
-    import pandas as pd
+    from gisvis.method.combine import combine_with_skymask
+    from gisvis.method.select import ensure_enough
 
-    from gisvis.method.classify import combine_with_skymask
     if blocked not in ("exclude", "candidate"):
         raise ParameterError(f"blocked must be 'exclude' or 'candidate', got {blocked!r}")
-    if min_selected is None:
-        need = 0
-    elif isinstance(min_selected, (bool, np.bool_)) or not isinstance(min_selected,
-                                                                      (int, np.integer)):
-        raise ParameterError(f"min_selected must be a non-negative integer or None, "
-                             f"got {min_selected!r}")
-    else:
-        need = int(min_selected)
-        if need < 0:
-            raise ParameterError(f"min_selected must be >= 0, got {min_selected!r}")
-    if single_predicted is not None and not isinstance(single_predicted, pd.DataFrame):
-        raise ParameterError("single_predicted must be a predict_from_skymask table (DataFrame)")
-    gmax = _finite("max_gdop", max_gdop, positive=True)
-    if clocks not in ("held", "constellation"):
-        raise ParameterError(f"clocks must be 'held' or 'constellation', got {clocks!r}")
-    geo = None if geometry is None else _geometry_arrays(geometry)
     out = combine_with_skymask(classes, predicted, **kwargs)
-    attrs = dict(out.attrs)
     psv = predicted["sv"].astype(str)
     cls = dict(zip(psv, predicted["sky_class"]))
     frac = (dict(zip(psv, predicted["sky_los_frac"].astype(float)))
@@ -596,160 +538,10 @@ def combine_with_uncertainty(classes, predicted, *, blocked: str = "exclude",
     cn0 = (dict(zip(classes["sv"].astype(str), _num(classes["cn0_mean_dbhz"])))
            if "cn0_mean_dbhz" in classes.columns else {})
     out["cn0_mean_dbhz"] = [cn0.get(s, np.nan) for s in sv]
-    out["readmitted"] = False
-    out["readmit_rank"] = np.nan
-    n_raw = int((out["final"] == "selected").sum())
-
-    def gdop_of(table):
-        if geo is None:
-            return np.nan
-        return _gdop_median(geo, table.loc[table["final"] == "selected", "sv"].astype(str),
-                            clocks)
-
-    def short(table):
-        n = int((table["final"] == "selected").sum())
-        return need > 0 and (n < need or (geo is not None and not gdop_of(table) <= gmax))
-
-    attrs.update(n_selected_raw=n_raw, min_selected=need, fallback="none", n_readmitted=0,
-                 readmitted=[], n_readmissible=0, max_gdop=gmax, gdop_raw=gdop_of(out))
-    if short(out):
-        out, attrs = _fallback(out, attrs, classes, need, single_predicted, kwargs, short)
-    attrs["n_selected"] = int((out["final"] == "selected").sum())
-    attrs["gdop"] = gdop_of(out)
-    out.attrs.update(attrs)
-    return out
-
-
-def _geometry_arrays(geometry):
-    """(epoch codes, sv names, unit vectors ENU) of one row per epoch and satellite."""
-    import pandas as pd
-    if not isinstance(geometry, pd.DataFrame):
-        raise ParameterError("geometry must be the measurement table (a DataFrame)")
-    key = "gps_time_ns" if "gps_time_ns" in geometry.columns else "epoch"
-    t = sat_rows(geometry, key, "geometry")
-    t = t[np.isfinite(t["az_deg"].to_numpy(float)) & np.isfinite(t["el_deg"].to_numpy(float))]
-    a, e = np.radians(t["az_deg"].to_numpy(float)), np.radians(t["el_deg"].to_numpy(float))
-    u = np.column_stack([np.cos(e) * np.sin(a), np.cos(e) * np.cos(a), np.sin(e)])
-    ep = pd.factorize(t[key])[0]
-    return ep, t["sv"].to_numpy(object), u
-
-
-def session_gdop(geometry, sats, *, clocks: str = "held") -> float:
-    """Median over epochs of the GDOP of the satellites ``sats``.
-
-    Parameters
-    ----------
-    geometry : pandas.DataFrame
-        ``sv, az_deg, el_deg`` and ``gps_time_ns`` (or ``epoch``) per row.
-    sats : iterable of str
-    clocks : {"held", "constellation"}
-        One clock unknown, or one per constellation (first letter of the
-        name) present in the epoch.
-
-    Returns
-    -------
-    float
-        ``median_t sqrt(trace((G^T G)^-1))``; an epoch with fewer satellites
-        than unknowns, or a singular geometry, counts as infinite.
-    """
-    if clocks not in ("held", "constellation"):
-        raise ParameterError(f"clocks must be 'held' or 'constellation', got {clocks!r}")
-    return _gdop_median(_geometry_arrays(geometry), sats, clocks)
-
-
-def _gdop_median(geo, sats, clocks):
-    ep, sv, u = geo
-    sats = set(map(str, sats))
-    use = np.array([s in sats for s in sv], bool)
-    n_ep = int(ep.max()) + 1 if ep.size else 0
-    if n_ep == 0:
-        return np.inf
-    out = np.full(n_ep, np.inf)
-    for k in range(n_ep):
-        m = use & (ep == k)
-        if not m.any():
-            continue
-        if clocks == "held":
-            C = np.ones((int(m.sum()), 1))
-        else:
-            con = np.array([s[:1] for s in sv[m]])
-            C = (con[:, None] == np.unique(con)[None, :]).astype(float)
-        G = np.hstack([-u[m], C])
-        if G.shape[0] < G.shape[1]:
-            continue
-        try:
-            Q = np.linalg.inv(G.T @ G)
-        except np.linalg.LinAlgError:
-            continue
-        tr = float(np.trace(Q))
-        if np.isfinite(tr) and tr > 0:
-            out[k] = math.sqrt(tr)
-    return float(np.median(out))
-
-
-def _readmit_order(out, pool):
-    """Pool indices, best evidence first (module docstring): LOS fraction, corr, C/N0, name."""
-    def key(col):
-        v = _num(out[col])[pool] if col in out.columns else np.full(len(pool), np.nan)
-        return np.where(np.isfinite(v), -v, np.inf)  # descending, NaN last
-    keys = [out["sv"].astype(str).to_numpy()[pool], key("cn0_mean_dbhz"),
-            key("candidate_corr"), key("sky_los_frac")]
-    return pool[np.lexsort(keys)]
+    return ensure_enough(out, classes, min_selected=min_selected, single_predicted=single_predicted,
+                         geometry=geometry, max_gdop=max_gdop, clocks=clocks, **kwargs)
 
 
 def _num(s):
     import pandas as pd
     return pd.to_numeric(s, errors="coerce").to_numpy(np.float64)
-
-
-def _fmt(v, spec):
-    return "nan" if not np.isfinite(v) else format(v, spec)
-
-
-def _fallback(out, attrs, classes, need, single_predicted, kwargs, short):
-    from gisvis.method.classify import combine_with_skymask
-    n_raw = attrs["n_selected_raw"]
-    why = (f"{n_raw} selected < min_selected {need}" if n_raw < need else
-           f"GDOP {attrs['gdop_raw']:.0f} > max_gdop {attrs['max_gdop']:g}")
-    pool = np.flatnonzero(((out["category"] == "candidate") & (out["sky_class"] == "uncertain")
-                           & (out["final"] == "excluded")).to_numpy())
-    order = _readmit_order(out, pool)
-    names = []
-    for rank, i in enumerate(order, start=1):
-        out.iat[i, out.columns.get_loc("readmit_rank")] = float(rank)
-    for i in order:
-        if not short(out):
-            break
-        r = out.iloc[i]
-        out.iat[i, out.columns.get_loc("final")] = "selected"
-        out.iat[i, out.columns.get_loc("readmitted")] = True
-        out.iat[i, out.columns.get_loc("final_reason")] = (
-            f"re-admitted (rank {int(r['readmit_rank'])}: LOS fraction "
-            f"{_fmt(float(r['sky_los_frac']), '.2f')}, "
-            f"corr {_fmt(float(r['candidate_corr']), '.2f')}, "
-            f"C/N0 {_fmt(float(r.get('cn0_mean_dbhz', np.nan)), '.1f')} dB-Hz): "
-            f"raw selection too small ({why}); was '{r['final_reason']}'")
-        names.append(str(r["sv"]))
-    attrs.update(n_readmitted=len(names), readmitted=names, n_readmissible=len(order))
-    if not short(out):
-        attrs["fallback"] = "readmit"
-        return out, attrs
-    if single_predicted is not None:
-        single = combine_with_skymask(classes, single_predicted, **kwargs)
-        if not short(single):
-            single = single.copy()
-            key = out.set_index(out["sv"].astype(str))
-            sv = single["sv"].astype(str)
-            for c in ("sky_class", "sky_los_frac", "cn0_mean_dbhz"):
-                single[c] = key[c].reindex(sv).to_numpy()
-            single["readmitted"] = False
-            single["readmit_rank"] = np.nan
-            single["final_reason"] = [
-                f"single-mask fallback: {r} (uncertainty selection too small ({why}), "
-                f"also with all {len(names)} re-admissible)" for r in single["final_reason"]]
-            attrs.update({k: v for k, v in single.attrs.items()
-                          if k in ("n_common", "n_candidates")})
-            attrs.update(fallback="single-mask", n_readmitted=0, readmitted=[])
-            return single, attrs
-    attrs["fallback"] = "insufficient"
-    return out, attrs

@@ -63,14 +63,15 @@ and the map layers:
 7. **Accuracy** against ``truth`` (optional): session means, per-epoch
    horizontal errors and :func:`gisvis.gnss.accuracy.accuracy_report`
    (ΔX, ΔY, ΔD, ΔH, Eq. 7 rate of improvement) in the report CRS: the DSM's
-   projected CRS, or ``crs=`` when given, else (no DSM) the WGS 84 / UTM
+   projected CRS, or ``output_crs=`` (``crs=`` of :func:`run_position_table`)
+   when given, else (no DSM) the WGS 84 / UTM
    zone of the initial position.
 
 :func:`run_position_table` runs steps 2-7 on a measurement table that
 already holds the satellite states (e.g. Google's GSDC ``device_gnss.csv``
 states); :func:`run_position` uses it.  Outputs (``output=``) are written by
-:mod:`gisvis.pipelines.position_layers`.  :func:`position_batch` loops over many sessions,
-resumably.
+:mod:`gisvis.pipelines.position_layers`.  Many sessions at once are
+:func:`gisvis.batch.positions.position_batch` (layer 9).
 """
 
 from __future__ import annotations
@@ -84,10 +85,10 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from gisvis.errors import (CoverageError, CRSError, GisvisError, GisvisWarning,
-                           InsufficientSatellitesError, ParameterError)
+from gisvis.errors import (CoverageError, CRSError, GisvisWarning, InsufficientSatellitesError,
+                           ParameterError)
 
-__all__ = ["PositionResult", "run_position", "run_position_table", "position_batch", "SOLUTIONS",
+__all__ = ["PositionResult", "run_position", "run_position_table", "SOLUTIONS",
            "STAGES", "report_crs"]
 
 #: Solution names (the paper's "WLS" and "SM technique").
@@ -96,7 +97,6 @@ SOLUTIONS = ("wls_all", "selected")
 STAGES = ("observables", "wls_all", "classify", "initial", "skymask", "selected", "accuracy", "write")
 _TABLE_STAGES = STAGES[1:7]
 _INITIAL = ("fix", "wls")
-_SELECTED_CLOCKS = ("held-isb", "constellation")
 
 
 @dataclass
@@ -236,6 +236,14 @@ class _Stages:
             if self.bar is not None:
                 self.bar.update(1)
 
+    def add(self, timings, cpu_timings, names):
+        """Record stages timed elsewhere (by :func:`gisvis.method.run.run_method`); 0 s if not run."""
+        for name in names:
+            self.t[name] = self.t.get(name, 0.0) + timings.get(name, 0.0)
+            self.cpu[name] = self.cpu.get(name, 0.0) + cpu_timings.get(name, 0.0)
+            if self.bar is not None:
+                self.bar.update(1)
+
     def close(self):
         if self.bar is not None:
             self.bar.close()
@@ -283,7 +291,9 @@ def _usable_rows(obs):
 
 
 def _check_selected_clocks(v):
-    if v not in _SELECTED_CLOCKS:
+    from gisvis.method.select import SELECTED_CLOCKS
+
+    if v not in SELECTED_CLOCKS:
         raise ParameterError(f"selected_clocks must be 'held-isb' or 'constellation', got {v!r}")
 
 
@@ -446,8 +456,9 @@ def run_position_table(obs_table, *, dsm=None, initial="fix", initial_crs=None, 
     CRSError
         A non-projected report CRS.
     """
-    from gisvis.method import classify as CL
     from gisvis.gnss import wls as W
+    from gisvis.method.combine import final_table
+    from gisvis.method.run import run_method
     from gisvis.gnss.accuracy import accuracy_report, fix_errors, truth_point
 
     if not isinstance(obs_table, pd.DataFrame):
@@ -505,20 +516,6 @@ def run_position_table(obs_table, *, dsm=None, initial="fix", initial_crs=None, 
 
         f_all, vel = st.run("wls_all", wls_all)
         m_all = W.session_mean(f_all)
-        isb = None
-        if clocks != "single":
-            try:
-                isb = W.estimate_isb(f_all)
-            except InsufficientSatellitesError:  # no converged epoch: nothing to hold
-                isb = None
-
-        # 3. signal characteristics + classification
-        def classify():
-            chars, ser = CL.signal_characteristics(obs, mask_deg=mask_deg, drift=drift, receiver=f_all,
-                                                   return_series=True)
-            return CL.classify_signals(chars), ser
-
-        classes, series = st.run("classify", classify)
 
         # report CRS (needs the DSM grid or the position)
         dsm_crs = None
@@ -555,7 +552,6 @@ def run_position_table(obs_table, *, dsm=None, initial="fix", initial_crs=None, 
                 return {"source": f"wls mean (n={m_all['n_epochs']})", "x_m": x, "y_m": y,
                         "h_m": m_all["h_m"], "lat_deg": m_all["lat_deg"], "lon_deg": m_all["lon_deg"]}
             from gisvis.grid import to_crs
-            from pyproj import Transformer
 
             icrs = to_crs(initial_crs) if initial_crs is not None else dsm_crs
             if icrs is None:
@@ -566,77 +562,37 @@ def run_position_table(obs_table, *, dsm=None, initial="fix", initial_crs=None, 
                     "lon_deg": float(lon)}
 
         ini = st.run("initial", initial_position)
+        # A given point takes its height from the DSM (the sky-mask observer), so run_method
+        # derives its ECEF from the mask; the others carry their own height.
+        ecef = None if ini["source"] == "given" and dsm is not None else \
+            _to_ecef_from_map(ini["x_m"], ini["y_m"], ini["h_m"], rcrs)
 
-        # 5. sky mask, prediction, Table 1
-        mask = pred = pred_sv = combined = umask = None
-
-        def skymask():
-            from gisvis.method.predict import predict_visibility
-            from gisvis.horizon.sweep import compute_horizon
-
-            try:
-                m = compute_horizon(dsm, ini["x_m"], ini["y_m"], observer_height_m=observer_height_m,
-                                    step_deg=step_deg, max_distance_m=max_distance_m, mode=mode,
-                                    station_id=station_id)
-            except CoverageError as exc:
-                raise type(exc)(f"initial position ({ini['source']}) at x={ini['x_m']:.2f}, "
-                                f"y={ini['y_m']:.2f} cannot carry a sky mask: {exc}") from None
-            pe, ps = predict_visibility(obs, m)
-            predicted = pd.DataFrame({"sv": ps["sv"].astype(str),
-                                      "sky_visible": (ps["pred_class"] == "visible").to_numpy(bool),
-                                      "sky_visible_frac": ps["visible_fraction"].to_numpy(float),
-                                      "sky_margin_med_deg": ps["margin_median_deg"].to_numpy(float)})
-            if uncertainty_radius_m is None:
-                comb = CL.combine_with_skymask(classes, predicted, corr_min=corr_min, prc_series=series)
-                return m, pe, ps, comb, None
-            from gisvis.method.uncertainty import (combine_with_uncertainty, predict_with_uncertainty,
-                                            uncertain_skymask)
-
-            um = uncertain_skymask(dsm, ini["x_m"], ini["y_m"], radius_m=float(uncertainty_radius_m),
-                                   observer_height_m=observer_height_m, step_deg=step_deg,
-                                   max_distance_m=max_distance_m, station_id=station_id)
-            comb = combine_with_uncertainty(
-                classes, predict_with_uncertainty(obs, um), corr_min=corr_min, prc_series=series,
-                min_selected=4, single_predicted=predicted, geometry=obs,
-                clocks="held" if selected_clocks == "held-isb" else "constellation")
-            return m, pe, ps, comb, um
-
-        if dsm is not None:
-            mask, pred, pred_sv, combined, umask = st.run("skymask", skymask)
+        # 3, 5, 6. the method: classification, sky mask + Table 1, selected WLS
+        try:
+            meth = run_method(obs, dsm=dsm, initial_xy=(ini["x_m"], ini["y_m"]), initial_ecef=ecef,
+                              fixes_all=f_all, mask_deg=mask_deg, corr_min=corr_min, drift=drift,
+                              weights=weights, clocks=clocks, selected_clocks=selected_clocks,
+                              observer_height_m=observer_height_m, step_deg=step_deg,
+                              max_distance_m=max_distance_m, mode=mode,
+                              uncertainty_radius_m=uncertainty_radius_m, station_id=station_id)
+        except CoverageError as exc:
+            raise type(exc)(f"initial position ({ini['source']}) at x={ini['x_m']:.2f}, "
+                            f"y={ini['y_m']:.2f} cannot carry a sky mask: {exc}") from None
+        st.add(meth.timings, meth.cpu_timings, ("classify", "skymask", "selected"))
+        classes, series, isb = meth.classes, meth.prc, meth.isb_m
+        mask, pred, pred_sv, combined, umask = (meth.skymask, meth.prediction, meth.prediction_sv,
+                                                meth.combined, meth.uncertain_skymask)
+        if mask is not None:
             # The station: the sky-mask observer (its height from the DSM + eye height).
             station = {"station_id": station_id, "x_m": float(mask.observer[0]),
                        "y_m": float(mask.observer[1]), "z_m": float(mask.observer[2])}
             if ini["source"] == "given":
                 ini["h_m"] = float(mask.observer[2])  # DSM heights taken as ellipsoidal
         else:
-            st.t["skymask"] = 0.0
             station = {"station_id": station_id, "x_m": ini["x_m"], "y_m": ini["y_m"], "z_m": ini["h_m"]}
         ecef = _to_ecef_from_map(ini["x_m"], ini["y_m"], ini["h_m"], rcrs)
         ini.update(x_ecef_m=float(ecef[0]), y_ecef_m=float(ecef[1]), z_ecef_m=float(ecef[2]))
-
-        # 6. selected WLS
-        def selected():
-            if combined is None:
-                return None
-            sel = combined.loc[combined["final"] == "selected", "sv"].astype(str).tolist()
-            kw = {}
-            if selected_clocks == "held-isb" and clocks != "single":
-                if isb is None:
-                    warnings.warn("no inter-system bias could be estimated from wls_all; 'selected' "
-                                  "is left out", GisvisWarning, stacklevel=3)
-                    return None
-                kw["isb_m"] = dict(isb)
-            try:
-                f = W.solve_wls(obs, weights=weights, clocks=clocks, sats=sel, initial_ecef=ecef,
-                                reference_ecef=ecef, **kw)
-                W.session_mean(f)  # raises when every solved epoch is flagged
-                return f
-            except InsufficientSatellitesError as exc:
-                warnings.warn(f"the {len(sel)} selected satellite(s) give no fix ({exc}); "
-                              "'selected' is left out", GisvisWarning, stacklevel=3)
-                return None
-
-        f_sel = st.run("selected", selected)
+        f_sel = meth.fixes_selected
 
         # 7. means, errors, accuracy
         def accuracy():
@@ -669,9 +625,9 @@ def run_position_table(obs_table, *, dsm=None, initial="fix", initial_crs=None, 
 
     sv_tab = _sv_table(classes, combined, pred_sv)
     if combined is not None:
-        ftab = CL.final_table(combined)
+        ftab = final_table(combined)
     else:
-        ftab = CL.final_table(pd.DataFrame({"sv": classes["sv"], "final": np.where(
+        ftab = final_table(pd.DataFrame({"sv": classes["sv"], "final": np.where(
             classes["signal_visible"].to_numpy(bool), "selected", "excluded")}))
     counts = {"n_epochs": n_epochs}
     for k, f in fixes.items():
@@ -718,7 +674,7 @@ def run_position(log, *, nav=None, sp3=None, clk=None, dsm=None, initial="fix", 
                  truth_crs=None, mask_deg: float = 15.0, corr_min: float = 0.4, observer_height_m: float = 1.5,
                  step_deg: float = 1.0, max_distance_m: float = 300.0, mode: str = "sector",
                  weights: str = "sigma", drift: str = "median", output=None, overwrite: bool = False,
-                 quiet: bool = False, crs=None, clocks: str = "constellation",
+                 quiet: bool = False, output_crs=None, clocks: str = "constellation",
                  station_id: str | None = None, track_step_s: float | None = 10.0,
                  selected_clocks: str = "held-isb", uncertainty_radius_m: float | None = None) -> PositionResult:
     """Position a static phone session: all-satellite WLS and the shadow-matching selection.
@@ -756,8 +712,10 @@ def run_position(log, *, nav=None, sp3=None, clk=None, dsm=None, initial="fix", 
     overwrite : bool, default False
     quiet : bool, default False
         No progress bar.
-    crs : CRS-like, optional
-        Report CRS override (module docstring).
+    output_crs : CRS-like, optional
+        CRS of the report and the map layers (default the DSM's, else the
+        UTM zone; module docstring).  Not ``crs``: elsewhere that names the
+        CRS of an input.
     clocks : {"constellation", "signal", "single"}, default "constellation"
     selected_clocks : {"held-isb", "constellation"}, default "held-isb"
         Clock model of the selected solution: inter-system biases from the
@@ -818,7 +776,7 @@ def run_position(log, *, nav=None, sp3=None, clk=None, dsm=None, initial="fix", 
                   (None if dsm is None else "<array>"), "receiver_source": obs.receiver_source,
                   "ephemeris_summary": obs.ephemeris_summary()}
         return run_position_table(obs.table, dsm=dsm, initial=init, initial_crs=initial_crs, phone_fix=phone_fix,
-                                  truth=truth, truth_crs=truth_crs, crs=crs, mask_deg=mask_deg,
+                                  truth=truth, truth_crs=truth_crs, crs=output_crs, mask_deg=mask_deg,
                                   corr_min=corr_min, observer_height_m=observer_height_m, step_deg=step_deg,
                                   max_distance_m=max_distance_m, mode=mode, weights=weights, drift=drift,
                                   clocks=clocks, station_id=station_id, output=output, overwrite=overwrite,
@@ -828,99 +786,3 @@ def run_position(log, *, nav=None, sp3=None, clk=None, dsm=None, initial="fix", 
                                   _inputs=inputs)
     finally:
         st.close()
-
-
-# --------------------------------------------------------------------------- batch
-
-def _complete(json_path: Path) -> bool:
-    """A summary written by a finished run (the last, atomic write of a session)."""
-    import json
-
-    try:
-        rec = json.loads(json_path.read_text())
-    except (OSError, ValueError):
-        return False
-    if rec.get("format") != "gisvis-position":
-        return False
-    outs = rec.get("outputs", {})
-    return all((json_path.parent / outs[k]).is_file() for k in ("gpkg", "geojson") if k in outs)
-
-
-def position_batch(sessions, out_dir, *, nav=None, dsm=None, overwrite: bool = False, quiet: bool = True,
-                   errors: str = "continue", **kwargs) -> pd.DataFrame:
-    """Run :func:`run_position` over many sessions, in process, resumably.
-
-    Parameters
-    ----------
-    sessions : path-like or iterable of dict
-        A folder of session folders (each with ``gnss_log.txt[.gz]``,
-        ``nav.rnx[.gz]`` and optionally the simulator's ``truth.csv`` +
-        ``session.json``: the truth is the mean of its ``x_m, y_m, h_m`` in
-        the session's CRS); a CSV with columns ``log`` and optionally
-        ``session_id, nav, sp3, clk, dsm, initial, initial_crs, truth_x,
-        truth_y, truth_z, truth_crs`` (relative paths from the CSV's folder);
-        or a list of such dicts.
-    out_dir : path-like
-        Receives ``<session_id>.gpkg/.geojson/.json``; created if missing.
-    nav, dsm : optional
-        Defaults for sessions that do not name their own.
-    overwrite : bool, default False
-        Recompute sessions that are complete.  Without it a complete session
-        (its ``.json`` exists and names existing outputs) is skipped; an
-        incomplete one (no ``.json``) is recomputed, replacing stray outputs.
-    quiet : bool, default True
-        No progress bar over the sessions.
-    errors : {"continue", "raise"}, default "continue"
-        A failing session (gisvis error) is recorded and the loop goes on,
-        or the error propagates.
-    **kwargs
-        Passed to :func:`run_position`.
-
-    Returns
-    -------
-    pandas.DataFrame
-        One row per session: ``session_id, status`` (``"done" | "skipped" |
-        "failed"``), ``output, error, seconds``.
-    """
-    if errors not in ("continue", "raise"):
-        raise ParameterError(f"errors must be 'continue' or 'raise', got {errors!r}")
-    from gisvis.batch.sessions import read_sessions
-
-    recs = read_sessions(sessions)
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    rows = []
-    it = recs
-    if not quiet:
-        from tqdm.auto import tqdm
-
-        it = tqdm(recs, desc="sessions", unit="session")
-    for r in it:
-        sid = r["session_id"]
-        gpkg = out / f"{sid}.gpkg"
-        js = gpkg.with_suffix(".json")
-        if not overwrite and _complete(js):
-            rows.append({"session_id": sid, "status": "skipped", "output": str(gpkg), "error": "", "seconds": 0.0})
-            continue
-        t0 = time.perf_counter()
-        kw = dict(kwargs)
-        if r["truth"] is not None:
-            kw.setdefault("truth", r["truth"])
-            if r["truth_crs"]:
-                kw.setdefault("truth_crs", r["truth_crs"])
-        if r["initial"]:
-            ini = r["initial"]
-            kw.setdefault("initial", ini if ini in _INITIAL else [float(v) for v in ini.split(",")])
-        if r["initial_crs"]:
-            kw.setdefault("initial_crs", r["initial_crs"])
-        try:
-            run_position(r["log"], nav=r["nav"] or nav, sp3=r["sp3"], clk=r["clk"],
-                         dsm=r["dsm"] or dsm, output=gpkg, overwrite=True, quiet=True, station_id=sid, **kw)
-            rows.append({"session_id": sid, "status": "done", "output": str(gpkg), "error": "",
-                         "seconds": time.perf_counter() - t0})
-        except GisvisError as exc:
-            if errors == "raise":
-                raise
-            rows.append({"session_id": sid, "status": "failed", "output": "", "error": str(exc),
-                         "seconds": time.perf_counter() - t0})
-    return pd.DataFrame(rows, columns=["session_id", "status", "output", "error", "seconds"])

@@ -10,8 +10,9 @@ import pandas as pd
 import pytest
 
 from gisvis.errors import ParameterError
-from gisvis.method.classify import (candidate_correlation, classify_signals, classify_windows, combine_with_skymask,
-                                  final_table, predict_from_skymask, prc_series, signal_characteristics)
+from gisvis.method.classify import classify_signals, classify_windows, prc_series, signal_characteristics
+from gisvis.method.combine import candidate_correlation, combine_with_skymask, final_table
+from gisvis.method.predict import predict_from_skymask
 from gisvis.skymask import SkyMask
 
 from gnss_synth import make_session

@@ -11,7 +11,8 @@ import pandas as pd
 import pytest
 
 from gisvis.gnss.accuracy import rate_of_improvement
-from gisvis.method.classify import classify_signals, combine_with_skymask, final_table
+from gisvis.method.classify import classify_signals
+from gisvis.method.combine import combine_with_skymask, final_table
 
 import paper_tables as P
 

@@ -240,7 +240,7 @@ def _sky(az_el):
 
 
 def test_session_gdop_analytic():
-    from gisvis.method.uncertainty import session_gdop
+    from gisvis.method.select import session_gdop
     # Zenith + three on the horizon 120 deg apart, one clock: G^T G =
     # diag(1.5, 1.5) (+) [[1, -1], [-1, 4]], trace of the inverse 4/3 + 5/3 = 3.
     g = pd.DataFrame({"epoch": [0] * 4 + [1] * 3, "sv": ["G01", "G02", "G03", "G04"] * 1
@@ -260,7 +260,7 @@ def test_session_gdop_analytic():
 
 def test_fallback_on_bad_geometry_readmits_until_gdop_ok():
     pytest.importorskip("gisvis.method.classify")
-    from gisvis.method.uncertainty import session_gdop
+    from gisvis.method.select import session_gdop
     # Four common satellites within 2 deg of the zenith: enough in number, hopeless
     # in geometry.  Candidates low in the sky, ranked by LOS fraction C1 > C2 > C3.
     common = [(0, 88), (90, 88.5), (180, 88), (270, 88.5)]

@@ -122,7 +122,7 @@ def test_zero_noise_los_only_session_has_zero_error(ideal_session):
     s, p = ideal_session
     t = s.truth
     r = run_position(p["log"], nav=p["nav"], truth=(t["x_m"].mean(), t["y_m"].mean(), t["h_m"].mean()),
-                     truth_crs=CRS, crs=CRS, quiet=True)
+                     truth_crs=CRS, output_crs=CRS, quiet=True)
     e = r.errors["wls_all"]
     assert np.abs(e["dd_m"]).max() < 0.01 and np.abs(e["dh_m"]).max() < 0.01  # measured ~1e-4 m
     assert r.fixes["selected"] is None  # no DSM: no shadow-matching selection
@@ -264,7 +264,7 @@ def test_gzip_log_read_directly_and_initial_is_the_fix_mean(sample_dir, monkeypa
 
     monkeypatch.setattr(logger, "read_log", no_read_log)
     d = sample_dir / "sessions" / "tall_buildings"
-    r = run_position(d / "gnss_log.txt.gz", nav=d / "nav.rnx.gz", crs=CRS, quiet=True)
+    r = run_position(d / "gnss_log.txt.gz", nav=d / "nav.rnx.gz", output_crs=CRS, quiet=True)
     # independent: the log's GPS Fix lines, parsed by hand, averaged in ECEF with pyproj
     rows = [ln.split(",") for ln in gzip.open(d / "gnss_log.txt.gz", "rt") if ln.startswith("Fix,")]
     head = next(ln[2:].strip().split(",") for ln in gzip.open(d / "gnss_log.txt.gz", "rt")
