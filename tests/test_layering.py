@@ -243,3 +243,35 @@ def test_no_import_cycle_between_modules():
         edges = [f"    {m} -> {t}" for m in component for t in sorted(graph[m] & members)]
         lines.append(" <-> ".join(component) + "\n" + "\n".join(edges))
     assert not cycles, "import cycles:\n" + "\n".join(lines)
+
+
+def _packages():
+    return sorted(m for m, p in MODULES.items() if p.name == "__init__.py")
+
+
+def test_every_public_name_of_a_package_resolves():
+    # The package __init__s load their names lazily (gisvis._lazy.attach): a name whose
+    # module moved or lost it would only fail when a user reaches for it.
+    import importlib
+
+    missing = []
+    for package in _packages():
+        mod = importlib.import_module(package)
+        for name in getattr(mod, "__all__", ()):
+            try:
+                getattr(mod, name)
+            except (AttributeError, ImportError) as exc:
+                missing.append(f"{package}.{name}: {exc}")
+    assert not missing, "public names that do not resolve:\n" + "\n".join(missing)
+
+
+def test_import_gisvis_imports_no_subpackage():
+    # `import gisvis` stays cheap: a fresh interpreter has no gisvis submodule loaded
+    import subprocess
+    import sys
+
+    code = ("import sys, gisvis; "
+            "print(sorted(m for m in sys.modules if m.startswith('gisvis.')))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True, cwd=ROOT).stdout.strip()
+    assert out == "[]"

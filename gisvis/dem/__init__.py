@@ -1,11 +1,21 @@
-"""DEM stage: point cloud -> Delaunay TIN -> DEM/DSM raster (paper section 2.4).
+"""DEM engine (layer 4): point cloud -> Delaunay TIN -> DEM/DSM raster (paper section 2.4).
+
+* :mod:`gisvis.dem.tin` -- :class:`TIN`, :func:`build_tin` (Triangle on a local origin),
+  :func:`dedup_points`.
+* :mod:`gisvis.dem.build` -- :func:`build_dem` (file -> GeoTIFF/COG, tiled with buffers),
+  :func:`points_to_dem`, :func:`tin_to_raster`.
+
+It reads clouds through :mod:`gisvis.pointcloud` and writes through :mod:`gisvis.io`; the
+streamed city-size build is :func:`gisvis.batch.build_dem_streamed`.  Names load on first use.
 
 >>> from gisvis.dem import build_dem
 >>> build_dem("tile.laz", "dsm.tif", res_m=0.5, crs="EPSG:28992", max_edge_m=5)  # doctest: +SKIP
 """
 
-from gisvis.dem.build import AUTO_TILE_POINTS, METHODS, build_dem, points_to_dem, tin_to_raster
-from gisvis.dem.tin import DEDUP_METHODS, TIN, build_tin, dedup_points
+from gisvis._lazy import attach
 
-__all__ = ["TIN", "build_tin", "dedup_points", "tin_to_raster", "points_to_dem", "build_dem",
-           "METHODS", "DEDUP_METHODS", "AUTO_TILE_POINTS"]
+__getattr__, __dir__, __all__ = attach(__name__, {
+    "TIN": "tin", "build_tin": "tin", "dedup_points": "tin", "DEDUP_METHODS": "tin",
+    "tin_to_raster": "build", "points_to_dem": "build", "build_dem": "build",
+    "METHODS": "build", "AUTO_TILE_POINTS": "build",
+}, submodules=("tin", "build"))

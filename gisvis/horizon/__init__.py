@@ -1,38 +1,24 @@
-"""Horizon engine: exact per-station sky masks from a DSM (paper section 2.4).
+"""Horizon engine (layer 4): exact per-station sky masks from a DSM (paper section 2.4).
 
-Public functions live in :mod:`.sweep` (single stations and batches) and
-:mod:`.candidates` (dense candidate grids around a position).
+* :mod:`gisvis.horizon.sweep` -- one station (:func:`compute_horizon`), many stations in
+  process (:func:`compute_horizons`, :func:`horizon_arrays`), :class:`HorizonEngine` (a
+  DSM prepared once for many calls); ray and sector modes, edge policies, true north.
+* :mod:`gisvis.horizon.candidates` -- the horizons of every node of a candidate grid
+  around a position (:func:`horizon_grid`, :func:`candidate_horizons`), shared by the
+  shadow matcher and the uncertainty-aware masks.
+
+Results are :class:`gisvis.skymask.SkyMask` objects; many-station jobs with executors and
+checkpoints are :func:`gisvis.batch.horizon_batch`.  Names load on first use, so
+``import gisvis.horizon`` compiles no kernel.
 """
 
-from gisvis.horizon.candidates import HorizonGrid, candidate_horizons, horizon_azimuth, horizon_grid
-from gisvis.horizon.sweep import (
-    EDGE_POLICIES,
-    HorizonEngine,
-    MODES,
-    NORTHS,
-    azimuths,
-    compute_horizon,
-    compute_horizons,
-    horizon_arrays,
-    load_dsm,
-    meridian_convergence,
-    observer_z,
-)
+from gisvis._lazy import attach
 
-__all__ = [
-    "EDGE_POLICIES",
-    "MODES",
-    "NORTHS",
-    "HorizonEngine",
-    "HorizonGrid",
-    "candidate_horizons",
-    "horizon_azimuth",
-    "azimuths",
-    "compute_horizon",
-    "compute_horizons",
-    "horizon_arrays",
-    "horizon_grid",
-    "load_dsm",
-    "meridian_convergence",
-    "observer_z",
-]
+__getattr__, __dir__, __all__ = attach(__name__, {
+    "HorizonGrid": "candidates", "horizon_grid": "candidates",
+    "candidate_horizons": "candidates", "horizon_azimuth": "candidates",
+    "HorizonEngine": "sweep", "azimuths": "sweep", "compute_horizon": "sweep",
+    "compute_horizons": "sweep", "horizon_arrays": "sweep", "load_dsm": "sweep",
+    "meridian_convergence": "sweep", "observer_z": "sweep",
+    "EDGE_POLICIES": "sweep", "MODES": "sweep", "NORTHS": "sweep",
+}, submodules=("sweep", "candidates"))

@@ -1,4 +1,4 @@
-"""Physically grounded urban GNSS simulator (``gisvis simulate``).
+"""Simulation (layer 7): a physically grounded urban GNSS simulator (``gisvis simulate``).
 
 A smartphone-like receiver at a truth point (or along a track) on a DSM sees a
 synthetic (or real) five-constellation sky: direct signals are tested by exact
@@ -8,7 +8,9 @@ C/N0, noise, clock bias/drift and inter-system biases.  The result is written
 as an Android GnssLogger v3 log that :func:`gisvis.gnss.readers.android.read_android`
 reads back, with the ephemeris (RINEX 3), the truth and per-signal labels.
 
-Submodules load on first use:
+It uses the engines only (its own DSM ray-casting kernel, the observer height of
+:mod:`gisvis.horizon`, orbits and geometry of :mod:`gisvis.gnss`), never the method it is
+used to test.  Submodules load on first use:
 
 * :mod:`gisvis.simulate.constellation` -- ``synthetic_nav``, ``write_rinex3_nav``.
 * :mod:`gisvis.simulate.propagation` -- LOS / reflection tracing and C/N0, noise models.
@@ -20,23 +22,12 @@ Submodules load on first use:
   ``Session``, ``SCENARIOS``, ``scenario_session``.
 """
 
-from importlib import import_module as _import_module
+from gisvis._lazy import attach
 
-_LAZY = {
+__getattr__, __dir__, __all__ = attach(__name__, {
     "synthetic_nav": "constellation", "write_rinex3_nav": "constellation",
     "PhoneProfile": "phone", "get_phone": "phone", "PHONES": "phone",
     "read_log": "logger", "phone_fixes": "fix", "filter_positions": "fix",
     "simulate_session": "scenario", "write_session": "scenario", "Session": "scenario",
     "SCENARIOS": "scenario", "scenario_session": "scenario", "read_session": "scenario",
-}
-_SUBMODULES = {"constellation", "propagation", "phone", "logger", "scenario", "fix"}
-
-__all__ = sorted(_LAZY)
-
-
-def __getattr__(name):
-    if name in _LAZY:
-        return getattr(_import_module(f"gisvis.simulate.{_LAZY[name]}"), name)
-    if name in _SUBMODULES:
-        return _import_module(f"gisvis.simulate.{name}")
-    raise AttributeError(f"module 'gisvis.simulate' has no attribute {name!r}")
+}, submodules=("constellation", "propagation", "phone", "logger", "scenario", "fix"))
