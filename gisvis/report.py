@@ -62,7 +62,7 @@ import numpy as np
 from gisvis.errors import InputFormatError, ParameterError
 from gisvis.provenance import atomic_output, check_output
 
-__all__ = ["build_report", "write_run_figures", "write_demo_figures", "scan_run",
+__all__ = ["build_report", "write_run_figures", "scan_run",
            "read_session_outputs", "accuracy_table", "SOLUTION_LABELS", "SESSION_LAYERS"]
 
 #: Solution name -> row label of the accuracy table.
@@ -581,10 +581,6 @@ def write_run_figures(run_dir, *, overwrite: bool = False, scene: bool = True,
                 screenshot=png if screenshot else None, overwrite=overwrite)
         written[f"scene3d_{sid}"] = [vtm] + ([png] if screenshot else [])
     return written
-
-
-#: The demo's name for :func:`write_run_figures`.
-write_demo_figures = write_run_figures
 
 
 # -- the report ----------------------------------------------------------------------------------

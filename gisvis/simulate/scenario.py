@@ -593,9 +593,6 @@ def _bar(progress, total):
     return tqdm(total=total, desc="simulate", unit="stage")
 
 
-_OUT_NAMES = ("gnss_log.txt", "nav.rnx", "truth.csv", "labels.csv", "session.json")
-
-
 def session_files(out_dir, *, compress=False) -> dict:
     """Output paths of :func:`write_session`."""
     out = Path(out_dir)
