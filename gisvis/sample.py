@@ -1,4 +1,9 @@
-"""The bundled synthetic sample scene: a 300 m x 300 m campus in EPSG:5186.
+"""The bundled synthetic sample scene (layer 3, data): a 300 m x 300 m campus in EPSG:5186.
+
+:func:`sample_paths` and :func:`sample_sessions` give the files of ``sample_dem/`` (point
+cloud, DSM, DTM, stations, the simulated phone sessions); the scene's definition is the
+rest of this module.  Making the files runs the engines, so it lives in a face above them,
+:mod:`gisvis.make_sample`.
 
 The scene is defined analytically (:func:`campus_surface`), so every product made
 from it (point cloud, DSM, horizons) can be checked against exact truth.  It
@@ -39,6 +44,9 @@ __all__ = [
     "campus_stations",
     "campus_point_cloud",
     "sample_paths",
+    "sample_sessions",
+    "SESSION_FILES",
+    "SESSION_STATIONS",
 ]
 
 CAMPUS_CRS = "EPSG:5186"
@@ -67,6 +75,12 @@ FILE_NAMES = {
     "stations": "stations.csv",
     "stations_prj": "stations.prj",
 }
+
+#: Files of each simulated session folder (``sample_dem/make_sessions.py`` writes them).
+SESSION_FILES = {"log": "gnss_log.txt.gz", "nav": "nav.rnx.gz", "truth": "truth.csv",
+                 "labels": "labels.csv.gz", "json": "session.json"}
+#: Environment (session folder) -> its station of :func:`campus_stations`.
+SESSION_STATIONS = {"open_field": "OF1", "low_rise": "LR1", "high_rise": "HR1", "tall_buildings": "TB1"}
 
 
 # --------------------------------------------------------------------------- scene
@@ -412,3 +426,39 @@ def sample_paths() -> dict[str, Path]:
             "`python sample_dem/make_sample.py` in a gisvis checkout, or call "
             "gisvis.make_sample.make_sample_scene(out_dir) to write them elsewhere")
     return paths
+
+
+def sample_sessions() -> dict[str, dict]:
+    """The bundled simulated phone sessions in ``sample_dem/sessions/``.
+
+    One 5-minute 1 Hz session per environment, at its station of :func:`campus_stations`
+    (written by ``python sample_dem/make_sessions.py`` with the ``pixel-like`` phone and
+    seed 0).
+
+    Returns
+    -------
+    dict of str to dict
+        Environment (``open_field``, ``low_rise``, ``high_rise``, ``tall_buildings``) ->
+        ``station_id``, ``x_m``, ``y_m`` (the antenna, in :data:`CAMPUS_CRS`), ``dir`` and
+        the paths of :data:`SESSION_FILES` (``log``, ``nav``, ``truth``, ``labels``,
+        ``json``).
+
+    Raises
+    ------
+    InputFormatError
+        If a session file is missing (regenerate them with
+        ``python sample_dem/make_sessions.py``).
+    """
+    stations = {s["station_id"]: s for s in campus_stations()}
+    out, missing = {}, []
+    for env, sid in SESSION_STATIONS.items():
+        folder = _SAMPLE_DIR / "sessions" / env
+        files = {k: folder / v for k, v in SESSION_FILES.items()}
+        missing += [str(p.relative_to(_SAMPLE_DIR)) for p in files.values() if not p.is_file()]
+        out[env] = {"station_id": sid, "x_m": stations[sid]["x_m"], "y_m": stations[sid]["y_m"],
+                    "dir": folder, **files}
+    if missing:
+        raise InputFormatError(
+            f"sample sessions missing in {_SAMPLE_DIR}: {', '.join(missing)}; run "
+            "`python sample_dem/make_sessions.py` in a gisvis checkout")
+    return out

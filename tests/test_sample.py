@@ -383,3 +383,22 @@ def test_analytic_rasters_sample_the_surface_at_cell_centres(tmp_path):
     lrb = next(b for b in sample.campus_buildings() if b["id"] == "LR-B")
     # the ridge (v = 65 m) lies between cell centres 0.25 m off it: 3 m rise over 7 m
     assert dsm[cls == 6].max() == pytest.approx(lrb["ridge_z"] - 0.25 * 3 / 7, abs=1e-4)
+
+
+def test_sample_sessions_are_the_shipped_sessions_at_their_stations(sample_dir):
+    import json
+
+    import pandas as pd
+
+    sessions = sample.sample_sessions()
+    assert set(sessions) == {"open_field", "low_rise", "high_rise", "tall_buildings"}
+    stations = {s["station_id"]: s for s in sample.campus_stations()}
+    for env, s in sessions.items():
+        assert s["dir"] == sample_dir / "sessions" / env
+        assert all(s[k].is_file() for k in sample.SESSION_FILES)
+        # the simulator's own truth file puts the antenna at the station
+        truth = pd.read_csv(s["truth"])
+        st = stations[s["station_id"]]
+        assert (truth["x_m"] == st["x_m"]).all() and (truth["y_m"] == st["y_m"]).all()
+        assert (s["x_m"], s["y_m"]) == (st["x_m"], st["y_m"])
+        assert json.loads(s["json"].read_text())["files"]["log"] == s["log"].name

@@ -56,6 +56,7 @@ from gisvis.gnss import timesys as ts
 from gisvis.geo import crs_to_ecef, ecef_to_geodetic, meridian_convergence
 from gisvis.gnss.geometry import el_az, klobuchar_m, sagnac_rotate, tropo_m
 from gisvis.gnss.readers.nav import NavData, read_nav
+from gisvis.sample import SESSION_STATIONS
 from gisvis.simulate import propagation as P
 from gisvis.simulate.logger import encode_received_sv_time, format_gnss_log
 from gisvis.simulate.phone import get_phone
@@ -66,7 +67,7 @@ __all__ = ["Session", "simulate_session", "write_session", "read_session", "scen
 C_MPS = ts.C_MPS
 DEFAULT_START = "2023-03-14T02:00:00"
 #: Sample-scene environments -> station id of :func:`gisvis.sample.campus_stations`.
-SCENARIOS = {"open_field": "OF1", "low_rise": "LR1", "high_rise": "HR1", "tall_buildings": "TB1"}
+SCENARIOS = SESSION_STATIONS
 
 _CTYPE = {"G": 1, "R": 3, "J": 4, "C": 5, "E": 6}
 _F = {("G", "L1"): 1575.42e6, ("G", "L5"): 1176.45e6, ("J", "L1"): 1575.42e6, ("J", "L5"): 1176.45e6,
