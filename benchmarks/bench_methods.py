@@ -18,6 +18,14 @@ session (:func:`gisvis.simulate.simulate_session`) is solved with
   ``grid_sm_el`` the same with the elevation-aware C/N0 calibration;
 * ``hybrid``    -- the paper's selection at the shadow-matching position.
 
+``wls_all``, ``paper`` and ``uncert`` are what a user runs: each session is
+written as ``gisvis simulate`` writes it (GnssLogger log + RINEX nav) and
+positioned by :func:`gisvis.pipelines.position.run_position` (``gisvis position
+--dsm``, with ``uncertainty_radius_m`` for ``uncert``), which runs the method
+through :func:`gisvis.method.run.run_method`; ``hybrid`` runs that same function
+at the shadow-matching position (:func:`gisvis.shadow.hybrid_match`).  No step of
+the method is assembled here.
+
 Scenarios: the sample campus (OF1 open field, LR1 low-rise, HR1 high-rise
 canyon, TB1 enclosed courtyard; ``sample_dem/campus_dsm.tif``) and, when
 ``../shared/data/lidar`` is present, Delft: a 0.5 m DSM of the two AHN3 tiles
@@ -66,6 +74,7 @@ import numpy as np
 import pandas as pd
 
 from gisvis import shadow as S
+from gisvis.horizon import candidate_horizons
 from gisvis.sample import campus_stations, sample_paths
 
 
@@ -80,10 +89,10 @@ def bench_speed(n_epochs=300, n_sats=30, ref_nodes=400, station="HR1"):
     cn0 = rng.uniform(20, 50, n_epochs * n_sats)
     ep = np.repeat(np.arange(n_epochs), n_sats)
     # warm-up: compile kernels on a small grid
-    hg0, c0 = S.candidate_horizons(dsm, x, y, half_width_m=3.0)
+    hg0, c0 = candidate_horizons(dsm, x, y, half_width_m=3.0)
     S.score_grid(hg0, az[:50], el[:50], cn0[:50], ep[:50] * 0, nodes=c0)
     t0 = time.perf_counter()
-    hg, cand = S.candidate_horizons(dsm, x, y, half_width_m=30.0, spacing_m=1.0)
+    hg, cand = candidate_horizons(dsm, x, y, half_width_m=30.0, spacing_m=1.0)
     t_h = time.perf_counter() - t0
     n_nodes = hg.valid.size
     t0 = time.perf_counter()
@@ -157,12 +166,6 @@ def _accuracy(decided_los: dict, truth_los):
     return float(np.mean([bool(decided_los[s]) == bool(truth_los[s]) for s in common]))
 
 
-def _az_grid(obs, crs, x, y):
-    """Observed (true) azimuths in the horizons' grid-north reference."""
-    return obs.assign(az_deg=S.horizon_azimuth(obs["az_deg"].to_numpy(float), "true", "grid",
-                                               crs, x, y))
-
-
 def delft_dsm(out_dir):
     """0.5 m Delft DSM GeoTIFF of both AHN3 tiles (per-cell max, holes filled); None without the data."""
     from scipy import ndimage
@@ -223,79 +226,95 @@ def scenes(names, tmp):
     return sorted(out, key=lambda r: order[r[0]])
 
 
+def _xy(mean):
+    return (np.nan, np.nan) if mean is None else (mean["x_m"], mean["y_m"])
+
+
+def _selected(combined):
+    return [] if combined is None else combined.loc[combined["final"] == "selected", "sv"].tolist()
+
+
 def run_scenario(sid, seeds, dsm, *, truth_xy=None, cross_az_deg=0.0, radius_m=None, verbose=False,
                  selected_clocks="held-isb", initial="fix"):
-    from gisvis.method import classify as C
-    from gisvis.horizon import compute_horizon
-    from gisvis.gnss.wls import estimate_isb
-    from gisvis.io.raster import open_raster_grid
-    from gisvis.simulate import simulate_session
-    from gisvis.method.uncertainty import (combine_with_uncertainty, predict_with_uncertainty,
-                                    uncertain_skymask)
+    """One row per seed: each method's session position error and LOS/NLOS decisions.
 
-    crs = open_raster_grid(dsm)[0].crs
+    The selection methods are the product: ``gisvis simulate`` (the session is written to
+    a GnssLogger log and a RINEX nav file) then ``gisvis position --dsm``
+    (:func:`gisvis.pipelines.position.run_position`, which runs
+    :func:`gisvis.method.run.run_method`), with and without ``uncertainty_radius_m``.
+    """
+    from gisvis.horizon import compute_horizon
+    from gisvis.method.predict import predict_from_skymask
+    from gisvis.pipelines.position import run_position, run_position_table
+    from gisvis.simulate import simulate_session
+    from gisvis.simulate.scenario import write_session
+
     if truth_xy is None:
         st = {s["station_id"]: s for s in campus_stations()}[sid]
         truth_xy = (st["x_m"], st["y_m"])
     tx, ty = truth_xy
     ca, sa = math.cos(math.radians(cross_az_deg)), math.sin(math.radians(cross_az_deg))
+    r_m = radius_m if radius_m is not None else 10.0
     rows = []
     for seed in seeds:
         ses = simulate_session(dsm, (tx, ty), seed=seed)
-        obs, f_all, (fx, fy), expected, fix_xy = _session_obs(ses, crs, initial=initial)
-        # Selection methods: the inter-system biases of the all-satellite fixes held
-        # fixed (4 unknowns), or one clock per constellation from the subset alone.
-        wkw = {"isb_m": dict(estimate_isb(f_all))} if selected_clocks == "held-isb" else {}
         truth_los = _label_los(ses.labels[ses.labels["received"]])
+        lab = ses.labels
+        expected = lab.loc[~lab["received"], ["gps_time_ns", "sv", "az_deg", "el_deg"]].drop_duplicates(
+            ["gps_time_ns", "sv"])
+        with tempfile.TemporaryDirectory() as d, warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            paths = write_session(ses, d)
+            # paper: the product path, gisvis simulate + gisvis position --dsm
+            res = run_position(paths["log"], nav=paths["nav"], dsm=dsm, initial=initial, quiet=True,
+                               selected_clocks=selected_clocks)
+        obs, ini = res.obs, res.initial
+        fx, fy = ini["x_m"], ini["y_m"]
         rec = {"seed": seed, "initial_x": fx, "initial_y": fy}
         dec = {}
-        rec["phone_fix"] = fix_xy
-        # WLS with every received satellite
-        rec["wls_all"] = _mean_xy(f_all, crs)
+        rec["phone_fix"] = _mean_xy(ses.fixes, res.crs) if ses.fixes is not None and len(ses.fixes) \
+            else (np.nan, np.nan)
+        rec["wls_all"] = _xy(res.means["wls_all"])
         dec["wls_all"] = {s: True for s in obs["sv"].astype(str).unique()}
-        chars, series = C.signal_characteristics(obs, return_series=True)
-        classes = C.classify_signals(chars)
-        obs_g = _az_grid(obs, crs, fx, fy)
-        # paper: sky mask at the initial position
-        mask = compute_horizon(dsm, fx, fy)
-        pred_paper = C.predict_from_skymask(obs_g, mask)
-        comb = C.combine_with_skymask(classes, pred_paper, prc_series=series)
-        sel = comb.loc[comb["final"] == "selected", "sv"].tolist()
-        rec["paper"] = _mean_xy(_solve(obs, sel, wkw), crs)
-        dec["paper"] = {s: s in sel for s in comb["sv"]}
-        # uncertainty-aware masks over the initial position's error circle
-        r_m = radius_m if radius_m is not None else 10.0
-        try:
-            um = uncertain_skymask(dsm, fx, fy, radius_m=r_m, spacing_m=1.0)
-            cu = combine_with_uncertainty(
-                classes, predict_with_uncertainty(obs, um), prc_series=series,
-                min_selected=4, single_predicted=pred_paper, geometry=obs,
-                clocks="held" if selected_clocks == "held-isb" else "constellation")
-            rec["uncert_fallback"] = cu.attrs["fallback"]
-            rec["uncert_readmitted"] = " ".join(cu.attrs["readmitted"])
-            selu = cu.loc[cu["final"] == "selected", "sv"].tolist()
-        except Exception as exc:  # noqa: BLE001 - reported, the benchmark goes on
-            if verbose:
-                print(f"  {sid} seed {seed}: uncertainty mask failed: {exc}")
-            selu = sel
-        rec["uncert"] = _mean_xy(_solve(obs, selu, wkw), crs)
-        dec["uncert"] = {s: s in selu for s in comb["sv"]}
-        # grid shadow matching around the initial position (defaults, then the
-        # elevation-aware C/N0 calibration); the hybrid starts from the latter
+        rec["paper"] = _xy(res.means["selected"])
+        sel = _selected(res.combined)
+        dec["paper"] = {s: s in sel for s in res.combined["sv"]}
+        # uncertainty-aware masks over the initial position's error circle: the same
+        # product path on the same observations, from the same initial position
         try:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
-                hgc = S.candidate_horizons(dsm, fx, fy)
-            for name, kw in (("grid_sm", {}), ("grid_sm_el", CN0_EL)):
-                sm = S.shadow_match(obs, dsm, (fx, fy), expected=expected, hgrid=hgc, **kw)
-                rec[name] = (sm.x, sm.y)
-                rec[f"{name}_fallback"] = bool(sm.fallback)
-                msm = compute_horizon(dsm, sm.x, sm.y)
-                pv = C.predict_from_skymask(_az_grid(obs, crs, sm.x, sm.y), msm)
-                dec[name] = dict(zip(pv["sv"], pv["sky_visible"]))
-            hy = S.hybrid_match(obs, dsm, (fx, fy), shadow=sm, classes=classes,
-                                prc_series=series, wls_kwargs=wkw)
-            rec["hybrid"] = _mean_xy(hy.fixes, crs)
+                ru = run_position_table(obs, dsm=dsm, phone_fix=(ini["x_ecef_m"], ini["y_ecef_m"],
+                                                                 ini["z_ecef_m"]),
+                                        initial="fix" if initial == "fix" else "wls",
+                                        selected_clocks=selected_clocks, uncertainty_radius_m=r_m)
+            rec["uncert_fallback"] = ru.combined.attrs["fallback"]
+            rec["uncert_readmitted"] = " ".join(ru.combined.attrs["readmitted"])
+            rec["uncert"] = _xy(ru.means["selected"])
+            selu = _selected(ru.combined)
+        except Exception as exc:  # noqa: BLE001 - reported, the benchmark goes on
+            if verbose:
+                print(f"  {sid} seed {seed}: uncertainty mask failed: {exc}")
+            rec["uncert"], selu = rec["paper"], sel
+        dec["uncert"] = {s: s in selu for s in res.combined["sv"]}
+        # grid shadow matching around the initial position (defaults, then the
+        # elevation-aware C/N0 calibration); the hybrid starts from the latter and runs
+        # the method (run_method) at the matched position
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                hgc = candidate_horizons(dsm, fx, fy)
+                for name, kw in (("grid_sm", {}), ("grid_sm_el", CN0_EL)):
+                    sm = S.shadow_match(obs, dsm, (fx, fy), expected=expected, hgrid=hgc, **kw)
+                    rec[name] = (sm.x, sm.y)
+                    rec[f"{name}_fallback"] = bool(sm.fallback)
+                    msm = compute_horizon(dsm, sm.x, sm.y, mode="sector")
+                    pv = predict_from_skymask(obs, msm, correct_north=True)
+                    dec[name] = dict(zip(pv["sv"], pv["sky_visible"].fillna(False).astype(bool)))
+                hy = S.hybrid_match(obs, dsm, (fx, fy), shadow=sm, classes=res.characteristics,
+                                    prc_series=res.prc, fixes_all=res.fixes["wls_all"],
+                                    selected_clocks=selected_clocks)
+            rec["hybrid"] = _mean_xy(hy.fixes, res.crs)
             dec["hybrid"] = {s: s in hy.selected for s in hy.combined["sv"]}
         except Exception as exc:  # noqa: BLE001
             if verbose:
@@ -316,55 +335,6 @@ def run_scenario(sid, seeds, dsm, *, truth_xy=None, cross_az_deg=0.0, radius_m=N
     df = pd.DataFrame(rows)
     df.attrs["cross_az_deg"] = cross_az_deg
     return df
-
-
-def _solve(obs, sats, wkw=None):
-    from gisvis.errors import InsufficientSatellitesError
-    from gisvis.gnss.wls import solve_wls
-    try:
-        return solve_wls(obs, sats=list(sats), **(wkw or {})) if len(sats) else None
-    except InsufficientSatellitesError:
-        return None
-
-
-def _fix_mean_ecef(fixes):
-    from gisvis.gnss.geometry import geodetic_to_ecef
-
-    v = [fixes[c].to_numpy(float) for c in ("lat_deg", "lon_deg", "alt_m")]
-    ok = np.all(np.isfinite(v), axis=0)
-    if not ok.any():
-        return None
-    return np.array([np.mean(c) for c in geodetic_to_ecef(*(c[ok] for c in v))])
-
-
-def _session_obs(ses, crs, initial="fix"):
-    """Measurement table with states and az/el at the initial position, as a phone would.
-
-    Returns ``obs, wls_all_fixes, (x, y) of the initial position, expected,
-    (x, y) of the phone's Fix session mean``.  The initial position is the
-    Fix session mean (``initial="fix"``; a session without Fix records falls
-    back to WLS) or the WLS-all session mean (``"wls"``).  ``expected`` lists
-    the satellites above the horizon that were not received (from the
-    simulator's label table: what the navigation file predicts).
-    """
-    from gisvis.gnss.geometry import add_el_az, add_sv_states
-    from gisvis.gnss.wls import session_mean, solve_wls
-
-    fix_ecef = _fix_mean_ecef(ses.fixes) if ses.fixes is not None and len(ses.fixes) else None
-    fix_xy = _mean_xy(ses.fixes, crs) if fix_ecef is not None else (np.nan, np.nan)
-    if initial == "fix" and fix_ecef is not None:
-        rx = fix_ecef
-    else:
-        o0 = add_sv_states(ses.raw, ses.nav)
-        m = session_mean(solve_wls(o0))
-        rx = np.array([m["x_ecef_m"], m["y_ecef_m"], m["z_ecef_m"]])
-    obs = add_el_az(add_sv_states(ses.raw, ses.nav, receiver_ecef=rx), rx)
-    f_all = solve_wls(obs)
-    xy = fix_xy if (initial == "fix" and fix_ecef is not None) else _mean_xy(f_all, crs)
-    lab = ses.labels
-    exp = lab.loc[~lab["received"], ["gps_time_ns", "sv", "az_deg", "el_deg"]].drop_duplicates(
-        ["gps_time_ns", "sv"])
-    return obs, f_all, xy, exp, fix_xy
 
 
 def summarise(df, sid):

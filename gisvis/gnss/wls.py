@@ -90,7 +90,6 @@ __all__ = [
     "solve_velocity",
     "line_of_sight",
     "session_mean",
-    "solve_two",
     "estimate_isb",
     "IsbEstimate",
     "ecef_to_geodetic",
@@ -802,48 +801,3 @@ def estimate_isb(fixes: pd.DataFrame, ref: str | None = None) -> IsbEstimate:
         med = float(np.median(d))
         isb[g], cnt[g], mad[g] = med, int(len(d)), float(np.median(np.abs(d - med)))
     return IsbEstimate(isb, groups[r], cnt, mad)
-
-
-def solve_two(obs: pd.DataFrame, selected, *, selected_clocks: str = "held-isb", **kwargs) -> dict:
-    """The paper's two solutions: all received satellites and the selected ones.
-
-    Parameters
-    ----------
-    obs : pandas.DataFrame
-    selected : iterable of str, or DataFrame with columns ``sv`` and ``final``
-        Selected satellites (a :func:`gisvis.method.classify.combine_with_skymask`
-        table: rows with ``final == "selected"``).
-    selected_clocks : {"held-isb", "constellation"}, default "held-isb"
-        ``"held-isb"``: the selected solution holds the inter-system biases
-        of the all-satellite one (:func:`estimate_isb`) and estimates one
-        clock (4 unknowns); ``"constellation"``: the clocks as in ``kwargs``.
-        Ignored with ``clocks="single"``.
-    **kwargs
-        Passed to :func:`solve_wls`.
-
-    Returns
-    -------
-    dict
-        ``{"wls_all": fixes, "selected": fixes}``, their session means under
-        ``"wls_all_mean"`` / ``"selected_mean"`` and ``"isb_m"`` (the
-        :class:`IsbEstimate` used, or None).  ``"selected"`` is None (with
-        its mean) when the selected satellites cannot give any fix.
-    """
-    if selected_clocks not in ("held-isb", "constellation"):
-        raise ParameterError(f"selected_clocks must be 'held-isb' or 'constellation', got {selected_clocks!r}")
-    if isinstance(selected, pd.DataFrame):
-        sv = selected["sv"] if "sv" in selected.columns else pd.Series(selected.index)
-        selected = sv[selected["final"].to_numpy() == "selected"].astype(str).tolist()
-    out = {"wls_all": solve_wls(obs, **kwargs)}
-    out["wls_all_mean"] = session_mean(out["wls_all"])
-    out["isb_m"] = None
-    kw = dict(kwargs)
-    if selected_clocks == "held-isb" and kw.get("clocks", "constellation") != "single":
-        out["isb_m"] = kw["isb_m"] = estimate_isb(out["wls_all"])
-    try:
-        out["selected"] = solve_wls(obs, sats=list(selected), **kw)
-        out["selected_mean"] = session_mean(out["selected"])
-    except InsufficientSatellitesError:
-        out["selected"] = None
-        out["selected_mean"] = None
-    return out

@@ -150,7 +150,8 @@ def run_method(obs: pd.DataFrame, *, dsm=None, initial_xy=None, skymask=None, in
         ``skymask`` only steps 1-2 run.
     initial_ecef : array_like (3,), optional
         The initial position in ECEF: start and 1 km outlier reference of the
-        selected WLS, and start of the all-satellite WLS when solved here.
+        selected WLS (default: the sky-mask observer), and start of the
+        all-satellite WLS when solved here.
     fixes_all : pandas.DataFrame, optional
         Step 1's fixes when the caller already has them (the pipeline solves
         them first: its initial position and report CRS come from them); they
@@ -281,7 +282,13 @@ def run_method(obs: pd.DataFrame, *, dsm=None, initial_xy=None, skymask=None, in
     (res.skymask, res.prediction, res.prediction_sv, res.predicted, res.uncertain_skymask,
      res.combined) = ck.run("skymask", sky)
 
-    # 5. the selected WLS
+    # 5. the selected WLS, started at (and its outliers judged against) the initial position:
+    # without an ECEF from the caller, the sky-mask observer (DSM height + eye height)
+    if initial_ecef is None and res.skymask.crs is not None:
+        from gisvis.geo import crs_to_ecef
+
+        ox, oy, oz = res.skymask.observer[:3]
+        initial_ecef = np.array([float(np.asarray(v)) for v in crs_to_ecef(ox, oy, oz, res.skymask.crs)])
     res.selected = selected_satellites(res.combined)
     res.fixes_selected = ck.run("selected", solve_selected, obs, res.selected, isb_m=isb, weights=weights,
                                 clocks=clocks, selected_clocks=selected_clocks, initial_ecef=initial_ecef)

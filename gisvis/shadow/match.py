@@ -766,9 +766,9 @@ class HybridResult:
     skymask : gisvis.skymask.SkyMask
         Sky mask at the shadow-matching position.
     predicted : pandas.DataFrame
-        :func:`gisvis.method.classify.predict_from_skymask` at that position.
+        Table 1's sky input at that position (:attr:`gisvis.method.run.MethodResult.predicted`).
     combined : pandas.DataFrame
-        :func:`gisvis.method.classify.combine_with_skymask` table.
+        :func:`gisvis.method.combine.combine_with_skymask` table.
     selected : list of str
         Satellites used for the final WLS.
     fixes : pandas.DataFrame or None
@@ -789,70 +789,58 @@ class HybridResult:
         return bool(self.shadow.fallback)
 
 
-def hybrid_match(obs, dsm, initial_xy, *, shadow=None, classes=None, prc_series=None,
-                 corr_min: float = 0.4, interp: str = "linear", wls_kwargs=None,
-                 **shadow_kwargs) -> HybridResult:
-    """Shadow matching, then the paper's satellite selection at the matched position.
+def hybrid_match(obs, dsm, initial_xy, *, shadow=None, classes=None, prc_series=None, fixes_all=None,
+                 corr_min: float = 0.4, selected_clocks: str = "held-isb", **shadow_kwargs) -> HybridResult:
+    """Shadow matching, then the paper's method at the matched position.
 
     The best grid position replaces the phone's fix as the initial position of
-    the paper's method: the sky mask is recomputed there
-    (:func:`gisvis.horizon.compute_horizon`), combined with the signal
-    classification (:func:`gisvis.method.classify.combine_with_skymask`) and a
-    WLS solution is computed with the selected satellites.  When the shadow
-    matching fell back on a flat score surface (``shadow.fallback``), its
-    position is ``initial_xy`` itself, so the hybrid is then exactly the
-    paper's selection at the initial position (``HybridResult.fallback``).
+    the paper's method, :func:`gisvis.method.run.run_method` (the same function
+    ``gisvis position`` runs): the sky mask is recomputed there, combined with
+    the signal classification (Table 1) and a WLS solution is computed with the
+    selected satellites.  When the shadow matching fell back on a flat score
+    surface (``shadow.fallback``), its position is ``initial_xy`` itself, so the
+    hybrid is then exactly the paper's selection at the initial position
+    (``HybridResult.fallback``).
 
     Parameters
     ----------
     obs : pandas.DataFrame
         Measurement table (the columns :func:`shadow_match` and
-        :func:`gisvis.method.classify.signal_characteristics` need).
+        :func:`gisvis.method.run.run_method` need).
     dsm : path-like or (ndarray, Grid)
     initial_xy : (float, float)
     shadow : ShadowMatchResult, optional
         Reuse a finished shadow-matching run.
     classes, prc_series : pandas.DataFrame, optional
-        Precomputed :func:`classify_signals` and :func:`prc_series` tables
-        (default: computed from ``obs``).
+        Precomputed :func:`~gisvis.method.classify.classify_signals` and
+        :func:`~gisvis.method.classify.prc_series` tables of this session
+        (both or neither; default: computed by ``run_method``).
+    fixes_all : pandas.DataFrame, optional
+        Precomputed all-satellite fixes (their inter-system biases are held).
     corr_min : float
         Candidate correlation threshold (0.4).
-    interp : str
-        Sky-mask interpolation for the prediction.
-    wls_kwargs : dict, optional
-        Passed to :func:`gisvis.gnss.wls.solve_wls`.
+    selected_clocks : {"held-isb", "constellation"}, default "held-isb"
+        Clock model of the selected WLS (:mod:`gisvis.method.select`).
     **shadow_kwargs
-        Passed to :func:`shadow_match`.
+        Passed to :func:`shadow_match`; its ``observer_height_m``,
+        ``step_deg``, ``max_distance_m`` and ``obs_north`` also shape the
+        sky mask at the matched position.
 
     Returns
     -------
     HybridResult
     """
-    from gisvis.errors import InsufficientSatellitesError as _ISE
-    from gisvis.method import classify as C
-    from gisvis.gnss.wls import solve_wls
-    from gisvis.horizon.sweep import compute_horizon
+    from gisvis.method.run import run_method
 
     sm = shadow if shadow is not None else shadow_match(obs, dsm, initial_xy, **shadow_kwargs)
     hkw = {k: shadow_kwargs[k] for k in ("observer_height_m", "step_deg", "max_distance_m")
            if k in shadow_kwargs}
-    mask = compute_horizon(dsm, sm.x, sm.y, **hkw)
     obs_north = shadow_kwargs.get("obs_north", sm.params.get("obs_north", "true"))
-    az = horizon_azimuth(obs["az_deg"].to_numpy(np.float64), obs_north,
-                         mask.params.get("north", "grid"), mask.crs, sm.x, sm.y)
-    pred = C.predict_from_skymask(obs.assign(az_deg=az), mask, interp=interp)
-    if classes is None:
-        chars, series = C.signal_characteristics(obs, return_series=True)
-        classes = C.classify_signals(chars)
-        prc_series = series if prc_series is None else prc_series
-    comb = C.combine_with_skymask(classes, pred, corr_min=corr_min, prc_series=prc_series)
-    sel = comb.loc[comb["final"] == "selected", "sv"].astype(str).tolist()
-    try:
-        fixes = solve_wls(obs, sats=sel, **(wls_kwargs or {})) if sel else None
-    except _ISE:
-        fixes = None
-    return HybridResult(shadow=sm, skymask=mask, predicted=pred, combined=comb, selected=sel,
-                        fixes=fixes)
+    m = run_method(obs, dsm=dsm, initial_xy=(sm.x, sm.y), fixes_all=fixes_all, classes=classes,
+                   prc=prc_series, corr_min=corr_min, selected_clocks=selected_clocks,
+                   obs_north=obs_north, **hkw)
+    return HybridResult(shadow=sm, skymask=m.skymask, predicted=m.predicted, combined=m.combined,
+                        selected=m.selected, fixes=m.fixes_selected)
 
 
 # ---------------------------------------------------------------------- from a raw log

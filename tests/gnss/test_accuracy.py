@@ -4,9 +4,10 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from gisvis.errors import CRSError, ParameterError
+from gisvis.errors import CRSError, GisvisWarning, ParameterError
 from gisvis.gnss.accuracy import accuracy_report, error_stats, fix_errors, rate_of_improvement, truth_point
-from gisvis.gnss.wls import solve_two
+from gisvis.gnss.wls import solve_wls
+from gisvis.method.select import solve_selected
 
 from gnss_synth import make_session
 
@@ -68,8 +69,11 @@ def test_report_reproduces_table_layout_and_rate():
 
 def test_no_truth_returns_none_and_none_solution_is_nan():
     obs, truth = make_session(n_epochs=3, n_per_const=20)
-    sol = solve_two(obs, [])
-    assert accuracy_report({"wls_all": sol["wls_all"], "selected": sol["selected"]}, None, crs=UTM10) is None
-    rep = accuracy_report({"wls_all": sol["wls_all"], "selected": None}, (-122.09, 37.69, 20.0), crs=UTM10)
+    f_all = solve_wls(obs)
+    with pytest.warns(GisvisWarning, match="give no fix"):
+        f_sel = solve_selected(obs, [], fixes_all=f_all)  # no satellite selected: no solution
+    assert f_sel is None
+    assert accuracy_report({"wls_all": f_all, "selected": f_sel}, None, crs=UTM10) is None
+    rep = accuracy_report({"wls_all": f_all, "selected": None}, (-122.09, 37.69, 20.0), crs=UTM10)
     assert rep.loc["wls_all", "dd_m"] < 1e-3 and abs(rep.loc["wls_all", "dh_m"]) < 1e-3
     assert np.isnan(rep.loc["selected", "dd_m"])

@@ -5,7 +5,7 @@ import pandas as pd
 import pytest
 
 from gisvis.errors import InsufficientSatellitesError, ParameterError
-from gisvis.gnss.wls import (ecef_to_geodetic, estimate_isb, primary_signals, session_mean, solve_two,
+from gisvis.gnss.wls import (ecef_to_geodetic, estimate_isb, primary_signals, session_mean,
                              solve_velocity, solve_wls, wls_epoch)
 
 from gnss_synth import make_session
@@ -140,18 +140,6 @@ def test_velocity_and_clock_drift_round_trip(clean):
     vel = solve_velocity(o, rx)
     assert np.allclose(vel[["vx_mps", "vy_mps", "vz_mps"]].to_numpy(), v_true, atol=1e-6)
     assert np.allclose(vel["clock_drift_mps"], d_true, atol=1e-6)
-
-
-def test_solve_two_selected_subset(clean):
-    obs, truth = clean
-    sel = pd.DataFrame({"sv": obs["sv"].unique()})
-    sel["final"] = np.where(np.arange(len(sel)) % 3 == 0, "excluded", "selected")
-    out = solve_two(obs, sel)
-    assert set(out) == {"wls_all", "selected", "wls_all_mean", "selected_mean", "isb_m"}
-    assert out["selected"].attrs["clock_model"] == "held-isb"
-    assert (out["selected"]["n_sats"] < out["wls_all"]["n_sats"]).all()
-    none = solve_two(obs, [])
-    assert none["selected"] is None and none["wls_all_mean"]["n_epochs"] == 4
 
 
 # --------------------------------------------------------------------------- GSDC 2023 (real phone)

@@ -305,7 +305,7 @@ def test_cli_shadow_match_on_simulated_log(sim_session_dir, tmp_path):
     out = tmp_path / "score.tif"
     x0, y0 = st["x_m"] + 3.0, st["y_m"] - 2.0
     args = ["shadow-match", str(paths["log"]), "--nav", str(paths["nav"]), "--dsm",
-            str(sample_paths()["dsm"]), "--initial", f"{x0},{y0}", "--half-width", "8",
+            str(sample_paths()["dsm"]), "--initial", f"{x0},{y0}", "--half-width-m", "8",
             "-o", str(out), "--quiet"]
     r = CliRunner().invoke(cli, args)
     assert r.exit_code == 0, r.output
@@ -467,13 +467,17 @@ def test_hybrid_after_fallback_is_the_paper_selection_at_the_initial_position():
     hy = S.hybrid_match(obs, dsm, (x0, y0), half_width_m=6.0)
     assert hy.fallback and (hy.shadow.x, hy.shadow.y) == (x0, y0)
     assert hy.skymask.observer[:2] == pytest.approx((x0, y0), abs=1e-9)
-    # Independent: the paper's method run by hand at the initial position.
-    chars, series = C.signal_characteristics(obs, return_series=True)
-    mask = compute_horizon(dsm, x0, y0)
+    # Independent: the paper's method run by hand at the initial position (the settings of
+    # gisvis position: lines of sight from the WLS-all fixes, sector sky mask).
+    from gisvis.gnss.wls import solve_wls
+    from gisvis.method.combine import combine_with_skymask
+    from gisvis.method.predict import predict_from_skymask
+
+    chars, series = C.signal_characteristics(obs, return_series=True, receiver=solve_wls(obs))
+    mask = compute_horizon(dsm, x0, y0, mode="sector")
     az = horizon_azimuth(obs["az_deg"].to_numpy(float), "true", "grid", mask.crs, x0, y0)
-    comb = C.combine_with_skymask(C.classify_signals(chars),
-                                  C.predict_from_skymask(obs.assign(az_deg=az), mask),
-                                  prc_series=series)
+    comb = combine_with_skymask(C.classify_signals(chars), predict_from_skymask(obs.assign(az_deg=az), mask),
+                                prc_series=series)
     assert hy.selected == comb.loc[comb["final"] == "selected", "sv"].tolist()
 
 
@@ -507,7 +511,7 @@ def test_cli_flat_fallback_on_the_open_field_session(tmp_path):
     st = {s["station_id"]: s for s in campus_stations()}["OF1"]
     x0, y0 = st["x_m"] + 0.4, st["y_m"] - 0.3  # off the candidate lattice
     base = ["shadow-match", str(ses / "gnss_log.txt.gz"), "--nav", str(ses / "nav.rnx.gz"),
-            "--dsm", str(sample_paths()["dsm"]), "--initial", f"{x0},{y0}", "--half-width", "10"]
+            "--dsm", str(sample_paths()["dsm"]), "--initial", f"{x0},{y0}", "--half-width-m", "10"]
 
     def pos(out):
         words = out.split()
