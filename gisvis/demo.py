@@ -317,18 +317,19 @@ def run_demo(out_dir="demo_out", *, overwrite: bool = False, quiet: bool = False
 
 
 def _gpkg_to_geojson(gpkg, geojson, overwrite):
-    """All polygon layers of the batch GeoPackage as one RFC 7946 FeatureCollection."""
+    """The sky-mask layers of the batch GeoPackage that the GeoJSON carries
+    (:data:`gisvis.skymask.GEOJSON_LAYERS`: footprints, glyphs, stations) as one
+    RFC 7946 FeatureCollection, with the GeoPackage's provenance."""
     import geopandas as gpd
-    import pandas as pd
 
-    frames = []
-    for layer in ("skymask_footprint", "skymask_glyph"):
-        g = gpd.read_file(gpkg, layer=layer).to_crs(4326)
-        g.insert(0, "layer", layer)
-        frames.append(g)
-    merged = gpd.GeoDataFrame(pd.concat(frames, ignore_index=True), crs=4326)
-    with atomic_output(geojson, overwrite=overwrite) as tmp:
-        merged.to_file(tmp, driver="GeoJSON", RFC7946="YES")
+    from gisvis.io.vector import read_gpkg_provenance, write_geojson
+    from gisvis.skymask import GEOJSON_LAYERS
+
+    layers = {layer: gpd.read_file(gpkg, layer=layer) for layer in GEOJSON_LAYERS}
+    records = read_gpkg_provenance(gpkg)
+    write_geojson(geojson, layers, overwrite=overwrite,
+                  provenance_record=records[-1] if records else None,
+                  drop_columns=("crs_wkt",))
 
 
 def _station_summary(gpkg):

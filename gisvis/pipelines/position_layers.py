@@ -1,13 +1,14 @@
 """Map layers and files of a positioning session (``gisvis position`` outputs).
 
 One session writes three files beside each other, all or nothing
-(:func:`write_position_outputs`; each goes through
-:func:`gisvis.provenance.atomic_output`, the summary last, so a session whose
-``OUT.json`` exists is complete):
+(:func:`write_position_outputs`, through the vector writer :mod:`gisvis.io.vector`;
+each file is atomic, the summary last, so a session whose ``OUT.json`` exists is
+complete):
 
 ``OUT.gpkg`` -- GeoPackage in the report CRS (the DSM's projected CRS), with
 provenance (software, parameters, input hashes) in its metadata tables
-(:func:`gisvis.skymask.read_gpkg_provenance` reads it):
+(:func:`gisvis.io.vector.read_gpkg_provenance` reads it) and a QGIS default
+style for every layer in ``layer_styles``:
 
 * ``station`` -- Point Z: the sky-mask observer (DSM surface + eye height;
   the sky-mask station attributes ``svf, step_deg, ...``), or the initial
@@ -54,8 +55,8 @@ provenance (software, parameters, input hashes) in its metadata tables
 
 ``OUT.geojson`` -- one RFC 7946 FeatureCollection in WGS 84 lon/lat of every
 spatial layer above; each feature has a ``layer`` property naming its layer
-(null attributes are left out), and the collection a foreign member
-``gisvis`` with the provenance.
+(null attributes are left out), and the collection its ``name`` (``OUT``) and a
+foreign member ``gisvis`` with the provenance.
 
 ``OUT.json`` -- the summary (:func:`summary_dict`).
 """
@@ -421,104 +422,6 @@ def summary_dict(result, outputs=None, provenance_record=None) -> dict:
     return rec
 
 
-class _FastSqlite:
-    """GDAL's SQLite writes without a sync per transaction, restored afterwards.
-
-    Safe here: the GeoPackage is a temporary file, synced once and renamed into
-    place only when complete (one sync instead of one per layer: ~8x faster); for
-    the same reason the rollback journal is kept in memory.
-    """
-
-    _OPTIONS = {"OGR_SQLITE_SYNCHRONOUS": "OFF", "OGR_SQLITE_JOURNAL": "MEMORY"}
-
-    def __enter__(self):
-        import pyogrio
-
-        self.old = {k: pyogrio.get_gdal_config_option(k) for k in self._OPTIONS}
-        pyogrio.set_gdal_config_options(self._OPTIONS)
-
-    def __exit__(self, *exc):
-        import pyogrio
-
-        pyogrio.set_gdal_config_options(self.old)
-
-
-def _write_gpkg(path, layers, record):
-    """All layers into one GeoPackage with pyogrio (arrow I/O, no per-layer sync)."""
-    import pyogrio
-
-    from gisvis.skymask.mask import _gpkg_add_metadata
-
-    names = [n for n in SPATIAL_LAYERS + TABLE_LAYERS if n in layers]
-    with _FastSqlite():
-        for i, name in enumerate(names):
-            pyogrio.write_dataframe(layers[name], path, layer=name, driver="GPKG", append=i > 0,
-                                    use_arrow=True)  # pyarrow is a dependency
-    _gpkg_add_metadata(path, record, names)
-    with open(path, "rb+") as f:
-        os.fsync(f.fileno())
-
-
-def _column_values(s):
-    """A column as a list of JSON-ready Python values, None for missing."""
-    a = s.to_numpy()
-    if a.dtype.kind == "f":
-        if np.isfinite(a).all():
-            return a.tolist()
-        vals = a.tolist()
-        return [None if v != v or v in (math.inf, -math.inf) else v for v in vals]
-    if a.dtype.kind in "iub":
-        return a.tolist()
-    a = s.to_numpy(dtype=object)
-    miss = pd.isna(a)
-    vals = a.tolist()
-    if isinstance(s.dtype, pd.StringDtype):  # Python str already: nothing to convert
-        return [None if m else v for v, m in zip(vals, miss)] if miss.any() else vals
-    return [None if m else _nan_none(v) for v, m in zip(vals, miss)]
-
-
-def _geojson_text(layers, record):
-    """One FeatureCollection of the spatial layers in WGS 84.
-
-    The features are encoded in one ``json`` call with a unique placeholder per
-    geometry, then the placeholders are replaced by shapely's GeoJSON text: the
-    same text as encoding feature by feature, without the per-call overhead.
-    """
-    import re
-    import uuid
-
-    import shapely
-
-    feats, geoms = [], []
-    for name in SPATIAL_LAYERS:
-        if name not in layers:
-            continue
-        g = layers[name].to_crs("EPSG:4326")
-        gj = shapely.to_geojson(np.asarray(g.geometry.values, dtype=object)).tolist()
-        props = pd.DataFrame(g.drop(columns=[g.geometry.name, "params_json"], errors="ignore"))
-        cols = list(props.columns)
-        data = [_column_values(props[c]) for c in cols]
-        for i, geom in enumerate(gj):
-            rec = {"layer": name}
-            for c, col in zip(cols, data):
-                if col[i] is not None:
-                    rec[c] = col[i]
-            feats.append({"type": "Feature", "properties": rec, "geometry": geom})
-            geoms.append(geom)
-    token = "gisvis-geometry-" + uuid.uuid4().hex + "-"
-    for k, f in enumerate(feats):
-        if f["geometry"] is not None:
-            f["geometry"] = f"{token}{k}"
-    text = json.JSONEncoder(allow_nan=False, separators=(",", ":")).encode(feats)
-    pattern = re.compile('"' + re.escape(token) + r'(\d+)"')
-    n_geom = sum(gm is not None for gm in geoms)
-    text, n_sub = pattern.subn(lambda m: geoms[int(m.group(1))], text)
-    if n_sub != n_geom:  # pragma: no cover - a 128-bit random token in the data
-        raise RuntimeError("GeoJSON geometry placeholder collision")
-    return ('{"type":"FeatureCollection","gisvis":' + json.dumps(record, allow_nan=False, default=_nan_none)
-            + ',"features":' + text + "}")
-
-
 def write_position_outputs(result, output, *, overwrite: bool = False, glyph_scale_m: float | None = None,
                            epoch_vectors: bool = False, track_step_s: float | None = DEFAULT_TRACK_STEP_S) -> dict:
     """Write ``OUT.gpkg``, ``OUT.geojson`` and ``OUT.json`` (module docstring), all or nothing.
@@ -541,6 +444,7 @@ def write_position_outputs(result, output, *, overwrite: bool = False, glyph_sca
         ``output`` does not end in ``.gpkg``.
     OutputExistsError, OutputWriteError
     """
+    from gisvis.io.vector import geojson_text, gpkg_writer
     from gisvis.provenance import atomic_output, provenance
 
     paths = check_position_outputs(output, overwrite)
@@ -551,14 +455,18 @@ def write_position_outputs(result, output, *, overwrite: bool = False, glyph_sca
     names = {k: p.name for k, p in paths.items()}
     summary = summary_dict(result, outputs=names, provenance_record=record)
     text_json = json.dumps(summary, indent=1, sort_keys=True, allow_nan=False, default=_nan_none)
-    text_geojson = _geojson_text(layers, record)
+    text_geojson = geojson_text({n: layers[n] for n in SPATIAL_LAYERS if n in layers},
+                                name=paths["geojson"].stem, provenance_record=record,
+                                drop_columns=("params_json",))
     if overwrite and paths["json"].exists():
         os.unlink(paths["json"])
     # Nested: renamed innermost first -> gpkg, geojson, then the summary.
     with atomic_output(paths["json"], overwrite) as tj:
         with atomic_output(paths["geojson"], overwrite) as tg:
-            with atomic_output(paths["gpkg"], overwrite) as tp:
-                _write_gpkg(tp, layers, record)
+            with gpkg_writer(paths["gpkg"], overwrite=overwrite, provenance_record=record) as w:
+                for name in SPATIAL_LAYERS + TABLE_LAYERS:
+                    if name in layers:
+                        w.write(name, layers[name])
                 tg.write_text(text_geojson)
                 tj.write_text(text_json)
     return paths

@@ -48,16 +48,22 @@ Derived geometry
 
 Files
 -----
+The vector files are written by :mod:`gisvis.io.vector` (atomic, provenance, QGIS styles).
+
 * ``.csv`` -- one row per azimuth (columns of :meth:`SkyMask.to_frame`) plus a
-  JSON sidecar ``<name>.json`` with observer, CRS (WKT), params, station id and
-  provenance; :func:`read_skymask` restores an equal object.
+  JSON sidecar ``<stem>.skymask.json`` with observer, CRS (WKT), params, station id
+  and provenance; :func:`read_skymask` restores an equal object.  The sidecar has
+  its own suffix so it never meets ``gisvis position``'s ``<stem>.json`` summary;
+  sidecars named ``<stem>.json`` (gisvis before 0.2) are still read.
 * ``.gpkg`` -- layers ``skymask_footprint`` and ``skymask_glyph`` (polygons),
   ``skyline`` (LineString Z), ``barrier_points`` (Point Z per azimuth), ``station``
   (Point Z), native CRS, keyed by ``station_id``; provenance in the GeoPackage
-  metadata tables (``gpkg_metadata`` / ``gpkg_metadata_reference``).  Many stations
-  may share one file (:func:`write_skymasks_gpkg`, ``append=True``).
+  metadata tables (``gpkg_metadata`` / ``gpkg_metadata_reference``), QGIS default
+  styles in ``layer_styles``.  Many stations may share one file
+  (:func:`write_skymasks_gpkg`, ``append=True``).
 * ``.geojson`` -- one FeatureCollection in WGS84 lon/lat with three features,
-  ``layer`` = ``skymask_footprint``, ``skymask_glyph`` and ``station``.  Export only.
+  ``layer`` = ``skymask_footprint``, ``skymask_glyph`` and ``station``, the
+  collection named after the file and carrying the provenance.  Export only.
 * ``.ply`` / ``.vtk`` / ``.vtp`` -- the barrier mesh (CRS WKT in VTK field data).
 """
 
@@ -65,10 +71,8 @@ from __future__ import annotations
 
 import json
 import math
-import shutil
 import sqlite3
 from dataclasses import dataclass, field
-from datetime import datetime, timezone
 from pathlib import Path
 
 import numpy as np
@@ -79,8 +83,9 @@ from gisvis.grid import to_crs
 from gisvis.provenance import atomic_output, check_output, provenance
 
 __all__ = ["SkyMask", "read_skymask", "read_skymasks", "write_skymasks_gpkg",
-           "skymasks_to_geodataframes", "read_gpkg_provenance", "LAYERS", "PARAM_COLUMNS",
-           "DEFAULT_GLYPH_SCALE_M"]
+           "write_skymasks_gpkg_streamed", "skymasks_to_geodataframes", "read_gpkg_provenance",
+           "sidecar_path", "LAYERS", "GEOJSON_LAYERS", "PARAM_COLUMNS", "DEFAULT_GLYPH_SCALE_M",
+           "SIDECAR_SUFFIX"]
 
 DEFAULT_GLYPH_SCALE_M = 10.0
 
@@ -102,6 +107,12 @@ PARAM_COLUMNS = {
 _FRAME_COLUMNS = ("az_deg", "el_deg", "dist_m", "x_m", "y_m", "z_m", "edge")
 _FLOAT_PARAMS = ("step_deg", "max_distance_m", "observer_height_m", "refraction_coeff")
 _FORMAT = "gisvis-skymask"
+
+#: Suffix of a CSV sky mask's JSON sidecar (``mask.csv`` -> ``mask.skymask.json``).
+SIDECAR_SUFFIX = ".skymask.json"
+
+#: The layers of a sky mask's GeoJSON.
+GEOJSON_LAYERS = ("skymask_footprint", "skymask_glyph", "station")
 _INTERP = ("linear", "nearest", "max")
 
 
@@ -430,15 +441,12 @@ class SkyMask:
         if self.params.get("north", "grid") != "true":
             return 0.0
         self._require_crs("a true-north glyph")
-        from pyproj import Transformer
         if self.crs.is_geographic:
             return 0.0
+        from gisvis.geo import meridian_convergence
+
         x0, y0 = self.observer[:2]
-        to_ll = Transformer.from_crs(self.crs, "EPSG:4326", always_xy=True)
-        to_xy = Transformer.from_crs("EPSG:4326", self.crs, always_xy=True)
-        lon, lat = to_ll.transform(x0, y0)
-        x1, y1 = to_xy.transform(lon, lat + 1e-4)
-        return math.degrees(math.atan2(x1 - x0, y1 - y0))
+        return -float(meridian_convergence(self.crs, [x0], [y0])[0])
 
     def glyph(self, scale_m: float = DEFAULT_GLYPH_SCALE_M):
         """Sky-plot glyph of the mask as a map polygon around the station.
@@ -516,14 +524,14 @@ class SkyMask:
 
     # -- writers -----------------------------------------------------------------------
     def write_csv(self, path, overwrite: bool = False) -> Path:
-        """Write the table as CSV plus a JSON sidecar ``path.with_suffix('.json')``.
+        """Write the table as CSV plus a JSON sidecar ``<stem>.skymask.json``.
 
         Floats are written with round-trip precision, so :func:`read_skymask`
         restores an equal object.
         """
         self._require_crs("CSV")
         path = Path(path)
-        side = path.with_suffix(".json")
+        side = sidecar_path(path)
         if side == path:
             raise ParameterError(f"{path}: a CSV sky mask needs a .csv name")
         check_output(path, overwrite)
@@ -549,26 +557,18 @@ class SkyMask:
                       scale_m: float = DEFAULT_GLYPH_SCALE_M) -> Path:
         """Write footprint, glyph and station as one RFC 7946 FeatureCollection.
 
-        Coordinates are reprojected to WGS84 lon/lat (pyproj, always x/y order);
-        polygon exterior rings are counter-clockwise.  Each feature has a
-        ``layer`` property and the station attributes of the GeoPackage layers.
+        :func:`gisvis.io.vector.write_geojson`: WGS84 lon/lat (pyproj, always x/y
+        order), polygon exterior rings counter-clockwise.  Each feature has a
+        ``layer`` property and the station attributes of the GeoPackage layers
+        (without ``crs_wkt``); the collection carries the provenance.
         """
         self._require_crs("GeoJSON")
-        import geopandas as gpd
-        import pandas as pd
-        layers = self.to_geodataframes(scale_m=scale_m)
-        parts = []
-        for name in ("skymask_footprint", "skymask_glyph", "station"):
-            g = layers[name].copy()
-            g.insert(0, "layer", name)
-            parts.append(g)
-        gdf = gpd.GeoDataFrame(pd.concat(parts, ignore_index=True), geometry="geometry",
-                               crs=self.crs).to_crs("EPSG:4326")
-        gdf = gdf.drop(columns=["crs_wkt"], errors="ignore")
-        text = gdf.to_json(drop_id=True, na="null")
-        with atomic_output(path, overwrite) as tmp:
-            tmp.write_text(text)
-        return Path(path)
+        from gisvis.io.vector import write_geojson
+
+        layers = skymasks_to_geodataframes([self], scale_m=scale_m,
+                                           layers=GEOJSON_LAYERS)
+        return write_geojson(path, layers, overwrite=overwrite,
+                             provenance_record=self.provenance(), drop_columns=("crs_wkt",))
 
     def write_mesh(self, path, *, overwrite: bool = False) -> Path:
         """Write :meth:`barrier_mesh` as ``.ply``, ``.vtk`` or ``.vtp``."""
@@ -714,18 +714,13 @@ def _barrier_columns(masks):
     return cols, geoms
 
 
-def _stream_barrier_points(path: Path, mask_lists, crs, layer: str) -> None:
-    """Write the barrier-point layer of every mask in ``mask_lists`` (an
-    iterable of mask lists) as one new layer of ``path``, in one GDAL session.
-
-    Streaming keeps memory to one list while GDAL builds the spatial index
-    once at the end: appending to a layer that has one fires its R-tree
-    triggers row by row, 2-3x slower.  Same columns, types and geometry as
-    :func:`skymasks_to_geodataframes`.
-    """
+def _barrier_batches(mask_lists):
+    """``(schema, batches)``: the barrier-point layer of every mask in ``mask_lists``
+    (an iterable of mask lists) as Arrow record batches with WKB geometry, for
+    :meth:`gisvis.io.vector.GpkgWriter.write_arrow`.  Same columns, types and
+    geometry as :func:`skymasks_to_geodataframes`."""
     import pyarrow as pa
     import shapely
-    from pyogrio.raw import write_arrow
 
     fields = [pa.field("station_id", pa.string())]
     fields += [pa.field(k, pa.bool_() if k == "edge" else pa.float64()) for k in _FRAME_COLUMNS]
@@ -740,72 +735,15 @@ def _stream_barrier_points(path: Path, mask_lists, crs, layer: str) -> None:
             yield pa.record_batch([pa.array(cols[f.name], f.type) for f in schema],
                                   schema=schema)
 
-    write_arrow(pa.RecordBatchReader.from_batches(schema, batches()), path, layer=layer,
-                driver="GPKG", geometry_name="geom", geometry_type="Point Z",
-                crs=_crs_wkt(crs), append=path.exists())
-
-
-def _append_layers(path: Path, layers: dict, layer_prefix: str, append: bool):
-    for name, gdf in layers.items():
-        gdf.to_file(path, layer=layer_prefix + name, driver="GPKG", engine="pyogrio",
-                    mode="a" if (append or path.exists()) else "w")
-
-
-def _gpkg_add_metadata(path: Path, record: dict, tables) -> None:
-    """Store a JSON provenance record in ``gpkg_metadata`` referenced by each table."""
-    now = datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%S.%fZ")[:-4] + "Z"
-    con = sqlite3.connect(path)
-    try:
-        with con:
-            con.execute(
-                "CREATE TABLE IF NOT EXISTS gpkg_metadata (id INTEGER CONSTRAINT m_pk PRIMARY KEY "
-                "ASC NOT NULL, md_scope TEXT NOT NULL DEFAULT 'dataset', md_standard_uri TEXT NOT "
-                "NULL, mime_type TEXT NOT NULL DEFAULT 'text/xml', "
-                "metadata TEXT NOT NULL DEFAULT '')")
-            con.execute(
-                "CREATE TABLE IF NOT EXISTS gpkg_metadata_reference ("
-                "reference_scope TEXT NOT NULL, "
-                "table_name TEXT, column_name TEXT, row_id_value INTEGER, timestamp DATETIME NOT "
-                "NULL DEFAULT (strftime('%Y-%m-%dT%H:%M:%fZ','now')), md_file_id INTEGER NOT NULL, "
-                "md_parent_id INTEGER, CONSTRAINT crmr_mfi_fk FOREIGN KEY (md_file_id) REFERENCES "
-                "gpkg_metadata(id), CONSTRAINT crmr_mpi_fk FOREIGN KEY (md_parent_id) REFERENCES "
-                "gpkg_metadata(id))")
-            con.execute("CREATE TABLE IF NOT EXISTS gpkg_extensions (table_name TEXT, column_name "
-                        "TEXT, extension_name TEXT NOT NULL, definition TEXT NOT NULL, scope TEXT "
-                        "NOT NULL, CONSTRAINT ge_tce UNIQUE (table_name, column_name, "
-                        "extension_name))")
-            for t in ("gpkg_metadata", "gpkg_metadata_reference"):
-                con.execute("INSERT OR IGNORE INTO gpkg_extensions VALUES (?, NULL, "
-                            "'gpkg_metadata', 'http://www.geopackage.org/spec120/#extension_"
-                            "metadata', 'read-write')", (t,))
-            cur = con.execute(
-                "INSERT INTO gpkg_metadata (md_scope, md_standard_uri, mime_type, metadata) "
-                "VALUES ('dataset', 'https://github.com/gisvis/gisvis#provenance', "
-                "'application/json', ?)", (json.dumps(record, sort_keys=True),))
-            md_id = cur.lastrowid
-            for t in tables:
-                con.execute("INSERT INTO gpkg_metadata_reference (reference_scope, table_name, "
-                            "timestamp, md_file_id) VALUES ('table', ?, ?, ?)", (t, now, md_id))
-    finally:
-        con.close()
+    return pa.RecordBatchReader.from_batches(schema, batches())
 
 
 def read_gpkg_provenance(path, table: str | None = None) -> list:
-    """gisvis provenance records stored in a GeoPackage (optionally for one table)."""
-    con = sqlite3.connect(f"file:{Path(path)}?mode=ro", uri=True)
-    try:
-        q = ("SELECT DISTINCT m.id, m.metadata FROM gpkg_metadata m JOIN gpkg_metadata_reference r "
-             "ON r.md_file_id = m.id WHERE m.mime_type = 'application/json'")
-        args = ()
-        if table is not None:
-            q += " AND r.table_name = ?"
-            args = (table,)
-        rows = con.execute(q + " ORDER BY m.id", args).fetchall()
-    except sqlite3.DatabaseError:
-        return []
-    finally:
-        con.close()
-    return [json.loads(r[1]) for r in rows]
+    """gisvis provenance records stored in a GeoPackage (optionally for one table);
+    :func:`gisvis.io.vector.read_gpkg_provenance`."""
+    from gisvis.io.vector import read_gpkg_provenance as read
+
+    return read(path, table)
 
 
 def _gpkg_station_ids(path: Path, layer: str) -> set:
@@ -847,6 +785,8 @@ def write_skymasks_gpkg(masks, path, *, layer_prefix: str = "", overwrite: bool 
     -------
     pathlib.Path
     """
+    from gisvis.io.vector import write_gpkg
+
     masks = list(masks)
     path = Path(path)
     layers = skymasks_to_geodataframes(masks, scale_m=scale_m)
@@ -856,18 +796,93 @@ def write_skymasks_gpkg(masks, path, *, layer_prefix: str = "", overwrite: bool 
         if dup:
             raise OutputExistsError(f"{path}: station(s) {', '.join(dup)} already present")
     record = provenance_record or masks[0].provenance(inputs)
-    with atomic_output(path, overwrite or append) as tmp:
-        if append and path.exists():
-            shutil.copy2(path, tmp)
-        _append_layers(tmp, layers, layer_prefix, append=tmp.exists())
-        _gpkg_add_metadata(tmp, record, [layer_prefix + n for n in LAYERS])
+    return write_gpkg(path, {layer_prefix + n: g for n, g in layers.items()},
+                      overwrite=overwrite, append=append, provenance_record=record)
+
+
+def write_skymasks_gpkg_streamed(mask_lists, path, *, crs, provenance_record: dict,
+                                 overwrite: bool = False,
+                                 scale_m: float = DEFAULT_GLYPH_SCALE_M,
+                                 flush_stations: int = 2_000) -> Path:
+    """Write the layers of :data:`LAYERS` for masks that arrive in lists, in bounded memory.
+
+    The same layers as :func:`write_skymasks_gpkg`, for batches too large to
+    hold at once (:func:`gisvis.batch.horizons.horizon_batch`): the
+    one-row-per-station layers are appended every ``flush_stations``
+    stations (each write call has a fixed cost, so few large ones), then the
+    barrier points are streamed into one layer in a single GDAL session (its
+    spatial index is built once at the end).  Atomic: the file appears
+    complete or not at all.
+
+    Parameters
+    ----------
+    mask_lists : callable
+        ``mask_lists()`` returns a fresh iterable of lists of SkyMask (all in
+        ``crs``); it is called twice, once per pass.  An exception it raises
+        aborts the write.
+    path : path-like
+        ``.gpkg`` output.
+    crs : pyproj.CRS or str
+        CRS of the masks (the layers' native CRS).
+    provenance_record : dict
+        Stored in ``gpkg_metadata`` for every layer.
+    overwrite : bool
+        Replace an existing file.
+    scale_m : float
+        Glyph scale.
+    flush_stations : int
+        Stations buffered before an append of their station-level layers.
+
+    Returns
+    -------
+    pathlib.Path
+
+    Raises
+    ------
+    EmptyInputError
+        ``mask_lists()`` holds no mask.
+    OutputExistsError
+        ``path`` exists and ``overwrite`` is False.
+    """
+    from gisvis.errors import EmptyInputError
+    from gisvis.io.vector import gpkg_writer
+
+    path = Path(path)
+    small = [n for n in LAYERS if n != "barrier_points"]  # one row per station
+    with gpkg_writer(path, overwrite=overwrite, provenance_record=provenance_record) as w:
+        buf = []
+
+        def flush():
+            if buf:
+                for name, gdf in skymasks_to_geodataframes(buf, scale_m=scale_m,
+                                                           layers=small).items():
+                    w.write(name, gdf)
+                buf.clear()
+        for masks in mask_lists():
+            buf.extend(masks)
+            if len(buf) >= flush_stations:
+                flush()
+        flush()
+        if not w.layers:
+            raise EmptyInputError("no sky masks to write")
+        # The big layer in a second pass, streamed in one GDAL session.
+        w.write_arrow("barrier_points", _barrier_batches(mask_lists()),
+                      geometry_type="Point Z", crs=crs)
     return path
 
 
 # -- readers ---------------------------------------------------------------------------------
+def sidecar_path(path) -> Path:
+    """The JSON sidecar of a CSV sky mask: ``<stem>.skymask.json`` beside it."""
+    path = Path(path)
+    return path.with_name(path.stem + SIDECAR_SUFFIX)
+
+
 def _read_csv(path: Path) -> list:
     import pandas as pd
-    side = path.with_suffix(".json")
+    side = sidecar_path(path)
+    if not side.exists() and path.with_suffix(".json").exists():
+        side = path.with_suffix(".json")  # written by gisvis before 0.2
     if not side.exists():
         raise InputFormatError(f"{path}: sidecar {side.name} with observer/CRS/params is missing")
     try:

@@ -13,7 +13,6 @@ from pathlib import Path
 import numpy as np
 
 from gisvis.errors import ParameterError
-from gisvis.grid import Grid
 from gisvis.viz.figure import new_figure, solution_color
 
 __all__ = ["map_figure", "hillshade", "load_grid_array", "STATION_COLOR"]
@@ -22,16 +21,12 @@ STATION_COLOR = "#FFD400"
 
 
 def load_grid_array(src):
-    """``(array, Grid)`` from a GeoTIFF path or an ``(array, Grid)`` pair."""
-    if isinstance(src, (str, Path)):
-        from gisvis.io.raster import read_raster
-        return read_raster(src)
-    if isinstance(src, tuple) and len(src) == 2 and isinstance(src[1], Grid):
-        a = np.asarray(src[0], dtype=np.float64)
-        if a.shape != (src[1].height, src[1].width):
-            raise ParameterError(f"array shape {a.shape} does not match the grid "
-                                 f"({src[1].height}, {src[1].width})")
-        return a, src[1]
+    """``(array, Grid)`` from a GeoTIFF path or an ``(array, Grid)`` pair
+    (:func:`gisvis.io.raster.read_dsm`, +-inf kept as given)."""
+    from gisvis.io.raster import read_dsm
+
+    if isinstance(src, (str, Path, tuple)):
+        return read_dsm(src, finite=False)
     raise ParameterError("expected a raster path or an (array, Grid) pair")
 
 

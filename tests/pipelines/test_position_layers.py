@@ -13,6 +13,7 @@ from pyproj import CRS as PCRS
 from pyproj import Transformer
 
 from gisvis.errors import ParameterError
+from gisvis.io.styles import known_layer
 from gisvis.pipelines.position_layers import _USKY_LAYERS, SPATIAL_LAYERS, position_layers
 
 # Written by every run with a DSM; the uncertainty-mask layers only with uncertainty_radius_m.
@@ -60,8 +61,11 @@ def _coords(geom):
 
 def test_every_layer_is_in_the_dsm_crs_with_the_expected_counts(written):
     r, out, _, L = written
-    expect = set(BASE_LAYERS) | {"classification", "sv_classes", "accuracy"}
+    # layer_styles: the QGIS default styles the vector writer stores (gisvis.io.vector)
+    expect = set(BASE_LAYERS) | {"classification", "sv_classes", "accuracy", "layer_styles"}
     assert set(L) == expect
+    styled = set(L["layer_styles"]["f_table_name"])
+    assert styled == {n for n in BASE_LAYERS if known_layer(n)} and "fixes" in styled
     for name in BASE_LAYERS:
         assert PCRS(L[name].crs) == PCRS(CRS), name
     assert len(L["station"]) == 1 and L["station"]["station_id"].iloc[0] == r.station["station_id"]
@@ -129,12 +133,13 @@ def test_satellite_tracks_lie_on_the_glyph_projection(written):
     ang = np.degrees(np.arctan2(dx[ok], dy[ok])) % 360
     d = (ang - s["map_az_deg"][ok] + 180) % 360 - 180
     assert np.abs(d).max() < 1e-6
-    # map azimuth = true azimuth + grid bearing of true north (independent: project a point 11 m north)
+    # map azimuth = true azimuth + grid bearing of true north (independent: project points
+    # 1 m north and south along the meridian; a central difference, error ~1e-10 deg)
     to_ll = Transformer.from_crs(CRS, "EPSG:4326", always_xy=True)
     to_xy = Transformer.from_crs("EPSG:4326", CRS, always_xy=True)
     lon, lat = to_ll.transform(x0, y0)
-    x1, y1 = to_xy.transform(lon, lat + 1e-4)
-    conv = math.degrees(math.atan2(x1 - x0, y1 - y0))
+    (x1, x2), (y1, y2) = to_xy.transform([lon, lon], [lat + 1e-5, lat - 1e-5])
+    conv = math.degrees(math.atan2(x1 - x2, y1 - y2))
     off = (s["map_az_deg"] - s["az_deg"] - conv + 180) % 360 - 180
     assert np.abs(off).max() < 1e-6
     # classification attributes come from the per-satellite table

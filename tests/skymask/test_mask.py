@@ -285,7 +285,8 @@ def test_csv_columns_and_sidecar(tmp_path):
     df = pd.read_csv(tmp_path / "w.csv")
     assert list(df.columns) == ["az_deg", "el_deg", "dist_m", "x_m", "y_m", "z_m", "edge"]
     assert len(df) == 360
-    meta = json.loads((tmp_path / "w.json").read_text())
+    assert not (tmp_path / "w.json").exists()  # that name is gisvis position's summary
+    meta = json.loads((tmp_path / "w.skymask.json").read_text())
     assert meta["observer"] == [X0, Y0, Z0] and CRS(meta["crs_wkt"]) == CRS(RD)
     assert meta["provenance"]["software"].startswith("gisvis")
 
@@ -297,7 +298,7 @@ def test_gpkg_layers_crs_counts_attributes(tmp_path):
     layers = dict(pyogrio.list_layers(p))
     assert layers == {"skymask_footprint": "Polygon", "skymask_glyph": "Polygon",
                       "skyline": "LineString Z", "barrier_points": "Point Z",
-                      "station": "Point Z"}
+                      "station": "Point Z", "layer_styles": None}  # + QGIS styles
     for name in LAYERS:
         assert CRS(pyogrio.read_info(p, layer=name)["crs"]) == CRS(RD)
     bp = pyogrio.read_dataframe(p, layer="barrier_points")
@@ -352,7 +353,7 @@ def test_layer_prefix(tmp_path):
     import pyogrio
     m = wall_mask()
     p = write_skymasks_gpkg([m], tmp_path / "p.gpkg", layer_prefix="run1_")
-    assert {n for n, _ in pyogrio.list_layers(p)} == {"run1_" + n for n in LAYERS}
+    assert {n for n, _ in pyogrio.list_layers(p)} == {"run1_" + n for n in LAYERS} | {"layer_styles"}
     assert read_skymask(p, layer_prefix="run1_") == m
 
 
@@ -397,11 +398,11 @@ def test_existing_output_not_overwritten(tmp_path):
 
 
 def test_failed_write_leaves_nothing(tmp_path, monkeypatch):
-    import gisvis.skymask as sm
+    import gisvis.io.vector as vector
 
     def boom(*a, **k):
         raise RuntimeError("disk full")
-    monkeypatch.setattr(sm, "_gpkg_add_metadata", boom)
+    monkeypatch.setattr(vector, "add_gpkg_metadata", boom)
     with pytest.raises(RuntimeError):
         wall_mask().write_gpkg(tmp_path / "x.gpkg")
     assert list(tmp_path.iterdir()) == []
@@ -417,7 +418,7 @@ def test_read_errors(tmp_path):
         read_skymask(tmp_path / "nope.csv")
     m = wall_mask()
     m.write_csv(tmp_path / "a.csv")
-    (tmp_path / "a.json").unlink()
+    (tmp_path / "a.skymask.json").unlink()
     with pytest.raises(InputFormatError, match="sidecar"):
         read_skymask(tmp_path / "a.csv")
     m.write_csv(tmp_path / "b.csv")

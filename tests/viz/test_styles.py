@@ -12,8 +12,9 @@ import pytest
 
 from gisvis.grid import Grid, to_crs
 from gisvis.io.raster import write_raster
-from gisvis.viz.styles import (LAYER_STYLES, STYLE_NAME, known_layer, layer_qml, raster_qml,
-                               style_gpkg, style_outputs, write_raster_qml)
+from gisvis.io.styles import (FINAL_CLASSES, LAYER_STYLES, STYLE_NAME, known_layer, layer_qml,
+                              raster_qml, style_gpkg, write_raster_qml)
+from gisvis.viz.styles import style_outputs
 
 RENDERERS = {"skymask_footprint": "singleSymbol", "skymask_glyph": "singleSymbol",
              "skyline": "singleSymbol", "barrier_points": "singleSymbol",
@@ -206,3 +207,10 @@ def test_qgis_opens_styled_outputs(demo_run, tmp_path):
     import matplotlib.image as mpimg
     img = mpimg.imread(png)
     assert img[..., :3].std() > 0.05
+
+
+def test_final_class_colours_are_the_figures():
+    """io.styles cannot import viz (layer 10): its two class colours are checked here."""
+    from gisvis.viz.figure import CLASS_COLORS
+    assert FINAL_CLASSES["selected"][1] == CLASS_COLORS["selected"]
+    assert FINAL_CLASSES["excluded"][1] == CLASS_COLORS["excluded by signal"]
