@@ -1,4 +1,7 @@
-"""Self-contained HTML report of a gisvis run folder, and the run's figures.
+"""Self-contained HTML report of a gisvis run folder, and the run's figures (layer 10, review).
+
+It reads what the pipelines, batches and the demo wrote and draws it with :mod:`gisvis.viz`;
+it computes nothing new.
 
 :func:`build_report` reads what a run folder holds and writes one HTML file
 with everything inline (CSS, figures as base64 PNG; no external links):
