@@ -240,7 +240,6 @@ def solve_selected(obs: pd.DataFrame, sats, *, fixes_all=None, isb_m=None, weigh
 
 def _geometry_arrays(geometry):
     """(epoch codes, sv names, unit vectors ENU) of one row per epoch and satellite."""
-    import pandas as pd
     if not isinstance(geometry, pd.DataFrame):
         raise ParameterError("geometry must be the measurement table (a DataFrame)")
     key = "gps_time_ns" if "gps_time_ns" in geometry.columns else "epoch"
@@ -316,7 +315,6 @@ def _readmit_order(out, pool):
 
 
 def _num(s):
-    import pandas as pd
     return pd.to_numeric(s, errors="coerce").to_numpy(np.float64)
 
 

@@ -264,14 +264,12 @@ class UncertainSkyMask:
 
     def write_gpkg(self, path, *, overwrite: bool = False,
                    scale_m: float = DEFAULT_GLYPH_SCALE_M) -> Path:
-        """Write :meth:`to_geodataframes` into a GeoPackage, atomically."""
-        from gisvis.provenance import atomic_output
+        """Write :meth:`to_geodataframes` into a GeoPackage, atomically
+        (:func:`gisvis.io.vector.write_gpkg`: QGIS styles for the known layers)."""
+        from gisvis.io.vector import write_gpkg
+
         layers = self.to_geodataframes(scale_m=scale_m)
-        with atomic_output(path, overwrite) as tmp:
-            for name in LAYERS:
-                layers[name].to_file(tmp, layer=name, driver="GPKG", engine="pyogrio",
-                                     mode="a" if tmp.exists() else "w")
-        return Path(path)
+        return write_gpkg(path, {name: layers[name] for name in LAYERS}, overwrite=overwrite)
 
 
 def _json(obj):
@@ -519,7 +517,7 @@ def combine_with_uncertainty(classes, predicted, *, blocked: str = "exclude",
         ``geometry``.
     """
     from gisvis.method.combine import combine_with_skymask
-    from gisvis.method.select import ensure_enough
+    from gisvis.method.select import _num, ensure_enough
 
     if blocked not in ("exclude", "candidate"):
         raise ParameterError(f"blocked must be 'exclude' or 'candidate', got {blocked!r}")
@@ -540,8 +538,3 @@ def combine_with_uncertainty(classes, predicted, *, blocked: str = "exclude",
     out["cn0_mean_dbhz"] = [cn0.get(s, np.nan) for s in sv]
     return ensure_enough(out, classes, min_selected=min_selected, single_predicted=single_predicted,
                          geometry=geometry, max_gdop=max_gdop, clocks=clocks, **kwargs)
-
-
-def _num(s):
-    import pandas as pd
-    return pd.to_numeric(s, errors="coerce").to_numpy(np.float64)

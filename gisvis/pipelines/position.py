@@ -17,6 +17,11 @@ and the map layers:
    epoch with too few satellites is flagged and skipped (counted in the
    summary); :class:`~gisvis.errors.InsufficientSatellitesError` when none
    can be solved.
+Steps 3, 5 and 6 are the paper's method, run by one call of
+:func:`gisvis.method.run.run_method` (the same function the hybrid shadow matcher
+and ``benchmarks/bench_methods.py`` run); this module does the pipeline work
+around it: inputs, the initial position, the report CRS, accuracy, writing.
+
 3. **Signal characteristics and classification** (EA, Prc std, C/N0 std):
    :func:`~gisvis.method.classify.signal_characteristics` (lines of sight from
    the per-epoch WLS fixes, clock drift removed by ``drift``) and
@@ -34,10 +39,12 @@ and the map layers:
    ``observer_height_m`` (as in the paper); per-satellite prediction by
    :func:`gisvis.method.predict.predict_visibility` (class ``"visible"`` ->
    predicted visible; ``"unknown"`` -> not); Table 1 combination with the
-   candidate correlation (:func:`~gisvis.method.classify.combine_with_skymask`,
-   ``corr_min``).  A station outside the DSM raises
+   candidate correlation (:func:`~gisvis.method.combine.combine_with_skymask`,
+   ``corr_min``); with ``uncertainty_radius_m`` the uncertainty-aware variant
+   (:mod:`gisvis.method.uncertainty`, :func:`gisvis.method.select.ensure_enough`).  A station outside the DSM raises
    :class:`~gisvis.errors.CoverageError`.
-6. **Selected WLS** (``"selected"``, the paper's "SM technique") with the
+6. **Selected WLS** (``"selected"``, the paper's "SM technique",
+   :func:`gisvis.method.select.solve_selected`) with the
    satellites whose final class is ``"selected"``.  With
    ``selected_clocks="held-isb"`` (default) the inter-system biases are
    estimated from the all-satellite fixes
@@ -85,6 +92,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from gisvis._validate import finite
 from gisvis.errors import (CoverageError, CRSError, GisvisWarning, InsufficientSatellitesError,
                            ParameterError)
 
@@ -131,7 +139,7 @@ class PositionResult:
     prediction_sv : pandas.DataFrame or None
         Its per-satellite summary.
     combined : pandas.DataFrame or None
-        :func:`gisvis.method.classify.combine_with_skymask` (Table 1).
+        :func:`gisvis.method.combine.combine_with_skymask` (Table 1).
     sv_table : pandas.DataFrame
         One row per satellite: ``sv, constellation, el_deg, prc_std_mps,
         cn0_std_dbhz, sky_class, sig_class, sig_reason, corr, category,
@@ -466,15 +474,11 @@ def run_position_table(obs_table, *, dsm=None, initial="fix", initial_crs=None, 
     init = _parse_initial(initial)
     _check_selected_clocks(selected_clocks)
     if uncertainty_radius_m is not None:
-        if not (isinstance(uncertainty_radius_m, (int, float, np.integer, np.floating))
-                and math.isfinite(uncertainty_radius_m) and uncertainty_radius_m > 0):
-            raise ParameterError(f"uncertainty_radius_m must be a positive number, got "
-                                 f"{uncertainty_radius_m!r}")
+        finite("uncertainty_radius_m", uncertainty_radius_m, positive=True)
         if dsm is None:
             raise ParameterError("uncertainty_radius_m needs a dsm")
     for name, v in (("mask_deg", mask_deg), ("corr_min", corr_min), ("observer_height_m", observer_height_m)):
-        if not (isinstance(v, (int, float, np.integer, np.floating)) and math.isfinite(v)):
-            raise ParameterError(f"{name} must be a finite number, got {v!r}")
+        finite(name, v)
     from gisvis.pipelines.position_layers import _check_track_step
 
     _check_track_step(track_step_s)
