@@ -7,6 +7,7 @@ interface documents (IS-GPS-200, Galileo OS SIS ICD, BDS-SIS-ICD, GLONASS ICD).
 from __future__ import annotations
 
 __all__ = [
+    "STATE_COLUMNS",
     "C_MPS",
     "OMEGA_E",
     "OMEGA_E_BDS",
@@ -46,3 +47,10 @@ SECONDS_PER_WEEK = 604_800
 SECONDS_PER_DAY = 86_400
 WEEK_NS = SECONDS_PER_WEEK * 1_000_000_000
 DAY_NS = SECONDS_PER_DAY * 1_000_000_000
+
+#: Columns of a satellite-state table (broadcast orbits and SP3 alike): ECEF position,
+#: velocity, clock (c * dt, m) and clock drift (m/s).
+STATE_COLUMNS = [
+    "sv_x_m", "sv_y_m", "sv_z_m", "sv_vx_mps", "sv_vy_mps", "sv_vz_mps",
+    "sv_clock_m", "sv_clock_drift_mps",
+]

@@ -28,7 +28,7 @@ import pandas as pd
 
 from gisvis.errors import EphemerisError, ParameterError
 from gisvis.gnss import _kernels as K
-from gisvis.gnss.constants import C_MPS, GM_BDS, GM_GAL, GM_GPS, OMEGA_E, OMEGA_E_BDS
+from gisvis.gnss.constants import C_MPS, GM_BDS, GM_GAL, GM_GPS, OMEGA_E, OMEGA_E_BDS, STATE_COLUMNS
 from gisvis.gnss.readers.nav import NavData
 from gisvis.gnss.signals import normalize_sv
 
@@ -44,11 +44,6 @@ SYSTEM_CONSTANTS = {
     "E": (GM_GAL, OMEGA_E),
     "C": (GM_BDS, OMEGA_E_BDS),
 }
-
-STATE_COLUMNS = [
-    "sv_x_m", "sv_y_m", "sv_z_m", "sv_vx_mps", "sv_vy_mps", "sv_vz_mps",
-    "sv_clock_m", "sv_clock_drift_mps",
-]
 
 
 def _is_bds_geo(prn):

@@ -26,8 +26,8 @@ import pandas as pd
 from gisvis.errors import EmptyInputError, EphemerisError, InputFormatError, ParameterError
 from gisvis.gnss import _kernels as K
 from gisvis.gnss import timesys as ts
+from gisvis.gnss.constants import STATE_COLUMNS
 from gisvis.gnss.readers.text import open_text
-from gisvis.gnss.orbits import STATE_COLUMNS
 from gisvis.gnss.signals import _normalize_one, normalize_sv, sv_sort_key
 
 __all__ = ["SP3Data", "ClkData", "read_sp3", "read_clk", "sp3_states", "clk_interp"]
