@@ -542,7 +542,7 @@ def write_run_figures(run_dir, *, overwrite: bool = False, scene: bool = True,
     dpi : float
         Resolution of the PNGs.
     summary : dict, optional
-        See :func:`scan_run`.
+        See :func:`scan_run`.  CLI: none (``gisvis report`` scans RUN_DIR).
 
     Returns
     -------
@@ -717,7 +717,7 @@ def build_report(run_dir, output=None, *, overwrite: bool = False, title: str | 
         :func:`write_run_figures` output of the same run: those PNGs are
         embedded instead of drawing the figures again.
     summary : dict, optional
-        See :func:`scan_run`.
+        See :func:`scan_run`.  CLI: none (``gisvis report`` scans RUN_DIR).
 
     Returns
     -------

@@ -24,7 +24,7 @@ SESSIONS = Path(sample_paths()["laz"]).parent / "sessions"
 @pytest.fixture(scope="module")
 def demo_dir(tmp_path_factory):
     out = tmp_path_factory.mktemp("demo") / "out"
-    res = CliRunner().invoke(cli, ["demo", "--out", str(out), "--quiet"])
+    res = CliRunner().invoke(cli, ["demo", "-o", str(out), "--quiet"])
     assert res.exit_code == 0, res.output
     return out
 
@@ -213,7 +213,7 @@ def test_rerun_without_overwrite_changes_nothing(demo_dir):
 
 
 def test_cli_rerun_is_a_one_line_error(demo_dir):
-    res = CliRunner().invoke(cli, ["demo", "--out", str(demo_dir), "--quiet"])
+    res = CliRunner().invoke(cli, ["demo", "-o", str(demo_dir), "--quiet"])
     assert res.exit_code == 1
     lines = [ln for ln in res.output.splitlines() if ln.strip()]
     assert len(lines) == 1 and lines[0].startswith("Error:") and "overwrite" in lines[0]

@@ -1,10 +1,19 @@
-"""``gisvis dem``: point cloud -> TIN -> DEM/DSM GeoTIFF (thin wrapper over gisvis.dem)."""
+"""``gisvis dem``: point cloud -> TIN -> DEM/DSM GeoTIFF.
+
+Layer 11 (faces): a thin wrapper over :func:`gisvis.dem.build_dem` and, with
+``--streamed``, :func:`gisvis.batch.dem_streamed.build_dem_streamed`.  Each flag
+is the parameter's name with dashes (``--res-m``, ``--max-edge-m``,
+``--tile-size-m``, ``--buffer-m``); the old ``--res``, ``--max-edge``,
+``--tile-size`` and ``--buffer`` still work and warn.
+"""
 
 from __future__ import annotations
 
 import click
 
-from gisvis.cli.options import crs_opt, echo_dashboard, overwrite_opt, progress_enabled, quiet_opt
+from gisvis.cli.options import (crs_opt, echo_dashboard, executor_options, option, output_option,
+                                overwrite_opt, progress_enabled, quiet_opt, resume_opt,
+                                wraps_api)
 
 
 def _parse_classes(ctx, param, value):
@@ -21,35 +30,34 @@ def dem():
     """Digital elevation models from point clouds."""
 
 
+@wraps_api("gisvis.dem.build:build_dem", "gisvis.batch.dem_streamed:build_dem_streamed")
 @dem.command("build")
 @click.argument("input", type=click.Path(dir_okay=False))
-@click.option("-o", "--output", "output", required=True, type=click.Path(dir_okay=False),
-              help="Output GeoTIFF.")
-@click.option("--res", "res_m", type=float, default=0.5, show_default=True,
-              help="Cell size in metres.")
+@output_option("Output GeoTIFF.")
+@option("--res-m", "res_m", old="--res", type=float, default=0.5, show_default=True,
+        help="Cell size in metres.")
 @crs_opt
 @click.option("--method", type=click.Choice(["tin", "max"]), default="tin", show_default=True,
               help="tin: linear interpolation on the Delaunay TIN; max: highest point per cell.")
 @click.option("--classes", callback=_parse_classes, default=None,
               help="Keep only these ASPRS classes, e.g. 2,6 (ground, building).")
-@click.option("--max-edge", "max_edge_m", type=float, default=None,
-              help="Triangles with a longer edge (m) become nodata (gaps, water).")
+@option("--max-edge-m", "max_edge_m", old="--max-edge", type=float, default=None,
+        help="Triangles with a longer edge (m) become nodata (gaps, water).")
 @click.option("--dedup", type=click.Choice(["max", "min", "mean"]), default="max",
               show_default=True, help="Height kept where points share x, y.")
-@click.option("--tile-size", "tile_size_m", type=float, default=None,
-              help="Process in tiles of this size (m), for clouds larger than memory.")
+@option("--tile-size-m", "tile_size_m", old="--tile-size", type=float, default=None,
+        help="Process in tiles of this size (m), for clouds larger than memory.")
 @click.option("--workers", type=int, default=None,
-              help="Processes for triangulation (default 1; identical result); with "
-                   "--streamed, a local dask cluster of N single-threaded workers.")
+              help="Processes for triangulation (default 1; identical result).  With "
+                   "--streamed deprecated: use --executor processes:N.")
 @click.option("--streamed", is_flag=True, default=False,
               help="Stream the cloud through per-tile spill files (bounded memory for 10^8 "
-                   "points; gisvis.batch.dem_streamed.build_dem_streamed); --tile-size default 250.")
-@click.option("--buffer", "buffer_m", type=float, default=None,
-              help="With --streamed: points beyond each tile edge in its TIN, m (default "
-                   "max(10 x spacing, 4 x res, 3 x max-edge)).")
-@click.option("--scheduler", "scheduler", default=None, metavar="ADDRESS",
-              help="With --streamed: run the tiles on a running dask cluster, e.g. "
-                   "tcp://10.0.0.5:8786 (workers must see the output folder).")
+                   "points; gisvis.batch.dem_streamed.build_dem_streamed); --tile-size-m default 250.")
+@option("--buffer-m", "buffer_m", old="--buffer", type=float, default=None,
+        help="With --streamed: points beyond each tile edge in its TIN, m (default "
+             "max(10 x spacing, 4 x res, 3 x max-edge)).")
+@executor_options(old_workers=False)
+@resume_opt
 @click.option("--cog", is_flag=True, default=False, help="Write a Cloud Optimized GeoTIFF.")
 @click.option("--tin-output", "tin_output", type=click.Path(dir_okay=False), default=None,
               help="Also save the TIN mesh (.ply, .vtk or .vtp).")
@@ -57,16 +65,16 @@ def dem():
 @quiet_opt
 @click.pass_context
 def build(ctx, input, output, res_m, crs, method, classes, max_edge_m, dedup, tile_size_m,
-          workers, streamed, buffer_m, scheduler, cog, tin_output, overwrite, quiet):
+          workers, streamed, buffer_m, executor, resume, cog, tin_output, overwrite, quiet):
     """Build a DEM/DSM GeoTIFF from a LAS/LAZ/PLY/XYZ point cloud INPUT."""
     from gisvis.dem import build_dem
     from gisvis.errors import ParameterError
 
     if streamed:
         return _build_streamed(ctx, input, output, res_m, crs, method, classes, max_edge_m, dedup,
-                               tile_size_m, workers, buffer_m, scheduler, cog, tin_output,
+                               tile_size_m, workers, buffer_m, executor, resume, cog, tin_output,
                                overwrite, quiet)
-    for flag, v in (("--buffer", buffer_m), ("--scheduler", scheduler)):
+    for flag, v in (("--buffer-m", buffer_m), ("--executor", executor)):
         if v is not None:
             raise ParameterError(f"{flag} needs --streamed")
     path = build_dem(input, output, res_m=res_m, crs=crs, method=method, classes=classes,
@@ -78,23 +86,29 @@ def build(ctx, input, output, res_m, crs, method, classes, max_edge_m, dedup, ti
 
 
 def _build_streamed(ctx, input, output, res_m, crs, method, classes, max_edge_m, dedup,
-                    tile_size_m, workers, buffer_m, scheduler, cog, tin_output, overwrite, quiet):
+                    tile_size_m, workers, buffer_m, executor, resume, cog, tin_output, overwrite,
+                    quiet):
     """``--streamed``: :func:`gisvis.batch.dem_streamed.build_dem_streamed` (tiles in-process or on dask)."""
+    from gisvis.batch.dem_streamed import build_dem_streamed
+    from gisvis.batch.executors import get_executor
     from gisvis.errors import ParameterError
-    from gisvis.batch.dem_streamed import run_dem_streamed
-    from gisvis.batch.executors import open_client
 
     if tin_output is not None:
         raise ParameterError("--tin-output is not available with --streamed (no whole TIN)")
-    if workers is not None and workers < 1:
-        raise ParameterError(f"--workers must be a positive integer, got {workers}")
+    if workers is not None:  # with --streamed, --workers used to mean a local dask cluster
+        click.echo("--workers is deprecated; use --executor processes:N", err=True)
+        if executor is not None:
+            raise ParameterError("give at most one of --executor, --workers, --scheduler")
+        if workers < 1:
+            raise ParameterError(f"--workers must be a positive integer, got {workers}")
+        executor = f"processes:{workers}"
     show = progress_enabled(ctx, quiet)
-    with open_client(workers=workers, scheduler=scheduler) as client:
-        echo_dashboard(client, show)
-        summary = run_dem_streamed(input, output, res_m=res_m, crs=crs, method=method,
-                                   classes=classes, max_edge_m=max_edge_m, dedup=dedup,
-                                   tile_size_m=250.0 if tile_size_m is None else tile_size_m,
-                                   buffer_m=buffer_m, cog=cog, overwrite=overwrite,
-                                   client=client, progress=show)
+    with get_executor(executor) as ex:
+        echo_dashboard(ex.client, show)
+        summary = build_dem_streamed(input, output, res_m=res_m, crs=crs, method=method,
+                                     classes=classes, max_edge_m=max_edge_m, dedup=dedup,
+                                     tile_size_m=250.0 if tile_size_m is None else tile_size_m,
+                                     buffer_m=buffer_m, cog=cog, overwrite=overwrite,
+                                     resume=resume, executor=ex, progress=show)
     if show:
         click.echo(f"wrote {summary.output}; {summary.line('points')}", err=True)

@@ -1,20 +1,24 @@
-"""``gisvis demo``: the whole pipeline on the bundled sample scene."""
+"""``gisvis demo``: the whole pipeline on the bundled sample scene.
+
+Layer 11 (faces): a thin wrapper over :func:`gisvis.demo.run_demo`; ``-o/--output``
+is its ``out_dir`` (the old ``--out`` still works and warns).
+"""
 
 import click
 
-from gisvis.cli.options import overwrite_opt, progress_enabled, quiet_opt
+from gisvis.cli.options import output_option, overwrite_opt, progress_enabled, quiet_opt, wraps_api
 
 
+@wraps_api("gisvis.demo:run_demo")
 @click.command("demo")
-@click.option("--out", "out_dir", default="demo_out", show_default=True,
-              type=click.Path(file_okay=False), help="Output folder.")
+@output_option("Output folder.", folder=True, default="demo_out", old="--out")
 @overwrite_opt
 @quiet_opt
 @click.pass_context
-def demo(ctx, out_dir, overwrite, quiet):
-    """Run every stage on the sample scene and write the outputs into OUT."""
+def demo(ctx, output, overwrite, quiet):
+    """Run every stage on the sample scene and write the outputs into the folder OUTPUT."""
     from gisvis.demo import run_demo
 
-    paths = run_demo(out_dir, overwrite=overwrite, quiet=not progress_enabled(ctx, quiet))
+    paths = run_demo(output, overwrite=overwrite, quiet=not progress_enabled(ctx, quiet))
     for name, path in paths.items():
         click.echo(f"{name}: {path}")

@@ -1,11 +1,12 @@
 """``gisvis gnss``: observables from a phone log, sky-mask visibility prediction.
 
-Thin wrappers over :func:`gisvis.gnss.observables.compute_observables` /
+Layer 11 (faces): thin wrappers over
+:func:`gisvis.gnss.observables.compute_observables` /
 :func:`~gisvis.gnss.observables.write_observables` and
 :func:`gisvis.method.predict.predict_visibility` /
-:func:`~gisvis.method.predict.write_visibility`; options carry the parameter
-names (``--nav`` -> ``nav``, ``--receiver`` -> ``receiver``,
-``--keep-invalid`` -> ``keep_invalid``, ``--interp`` -> ``interp``...).
+:func:`~gisvis.method.predict.write_visibility`; each flag is the parameter's
+name with dashes (``--keep-invalid``, ``--min-fraction``, ``--summary-path``;
+the old ``--summary`` still works and warns).
 """
 
 from __future__ import annotations
@@ -14,7 +15,8 @@ from pathlib import Path
 
 import click
 
-from gisvis.cli.options import output_opt, overwrite_opt, quiet_opt
+from gisvis.cli.options import (option, output_opt, overwrite_opt, progress_enabled, quiet_opt,
+                                wraps_api)
 
 
 @click.group("gnss")
@@ -39,6 +41,8 @@ def _parse_receiver(text):
     return xyz
 
 
+@wraps_api("gisvis.gnss.observables:compute_observables",
+           "gisvis.gnss.observables:write_observables")
 @gnss.command("observables")
 @click.argument("log", type=click.Path(dir_okay=False))
 @click.option("--nav", "nav", multiple=True, type=click.Path(dir_okay=False),
@@ -54,7 +58,8 @@ def _parse_receiver(text):
 @output_opt
 @overwrite_opt
 @quiet_opt
-def observables(log, nav, sp3, clk, receiver, keep_invalid, output, overwrite, quiet):
+@click.pass_context
+def observables(ctx, log, nav, sp3, clk, receiver, keep_invalid, output, overwrite, quiet):
     """Satellite states, clock, iono/tropo and el/az for every measurement of LOG.
 
     LOG is a GnssLogger raw log or a RINEX 3 observation file; OUTPUT is .csv
@@ -73,7 +78,7 @@ def observables(log, nav, sp3, clk, receiver, keep_invalid, output, overwrite, q
     obs = compute_observables(log, nav=list(nav) or None, sp3=list(sp3) or None, clk=list(clk) or None,
                               receiver=_parse_receiver(receiver), keep_invalid=keep_invalid)
     write_observables(obs, output, overwrite=overwrite)
-    if not quiet:
+    if progress_enabled(ctx, quiet):
         _print_reports(obs, output)
 
 
@@ -99,24 +104,33 @@ def _print_reports(obs, output):
         click.echo("receiver: none (no el/az, iono, tropo)")
 
 
+@wraps_api("gisvis.method.predict:predict_visibility", "gisvis.method.predict:write_visibility",
+           "gisvis.skymask.mask:read_skymask")
 @gnss.command("predict")
 @click.argument("obs_table", metavar="OBS", type=click.Path(dir_okay=False))
 @click.option("--skymask", "skymask", required=True, type=click.Path(dir_okay=False),
               help="Sky mask .gpkg or .csv (gisvis horizon output).")
 @click.option("--station-id", "station_id", default=None, help="Station of a multi-station GeoPackage.")
+@click.option("--layer-prefix", "layer_prefix", default="", show_default=True,
+              help="Prefix of the sky-mask layer names in the GeoPackage.")
 @click.option("--interp", "interp", type=click.Choice(["linear", "nearest", "max"]), default="linear",
               show_default=True, help="Mask interpolation between azimuth samples.")
 @click.option("--rule", "rule", type=click.Choice(["majority", "mean"]), default="majority",
               show_default=True, help="Per-satellite class: majority of epochs or mean margin.")
 @click.option("--min-fraction", "min_fraction", type=float, default=0.5, show_default=True,
               help="--rule majority: fraction of epochs that must be visible.")
-@click.option("--summary", "summary_path", type=click.Path(dir_okay=False), default=None,
-              help="Per-satellite summary CSV (default OUTPUT stem + '_sv.csv').")
+@click.option("--correct-north/--no-correct-north", "correct_north", default=True,
+              show_default=True,
+              help="Turn the true-north satellite azimuths into grid azimuths for a grid-north "
+                   "mask (meridian convergence).")
+@option("--summary-path", "summary_path", old="--summary", type=click.Path(dir_okay=False),
+        default=None, help="Per-satellite summary CSV (default OUTPUT stem + '_sv.csv').")
 @output_opt
 @overwrite_opt
 @quiet_opt
-def predict(obs_table, skymask, station_id, interp, rule, min_fraction, summary_path, output, overwrite,
-            quiet):
+@click.pass_context
+def predict(ctx, obs_table, skymask, station_id, layer_prefix, interp, rule, min_fraction,
+            correct_north, summary_path, output, overwrite, quiet):
     """Per-epoch and per-satellite visibility predicted by a sky mask.
 
     OBS is a table written by 'gisvis gnss observables' (.csv or .parquet).
@@ -126,13 +140,14 @@ def predict(obs_table, skymask, station_id, interp, rule, min_fraction, summary_
     from gisvis.skymask import read_skymask
 
     table = read_observables(obs_table)
-    mask = read_skymask(skymask, station_id=station_id)
-    per_epoch, per_sv = predict_visibility(table, mask, interp=interp, rule=rule, min_fraction=min_fraction)
+    mask = read_skymask(skymask, station_id=station_id, layer_prefix=layer_prefix)
+    per_epoch, per_sv = predict_visibility(table, mask, interp=interp, rule=rule,
+                                           min_fraction=min_fraction, correct_north=correct_north)
     written = write_visibility(per_epoch, output, per_sv=per_sv, summary_path=summary_path,
                                overwrite=overwrite, params={"skymask": Path(skymask).name,
                                                             "station_id": mask.station_id},
                                inputs=[obs_table, skymask])
-    if not quiet:
+    if progress_enabled(ctx, quiet):
         vis = per_sv[per_sv["pred_class"] == "visible"]["sv"].astype(str).tolist()
         inv = per_sv[per_sv["pred_class"] == "invisible"]["sv"].astype(str).tolist()
         unk = per_sv[per_sv["pred_class"] == "unknown"]["sv"].astype(str).tolist()

@@ -1,9 +1,14 @@
 """The ``gisvis`` group: global options, error handling, command registration.
 
-Errors derived from :class:`gisvis.errors.GisvisError` (and plain OS/value errors
-from bad input) are printed as one line and exit with status 1; ``-v`` shows the
-traceback.  Commands import their implementation lazily so ``gisvis --help``
-stays fast.
+Layer 11 (faces).  Errors derived from :class:`gisvis.errors.GisvisError` (and
+OS/memory errors from bad input) are printed as one line and exit with status
+1; ``-v`` shows the traceback.  Commands import their implementation lazily so
+``gisvis --help`` stays fast; a command module that fails to import fails
+loudly (a broken command must not vanish from ``--help``).
+
+Each command names the public function it wraps
+(:func:`gisvis.cli.options.wraps_api`); ``tests/cli/test_twins.py`` checks that
+its flags and that function's parameters match.
 """
 
 from __future__ import annotations
@@ -41,10 +46,7 @@ class GisvisGroup(click.Group):
         if target is None:
             return None
         mod, attr = target.split(":")
-        try:
-            return getattr(import_module(mod), attr)
-        except ImportError:  # a command whose module is not built yet
-            return None
+        return getattr(import_module(mod), attr)
 
     def invoke(self, ctx):
         from gisvis.errors import GisvisError

@@ -1,33 +1,295 @@
-"""Options shared by several commands."""
+"""Options shared by several ``gisvis`` commands, each written once (rasterio's ``rio/options.py``).
+
+Layer 11 (faces): click options only; nothing here computes.
+
+The command line is the twin of the Python API:
+
+* a flag is the wrapped function's parameter name with dashes (``step_deg`` ->
+  ``--step-deg``), spelled the same in every command;
+* each command names the public function(s) it translates to with
+  :func:`wraps_api`; ``tests/cli/test_twins.py`` walks every command and fails
+  when a flag is no parameter of them, or a parameter has neither a flag nor a
+  reason (a ``CLI:`` note in its docstring entry, or the test's allow-list);
+* a renamed flag keeps its old spelling as a hidden alias (:func:`option` with
+  ``old=``) that still works and prints one deprecation line to stderr;
+* every command that writes takes ``-o/--output``, ``--overwrite`` and
+  ``--quiet`` from here.
+"""
 
 import click
+from click.core import ParameterSource
 
+# ctx.meta is shared by a context and its children: key by the context itself.
+_OLD_KEY = "gisvis.cli.options.old_spellings"
+_GIVEN = (ParameterSource.COMMANDLINE, ParameterSource.ENVIRONMENT)
+# click.option attributes an old spelling shares with its new one (it parses the same way).
+_PARSE_ATTRS = ("type", "multiple", "is_flag", "flag_value", "nargs", "count")
+
+
+def wraps_api(*targets: str):
+    """Record on a click command the public function(s) it translates to.
+
+    Put it above ``@click.command`` / ``@group.command``.  ``targets`` are
+    ``"module:qualname"`` strings (resolved only by the twin test, so the
+    command still imports its implementation lazily); the first is the
+    command's main function, the others are functions it also calls with
+    flags (a writer, a reader, the receiver of ``**kwargs``).
+
+    Examples
+    --------
+    >>> @wraps_api("gisvis.horizon.sweep:compute_horizon")
+    ... @click.command("point")
+    ... def point(): ...
+    >>> point.__wrapped_api__
+    ('gisvis.horizon.sweep:compute_horizon',)
+    """
+    def deco(cmd: click.Command) -> click.Command:
+        cmd.__wrapped_api__ = tuple(targets)
+        return cmd
+    return deco
+
+
+def option(*param_decls: str, old=(), **attrs):
+    """``click.option`` that also accepts the deprecated spellings ``old``.
+
+    Each old spelling is a hidden option that parses like the new one, prints
+    ``--old is deprecated; use --new`` to stderr when given, and stores its
+    value into the new option's parameter.  Giving both is a usage error.
+
+    Parameters
+    ----------
+    *param_decls, **attrs
+        As for :func:`click.option`; ``attrs`` may not set ``required``
+        (click would reject a missing new spelling before the old one is
+        looked at).
+    old : str or sequence of str
+        Former spellings, e.g. ``"--step"``.
+    """
+    old = (old,) if isinstance(old, str) else tuple(old)
+    if not old:
+        return click.option(*param_decls, **attrs)
+    if attrs.get("required"):
+        raise TypeError(f"{param_decls}: an option with old spellings cannot be required")
+    probe = click.Option(param_decls, **attrs)
+    name, new = probe.name, max(probe.opts, key=len)
+    parse = {k: attrs[k] for k in _PARSE_ATTRS if k in attrs}
+    user_callback = attrs.pop("callback", None)
+
+    def given_old(ctx):
+        return ctx.meta.setdefault((_OLD_KEY, id(ctx)), {})
+
+    def take_old(ctx, param, value):
+        got = given_old(ctx).get(name)
+        if got is not None:
+            if ctx.get_parameter_source(name) in _GIVEN:
+                raise click.BadOptionUsage(new, f"{got[0]} and {new} are one option; give {new} only")
+            value = got[1]
+        return user_callback(ctx, param, value) if user_callback else value
+
+    def store_old(spelling):
+        def cb(ctx, param, value):
+            if ctx.get_parameter_source(param.name) not in _GIVEN:
+                return
+            if ctx.get_parameter_source(name) in _GIVEN:
+                raise click.BadOptionUsage(new, f"{spelling} and {new} are one option; give {new} only")
+            click.echo(f"{spelling} is deprecated; use {new}", err=True)
+            given_old(ctx)[name] = (spelling, value)
+        return cb
+
+    def deco(f):
+        f = click.option(*param_decls, callback=take_old, **attrs)(f)
+        for spelling in old:
+            f = click.option(spelling, f"_old_{name}_{spelling.lstrip('-').replace('-', '_')}",
+                             cls=OldSpelling, new=new, target=name, hidden=True,
+                             expose_value=False, callback=store_old(spelling), **parse)(f)
+        return f
+    return deco
+
+
+class OldSpelling(click.Option):
+    """The hidden option of a deprecated spelling; ``new`` and ``target`` name its replacement."""
+
+    def __init__(self, *args, new: str, target: str, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.new, self.target = new, target
+
+
+# -- outputs: every command that writes takes these three the same way ------------------------
+def output_option(help: str = "Output file.", *, folder: bool = False, default=None, old=()):
+    """``-o/--output``: the output file (or folder); required unless ``default`` is given."""
+    return option("-o", "--output", "output", required=default is None,
+                  default=default, show_default=default is not None, old=old,
+                  type=click.Path(file_okay=not folder, dir_okay=folder), help=help)
+
+
+output_opt = output_option()
 overwrite_opt = click.option("--overwrite", is_flag=True, default=False,
-                             help="Replace existing outputs.")
+                             help="Replace existing outputs (never replaced without it).")
 quiet_opt = click.option("--quiet", is_flag=True, default=False,
-                         help="No progress bar.")
-output_opt = click.option("-o", "--output", "output", required=True,
-                          type=click.Path(dir_okay=False), help="Output file.")
+                         help="No progress bar and no report lines (like the global -q).")
 crs_opt = click.option("--crs", default=None,
                        help="CRS of the input when the file has none, e.g. EPSG:28992.")
 
 
 def progress_enabled(ctx: click.Context, quiet: bool = False) -> bool:
-    """Progress bars show unless ``--quiet`` or the global ``-q`` was given."""
+    """Progress bars and report lines show unless ``--quiet`` or the global ``-q`` was given."""
     root = ctx.find_root().obj or {}
     return not (quiet or root.get("verbosity", 0) < 0)
 
 
-# -- batch commands: executor, resume, default-subcommand groups -----------------------------
-def executor_options(f):
-    """``--workers N`` / ``--scheduler ADDRESS`` (at most one; neither = in-process)."""
-    f = click.option("--scheduler", "scheduler", default=None, metavar="ADDRESS",
-                     help="Run on a running dask cluster, e.g. tcp://10.0.0.5:8786 "
-                          "(workers must see the same paths).")(f)
-    f = click.option("--workers", "workers", type=click.IntRange(min=1), default=None,
-                     help="Run on a local dask cluster of N single-threaded worker "
-                          "processes.")(f)
+def parse_numbers(text: str, n: tuple, what: str) -> tuple:
+    """``"X,Y"`` or ``"X,Y,Z"`` -> floats; ``n`` the allowed counts, ``what`` the flag in the error."""
+    from gisvis.errors import ParameterError
+
+    try:
+        v = tuple(float(t) for t in text.split(","))
+    except ValueError:
+        v = ()
+    if len(v) not in n:
+        raise ParameterError(f"{what} must be {' or '.join('X,Y' if k == 2 else 'X,Y,Z' for k in n)}, "
+                             f"got {text!r}")
+    return v
+
+
+def parse_initial(text: str):
+    """``--initial``: ``"fix"``, ``"wls"`` or an ``(x, y)`` point from ``"X,Y"``."""
+    t = text.strip().lower()
+    if t in ("fix", "wls"):
+        return t
+    return parse_numbers(text, (2,), "--initial ('fix', 'wls' or X,Y)")
+
+
+def _apply(f, opts):
+    """Apply the option decorators ``opts`` to ``f``; the first one shows first in --help."""
+    for o in reversed(opts):
+        f = o(f)
     return f
+
+
+class _FloatOrNone(click.ParamType):
+    """A float, or ``none`` for a parameter whose None means "off"."""
+
+    name = "float|none"
+
+    def convert(self, value, param, ctx):
+        if value is None or isinstance(value, float):
+            return value
+        if str(value).strip().lower() == "none":
+            return None
+        try:
+            return float(value)
+        except ValueError:
+            self.fail(f"{value!r} is neither a number nor 'none'", param, ctx)
+
+
+FLOAT_OR_NONE = _FloatOrNone()
+
+
+# -- the horizon sweep: compute_horizon, horizon_grid, horizon_batch, run_position ------------
+_MODE_HELP = {
+    "ray": "ray: one ray per azimuth, the exact horizon for looking at a station; "
+           "sector: the maximum over each azimuth sector.",
+    "sector": "sector: the maximum over each azimuth sector, the conservative mask that "
+              "satellite prediction needs (no gap between rays hides a wall); ray: one ray "
+              "per azimuth.",
+}
+
+
+def sweep_options(*, mode: str | None, edges: bool, old: bool = True,
+                  height_help: str = "Eye height above the DSM surface, m."):
+    """The horizon engine's sweep parameters, with the wrapped function's defaults.
+
+    ``mode`` is that function's default ``mode`` (``"ray"`` for the horizon
+    commands, ``"sector"`` for positioning; the help says why), or None for a
+    function without the parameter (shadow matching sweeps sectors).
+    ``edges`` adds ``--edge-policy``, ``--north``, ``--curvature`` and
+    ``--refraction-coeff``, for functions that take them.  ``old`` keeps the
+    spellings ``--height``, ``--step`` and ``--max-distance`` as deprecated
+    aliases (for commands that had them).
+    """
+    opts = [
+        option("--observer-height-m", "observer_height_m", old="--height" if old else (),
+               type=float, default=1.5, show_default=True, help=height_help),
+        option("--step-deg", "step_deg", old="--step" if old else (), type=float, default=1.0,
+               show_default=True, help="Azimuth step, degrees (must divide 360)."),
+        option("--max-distance-m", "max_distance_m", old="--max-distance" if old else (),
+               type=float, default=300.0, show_default=True,
+               help="Range of the horizon search, m."),
+    ]
+    if mode is not None:
+        opts.append(click.option("--mode", "mode", type=click.Choice(["ray", "sector"]),
+                                 default=mode, show_default=True, help=_MODE_HELP[mode]))
+    if edges:
+        opts += [
+            click.option("--edge-policy", "edge_policy",
+                         type=click.Choice(["ignore", "zero", "unknown"]), default="ignore",
+                         show_default=True, help="Elevation where the search leaves the DSM."),
+            click.option("--north", type=click.Choice(["grid", "true"]), default="grid",
+                         show_default=True, help="Azimuth reference."),
+            click.option("--curvature/--no-curvature", default=False, show_default=True,
+                         help="Earth curvature and refraction."),
+            click.option("--refraction-coeff", "refraction_coeff", type=float, default=0.13,
+                         show_default=True, help="Refraction coefficient k."),
+        ]
+    return lambda f: _apply(f, opts)
+
+
+# -- batch commands: executor, resume, default-subcommand groups -----------------------------
+_EXECUTOR_KEY = "gisvis.cli.options.executor"
+_EXECUTOR_OLD = {"--workers": "processes:N", "--scheduler": "tcp://HOST:PORT"}
+
+
+def executor_options(f=None, *, old_workers: bool = True):
+    """``--executor TEXT`` of every batch command, with its old spellings as hidden aliases.
+
+    ``--executor`` is the ``executor=`` of the batch functions
+    (:func:`gisvis.batch.executors.check_executor`): in process (default),
+    ``processes:N`` or ``tcp://HOST:PORT``.  The old ``--workers N`` and
+    ``--scheduler ADDRESS`` still work: each prints one deprecation line to
+    stderr and becomes ``--executor processes:N`` / ``--executor ADDRESS``.
+    Giving more than one of the three is an error.  Use as ``@executor_options``,
+    or ``@executor_options(old_workers=False)`` in a command whose own
+    ``--workers`` means something else (``gisvis dem build``).
+    """
+    if f is None:
+        return lambda g: executor_options(g, old_workers=old_workers)
+
+    def given(ctx):
+        return ctx.meta.setdefault((_EXECUTOR_KEY, id(ctx)), [])
+
+    def add(ctx, flag, spec):
+        got = given(ctx)
+        got.append((flag, spec))
+        if len(got) > 1:
+            from gisvis.errors import ParameterError
+            raise ParameterError(f"give at most one of --executor, --workers, --scheduler (got "
+                                 f"{', '.join(fl for fl, _ in got)})")
+
+    def take(ctx, param, value):
+        if ctx.get_parameter_source(param.name) in _GIVEN:
+            add(ctx, "--executor", value)
+            return value
+        # not given: click processes it after every option that was, so an old one is in
+        old = given(ctx)
+        return old[0][1] if old else value
+
+    def store_old(flag, to_spec):
+        def cb(ctx, param, value):
+            if value is None or ctx.get_parameter_source(param.name) not in _GIVEN:
+                return
+            click.echo(f"{flag} is deprecated; use --executor {_EXECUTOR_OLD[flag]}", err=True)
+            add(ctx, flag, to_spec(value))
+        return cb
+
+    f = click.option("--scheduler", "_old_executor_scheduler", default=None, hidden=True,
+                     expose_value=False, callback=store_old("--scheduler", str))(f)
+    if old_workers:
+        f = click.option("--workers", "_old_executor_workers", type=click.IntRange(min=1),
+                         default=None, hidden=True, expose_value=False,
+                         callback=store_old("--workers", lambda n: f"processes:{n}"))(f)
+    return click.option("--executor", "executor", default=None, metavar="TEXT",
+                        callback=take,
+                        help="in-process (default), processes:N, or tcp://HOST:PORT")(f)
 
 
 resume_opt = click.option("--resume/--no-resume", default=True, show_default=True,
@@ -35,7 +297,11 @@ resume_opt = click.option("--resume/--no-resume", default=True, show_default=Tru
 
 
 def echo_dashboard(client, show: bool) -> None:
-    """Print the dask dashboard link (stderr) of ``client`` when there is one."""
+    """Print the dask dashboard link (stderr) of ``client`` when there is one.
+
+    ``client`` is the ``.client`` of the executor a batch command opened with
+    :func:`gisvis.batch.executors.get_executor` (None in process).
+    """
     if client is None or not show:
         return
     try:
@@ -51,7 +317,8 @@ class DefaultCommandGroup(click.Group):
 
     ``gisvis position LOG ...`` keeps working next to ``gisvis position batch
     ...``: an argument list that does not start with a subcommand name (or
-    ``--help``) is routed to the (hidden) default command.
+    ``--help``) is routed to the default command, which ``--help`` lists
+    beside the others.
     """
 
     def __init__(self, *args, default_command: str | None = None, **kwargs):
@@ -63,12 +330,6 @@ class DefaultCommandGroup(click.Group):
                 and args[0] not in ctx.help_option_names):
             args = [self.default_command, *args]
         return super().parse_args(ctx, args)
-
-
-def _apply(f, opts):
-    for o in reversed(opts):
-        f = o(f)
-    return f
 
 
 def session_batch_options(help_output: str):
@@ -111,24 +372,49 @@ def echo_session_batch(ctx: click.Context, summary, table, show: bool, also: str
 
 
 def shadow_match_options(f):
-    """Shadow-matching parameters of ``gisvis shadow-match`` and its ``batch`` (API names)."""
+    """Shadow-matching parameters of ``gisvis shadow-match`` and its ``batch``.
+
+    The keywords of :func:`gisvis.shadow.shadow_match` that a command line can
+    give (the twin test lists those it cannot, with the reason).
+    """
     return _apply(f, [
-        click.option("--half-width", "half_width_m", type=float, default=30.0, show_default=True,
-                     help="Candidate grid half width, m."),
-        click.option("--spacing", "spacing_m", type=float, default=1.0, show_default=True,
-                     help="Candidate spacing, m (a multiple of the DSM cell size)."),
-        click.option("--mask", "mask_deg", type=float, default=15.0, show_default=True,
-                     help="Elevation mask, degrees."),
-        click.option("--cn0-mid", "cn0_mid_dbhz", type=float, default=35.0, show_default=True,
-                     help="C/N0 of LOS probability 0.5, dB-Hz."),
-        click.option("--cn0-scale", "cn0_scale_db", type=float, default=3.0, show_default=True,
-                     help="Logistic scale of the C/N0 -> LOS probability, dB."),
-        click.option("--cn0-mid-slope", "cn0_mid_slope_db", type=float, default=0.0,
-                     show_default=True,
-                     help="Elevation dependence of the middle: + slope * (sin(el) - 0.5), dB."),
-        click.option("--estimator", type=click.Choice(["max-mean", "weighted"]), default="max-mean",
-                     show_default=True,
+        option("--half-width-m", "half_width_m", old="--half-width", type=float, default=30.0,
+               show_default=True, help="Candidate grid half width, m."),
+        option("--spacing-m", "spacing_m", old="--spacing", type=float, default=1.0,
+               show_default=True, help="Candidate spacing, m (a multiple of the DSM cell size)."),
+        option("--mask-deg", "mask_deg", old="--mask", type=float, default=15.0,
+               show_default=True, help="Elevation mask, degrees."),
+        option("--cn0-mid-dbhz", "cn0_mid_dbhz", old="--cn0-mid", type=float, default=35.0,
+               show_default=True, help="C/N0 of LOS probability 0.5, dB-Hz."),
+        option("--cn0-scale-db", "cn0_scale_db", old="--cn0-scale", type=float, default=3.0,
+               show_default=True, help="Logistic scale of the C/N0 -> LOS probability, dB."),
+        option("--cn0-mid-slope-db", "cn0_mid_slope_db", old="--cn0-mid-slope", type=float,
+               default=0.0, show_default=True,
+               help="Elevation dependence of the middle: + slope * (sin(el) - 0.5), dB."),
+        click.option("--estimator", type=click.Choice(["max-mean", "weighted"]),
+                     default="max-mean", show_default=True,
                      help="Mean of the max-score nodes, or softmax-weighted mean."),
+        click.option("--top-k", "top_k", type=click.IntRange(min=1), default=None,
+                     help="--estimator weighted: only the k best nodes (default all)."),
+        click.option("--temperature", "temperature", type=float, default=None,
+                     help="--estimator weighted: softmax temperature (default the number of "
+                          "epochs: one disagreeing satellite per epoch costs a factor e)."),
+        click.option("--soft-deg", "soft_deg", type=float, default=0.0, show_default=True,
+                     help="Logistic scale of the predicted visibility around the horizon, deg "
+                          "(0 = hard, the classic method)."),
+        click.option("--p-not-received", "p_not_received", type=float, default=0.0,
+                     show_default=True,
+                     help="LOS probability of a satellite expected but not received."),
+        click.option("--dtm", "dtm", type=click.Path(dir_okay=False), default=None,
+                     help="Terrain model GeoTIFF for the building-node test (default a local "
+                          "ground estimate from the DSM)."),
+        click.option("--building-height-m", "building_height_m", type=float, default=2.0,
+                     show_default=True,
+                     help="Nodes where the DSM is this much above the ground are dropped, m."),
+        click.option("--ground-window-m", "ground_window_m", type=float, default=40.0,
+                     show_default=True, help="Half width of the DSM ground estimate, m."),
+        sweep_options(mode=None, edges=False, old=False,  # new flags here: no old spellings
+                      height_help="Phone height above the DSM surface, m."),
         click.option("--per-epoch", "per_epoch", is_flag=True, default=False,
                      help="Write one band per epoch instead of the session score."),
         click.option("--flat-fallback/--no-flat-fallback", "flat_fallback", default=True,

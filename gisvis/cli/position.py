@@ -1,44 +1,29 @@
 """``gisvis position``: the two solutions, the accuracy report and the map layers of a session.
 
-A thin wrapper over :func:`gisvis.pipelines.position.run_position`; options carry
-its parameter names (``--mask-deg`` -> ``mask_deg``, ``--corr-min`` ->
-``corr_min``, ``--height`` -> ``observer_height_m``...).
+Layer 11 (faces): a thin wrapper over :func:`gisvis.pipelines.position.run_position`
+(``gisvis position LOG`` or ``gisvis position session LOG``) and
+:func:`gisvis.batch.positions.position_batch` (``gisvis position batch``).  Each
+flag is the parameter's name with dashes (``--mask-deg``, ``--corr-min``,
+``--observer-height-m``, ``--output-crs``...); the old ``--height``,
+``--max-distance``, ``--uncertainty-radius`` and ``--crs`` still work and warn.
 """
 
 from __future__ import annotations
 
 import click
 
-from gisvis.cli.options import (DefaultCommandGroup, echo_dashboard, echo_session_batch, output_opt,
-                      overwrite_opt, progress_enabled, quiet_opt, session_batch_options)
-
-
-def _numbers(text, n, what):
-    from gisvis.errors import ParameterError
-
-    try:
-        v = tuple(float(t) for t in text.split(","))
-    except ValueError:
-        v = ()
-    if len(v) not in n:
-        raise ParameterError(f"{what} must be {' or '.join('X,Y' if k == 2 else 'X,Y,Z' for k in n)}, "
-                             f"got {text!r}")
-    return v
-
-
-def _initial(text):
-    t = text.strip().lower()
-    if t in ("fix", "wls"):
-        return t
-    return _numbers(text, (2,), "--initial ('fix', 'wls' or X,Y)")
+from gisvis.cli.options import (FLOAT_OR_NONE, DefaultCommandGroup, _apply, echo_dashboard,
+                                echo_session_batch, option, output_option, overwrite_opt,
+                                parse_initial, parse_numbers, progress_enabled, quiet_opt,
+                                session_batch_options, sweep_options, wraps_api)
 
 
 def _session_options(with_truth: bool):
-    """Options shared by ``gisvis position LOG`` and ``gisvis position batch`` (API names)."""
-    return lambda f: _add_session_options(f, with_truth)
+    """Options shared by ``gisvis position LOG`` and ``gisvis position batch`` (API names).
 
-
-def _add_session_options(f, with_truth):
+    ``with_truth`` adds the per-session ``--truth`` and ``--station-id`` (a
+    batch takes them from its sessions table).
+    """
     opts = [
         click.option("--nav", "nav", multiple=True, type=click.Path(dir_okay=False),
                      help="Broadcast navigation file (RINEX 2/3); repeat for several."),
@@ -54,84 +39,87 @@ def _add_session_options(f, with_truth):
         click.option("--initial-crs", "initial_crs", default=None,
                      help="CRS of --initial X,Y (default the DSM's)."),
     ]
-    tail = [
-        click.option("--crs", "crs", default=None,
-                     help="Report CRS (default the DSM's, else the UTM zone)."),
+    if with_truth:
+        opts.append(click.option("--truth", "truth", default=None,
+                                 help="Truth point X,Y[,Z] in --truth-crs."))
+    opts += [
+        click.option("--truth-crs", "truth_crs", default=None,
+                     help="CRS of the truth (default the DSM's)."),
+        option("--output-crs", "output_crs", old="--crs", default=None,
+               help="CRS of the report and the map layers (default the DSM's, else the UTM zone)."),
         click.option("--mask-deg", "mask_deg", type=float, default=15.0, show_default=True,
                      help="Elevation mask of the signal classification (deg)."),
         click.option("--corr-min", "corr_min", type=float, default=0.4, show_default=True,
                      help="Mean Prc correlation that selects a candidate satellite."),
-        click.option("--height", "observer_height_m", type=float, default=1.5, show_default=True,
-                     help="Phone height above the DSM surface (m)."),
-        click.option("--step-deg", "step_deg", type=float, default=1.0, show_default=True,
-                     help="Sky-mask azimuth step."),
-        click.option("--max-distance", "max_distance_m", type=float, default=300.0,
-                     show_default=True, help="Sky-mask range (m)."),
-        click.option("--mode", "mode", type=click.Choice(["ray", "sector"]), default="sector",
-                     show_default=True, help="Sky-mask sweep."),
+        sweep_options(mode="sector", edges=False, height_help="Phone height above the DSM surface, m."),
         click.option("--weights", "weights", type=click.Choice(["sigma", "cn0_el", "equal"]),
                      default="sigma", show_default=True, help="WLS weights."),
         click.option("--drift", "drift", type=click.Choice(["median", "velocity", "none"]),
                      default="median", show_default=True,
                      help="Clock-drift removal of the Prc series."),
-        click.option("--uncertainty-radius", "uncertainty_radius_m", type=float, default=None,
-                     help="Label satellites with uncertainty-aware masks over this error radius "
-                          "(m) around the initial position instead of the single mask (needs --dsm)."),
+        click.option("--clocks", "clocks", type=click.Choice(["constellation", "signal", "single"]),
+                     default="constellation", show_default=True,
+                     help="Receiver clock model of the WLS: one per constellation, per signal, "
+                          "or one for all."),
+        click.option("--selected-clocks", "selected_clocks",
+                     type=click.Choice(["held-isb", "constellation"]), default="held-isb",
+                     show_default=True,
+                     help="Clocks of the selected solution: inter-system biases held from the "
+                          "all-satellite WLS, or one clock per constellation estimated again."),
+        option("--uncertainty-radius-m", "uncertainty_radius_m", old="--uncertainty-radius",
+               type=float, default=None,
+               help="Label satellites with uncertainty-aware masks over this error radius (m) "
+                    "around the initial position instead of the single mask (needs --dsm)."),
+        click.option("--track-step-s", "track_step_s", type=FLOAT_OR_NONE, default=10.0,
+                     show_default=True,
+                     help="Thinning of the satellite tracks in the map layers, s; 'none' keeps "
+                          "a point per epoch."),
     ]
-    truth = [click.option("--truth-crs", "truth_crs", default=None,
-                          help="CRS of the truth (default the DSM's).")]
     if with_truth:
-        truth.insert(0, click.option("--truth", "truth", default=None,
-                                     help="Truth point X,Y[,Z] in --truth-crs."))
-    for o in reversed(opts + truth + tail):
-        f = o(f)
-    return f
+        opts.append(click.option("--station-id", "station_id", default=None,
+                                 help="Station id of the outputs (default the log's name)."))
+    return lambda f: _apply(f, opts)
 
 
-@click.group("position", cls=DefaultCommandGroup, default_command="session",
-             context_settings={"help_option_names": ["-h", "--help"]})
+@click.group("position", cls=DefaultCommandGroup, default_command="session")
 def position():
     """Positioning of static phone sessions: WLS and the shadow-matching selection.
 
     \b
-    gisvis position LOG --nav NAV --dsm DSM -o OUT.gpkg     one session
-        (options: gisvis position session --help)
+    gisvis position LOG --nav NAV --dsm DSM -o OUT.gpkg     one session (= position session)
     gisvis position batch SESSIONS --dsm DSM -o OUT_DIR     many sessions
     """
 
 
-@position.command("session", hidden=True)
+@wraps_api("gisvis.pipelines.position:run_position")
+@position.command("session")
 @click.argument("log", type=click.Path(dir_okay=False))
 @_session_options(with_truth=True)
-@output_opt
+@output_option("Output GeoPackage (.gpkg); a WGS 84 .geojson and a .json summary go beside it.")
 @overwrite_opt
 @quiet_opt
 @click.pass_context
-def position_session(ctx, log, nav, sp3, clk, dsm, initial, initial_crs, truth, truth_crs, crs, mask_deg, corr_min,
-             observer_height_m, step_deg, max_distance_m, mode, weights, drift, uncertainty_radius_m, output,
-             overwrite, quiet):
+def position_session(ctx, log, nav, sp3, clk, initial, truth, output, overwrite, quiet, **run_kw):
     """All-satellite WLS and shadow-matching solutions of the static session LOG.
 
-    Writes OUTPUT (.gpkg, layers in the DSM's CRS), a WGS 84 .geojson copy and a
-    .json summary beside it, all or nothing.
+    The default subcommand: 'gisvis position LOG ...' runs it.  Writes OUTPUT
+    (.gpkg, layers in the output CRS), a WGS 84 .geojson copy and a .json
+    summary beside it, all or nothing.
     """
     import warnings
 
     from gisvis.errors import GisvisWarning
     from gisvis.pipelines.position import run_position
 
-    init = _initial(initial)
-    tr = _numbers(truth, (2, 3), "--truth") if truth else None
+    init = parse_initial(initial)
+    tr = parse_numbers(truth, (2, 3), "--truth") if truth else None
     show = progress_enabled(ctx, quiet)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", GisvisWarning)
-        r = run_position(log, nav=list(nav) or None, sp3=list(sp3) or None, clk=list(clk) or None, dsm=dsm,
-                         initial=init, initial_crs=initial_crs, truth=tr, truth_crs=truth_crs, crs=crs,
-                         mask_deg=mask_deg, corr_min=corr_min, observer_height_m=observer_height_m,
-                         step_deg=step_deg, max_distance_m=max_distance_m, mode=mode, weights=weights,
-                         drift=drift, uncertainty_radius_m=uncertainty_radius_m, output=output,
-                         overwrite=overwrite, quiet=not show)
-    if quiet:
+        r = run_position(log, nav=list(nav) or None, sp3=list(sp3) or None, clk=list(clk) or None,
+                         initial=init, truth=tr, output=output, overwrite=overwrite,
+                         quiet=not show, **run_kw)
+    if not show:
         return
     for w in caught:
         if issubclass(w.category, GisvisWarning):
@@ -154,16 +142,15 @@ def position_session(ctx, log, nav, sp3, clk, dsm, initial, initial_crs, truth, 
     click.echo(f"written {', '.join(str(p) for p in r.outputs.values())}")
 
 
+@wraps_api("gisvis.batch.positions:position_batch", "gisvis.pipelines.position:run_position")
 @position.command("batch")
 @click.argument("sessions", type=click.Path(exists=False))
 @_session_options(with_truth=False)
 @session_batch_options("Output folder: <session_id>.gpkg/.geojson/.json and "
                        "sessions_summary.csv/.gpkg.")
 @click.pass_context
-def batch(ctx, sessions, nav, sp3, clk, dsm, initial, initial_crs, truth_crs, crs, mask_deg, corr_min,
-          observer_height_m, step_deg, max_distance_m, mode, weights, drift, uncertainty_radius_m, out_dir,
-          errors,
-          summary_format, workers, scheduler, resume, overwrite, quiet):
+def batch(ctx, sessions, nav, sp3, clk, out_dir, errors, summary_format, executor, resume,
+          overwrite, quiet, **run_kw):
     """Position every session of SESSIONS into the folder OUTPUT.
 
     SESSIONS is a folder of session folders (each with gnss_log.txt[.gz] and
@@ -171,21 +158,18 @@ def batch(ctx, sessions, nav, sp3, clk, dsm, initial, initial_crs, truth_crs, cr
     column and optionally session_id, nav, sp3, clk, dsm, initial,
     initial_crs, truth_x, truth_y, truth_z, truth_crs (see
     gisvis.batch.positions.read_sessions).  --nav/--dsm/--initial apply to
-    sessions that name none.  Without --workers/--scheduler the sessions run
-    in this process; a rerun after an interruption resumes from
+    sessions that name none.  Without --executor the sessions run in this
+    process; a rerun after an interruption resumes from
     OUTPUT/sessions_summary.work/.  Exit status 1 when a session failed.
     """
-    from gisvis.batch.executors import open_client
-    from gisvis.batch.positions import SUMMARY_NAME, run_position_batch
+    from gisvis.batch.executors import get_executor
+    from gisvis.batch.positions import SUMMARY_NAME, position_batch
 
     show = progress_enabled(ctx, quiet)
-    with open_client(workers=workers, scheduler=scheduler) as client:
-        echo_dashboard(client, show)
-        summary, table = run_position_batch(
+    with get_executor(executor) as ex:
+        echo_dashboard(ex.client, show)
+        summary, table = position_batch(
             sessions, out_dir, nav=list(nav) or None, sp3=list(sp3) or None, clk=list(clk) or None,
-            dsm=dsm, initial=initial, initial_crs=initial_crs, truth_crs=truth_crs, crs=crs,
-            mask_deg=mask_deg, corr_min=corr_min, observer_height_m=observer_height_m,
-            step_deg=step_deg, max_distance_m=max_distance_m, mode=mode, weights=weights, drift=drift,
-            uncertainty_radius_m=uncertainty_radius_m, client=client, resume=resume, overwrite=overwrite, progress=show, errors=errors,
-            summary_format=summary_format)
+            executor=ex, resume=resume, overwrite=overwrite, progress=show, errors=errors,
+            summary_format=summary_format, **run_kw)
     echo_session_batch(ctx, summary, table, show, f"{SUMMARY_NAME}.{summary_format}")

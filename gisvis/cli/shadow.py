@@ -1,21 +1,24 @@
-"""``gisvis shadow-match``: grid shadow matching of a GnssLogger session.
+"""``gisvis shadow-match``: grid shadow matching of GnssLogger sessions.
 
-Thin wrapper over :func:`gisvis.shadow.shadow_match`: ``read_android`` ->
-``add_sv_states`` -> ``add_el_az`` -> ``shadow_match``; the score surface is
-written as a GeoTIFF and the position printed.  Options map to the parameters
-of the same meaning (``--half-width`` -> ``half_width_m``, ``--spacing`` ->
-``spacing_m``, ``--mask`` -> ``mask_deg``, ``--cn0-mid`` -> ``cn0_mid_dbhz``,
-``--cn0-scale`` -> ``cn0_scale_db``, ``--cn0-mid-slope`` -> ``cn0_mid_slope_db``,
-``--flat-fallback/--no-flat-fallback``, ``--flat-share``, ``--flat-contrast`` -> the
-flat-surface fallback's parameters of the same names).
+Layer 11 (faces): a thin wrapper over :func:`gisvis.shadow.shadow_match_log`
+(``read_android`` -> ``add_sv_states`` -> ``add_el_az`` ->
+:func:`gisvis.shadow.shadow_match`; the score surface is written as a GeoTIFF
+and the position printed) and :func:`gisvis.batch.shadow_matches.shadow_batch`.
+Each flag is the parameter's name with dashes (``--half-width-m``,
+``--spacing-m``, ``--mask-deg``, ``--cn0-mid-dbhz``...,
+:func:`gisvis.cli.options.shadow_match_options`); the old ``--half-width``,
+``--spacing``, ``--mask``, ``--cn0-mid``, ``--cn0-scale`` and ``--cn0-mid-slope``
+still work and warn.
 """
 
 from __future__ import annotations
 
 import click
 
-from gisvis.cli.options import (DefaultCommandGroup, echo_dashboard, echo_session_batch, overwrite_opt,
-                      progress_enabled, quiet_opt, session_batch_options, shadow_match_options)
+from gisvis.cli.options import (DefaultCommandGroup, echo_dashboard, echo_session_batch,
+                                output_option, overwrite_opt, parse_initial, progress_enabled,
+                                quiet_opt, session_batch_options, shadow_match_options,
+                                wraps_api)
 
 
 @click.group("shadow-match", cls=DefaultCommandGroup, default_command="session")
@@ -23,43 +26,45 @@ def shadow_match():
     """Grid shadow matching of GnssLogger sessions against a DSM.
 
     \b
-    gisvis shadow-match LOG --nav NAV --dsm DSM -o SCORE.tif     one session
-        (options: gisvis shadow-match session --help)
+    gisvis shadow-match LOG --nav NAV --dsm DSM -o SCORE.tif     one session (= session)
     gisvis shadow-match batch SESSIONS --dsm DSM -o OUT_DIR      many sessions
     """
 
 
-@shadow_match.command("session", hidden=True)
+@wraps_api("gisvis.shadow.match:shadow_match_log", "gisvis.shadow.match:shadow_match",
+           "gisvis.shadow.match:ShadowMatchResult.write_geotiff")
+@shadow_match.command("session")
 @click.argument("log", type=click.Path(dir_okay=False))
 @click.option("--nav", "nav", required=True, multiple=True, type=click.Path(dir_okay=False),
               help="RINEX navigation file(s).")
 @click.option("--dsm", "dsm", required=True, type=click.Path(dir_okay=False),
               help="Surface model GeoTIFF (its CRS is the map CRS).")
 @click.option("--initial", "initial", default="fix", show_default=True,
-              help="Initial position: 'fix' (the phone's Fix records), 'wls', or 'X,Y' in the "
-                   "DSM CRS.")
+              help="Initial position: 'fix' (the phone's Fix records), 'wls', or 'X,Y' in "
+                   "--initial-crs.")
+@click.option("--initial-crs", "initial_crs", default=None,
+              help="CRS of --initial X,Y (default the DSM's).")
 @shadow_match_options
-@click.option("-o", "--output", "output", required=True, type=click.Path(dir_okay=False),
-              help="Score surface GeoTIFF.")
+@output_option("Score surface GeoTIFF.")
 @overwrite_opt
 @quiet_opt
 @click.pass_context
-def shadow_match_session(ctx, log, nav, dsm, initial, half_width_m, spacing_m, mask_deg, cn0_mid_dbhz,
-                 cn0_scale_db, cn0_mid_slope_db, estimator, per_epoch, flat_fallback, flat_share,
-                 flat_contrast, output, overwrite, quiet):
-    """Shadow-match the session in LOG against DSM; write the score surface to OUTPUT."""
+def shadow_match_session(ctx, log, nav, dsm, initial, initial_crs, output, overwrite, quiet,
+                         **shadow_kw):
+    """Shadow-match the session in LOG against DSM; write the score surface to OUTPUT.
+
+    The default subcommand: 'gisvis shadow-match LOG ...' runs it.  The
+    position line is the result and prints even with --quiet.
+    """
     from gisvis.provenance import check_output
     from gisvis.shadow import shadow_match_log
 
     check_output(output, overwrite)
     show = progress_enabled(ctx, quiet)
-    res, xy = shadow_match_log(log, list(nav), dsm, initial=initial, half_width_m=half_width_m,
-                               spacing_m=spacing_m, mask_deg=mask_deg, cn0_mid_dbhz=cn0_mid_dbhz,
-                               cn0_scale_db=cn0_scale_db, cn0_mid_slope_db=cn0_mid_slope_db,
-                               estimator=estimator, per_epoch=per_epoch,
-                               flat_fallback=flat_fallback, flat_share=flat_share,
-                               flat_contrast=flat_contrast)
-    res.write_geotiff(output, per_epoch=per_epoch, overwrite=overwrite)
+    res, xy = shadow_match_log(log, list(nav), dsm, initial=parse_initial(initial),
+                               initial_crs=initial_crs,
+                               **shadow_kw)
+    res.write_geotiff(output, per_epoch=shadow_kw["per_epoch"], overwrite=overwrite)
     if show:
         click.echo(f"initial {xy[0]:.3f} {xy[1]:.3f}")
     click.echo(f"position {res.x:.3f} {res.y:.3f}  spread {res.spread_m:.2f} m  "
@@ -68,6 +73,8 @@ def shadow_match_session(ctx, log, nav, dsm, initial, half_width_m, spacing_m, m
         click.echo(f"fallback: {res.fallback_reason}")
 
 
+@wraps_api("gisvis.batch.shadow_matches:shadow_batch", "gisvis.shadow.match:shadow_match_log",
+           "gisvis.shadow.match:shadow_match")
 @shadow_match.command("batch")
 @click.argument("sessions", type=click.Path())
 @click.option("--nav", "nav", multiple=True, type=click.Path(dir_okay=False),
@@ -75,14 +82,17 @@ def shadow_match_session(ctx, log, nav, dsm, initial, half_width_m, spacing_m, m
 @click.option("--dsm", "dsm", type=click.Path(dir_okay=False), default=None,
               help="Surface model GeoTIFF of sessions that name none.")
 @click.option("--initial", "initial", default="fix", show_default=True,
-              help="Initial position of sessions that give none: 'fix', 'wls' or 'X,Y' (DSM CRS).")
+              help="Initial position of sessions that give none: 'fix', 'wls' or 'X,Y' in "
+                   "--initial-crs.")
+@click.option("--initial-crs", "initial_crs", default=None,
+              help="CRS of --initial X,Y (default the DSM's).")
+@click.option("--truth-crs", "truth_crs", default=None,
+              help="CRS of the sessions' truth (default the DSM's).")
 @shadow_match_options
 @session_batch_options("Output folder: <session_id>.tif/.json and shadow_summary.csv/.gpkg.")
 @click.pass_context
-def batch(ctx, sessions, nav, dsm, initial, half_width_m, spacing_m, mask_deg, cn0_mid_dbhz,
-          cn0_scale_db, cn0_mid_slope_db, estimator, per_epoch, flat_fallback, flat_share,
-          flat_contrast, out_dir, errors, summary_format,
-          workers, scheduler, resume, overwrite, quiet):
+def batch(ctx, sessions, nav, dsm, initial, out_dir, errors, summary_format, executor, resume,
+          overwrite, quiet, **shadow_kw):
     """Shadow-match every session of SESSIONS into the folder OUTPUT.
 
     SESSIONS is a folder of session folders or a sessions CSV (as for
@@ -91,18 +101,14 @@ def batch(ctx, sessions, nav, dsm, initial, half_width_m, spacing_m, mask_deg, c
     all.  A rerun after an interruption resumes from
     OUTPUT/shadow_summary.work/.  Exit status 1 when a session failed.
     """
-    from gisvis.batch.executors import open_client
-    from gisvis.batch.shadow_matches import run_shadow_batch
+    from gisvis.batch.executors import get_executor
+    from gisvis.batch.shadow_matches import shadow_batch
 
     show = progress_enabled(ctx, quiet)
-    with open_client(workers=workers, scheduler=scheduler) as client:
-        echo_dashboard(client, show)
-        summary, table = run_shadow_batch(
+    with get_executor(executor) as ex:
+        echo_dashboard(ex.client, show)
+        summary, table = shadow_batch(
             sessions, out_dir, nav=list(nav) or None, dsm=dsm, initial=initial,
-            half_width_m=half_width_m, spacing_m=spacing_m, mask_deg=mask_deg,
-            cn0_mid_dbhz=cn0_mid_dbhz, cn0_scale_db=cn0_scale_db,
-            cn0_mid_slope_db=cn0_mid_slope_db, estimator=estimator, per_epoch=per_epoch,
-            flat_fallback=flat_fallback, flat_share=flat_share, flat_contrast=flat_contrast,
-            client=client, resume=resume, overwrite=overwrite, progress=show, errors=errors,
-            summary_format=summary_format)
+            executor=ex, resume=resume, overwrite=overwrite, progress=show, errors=errors,
+            summary_format=summary_format, **shadow_kw)
     echo_session_batch(ctx, summary, table, show, f".{summary_format}")

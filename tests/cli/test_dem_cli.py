@@ -22,8 +22,8 @@ def las_nocrs(tmp_path, rng):
 
 def test_build_writes_the_api_result(las_nocrs, tmp_path):
     out = tmp_path / "cli.tif"
-    r = CliRunner().invoke(cli, ["dem", "build", str(las_nocrs), "-o", str(out), "--res", "0.5",
-                                 "--crs", "EPSG:28992", "--max-edge", "2.5", "--classes", "2,6",
+    r = CliRunner().invoke(cli, ["dem", "build", str(las_nocrs), "-o", str(out), "--res-m", "0.5",
+                                 "--crs", "EPSG:28992", "--max-edge-m", "2.5", "--classes", "2,6",
                                  "--quiet"])
     assert r.exit_code == 0, r.output
     api = build_dem(las_nocrs, tmp_path / "api.tif", res_m=0.5, crs="EPSG:28992",
@@ -36,7 +36,7 @@ def test_build_writes_the_api_result(las_nocrs, tmp_path):
 
 def test_build_options_reach_the_api(las_nocrs, tmp_path):
     out = tmp_path / "max.tif"
-    r = CliRunner().invoke(cli, ["dem", "build", str(las_nocrs), "-o", str(out), "--res", "1",
+    r = CliRunner().invoke(cli, ["dem", "build", str(las_nocrs), "-o", str(out), "--res-m", "1",
                                  "--crs", "EPSG:28992", "--method", "max", "--classes", "6",
                                  "--quiet"])
     assert r.exit_code == 0, r.output
@@ -45,7 +45,7 @@ def test_build_options_reach_the_api(las_nocrs, tmp_path):
     assert np.array_equal(read_raster(out)[0], read_raster(api)[0], equal_nan=True)
     assert read_raster(out)[1].res == 1.0
     r = CliRunner().invoke(cli, ["dem", "build", str(las_nocrs), "-o", str(tmp_path / "t.tif"),
-                                 "--crs", "EPSG:28992", "--tile-size", "8",
+                                 "--crs", "EPSG:28992", "--tile-size-m", "8",
                                  "--tin-output", str(tmp_path / "m.vtp")])
     assert r.exit_code == 1 and "tin_output" in r.output and "Traceback" not in r.output
     r = CliRunner().invoke(cli, ["dem", "build", str(las_nocrs), "-o", str(tmp_path / "t.tif"),
@@ -60,11 +60,11 @@ def test_build_options_reach_the_api(las_nocrs, tmp_path):
 
 def test_tile_size_progress_and_quiet(las_nocrs, tmp_path):
     r = CliRunner().invoke(cli, ["dem", "build", str(las_nocrs), "-o", str(tmp_path / "a.tif"),
-                                 "--crs", "EPSG:28992", "--tile-size", "8", "--workers", "1"])
+                                 "--crs", "EPSG:28992", "--tile-size-m", "8", "--workers", "1"])
     assert r.exit_code == 0, r.output
     assert "DEM tiles" in r.output  # the progress bar (stderr is mixed in)
     r = CliRunner().invoke(cli, ["dem", "build", str(las_nocrs), "-o", str(tmp_path / "b.tif"),
-                                 "--crs", "EPSG:28992", "--tile-size", "8", "--workers", "1",
+                                 "--crs", "EPSG:28992", "--tile-size-m", "8", "--workers", "1",
                                  "--quiet"])
     assert r.exit_code == 0 and "DEM tiles" not in r.output
     assert np.array_equal(read_raster(tmp_path / "a.tif")[0], read_raster(tmp_path / "b.tif")[0],
@@ -72,11 +72,11 @@ def test_tile_size_progress_and_quiet(las_nocrs, tmp_path):
 
 
 @pytest.mark.parametrize("args, msg", [
-    (["--res", "0"], "res_m"),
-    (["--res", "-1"], "res_m"),
+    (["--res-m", "0"], "res_m"),
+    (["--res-m", "-1"], "res_m"),
     ([], "CRS"),                                   # file has none and no --crs
     (["--crs", "EPSG:28992", "--classes", "9"], "class"),
-    (["--crs", "EPSG:28992", "--max-edge", "-2"], "max_edge_m"),
+    (["--crs", "EPSG:28992", "--max-edge-m", "-2"], "max_edge_m"),
     (["--crs", "NOT-A-CRS"], "CRS"),
 ])
 def test_errors_are_one_line_without_traceback(las_nocrs, tmp_path, args, msg):
@@ -96,10 +96,10 @@ def test_existing_output_without_overwrite_fails(las_nocrs, tmp_path):
     base = ["dem", "build", str(las_nocrs), "-o", str(out), "--crs", "EPSG:28992", "--quiet"]
     assert CliRunner().invoke(cli, base).exit_code == 0
     before = out.read_bytes()
-    r = CliRunner().invoke(cli, base + ["--res", "1"])
+    r = CliRunner().invoke(cli, base + ["--res-m", "1"])
     assert r.exit_code == 1 and "exists" in r.output and "Traceback" not in r.output
     assert out.read_bytes() == before
-    r = CliRunner().invoke(cli, base + ["--res", "1", "--overwrite"])
+    r = CliRunner().invoke(cli, base + ["--res-m", "1", "--overwrite"])
     assert r.exit_code == 0 and read_raster(out)[1].res == 1.0
 
 

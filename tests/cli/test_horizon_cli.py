@@ -31,8 +31,8 @@ def invoke(*args):
 @pytest.mark.parametrize("ext", [".csv", ".gpkg"])
 def test_point_output_equals_api(tmp_path, dsm_path, ext):
     out = tmp_path / f"m{ext}"
-    r = invoke("point", dsm_path, "--x", 40.5, "--y", 40.5, "--height", 2.0, "--step", 2,
-               "--max-distance", 60, "--mode", "sector", "--edge-policy", "zero",
+    r = invoke("point", dsm_path, "--x", 40.5, "--y", 40.5, "--observer-height-m", 2.0, "--step-deg", 2,
+               "--max-distance-m", 60, "--mode", "sector", "--edge-policy", "zero",
                "--station-id", "P1", "-o", out)
     assert r.exit_code == 0, r.output
     api = compute_horizon(dsm_path, 40.5, 40.5, observer_height_m=2.0, step_deg=2.0,
@@ -79,7 +79,7 @@ def test_batch_equals_api(tmp_path, dsm_path):
     pd.DataFrame({"id": ["a", "b", "c"], "x": [40.5, 20.5, 60.5],
                   "y": [40.5, 60.5, 20.5]}).to_csv(st, index=False)
     out = tmp_path / "b.gpkg"
-    r = invoke("batch", dsm_path, st, "--crs", RD, "--max-distance", 40, "--step", 5,
+    r = invoke("batch", dsm_path, st, "--crs", RD, "--max-distance-m", 40, "--step-deg", 5,
                "-o", out, "--quiet")
     assert r.exit_code == 0, r.output
     assert r.output == ""
@@ -108,8 +108,8 @@ def test_batch_station_outside_lists_id(tmp_path, dsm_path):
 
 def test_grid_equals_api(tmp_path, dsm_path):
     out = tmp_path / "g.npz"
-    r = invoke("grid", dsm_path, "--x", 40, "--y", 40, "--half-width", 3, "--spacing", 2,
-               "--step", 10, "--max-distance", 50, "-o", out)
+    r = invoke("grid", dsm_path, "--x", 40, "--y", 40, "--half-width-m", 3, "--spacing-m", 2,
+               "--step-deg", 10, "--max-distance-m", 50, "-o", out)
     assert r.exit_code == 0, r.output
     got = HorizonGrid.load(out)
     api = horizon_grid(dsm_path, 40.0, 40.0, half_width_m=3.0, spacing_m=2.0, step_deg=10.0,

@@ -1,4 +1,4 @@
-"""The CLI group: version, verbosity, error handling."""
+"""The CLI group: version, verbosity, error handling, command loading."""
 
 import click
 import pytest
@@ -17,9 +17,27 @@ def test_version():
 def test_help_lists_registered_commands():
     r = CliRunner().invoke(climain.cli, ["--help"])
     assert r.exit_code == 0
+    listed = r.output.split("Commands:")[1].split()
     for name in climain.COMMANDS:
-        if climain.cli.get_command(None, name) is not None:
-            assert name in r.output
+        assert name in listed
+
+
+# -- a broken command module fails loudly ------------------------------------------------------
+def test_a_command_module_that_fails_to_import_is_an_error(monkeypatch):
+    real = climain.import_module
+
+    def broken(name):
+        if name == "gisvis.cli.report":
+            raise ImportError("No module named 'some_dependency'")
+        return real(name)
+
+    monkeypatch.setattr(climain, "import_module", broken)
+    for args in (["--help"], ["report", "--help"]):
+        r = CliRunner().invoke(climain.cli, args)
+        assert r.exit_code != 0
+        assert isinstance(r.exception, ImportError) and "some_dependency" in str(r.exception)
+    # the other commands still load
+    assert CliRunner().invoke(climain.cli, ["dem", "--help"]).exit_code == 0
 
 
 @pytest.fixture

@@ -11,7 +11,7 @@ from gisvis.simulate.scenario import simulate_session
 def test_cli_writes_the_api_session(sample_dir, tmp_path):
     st = {s["station_id"]: s for s in campus_stations()}["HR1"]
     dsm = str(sample_dir / "campus_dsm.tif")
-    args = ["simulate", dsm, "--x", str(st["x_m"]), "--y", str(st["y_m"]), "--duration", "3", "--seed", "2",
+    args = ["simulate", dsm, "--x", str(st["x_m"]), "--y", str(st["y_m"]), "--duration-s", "3", "--seed", "2",
             "-o", str(tmp_path / "out"), "--quiet"]
     r = CliRunner().invoke(cli, args)
     assert r.exit_code == 0, r.output
@@ -26,5 +26,5 @@ def test_cli_writes_the_api_session(sample_dir, tmp_path):
 
 def test_cli_bad_input(sample_dir, tmp_path):
     r = CliRunner().invoke(cli, ["simulate", str(sample_dir / "campus_dsm.tif"), "--x", "0", "--y", "0",
-                                 "--duration", "2", "-o", str(tmp_path / "o"), "--quiet"])
+                                 "--duration-s", "2", "-o", str(tmp_path / "o"), "--quiet"])
     assert r.exit_code == 1 and "outside the DSM" in r.output
