@@ -237,6 +237,7 @@ def simulate_session(dsm, truth_xy=None, *, start_gps_s=None, start=DEFAULT_STAR
         Antenna height above the DSM surface.
     track : sequence of (t_s, x, y), optional
         Walked track, seconds from the start; linearly interpolated.
+        CLI: none (``gisvis simulate`` takes a static antenna, ``--x/--y``).
     reflections : bool, default True
         Blocked signals may arrive by a wall reflection; False drops them.
         Also off for the ``"ideal"`` phone.
