@@ -8,7 +8,7 @@ the layers below it (``lint-imports`` checks this in CI, contracts in ``pyprojec
 ==  ===============  ==================================================================
  #  layer            packages and modules
 ==  ===============  ==================================================================
- 1  core             :mod:`~gisvis.errors`, :mod:`~gisvis.grid`, ``geo``,
+ 1  core             :mod:`~gisvis.errors`, :mod:`~gisvis.grid`, :mod:`~gisvis.geo`,
                      :mod:`~gisvis.provenance`, ``_validate``, ``_lazy``
  2  io               :mod:`gisvis.io`
  3  data models      :mod:`~gisvis.pointcloud`, :mod:`~gisvis.skymask`, :mod:`~gisvis.sample`
@@ -30,9 +30,9 @@ from importlib import import_module as _import_module
 
 __version__ = "0.1.0"
 
-_SUBPACKAGES = ("errors", "grid", "provenance", "io", "pointcloud", "skymask", "sample", "dem",
-                "horizon", "gnss", "method", "shadow", "simulate", "pipelines", "batch", "viz",
-                "report", "demo", "make_sample")
+_SUBPACKAGES = ("errors", "grid", "geo", "provenance", "io", "pointcloud", "skymask", "sample",
+                "dem", "horizon", "gnss", "method", "shadow", "simulate", "pipelines", "batch",
+                "viz", "report", "demo", "make_sample")
 __all__ = ["__version__", *_SUBPACKAGES]
 
 
