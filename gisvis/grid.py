@@ -16,6 +16,7 @@ import numpy as np
 from affine import Affine
 from pyproj import CRS
 
+from gisvis._validate import positive
 from gisvis.errors import CRSError, ParameterError
 
 __all__ = ["Grid", "aligned_grid", "to_crs"]
@@ -153,8 +154,7 @@ def aligned_grid(xmin: float, ymin: float, xmax: float, ymax: float, res: float,
     Grid
         Edges at integer multiples of ``res``.
     """
-    if not (res > 0) or not math.isfinite(res):
-        raise ParameterError(f"res must be a positive number, got {res!r}")
+    positive("res", res)
     if not all(math.isfinite(v) for v in (xmin, ymin, xmax, ymax)):
         raise ParameterError("extent must be finite")
     x0 = math.floor(xmin / res) * res

@@ -27,6 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
+from gisvis._validate import finite, in_range, positive
 from gisvis.errors import InputFormatError, ParameterError
 
 __all__ = [
@@ -341,13 +342,9 @@ def campus_point_cloud(*, density_per_m2: float = DENSITY_PER_M2, seed: int = SE
         ``x``, ``y``, ``z`` (float64, map metres), ``classification`` (uint8),
         ``return_number``, ``number_of_returns`` (uint8), ``intensity`` (uint16).
     """
-    if not (density_per_m2 > 0) or not math.isfinite(density_per_m2):
-        raise ParameterError(f"density_per_m2 must be positive, got {density_per_m2!r}")
-    if not (noise_m >= 0) or not math.isfinite(noise_m):
-        raise ParameterError(f"noise_m must be >= 0, got {noise_m!r}")
-    if not (0.0 <= ground_fraction_under_canopy <= 1.0):
-        raise ParameterError("ground_fraction_under_canopy must lie in [0, 1], "
-                             f"got {ground_fraction_under_canopy!r}")
+    positive("density_per_m2", density_per_m2)
+    finite("noise_m", noise_m, nonneg=True)
+    in_range("ground_fraction_under_canopy", ground_fraction_under_canopy, 0.0, 1.0)
     xmin, ymin, xmax, ymax = check_bbox(bbox)
     n = max(1, round(TILE_M * math.sqrt(density_per_m2)))  # pulses per tile side
     cell = TILE_M / n

@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from gisvis.errors import ParameterError
+from gisvis._validate import finite, positive, positive_int
 from gisvis.grid import Grid
 
 __all__ = ["Partition", "station_tiles", "buffered_window", "partition_stations",
@@ -65,13 +65,6 @@ class Partition:
         return int(len(self.rows))
 
 
-def _positive(name, value):
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.number)) \
-            or not math.isfinite(value) or value <= 0:
-        raise ParameterError(f"{name} must be a positive number, got {value!r}")
-    return float(value)
-
-
 def station_tiles(xs, ys, tile_size_m: float, max_per_partition: int) -> list[np.ndarray]:
     """Group station indices by square tile, at most ``max_per_partition`` each.
 
@@ -90,11 +83,8 @@ def station_tiles(xs, ys, tile_size_m: float, max_per_partition: int) -> list[np
         Index arrays, tiles north to south then west to east; inside a tile in
         input order.
     """
-    tile_size_m = _positive("tile_size_m", tile_size_m)
-    if isinstance(max_per_partition, bool) or not isinstance(max_per_partition, (int, np.integer)) \
-            or max_per_partition < 1:
-        raise ParameterError(f"max_per_partition must be a positive integer, "
-                             f"got {max_per_partition!r}")
+    tile_size_m = positive("tile_size_m", tile_size_m)
+    positive_int("max_per_partition", max_per_partition)
     xs = np.asarray(xs, float)
     ys = np.asarray(ys, float)
     if xs.size == 0:
@@ -157,8 +147,7 @@ def partition_stations(xs, ys, *, tile_size_m: float, max_per_partition: int,
     """
     xs = np.asarray(xs, float)
     ys = np.asarray(ys, float)
-    if not (math.isfinite(buffer_m) and buffer_m >= 0):
-        raise ParameterError(f"buffer_m must be >= 0, got {buffer_m!r}")
+    finite("buffer_m", buffer_m, nonneg=True)
     out = []
     for i, rows in enumerate(station_tiles(xs, ys, tile_size_m, max_per_partition)):
         px, py = xs[rows], ys[rows]
@@ -200,10 +189,10 @@ def auto_tiling(buffer_m: float, res_m: float, bytes_per_item: float, *,
     tile_size_m : float
     max_per_partition : int
     """
-    buffer_m = _positive("buffer_m", buffer_m)
-    res_m = _positive("res_m", res_m)
-    budget = _positive("memory_mb", memory_mb) * 2**20 / 2
-    min_tile_m = 64 * res_m if min_tile_m is None else _positive("min_tile_m", min_tile_m)
+    buffer_m = positive("buffer_m", buffer_m)
+    res_m = positive("res_m", res_m)
+    budget = positive("memory_mb", memory_mb) * 2**20 / 2
+    min_tile_m = 64 * res_m if min_tile_m is None else positive("min_tile_m", min_tile_m)
     side_cells = math.sqrt(budget / 12.0)  # window side that fits the budget
     tile = min(4.0 * buffer_m, side_cells * res_m - 2 * buffer_m - 4 * res_m)
     tile = max(tile, min_tile_m)

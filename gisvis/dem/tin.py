@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from gisvis._validate import one_of, positive
 from gisvis.errors import DegenerateGeometryError, EmptyInputError, InputFormatError, ParameterError
 from gisvis.grid import to_crs
 from gisvis.dem import _kernels as K
@@ -128,8 +129,7 @@ def dedup_points(x, y, z, dedup: str = "max"):
     x, y, z : ndarray
         The distinct points, in order of first occurrence.
     """
-    if dedup not in DEDUP_METHODS:
-        raise ParameterError(f"dedup must be one of {sorted(DEDUP_METHODS)}, got {dedup!r}")
+    one_of("dedup", dedup, sorted(DEDUP_METHODS))
     x = x + 0.0  # -0.0 -> 0.0 so equal coordinates have equal bit patterns
     y = y + 0.0
     idx, zd = K._dedup_xy(x, y, z, DEDUP_METHODS[dedup])
@@ -208,8 +208,7 @@ def build_tin(points, y=None, z=None, *, crs=None, dedup: str = "max", max_edge_
         after ``max_edge_m``.
     """
     x, y, z, crs = _unpack(points, y, z, crs)
-    if max_edge_m is not None and not (float(max_edge_m) > 0):
-        raise ParameterError(f"max_edge_m must be > 0, got {max_edge_m!r}")
+    positive("max_edge_m", max_edge_m, allow_none=True)
     x, y, z = dedup_points(x, y, z, dedup)
     if origin is None:
         origin = (float(x.min()), float(y.min()))

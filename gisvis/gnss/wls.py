@@ -72,6 +72,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
+from gisvis._validate import one_of, positive, positive_int
 from gisvis.errors import InsufficientSatellitesError, ParameterError
 from gisvis.geo import ecef_to_geodetic
 from gisvis.gnss import _wls_kernels as K
@@ -493,19 +494,15 @@ def solve_wls(obs: pd.DataFrame, *, weights: str = "sigma", sats=None, signals: 
     require_columns(obs, ["gps_time_ns", "sv", "pseudorange_m", *SV_POS_COLS], "solve_wls")
     if len(obs) == 0:
         raise InsufficientSatellitesError("empty measurement table: no epoch can be solved")
-    if signals not in ("primary", "all"):
-        raise ParameterError(f"signals must be 'primary' or 'all', got {signals!r}")
-    if not (isinstance(max_iter, (int, np.integer)) and max_iter >= 1):
-        raise ParameterError(f"max_iter must be a positive integer, got {max_iter!r}")
-    if not tol_m > 0:
-        raise ParameterError(f"tol_m must be > 0, got {tol_m!r}")
+    one_of("signals", signals, ("primary", "all"))
+    positive_int("max_iter", max_iter)
+    positive("tol_m", tol_m)
     obs = obs.reset_index(drop=True)
     pr = corrected_pseudorange(obs)
     S = obs[list(SV_POS_COLS)].to_numpy(np.float64)
     w = _weights(obs, weights, cn0_el_params)
-    for nm, v in (("max_offset_m", max_offset_m), ("max_gdop", max_gdop)):
-        if v is not None and not (isinstance(v, (int, float, np.integer, np.floating)) and v > 0):
-            raise ParameterError(f"{nm} must be a positive number or None, got {v!r}")
+    positive("max_offset_m", max_offset_m, allow_none=True)
+    positive("max_gdop", max_gdop, allow_none=True)
     names, grp = _groups(obs, clocks)
     use = np.isfinite(pr) & np.isfinite(S).all(axis=1) & np.isfinite(w) & (w > 0) & _sats_mask(obs, sats)
     if signals == "primary":

@@ -27,6 +27,7 @@ import numba
 import numpy as np
 
 from gisvis._validate import finite as _finite
+from gisvis._validate import one_of
 from gisvis.errors import ClippedWarning, CoverageError, CRSError, ParameterError
 from gisvis.geo import grid_to_true_az, meridian_convergence, true_to_grid_az
 from gisvis.io.raster import open_raster_grid, read_dsm
@@ -337,8 +338,7 @@ def horizon_azimuth(az_deg, obs_north, horizon_north, crs, x, y):
     The turn is :func:`gisvis.geo.true_to_grid_az` (or its inverse) at
     ``(x, y)``; the convergence varies by ~1e-5 deg over a 100 m grid.
     """
-    if obs_north not in NORTHS:
-        raise ParameterError(f"obs_north must be one of {NORTHS}, got {obs_north!r}")
+    one_of("obs_north", obs_north, NORTHS)
     az = np.asarray(az_deg, dtype=np.float64)
     if obs_north == horizon_north:
         return az

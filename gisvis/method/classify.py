@@ -60,6 +60,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
+from gisvis._validate import in_range, positive_int
 from gisvis.errors import ParameterError
 from gisvis.gnss import wls as _wls
 from gisvis.gnss.signals import sv_sort_key
@@ -242,10 +243,8 @@ def signal_characteristics(obs: pd.DataFrame, *, mask_deg: float = 15.0, drift: 
         A single-epoch session, ``min_epochs < 2``, or missing columns.
     """
     _wls.require_columns(obs, ["gps_time_ns", "sv", "cn0_dbhz", "el_deg"], "signal_characteristics")
-    if not (isinstance(min_epochs, (int, np.integer)) and min_epochs >= 2):
-        raise ParameterError(f"min_epochs must be an integer >= 2, got {min_epochs!r}")
-    if not np.isfinite(mask_deg) or not -90 <= mask_deg <= 90:
-        raise ParameterError(f"mask_deg must be in [-90, 90], got {mask_deg!r}")
+    positive_int("min_epochs", min_epochs, minimum=2)
+    in_range("mask_deg", mask_deg, -90.0, 90.0)
     n_ep = obs["gps_time_ns"].nunique()
     if n_ep < 2:
         raise ParameterError(

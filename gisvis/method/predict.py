@@ -34,6 +34,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
+from gisvis._validate import in_range, one_of
 from gisvis.errors import ParameterError
 
 __all__ = ["predict_visibility", "predict_from_skymask", "write_visibility", "true_north_grid_bearing_deg",
@@ -117,10 +118,8 @@ def predict_visibility(obs_table, skymask, *, interp="linear", rule="majority", 
     if missing:
         raise ParameterError(f"obs_table lacks column(s) {missing}; compute_observables adds el_deg/az_deg "
                              "(it needs a receiver position)")
-    if rule not in RULES:
-        raise ParameterError(f"rule must be one of {RULES}, got {rule!r}")
-    if not 0 < min_fraction <= 1:
-        raise ParameterError(f"min_fraction must be in (0, 1], got {min_fraction!r}")
+    one_of("rule", rule, RULES)
+    in_range("min_fraction", min_fraction, 0.0, 1.0, lo_open=True)
     if not hasattr(skymask, "is_visible"):
         raise ParameterError(f"skymask must be a SkyMask, got {type(skymask).__name__}")
     offset = true_north_grid_bearing_deg(skymask) if correct_north and hasattr(skymask, "params") else 0.0

@@ -32,13 +32,13 @@ none of them re-assembles the steps.
 
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import dataclass, field
 
 import numpy as np
 import pandas as pd
 
+from gisvis._validate import finite
 from gisvis.errors import InsufficientSatellitesError, ParameterError
 
 __all__ = ["MethodResult", "run_method", "MODES"]
@@ -112,14 +112,6 @@ class _Clock:
         finally:
             self.t[name] = self.t.get(name, 0.0) + time.perf_counter() - t0
             self.cpu[name] = self.cpu.get(name, 0.0) + time.process_time() - c0
-
-
-def _number(name, v, *, positive=False):
-    if not (isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, bool)
-            and math.isfinite(v) and (not positive or v > 0)):
-        kind = "a positive" if positive else "a finite"
-        raise ParameterError(f"{name} must be {kind} number, got {v!r}")
-    return float(v)
 
 
 def run_method(obs: pd.DataFrame, *, dsm=None, initial_xy=None, skymask=None, initial_ecef=None,
@@ -202,7 +194,7 @@ def run_method(obs: pd.DataFrame, *, dsm=None, initial_xy=None, skymask=None, in
     if not isinstance(obs, pd.DataFrame):
         raise ParameterError(f"obs must be a pandas DataFrame, got {type(obs).__name__}")
     for name, v in (("mask_deg", mask_deg), ("corr_min", corr_min), ("observer_height_m", observer_height_m)):
-        _number(name, v)
+        finite(name, v)
     if selected_clocks not in SELECTED_CLOCKS:
         raise ParameterError(f"selected_clocks must be 'held-isb' or 'constellation', got {selected_clocks!r}")
     if mode not in MODES:
@@ -210,7 +202,7 @@ def run_method(obs: pd.DataFrame, *, dsm=None, initial_xy=None, skymask=None, in
     if obs_north not in ("true", "grid"):
         raise ParameterError(f"obs_north must be 'true' or 'grid', got {obs_north!r}")
     if uncertainty_radius_m is not None:
-        _number("uncertainty_radius_m", uncertainty_radius_m, positive=True)
+        finite("uncertainty_radius_m", uncertainty_radius_m, positive=True)
         if dsm is None:
             raise ParameterError("uncertainty_radius_m needs a dsm")
     if (classes is None) != (prc is None):
@@ -219,7 +211,7 @@ def run_method(obs: pd.DataFrame, *, dsm=None, initial_xy=None, skymask=None, in
         if initial_xy is None:
             raise ParameterError("a sky mask from dsm needs initial_xy")
     if initial_xy is not None:
-        initial_xy = tuple(_number("initial_xy", float(v)) for v in initial_xy)
+        initial_xy = tuple(finite("initial_xy", float(v)) for v in initial_xy)
         if len(initial_xy) != 2:
             raise ParameterError(f"initial_xy must be (x, y), got {initial_xy!r}")
     ck = _Clock()

@@ -71,6 +71,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from gisvis._validate import positive
 from gisvis.errors import ParameterError
 
 __all__ = ["output_paths", "check_position_outputs", "position_layers", "summary_dict",
@@ -88,14 +89,7 @@ DEFAULT_TRACK_STEP_S = 10.0
 
 
 def _check_track_step(track_step_s):
-    if track_step_s is None:
-        return
-    try:
-        ok = float(track_step_s) > 0 and math.isfinite(float(track_step_s))
-    except (TypeError, ValueError):
-        ok = False
-    if not ok:
-        raise ParameterError(f"track_step_s must be None or a finite number of seconds > 0, got {track_step_s!r}")
+    positive("track_step_s", track_step_s, allow_none=True)
 
 
 def output_paths(output) -> dict:
@@ -236,9 +230,7 @@ def position_layers(result, *, glyph_scale_m: float | None = None, epoch_vectors
 
     from gisvis.skymask import DEFAULT_GLYPH_SCALE_M
 
-    scale = DEFAULT_GLYPH_SCALE_M if glyph_scale_m is None else float(glyph_scale_m)
-    if not (scale > 0 and math.isfinite(scale)):
-        raise ParameterError(f"glyph_scale_m must be > 0, got {glyph_scale_m!r}")
+    scale = positive("glyph_scale_m", DEFAULT_GLYPH_SCALE_M if glyph_scale_m is None else glyph_scale_m)
     _check_track_step(track_step_s)
     crs = result.crs
     out = {}

@@ -44,6 +44,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
+from gisvis._validate import positive
 from gisvis.errors import InsufficientSatellitesError, ParameterError
 
 __all__ = ["filter_positions", "phone_fixes", "wls_fixes", "enu_rotation"]
@@ -168,8 +169,7 @@ def phone_fixes(raw: pd.DataFrame, nav, *, q_h_m2ps: float, q_v_m2ps: float, flo
     """
     from gisvis.gnss.geometry import ecef_to_geodetic
 
-    if not (np.isfinite(floor_m) and floor_m > 0):
-        raise ParameterError(f"floor_m must be > 0, got {floor_m!r}")
+    positive("floor_m", floor_m)
     f = wls_fixes(raw, nav)
     xyz = f[["x_ecef_m", "y_ecef_m", "z_ecef_m"]].to_numpy(np.float64)
     ok = (f["status"].to_numpy() == "ok") & ~f["outlier"].to_numpy(bool) & np.isfinite(xyz).all(axis=1)

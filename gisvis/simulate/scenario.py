@@ -53,6 +53,7 @@ from gisvis.errors import (
 )
 from gisvis.gnss import orbits
 from gisvis.gnss import timesys as ts
+from gisvis._validate import finite, in_range, positive, positive_int
 from gisvis.geo import crs_to_ecef, ecef_to_geodetic, meridian_convergence
 from gisvis.gnss.geometry import el_az, klobuchar_m, sagnac_rotate, tropo_m
 from gisvis.gnss.readers.nav import NavData, read_nav
@@ -135,10 +136,7 @@ class Session:
 
 def _start_gps(start, start_gps_s):
     if start_gps_s is not None:
-        v = float(start_gps_s)
-        if not np.isfinite(v) or v < 0:
-            raise ParameterError(f"start_gps_s must be finite and >= 0, got {start_gps_s!r}")
-        return v
+        return finite("start_gps_s", start_gps_s, nonneg=True)
     try:
         t = np.datetime64(str(start).replace("Z", ""), "ns")
     except ValueError:
@@ -263,18 +261,14 @@ def simulate_session(dsm, truth_xy=None, *, start_gps_s=None, start=DEFAULT_STAR
         No satellite is above the mask with a valid healthy ephemeris.
     """
     prof = get_phone(phone)
-    for name, v in (("duration_s", duration_s), ("rate_hz", rate_hz)):
-        if not (isinstance(v, (int, float, np.integer, np.floating)) and np.isfinite(v) and v > 0):
-            raise ParameterError(f"{name} must be > 0, got {v!r}")
+    positive("duration_s", duration_s)
+    positive("rate_hz", rate_hz)
     n_ep = int(round(float(duration_s) * float(rate_hz)))
     if n_ep < 1:
         raise ParameterError(f"duration_s * rate_hz gives no epoch ({duration_s} s at {rate_hz} Hz)")
-    if not (np.isfinite(mask_deg) and -0.0 <= mask_deg <= 90.0):
-        raise ParameterError(f"mask_deg must be in [0, 90], got {mask_deg!r}")
-    if not np.isfinite(observer_height_m):
-        raise ParameterError(f"observer_height_m must be finite, got {observer_height_m!r}")
-    if not (isinstance(seed, (int, np.integer)) and seed >= 0):
-        raise ParameterError(f"seed must be a non-negative integer, got {seed!r}")
+    in_range("mask_deg", mask_deg, 0.0, 90.0)
+    finite("observer_height_m", observer_height_m)
+    positive_int("seed", seed, minimum=0)
     t0 = _start_gps(start, start_gps_s)
     bar = _bar(progress, 5)
     arr, grid = _load_dsm(dsm)

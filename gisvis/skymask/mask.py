@@ -77,6 +77,7 @@ from pathlib import Path
 
 import numpy as np
 
+from gisvis._validate import one_of, positive
 from gisvis.errors import (CRSError, DegenerateGeometryError, InputFormatError, OutputExistsError,
                      ParameterError)
 from gisvis.grid import to_crs
@@ -296,8 +297,7 @@ class SkyMask:
         ndarray, same shape as ``az_deg``
             Mask elevation in degrees; NaN where a needed sample is NaN.
         """
-        if interp not in _INTERP:
-            raise ParameterError(f"interp must be one of {_INTERP}, got {interp!r}")
+        one_of("interp", interp, _INTERP)
         a = np.mod(np.asarray(az_deg, dtype=np.float64), 360.0)
         a = np.where(a >= 360.0, a - 360.0, a)  # mod of tiny negatives rounds to 360
         az_ext = np.concatenate([[self.az_deg[-1] - 360.0], self.az_deg, [self.az_deg[0] + 360.0]])
@@ -359,8 +359,7 @@ class SkyMask:
             of the circle (half the azimuth gap to each neighbour), ``1/n`` for
             uniform sampling; NaN samples are left out.
         """
-        if weighting not in ("solid_angle", "cosine"):
-            raise ParameterError(f"weighting must be 'solid_angle' or 'cosine', got {weighting!r}")
+        one_of("weighting", weighting, ("solid_angle", "cosine"))
         az = self.az_deg
         if self.n == 1:
             w = np.ones(1)
@@ -470,8 +469,7 @@ class SkyMask:
         """
         from shapely import Polygon
         from shapely.geometry.polygon import orient
-        if not (scale_m > 0) or not math.isfinite(scale_m):
-            raise ParameterError(f"scale_m must be positive, got {scale_m!r}")
+        positive("scale_m", scale_m)
         ok = np.isfinite(self.el_deg)
         if ok.sum() < 3:
             raise DegenerateGeometryError(
