@@ -10,8 +10,10 @@ Every click command of ``gisvis`` names the public function(s) it wraps
 * one flag name is spelled for two different things in two commands (different
   type, or a different help text where the help is not command-specific).
 
-The old spellings (hidden aliases) are checked one by one at the end: each
-still parses into its new parameter and prints one deprecation line.
+The old spellings (hidden aliases) are checked one by one: each still parses
+into its new parameter and prints one deprecation line.  The commands whose
+callbacks forward ``**kwargs`` are run against a recording stand-in of their
+function: every flag, given a non-default value, must arrive there.
 """
 
 from __future__ import annotations
@@ -285,11 +287,14 @@ def _old_spellings():
 
 def _dummy(p: click.Parameter) -> str:
     """A value that parses for ``p`` and is not its default."""
-    if isinstance(p.type, click.types.FloatParamType):
-        return "7.25"
-    if isinstance(p.type, click.types.IntParamType):
-        return "7"
-    return "given.value"
+    for text in ("7.25", "7", "given.value"):
+        try:
+            value = p.type.convert(text, p, None)
+        except click.BadParameter:
+            continue
+        if value != p.default:
+            return text
+    raise AssertionError(f"no test value for {p.opts}")
 
 
 def _required(cmd) -> list:
@@ -303,7 +308,7 @@ def _required(cmd) -> list:
 
 
 def _parse(cmd, args):
-    with cmd.make_context("gisvis", args) as ctx:
+    with cmd.make_context("gisvis", list(args)) as ctx:
         return dict(ctx.params)
 
 
@@ -354,3 +359,79 @@ def test_old_spelling_end_to_end(wall_dsm, tmp_path):
         np.testing.assert_array_equal(got.az_deg, api.az_deg)
         np.testing.assert_allclose(got.el_deg, api.el_deg, atol=1e-9)
     assert api.n == 36 and api.el_deg.max() > 10  # the wall is in it
+
+
+# -- the commands that forward **kwargs pass every flag on -------------------------------------
+# command -> the function its callback hands the flags to (module attribute it imports)
+FORWARDS = {
+    "position session": ("gisvis.pipelines.position", "run_position"),
+    "position batch": ("gisvis.batch.positions", "position_batch"),
+    "shadow-match session": ("gisvis.shadow", "shadow_match_log"),
+    "shadow-match batch": ("gisvis.batch.shadow_matches", "shadow_batch"),
+    "simulate": ("gisvis.simulate.scenario", "simulate_session"),
+}
+# flags the callback parses or converts before passing them on (checked for presence only)
+CONVERTED = {"nav", "sp3", "clk", "initial", "truth"}
+GIVEN = {"truth": "1,2", "initial": "3,4"}
+
+
+class _Called(Exception):
+    pass
+
+
+def _not_default(p: click.Option) -> list:
+    """Arguments that give ``p`` a value other than its default."""
+    flag = max(p.opts, key=len)
+    if p.is_flag:
+        if p.secondary_opts:  # --x/--no-x
+            return [p.secondary_opts[0] if p.default else p.opts[0]]
+        return [flag]
+    if isinstance(p.type, click.Choice):
+        return [flag, next(c for c in p.type.choices if c != p.default)]
+    return [flag, GIVEN.get(p.name, _dummy(p))]
+
+
+def _bound(func, args, kwargs) -> dict:
+    """Argument name -> value of a call of ``func``, ``**kwargs`` flattened."""
+    sig = inspect.signature(func)
+    out = {}
+    for n, v in sig.bind(*args, **kwargs).arguments.items():
+        if sig.parameters[n].kind is inspect.Parameter.VAR_KEYWORD:
+            out.update(v)
+        else:
+            out[n] = v
+    return out
+
+
+@pytest.mark.parametrize("name", sorted(FORWARDS))
+def test_every_flag_reaches_the_function(name, monkeypatch, tmp_path):
+    cmd = COMMANDS[name]
+    mod, attr = FORWARDS[name]
+    module = importlib.import_module(mod)
+    real = getattr(module, attr)
+
+    def record(*args, **kwargs):
+        raise _Called(_bound(real, args, kwargs))
+
+    monkeypatch.setattr(module, attr, record)
+    # the face's own options, and --executor (opened by the command, passed as an object)
+    skip = {"output", "overwrite", "quiet", "executor"}
+    # flags that go to the command's other functions (a writer), not to this one
+    mine = set(_parameters(f"{mod}:{attr}"))
+    others = set().union(*(_parameters(t) for t in cmd.__wrapped_api__)) - mine
+    args = ["in.file"] * sum(isinstance(p, click.Argument) for p in cmd.params)
+    for flag, p in _flags(cmd).items():
+        if isinstance(p, click.Option) and flag not in skip:
+            args += _not_default(p)
+    args += ["-o", str(tmp_path / "out.x")]
+    parsed = _parse(cmd, args)
+    r = CliRunner().invoke(cmd, args)
+    assert isinstance(r.exception, _Called), r.output
+    got = r.exception.args[0]
+    for flag, p in _flags(cmd).items():
+        if flag in skip or (flag in others and flag not in mine) or (name, flag) in NOT_A_PARAMETER:
+            continue
+        shown = flag.replace("_", "-")
+        assert flag in got, f"gisvis {name} --{shown}: parsed but not passed on"
+        if flag not in CONVERTED and not isinstance(p, click.Argument):
+            assert got[flag] == parsed[flag], f"gisvis {name} --{shown}"
