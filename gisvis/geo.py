@@ -24,6 +24,7 @@ from __future__ import annotations
 import threading
 
 import numpy as np
+from pyproj import CRS
 
 from gisvis.errors import CRSError
 
@@ -85,6 +86,8 @@ def _parse(crs):
     """:func:`gisvis.grid.to_crs`; a string's CRS is made once (then cached by identity)."""
     from gisvis.grid import to_crs
 
+    if isinstance(crs, CRS):
+        return crs
     if isinstance(crs, str):
         return _cached(("crs", crs), lambda: to_crs(crs))
     return to_crs(crs)
@@ -191,19 +194,24 @@ def meridian_convergence(crs, x, y) -> np.ndarray:
         ``crs`` is missing, unparsable or geographic.
     """
     crs = _parse(crs)
-    if crs.is_geographic:
-        raise CRSError("horizons need a projected CRS (metres), got a geographic one")
-
-    def make():
-        import pyproj
-
-        return (pyproj.Transformer.from_crs(crs, crs.geodetic_crs, always_xy=True),
-                pyproj.Proj(crs))
-
-    tr, proj = _cached(("conv", crs), make)
+    hit = _cache().get(("conv", id(crs)))  # the hot path (one call per station)
+    if hit is None or hit[0][1] is not crs:
+        tr, proj = _cached(("conv", crs), lambda: _convergence_objects(crs))
+    else:
+        tr, proj = hit[1]
     lon, lat = tr.transform(np.atleast_1d(np.asarray(x, float)),
                             np.atleast_1d(np.asarray(y, float)))
     return np.atleast_1d(np.asarray(proj.get_factors(lon, lat).meridian_convergence, float))
+
+
+def _convergence_objects(crs):
+    """``(Transformer to the CRS's own geodetic CRS, Proj)`` of a projected CRS."""
+    import pyproj
+
+    if crs.is_geographic:  # checked once per CRS, not per call
+        raise CRSError("horizons need a projected CRS (metres), got a geographic one")
+    return (pyproj.Transformer.from_crs(crs, crs.geodetic_crs, always_xy=True),
+            pyproj.Proj(crs))
 
 
 def true_to_grid_az(az_deg, crs, x, y) -> np.ndarray:
