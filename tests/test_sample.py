@@ -13,7 +13,7 @@ import pytest
 import shapely
 from shapely.geometry import LineString, Point, Polygon
 
-from gisvis import sample
+from gisvis import make_sample, sample
 from gisvis.errors import InputFormatError, OutputExistsError, ParameterError
 from gisvis.grid import to_crs
 from gisvis.io.raster import read_raster
@@ -222,7 +222,7 @@ def test_committed_laz_equals_regeneration(committed_las):
 
 
 def test_full_regeneration_reproduces_the_committed_files(tmp_path, committed):
-    paths = sample.make_sample_scene(tmp_path)
+    paths = make_sample.make_sample_scene(tmp_path)
     assert set(paths) == set(committed)
     for key in ("laz", "stations", "stations_prj"):
         assert paths[key].read_bytes() == committed[key].read_bytes(), key
@@ -236,7 +236,7 @@ def test_full_regeneration_reproduces_the_committed_files(tmp_path, committed):
 def test_subarea_regeneration_writes_the_committed_points(tmp_path, committed, committed_las):
     ox, oy = sample.CAMPUS_ORIGIN
     bbox = (ox + 185, oy + 15, ox + 235, oy + 55)  # street trees, LR-A and LR-C edges
-    paths = sample.make_sample_scene(tmp_path, bbox=bbox, dsm=False, dtm=False)
+    paths = make_sample.make_sample_scene(tmp_path, bbox=bbox, dsm=False, dtm=False)
     sub = laspy.read(paths["laz"])
     x, y = np.asarray(committed_las.x), np.asarray(committed_las.y)
     keep = (x >= bbox[0]) & (x < bbox[2]) & (y >= bbox[1]) & (y < bbox[3])
@@ -325,10 +325,10 @@ def test_sample_paths_missing_files_say_how_to_regenerate(tmp_path, monkeypatch)
 def test_make_sample_scene_refuses_to_overwrite(tmp_path):
     ox, oy = sample.CAMPUS_ORIGIN
     bbox = (ox, oy, ox + 10, oy + 10)
-    sample.make_sample_scene(tmp_path, bbox=bbox, dsm=False, dtm=False)
+    make_sample.make_sample_scene(tmp_path, bbox=bbox, dsm=False, dtm=False)
     with pytest.raises(OutputExistsError):
-        sample.make_sample_scene(tmp_path, bbox=bbox, dsm=False, dtm=False)
-    sample.make_sample_scene(tmp_path, bbox=bbox, dsm=False, dtm=False, overwrite=True)
+        make_sample.make_sample_scene(tmp_path, bbox=bbox, dsm=False, dtm=False)
+    make_sample.make_sample_scene(tmp_path, bbox=bbox, dsm=False, dtm=False, overwrite=True)
 
 
 @pytest.mark.parametrize("kwargs", [
@@ -340,13 +340,13 @@ def test_make_sample_scene_refuses_to_overwrite(tmp_path):
 ])
 def test_make_sample_scene_rejects_bad_parameters(tmp_path, kwargs):
     with pytest.raises(ParameterError):
-        sample.make_sample_scene(tmp_path, dsm=False, dtm=False, **kwargs)
+        make_sample.make_sample_scene(tmp_path, dsm=False, dtm=False, **kwargs)
     assert not any(tmp_path.iterdir())
 
 
 def test_make_sample_scene_needs_an_existing_folder(tmp_path):
     with pytest.raises(ParameterError, match="does not exist"):
-        sample.make_sample_scene(tmp_path / "nope")
+        make_sample.make_sample_scene(tmp_path / "nope")
 
 
 def test_point_density_parameter():
@@ -360,7 +360,7 @@ def test_point_density_parameter():
 def test_subarea_dsm_equals_committed_dsm_inside(tmp_path, committed):
     ox, oy = sample.CAMPUS_ORIGIN
     bbox = (ox + 190, oy + 180, ox + 250, oy + 230)  # canyon end, courtyard wall, trees
-    paths = sample.make_sample_scene(tmp_path, bbox=bbox, dtm=False)
+    paths = make_sample.make_sample_scene(tmp_path, bbox=bbox, dtm=False)
     sub, g_sub = read_raster(paths["dsm"])
     full, g_full = read_raster(committed["dsm"])
     r0, c0 = (int(round(v)) for v in g_full.rowcol(g_sub.x0, g_sub.y_top))
@@ -372,7 +372,7 @@ def test_subarea_dsm_equals_committed_dsm_inside(tmp_path, committed):
 def test_analytic_rasters_sample_the_surface_at_cell_centres(tmp_path):
     ox, oy = sample.CAMPUS_ORIGIN
     bbox = (ox + 160, oy + 50, ox + 200, oy + 80)  # the gable-roofed LR-B
-    paths = sample.make_sample_scene(tmp_path, bbox=bbox, dsm_source="analytic")
+    paths = make_sample.make_sample_scene(tmp_path, bbox=bbox, dsm_source="analytic")
     dsm, grid = read_raster(paths["dsm"])
     dtm, _ = read_raster(paths["dtm"])
     assert grid.bounds == pytest.approx(bbox)
