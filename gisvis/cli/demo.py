@@ -19,6 +19,8 @@ def demo(ctx, output, overwrite, quiet):
     """Run every stage on the sample scene and write the outputs into the folder OUTPUT."""
     from gisvis.demo import run_demo
 
-    paths = run_demo(output, overwrite=overwrite, quiet=not progress_enabled(ctx, quiet))
-    for name, path in paths.items():
-        click.echo(f"{name}: {path}")
+    show = progress_enabled(ctx, quiet)
+    paths = run_demo(output, overwrite=overwrite, quiet=not show)
+    if show:
+        for name, path in paths.items():
+            click.echo(f"{name}: {path}")
