@@ -1,8 +1,8 @@
-"""The two layering rules that import-linter cannot check, read from the source with ``ast``.
+"""Layering rules read from the source with ``ast``, beside the import-linter contracts.
 
 ``lint-imports`` (contracts in ``pyproject.toml``) enforces the layer order of
-``ARCHITECTURE.md`` and that private *modules* stay in their package.  Two rules need the
-source itself:
+``ARCHITECTURE.md``, that private *modules* stay in their package and that no two sibling
+modules or packages import each other both ways.  Here, from the source itself:
 
 * **No private name crosses a package.**  ``from gisvis.viz._figure import save_figure`` and
   ``from gisvis.method.classify import _sorted`` are both private imports; they are fine
@@ -11,10 +11,14 @@ source itself:
   ``gisvis.gnss.readers._text``); the private modules of the root (``gisvis._validate``,
   ``gisvis._lazy``) belong to the whole package.  Attribute access through an imported
   module (``sweep._fill``) counts too, and so do the notebooks, which use public names only.
-* **No import cycle between modules**, counting the imports inside functions (grimp
-  counts them too, but import-linter's ``acyclic_siblings`` compares packages, not modules).
+* **No import cycle between modules**, counting the imports inside functions.  The
+  ``acyclic_siblings`` contract forbids these too, but reports packages; this test names
+  the modules and the imports that close each cycle.
 
-Both tests list every offender, so one run shows the whole work.
+* **The lazy names are true**: every name in a package's ``__all__`` resolves, and
+  ``import gisvis`` loads no submodule.
+
+Each test lists every offender, so one run shows the whole work.
 """
 
 from __future__ import annotations
