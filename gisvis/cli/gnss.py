@@ -15,8 +15,8 @@ from pathlib import Path
 
 import click
 
-from gisvis.cli.options import (option, output_opt, overwrite_opt, progress_enabled, quiet_opt,
-                                wraps_api)
+from gisvis.cli.options import (clk_opt, nav_opt, option, output_opt, overwrite_opt,
+                                progress_enabled, quiet_opt, sp3_opt, wraps_api)
 
 
 @click.group("gnss")
@@ -45,12 +45,9 @@ def _parse_receiver(text):
            "gisvis.gnss.observables:write_observables")
 @gnss.command("observables")
 @click.argument("log", type=click.Path(dir_okay=False))
-@click.option("--nav", "nav", multiple=True, type=click.Path(dir_okay=False),
-              help="Broadcast navigation file (RINEX 2/3); repeat for several.")
-@click.option("--sp3", "sp3", multiple=True, type=click.Path(dir_okay=False),
-              help="Precise orbit file (SP3); repeat for several.")
-@click.option("--clk", "clk", multiple=True, type=click.Path(dir_okay=False),
-              help="Precise clock file (RINEX clock), with --sp3.")
+@nav_opt
+@sp3_opt
+@clk_opt
 @click.option("--receiver", "receiver", default="auto", show_default=True,
               help="Receiver ECEF 'X,Y,Z' in metres, 'auto' (Fix mean, else WLS) or 'none'.")
 @click.option("--keep-invalid", "keep_invalid", is_flag=True, default=False,

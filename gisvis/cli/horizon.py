@@ -14,7 +14,8 @@ from pathlib import Path
 
 import click
 
-from gisvis.cli.options import (crs_opt, echo_dashboard, executor_options, option, output_opt,
+from gisvis.cli.options import (candidate_grid_options, crs_opt, echo_dashboard,
+                                executor_options, option, output_opt,
                                 overwrite_opt, progress_enabled, quiet_opt, resume_opt,
                                 sweep_options, wraps_api)
 
@@ -119,10 +120,7 @@ def batch(ctx, dsm, stations, crs, observer_height_m, step_deg, max_distance_m, 
 @click.argument("dsm", type=click.Path(dir_okay=False))
 @click.option("--x", "x", type=float, required=True, help="Centre x (DSM CRS).")
 @click.option("--y", "y", type=float, required=True, help="Centre y (DSM CRS).")
-@option("--half-width-m", "half_width_m", old="--half-width", type=float, default=30.0,
-        show_default=True, help="Half the side of the candidate square, m.")
-@option("--spacing-m", "spacing_m", old="--spacing", type=float, default=1.0, show_default=True,
-        help="Node spacing, m.")
+@candidate_grid_options
 @_sweep_options
 @output_opt
 @overwrite_opt

@@ -131,6 +131,29 @@ crs_opt = click.option("--crs", default=None,
                        help="CRS of the input when the file has none, e.g. EPSG:28992.")
 
 
+# -- inputs several commands read the same way ---------------------------------------------
+nav_opt = click.option("--nav", "nav", multiple=True, type=click.Path(dir_okay=False),
+                       help="Broadcast navigation file (RINEX 2/3); repeat for several.")
+sp3_opt = click.option("--sp3", "sp3", multiple=True, type=click.Path(dir_okay=False),
+                       help="Precise orbit file (SP3); repeat for several.")
+clk_opt = click.option("--clk", "clk", multiple=True, type=click.Path(dir_okay=False),
+                       help="Precise clock file (RINEX clock), with --sp3; repeat for several.")
+initial_crs_opt = click.option("--initial-crs", "initial_crs", default=None,
+                               help="CRS of --initial X,Y (default the DSM's).")
+truth_crs_opt = click.option("--truth-crs", "truth_crs", default=None,
+                             help="CRS of the truth (default the DSM's).")
+
+
+def candidate_grid_options(f):
+    """``--half-width-m`` and ``--spacing-m`` of a candidate grid (horizon grid, shadow matching)."""
+    return _apply(f, [
+        option("--half-width-m", "half_width_m", old="--half-width", type=float, default=30.0,
+               show_default=True, help="Half the side of the square candidate grid, m."),
+        option("--spacing-m", "spacing_m", old="--spacing", type=float, default=1.0,
+               show_default=True, help="Candidate spacing, m (a multiple of the DSM cell size)."),
+    ])
+
+
 def progress_enabled(ctx: click.Context, quiet: bool = False) -> bool:
     """Progress bars and report lines show unless ``--quiet`` or the global ``-q`` was given."""
     root = ctx.find_root().obj or {}
@@ -378,10 +401,7 @@ def shadow_match_options(f):
     give (the twin test lists those it cannot, with the reason).
     """
     return _apply(f, [
-        option("--half-width-m", "half_width_m", old="--half-width", type=float, default=30.0,
-               show_default=True, help="Candidate grid half width, m."),
-        option("--spacing-m", "spacing_m", old="--spacing", type=float, default=1.0,
-               show_default=True, help="Candidate spacing, m (a multiple of the DSM cell size)."),
+        candidate_grid_options,
         option("--mask-deg", "mask_deg", old="--mask", type=float, default=15.0,
                show_default=True, help="Elevation mask, degrees."),
         option("--cn0-mid-dbhz", "cn0_mid_dbhz", old="--cn0-mid", type=float, default=35.0,

@@ -12,10 +12,12 @@ from __future__ import annotations
 
 import click
 
-from gisvis.cli.options import (FLOAT_OR_NONE, DefaultCommandGroup, _apply, echo_dashboard,
-                                echo_session_batch, option, output_option, overwrite_opt,
-                                parse_initial, parse_numbers, progress_enabled, quiet_opt,
-                                session_batch_options, sweep_options, wraps_api)
+from gisvis.cli.options import (FLOAT_OR_NONE, DefaultCommandGroup, _apply, clk_opt,
+                                echo_dashboard, echo_session_batch, initial_crs_opt, nav_opt,
+                                option, output_option, overwrite_opt, parse_initial,
+                                parse_numbers, progress_enabled, quiet_opt,
+                                session_batch_options, sp3_opt, sweep_options, truth_crs_opt,
+                                wraps_api)
 
 
 def _session_options(with_truth: bool):
@@ -25,26 +27,19 @@ def _session_options(with_truth: bool):
     batch takes them from its sessions table).
     """
     opts = [
-        click.option("--nav", "nav", multiple=True, type=click.Path(dir_okay=False),
-                     help="Broadcast navigation file (RINEX 2/3); repeat for several."),
-        click.option("--sp3", "sp3", multiple=True, type=click.Path(dir_okay=False),
-                     help="Precise orbits (SP3)."),
-        click.option("--clk", "clk", multiple=True, type=click.Path(dir_okay=False),
-                     help="Precise clocks, with --sp3."),
+        nav_opt, sp3_opt, clk_opt,
         click.option("--dsm", "dsm", type=click.Path(dir_okay=False), default=None,
                      help="Surface model GeoTIFF: enables the sky mask and the 'selected' solution."),
         click.option("--initial", "initial", default="fix", show_default=True,
                      help="Initial position: 'fix' (phone Fix mean), 'wls' (WLS mean) or X,Y in "
                           "--initial-crs."),
-        click.option("--initial-crs", "initial_crs", default=None,
-                     help="CRS of --initial X,Y (default the DSM's)."),
+        initial_crs_opt,
     ]
     if with_truth:
         opts.append(click.option("--truth", "truth", default=None,
                                  help="Truth point X,Y[,Z] in --truth-crs."))
     opts += [
-        click.option("--truth-crs", "truth_crs", default=None,
-                     help="CRS of the truth (default the DSM's)."),
+        truth_crs_opt,
         option("--output-crs", "output_crs", old="--crs", default=None,
                help="CRS of the report and the map layers (default the DSM's, else the UTM zone)."),
         click.option("--mask-deg", "mask_deg", type=float, default=15.0, show_default=True,

@@ -16,9 +16,9 @@ from __future__ import annotations
 import click
 
 from gisvis.cli.options import (DefaultCommandGroup, echo_dashboard, echo_session_batch,
-                                output_option, overwrite_opt, parse_initial, progress_enabled,
-                                quiet_opt, session_batch_options, shadow_match_options,
-                                wraps_api)
+                                initial_crs_opt, output_option, overwrite_opt, parse_initial,
+                                progress_enabled, quiet_opt, session_batch_options,
+                                shadow_match_options, truth_crs_opt, wraps_api)
 
 
 @click.group("shadow-match", cls=DefaultCommandGroup, default_command="session")
@@ -42,8 +42,7 @@ def shadow_match():
 @click.option("--initial", "initial", default="fix", show_default=True,
               help="Initial position: 'fix' (the phone's Fix records), 'wls', or 'X,Y' in "
                    "--initial-crs.")
-@click.option("--initial-crs", "initial_crs", default=None,
-              help="CRS of --initial X,Y (default the DSM's).")
+@initial_crs_opt
 @shadow_match_options
 @output_option("Score surface GeoTIFF.")
 @overwrite_opt
@@ -84,10 +83,8 @@ def shadow_match_session(ctx, log, nav, dsm, initial, initial_crs, output, overw
 @click.option("--initial", "initial", default="fix", show_default=True,
               help="Initial position of sessions that give none: 'fix', 'wls' or 'X,Y' in "
                    "--initial-crs.")
-@click.option("--initial-crs", "initial_crs", default=None,
-              help="CRS of --initial X,Y (default the DSM's).")
-@click.option("--truth-crs", "truth_crs", default=None,
-              help="CRS of the sessions' truth (default the DSM's).")
+@initial_crs_opt
+@truth_crs_opt
 @shadow_match_options
 @session_batch_options("Output folder: <session_id>.tif/.json and shadow_summary.csv/.gpkg.")
 @click.pass_context

@@ -79,10 +79,19 @@ OUTPUT_PARAMS = ("output", "out_dir", "path")
 # --quiet silences a command's report lines, and is passed on as quiet= or progress=.
 QUIET_PARAMS = ("quiet", "progress")
 
-# Flags whose help names the command's own thing (which file, which point).
-COMMAND_SPECIFIC_HELP = {"output", "x", "y", "z", "nav", "dsm", "initial", "observer_height_m",
-                         "mode", "mask_deg", "station_id", "scale_m", "truth_crs", "sp3", "clk",
-                         "half_width_m", "spacing_m", "chunk_size", "workers", "executor"}
+# Flags whose help is worded per command, and why (the same parameter, the command's own role).
+COMMAND_SPECIFIC_HELP = {
+    "output": "which file or folder the command writes",
+    "x": "whose position: observer, grid centre or antenna",
+    "y": "whose position: observer, grid centre or antenna",
+    "nav": "required for shadow matching, one file for the simulator, defaults in a batch",
+    "dsm": "required for shadow matching, optional for positioning",
+    "initial": "in a batch, the default of sessions that give none",
+    "observer_height_m": "eye, phone or antenna",
+    "mode": "the default differs (ray / sector) and the help says why",
+    "mask_deg": "what the elevation mask drops: classification, scoring, tracking",
+    "station_id": "the id written (horizon point, position) or the one read (gnss predict)",
+}
 
 
 def _resolve(target: str):
