@@ -204,7 +204,7 @@ def batch_end_to_end(tif, xs, ys, epsg):
 
     import pandas as pd
 
-    from gisvis.batch._horizon_task import run_horizon_batch
+    from gisvis.batch.horizons import horizon_batch
 
     with tempfile.TemporaryDirectory() as tmp:
         csv = Path(tmp) / "stations.csv"
@@ -213,10 +213,11 @@ def batch_end_to_end(tif, xs, ys, epsg):
         best = None
         for rep in range(2):
             t = time.perf_counter()
-            # horizon_batch's default tiling (2 * max_distance_m blocks, 256 stations)
-            s = run_horizon_batch(tif, csv, Path(tmp) / f"out{rep}.gpkg", crs=epsg,
-                                  max_distance_m=300.0, block_size_m=600.0, chunk_size=256,
-                                  progress=False)
+            # the README's figures were taken with horizon_batch's former default tiling
+            # (2 * max_distance_m blocks, 256 stations): kept so they stay comparable
+            s = horizon_batch(tif, csv, Path(tmp) / f"out{rep}.gpkg", crs=epsg,
+                              max_distance_m=300.0, block_size_m=600.0, chunk_size=256,
+                              progress=False)
             tot = time.perf_counter() - t
             if best is None or tot < best[1]:
                 best = (len(xs), tot, s.compute_seconds)

@@ -98,13 +98,13 @@ def make_stations(path, size, n, seed=1):
 
 def _child_horizon(dsm, stations, out, workers, step_deg, max_distance_m, tiling="auto"):
     from gisvis.batch.executors import peak_rss_mb
-    from gisvis.batch._horizon_task import run_horizon_batch
+    from gisvis.batch.horizons import horizon_batch
 
-    kw = {} if workers == 0 else {"workers": workers}
+    kw = {"executor": None if workers == 0 else f"processes:{workers}"}
     if tiling == "legacy":
         kw.update(chunk_size=256, block_size_m=2 * max_distance_m)
-    s = run_horizon_batch(dsm, stations, out, crs=RD, step_deg=step_deg,
-                          max_distance_m=max_distance_m, progress=False, overwrite=True, **kw)
+    s = horizon_batch(dsm, stations, out, crs=RD, step_deg=step_deg,
+                      max_distance_m=max_distance_m, progress=False, overwrite=True, **kw)
     rss = dict(s.worker_peak_rss_mb)
     Path(out).unlink(missing_ok=True)  # keep the cache folder small
     return {"seconds": s.seconds, "compute_s": s.compute_seconds, "rate": s.items_per_s,
@@ -164,9 +164,9 @@ def _child_dem(inp, out, streamed, tile_size_m):
     from gisvis.batch.executors import peak_rss_mb
     t0 = time.perf_counter()
     if streamed:
-        from gisvis.batch.dem_streamed import run_dem_streamed
-        run_dem_streamed(inp, out, tile_size_m=tile_size_m, progress=False, overwrite=True,
-                         cog=True)
+        from gisvis.batch.dem_streamed import build_dem_streamed
+        build_dem_streamed(inp, out, tile_size_m=tile_size_m, progress=False, overwrite=True,
+                           cog=True)
     else:
         from gisvis.dem.build import build_dem
         build_dem(inp, out, quiet=True, overwrite=True)
@@ -264,10 +264,13 @@ def main(argv=None):
                     "default 20000 with --full, else 6000")
     ap.add_argument("--stations", type=int, default=None,
                     help="number of stations (default 100000 with --full, else 6000)")
-    ap.add_argument("--step", type=float, default=1.0, help="azimuth step, degrees")
-    ap.add_argument("--max-distance", type=float, default=300.0)
+    # the gisvis CLI's spellings; --step / --max-distance are the old ones, still accepted
+    ap.add_argument("--step-deg", "--step", dest="step", type=float, default=1.0,
+                    help="azimuth step, degrees")
+    ap.add_argument("--max-distance-m", "--max-distance", dest="max_distance", type=float,
+                    default=300.0, help="horizon search range, m")
     ap.add_argument("--executors", default="0,1,2",
-                    help="comma list: 0 = in-process, N = N workers")
+                    help="comma list: 0 = in-process, N = executor processes:N")
     ap.add_argument("--format", choices=("gpkg", "parquet"), default="parquet",
                     help="final merge output")
     ap.add_argument("--tiling", choices=("auto", "legacy"), default="auto")

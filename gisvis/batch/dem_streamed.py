@@ -1,66 +1,71 @@
-"""Streamed city-size DEM build: spill points to per-tile files, then grid tile by tile.
+"""Streamed city-size DEM build (layer 9): spill points to per-tile files, then grid tile by tile.
 
 :func:`build_dem_streamed` turns a point cloud of 10^8 points into a tiled
-(COG) GeoTIFF with bounded memory:
+(COG) GeoTIFF with bounded memory, resumably:
 
 1. **Spill pass.**  The file is read once in chunks
    (:func:`gisvis.pointcloud.iter_point_chunks`).  Each point is appended to
-   the temporary binary file of every output tile whose buffered bounds
-   (tile grown by ``buffer_m``) contain it, so a tile's file holds exactly the
-   points its triangulation needs.  Memory: one chunk.
-2. **Tile pass.**  Each tile loads its file and calls the public
-   :func:`gisvis.dem.build.points_to_dem` on the tile's grid (same cell
-   centres as the whole grid: the grid is aligned to multiples of ``res_m``).
-   Tiles run in-process or on dask (``client=`` / ``workers=`` /
-   ``scheduler=``; workers then need the spill folder, which lies beside the
-   output, under the same path).  Memory: one tile plus buffer.
+   the binary file of every output tile whose buffered bounds (tile grown by
+   ``buffer_m``) contain it, so a tile's file holds exactly the points its
+   triangulation needs.  Memory: one chunk.
+2. **Tile pass.**  Each tile loads its file and is rasterized by the public
+   :class:`gisvis.dem.build.TileEngine` (``method="tin"``) or
+   :func:`gisvis.dem.build.points_to_dem` (``"max"``) on the tile's grid
+   (same cell centres as the whole grid: the grid is aligned to multiples of
+   ``res_m``).  Tiles run on the ``executor=`` of every batch: in process,
+   ``"processes:N"``, a dask ``Client`` or ``"tcp://HOST:PORT"`` (dask
+   workers then need the work folder, which lies beside the output, under the
+   same path).  Memory: one tile plus buffer.
 3. Finished tiles are written window by window with
    :func:`gisvis.io.raster.raster_window_writer` (atomic; COG by default).
 
+**Checkpoint.**  The spill files and one compressed part per finished tile
+live in ``<output>.work/`` with a :class:`~gisvis.batch.checkpoint.Checkpoint`
+(run key: the parameters, the input's SHA-256, the gisvis version).  A rerun
+after an interruption skips the spill pass once it finished and every
+recorded tile, as the other batches skip their finished items; other
+parameters or another input raise :class:`~gisvis.errors.CheckpointError`
+unless ``resume=False`` or ``overwrite=True``.  The work folder is removed
+when the GeoTIFF is complete.
+
 The result equals the untiled :func:`gisvis.dem.build.build_dem` bit for
-bit: each tile is rasterized by the same verified tile engine as
-:func:`~gisvis.dem.build.build_dem`'s tiling (``gisvis.dem.build._TileEngine``:
-every triangle that sets an interior cell has a circumdisk that reaches no
-unseen part of the data's convex hull, and the buffer doubles until that
-holds).  The buffer starts at ``buffer_m`` (default ``max(10 * spacing,
-4 * res_m, 3 * max_edge_m)``, spacing = mean point spacing from the header
-count); the spill files hold a little more (``buffer_m + 2 * res_m``), so a
-tile whose first buffer verifies reads only its own file, and a tile whose
-buffer has to grow gathers the points of its neighbours' files (each point
-from the file of the tile it lies in, so none twice).  Sparse or very uneven
-clouds only cost time, never correctness; ``method="max"`` needs no buffer.
-The convex hull (for clouds without ``max_edge_m``) is accumulated during the
-spill pass.  Exactly cocircular points, where the Delaunay triangulation is
-not unique, are the one case this cannot cover (as for ``build_dem``).
+bit: each tile goes through the same verified tile engine as
+:func:`~gisvis.dem.build.build_dem`'s tiling (every triangle that sets an
+interior cell has a circumdisk that reaches no unseen part of the data's
+convex hull, and the buffer doubles until that holds).  The buffer starts at
+``buffer_m`` (default ``max(10 * spacing, 4 * res_m, 3 * max_edge_m)``,
+spacing = mean point spacing from the header count); the spill files hold a
+little more (``buffer_m + 2 * res_m``), so a tile whose first buffer
+verifies reads only its own file, and a tile whose buffer has to grow
+gathers the points of its neighbours' files (each point from the file of the
+tile it lies in, so none twice).  Sparse or very uneven clouds only cost
+time, never correctness; ``method="max"`` needs no buffer.  The convex hull
+(for clouds without ``max_edge_m``) is accumulated during the spill pass.
+Exactly cocircular points, where the Delaunay triangulation is not unique,
+are the one case this cannot cover (as for ``build_dem``).
 """
 
 from __future__ import annotations
 
+import io
+import json
 import logging
 import math
 import os
 import shutil
-import tempfile
 import time
+import zlib
 from pathlib import Path
 
 import numpy as np
 
-from gisvis.errors import DegenerateGeometryError, ParameterError
+from gisvis._validate import finite, one_of, positive
+from gisvis.errors import DegenerateGeometryError
 from gisvis.grid import Grid, aligned_grid, to_crs
 
-__all__ = ["build_dem_streamed", "run_dem_streamed"]
+__all__ = ["build_dem_streamed", "work_dir_for"]
 
 logger = logging.getLogger(__name__)
-
-
-def _positive(name, v, allow_none=False):
-    if v is None and allow_none:
-        return None
-    if isinstance(v, bool) or not isinstance(v, (int, float, np.number)) or not math.isfinite(v) \
-            or v <= 0:
-        raise ParameterError(f"{name} must be a positive number, got {v!r}")
-    return float(v)
 
 
 def _tile_windows(grid: Grid, n: int):
@@ -84,7 +89,7 @@ def _spill(input, spill, grid, n, nty, ntx, buf, crs, classes, chunk_size, progr
            extent=None, need_hull=False):
     """Append every point to the file of each tile whose buffered bounds hold it.
 
-    ``extent`` (a ``gisvis.dem.build._Extent``), when given, grows by every
+    ``extent`` (a :class:`gisvis.dem.build.CloudExtent`), when given, grows by every
     chunk (bounding box, count and, with ``need_hull``, the convex hull).
     """
     from tqdm.auto import tqdm
@@ -195,7 +200,7 @@ def _dem_tile(item, grid_args, method, max_edge_m, dedup, workers, tin=None):
     ``tin`` = ``(extent, buffer_m, spill_buf, n, nty, ntx, serial, spill_dir)`` for
     ``method="tin"``: the tile goes through the verified tile engine.
     """
-    from gisvis.dem.build import _TileEngine, points_to_dem
+    from gisvis.dem.build import TileEngine, points_to_dem
     from gisvis.batch.executors import peak_rss_mb
 
     (tid, window), path = item
@@ -210,7 +215,7 @@ def _dem_tile(item, grid_args, method, max_edge_m, dedup, workers, tin=None):
         extent, buffer_m, spill_buf, n, nty, ntx, serial, spill_dir = tin
         if path is not None and os.path.exists(path):
             n_pts = os.path.getsize(path) // 24
-        engine = _TileEngine(g, max_edge_m, extent, buffer_m=buffer_m, serial=serial)
+        engine = TileEngine(g, max_edge_m, extent, buffer_m=buffer_m, serial=serial)
         points_in = _SpillPoints(spill_dir, grid_args, n, nty, ntx, spill_buf, tid, dedup)
         try:
             out = engine.run(window, points_in).astype(np.float32)
@@ -233,20 +238,57 @@ def _dem_tile(item, grid_args, method, max_edge_m, dedup, workers, tin=None):
                  "peak_rss_mb": peak_rss_mb(), "retries": retries}
 
 
-def _dem_tile_task(item, grid_args, method, max_edge_m, dedup, workers, single_thread,
-                   tin=None):
-    if single_thread:
-        import numba
-        numba.set_num_threads(1)
-    return _dem_tile(item, grid_args, method, max_edge_m, dedup, workers, tin)
+def _tile_part_task(part, grid_args, method, max_edge_m, dedup, workers, tin=None):
+    """One tile -> (compressed part bytes, meta), for the checkpointed tile pass."""
+    arr, meta = _dem_tile(part.data, grid_args, method, max_edge_m, dedup, workers, tin)
+    buf = io.BytesIO()
+    np.save(buf, arr, allow_pickle=False)
+    meta["any_value"] = bool(np.isfinite(arr).any())
+    return zlib.compress(buf.getvalue(), 1), meta
+
+
+def _tile_from_part(data: bytes) -> np.ndarray:
+    return np.load(io.BytesIO(zlib.decompress(data)), allow_pickle=False)
+
+
+def _spill_record(counts, n_read, extent) -> bytes:
+    """The spill pass's result (tile point counts, points read, cloud extent) as bytes."""
+    buf = io.BytesIO()
+    ext = {} if extent is None else {
+        "bbox": np.asarray(extent.bbox if extent.bbox is not None else [np.nan] * 4, float),
+        "n": np.int64(extent.n),
+        "hull": np.asarray(extent.hull if extent.hull is not None else np.empty((0, 2)), float)}
+    np.savez(buf, counts=counts, n_read=np.int64(n_read), **ext)
+    return buf.getvalue()
+
+
+def _spill_from_record(data: bytes, with_extent: bool):
+    from gisvis.dem.build import CloudExtent
+
+    with np.load(io.BytesIO(data), allow_pickle=False) as z:
+        counts, n_read = z["counts"], int(z["n_read"])
+        extent = None
+        if with_extent:
+            hull = z["hull"]
+            extent = CloudExtent(tuple(float(v) for v in z["bbox"]), int(z["n"]),
+                                 hull=hull if len(hull) else None)
+    return counts, n_read, extent
+
+
+def work_dir_for(output) -> Path:
+    """The work folder (spill files and checkpoint) of a streamed build: ``<output>.work``."""
+    output = Path(output)
+    return output.with_name(output.name + ".work")
+
+
+_SPILL = "spill"  # checkpoint entry recording a finished spill pass
 
 
 def build_dem_streamed(input, output, *, res_m: float = 0.5, crs=None, method: str = "tin",
                        classes=None, max_edge_m=None, tile_size_m: float = 250.0,
-                       buffer_m=None, cog: bool = True, overwrite: bool = False, client=None,
-                       workers: int | None = None, scheduler: str | None = None,
-                       progress: bool = True, dedup: str = "max",
-                       chunk_size: int = 2_000_000) -> Path:
+                       buffer_m=None, cog: bool = True, overwrite: bool = False,
+                       resume: bool = True, executor=None, progress: bool = True,
+                       dedup: str = "max", chunk_size: int = 2_000_000):
     """Build a DEM/DSM GeoTIFF from a point cloud too large for memory.
 
     Parameters
@@ -276,10 +318,16 @@ def build_dem_streamed(input, output, *, res_m: float = 0.5, crs=None, method: s
     cog : bool
         Write a Cloud Optimized GeoTIFF.
     overwrite : bool
-        Replace an existing output.
-    client, workers, scheduler
-        Run the tiles on dask (at most one; see
-        :func:`gisvis.batch.executors.get_executor`); default in-process.
+        Replace an existing output; also discards a checkpoint made with other
+        parameters.
+    resume : bool
+        Reuse the work folder of an interrupted run with the same parameters
+        and input (finished spill pass and tiles are skipped); False starts afresh.
+    executor : optional
+        Where the tiles run: ``None`` (in process; ``method="max"`` tiles
+        fork their own workers), ``"processes:N"``, a
+        :class:`distributed.Client` or ``"tcp://HOST:PORT"``
+        (:func:`gisvis.batch.executors.check_executor`).
     progress : bool
         tqdm bars for the spill and the tiles.
     dedup : {"max", "min", "mean"}
@@ -289,67 +337,52 @@ def build_dem_streamed(input, output, *, res_m: float = 0.5, crs=None, method: s
 
     Returns
     -------
-    pathlib.Path
-        ``output``; its ``gisvis_provenance`` tag records the parameters.
+    RunSummary
+        ``.output`` is ``output`` (the summary is path-like); ``n_items``
+        counts points read, ``n_partitions`` tiles, ``resumed_partitions``
+        the tiles taken from the checkpoint, ``recomputed_partitions`` the
+        tiles whose buffer had to grow to verify (plus corrupt parts computed
+        again), ``worker_peak_rss_mb`` maps process id to peak resident memory
+        (MiB) of every process that ran tiles (this one included).  Its
+        ``gisvis_provenance`` tag records the parameters.
 
     Raises
     ------
     ParameterError, CRSError, EmptyInputError, InputFormatError,
-    DegenerateGeometryError, OutputExistsError
-        No partial output (and no spill folder) is left behind on error.
-    """
-    return run_dem_streamed(input, output, res_m=res_m, crs=crs, method=method, classes=classes,
-                            max_edge_m=max_edge_m, tile_size_m=tile_size_m, buffer_m=buffer_m,
-                            cog=cog, overwrite=overwrite, client=client, workers=workers,
-                            scheduler=scheduler, progress=progress, dedup=dedup,
-                            chunk_size=chunk_size).output
-
-
-def run_dem_streamed(input, output, **kw):
-    """:func:`build_dem_streamed` returning a :class:`~gisvis.batch.executors.RunSummary`.
-
-    ``n_items`` counts points read, ``recomputed_partitions`` the tiles whose
-    buffer had to grow to verify, ``worker_peak_rss_mb`` maps process id to
-    peak resident memory (MiB) of every process that ran tiles (this one
-    included when in-process).
+    DegenerateGeometryError, OutputExistsError, CheckpointError
+        No partial output is left behind on error; an interrupted run leaves
+        ``<output>.work/`` for the rerun to resume from.
     """
     from tqdm.auto import tqdm
 
-    from gisvis import pointcloud
-    from gisvis.dem.build import METHODS
-    from gisvis.provenance import check_output, provenance_json
+    from gisvis import __version__, pointcloud
+    from gisvis.batch.checkpoint import Checkpoint, run_key, write_part
+    from gisvis.batch.executors import (RunSummary, check_executor, get_executor,
+                                        map_partitions, peak_rss_mb)
+    from gisvis.batch.partition import Partition
+    from gisvis.dem.build import METHODS, CloudExtent
     from gisvis.io.raster import raster_window_writer
-    from gisvis.batch.executors import RunSummary, _check_exclusive, get_executor, peak_rss_mb
+    from gisvis.provenance import check_output, provenance
 
-    opts = dict(res_m=0.5, crs=None, method="tin", classes=None, max_edge_m=None,
-                tile_size_m=250.0, buffer_m=None, cog=True, overwrite=False, client=None,
-                workers=None, scheduler=None, progress=True, dedup="max", chunk_size=2_000_000)
-    unknown = set(kw) - set(opts)
-    if unknown:
-        raise ParameterError(f"unknown keyword(s): {sorted(unknown)}")
-    opts.update(kw)
     t_start = time.perf_counter()
-    res_m = _positive("res_m", opts["res_m"])
-    tile_size_m = _positive("tile_size_m", opts["tile_size_m"])
-    max_edge_m = _positive("max_edge_m", opts["max_edge_m"], allow_none=True)
-    method = opts["method"]
-    if method not in METHODS:
-        raise ParameterError(f"method must be one of {METHODS}, got {method!r}")
-    if opts["buffer_m"] is not None and not (math.isfinite(opts["buffer_m"])
-                                             and opts["buffer_m"] >= 0):
-        raise ParameterError(f"buffer_m must be >= 0, got {opts['buffer_m']!r}")
-    _check_exclusive(opts["client"], opts["workers"], opts["scheduler"])
+    res_m = positive("res_m", res_m)
+    tile_size_m = positive("tile_size_m", tile_size_m)
+    max_edge_m = positive("max_edge_m", max_edge_m, allow_none=True)
+    one_of("method", method, METHODS)
+    if buffer_m is not None:
+        finite("buffer_m", buffer_m, nonneg=True)
+    check_executor(executor)
     output = Path(output)
-    check_output(output, opts["overwrite"])
-    classes = None if opts["classes"] is None else [int(c) for c in opts["classes"]]
+    check_output(output, overwrite)
+    classes = None if classes is None else [int(c) for c in classes]
 
-    bounds, n_header, file_crs = pointcloud.read_header_bounds(input, crs=opts["crs"])
+    bounds, n_header, file_crs = pointcloud.read_header_bounds(input, crs=crs)
     file_crs = to_crs(file_crs)
     grid = aligned_grid(*bounds, res_m, file_crs)
     area = max((bounds[2] - bounds[0]) * (bounds[3] - bounds[1]), res_m ** 2)
     spacing = math.sqrt(area / max(n_header, 1))
-    if opts["buffer_m"] is not None:
-        buf = float(opts["buffer_m"])
+    if buffer_m is not None:
+        buf = float(buffer_m)
     elif method == "max":
         buf = 0.0
     else:
@@ -358,66 +391,93 @@ def run_dem_streamed(input, output, **kw):
     tiles, nty, ntx = _tile_windows(grid, n)
     params = {"step": "dem.build_streamed", "res_m": res_m, "crs": file_crs.to_string(),
               "method": method, "classes": classes, "max_edge_m": max_edge_m,
-              "dedup": opts["dedup"], "tile_size_m": n * res_m, "buffer_m": buf,
+              "dedup": dedup, "tile_size_m": n * res_m, "buffer_m": buf,
               "nodata": -9999.0}
-    tags = {"gisvis_provenance": provenance_json(params, [input])}
+    record = provenance(params, [input])  # hashes the input once, for the tag and the key
+    tags = {"gisvis_provenance": json.dumps(record, sort_keys=True)}
+    ident = {"name": Path(input).name, "sha256": record["inputs"][0]["sha256"]}
+    # chunk_size sets the order of points in the spill files: part of the key
+    key = run_key({"params": params, "input": ident, "chunk_size": int(chunk_size),
+                   "software": __version__, "v": 1})
+    work = work_dir_for(output)
+    ck = Checkpoint.open(work, key=key, meta={"params": params, "input": ident}, resume=resume,
+                         overwrite=overwrite, version=1, what="point cloud", prefix="tile_",
+                         suffix=".npz")
     summary = RunSummary(output=output, n_partitions=len(tiles))
-    progress = opts["progress"]
+    summary.recomputed_partitions = len([b for b in ck.verify() if b != _SPILL])
 
-    spill = Path(tempfile.mkdtemp(prefix=f".{output.name}.spill.", dir=output.parent))
-    try:
-        extent = None
-        spill_buf = buf
+    spill = work / "spill"
+    extent = None
+    spill_buf = buf
+    if method == "tin":
+        if max_edge_m is not None:  # the engine's emptiness argument needs this much
+            buf = max(buf, max_edge_m + res_m)
+        spill_buf = buf + 2 * res_m  # a margin so a first-try tile reads only its file
+    if _SPILL in ck.chunks and spill.is_dir():
+        counts, n_read, extent = _spill_from_record(ck.read_part(_SPILL), method == "tin")
+        logger.info("spill pass resumed from %s", work)
+    else:
+        shutil.rmtree(spill, ignore_errors=True)  # a torn pass appended to some files
+        spill.mkdir()
         if method == "tin":
-            from gisvis.dem.build import _Extent
-            extent = _Extent(None)
-            if max_edge_m is not None:  # the engine's emptiness argument needs this much
-                buf = max(buf, max_edge_m + res_m)
-            spill_buf = buf + 2 * res_m  # a margin so a first-try tile reads only its file
-        counts, n_read = _spill(input, spill, grid, n, nty, ntx, spill_buf, opts["crs"],
-                                classes, int(opts["chunk_size"]), progress, extent=extent,
+            extent = CloudExtent(None)
+        counts, n_read = _spill(input, spill, grid, n, nty, ntx, spill_buf, crs, classes,
+                                int(chunk_size), progress, extent=extent,
                                 need_hull=max_edge_m is None)
-        summary.n_items = int(n_read)
-        items = [((tid, win), str(spill / f"{tid}.bin") if counts[tid] else None)
-                 for tid, win in tiles]
-        grid_args = (grid.x0, grid.y_top, grid.res, grid.width, grid.height, grid.crs)
-        any_value = False
-        n_grown = 0
-        t0 = time.perf_counter()
-        with get_executor(client=opts["client"], workers=opts["workers"],
-                          scheduler=opts["scheduler"]) as ex:
-            summary.executor = getattr(ex, "label", ex.kind)
-            summary.n_workers = ex.n_workers
-            summary.dashboard_link = ex.dashboard_link
-            dask = ex.kind == "dask"
-            # in-process: let points_to_dem fork its own workers; on dask one process per task
-            tin = None if method != "tin" else (extent, buf, spill_buf, n, nty, ntx, dask,
-                                                 str(spill))
-            args = (grid_args, method, max_edge_m, opts["dedup"], 1 if dask else None, dask, tin)
-            with raster_window_writer(output, grid, tags=tags, cog=opts["cog"],
-                                      overwrite=opts["overwrite"]) as dst, \
-                    tqdm(total=len(items), desc="DEM tiles", unit="tile",
-                         disable=not progress) as bar:
-                for ((tid, win), _), (arr, meta) in ex.map_unordered(
-                        _dem_tile_task, items, *args,
-                        max_in_flight=2 * ex.n_workers + 2):
-                    any_value = any_value or bool(np.isfinite(arr).any())
-                    dst.write_window(arr, win[0], win[1])
-                    n_grown += meta.get("retries", 0) > 0
-                    pid = meta["pid"]
-                    summary.worker_peak_rss_mb[pid] = max(
-                        summary.worker_peak_rss_mb.get(pid, 0.0), meta["peak_rss_mb"])
-                    bar.update(1)
-                if not any_value:
-                    raise DegenerateGeometryError(
-                        f"{input}: no cell centre lies in a triangle (points nearly collinear, "
-                        f"or max_edge_m too small for the point spacing)")
-        summary.compute_seconds = time.perf_counter() - t0
-        summary.n_computed = int(n_read)
-        summary.recomputed_partitions = int(n_grown)  # tiles whose buffer had to grow
-    finally:
-        shutil.rmtree(spill, ignore_errors=True)
-    summary.worker_peak_rss_mb.setdefault(os.getpid(), peak_rss_mb())
+        sha = write_part(ck.part_path(_SPILL), _spill_record(counts, n_read, extent))
+        ck.record(_SPILL, [], sha)
+    summary.n_items = int(n_read)
+    spill_peak_mb = peak_rss_mb()  # tile tasks in this process reset the high-water mark
+    grid_args = (grid.x0, grid.y_top, grid.res, grid.width, grid.height, grid.crs)
+    parts = [Partition(index=i, name=f"{tid:06d}", rows=np.array([tid]),
+                       tile=divmod(tid, ntx), bounds=grid.window(*win).bounds, window=win,
+                       data=((tid, win), str(spill / f"{tid}.bin") if counts[tid] else None))
+             for i, (tid, win) in enumerate(tiles)]
+    done = [p for p in parts if p.name in ck.chunks]
+    summary.resumed_partitions = summary.resumed_items = len(done)
+    any_value = False
+    n_grown = 0
+    t0 = time.perf_counter()
+    with get_executor(executor) as ex:
+        summary.executor = getattr(ex, "label", ex.kind)
+        summary.n_workers = ex.n_workers
+        summary.dashboard_link = ex.dashboard_link
+        dask = ex.kind == "dask"
+        # in-process: let points_to_dem fork its own workers; on dask one process per task
+        tin = None if method != "tin" else (extent, buf, spill_buf, n, nty, ntx, dask,
+                                             str(spill))
+        args = (grid_args, method, max_edge_m, dedup, 1 if dask else None, tin)
+        with raster_window_writer(output, grid, tags=tags, cog=cog,
+                                  overwrite=overwrite) as dst, \
+                tqdm(total=len(parts), initial=len(done), desc="DEM tiles", unit="tile",
+                     disable=not progress) as bar:
+            for p in done:
+                arr = _tile_from_part(ck.read_part(p.name))
+                any_value = any_value or bool(np.isfinite(arr).any())
+                dst.write_window(arr, p.window[0], p.window[1])
+            for p, meta in map_partitions(_tile_part_task, parts, args=args, executor=ex,
+                                          checkpoint=ck, keys=lambda q: ([q.name], None)):
+                if meta["any_value"]:
+                    any_value = True
+                    dst.write_window(_tile_from_part(ck.read_part(p.name)), p.window[0],
+                                     p.window[1])
+                n_grown += meta.get("retries", 0) > 0
+                pid = meta["pid"]
+                summary.worker_peak_rss_mb[pid] = max(
+                    summary.worker_peak_rss_mb.get(pid, 0.0), meta["peak_rss_mb"])
+                bar.update(1)
+            if not any_value:
+                ck.remove()  # a property of the input, not an interruption: nothing to resume
+                raise DegenerateGeometryError(
+                    f"{input}: no cell centre lies in a triangle (points nearly collinear, "
+                    f"or max_edge_m too small for the point spacing)")
+    summary.compute_seconds = time.perf_counter() - t0
+    summary.n_computed = int(n_read)
+    summary.recomputed_partitions += int(n_grown)  # tiles whose buffer had to grow
+    ck.remove()
+    me = os.getpid()
+    summary.worker_peak_rss_mb[me] = max(summary.worker_peak_rss_mb.get(me, 0.0), spill_peak_mb,
+                                         peak_rss_mb())
     summary.seconds = time.perf_counter() - t_start
     logger.info("streamed DEM: %d points, %d tiles of %d x %d cells (buffer %.1f m, grown "
                 "for %d tiles), %.1f s, peak RSS %.0f MiB", summary.n_items, len(tiles), n, n,

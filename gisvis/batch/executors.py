@@ -1,20 +1,22 @@
-"""Where partitions run: in-process, a LocalCluster, or an existing dask cluster.
+"""Where partitions run (layer 9): one ``executor=`` argument for every batch.
 
-Three executors give identical results (each partition is computed by the
-same function on the same inputs; only the place differs):
+Every many-item job of :mod:`gisvis.batch` takes the same ``executor=``,
+parsed here once (:func:`check_executor`, :func:`get_executor`):
 
-* **in-process** (default): partitions run one after another in the calling
+* ``None`` (default): partitions run one after another in the calling
   process; numba kernels use all its threads.
-* ``workers=N``: a :class:`distributed.LocalCluster` of ``N`` worker
+* ``"processes:N"``: a :class:`distributed.LocalCluster` of ``N`` worker
   *processes* with one thread each is started for the call and closed after.
-* ``scheduler="tcp://host:port"``: connect to a running dask scheduler
+* a :class:`distributed.Client`: its cluster (the client is not closed).
+* ``"tcp://host:port"``: connect to a running dask scheduler
   (``dask scheduler`` + ``dask worker ... --nthreads 1``); the workers must
   see the same file paths (shared file system) and have gisvis installed.
-* ``client=``: an existing :class:`distributed.Client` (it is not closed).
 
-On dask, every task sets ``numba.set_num_threads(1)`` (and a LocalCluster
-starts its workers with ``NUMBA_NUM_THREADS=1``), so ``N`` workers use ``N``
-cores and do not oversubscribe.
+All give identical results (each partition is computed by the same function
+on the same inputs; only the place differs).  On dask, every task sets
+``numba.set_num_threads(1)`` (and a LocalCluster starts its workers with
+``NUMBA_NUM_THREADS=1``), so ``N`` workers use ``N`` cores and do not
+oversubscribe.
 
 Plugging a batch in
 -------------------
@@ -24,11 +26,11 @@ Plugging a batch in
 must return ``(part_bytes, meta)``: the bytes are written as the partition's
 part file *on the worker* (atomically, hashed) and only the hash and ``meta``
 travel back; the client records the partition (one fsync'd journal line) as
-soon as it arrives.  Partitions already recorded (and verified) are skipped.  A future
-``position batch`` or ``shadow-match batch`` partitions its epochs or
-stations, writes a function ``f(partition, *args) -> (bytes, meta)``, and
-assembles the final output from :meth:`Checkpoint.read_part`, exactly as
-:func:`gisvis.batch.horizons.horizon_batch` does.
+soon as it arrives.  Partitions already recorded (and verified) are skipped.
+:func:`gisvis.batch.horizons.horizon_batch` and
+:func:`gisvis.batch.sessions.run_session_batch` are built this way; a new
+batch writes a function ``f(partition, *args) -> (bytes, meta)`` and
+assembles its output from :meth:`Checkpoint.read_part`.
 """
 
 from __future__ import annotations
@@ -37,12 +39,13 @@ import contextlib
 import logging
 import os
 import resource
+import sys
 import time
 from dataclasses import dataclass, field
 
 from gisvis.errors import ParameterError
 
-__all__ = ["InProcessExecutor", "DaskExecutor", "get_executor", "open_client",
+__all__ = ["InProcessExecutor", "DaskExecutor", "check_executor", "get_executor",
            "map_partitions", "RunSummary", "peak_rss_mb", "reset_peak_rss"]
 
 logger = logging.getLogger(__name__)
@@ -73,7 +76,13 @@ def peak_rss_mb() -> float:
 
 @dataclass
 class RunSummary:
-    """What a partitioned run did (logged at INFO at the end of a batch)."""
+    """What a partitioned run did (logged at INFO at the end of a batch).
+
+    :func:`~gisvis.batch.horizons.horizon_batch` and
+    :func:`~gisvis.batch.dem_streamed.build_dem_streamed` return one; it is
+    path-like (``os.fspath(summary)`` is its ``output``), so
+    ``read_skymasks(horizon_batch(...))`` reads the result directly.
+    """
 
     output: object = None
     n_items: int = 0
@@ -89,6 +98,9 @@ class RunSummary:
     dashboard_link: str | None = None
     max_window_cells: int = 0
     worker_peak_rss_mb: dict = field(default_factory=dict)
+
+    def __fspath__(self) -> str:
+        return str(self.output)
 
     @property
     def items_per_s(self) -> float:
@@ -212,63 +224,72 @@ class DaskExecutor:
                 self.client.cancel(pending)
 
 
-def _check_exclusive(client, workers, scheduler):
-    given = [n for n, v in (("client", client), ("workers", workers), ("scheduler", scheduler))
-             if v is not None]
-    if len(given) > 1:
-        raise ParameterError(f"give at most one of client=, workers=, scheduler= (got "
-                             f"{', '.join(given)})")
-    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int)
-                                or workers < 1):
-        raise ParameterError(f"workers must be a positive integer, got {workers!r}")
-    if scheduler is not None and not isinstance(scheduler, str):
-        raise ParameterError(f"scheduler must be an address string such as "
-                             f"'tcp://host:8786', got {scheduler!r}")
+_SCHEMES = ("tcp", "tls", "ucx", "ws", "wss", "inproc")  # dask.distributed's comm protocols
+_FORMS = ("None (in process), 'processes:N' (N >= 1 local worker processes), a "
+          "dask.distributed.Client, or a scheduler address 'tcp://HOST:PORT'")
+
+
+def _is_client(obj) -> bool:
+    # no import of distributed here: if it was never imported, obj cannot be a Client
+    distributed = sys.modules.get("distributed")
+    return distributed is not None and isinstance(obj, distributed.Client)
+
+
+def check_executor(executor) -> tuple[str, object]:
+    """Parse an ``executor=`` argument without starting anything.
+
+    Every batch function calls this before any work, so a bad value fails
+    first, with one message listing the accepted forms.
+
+    Parameters
+    ----------
+    executor : None, str, distributed.Client, InProcessExecutor or DaskExecutor
+        ``None``: in process.  ``"processes:N"``: a local pool of ``N``
+        single-threaded worker processes (a :class:`distributed.LocalCluster`
+        started for the call).  A :class:`distributed.Client`: its cluster
+        (left open).  ``"tcp://HOST:PORT"`` (or another dask protocol:
+        ``tls://``, ``ucx://``, ``ws://``, ``wss://``, ``inproc://``): a running
+        dask scheduler.  An executor yielded by :func:`get_executor` is used
+        as it is.
+
+    Returns
+    -------
+    (kind, value) : (str, object)
+        ``("in-process", None)``, ``("processes", N)``, ``("client", Client)``,
+        ``("address", str)`` or ``("executor", executor)``.
+
+    Raises
+    ------
+    ParameterError
+        Anything else (``workers=``-style integers, ``"processes:0"``, a bare
+        ``"host:port"``...).
+    """
+    if executor is None:
+        return "in-process", None
+    if isinstance(executor, (InProcessExecutor, DaskExecutor)):
+        return "executor", executor
+    if _is_client(executor):
+        return "client", executor
+    if isinstance(executor, str):
+        text = executor.strip()
+        head, sep, rest = text.partition(":")
+        if head.lower() == "processes" and sep:
+            if rest.strip().isdigit() and int(rest) >= 1:
+                return "processes", int(rest)
+            raise ParameterError(f"executor {executor!r}: the number of processes must be a "
+                                 "positive integer, e.g. 'processes:4'")
+        if head.lower() in _SCHEMES and rest.startswith("//") and len(rest) > 2:
+            return "address", text
+    raise ParameterError(f"executor must be {_FORMS}; got {executor!r}")
 
 
 def _import_distributed():
     try:
         import distributed
     except ImportError:  # pragma: no cover - dask is a dependency
-        raise ParameterError("workers=/scheduler= need dask.distributed: "
+        raise ParameterError("a dask executor needs dask.distributed: "
                              "pip install 'dask[distributed]'") from None
     return distributed
-
-
-@contextlib.contextmanager
-def open_client(workers: int | None = None, scheduler: str | None = None,
-                memory_limit="auto"):
-    """A :class:`distributed.Client` for ``workers`` local processes or a ``scheduler``.
-
-    Yields None when neither is given (in-process).  A LocalCluster is started
-    with one thread and ``NUMBA_NUM_THREADS=1`` per worker process and closed
-    on exit; a client of a remote scheduler is closed (the cluster is left
-    running).  The dashboard link is logged at INFO.
-    """
-    _check_exclusive(None, workers, scheduler)
-    if workers is None and scheduler is None:
-        yield None
-        return
-    distributed = _import_distributed()
-    if scheduler is not None:
-        try:
-            client = distributed.Client(scheduler, timeout="20s")
-        except (OSError, TimeoutError) as exc:
-            raise ParameterError(f"cannot connect to dask scheduler {scheduler}: {exc}") \
-                from None
-        with client:
-            _log_dashboard(client)
-            yield client
-        return
-    env = {"NUMBA_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1",
-           "OPENBLAS_NUM_THREADS": "1"}
-    with contextlib.ExitStack() as stack:
-        cluster = stack.enter_context(distributed.LocalCluster(
-            n_workers=workers, threads_per_worker=1, processes=True, memory_limit=memory_limit,
-            dashboard_address=":0", env=env, silence_logs=logging.ERROR))
-        client = stack.enter_context(distributed.Client(cluster))
-        _log_dashboard(client)
-        yield client
 
 
 def _log_dashboard(client):
@@ -281,29 +302,63 @@ def _log_dashboard(client):
 
 
 @contextlib.contextmanager
-def get_executor(client=None, workers=None, scheduler=None):
-    """The executor for ``client=`` / ``workers=`` / ``scheduler=`` (at most one).
+def get_executor(executor=None, *, memory_limit="auto"):
+    """The executor for an ``executor=`` argument (see :func:`check_executor`).
 
-    Yields an :class:`InProcessExecutor` when none is given, else a
-    :class:`DaskExecutor`; a cluster or client it created is closed on exit.
+    Parameters
+    ----------
+    executor : None, str, distributed.Client or executor
+        The forms of :func:`check_executor`.
+    memory_limit : str or int
+        Per-worker memory limit of a ``"processes:N"`` LocalCluster (dask's
+        ``memory_limit``).
+
+    Yields
+    ------
+    InProcessExecutor or DaskExecutor
+        A LocalCluster of ``"processes:N"`` runs one thread and
+        ``NUMBA_NUM_THREADS=1`` per worker process; it, and a client
+        connected to a scheduler address, are closed on exit (a remote
+        cluster itself is left running).  A given Client or executor is not
+        closed.  The dashboard link is logged at INFO.
 
     Raises
     ------
     ParameterError
-        More than one given, a bad worker count, or an unreachable scheduler.
+        A bad ``executor`` (:func:`check_executor`), or an unreachable scheduler.
     """
-    _check_exclusive(client, workers, scheduler)
-    if client is not None:
-        yield DaskExecutor(client, "dask client")
-        return
-    if workers is None and scheduler is None:
+    kind, value = check_executor(executor)
+    if kind == "in-process":
         yield InProcessExecutor()
         return
-    with open_client(workers=workers, scheduler=scheduler) as c:
-        yield DaskExecutor(c, "LocalCluster" if workers is not None else scheduler)
+    if kind == "executor":
+        yield value
+        return
+    if kind == "client":
+        yield DaskExecutor(value, "dask client")
+        return
+    distributed = _import_distributed()
+    if kind == "address":
+        try:
+            client = distributed.Client(value, timeout="20s")
+        except (OSError, TimeoutError) as exc:
+            raise ParameterError(f"cannot connect to dask scheduler {value}: {exc}") from None
+        with client:
+            _log_dashboard(client)
+            yield DaskExecutor(client, value)
+        return
+    env = {"NUMBA_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1",
+           "OPENBLAS_NUM_THREADS": "1"}
+    with contextlib.ExitStack() as stack:
+        cluster = stack.enter_context(distributed.LocalCluster(
+            n_workers=value, threads_per_worker=1, processes=True, memory_limit=memory_limit,
+            dashboard_address=":0", env=env, silence_logs=logging.ERROR))
+        client = stack.enter_context(distributed.Client(cluster))
+        _log_dashboard(client)
+        yield DaskExecutor(client, "LocalCluster")
 
 
-def map_partitions(func, partitions, *, args=(), client=None, executor=None, checkpoint=None,
+def map_partitions(func, partitions, *, args=(), executor=None, checkpoint=None,
                    keys=None, progress: bool = False, desc: str = "partitions"):
     """Run ``func(partition, *args)`` over partitions, optionally checkpointed.
 
@@ -317,10 +372,9 @@ def map_partitions(func, partitions, *, args=(), client=None, executor=None, che
     args : tuple
         Extra arguments; dask futures (e.g. from ``executor.scatter``) are
         resolved on the worker.
-    client : distributed.Client, optional
-        Run on this cluster (ignored when ``executor`` is given).
-    executor : InProcessExecutor or DaskExecutor, optional
-        From :func:`get_executor`; default in-process or ``client``.
+    executor : optional
+        Where to run: any form of :func:`check_executor` (default in process);
+        an executor from an enclosing :func:`get_executor` is reused.
     checkpoint : Checkpoint, optional
         Skip partitions it records; write each result's bytes as a part file
         and record the partition (with ``ids(partition)`` items) on arrival.
@@ -341,11 +395,7 @@ def map_partitions(func, partitions, *, args=(), client=None, executor=None, che
     """
     from tqdm.auto import tqdm
 
-    ex = executor
-    stack = contextlib.ExitStack()
-    if ex is None:
-        ex = stack.enter_context(get_executor(client=client))
-    with stack:
+    with get_executor(executor) as ex:
         todo = [p for p in partitions
                 if checkpoint is None or p.name not in checkpoint.chunks]
         single = ex.kind == "dask"

@@ -1,16 +1,18 @@
-"""Horizons of many stations into one GeoPackage: windowed, parallel, resumable.
+"""Horizons of many stations into one GeoPackage (layer 9): windowed, parallel, resumable.
 
-:func:`horizon_batch` computes the sky mask of every station of a table and
-writes them all into one GeoPackage with the layers of
-:meth:`gisvis.skymask.SkyMask.write_gpkg` (every station in each layer, keyed by
-``station_id``).
+:func:`horizon_batch` is the one entry point: it computes the sky mask of
+every station of a table and writes them all into one GeoPackage with the
+layers of :meth:`gisvis.skymask.SkyMask.write_gpkg` (every station in each
+layer, keyed by ``station_id``), or into one GeoParquet table.
 
-* **Windowed.**  Stations are grouped into square spatial blocks
-  (``block_size_m``, default ``2 * max_distance_m``); each chunk of at most
-  ``chunk_size`` stations of a block reads only its DSM window (the stations'
-  bounding box grown by ``max_distance_m`` plus two cells), so DSMs larger than
-  memory work.  A window reaches every cell a ray of ``max_distance_m`` can
-  meet, so results equal a computation on the whole DSM.
+* **Windowed.**  Stations are grouped into square spatial tiles
+  (``block_size_m``) and partitions of at most ``chunk_size`` stations; by
+  default both come from :func:`gisvis.batch.partition.auto_tiling` (tiles
+  ``4 * max_distance_m`` wide within a memory budget).  Each partition reads
+  only its DSM window (the stations' bounding box grown by
+  ``max_distance_m`` plus two cells), so DSMs larger than memory work.  A
+  window reaches every cell a ray of ``max_distance_m`` can meet, so results
+  equal a computation on the whole DSM, for any tiling.
 * **Parallel.**  Each chunk goes through :func:`gisvis.horizon.sweep.compute_horizons`,
   whose numba kernel runs its stations in parallel (``prange``).
 * **Checked first.**  Before any work every station is checked: stations
@@ -33,12 +35,12 @@ writes them all into one GeoPackage with the layers of
   (:class:`gisvis.batch.checkpoint.Checkpoint`): a missing, truncated or
   altered chunk is detected on resume and at assembly and its stations are
   computed again.
-* **Scale out.**  ``workers=N`` runs the chunks on a dask LocalCluster of N
-  single-threaded processes, ``scheduler="tcp://host:port"`` on a running
-  dask cluster, ``client=`` on an existing :class:`distributed.Client`
-  (:mod:`gisvis.batch`).  Each task reads only its DSM window and writes its
-  chunk file itself; the client records it in the journal.  The output is
-  identical for all executors.
+* **Scale out.**  ``executor=`` runs the partitions in process (default),
+  on ``"processes:N"`` local worker processes, on a :class:`distributed.Client`
+  or on a running scheduler ``"tcp://host:port"``
+  (:mod:`gisvis.batch.executors`).  A task (:func:`_partition_task`) reads
+  only its DSM window and writes its chunk file itself; the client records it
+  in the journal.  The output is identical for all executors.
 """
 
 from __future__ import annotations
@@ -57,7 +59,7 @@ import numpy as np
 from gisvis.errors import (CheckpointError, CoverageError, CRSError, EmptyInputError,
                       InputFormatError, NodataError, ParameterError)
 from gisvis.grid import Grid, to_crs
-from gisvis.provenance import atomic_output, check_output, file_sha256, provenance
+from gisvis.provenance import check_output, file_sha256, provenance
 
 __all__ = ["read_stations", "horizon_batch", "work_dir_for"]
 
@@ -248,7 +250,7 @@ class _DSM:
             # prepared once: chunks use it directly instead of windows
             if dsm.grid.crs is None:
                 raise CRSError("the DSM grid has no CRS")
-            self.path, self.array, self.grid, self.engine = None, dsm._arr, dsm.grid, dsm
+            self.path, self.array, self.grid, self.engine = None, dsm.dsm, dsm.grid, dsm
         elif isinstance(dsm, (str, os.PathLike)):
             self.path = Path(dsm)
             self.grid, _ = open_raster_grid(self.path)
@@ -320,6 +322,26 @@ def _compute_chunk(dsm: _DSM, stations, kw: dict) -> list:
                             station_ids=list(stations["station_id"]), progress=False, **kw)
 
 
+def _partition_task(part, dsm_ref, kw):
+    """Sky masks of one partition -> (npz bytes, meta); runs in process or on a worker.
+
+    ``dsm_ref`` is a :class:`_DSM` (in process), a file path (read only in the
+    partition's window) or an ``(array, Grid)`` scattered once to every worker.
+    """
+    t0 = time.perf_counter()
+    src = dsm_ref if isinstance(dsm_ref, _DSM) else _DSM(dsm_ref)
+    stations = part.data
+    xs = stations["x_m"].to_numpy(float)
+    ys = stations["y_m"].to_numpy(float)
+    r0, c0, h, w = _window_for(src.grid, xs, ys, kw["max_distance_m"])
+    # the window actually read (clipped to the DSM), for memory accounting
+    r1, c1 = min(r0 + h, src.grid.height), min(c0 + w, src.grid.width)
+    cells = max(r1 - max(r0, 0), 0) * max(c1 - max(c0, 0), 0)
+    masks = _compute_chunk(src, stations, kw)
+    return _chunk_bytes(masks), {"n": len(masks), "window_cells": int(cells),
+                                 "compute_s": time.perf_counter() - t0}
+
+
 def _chunk_bytes(masks) -> bytes:
     """The ``.npz`` bytes of a chunk of sky masks."""
     payload = {
@@ -335,12 +357,6 @@ def _chunk_bytes(masks) -> bytes:
     return buf.getvalue()
 
 
-def _save_chunk(path: Path, masks) -> str:
-    """Write a chunk file atomically; return its SHA-256."""
-    from gisvis.batch.checkpoint import write_part
-    return write_part(path, _chunk_bytes(masks))
-
-
 def _masks_from_npz(src) -> list:
     from gisvis.skymask import SkyMask
     # Each ``z[key]`` decompresses the whole array again: read each once, and
@@ -353,10 +369,6 @@ def _masks_from_npz(src) -> list:
                     a["z_m"][i], a["edge"][i], tuple(obs[i]), crs,
                     json.loads(str(a["params_json"][i])), str(a["station_id"][i]))
             for i in range(len(a["station_id"]))]
-
-
-def _load_chunk(path: Path) -> list:
-    return _masks_from_npz(path)
 
 
 def _chunks(stations, block_size_m: float, chunk_size: int):
@@ -393,10 +405,10 @@ def horizon_batch(dsm, stations, output, *, crs=None, observer_height_m: float =
                   step_deg: float = 1.0, max_distance_m: float = 300.0, mode: str = "ray",
                   edge_policy: str = "ignore", north: str = "grid", curvature: bool = False,
                   refraction_coeff: float = 0.13, overwrite: bool = False, resume: bool = True,
-                  chunk_size: int = 256, block_size_m: float | None = None,
-                  progress: bool = True, scale_m: float | None = None, client=None,
-                  workers: int | None = None, scheduler: str | None = None) -> Path:
-    """Sky masks of many stations into one GeoPackage (see the module docstring).
+                  chunk_size: int | None = None, block_size_m: float | None = None,
+                  memory_mb: float = 400.0, progress: bool = True,
+                  scale_m: float | None = None, executor=None):
+    """Sky masks of many stations into one GeoPackage or GeoParquet (module docstring).
 
     Parameters
     ----------
@@ -423,29 +435,36 @@ def horizon_batch(dsm, stations, output, *, crs=None, observer_height_m: float =
     resume : bool
         Reuse the checkpoint of an interrupted run with the same parameters;
         False discards it.
-    chunk_size : int
-        Stations per chunk (one DSM window read and one checkpoint each).
+    chunk_size : int, optional
+        Stations per partition at most (one DSM window read and one checkpoint
+        part each); default from :func:`gisvis.batch.partition.auto_tiling`.
     block_size_m : float, optional
-        Side of the spatial blocks grouping stations; default ``2 * max_distance_m``.
+        Side of the square tiles grouping stations; default from
+        :func:`~gisvis.batch.partition.auto_tiling`: ``4 * max_distance_m``,
+        shrunk until a tile's DSM window fits half of ``memory_mb``.  A
+        partition reads its tile grown by ``max_distance_m`` on each side, so
+        such tiles read 2.25 DSM cells per tile cell, against 4 for tiles of
+        ``2 * max_distance_m``.  Results are the same for any tiling.
+    memory_mb : float
+        Budget of one partition's window and results for the default tiling.
     progress : bool
         Show a tqdm progress bar over stations.
     scale_m : float, optional
         Glyph scale of the ``skymask_glyph`` layer (default
         :data:`gisvis.skymask.DEFAULT_GLYPH_SCALE_M`).
-    client : distributed.Client, optional
-        Run the chunks on this dask cluster.
-    workers : int, optional
-        Start a LocalCluster of this many single-threaded worker processes.
-    scheduler : str, optional
-        Address of a running dask scheduler, e.g. ``"tcp://10.0.0.5:8786"``
-        (workers must see the DSM and the output folder under the same paths).
-        At most one of ``client``, ``workers``, ``scheduler``; none runs
-        in-process.
+    executor : optional
+        Where the partitions run: ``None`` (in process), ``"processes:N"``, a
+        :class:`distributed.Client` or a scheduler address
+        ``"tcp://HOST:PORT"`` (:func:`gisvis.batch.executors.check_executor`).
+        Dask workers must see the DSM and the output folder under the same
+        paths.
 
     Returns
     -------
-    pathlib.Path
-        ``output``.
+    RunSummary
+        ``.output`` is ``output`` (the summary is path-like: ``os.fspath``
+        gives it); ``.line()`` one summary line (stations, partitions, resumed,
+        seconds, stations/s, worker peak memory).
 
     Raises
     ------
@@ -457,39 +476,28 @@ def horizon_batch(dsm, stations, output, *, crs=None, observer_height_m: float =
     OutputExistsError
         ``output`` exists and ``overwrite`` is False.
     ParameterError
-        Bad parameters, or more than one of ``client``/``workers``/``scheduler``.
+        Bad parameters or ``executor``.
     """
-    return _run_batch(dsm, stations, output, crs=crs, observer_height_m=observer_height_m,
-                      step_deg=step_deg, max_distance_m=max_distance_m, mode=mode,
-                      edge_policy=edge_policy, north=north, curvature=curvature,
-                      refraction_coeff=refraction_coeff, overwrite=overwrite, resume=resume,
-                      chunk_size=chunk_size, block_size_m=block_size_m, progress=progress,
-                      scale_m=scale_m, client=client, workers=workers,
-                      scheduler=scheduler).output
-
-
-def _run_batch(dsm, stations, output, *, crs, observer_height_m, step_deg, max_distance_m, mode,
-               edge_policy, north, curvature, refraction_coeff, overwrite, resume, chunk_size,
-               block_size_m, progress, scale_m, client, workers, scheduler):
-    """:func:`horizon_batch`, returning a :class:`gisvis.batch.executors.RunSummary`."""
     from gisvis.batch.checkpoint import Checkpoint, CorruptPartError
-    from gisvis.batch.executors import RunSummary, _check_exclusive, get_executor
+    from gisvis.batch.executors import RunSummary, check_executor, get_executor
 
     t_start = time.perf_counter()
     output = Path(output)
     if output.suffix.lower() not in (".gpkg", ".parquet"):
         raise ParameterError(f"{output}: batch output must be a .gpkg or .parquet")
     check_output(output, overwrite)
-    _check_exclusive(client, workers, scheduler)
-    if not (isinstance(chunk_size, (int, np.integer)) and chunk_size >= 1):
+    check_executor(executor)
+    if chunk_size is not None and not (isinstance(chunk_size, (int, np.integer))
+                                       and not isinstance(chunk_size, bool) and chunk_size >= 1):
         raise ParameterError(f"chunk_size must be a positive integer, got {chunk_size!r}")
     if not (max_distance_m > 0) or not math.isfinite(max_distance_m):
         raise ParameterError(f"max_distance_m must be positive, got {max_distance_m!r}")
-    block_size_m = 2.0 * max_distance_m if block_size_m is None else float(block_size_m)
-    if not (block_size_m > 0) or not math.isfinite(block_size_m):
+    if block_size_m is not None and (not (block_size_m > 0) or not math.isfinite(block_size_m)):
         raise ParameterError(f"block_size_m must be positive, got {block_size_m!r}")
 
     src = _DSM(dsm)
+    block_size_m, chunk_size = _tiling(src.grid.res, max_distance_m, step_deg, memory_mb,
+                                       block_size_m, chunk_size)
     st = read_stations(stations, crs=crs, dsm_crs=src.grid.crs)
     st = st.reset_index(drop=True)
     ids = st["station_id"].to_numpy()
@@ -534,7 +542,7 @@ def _run_batch(dsm, stations, output, *, crs, observer_height_m, step_deg, max_d
     summary.resumed_items = len(done)
 
     scale_m_ = None if scale_m is None else float(scale_m)
-    with get_executor(client=client, workers=workers, scheduler=scheduler) as ex:
+    with get_executor(executor) as ex:
         summary.executor, summary.n_workers = getattr(ex, "label", ex.kind), ex.n_workers
         summary.dashboard_link = ex.dashboard_link
         if ex.kind == "dask":
@@ -565,12 +573,28 @@ def _run_batch(dsm, stations, output, *, crs, observer_height_m, step_deg, max_d
     return summary
 
 
+def _tiling(res_m, max_distance_m, step_deg, memory_mb, block_size_m, chunk_size):
+    """``(block_size_m, chunk_size)``: the given ones, the rest from ``auto_tiling``."""
+    from gisvis.batch.partition import auto_tiling
+
+    if block_size_m is not None and chunk_size is not None:
+        return float(block_size_m), int(chunk_size)
+    try:
+        n_az = max(1, int(round(360.0 / float(step_deg))))
+    except (TypeError, ValueError, ZeroDivisionError, OverflowError):
+        raise ParameterError(f"step_deg must be a positive number, got {step_deg!r}") from None
+    # per station: 7 arrays of n_az float64, held as masks, as npz and in the kernel output
+    tile_m, cap = auto_tiling(float(max_distance_m), float(res_m), 3 * 7 * 8 * n_az,
+                              memory_mb=memory_mb)
+    return (tile_m if block_size_m is None else float(block_size_m),
+            cap if chunk_size is None else int(chunk_size))
+
+
 def _compute_missing(st, ck, ex, dsm_ref, kw, block_size_m, chunk_size, progress, summary):
     """Compute every station the checkpoint lacks, recording each chunk as it arrives."""
     from tqdm.auto import tqdm
 
     from gisvis.batch.executors import map_partitions
-    from gisvis.batch._horizon_task import _partition_task
     from gisvis.batch.partition import Partition
 
     done = ck.stations
@@ -620,8 +644,7 @@ def pd_records(df):
 
 def _assemble(output, ck, st, src, stations, kw, chunk_size, scale_m, dsm_id, overwrite):
     """Write the GeoPackage from the recorded chunks, each station once (atomic)."""
-    from gisvis.skymask.mask import (DEFAULT_GLYPH_SCALE_M, LAYERS, _append_layers, _gpkg_add_metadata,
-                           _stream_barrier_points, skymasks_to_geodataframes)
+    from gisvis.skymask.mask import DEFAULT_GLYPH_SCALE_M, write_skymasks_gpkg_streamed
 
     scale_m = DEFAULT_GLYPH_SCALE_M if scale_m is None else scale_m
     ids = st["station_id"].to_numpy()
@@ -633,8 +656,9 @@ def _assemble(output, ck, st, src, stations, kw, chunk_size, scale_m, dsm_id, ov
     if output.suffix.lower() == ".parquet":  # GeoParquet: one row per station (gisvis.batch)
         return _assemble_parquet(output, ck, wanted, record, scale_m, overwrite)
 
-    def mask_lists(seen):
+    def mask_lists():
         """Each recorded chunk's masks, each station once."""
+        seen = set()
         for name in sorted(ck.chunks, key=int):
             ms = []
             for m in _masks_from_npz(io.BytesIO(ck.read_part(name))):
@@ -642,31 +666,14 @@ def _assemble(output, ck, st, src, stations, kw, chunk_size, scale_m, dsm_id, ov
                     seen.add(m.station_id)
                     ms.append(m)
             yield ms
-
-    small = [n for n in LAYERS if n != "barrier_points"]  # one row per station
-    with atomic_output(output, overwrite) as tmp:
-        seen = set()
-        buf = []
-
-        def flush():
-            if buf:
-                _append_layers(tmp, skymasks_to_geodataframes(buf, scale_m=scale_m,
-                                                              layers=small), "", tmp.exists())
-                buf.clear()
-        for ms in mask_lists(seen):
-            buf.extend(ms)
-            if len(buf) >= _FLUSH_STATIONS:  # few appends: each write call has a fixed cost
-                flush()
-        flush()
-        if not tmp.exists():
-            raise EmptyInputError("no stations to write")
         missing = wanted - seen
         if missing:  # cannot happen unless the manifest was edited by hand
             raise CheckpointError(f"{len(missing)} station(s) missing from the checkpoint: "
                                   f"{_list_ids(sorted(missing))}")
-        # The big layer in a second pass over the chunks, streamed in one session.
-        _stream_barrier_points(tmp, mask_lists(set()), src.grid.crs, "barrier_points")
-        _gpkg_add_metadata(tmp, record, list(LAYERS))
+
+    write_skymasks_gpkg_streamed(mask_lists, output, crs=src.grid.crs, provenance_record=record,
+                                 overwrite=overwrite, scale_m=scale_m,
+                                 flush_stations=_FLUSH_STATIONS)
 
 
 def _assemble_parquet(output, ck, wanted, record, scale_m, overwrite) -> None:

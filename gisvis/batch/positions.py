@@ -1,8 +1,10 @@
-"""Many positioning sessions at once: in-process, on a LocalCluster or a dask cluster; resumable.
+"""Many positioning sessions at once (layer 9): in process or on dask; resumable.
 
-:func:`run_position_batch` runs :func:`gisvis.pipelines.position.run_position` on
+:func:`position_batch` runs :func:`gisvis.pipelines.position.run_position` on
 every session of a folder or a CSV list (:func:`gisvis.batch.sessions.read_sessions`),
-one partition per session, through :func:`gisvis.batch.executors.map_partitions`:
+one partition per session, through :func:`gisvis.batch.executors.map_partitions`
+on the ``executor=`` of every batch (``None``, ``"processes:N"``, a dask
+``Client`` or ``"tcp://HOST:PORT"``):
 
 * **Outputs.**  Each session writes ``OUT_DIR/<session_id>.gpkg``,
   ``.geojson`` and ``.json`` itself (atomically, by
@@ -39,12 +41,13 @@ import logging
 import os
 from pathlib import Path
 
+from gisvis._validate import finite
 from gisvis.errors import ParameterError
 from gisvis.batch.sessions import (RESULT_COLUMNS, SESSION_COLUMNS, BatchResult, read_sessions,
                        run_session_batch, session_part_name, session_specs, summary_frame,
                        write_points_gpkg, write_summary_csv)
 
-__all__ = ["read_sessions", "run_position_batch", "BatchResult", "SESSION_COLUMNS",
+__all__ = ["read_sessions", "position_batch", "BatchResult", "SESSION_COLUMNS",
            "RESULT_COLUMNS", "SUMMARY_NAME", "work_dir_for", "session_part_name"]
 
 logger = logging.getLogger(__name__)
@@ -112,13 +115,12 @@ def _check_params(kwargs) -> dict:
     return params
 
 
-def run_position_batch(sessions, out_dir, *, nav=None, sp3=None, clk=None, dsm=None,
-                       initial=None, initial_crs=None, truth_crs=None, client=None,
-                       workers: int | None = None, scheduler: str | None = None,
-                       resume: bool = True, overwrite: bool = False, progress: bool = True,
-                       errors: str = "continue", summary_format: str = "gpkg",
-                       **run_position_kwargs) -> BatchResult:
-    """Position every session of ``sessions`` into ``out_dir``, on dask or in-process.
+def position_batch(sessions, out_dir, *, nav=None, sp3=None, clk=None, dsm=None,
+                   initial=None, initial_crs=None, truth_crs=None, executor=None,
+                   resume: bool = True, overwrite: bool = False, progress: bool = True,
+                   errors: str = "continue", summary_format: str = "gpkg",
+                   **run_position_kwargs) -> BatchResult:
+    """Position every session of ``sessions`` into ``out_dir``, in process or on dask.
 
     Parameters
     ----------
@@ -135,14 +137,11 @@ def run_position_batch(sessions, out_dir, *, nav=None, sp3=None, clk=None, dsm=N
     initial, initial_crs, truth_crs : optional
         Defaults for sessions that give none (see
         :func:`gisvis.pipelines.position.run_position`).
-    client : distributed.Client, optional
-        Run the sessions on this dask cluster.
-    workers : int, optional
-        Start a LocalCluster of this many single-threaded worker processes.
-    scheduler : str, optional
-        Address of a running dask scheduler (``"tcp://host:8786"``); workers
-        must see the inputs and ``out_dir`` under the same paths.  At most one
-        of ``client``, ``workers``, ``scheduler``; none runs in-process.
+    executor : optional
+        Where the sessions run: ``None`` (in process), ``"processes:N"``, a
+        :class:`distributed.Client` or a scheduler address ``"tcp://HOST:PORT"``
+        (:func:`gisvis.batch.executors.check_executor`); dask workers must see
+        the inputs and ``out_dir`` under the same paths.
     resume : bool
         Continue an interrupted batch with the same parameters; False starts
         afresh.
@@ -178,13 +177,13 @@ def run_position_batch(sessions, out_dir, *, nav=None, sp3=None, clk=None, dsm=N
     OutputExistsError
         Outputs in ``out_dir`` that this batch did not write, without ``overwrite``.
     ParameterError
-        Bad or reserved keywords, more than one executor, bad ``errors``.
+        Bad or reserved keywords, a bad ``executor`` or ``errors``.
     InputFormatError, InputNotFoundError
         Unreadable sessions list.
     """
     params = _check_params(run_position_kwargs)
-    from gisvis.pipelines.position_layers import _check_track_step
-    _check_track_step(params.get("track_step_s"))
+    if params.get("track_step_s") is not None:  # fail before any session runs
+        finite("track_step_s", params["track_step_s"], positive=True)
     specs, ident = session_specs(sessions, nav=nav, sp3=sp3, clk=clk, dsm=dsm, initial=initial,
                                  initial_crs=initial_crs, truth_crs=truth_crs)
     key_obj = {"params": params, "inputs": ident, "task": "position"}
@@ -192,8 +191,7 @@ def run_position_batch(sessions, out_dir, *, nav=None, sp3=None, clk=None, dsm=N
                              runner_args=(params,), key_obj=key_obj, summary_name=SUMMARY_NAME,
                              outputs_of=outputs_of, write_summary=_write_summary,
                              sessions_name=_name(sessions, len(specs)), label="position batch",
-                             client=client, workers=workers, scheduler=scheduler, resume=resume,
-                             overwrite=overwrite, progress=progress, errors=errors,
+                             executor=executor, resume=resume, overwrite=overwrite, progress=progress, errors=errors,
                              summary_format=summary_format)
 
 

@@ -55,7 +55,7 @@ RESULT_COLUMNS = ["session_id", "status", "output", "error", "seconds", "warning
 
 
 class BatchResult(NamedTuple):
-    """What a session batch returns: ``summary, table = run_position_batch(...)``."""
+    """What a session batch returns: ``summary, table = position_batch(...)``."""
 
     summary: object  # gisvis.batch.executors.RunSummary
     table: object    # pandas.DataFrame, RESULT_COLUMNS
@@ -353,8 +353,7 @@ def _diff(manifest: dict, key_j: dict) -> str:
 
 def run_session_batch(specs, out_dir, *, runner, runner_args, key_obj: dict, summary_name: str,
                       outputs_of, write_summary, sessions_name: str = "sessions",
-                      label: str = "session batch", client=None, workers=None, scheduler=None,
-                      resume: bool = True, overwrite: bool = False, progress: bool = True,
+                      label: str = "session batch", executor=None, resume: bool = True, overwrite: bool = False, progress: bool = True,
                       errors: str = "continue", summary_format: str = "gpkg") -> "BatchResult":
     """The checkpointed engine of a session batch (module docstring).
 
@@ -382,8 +381,8 @@ def run_session_batch(specs, out_dir, *, runner, runner_args, key_obj: dict, sum
         ``records`` session id -> parsed JSON.
     sessions_name, label : str
         For messages and logs.
-    client, workers, scheduler, resume, overwrite, progress, errors, summary_format
-        As in :func:`gisvis.batch.positions.run_position_batch`.
+    executor, resume, overwrite, progress, errors, summary_format
+        As in :func:`gisvis.batch.positions.position_batch`.
 
     Returns
     -------
@@ -393,13 +392,13 @@ def run_session_batch(specs, out_dir, *, runner, runner_args, key_obj: dict, sum
 
     from gisvis import __version__
     from gisvis.batch.checkpoint import Checkpoint, run_key
-    from gisvis.batch.executors import RunSummary, _check_exclusive, get_executor, map_partitions
+    from gisvis.batch.executors import RunSummary, check_executor, get_executor, map_partitions
     from gisvis.batch.partition import Partition
 
     t_start = time.perf_counter()
     if errors not in ("continue", "raise"):
         raise ParameterError(f"errors must be 'continue' or 'raise', got {errors!r}")
-    _check_exclusive(client, workers, scheduler)
+    check_executor(executor)
     hasher = _Hasher()
     key_j = json.loads(json.dumps(key_obj, default=str))
     key = run_key({**key_j, "software": __version__, "v": 1})
@@ -465,7 +464,7 @@ def run_session_batch(specs, out_dir, *, runner, runner_args, key_obj: dict, sum
         return [sid], [skeys[sid]]
 
     rows = {}
-    with get_executor(client=client, workers=workers, scheduler=scheduler) as ex:
+    with get_executor(executor) as ex:
         summary.executor, summary.n_workers = getattr(ex, "label", ex.kind), ex.n_workers
         summary.dashboard_link = ex.dashboard_link
         if ex.kind == "dask":
@@ -541,33 +540,31 @@ def write_summary_csv(path, df, *, overwrite: bool) -> None:
 def write_points_gpkg(path, layers: dict, *, overwrite: bool, fallback=None):
     """Write point layers ``name -> (DataFrame, x_col, y_col, crs)`` into one GeoPackage.
 
-    Empty layers are skipped; when all are empty ``fallback`` (a DataFrame)
-    is written as an attribute-only layer ``sessions``.  Atomic.  A
+    Through :func:`gisvis.io.vector.write_gpkg` (atomic, QGIS styles).  Empty layers
+    are skipped; when all are empty ``fallback`` (a DataFrame) is written as an
+    attribute-only layer ``sessions``.  A
     ``.parquet`` path gets one GeoParquet table instead (the layers stacked,
     their name in a column ``layer``; see :func:`write_points_parquet`).
     """
     import geopandas as gpd
 
-    from gisvis.provenance import atomic_output
+    from gisvis.io.vector import write_gpkg
 
     if Path(path).suffix.lower() == ".parquet":
         return write_points_parquet(path, layers, overwrite=overwrite, fallback=fallback)
 
-    with atomic_output(path, overwrite) as tmp:
-        wrote = False
-        for name, (df, xc, yc, crs) in layers.items():
-            if len(df) == 0:
-                continue
-            gdf = gpd.GeoDataFrame(df.reset_index(drop=True),
-                                   geometry=gpd.points_from_xy(df[xc], df[yc]), crs=crs)
-            gdf.to_file(tmp, layer=name, driver="GPKG", engine="pyogrio")
-            wrote = True
-        if not wrote:
+    out = {}
+    for name, (df, xc, yc, crs) in layers.items():
+        if len(df) == 0:
+            continue
+        out[name] = gpd.GeoDataFrame(df.reset_index(drop=True),
+                                     geometry=gpd.points_from_xy(df[xc], df[yc]), crs=crs)
+    with warnings.catch_warnings():  # an attribute table has no CRS, by design
+        warnings.simplefilter("ignore", UserWarning)
+        if not out:
             fb = fallback if fallback is not None else gpd.pd.DataFrame({"session_id": []})
-            with warnings.catch_warnings():  # an attribute table has no CRS, by design
-                warnings.simplefilter("ignore", UserWarning)
-                gpd.GeoDataFrame(fb, geometry=[None] * len(fb)).to_file(
-                    tmp, layer="sessions", driver="GPKG", engine="pyogrio")
+            out["sessions"] = gpd.GeoDataFrame(fb, geometry=[None] * len(fb))
+        write_gpkg(path, out, overwrite=overwrite)
 
 
 def write_points_parquet(path, layers: dict, *, overwrite: bool, fallback=None):

@@ -1,12 +1,13 @@
-"""Shadow matching of many sessions: in-process, on a LocalCluster or a dask cluster; resumable.
+"""Shadow matching of many sessions (layer 9): in process or on dask; resumable.
 
-:func:`run_shadow_batch` runs the ``gisvis shadow-match`` pipeline
+:func:`shadow_batch` runs the ``gisvis shadow-match`` pipeline
 (:func:`gisvis.shadow.shadow_match_log`: ``read_android`` -> ``add_sv_states`` ->
 ``add_el_az`` -> :func:`gisvis.shadow.shadow_match`) on every session of a
 folder or CSV list (:func:`gisvis.batch.sessions.read_sessions`), one
 partition per session, with the checkpointed engine
 :func:`gisvis.batch.sessions.run_session_batch` (same resume, corruption and
-failure rules as :func:`gisvis.batch.positions.run_position_batch`).
+failure rules and the same ``executor=`` as
+:func:`gisvis.batch.positions.position_batch`).
 
 Outputs in ``OUT_DIR``:
 
@@ -33,7 +34,7 @@ from gisvis.errors import ParameterError
 from gisvis.batch.sessions import (BatchResult, run_session_batch, session_specs, summary_frame,
                        write_points_gpkg, write_summary_csv)
 
-__all__ = ["run_shadow_batch", "SUMMARY_NAME", "work_dir_for"]
+__all__ = ["shadow_batch", "SUMMARY_NAME", "work_dir_for"]
 
 logger = logging.getLogger(__name__)
 
@@ -139,11 +140,10 @@ def _check_params(kwargs) -> dict:
             if n not in _RESERVED}
 
 
-def run_shadow_batch(sessions, out_dir, *, nav=None, dsm=None, initial=None, initial_crs=None,
-                     truth_crs=None, client=None, workers: int | None = None,
-                     scheduler: str | None = None, resume: bool = True, overwrite: bool = False,
-                     progress: bool = True, errors: str = "continue",
-                     summary_format: str = "gpkg", **shadow_kwargs) -> BatchResult:
+def shadow_batch(sessions, out_dir, *, nav=None, dsm=None, initial=None, initial_crs=None,
+                 truth_crs=None, executor=None, resume: bool = True, overwrite: bool = False,
+                 progress: bool = True, errors: str = "continue",
+                 summary_format: str = "gpkg", **shadow_kwargs) -> BatchResult:
     """Shadow-match every session of ``sessions`` into ``out_dir``.
 
     Parameters
@@ -156,11 +156,11 @@ def run_shadow_batch(sessions, out_dir, *, nav=None, dsm=None, initial=None, ini
         Navigation file(s) / DSM of sessions that name none (both are needed).
     initial, initial_crs, truth_crs : optional
         Defaults for sessions that give none (initial default ``"fix"``).
-    client, workers, scheduler
-        Executor (at most one; none = in-process), see
-        :func:`gisvis.batch.executors.get_executor`.
+    executor : optional
+        ``None`` (in process), ``"processes:N"``, a :class:`distributed.Client`
+        or ``"tcp://HOST:PORT"`` (:func:`gisvis.batch.executors.check_executor`).
     resume, overwrite, progress, errors, summary_format
-        As in :func:`gisvis.batch.positions.run_position_batch` (``summary_format``
+        As in :func:`gisvis.batch.positions.position_batch` (``summary_format``
         ``"parquet"`` writes ``shadow_summary.parquet``).
     **shadow_kwargs
         Keywords of :func:`gisvis.shadow.shadow_match` (``half_width_m``,
@@ -176,7 +176,7 @@ def run_shadow_batch(sessions, out_dir, *, nav=None, dsm=None, initial=None, ini
     Raises
     ------
     CheckpointError, OutputExistsError, ParameterError, InputFormatError
-        As :func:`~gisvis.batch.positions.run_position_batch`.
+        As :func:`~gisvis.batch.positions.position_batch`.
     """
     params = _check_params(shadow_kwargs)
     if params.get("dtm") is not None:
@@ -192,9 +192,8 @@ def run_shadow_batch(sessions, out_dir, *, nav=None, dsm=None, initial=None, ini
     return run_session_batch(specs, Path(out_dir).absolute(), runner=_shadow_runner,
                              runner_args=(params,), key_obj=key_obj, summary_name=SUMMARY_NAME,
                              outputs_of=outputs_of, write_summary=_write_summary,
-                             sessions_name=name, label="shadow-match batch", client=client,
-                             workers=workers, scheduler=scheduler, resume=resume,
-                             overwrite=overwrite, progress=progress, errors=errors,
+                             sessions_name=name, label="shadow-match batch",
+                             executor=executor, resume=resume, overwrite=overwrite, progress=progress, errors=errors,
                              summary_format=summary_format)
 
 

@@ -51,7 +51,8 @@ from gisvis.grid import Grid, aligned_grid, to_crs
 from gisvis.dem import _kernels as K
 from gisvis.dem.tin import TIN, _triangulate_local, _unpack, dedup_points, DEDUP_METHODS
 
-__all__ = ["tin_to_raster", "points_to_dem", "build_dem", "METHODS", "AUTO_TILE_POINTS"]
+__all__ = ["tin_to_raster", "points_to_dem", "build_dem", "CloudExtent", "TileEngine", "METHODS",
+           "AUTO_TILE_POINTS"]
 
 logger = logging.getLogger(__name__)
 
@@ -189,7 +190,7 @@ def points_to_dem(cloud_or_arrays, *, res_m: float = 0.5, method: str = "tin", m
                    if b > a]
     else:
         windows = list(_tiles(grid, tile_size_m))
-    engine = _TileEngine(grid, max_edge_m, _Extent.of(x, y), serial=nw > 1, points=(x, y, z))
+    engine = TileEngine(grid, max_edge_m, CloudExtent.of(x, y), serial=nw > 1, points=(x, y, z))
     if max_edge_m is None:
         engine._hull_dist()  # once, before the workers fork
 
@@ -224,7 +225,7 @@ def _warm_serial_kernels():
     x, y, z = rng.random(64) * 8, rng.random(64) * 8, rng.random(64)
     grid = aligned_grid(0.0, 0.0, 8.0, 8.0, 0.5)
     for max_edge_m in (None, 4.0):
-        engine = _TileEngine(grid, max_edge_m, _Extent.of(x, y), buffer_m=1.0, serial=True)
+        engine = TileEngine(grid, max_edge_m, CloudExtent.of(x, y), buffer_m=1.0, serial=True)
 
         def points_in(b):
             m = (x >= b[0]) & (x <= b[2]) & (y >= b[1]) & (y <= b[3])
@@ -309,8 +310,26 @@ def _tin_window(x, y, z, grid, window, max_edge_m, owner=None, serial=False):
     return (out, u, v, tri) if owner is not None else out
 
 
-class _Extent:
-    """Bounding box and point count of all the points; their convex hull on demand."""
+class CloudExtent:
+    """Bounding box and point count of a whole cloud, and its convex hull on demand.
+
+    What a :class:`TileEngine` must know about the points outside a tile to
+    prove the tile's triangles are those of the whole triangulation.  Built
+    from points in memory (:meth:`of`) or grown chunk by chunk while a cloud
+    streams past (:meth:`merge`, as :func:`gisvis.batch.dem_streamed.build_dem_streamed`
+    does).
+
+    Parameters
+    ----------
+    bbox : (float, float, float, float), optional
+        ``(xmin, ymin, xmax, ymax)``; None before the first chunk.
+    n : int
+        Number of points.
+    hull : ndarray, shape (K, 2), optional
+        Convex hull vertices.
+    source : (ndarray, ndarray), optional
+        In-memory ``(x, y)`` to compute the hull from lazily.
+    """
 
     def __init__(self, bbox=None, n=0, hull=None, source=None):
         self.bbox = bbox
@@ -457,10 +476,32 @@ def _in_hull(hull, x, y, tol):
     return inside
 
 
-class _TileEngine:
-    """Rasterize one tile exactly as the untiled run would (see module docstring)."""
+class TileEngine:
+    """Rasterize one tile exactly as the untiled run would (see module docstring).
 
-    def __init__(self, grid: Grid, max_edge_m, extent: _Extent, buffer_m=None, serial=False,
+    Each tile is triangulated with the points within a buffer around it; the
+    buffer doubles until every triangle that sets an interior cell has a
+    circumdisk that reaches no unseen part of the cloud (so it is a triangle
+    of the whole Delaunay triangulation).  :attr:`retries` counts the tiles
+    whose buffer had to grow.
+
+    Parameters
+    ----------
+    grid : Grid
+        The whole output grid (tiles are windows of it).
+    max_edge_m : float or None
+        Longest kept triangle edge, m.
+    extent : CloudExtent
+        The whole cloud's extent (and hull, without ``max_edge_m``).
+    buffer_m : float, optional
+        First buffer, m; default ``max(10 * spacing, 4 * res, 3 * max_edge_m)``.
+    serial : bool
+        Use the single-threaded rasterizer (when tiles run in parallel processes).
+    points : (ndarray, ndarray, ndarray), optional
+        All points in memory, to verify against the actual unseen points.
+    """
+
+    def __init__(self, grid: Grid, max_edge_m, extent: CloudExtent, buffer_m=None, serial=False,
                  points=None):
         self.grid = grid
         self.serial = serial
@@ -496,7 +537,26 @@ class _TileEngine:
         return (left - buf, bottom - buf, right + buf, top + buf)
 
     def run(self, window, points_in):
-        """Rasterize ``window``; ``points_in(bounds)`` returns (x, y, z) inside bounds."""
+        """Rasterize one window of the grid.
+
+        Parameters
+        ----------
+        window : (int, int, int, int)
+            ``(row_off, col_off, height, width)`` in :attr:`grid`.
+        points_in : callable
+            ``points_in((xmin, ymin, xmax, ymax))`` returns the deduplicated
+            ``(x, y, z)`` arrays of the cloud inside those bounds.
+
+        Returns
+        -------
+        ndarray, shape (height, width)
+            Heights, NaN where no kept triangle covers a cell centre.
+
+        Raises
+        ------
+        DegenerateGeometryError
+            Fewer than 3 distinct points, or collinear points, in the whole cloud.
+        """
         buf = self.buffer_m
         full = self.extent.bbox
         while True:
@@ -755,12 +815,12 @@ def _build_tiled(input, output, grid, crs, classes, max_edge_m, dedup, tile_size
     from gisvis.io.raster import raster_window_writer
 
     need_hull = max_edge_m is None
-    extent = _Extent(None)
+    extent = CloudExtent(None)
     for part in pointcloud.iter_point_chunks(input, crs=crs, classes=classes):
         extent.merge(part.x, part.y, need_hull)
     windows = list(_tiles(grid, tile_size_m))
     nw = _resolve_workers(workers, extent.n) if len(windows) > 1 else 1
-    engine = _TileEngine(grid, max_edge_m, extent, serial=nw > 1)
+    engine = TileEngine(grid, max_edge_m, extent, serial=nw > 1)
 
     points_in = _FilePoints(input, crs, classes, dedup)
 

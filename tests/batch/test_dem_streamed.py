@@ -8,7 +8,7 @@ from gisvis.errors import OutputExistsError, ParameterError
 from gisvis.grid import to_crs
 from gisvis.pointcloud import PointCloud, write_las
 from gisvis.io.raster import read_raster
-from gisvis.batch.dem_streamed import build_dem_streamed, run_dem_streamed
+from gisvis.batch.dem_streamed import build_dem_streamed, work_dir_for
 
 
 @pytest.fixture(scope="module")
@@ -37,7 +37,7 @@ def same(a, b):
 
 
 def test_streamed_equals_untiled(tmp_path, laz, reference):
-    s = run_dem_streamed(laz, tmp_path / "s.tif", tile_size_m=25.0, progress=False, cog=False)
+    s = build_dem_streamed(laz, tmp_path / "s.tif", tile_size_m=25.0, progress=False, cog=False)
     got, g = read_raster(tmp_path / "s.tif")
     assert g == reference[1]
     same(got, reference[0])
@@ -46,7 +46,7 @@ def test_streamed_equals_untiled(tmp_path, laz, reference):
 
 def test_streamed_on_dask_equals_in_process(tmp_path, laz, reference, client):
     out = build_dem_streamed(laz, tmp_path / "d.tif", tile_size_m=30.0, progress=False,
-                             client=client)
+                             executor=client).output
     got, _ = read_raster(out)
     same(got, reference[0])
     import rasterio
@@ -59,7 +59,7 @@ def test_max_method_exact(tmp_path, laz):
     ref_p = tmp_path / "m_ref.tif"
     build_dem(laz, ref_p, res_m=1.0, method="max", quiet=True)
     out = build_dem_streamed(laz, tmp_path / "m.tif", res_m=1.0, method="max",
-                             tile_size_m=17.0, progress=False, cog=False)
+                             tile_size_m=17.0, progress=False, cog=False).output
     a, _ = read_raster(ref_p)
     b, _ = read_raster(out)
     assert np.array_equal(a, b, equal_nan=True)
@@ -70,14 +70,13 @@ def test_bad_arguments(tmp_path, laz):
         build_dem_streamed(laz, tmp_path / "x.tif", tile_size_m=0, progress=False)
     with pytest.raises(ParameterError):
         build_dem_streamed(laz, tmp_path / "x.tif", method="idw", progress=False)
-    with pytest.raises(ParameterError, match="at most one"):
-        build_dem_streamed(laz, tmp_path / "x.tif", workers=2, scheduler="tcp://x:1",
-                           progress=False)
+    with pytest.raises(ParameterError, match="executor must be"):
+        build_dem_streamed(laz, tmp_path / "x.tif", executor="x:1", progress=False)
     (tmp_path / "e.tif").write_bytes(b"keep")
     with pytest.raises(OutputExistsError):
         build_dem_streamed(laz, tmp_path / "e.tif", progress=False)
     assert (tmp_path / "e.tif").read_bytes() == b"keep"
-    assert not list(tmp_path.glob(".*spill*"))
+    assert not list(tmp_path.glob(".*spill*")) and not list(tmp_path.glob("*.work"))
 
 
 @pytest.fixture(scope="module")
@@ -117,11 +116,59 @@ def test_too_small_buffer_is_grown_until_verified(tmp_path, gap_laz, max_edge_m,
                 (pc.x[m], pc.y[m], pc.z[m]), grid=tg, max_edge_m=max_edge_m)[0]
     naive = naive.astype(np.float32).astype(float)
     assert not np.array_equal(naive, ref, equal_nan=True)
-    for kw in ({}, {"client": client}):
-        s = run_dem_streamed(gap_laz, tmp_path / f"s{len(kw)}.tif", tile_size_m=25.0,
+    for kw in ({}, {"executor": client}):
+        s = build_dem_streamed(gap_laz, tmp_path / f"s{len(kw)}.tif", tile_size_m=25.0,
                              buffer_m=0.5, max_edge_m=max_edge_m, progress=False, cog=False,
                              **kw)
         got, g = read_raster(s.output)
         assert g == grid
         assert np.array_equal(got, ref, equal_nan=True)  # bit for bit (both float32 files)
         assert s.recomputed_partitions > 0  # some tile buffers had to grow
+
+
+def test_interrupted_build_resumes_from_its_work_folder(tmp_path, laz, reference, monkeypatch):
+    """Killed after 5 of 20 tiles: the rerun skips the spill pass and those tiles, and the
+    raster still equals the untiled build; other parameters refuse the checkpoint."""
+    import gisvis.batch.dem_streamed as DS
+    from gisvis.errors import CheckpointError
+
+    out = tmp_path / "r.tif"
+    kw = dict(tile_size_m=25.0, progress=False, cog=False)
+    calls = {"tiles": 0, "spills": 0}
+    kill_after = [5]
+    tile, spill = DS._dem_tile, DS._spill
+
+    def counted_tile(*a, **k):
+        calls["tiles"] += 1
+        if calls["tiles"] > kill_after[0]:
+            raise KeyboardInterrupt("killed")
+        return tile(*a, **k)
+
+    def counted_spill(*a, **k):
+        calls["spills"] += 1
+        return spill(*a, **k)
+    monkeypatch.setattr(DS, "_spill", counted_spill)
+    monkeypatch.setattr(DS, "_dem_tile", counted_tile)
+    with pytest.raises(KeyboardInterrupt):
+        build_dem_streamed(laz, out, **kw)
+    assert not out.exists() and work_dir_for(out).is_dir()
+    with pytest.raises(CheckpointError, match="other parameters"):
+        build_dem_streamed(laz, out, **{**kw, "res_m": 1.0})
+    kill_after[0] = 10**9
+    calls["tiles"] = 0
+    s = build_dem_streamed(laz, out, **kw)
+    assert calls == {"tiles": 15, "spills": 1}  # the spill pass ran once, 5 tiles were kept
+    assert s.resumed_partitions == 5 and s.n_partitions == 20 and s.n_items == 60_000
+    got, g = read_raster(out)
+    assert g == reference[1]
+    same(got, reference[0])
+    assert not work_dir_for(out).exists()
+    # resume=False starts afresh (spill pass and every tile again)
+    kill_after[0] = 5
+    calls["tiles"] = 0
+    with pytest.raises(KeyboardInterrupt):
+        build_dem_streamed(laz, tmp_path / "f.tif", **kw)
+    kill_after[0] = 10**9
+    calls.update(tiles=0, spills=0)
+    s = build_dem_streamed(laz, tmp_path / "f.tif", resume=False, **kw)
+    assert calls == {"tiles": 20, "spills": 1} and s.resumed_partitions == 0

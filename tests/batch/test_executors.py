@@ -5,7 +5,7 @@ import pytest
 
 from gisvis.errors import ParameterError
 from gisvis.batch.checkpoint import Checkpoint
-from gisvis.batch.executors import get_executor, map_partitions
+from gisvis.batch.executors import InProcessExecutor, check_executor, get_executor, map_partitions
 from gisvis.batch.partition import partition_stations
 
 
@@ -32,7 +32,7 @@ def test_map_partitions_in_process_and_dask_identical(tmp_path, client):
     values = np.arange(40.0) * 1.5
     parts = _parts()
     truth = {i: values[i] ** 2 for i in range(40)}
-    for label, kw in (("inproc", {}), ("dask", {"client": client})):
+    for label, kw in (("inproc", {}), ("dask", {"executor": client})):
         ck = Checkpoint.open(tmp_path / label, key="k")
         got = list(map_partitions(_sum_squares, parts, args=(values,), checkpoint=ck,
                                   keys=lambda p: ([str(r) for r in p.rows], None), **kw))
@@ -43,13 +43,13 @@ def test_map_partitions_in_process_and_dask_identical(tmp_path, client):
     # a rerun with the same checkpoint computes nothing
     ck = Checkpoint.open(tmp_path / "dask", key="k")
     assert list(map_partitions(_sum_squares, parts, args=(values,), checkpoint=ck,
-                               client=client)) == []
+                               executor=client)) == []
 
 
 def test_map_partitions_without_checkpoint_returns_results(client):
     values = np.arange(40.0)
     parts = _parts()
-    with get_executor(client=client) as ex:
+    with get_executor(client) as ex:
         res = {p.name: r for p, r in map_partitions(_sum_squares, parts, args=(values,),
                                                     executor=ex)}
     assert ex.kind == "dask"
@@ -59,16 +59,23 @@ def test_map_partitions_without_checkpoint_returns_results(client):
 
 def test_task_error_propagates(client):
     with pytest.raises(IndexError):
-        list(map_partitions(_sum_squares, _parts(), args=(np.arange(3.0),), client=client))
+        list(map_partitions(_sum_squares, _parts(), args=(np.arange(3.0),), executor=client))
 
 
 def test_bad_executor_arguments():
-    with pytest.raises(ParameterError, match="at most one"):
-        with get_executor(workers=2, scheduler="tcp://127.0.0.1:1"):
-            pass
-    with pytest.raises(ParameterError):
-        with get_executor(workers=-1):
-            pass
-    with pytest.raises(ParameterError, match="scheduler"):
-        with get_executor(scheduler=8786):
-            pass
+    # the old keyword forms are gone: an integer, a bare address, a zero count
+    for bad in (2, True, "processes:0", "processes:-1", "processes:two", "threads:2",
+                "127.0.0.1:8786", "tcp://", "", 8786, ["tcp://h:1"]):
+        with pytest.raises(ParameterError, match="processes|executor"):
+            with get_executor(bad):
+                pass
+
+
+def test_executor_forms_parse():
+    assert check_executor(None) == ("in-process", None)
+    assert check_executor("processes:3") == ("processes", 3)
+    assert check_executor(" tcp://10.0.0.5:8786 ") == ("address", "tcp://10.0.0.5:8786")
+    ex = InProcessExecutor()
+    assert check_executor(ex) == ("executor", ex)
+    with get_executor(ex) as got:  # an opened executor is reused as it is
+        assert got is ex

@@ -31,8 +31,8 @@ gpd = pytest.importorskip("geopandas")
 def both(tmp_path_factory, dsm_path, stations_csv):
     d = tmp_path_factory.mktemp("pq")
     kw = dict(crs=RD, max_distance_m=MAXD, chunk_size=5, progress=False)
-    g = horizon_batch(dsm_path, stations_csv, d / "h.gpkg", **kw)
-    p = horizon_batch(dsm_path, stations_csv, d / "h.parquet", **kw)
+    g = horizon_batch(dsm_path, stations_csv, d / "h.gpkg", **kw).output
+    p = horizon_batch(dsm_path, stations_csv, d / "h.parquet", **kw).output
     return g, p
 
 
@@ -110,7 +110,7 @@ def test_cli_batch_parquet(tmp_path, dsm_path, stations_csv, both):
     out = tmp_path / "cli.parquet"
     # no --chunk-size: the automatic tiling
     r = CliRunner().invoke(cli, ["horizon", "batch", str(dsm_path), str(stations_csv), "--crs",
-                                 RD, "--max-distance", str(MAXD), "--workers", "2", "--quiet",
+                                 RD, "--max-distance-m", str(MAXD), "--executor", "processes:2", "--quiet",
                                  "-o", str(out)])
     assert r.exit_code == 0, r.output
     got = {m.station_id: m for m in read_skymasks_parquet(out)}
@@ -151,11 +151,11 @@ def test_points_parquet_equals_gpkg_layers(tmp_path):
 
 
 def test_position_batch_parquet_summary(tmp_path, sessions_dir, dsm):
-    from gisvis.batch.positions import run_position_batch
+    from gisvis.batch.positions import position_batch
 
     out = tmp_path / "o"
-    s, table = run_position_batch(sessions_dir, out, dsm=dsm, progress=False,
-                                  summary_format="parquet")
+    s, table = position_batch(sessions_dir, out, dsm=dsm, progress=False,
+                              summary_format="parquet")
     assert set(table["status"]) == {"done"}
     assert not (out / "sessions_summary.gpkg").exists()
     t = gpd.read_parquet(out / "sessions_summary.parquet")

@@ -68,7 +68,7 @@ def run(dsm_path, stations, out, **kw):
     kw.setdefault("max_distance_m", MAXD)
     kw.setdefault("chunk_size", 4)
     kw.setdefault("progress", False)
-    return horizon_batch(dsm_path, stations, out, **kw)
+    return horizon_batch(dsm_path, stations, out, **kw).output
 
 
 def by_id(path):
@@ -114,7 +114,7 @@ def test_batch_wall_analytic(tmp_path):
     g = Grid(0.0, 60.0, 1.0, 60, 60, to_crs(RD))
     st = pd.DataFrame({"id": ["a", "b"], "x": [30.5, 20.5], "y": [30.5, 30.5]})
     out = horizon_batch((dsm, g), st, tmp_path / "w.gpkg", crs=RD, max_distance_m=50.0,
-                        progress=False)
+                        progress=False).output
     m = by_id(out)
     for sid, x in (("a", 30.5), ("b", 20.5)):
         assert m[sid].el_deg[90] == pytest.approx(math.degrees(math.atan((10 - 1.5) / (40 - x))))
@@ -333,7 +333,7 @@ def test_station_on_nodata(tmp_path, monkeypatch):
                       progress=False)
     assert calls["n"] == 0
     out = horizon_batch((dsm, g), st.iloc[:1], tmp_path / "n.gpkg", crs=RD,
-                        max_distance_m=10.0, progress=False)
+                        max_distance_m=10.0, progress=False).output
     assert list(by_id(out)) == ["ok"]
 
 
@@ -437,7 +437,7 @@ def test_goteborg_stations_in_wgs84(tmp_path, shared_data):
     gpd.GeoDataFrame({"name": [f"g{i}" for i in range(6)]},
                      geometry=gpd.points_from_xy(lon, lat), crs=4326).to_file(f, engine="pyogrio")
     out = horizon_batch(dsm_p, f, tmp_path / "g.gpkg", max_distance_m=50.0, chunk_size=2,
-                        block_size_m=40.0, progress=False)
+                        block_size_m=40.0, progress=False).output
     got = by_id(out)
     st = read_stations(f, dsm_crs=g.crs)
     assert np.allclose(st["x_m"], x, atol=1e-6) and np.allclose(st["y_m"], y, atol=1e-6)

@@ -20,10 +20,9 @@ import gisvis.batch.horizons as B
 from gisvis.errors import CheckpointError, ParameterError
 from gisvis.grid import Grid, to_crs
 from gisvis.horizon import compute_horizon
-from gisvis.batch.horizons import work_dir_for
+from gisvis.batch.horizons import horizon_batch, work_dir_for
 from gisvis.io.raster import raster_window_writer
 from gisvis.batch.checkpoint import read_state
-from gisvis.batch._horizon_task import run_horizon_batch
 from gisvis.skymask import read_skymasks
 
 from scale_synth import GRID, MAXD, RD, KillFirstTask, scene
@@ -39,7 +38,7 @@ def run(dsm, stations, out, **kw):
     kw.setdefault("max_distance_m", MAXD)
     kw.setdefault("chunk_size", 3)
     kw.setdefault("progress", False)
-    return run_horizon_batch(dsm, stations, out, **kw)
+    return horizon_batch(dsm, stations, out, **kw)
 
 
 def by_id(path):
@@ -73,9 +72,9 @@ def test_three_executors_identical(tmp_path, dsm_path, stations_csv, clean, clie
     for _, r in st.iloc[::12].iterrows():  # independent truth: whole DSM, one station
         ref = compute_horizon(whole, r.x, r.y, max_distance_m=MAXD, station_id=r.id)
         assert clean[r.id] == ref
-    s1 = run(dsm_path, stations_csv, tmp_path / "client.gpkg", client=client)
+    s1 = run(dsm_path, stations_csv, tmp_path / "client.gpkg", executor=client)
     assert_same(by_id(tmp_path / "client.gpkg"), clean)
-    s2 = run(dsm_path, stations_csv, tmp_path / "addr.gpkg", scheduler=cluster.scheduler_address)
+    s2 = run(dsm_path, stations_csv, tmp_path / "addr.gpkg", executor=cluster.scheduler_address)
     assert_same(by_id(tmp_path / "addr.gpkg"), clean)
     # both workers did work, each one numba thread, windows small
     assert s1.n_partitions == s2.n_partitions == N_PARTS[0] > 2 and s1.n_workers == 2
@@ -84,16 +83,16 @@ def test_three_executors_identical(tmp_path, dsm_path, stations_csv, clean, clie
         v == 1 for v in client.run(lambda: __import__("numba").get_num_threads()).values())
     assert s2.max_window_cells < GRID.width * GRID.height
     # in-memory DSM is scattered to the workers
-    run((scene(), GRID), stations_csv, tmp_path / "mem.gpkg", client=client)
+    run((scene(), GRID), stations_csv, tmp_path / "mem.gpkg", executor=client)
     assert_same(by_id(tmp_path / "mem.gpkg"), clean)
 
 
-def test_exclusive_executor_options(tmp_path, dsm_path, stations_csv, client):
-    with pytest.raises(ParameterError, match="at most one"):
-        run(dsm_path, stations_csv, tmp_path / "x.gpkg", client=client, workers=2)
-    with pytest.raises(ParameterError, match="workers"):
-        run(dsm_path, stations_csv, tmp_path / "x.gpkg", workers=0)
-    assert not (tmp_path / "x.gpkg").exists()
+def test_bad_executor_rejected_before_work(tmp_path, dsm_path, stations_csv):
+    with pytest.raises(ParameterError, match="executor must be"):
+        run(dsm_path, stations_csv, tmp_path / "x.gpkg", executor=2)
+    with pytest.raises(ParameterError, match="processes"):
+        run(dsm_path, stations_csv, tmp_path / "x.gpkg", executor="processes:0")
+    assert not (tmp_path / "x.gpkg").exists() and not work_dir_for(tmp_path / "x.gpkg").exists()
 
 
 def test_worker_killed_mid_run(tmp_path, dsm_path, stations_csv, clean, client):
@@ -103,7 +102,7 @@ def test_worker_killed_mid_run(tmp_path, dsm_path, stations_csv, clean, client):
     marker = tmp_path / "killed"
     client.register_plugin(plugin_cls(str(marker)), name=KillFirstTask.name)
     try:
-        s = run(dsm_path, stations_csv, tmp_path / "k.gpkg", client=client)
+        s = run(dsm_path, stations_csv, tmp_path / "k.gpkg", executor=client)
     finally:
         client.unregister_worker_plugin(KillFirstTask.name)
     assert marker.exists()  # a worker really died
@@ -122,7 +121,7 @@ def slow(self, *a, **k):  # a slow client, so the kill lands mid-run
 C.Checkpoint.record = slow
 from gisvis.batch.horizons import horizon_batch
 dsm, st, out, mode, arg = sys.argv[1:6]
-kw = {"scheduler": arg} if mode == "scheduler" else {"workers": int(arg)}
+kw = {"executor": arg if mode == "scheduler" else f"processes:{arg}"}
 horizon_batch(dsm, st, out, crs="EPSG:28992", max_distance_m=%r, chunk_size=3,
               progress=False, **kw)
 """ % MAXD
@@ -163,14 +162,14 @@ def test_client_killed_mid_run_then_rerun(tmp_path, dsm_path, stations_csv, clea
     out = tmp_path / "c.gpkg"
     n_done = _kill_mid_run(dsm_path, stations_csv, out, "scheduler", cluster.scheduler_address,
                            group=False)
-    s = run(dsm_path, stations_csv, out, client=client)
+    s = run(dsm_path, stations_csv, out, executor=client)
     assert s.resumed_items == n_done and s.n_computed == 48 - n_done  # finished work kept
     assert_same(by_id(out), clean)
     assert not work_dir_for(out).exists()
 
 
 def test_machine_killed_mid_run_then_rerun(tmp_path, dsm_path, stations_csv, clean):
-    """workers=2 (a LocalCluster inside the killed process group), resumed in-process."""
+    """processes:2 (a LocalCluster inside the killed process group), resumed in-process."""
     out = tmp_path / "m.gpkg"
     n_done = _kill_mid_run(dsm_path, stations_csv, out, "workers", 2, group=True)
     s = run(dsm_path, stations_csv, out)  # resumed in-process: same checkpoint
@@ -212,7 +211,7 @@ def test_partial_part_file_recomputed(tmp_path, dsm_path, stations_csv, clean, c
     n_bad = len(man["chunks"]["00001"])
     n_done = sum(len(v) for v in man["chunks"].values())
     # resumed on the cluster: the damaged part is detected by its hash and recomputed
-    s = run(dsm_path, stations_csv, out, client=client)
+    s = run(dsm_path, stations_csv, out, executor=client)
     assert s.recomputed_partitions == 1
     assert s.n_computed == 48 - n_done + n_bad
     assert_same(by_id(out), clean)
@@ -226,8 +225,8 @@ def test_changed_parameters_invalidate_checkpoint(tmp_path, dsm_path, stations_c
         run(dsm_path, stations_csv, out)
     monkeypatch.undo()
     with pytest.raises(CheckpointError, match="other parameters"):
-        run(dsm_path, stations_csv, out, client=client, max_distance_m=MAXD + 5)
-    s = run(dsm_path, stations_csv, out, client=client, max_distance_m=MAXD + 5, resume=False)
+        run(dsm_path, stations_csv, out, executor=client, max_distance_m=MAXD + 5)
+    s = run(dsm_path, stations_csv, out, executor=client, max_distance_m=MAXD + 5, resume=False)
     assert s.resumed_partitions == 0
     assert {m.params["max_distance_m"] for m in by_id(out).values()} == {MAXD + 5}
 
@@ -263,8 +262,8 @@ def test_big_dsm_windowed_reads(tmp_path, client, monkeypatch):
     monkeypatch.undo()
     # Warm the workers first: the per-task peak (VmHWM, reset at each task start) then
     # measures this DSM's windows, not numba's one-off compilation.
-    run(p, st, tmp_path / "warm.gpkg", max_distance_m=50.0, chunk_size=2, client=client)
-    s = run(p, st, tmp_path / "d.gpkg", max_distance_m=50.0, chunk_size=2, client=client)
+    run(p, st, tmp_path / "warm.gpkg", max_distance_m=50.0, chunk_size=2, executor=client)
+    s = run(p, st, tmp_path / "d.gpkg", max_distance_m=50.0, chunk_size=2, executor=client)
     assert 0 < s.max_window_cells <= limit
     assert max(s.worker_peak_rss_mb.values()) < 1024  # the issue's per-worker bound
     assert_same(by_id(tmp_path / "d.gpkg"), ref)
@@ -285,12 +284,14 @@ def test_auto_tiling_same_result_fewer_reads(tmp_path, dsm_path, stations_csv, c
         cells.append(a.size)
         return a, g
     monkeypatch.setattr(rio, "read_raster", counting)
-    s = run_horizon_batch(dsm_path, stations_csv, tmp_path / "auto.gpkg", crs=RD,
-                          max_distance_m=MAXD, progress=False)
+    s = horizon_batch(dsm_path, stations_csv, tmp_path / "auto.gpkg", crs=RD,
+                      max_distance_m=MAXD, progress=False)
     auto_cells = sum(cells)
     cells.clear()
-    legacy = run_horizon_batch(dsm_path, stations_csv, tmp_path / "legacy.gpkg", crs=RD,
-                               max_distance_m=MAXD, progress=False, chunk_size=256)
+    # the former horizon_batch default: 2 x max-distance blocks of at most 256 stations
+    legacy = horizon_batch(dsm_path, stations_csv, tmp_path / "legacy.gpkg", crs=RD,
+                           max_distance_m=MAXD, progress=False, block_size_m=2 * MAXD,
+                           chunk_size=256)
     assert_same(by_id(tmp_path / "auto.gpkg"), clean)
     assert_same(by_id(tmp_path / "legacy.gpkg"), clean)
     assert s.n_partitions <= legacy.n_partitions and auto_cells <= sum(cells)

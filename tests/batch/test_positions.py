@@ -1,4 +1,4 @@
-"""``run_position_batch``: identical to per-session run_position on every executor; crash-safe.
+"""``position_batch``: identical to per-session run_position on every executor; crash-safe.
 
 Truth: :func:`gisvis.pipelines.position.run_position` run on each session by itself
 (its numbers are tested against the simulator's truth in tests/gnss/); the
@@ -24,7 +24,7 @@ from gisvis.errors import (CheckpointError, InputNotFoundError, OutputExistsErro
                            ParameterError)
 from gisvis.pipelines.position import run_position
 from gisvis.batch.checkpoint import read_state
-from gisvis.batch.positions import read_sessions, run_position_batch, work_dir_for
+from gisvis.batch.positions import read_sessions, position_batch, work_dir_for
 
 from scale_synth import SESSIONS, KillFirstTask
 
@@ -86,7 +86,7 @@ def assert_matches_reference(out_dir, reference):
 
 def run(sessions, out, dsm, **kw):
     kw.setdefault("progress", False)
-    return run_position_batch(sessions, out, dsm=dsm, **kw)
+    return position_batch(sessions, out, dsm=dsm, **kw)
 
 
 def test_read_sessions_folder_and_csv(tmp_path, sessions_dir, reference):
@@ -118,11 +118,11 @@ def test_in_process_equals_per_session_runs(tmp_path, sessions_dir, dsm, referen
 
 def test_dask_client_and_scheduler_equal_per_session_runs(tmp_path, sessions_dir, dsm, reference,
                                                           client, cluster):
-    s, table = run(sessions_dir, tmp_path / "c", dsm, client=client)
+    s, table = run(sessions_dir, tmp_path / "c", dsm, executor=client)
     assert set(table["status"]) == {"done"} and s.n_workers == 2
     assert os.getpid() not in s.worker_peak_rss_mb  # the workers ran the sessions
     assert_matches_reference(tmp_path / "c", reference)
-    s, _ = run(sessions_dir, tmp_path / "a", dsm, scheduler=cluster.scheduler_address)
+    s, _ = run(sessions_dir, tmp_path / "a", dsm, executor=cluster.scheduler_address)
     assert s.executor == cluster.scheduler_address
     assert_matches_reference(tmp_path / "a", reference)
 
@@ -134,7 +134,7 @@ def test_worker_killed_mid_run(tmp_path, sessions_dir, dsm, reference, client):
     plugin = type("KillFirst", (KillFirstTask, WorkerPlugin), {})(str(marker))
     client.register_plugin(plugin, name=KillFirstTask.name)
     try:
-        s, table = run(sessions_dir, tmp_path / "w", dsm, client=client)
+        s, table = run(sessions_dir, tmp_path / "w", dsm, executor=client)
     finally:
         client.unregister_worker_plugin(KillFirstTask.name)
     assert marker.exists()  # a worker really died; dask ran its session elsewhere
@@ -190,8 +190,8 @@ def test_client_killed_by_sigkill_then_rerun(tmp_path, sessions_dir, dsm, refere
         "def slow(self, *a, **k):\n"
         "    orig(self, *a, **k); time.sleep(30)\n"
         "C.Checkpoint.record = slow\n"
-        "from gisvis.batch.positions import run_position_batch\n"
-        "run_position_batch(sys.argv[1], sys.argv[2], dsm=sys.argv[3], progress=False)\n")
+        "from gisvis.batch.positions import position_batch\n"
+        "position_batch(sys.argv[1], sys.argv[2], dsm=sys.argv[3], progress=False)\n")
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     p = subprocess.Popen([sys.executable, "-c", script, str(sessions_dir), str(out), str(dsm)],
                          env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
@@ -281,8 +281,8 @@ def test_existing_outputs_and_bad_arguments(tmp_path, sessions_dir, dsm):
     with pytest.raises(OutputExistsError, match="overwrite"):
         run(sessions_dir, out, dsm)
     assert sorted(p.name for p in out.iterdir()) == [f"{SESSIONS[1]}.json"]  # no work done
-    with pytest.raises(ParameterError, match="at most one"):
-        run(sessions_dir, out, dsm, workers=2, scheduler="tcp://127.0.0.1:1")
+    with pytest.raises(ParameterError, match="executor must be"):
+        run(sessions_dir, out, dsm, executor="127.0.0.1:8786")  # an address needs tcp://
     with pytest.raises(ParameterError, match="truth"):
         run(sessions_dir, out, dsm, truth=(1, 2))
     with pytest.raises(ParameterError, match="unknown"):
@@ -292,3 +292,58 @@ def test_existing_outputs_and_bad_arguments(tmp_path, sessions_dir, dsm):
     with pytest.raises(InputNotFoundError, match="no_dsm.tif"):  # shared input: before any work
         run(sessions_dir, tmp_path / "n", tmp_path / "no_dsm.tif")
     assert not (tmp_path / "n").exists()
+
+
+# -- moved from tests/pipelines/test_position.py with the in-process position_batch it tested --
+CRS = "EPSG:5186"
+
+
+@pytest.fixture(scope="module")
+def ideal_session(sample_dir, tmp_path_factory):
+    """A 6 s zero-noise, LOS-only simulated session at OF1 (the open field)."""
+    from gisvis.simulate import simulate_session, write_session
+
+    s = simulate_session(sample_dir / "campus_dsm.tif", (358770.0, 177665.0), phone="ideal",
+                         reflections=False, duration_s=6, seed=3)
+    d = tmp_path_factory.mktemp("sessions") / "of1"
+    return s, write_session(s, d)
+
+
+def test_batch_is_resumable(ideal_session, tmp_path, monkeypatch):
+    """A rerun of an interrupted batch skips the finished session, recomputes one whose
+    summary is gone, and a failing session is reported (or raised)."""
+    s, p = ideal_session
+    sessions = p["log"].parent.parent
+    out = tmp_path / "out"
+
+    def batch(src, dst, **kw):
+        return position_batch(src, dst, output_crs=CRS, progress=False, **kw).table
+
+    def interrupted_run():  # killed while merging the summary: the checkpoint stays
+        with monkeypatch.context() as m:
+            m.setattr(SP, "_write_summary", lambda *a, **k: (_ for _ in ()).throw(
+                KeyboardInterrupt("killed")))
+            with pytest.raises(KeyboardInterrupt):
+                batch(sessions, out, overwrite=True)
+        assert work_dir_for(out).exists()
+
+    a = batch(sessions, out)
+    assert list(a["status"]) == ["done"], a["error"].tolist()
+    js = json.loads((out / "of1.json").read_text())
+    assert js["truth"]["x_m"] == pytest.approx(s.truth["x_m"].mean())  # from the session's truth.csv
+    assert js["crs"] == CRS
+    assert js["solutions"]["wls_all"]["dd_m"] < 0.01
+    interrupted_run()
+    b = batch(sessions, out)
+    assert list(b["status"]) == ["resumed"]                # finished: not run again
+    interrupted_run()
+    (out / "of1.json").unlink()                            # an interrupted session: no summary
+    c = batch(sessions, out)
+    assert list(c["status"]) == ["done"]
+    bad = pd.DataFrame({"session_id": ["x"], "log": [str(tmp_path / "missing.txt")],
+                        "nav": [str(p["nav"])]})
+    bad.to_csv(tmp_path / "s.csv", index=False)
+    f = batch(tmp_path / "s.csv", tmp_path / "bad")
+    assert list(f["status"]) == ["failed"] and "no such file" in f["error"].iloc[0]
+    with pytest.raises(Exception, match="no such file"):
+        batch(tmp_path / "s.csv", tmp_path / "bad", errors="raise")

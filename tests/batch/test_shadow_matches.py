@@ -1,4 +1,4 @@
-"""``run_shadow_batch``: identical to the single-session ``gisvis shadow-match`` on every executor.
+"""``shadow_batch``: identical to the single-session ``gisvis shadow-match`` on every executor.
 
 Truth: the ``gisvis shadow-match LOG`` command run on each session by itself
 (its scores are tested against a brute-force reference in tests/test_shadow.py);
@@ -18,14 +18,14 @@ import gisvis.batch.shadow_matches as SS
 from gisvis.cli.main import cli
 from gisvis.errors import CheckpointError, ParameterError
 from gisvis.io.raster import read_raster
-from gisvis.batch.shadow_matches import run_shadow_batch, work_dir_for
+from gisvis.batch.shadow_matches import shadow_batch, work_dir_for
 
 from scale_synth import SESSIONS
 
 pytest.importorskip("distributed")
 
 FAST = {"half_width_m": 8.0, "spacing_m": 2.0}   # 9 x 9 nodes: quick, still discriminating
-FAST_CLI = ["--half-width", "8", "--spacing", "2"]
+FAST_CLI = ["--half-width-m", "8", "--spacing-m", "2"]
 
 
 @pytest.fixture(scope="module")
@@ -71,7 +71,7 @@ def assert_matches_reference(out_dir, reference):
 
 def run(sessions, out, dsm, **kw):
     kw.setdefault("progress", False)
-    return run_shadow_batch(sessions, out, dsm=dsm, **{**FAST, **kw})
+    return shadow_batch(sessions, out, dsm=dsm, **{**FAST, **kw})
 
 
 def test_three_executors_equal_single_session_command(tmp_path, sessions_dir, dsm, reference,
@@ -79,10 +79,10 @@ def test_three_executors_equal_single_session_command(tmp_path, sessions_dir, ds
     s, table = run(sessions_dir, tmp_path / "inproc", dsm)
     assert list(table["status"]) == ["done", "done"] and s.n_computed == 2
     assert_matches_reference(tmp_path / "inproc", reference)
-    s, _ = run(sessions_dir, tmp_path / "client", dsm, client=client)
+    s, _ = run(sessions_dir, tmp_path / "client", dsm, executor=client)
     assert s.n_workers == 2
     assert_matches_reference(tmp_path / "client", reference)
-    run(sessions_dir, tmp_path / "addr", dsm, scheduler=cluster.scheduler_address)
+    run(sessions_dir, tmp_path / "addr", dsm, executor=cluster.scheduler_address)
     assert_matches_reference(tmp_path / "addr", reference)
 
 
@@ -115,7 +115,7 @@ def test_crash_then_rerun_and_changed_parameters(tmp_path, sessions_dir, dsm, re
 
 def test_bad_arguments(tmp_path, sessions_dir, dsm):
     with pytest.raises(ParameterError, match="no DSM"):
-        run_shadow_batch(sessions_dir, tmp_path / "x", progress=False)
+        shadow_batch(sessions_dir, tmp_path / "x", progress=False)
     with pytest.raises(ParameterError, match="hgrid"):
         run(sessions_dir, tmp_path / "x", dsm, hgrid=1)
     with pytest.raises(ParameterError, match="unknown"):

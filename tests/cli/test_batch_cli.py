@@ -91,8 +91,9 @@ def test_position_batch_on_scheduler_then_rerun_refused(tmp_path, sample_dir, se
     (folder / SESSION).symlink_to(d, target_is_directory=True)
     out = tmp_path / "out"
     args = ["position", "batch", str(folder), "--dsm", str(dsm), "-o", str(out)]
-    res = CliRunner().invoke(cli, [*args, "--scheduler", cluster.scheduler_address])
+    res = CliRunner().invoke(cli, [*args, "--executor", cluster.scheduler_address])
     assert res.exit_code == 0, res.output
+    assert "deprecated" not in res.output
     assert "dask dashboard: http" in res.output and "1 sessions in 1 partitions" in res.output
     assert _numbers(out / f"{SESSION}.json") == reference
     # the batch is complete: a rerun without --overwrite would replace its outputs
@@ -115,7 +116,7 @@ def test_position_single_session_still_a_command(tmp_path, session):
 
 def test_shadow_match_batch_equals_single_command(tmp_path, session, cluster):
     d, dsm, _ = session
-    fast = ["--half-width", "8", "--spacing", "2"]
+    fast = ["--half-width-m", "8", "--spacing-m", "2"]
     one = tmp_path / "one.tif"
     res = CliRunner().invoke(cli, ["shadow-match", str(d / "gnss_log.txt.gz"), "--nav",
                                    str(d / "nav.rnx.gz"), "--dsm", str(dsm), "-o", str(one), *fast])
@@ -125,7 +126,7 @@ def test_shadow_match_batch_equals_single_command(tmp_path, session, cluster):
                   "nav": [d / "nav.rnx.gz"]}).to_csv(csv, index=False)
     out = tmp_path / "out"
     res = CliRunner().invoke(cli, ["shadow-match", "batch", str(csv), "--dsm", str(dsm), "-o", str(out),
-                                   "--scheduler", cluster.scheduler_address, *fast])
+                                   "--executor", cluster.scheduler_address, *fast])
     assert res.exit_code == 0, res.output
     a, ga = read_raster(one)
     b, gb = read_raster(out / f"{SESSION}.tif")
@@ -146,18 +147,55 @@ def test_dem_build_streamed_equals_in_memory_build(tmp_path, sample_dir, cluster
     ref = tmp_path / "ref.tif"
     assert CliRunner().invoke(cli, ["dem", "build", str(laz), "-o", str(ref), "--quiet"]).exit_code == 0
     a, ga = read_raster(ref)
-    for extra in ([], ["--scheduler", cluster.scheduler_address]):
+    for extra in ([], ["--executor", cluster.scheduler_address]):
         out = tmp_path / f"s{len(extra)}.tif"
         res = CliRunner().invoke(cli, ["dem", "build", str(laz), "-o", str(out), "--streamed",
-                                       "--tile-size", "50", "--buffer", "10", *extra])
+                                       "--tile-size-m", "50", "--buffer-m", "10", *extra])
         assert res.exit_code == 0, res.output
         assert "36 partitions" in res.output and ("dask dashboard" in res.output) == bool(extra)
         b, gb = read_raster(out)
         assert ga == gb and np.array_equal(a, b, equal_nan=True)
     line = _one_error_line(CliRunner().invoke(cli, ["dem", "build", str(laz), "-o",
-                                                    str(tmp_path / "x.tif"), "--buffer", "5"]))
-    assert "--buffer needs --streamed" in line
+                                                    str(tmp_path / "x.tif"), "--buffer-m", "5"]))
+    assert "--buffer-m needs --streamed" in line
     line = _one_error_line(CliRunner().invoke(cli, ["dem", "build", str(laz), "-o",
                                                     str(tmp_path / "x.tif"), "--streamed",
                                                     "--workers", "1", "--scheduler", "tcp://h:1"]))
     assert "at most one" in line and not (tmp_path / "x.tif").exists()
+
+
+def test_deprecated_executor_flags_warn_and_still_work(tmp_path, sample_dir):
+    """--workers N is --executor processes:N (and --scheduler ADDR is --executor ADDR, see
+    tests/batch/test_cli_distributed.py): one deprecation line on stderr, same result."""
+    laz = sample_dir / "campus.laz"
+    common = ["dem", "build", str(laz), "--streamed", "--tile-size-m", "100", "--quiet"]
+    new = CliRunner().invoke(cli, [*common, "-o", str(tmp_path / "new.tif"),
+                                   "--executor", "processes:1"])
+    assert new.exit_code == 0, new.output
+    assert "is deprecated; use --executor" not in new.stderr
+    old = CliRunner().invoke(cli, [*common, "-o", str(tmp_path / "old.tif"), "--workers", "1"])
+    assert old.exit_code == 0, old.output
+    assert "--workers is deprecated; use --executor processes:N" in old.stderr
+    a, ga = read_raster(tmp_path / "new.tif")
+    b, gb = read_raster(tmp_path / "old.tif")
+    assert ga == gb and np.array_equal(a, b, equal_nan=True)
+    # without --streamed, --workers is build_dem's own process count: no warning
+    res = CliRunner().invoke(cli, ["dem", "build", str(laz), "-o", str(tmp_path / "w.tif"),
+                                   "--workers", "1", "--quiet"])
+    assert res.exit_code == 0 and "is deprecated; use --executor" not in res.output
+    line = _one_error_line(CliRunner().invoke(cli, ["dem", "build", str(laz), "-o",
+                                                    str(tmp_path / "x.tif"), "--executor",
+                                                    "processes:1"]))
+    assert "--executor needs --streamed" in line
+
+
+def test_executor_flag_in_every_batch_help():
+    for cmd in (["horizon", "batch"], ["position", "batch"], ["shadow-match", "batch"],
+                ["dem", "build"]):
+        res = CliRunner().invoke(cli, [*cmd, "--help"])
+        assert res.exit_code == 0, res.output
+        assert "--executor" in res.output and "in-process (default), processes:N, or" in \
+            " ".join(res.output.split())
+        assert "--scheduler" not in res.output  # the old spellings are hidden
+        if cmd[0] != "dem":
+            assert "--workers" not in res.output

@@ -171,7 +171,7 @@ def test_bad_input_raises_and_leaves_nothing(tmp_path, rng, case):
 def test_failure_during_tiled_write_leaves_nothing(las_file, tmp_path, monkeypatch):
     from gisvis.dem import build as B
     calls = {"n": 0}
-    real = B._TileEngine.run
+    real = B.TileEngine.run
 
     def flaky(self, window, points_in):
         calls["n"] += 1
@@ -179,7 +179,7 @@ def test_failure_during_tiled_write_leaves_nothing(las_file, tmp_path, monkeypat
             raise OSError("disk full (simulated)")
         return real(self, window, points_in)
 
-    monkeypatch.setattr(B._TileEngine, "run", flaky)
+    monkeypatch.setattr(B.TileEngine, "run", flaky)
     with pytest.raises(OSError):
         build_dem(las_file, tmp_path / "dsm.tif", tile_size_m=10, quiet=True, workers=1)
     _no_partial(tmp_path, {"cloud.las"})
@@ -191,7 +191,7 @@ def test_failure_in_worker_process_is_reraised(rng, monkeypatch):
     def broken(self, window, points_in):
         raise DegenerateGeometryError("simulated worker failure")
 
-    monkeypatch.setattr(B._TileEngine, "run", broken)  # forked workers inherit it
+    monkeypatch.setattr(B.TileEngine, "run", broken)  # forked workers inherit it
     x, y, z = rng.random(1000), rng.random(1000), rng.random(1000)
     with pytest.raises(DegenerateGeometryError, match="simulated"):
         points_to_dem((x, y, z), workers=2)

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from gisvis.dem import points_to_dem
-from gisvis.dem.build import _Extent, _TileEngine, _tiles, _hull_vertices, _in_hull
+from gisvis.dem.build import CloudExtent, TileEngine, _tiles, _hull_vertices, _in_hull
 
 from dem_reference import X0, Y0
 
@@ -65,7 +65,7 @@ def test_small_buffer_is_grown_until_verified(rng):
     keep = ~((x - X0 > 15) & (x - X0 < 25))  # 10 m gap: long triangles across it
     x, y, z = x[keep], y[keep], z[keep]
     full, grid = points_to_dem((x, y, z), workers=1)
-    eng = _TileEngine(grid, None, _Extent.of(x, y), buffer_m=0.1)
+    eng = TileEngine(grid, None, CloudExtent.of(x, y), buffer_m=0.1)
     out = np.full(grid.shape, np.nan)
 
     def points_in(b):

@@ -7,7 +7,7 @@
 * GSDC 2023 Pixel 7 Pro (real phone, surveyed truth) with Google's satellite
   states: horizontal errors within the range of Google's own WLS;
 * bad input: no truth, station outside the DSM, < 4 satellites, one epoch,
-  existing output; batch resumption.
+  existing output.  (Batches of sessions: tests/batch/test_positions.py.)
 """
 
 import json
@@ -19,7 +19,7 @@ import pytest
 from pyproj import Transformer
 
 from gisvis.errors import CoverageError, InsufficientSatellitesError, OutputExistsError, ParameterError
-from gisvis.pipelines.position import position_batch, run_position, run_position_table
+from gisvis.pipelines.position import run_position, run_position_table
 
 CRS = "EPSG:5186"
 
@@ -179,29 +179,6 @@ def test_bad_options_and_existing_output(low_rise):
         run_position_table(r.obs, initial="wls", output=out)
     with pytest.raises(ParameterError, match=".gpkg"):
         run_position_table(r.obs, initial="wls", output=out.with_suffix(".shp"))
-
-
-def test_batch_is_resumable(ideal_session, tmp_path):
-    s, p = ideal_session
-    sessions = p["log"].parent.parent
-    out = tmp_path / "out"
-    a = position_batch(sessions, out, crs=CRS)
-    assert list(a["status"]) == ["done"], a["error"].tolist()
-    js = json.loads((out / "of1.json").read_text())
-    assert js["truth"]["x_m"] == pytest.approx(s.truth["x_m"].mean())     # from the session's truth.csv
-    assert js["crs"] == CRS
-    assert js["solutions"]["wls_all"]["dd_m"] < 0.01
-    b = position_batch(sessions, out)
-    assert list(b["status"]) == ["skipped"]
-    (out / "of1.json").unlink()                            # an interrupted session: no summary
-    c = position_batch(sessions, out)
-    assert list(c["status"]) == ["done"]
-    bad = pd.DataFrame({"session_id": ["x"], "log": [str(tmp_path / "missing.txt")], "nav": [str(p["nav"])]})
-    bad.to_csv(tmp_path / "s.csv", index=False)
-    f = position_batch(tmp_path / "s.csv", out)
-    assert list(f["status"]) == ["failed"] and "no such file" in f["error"].iloc[0]
-    with pytest.raises(Exception, match="no such file"):
-        position_batch(tmp_path / "s.csv", out, errors="raise")
 
 
 # --------------------------------------------------------------------------- GSDC 2023 (real phone)
