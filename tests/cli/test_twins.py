@@ -119,7 +119,7 @@ COMMANDS = dict(_commands())
 def _cli_notes(func) -> dict:
     """Parameter -> its ``CLI:`` note, from the numpydoc Parameters section of ``func``."""
     doc = inspect.getdoc(func) or ""
-    m = re.search(r"^Parameters\n-+\n(.*?)(?=^\S[^\n]*\n-+\n|\Z)", doc, re.S | re.M)
+    m = re.search(r"^Parameters\n-+\n(.*?)(?=^\S[^\n]*\n-+\n|\Z)", doc, re.DOTALL | re.MULTILINE)
     notes, names = {}, []
     for line in (m.group(1) if m else "").splitlines():
         if line and not line[0].isspace():  # "a, b : type"
