@@ -10,7 +10,8 @@ modules or packages import each other both ways.  Here, from the source itself:
   thing belongs to the top-level package of gisvis that holds it (``gisvis.gnss`` for
   ``gisvis.gnss.readers._text``); the private modules of the root (``gisvis._validate``,
   ``gisvis._lazy``) belong to the whole package.  Attribute access through an imported
-  module (``sweep._fill``) counts too, and so do the notebooks, which use public names only.
+  module (``sweep._fill``) counts too, and so do the notebooks and the benchmarks, which
+  use public names only (two benchmarks time a private kernel on purpose, listed here).
 * **No import cycle between modules**, counting the imports inside functions.  The
   ``acyclic_siblings`` contract forbids these too, but reports packages; this test names
   the modules and the imports that close each cycle.
@@ -172,6 +173,27 @@ def test_notebooks_use_public_names_only():
                                             f"{nb_path.name} cell {i}")
     offenders = sorted(set(offenders))
     assert not offenders, "private names in notebooks:\n" + "\n".join(offenders)
+
+
+#: Benchmarks that time a private kernel or compare with the private brute-force reference
+#: on purpose (README, "Pipeline and modules"); every other private name is an offender.
+KERNEL_BENCHMARKS = {
+    "bench_wls.py": {"gisvis.gnss._wls_kernels"},
+    "bench_horizon.py": {"gisvis.horizon._reference"},
+}
+
+
+def test_benchmarks_use_public_names_only():
+    offenders = []
+    for path in sorted((ROOT / "benchmarks").glob("*.py")):
+        allowed = KERNEL_BENCHMARKS.get(path.name, set())
+        tree = _parse(path)
+        for line in _private_crossings("benchmark", tree, False, f"benchmarks/{path.name}"):
+            target = line.split(" ")[2]
+            if target not in allowed:
+                offenders.append(line)
+    offenders = sorted(set(offenders))
+    assert not offenders, "private names in benchmarks:\n" + "\n".join(offenders)
 
 
 def import_graph() -> dict[str, set[str]]:
