@@ -40,7 +40,8 @@ __all__ = [
     "grid_to_true_az",
 ]
 
-#: WGS 84 semi-major axis (m) and first eccentricity squared.
+#: WGS 84 semi-major axis (m) and first eccentricity squared (the compiled WLS kernel's
+#: inline latitude uses them; pyproj carries its own).
 WGS84_A_M = 6378137.0
 WGS84_E2 = 6.69437999014e-3
 

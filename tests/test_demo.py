@@ -244,3 +244,20 @@ def test_styles_match_the_position_layers(demo_dir):
             assert values <= cats, (table, values - cats)
     assert (demo_dir / SESSION_ENVIRONMENTS[0] / "shadow_score.qml").is_file() or \
         not (demo_dir / SESSION_ENVIRONMENTS[0] / "shadow_score.tif").is_file()
+
+
+def test_skymask_geojson_is_named_and_holds_the_stations(demo_dir):
+    """The README's promise: footprint, glyph and station features, the collection named
+    ``skymasks`` (it carried the temporary file's name), the stations of the GeoPackage."""
+    import pyogrio
+
+    fc = json.loads((demo_dir / "skymasks.geojson").read_text())
+    assert fc["name"] == "skymasks" and "partial" not in (demo_dir / "skymasks.geojson").read_text()
+    layers = pd.Series([f["properties"]["layer"] for f in fc["features"]])
+    gpkg_ids = pyogrio.read_dataframe(demo_dir / "skymasks.gpkg", layer="station",
+                                      read_geometry=False)["station_id"].tolist()
+    assert set(layers) == {"skymask_footprint", "skymask_glyph", "station"}
+    assert [f["properties"]["station_id"] for f in fc["features"]
+            if f["properties"]["layer"] == "station"] == gpkg_ids
+    assert (layers == "skymask_footprint").sum() == len(gpkg_ids)
+    assert (demo_dir / "skymasks.qml").is_file()  # style_outputs still styles it

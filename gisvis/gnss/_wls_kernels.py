@@ -13,12 +13,12 @@ import math
 import numpy as np
 from numba import njit, prange
 
+from gisvis.geo import WGS84_A_M as _WGS84_A
+from gisvis.geo import WGS84_E2 as _WGS84_E2
 from gisvis.gnss.constants import C_MPS, OMEGA_E
 
-# WGS 84, for the Bowring latitude the compiled epoch loop needs inline; everywhere
-# else the one ECEF -> geodetic conversion is gisvis.geo.ecef_to_geodetic.
-_WGS84_A = 6378137.0
-_WGS84_E2 = 6.69437999014e-3
+# _geodetic_lat_lon: the compiled epoch loop needs the geodetic latitude inline (Bowring);
+# everywhere else the one ECEF -> geodetic conversion is gisvis.geo.ecef_to_geodetic.
 
 #: Status codes per epoch.
 OK, INSUFFICIENT, NOT_CONVERGED, SINGULAR = 0, 1, 2, 3
