@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
+from gisvis._validate import one_of
 from gisvis.errors import ParameterError
 from gisvis.sample import (CAMPUS_CRS, CAMPUS_ORIGIN, CLASS_GROUND, DENSITY_PER_M2, LAS_SCALE_M, NOISE_M, SEED, FILE_NAMES,
                            check_bbox, campus_point_cloud, campus_stations, campus_surface)
@@ -111,8 +112,7 @@ def make_sample_scene(out_dir, *, density_per_m2: float = DENSITY_PER_M2, seed: 
     """
     from gisvis.provenance import check_output
 
-    if dsm_source not in ("pointcloud", "analytic"):
-        raise ParameterError(f"dsm_source must be 'pointcloud' or 'analytic', got {dsm_source!r}")
+    one_of("dsm_source", dsm_source, ("pointcloud", "analytic"))
     out_dir = Path(out_dir)
     if not out_dir.is_dir():
         raise ParameterError(f"output folder {out_dir} does not exist")

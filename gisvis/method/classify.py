@@ -60,7 +60,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from gisvis._validate import in_range, positive_int
+from gisvis._validate import in_range, one_of, positive_int
 from gisvis.errors import ParameterError
 from gisvis.gnss import wls as _wls
 from gisvis.gnss.signals import sv_sort_key
@@ -126,14 +126,12 @@ def prc_series(obs: pd.DataFrame, *, method: str = "geometry", drift: str = "med
         prc_mps, cn0_dbhz, el_deg`` (the last two NaN when absent).
     """
     _wls.require_columns(obs, ["gps_time_ns", "sv", "prr_mps"], "prc_series")
-    if method not in ("geometry", "delta_pr"):
-        raise ParameterError(f"method must be 'geometry' or 'delta_pr', got {method!r}")
+    one_of("method", method, ("geometry", "delta_pr"))
     if drift not in ("median", "velocity", "none"):
         raise ParameterError(f"drift must be 'median', 'velocity' or 'none', got {drift!r}")
     if drift == "velocity" and method != "geometry":
         raise ParameterError("drift='velocity' needs method='geometry' (satellite states)")
-    if signals not in ("primary", "all"):
-        raise ParameterError(f"signals must be 'primary' or 'all', got {signals!r}")
+    one_of("signals", signals, ("primary", "all"))
     # Only the columns used below (and by solve_wls / solve_velocity) are carried through the
     # selection and the sort: one take of a narrow table instead of copies of the full one.
     obs = obs[[c for c in obs.columns if c in _PRC_COLUMNS]]
@@ -322,8 +320,7 @@ def classify_signals(chars: pd.DataFrame, *, mask_deg: float | None = None, prc_
     with np.errstate(invalid="ignore"):
         ph, ch = p >= prc_avg, c >= cn0_avg
     rules = {"both": (ph & ch, "Prc+C/N0"), "prc": (ph, "Prc"), "cn0": (ch, "C/N0"), "either": (ph | ch, "Prc|C/N0")}
-    if rule not in rules:
-        raise ParameterError(f"rule must be one of {sorted(rules)}, got {rule!r}")
+    one_of("rule", rule, rules)
     hit, label = rules[rule]
     reason = np.where(low, "EA", np.where(~valid, "epochs", np.where(hit, label, "")))
     out["prc_high"] = ph

@@ -38,7 +38,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import pandas as pd
 
-from gisvis._validate import finite
+from gisvis._validate import finite, one_of
 from gisvis.errors import InsufficientSatellitesError, ParameterError
 
 __all__ = ["MethodResult", "run_method", "MODES"]
@@ -195,12 +195,9 @@ def run_method(obs: pd.DataFrame, *, dsm=None, initial_xy=None, skymask=None, in
         raise ParameterError(f"obs must be a pandas DataFrame, got {type(obs).__name__}")
     for name, v in (("mask_deg", mask_deg), ("corr_min", corr_min), ("observer_height_m", observer_height_m)):
         finite(name, v)
-    if selected_clocks not in SELECTED_CLOCKS:
-        raise ParameterError(f"selected_clocks must be 'held-isb' or 'constellation', got {selected_clocks!r}")
-    if mode not in MODES:
-        raise ParameterError(f"mode must be 'ray' or 'sector', got {mode!r}")
-    if obs_north not in ("true", "grid"):
-        raise ParameterError(f"obs_north must be 'true' or 'grid', got {obs_north!r}")
+    one_of("selected_clocks", selected_clocks, SELECTED_CLOCKS)
+    one_of("mode", mode, MODES)
+    one_of("obs_north", obs_north, ("true", "grid"))
     if uncertainty_radius_m is not None:
         finite("uncertainty_radius_m", uncertainty_radius_m, positive=True)
         if dsm is None:

@@ -67,7 +67,7 @@ import warnings
 import numpy as np
 import pandas as pd
 
-from gisvis._validate import finite as _finite
+from gisvis._validate import finite as _finite, one_of
 from gisvis._validate import sat_rows
 from gisvis.errors import GisvisWarning, InsufficientSatellitesError, ParameterError
 from gisvis.method.combine import combine_with_skymask
@@ -152,8 +152,7 @@ def ensure_enough(table: pd.DataFrame, classes: pd.DataFrame, *, min_selected: i
     if single_predicted is not None and not isinstance(single_predicted, pd.DataFrame):
         raise ParameterError("single_predicted must be a predict_from_skymask table (DataFrame)")
     gmax = _finite("max_gdop", max_gdop, positive=True)
-    if clocks not in ("held", "constellation"):
-        raise ParameterError(f"clocks must be 'held' or 'constellation', got {clocks!r}")
+    one_of("clocks", clocks, ("held", "constellation"))
     geo = None if geometry is None else _geometry_arrays(geometry)
     out = table
     attrs = dict(out.attrs)
@@ -212,8 +211,7 @@ def solve_selected(obs: pd.DataFrame, sats, *, fixes_all=None, isb_m=None, weigh
     """
     from gisvis.gnss.wls import estimate_isb, session_mean, solve_wls
 
-    if selected_clocks not in SELECTED_CLOCKS:
-        raise ParameterError(f"selected_clocks must be 'held-isb' or 'constellation', got {selected_clocks!r}")
+    one_of("selected_clocks", selected_clocks, SELECTED_CLOCKS)
     sats = [str(s) for s in sats]
     kw = {}
     if selected_clocks == "held-isb" and clocks != "single":
@@ -269,8 +267,7 @@ def session_gdop(geometry, sats, *, clocks: str = "held") -> float:
         ``median_t sqrt(trace((G^T G)^-1))``; an epoch with fewer satellites
         than unknowns, or a singular geometry, counts as infinite.
     """
-    if clocks not in ("held", "constellation"):
-        raise ParameterError(f"clocks must be 'held' or 'constellation', got {clocks!r}")
+    one_of("clocks", clocks, ("held", "constellation"))
     return _gdop_median(_geometry_arrays(geometry), sats, clocks)
 
 

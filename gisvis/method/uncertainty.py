@@ -52,7 +52,7 @@ from pathlib import Path
 
 import numpy as np
 
-from gisvis._validate import finite as _finite
+from gisvis._validate import finite as _finite, one_of
 from gisvis.errors import CoverageError, ParameterError
 from gisvis.skymask import DEFAULT_GLYPH_SCALE_M, SkyMask
 
@@ -519,8 +519,7 @@ def combine_with_uncertainty(classes, predicted, *, blocked: str = "exclude",
     from gisvis.method.combine import combine_with_skymask
     from gisvis.method.select import _num, ensure_enough
 
-    if blocked not in ("exclude", "candidate"):
-        raise ParameterError(f"blocked must be 'exclude' or 'candidate', got {blocked!r}")
+    one_of("blocked", blocked, ("exclude", "candidate"))
     out = combine_with_skymask(classes, predicted, **kwargs)
     psv = predicted["sv"].astype(str)
     cls = dict(zip(psv, predicted["sky_class"]))

@@ -92,7 +92,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from gisvis._validate import finite
+from gisvis._validate import finite, one_of
 from gisvis.errors import (CoverageError, CRSError, GisvisWarning, InsufficientSatellitesError,
                            ParameterError)
 
@@ -301,8 +301,7 @@ def _usable_rows(obs):
 def _check_selected_clocks(v):
     from gisvis.method.select import SELECTED_CLOCKS
 
-    if v not in SELECTED_CLOCKS:
-        raise ParameterError(f"selected_clocks must be 'held-isb' or 'constellation', got {v!r}")
+    one_of("selected_clocks", v, SELECTED_CLOCKS)
 
 
 def _parse_initial(initial):

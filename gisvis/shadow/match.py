@@ -97,7 +97,7 @@ from pathlib import Path
 import numpy as np
 
 from gisvis.shadow import _kernels as K
-from gisvis._validate import finite as _finite
+from gisvis._validate import finite as _finite, one_of
 from gisvis._validate import sat_rows
 from gisvis.errors import (CoverageError, InsufficientSatellitesError, ParameterError)
 from gisvis.grid import Grid
@@ -685,8 +685,7 @@ def shadow_match(obs, dsm, initial_xy, *, half_width_m: float = 30.0, spacing_m:
     CoverageError
         The grid is outside the DSM, or no candidate node is left.
     """
-    if estimator not in ESTIMATORS:
-        raise ParameterError(f"estimator must be one of {ESTIMATORS}, got {estimator!r}")
+    one_of("estimator", estimator, ESTIMATORS)
     try:
         x0, y0 = (float(v) for v in initial_xy)
     except (TypeError, ValueError):

@@ -43,6 +43,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from gisvis._validate import one_of
 from gisvis.errors import EmptyInputError, InputFormatError, ParameterError
 from gisvis.gnss.readers.text import read_bytes
 from gisvis.gnss.constants import C_MPS
@@ -312,8 +313,7 @@ def read_android(
     ParameterError
         For non-positive thresholds.
     """
-    if on_bad_lines not in ("error", "skip"):
-        raise ParameterError(f"on_bad_lines must be 'error' or 'skip', got {on_bad_lines!r}")
+    one_of("on_bad_lines", on_bad_lines, ("error", "skip"))
     if max_sv_time_sigma_ns <= 0 or max_bias_sigma_ns <= 0 or max_time_offset_ns <= 0:
         raise ParameterError("thresholds must be > 0")
     lo, hi = range_limits_m
