@@ -9,6 +9,8 @@ of mistake gives one kind of message everywhere, always a
 * :func:`in_range` -- a finite number in an interval;
 * :func:`positive_int` -- an integer ``>= 1`` (or ``>= minimum``);
 * :func:`one_of` -- one of a set of choices;
+* :func:`existing_file` -- an input file that exists (an
+  :class:`~gisvis.errors.InputNotFoundError`, which is also a ``FileNotFoundError``);
 * :func:`sat_rows` -- the satellite-direction columns of a measurement table.
 
 A bool is never accepted as a number (``True`` is almost always a slipped argument).
@@ -18,12 +20,14 @@ from __future__ import annotations
 
 import math
 import numbers
+from pathlib import Path
 
 import numpy as np
 
-from gisvis.errors import ParameterError
+from gisvis.errors import InputNotFoundError, ParameterError
 
-__all__ = ["finite", "positive", "in_range", "positive_int", "one_of", "sat_rows"]
+__all__ = ["finite", "positive", "in_range", "positive_int", "one_of", "existing_file",
+           "sat_rows"]
 
 
 def finite(name, v, *, positive=False, nonneg=False) -> float:
@@ -117,6 +121,20 @@ def one_of(name, v, choices):
     if not ok:
         raise ParameterError(f"{name} must be one of {tuple(choices)}, got {v!r}")
     return v
+
+
+def existing_file(path) -> Path:
+    """``Path(path)``, which must be an existing file.
+
+    Raises
+    ------
+    InputNotFoundError
+        ``"{path}: no such file"``.
+    """
+    p = Path(path)
+    if not p.is_file():
+        raise InputNotFoundError(f"{p}: no such file")
+    return p
 
 
 def sat_rows(table, key, name):

@@ -54,7 +54,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from gisvis.errors import (EmptyInputError, EphemerisError, InputFormatError, InputNotFoundError,
+from gisvis._validate import existing_file
+from gisvis.errors import (EmptyInputError, EphemerisError, InputFormatError,
                            InsufficientSatellitesError, ParameterError)
 
 __all__ = [
@@ -199,9 +200,7 @@ def read_measurements(log, *, keep_invalid=False):
         rep = pd.DataFrame({"reason": pd.Series([], dtype=object), "count": pd.Series([], dtype=np.int64),
                             "n_failing": pd.Series([], dtype=np.int64)})
         return log, rep, None, "<DataFrame>", "table"
-    path = Path(log)
-    if not path.is_file():
-        raise InputNotFoundError(f"{path}: no such file")
+    path = existing_file(log)
     if _sniff(path) == "android":
         a = read_android(path, keep_invalid=keep_invalid)
         return a.raw, a.filter_report, a.fix, str(path), "android"
@@ -657,9 +656,7 @@ def read_observables(path):
     """
     from gisvis.gnss.readers.text import is_gzip_file, logical_suffix, read_bytes
 
-    path = Path(path)
-    if not path.is_file():
-        raise InputNotFoundError(f"{path}: no such file")
+    path = existing_file(path)
     ext = logical_suffix(path)
     gz = is_gzip_file(path)
     if ext == ".parquet":

@@ -77,7 +77,7 @@ from pathlib import Path
 
 import numpy as np
 
-from gisvis._validate import one_of, positive
+from gisvis._validate import one_of, positive, existing_file
 from gisvis.errors import (CRSError, DegenerateGeometryError, InputFormatError, OutputExistsError,
                      ParameterError)
 from gisvis.grid import to_crs
@@ -947,9 +947,7 @@ def read_skymasks(path, *, layer_prefix: str = "") -> list:
         Missing, corrupt or foreign file (GeoJSON cannot be read back: it holds
         no per-azimuth data).
     """
-    path = Path(path)
-    if not path.is_file():
-        raise InputFormatError(f"{path}: no such file")
+    path = existing_file(path)
     ext = path.suffix.lower()
     if ext == ".csv":
         return _read_csv(path)

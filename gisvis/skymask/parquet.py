@@ -33,6 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
+from gisvis._validate import existing_file
 from gisvis.errors import EmptyInputError, InputFormatError
 from gisvis.provenance import atomic_output
 
@@ -215,9 +216,7 @@ def read_skymasks_parquet(path) -> list:
 
     from gisvis.skymask import SkyMask
 
-    path = Path(path)
-    if not path.is_file():
-        raise InputFormatError(f"{path}: no such file")
+    path = existing_file(path)
     try:
         gdf = gpd.read_parquet(path, columns=["station_id", "obs_x_m", "obs_y_m", "obs_z_m",
                                               "params_json", "crs_wkt", "geometry",

@@ -98,3 +98,16 @@ def test_public_functions_raise_the_shared_messages():
         station_tiles([0.0], [0.0], 10.0, 0)
     with pytest.raises(ParameterError, match="^res must be a positive number, got nan$"):
         aligned_grid(0, 0, 3, 3, math.nan, "EPSG:28992")
+
+
+def test_existing_file(tmp_path):
+    from gisvis._validate import existing_file
+    from gisvis.errors import InputFormatError, InputNotFoundError
+
+    f = tmp_path / "a.csv"
+    f.write_text("x")
+    assert existing_file(str(f)) == f
+    for p in (tmp_path / "nope.csv", tmp_path):  # missing, or a folder
+        with pytest.raises(InputNotFoundError, match=r": no such file$") as e:
+            existing_file(p)
+        assert isinstance(e.value, (InputFormatError, FileNotFoundError))
