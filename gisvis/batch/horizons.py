@@ -256,19 +256,15 @@ class _DSM:
             self.grid, _ = open_raster_grid(self.path)
             self.array = None
         else:
-            try:
-                array, grid = dsm
-            except (TypeError, ValueError):
-                raise ParameterError("dsm must be a path or an (array, Grid) pair") from None
-            if not isinstance(grid, Grid):
+            from gisvis.io.raster import read_dsm
+
+            if not isinstance(dsm, (tuple, list)):
                 raise ParameterError("dsm must be a path or an (array, Grid) pair")
-            if grid.crs is None:
+            # +-inf kept: the tasks replace them in the windows they use
+            self.array, self.grid = read_dsm(tuple(dsm), finite=False)
+            if self.grid.crs is None:
                 raise CRSError("the DSM grid has no CRS")
             self.path = None
-            self.array = np.asarray(array, dtype=np.float64)
-            if self.array.shape != grid.shape:
-                raise ParameterError(f"DSM array shape {self.array.shape} != grid {grid.shape}")
-            self.grid = grid
 
     def identity(self) -> dict:
         if self.path is not None:

@@ -38,6 +38,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from gisvis._validate import one_of
 from gisvis.errors import (CheckpointError, GisvisWarning, InputFormatError, InputNotFoundError,
                       OutputExistsError, ParameterError)
 
@@ -396,8 +397,7 @@ def run_session_batch(specs, out_dir, *, runner, runner_args, key_obj: dict, sum
     from gisvis.batch.partition import Partition
 
     t_start = time.perf_counter()
-    if errors not in ("continue", "raise"):
-        raise ParameterError(f"errors must be 'continue' or 'raise', got {errors!r}")
+    one_of("errors", errors, ("continue", "raise"))
     check_executor(executor)
     hasher = _Hasher()
     key_j = json.loads(json.dumps(key_obj, default=str))

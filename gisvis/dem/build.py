@@ -46,6 +46,7 @@ from pathlib import Path
 
 import numpy as np
 
+from gisvis._validate import one_of, positive, positive_int
 from gisvis.errors import DegenerateGeometryError, EmptyInputError, ParameterError
 from gisvis.grid import Grid, aligned_grid, to_crs
 from gisvis.dem import _kernels as K
@@ -66,19 +67,11 @@ _NO_OWNER = np.zeros((0, 0), np.int32)
 # --------------------------------------------------------------------------- validation
 
 def _check_params(res_m, method, dedup, max_edge_m, tile_size_m=None):
-    if isinstance(res_m, bool) or not isinstance(res_m, (int, float, np.number)) \
-            or not math.isfinite(res_m) or res_m <= 0:
-        raise ParameterError(f"res_m must be a positive number of metres, got {res_m!r}")
-    if method not in METHODS:
-        raise ParameterError(f"method must be one of {METHODS}, got {method!r}")
-    if dedup not in DEDUP_METHODS:
-        raise ParameterError(f"dedup must be one of {sorted(DEDUP_METHODS)}, got {dedup!r}")
-    if max_edge_m is not None and not (isinstance(max_edge_m, (int, float, np.number))
-                                       and math.isfinite(max_edge_m) and max_edge_m > 0):
-        raise ParameterError(f"max_edge_m must be a positive number of metres, got {max_edge_m!r}")
-    if tile_size_m is not None and not (isinstance(tile_size_m, (int, float, np.number))
-                                        and math.isfinite(tile_size_m) and tile_size_m > 0):
-        raise ParameterError(f"tile_size_m must be a positive number of metres, got {tile_size_m!r}")
+    positive("res_m", res_m)
+    one_of("method", method, METHODS)
+    one_of("dedup", dedup, sorted(DEDUP_METHODS))
+    positive("max_edge_m", max_edge_m, allow_none=True)
+    positive("tile_size_m", tile_size_m, allow_none=True)
 
 
 def _window_frame(grid: Grid, origin) -> tuple[float, float]:
@@ -211,8 +204,7 @@ def _resolve_workers(workers, n_points) -> int:
 
     if workers is None:
         workers = 1
-    if isinstance(workers, bool) or not isinstance(workers, (int, np.integer)) or workers < 1:
-        raise ParameterError(f"workers must be a positive integer or None, got {workers!r}")
+    positive_int("workers", workers)
     if workers > 1 and "fork" not in mp.get_all_start_methods():
         return 1
     return int(workers)
