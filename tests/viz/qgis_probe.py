@@ -39,7 +39,10 @@ def main():
             for t in gpkg_tables(f):
                 layers.append((f, t, QgsVectorLayer(f"{f}|layername={t}", t, "ogr")))
         elif f.endswith(".geojson"):
-            layers.append((f, None, QgsVectorLayer(f, os.path.basename(f), "ogr")))
+            # the polygon sublayer (the collection also holds the station points, which
+            # QGIS offers as a sublayer of their own)
+            layers.append((f, None, QgsVectorLayer(f"{f}|geometrytype=Polygon",
+                                                   os.path.basename(f), "ogr")))
         else:
             layers.append((f, None, QgsRasterLayer(f, os.path.basename(f))))
     extent = QgsRectangle()
