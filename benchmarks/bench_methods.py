@@ -339,6 +339,7 @@ def run_scenario(sid, seeds, dsm, *, truth_xy=None, cross_az_deg=0.0, radius_m=N
 
 def summarise(df, sid):
     out = []
+    d_wls = np.hypot(df["wls_all_dx"].to_numpy(float), df["wls_all_dy"].to_numpy(float))
     for m in METHODS:
         dx, dy = df[f"{m}_dx"].to_numpy(float), df[f"{m}_dy"].to_numpy(float)
         xs = df[f"{m}_xs"].to_numpy(float)
@@ -351,6 +352,8 @@ def summarise(df, sid):
                     "median_2d_m": np.median(d[ok]) if ok.any() else np.nan,
                     "median_2d_all_m": med_all,
                     "p95_2d_m": np.percentile(d[ok], 95) if ok.any() else np.nan,
+                    # sessions where it is closer to the truth than WLS-all (unsolved: not)
+                    "n_beats_wls": int(np.sum(d_all < d_wls)) if m != "wls_all" else -1,
                     "median_xs_m": np.median(np.abs(xs[ok])) if ok.any() else np.nan,
                     "within5_xs_pct": 100 * np.mean(np.abs(np.where(ok, xs, np.inf)) <= 5)
                     if len(d) else np.nan,
@@ -368,14 +371,15 @@ def print_table(tab, initial="fix"):
     print(f"\n## Accuracy (session positions; initial position: {what}; cross-street: N-S on the "
           "campus, across the street axis in Delft)\n")
     print("(solved = sessions with a position; the second median and the <= 5 m share count an "
-          "unsolved session as a failure)\n")
+          "unsolved session as a failure; beats wls_all = sessions closer to the truth than WLS-all)\n")
     print("| scenario | method | solved | median 2D (m) | median 2D, unsolved = fail (m) | p95 2D (m) "
-          "| median cross-street (m) | cross-street <= 5 m | LOS/NLOS accuracy |")
-    print("|---|---|---:|---:|---:|---:|---:|---:|---:|")
+          "| beats wls_all | median cross-street (m) | cross-street <= 5 m | LOS/NLOS accuracy |")
+    print("|---|---|---:|---:|---:|---:|---:|---:|---:|---:|")
     for r in tab.itertuples():
         med_all = "fail" if r.median_2d_all_m == np.inf else f"{r.median_2d_all_m:.2f}"
+        beats = "-" if r.n_beats_wls < 0 else f"{r.n_beats_wls}/{r.n_sessions}"
         print(f"| {r.scenario} | {r.method} | {r.n}/{r.n_sessions} | {r.median_2d_m:.2f} | {med_all} | "
-              f"{r.p95_2d_m:.2f} | {r.median_xs_m:.2f} | {_pct(r.within5_xs_pct)} | "
+              f"{r.p95_2d_m:.2f} | {beats} | {r.median_xs_m:.2f} | {_pct(r.within5_xs_pct)} | "
               f"{_pct(r.los_acc_pct)} |")
 
 
