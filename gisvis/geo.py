@@ -12,7 +12,8 @@ method, the simulator and the map layers call these functions.
   in the CRS's own geodetic datum.  The grid azimuth of true north is ``-gamma``, so a
   true azimuth ``T`` is the grid azimuth ``T - gamma`` (:func:`true_to_grid_az`) and a
   grid azimuth ``G`` the true azimuth ``G + gamma`` (:func:`grid_to_true_az`).  In RD
-  New at Delft ``gamma`` is about -0.82 deg; it changes by ~1e-5 deg over 100 m.
+  New at Delft ``gamma`` is about -0.8 deg; it changes by ~1e-3 deg per 100 m east-west
+  (measured: -0.8045 and -0.8034 deg 100 m apart).
 
 Numba kernels that need the geodetic latitude inside a compiled loop
 (``gisvis.gnss._wls_kernels``) keep their own inlined Bowring formula; it agrees with
@@ -225,7 +226,7 @@ def true_to_grid_az(az_deg, crs, x, y) -> np.ndarray:
     crs : projected CRS
     x, y : float
         The point where the convergence ``gamma`` is taken (one point: it changes
-        by ~1e-5 deg over 100 m).
+        by ~1e-3 deg per 100 m east-west).
 
     Returns
     -------

@@ -161,7 +161,7 @@ def horizon_grid(dsm, x: float, y: float, *, half_width_m: float = 30.0, spacing
 refraction_coeff
         As in :func:`gisvis.horizon.sweep.compute_horizon`.  With
         ``north="true"`` the meridian convergence of the centre node is used
-        for all nodes (it varies by ~1e-5 degrees over 100 m).
+        for all nodes (it varies by ~1e-3 degrees per 100 m east-west).
     _fast : bool
         Private: ``False`` runs the plain kernels (reference path for tests
         and benchmarks).  Same results.
@@ -336,7 +336,7 @@ def horizon_azimuth(az_deg, obs_north, horizon_north, crs, x, y):
 
     ``add_el_az`` gives true azimuths; horizons are grid-north by default.
     The turn is :func:`gisvis.geo.true_to_grid_az` (or its inverse) at
-    ``(x, y)``; the convergence varies by ~1e-5 deg over a 100 m grid.
+    ``(x, y)``; the convergence varies by ~1e-3 deg across a 100 m grid.
     """
     one_of("obs_north", obs_north, NORTHS)
     az = np.asarray(az_deg, dtype=np.float64)
