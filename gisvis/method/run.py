@@ -204,9 +204,8 @@ def run_method(obs: pd.DataFrame, *, dsm=None, initial_xy=None, skymask=None, in
             raise ParameterError("uncertainty_radius_m needs a dsm")
     if (classes is None) != (prc is None):
         raise ParameterError("give both classes and prc (or neither)")
-    if (dsm is not None or uncertainty_radius_m is not None) and skymask is None:
-        if initial_xy is None:
-            raise ParameterError("a sky mask from dsm needs initial_xy")
+    if initial_xy is None and ((dsm is not None and skymask is None) or uncertainty_radius_m is not None):
+        raise ParameterError("a sky mask from dsm (or uncertainty_radius_m) needs initial_xy")
     if initial_xy is not None:
         initial_xy = tuple(finite("initial_xy", float(v)) for v in initial_xy)
         if len(initial_xy) != 2:

@@ -27,7 +27,7 @@ def canyon():
     horizon decides): +10..70 m of extra path, noisy C/N0 and pseudorange rate."""
     z, g = canyon_dsm()
     rx = np.array([float(np.asarray(c)) for c in crs_to_ecef(X, Y, EYE_M, g.crs)])
-    obs, truth = make_session(n_epochs=10, n_per_const=20, consts=("G", "R", "E", "C", "J"), rx=rx, seed=3)
+    obs, _ = make_session(n_epochs=10, n_per_const=20, consts=("G", "R", "E", "C", "J"), rx=rx, seed=3)
     obs = add_el_az(obs, rx)
     h = analytic_horizon(X, Y, true_to_grid_az(obs["az_deg"].to_numpy(), g.crs, X, Y))
     los = obs["el_deg"].to_numpy() > np.where(np.isfinite(h), h, -1.0)
@@ -63,7 +63,7 @@ def test_selection_is_the_los_set_and_its_fix_is_the_truth(canyon):
 
 
 def test_held_isb_selection_equals_the_steps_composed_by_hand(canyon):
-    obs, dsm, rx, expect = canyon
+    obs, dsm, _, expect = canyon
     r = run_method(obs, dsm=dsm, initial_xy=(X, Y))
     f_all = solve_wls(obs)
     isb = estimate_isb(f_all)
@@ -84,7 +84,7 @@ def test_the_pipeline_runs_the_same_computation(canyon):
     """run_position_table's selected solution is run_method's on the same input."""
     from gisvis.pipelines.position import run_position_table
 
-    obs, dsm, rx, expect = canyon
+    obs, dsm, _, expect = canyon
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", GisvisWarning)
         p = run_position_table(obs, dsm=dsm, initial=(X, Y))
