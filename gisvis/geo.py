@@ -5,8 +5,9 @@ coordinates (WGS 84 latitude, longitude and ellipsoidal height, EPSG:4979) and a
 and every turn between true and grid azimuths, is written here once; the engines, the
 method, the simulator and the map layers call these functions.
 
-* **Frames.**  Through pyproj.  The transformers are made once per thread and CRS
-  (pyproj objects are not shared between threads) and reused.
+* **Frames.**  Through pyproj (:func:`transform_xy` between any two CRSs).  The
+  transformers are made once per thread and CRS pair (pyproj objects are not shared
+  between threads) and reused.
 * **Meridian convergence** ``gamma`` at a map point is pyproj's
   ``Proj(crs).get_factors(lon, lat).meridian_convergence`` (degrees), with ``lon, lat``
   in the CRS's own geodetic datum.  The grid azimuth of true north is ``-gamma``, so a
@@ -36,6 +37,7 @@ __all__ = [
     "geodetic_to_ecef",
     "ecef_to_crs",
     "crs_to_ecef",
+    "transform_xy",
     "meridian_convergence",
     "true_to_grid_az",
     "grid_to_true_az",
@@ -172,6 +174,25 @@ def crs_to_ecef(x, y, h_m, crs):
     lon, lat = _transformer(_parse(crs), _LONLAT).transform(np.asarray(x, float),
                                                           np.asarray(y, float))
     return geodetic_to_ecef(lat, lon, h_m)
+
+
+def transform_xy(x, y, src_crs, dst_crs):
+    """Map coordinates from one CRS to another (always x/y order: easting/northing, lon/lat).
+
+    Parameters
+    ----------
+    x, y : float or array_like
+        Coordinates in ``src_crs``.
+    src_crs, dst_crs : anything :func:`gisvis.grid.to_crs` accepts
+        E.g. ``"EPSG:4326"`` (then ``x, y`` are lon, lat) or a projected CRS.
+
+    Returns
+    -------
+    x, y : float or ndarray
+        In ``dst_crs``; pyproj's transform, with the transformer made once per thread and
+        CRS pair (building one costs ~5 ms).
+    """
+    return _transformer(_parse(src_crs), _parse(dst_crs)).transform(x, y)
 
 
 def meridian_convergence(crs, x, y) -> np.ndarray:

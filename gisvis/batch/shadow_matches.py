@@ -63,11 +63,10 @@ def _truth_in(spec, crs):
     x, y = float(t[0]), float(t[1])
     tc = spec.get("truth_crs")
     if tc is not None:
-        from pyproj import Transformer
-
+        from gisvis.geo import transform_xy
         from gisvis.grid import to_crs
         if not to_crs(tc) == crs:
-            x, y = Transformer.from_crs(to_crs(tc), crs, always_xy=True).transform(x, y)
+            x, y = transform_xy(x, y, tc, crs)
     return x, y
 
 
@@ -224,11 +223,11 @@ def _write_summary(paths: dict, table, records: dict, *, overwrite: bool):
     if len(crss) <= 1:
         layers = {"shadow_match": (ok, "x_m", "y_m", next(iter(crss)) if crss else None)}
     else:  # sessions on DSMs in several CRSs: one WGS 84 layer
-        from pyproj import Transformer
+        from gisvis.geo import transform_xy
         for c in crss:
             m = ok["crs"] == c
-            lon, lat = Transformer.from_crs(c, "EPSG:4326", always_xy=True).transform(
-                ok.loc[m, "x_m"].to_numpy(), ok.loc[m, "y_m"].to_numpy())
+            lon, lat = transform_xy(ok.loc[m, "x_m"].to_numpy(), ok.loc[m, "y_m"].to_numpy(), c,
+                                    "EPSG:4326")
             ok.loc[m, "lon_deg"], ok.loc[m, "lat_deg"] = lon, lat
         layers = {"shadow_match": (ok, "lon_deg", "lat_deg", "EPSG:4326")}
     write_points_gpkg(paths["vector"], layers, overwrite=overwrite,

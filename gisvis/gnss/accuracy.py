@@ -23,6 +23,7 @@ import numpy as np
 import pandas as pd
 
 from gisvis.errors import CRSError, ParameterError
+from gisvis.geo import transform_xy
 from gisvis.grid import to_crs
 
 __all__ = ["rate_of_improvement", "truth_point", "fix_errors", "error_stats", "accuracy_report"]
@@ -35,12 +36,6 @@ def rate_of_improvement(err_wls_m, err_sm_m):
     with np.errstate(divide="ignore", invalid="ignore"):
         r = np.where(s > 0, (w - s) / s * 100.0, np.nan)
     return float(r) if r.ndim == 0 else r
-
-
-def _transformer(src, dst):
-    from pyproj import Transformer
-
-    return Transformer.from_crs(src, dst, always_xy=True)
 
 
 def truth_point(truth, truth_crs, crs):
@@ -56,7 +51,7 @@ def truth_point(truth, truth_crs, crs):
     if not dst.is_projected:
         raise CRSError(f"accuracy needs a projected CRS, got {dst.name!r}")
     h = t[2] if t.size == 3 else np.nan
-    x, y = _transformer(src, dst).transform(t[0], t[1])
+    x, y = transform_xy(t[0], t[1], src, dst)
     return float(x), float(y), float(h)
 
 
@@ -68,8 +63,8 @@ def fix_errors(fixes: pd.DataFrame, truth_xyh, crs) -> pd.DataFrame:
     for c in ("lat_deg", "lon_deg", "h_m"):
         if c not in fixes.columns:
             raise ParameterError(f"fixes lack column {c!r}")
-    x, y = _transformer("EPSG:4326", to_crs(crs)).transform(fixes["lon_deg"].to_numpy(np.float64),
-                                                            fixes["lat_deg"].to_numpy(np.float64))
+    x, y = transform_xy(fixes["lon_deg"].to_numpy(np.float64), fixes["lat_deg"].to_numpy(np.float64),
+                        "EPSG:4326", crs)
     x, y = np.asarray(x, float), np.asarray(y, float)
     tx, ty, th = truth_xyh
     out = pd.DataFrame({"x_m": x, "y_m": y, "dx_m": x - tx, "dy_m": y - ty})

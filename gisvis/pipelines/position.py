@@ -95,6 +95,7 @@ import pandas as pd
 from gisvis._validate import finite, one_of
 from gisvis.errors import (CoverageError, CRSError, GisvisWarning, InsufficientSatellitesError,
                            ParameterError)
+from gisvis.geo import transform_xy
 
 __all__ = ["PositionResult", "run_position", "run_position_table", "SOLUTIONS",
            "STAGES", "report_crs"]
@@ -339,13 +340,9 @@ def _to_ecef_from_map(x, y, h, crs):
     return np.array([float(np.asarray(v)) for v in e])
 
 
-def _map_xy(lat_deg, lon_deg, crs, transformer=None):
-    """WGS 84 -> map (x, y); pass ``transformer`` (EPSG:4326 -> crs) to reuse one (~5 ms to build)."""
-    if transformer is None:
-        from pyproj import Transformer
-
-        transformer = Transformer.from_crs("EPSG:4326", crs, always_xy=True)
-    x, y = transformer.transform(lon_deg, lat_deg)
+def _map_xy(lat_deg, lon_deg, crs):
+    """WGS 84 -> map (x, y) floats (:func:`gisvis.geo.transform_xy`, its transformer cached)."""
+    x, y = transform_xy(lon_deg, lat_deg, "EPSG:4326", crs)
     return float(x), float(y)
 
 
@@ -531,9 +528,6 @@ def run_position_table(obs_table, *, dsm=None, initial="fix", initial_crs=None, 
             if dsm_crs is None:
                 raise CRSError("the DSM has no CRS; the sky mask and the report need a projected CRS")
         rcrs = report_crs(dsm_crs, crs, m_all["lon_deg"], m_all["lat_deg"])
-        from pyproj import Transformer
-
-        to_map = Transformer.from_crs("EPSG:4326", rcrs, always_xy=True)  # one for the whole run
 
         # 4. initial position
         def initial_position():
@@ -547,11 +541,11 @@ def run_position_table(obs_table, *, dsm=None, initial="fix", initial_crs=None, 
                     from gisvis.gnss.geometry import ecef_to_geodetic
 
                     lat, lon, h = (float(np.asarray(v)) for v in ecef_to_geodetic(*fx_ecef))
-                    x, y = _map_xy(lat, lon, rcrs, to_map)
+                    x, y = _map_xy(lat, lon, rcrs)
                     return {"source": fx_source or "fix", "x_m": x, "y_m": y, "h_m": h, "lat_deg": lat,
                             "lon_deg": lon}
             if source == "wls":
-                x, y = _map_xy(m_all["lat_deg"], m_all["lon_deg"], rcrs, to_map)
+                x, y = _map_xy(m_all["lat_deg"], m_all["lon_deg"], rcrs)
                 return {"source": f"wls mean (n={m_all['n_epochs']})", "x_m": x, "y_m": y,
                         "h_m": m_all["h_m"], "lat_deg": m_all["lat_deg"], "lon_deg": m_all["lon_deg"]}
             from gisvis.grid import to_crs
@@ -559,8 +553,8 @@ def run_position_table(obs_table, *, dsm=None, initial="fix", initial_crs=None, 
             icrs = to_crs(initial_crs) if initial_crs is not None else dsm_crs
             if icrs is None:
                 raise ParameterError("an (x, y) initial point without a DSM needs initial_crs")
-            lon, lat = Transformer.from_crs(icrs, "EPSG:4326", always_xy=True).transform(*init)
-            x, y = _map_xy(lat, lon, rcrs, to_map)
+            lon, lat = transform_xy(*init, icrs, "EPSG:4326")
+            x, y = _map_xy(lat, lon, rcrs)
             return {"source": "given", "x_m": x, "y_m": y, "h_m": m_all["h_m"], "lat_deg": float(lat),
                     "lon_deg": float(lon)}
 
@@ -609,7 +603,7 @@ def run_position_table(obs_table, *, dsm=None, initial="fix", initial_crs=None, 
                     means[k] = errs[k] = None
                     continue
                 mm = dict(W.session_mean(f))
-                mm["x_m"], mm["y_m"] = _map_xy(mm["lat_deg"], mm["lon_deg"], rcrs, to_map)
+                mm["x_m"], mm["y_m"] = _map_xy(mm["lat_deg"], mm["lon_deg"], rcrs)
                 ok = np.isfinite(f["x_ecef_m"].to_numpy(float))
                 mm["n_sats_median"] = float(np.median(f["n_sats"].to_numpy()[ok])) if ok.any() else np.nan
                 means[k] = mm

@@ -256,18 +256,17 @@ def position_layers(result, *, glyph_scale_m: float | None = None, epoch_vectors
         {k: [ini[k]] for k in ("source", "x_m", "y_m", "h_m", "lat_deg", "lon_deg")},
         geometry=[Point(ini["x_m"], ini["y_m"])], crs=crs)
 
-    frames = []
-    from pyproj import Transformer
+    from gisvis.geo import transform_xy
 
-    to_map = Transformer.from_crs("EPSG:4326", crs, always_xy=True)
+    frames = []
     for name in ("wls_all", "selected"):
         f = result.fixes.get(name)
         if f is None:
             continue
         ok = np.isfinite(f["x_ecef_m"].to_numpy(float))
         ff = f.loc[ok]
-        x, y = to_map.transform(
-            ff["lon_deg"].to_numpy(float), ff["lat_deg"].to_numpy(float))
+        x, y = transform_xy(ff["lon_deg"].to_numpy(float), ff["lat_deg"].to_numpy(float),
+                            "EPSG:4326", crs)
         d = pd.DataFrame({"solution": name, "gps_time_ns": ff["gps_time_ns"].to_numpy(np.int64),
                           "time_utc": _utc_iso(ff["gps_time_ns"].to_numpy()),
                           "lat_deg": ff["lat_deg"].to_numpy(float), "lon_deg": ff["lon_deg"].to_numpy(float),

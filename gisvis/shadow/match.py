@@ -100,6 +100,7 @@ from gisvis.shadow import _kernels as K
 from gisvis._validate import finite as _finite, one_of
 from gisvis._validate import sat_rows
 from gisvis.errors import (CoverageError, InsufficientSatellitesError, ParameterError)
+from gisvis.geo import transform_xy
 from gisvis.grid import Grid
 from gisvis.horizon.candidates import candidate_horizons, horizon_azimuth
 
@@ -858,8 +859,7 @@ def _initial_xy(initial, log, obs_states, crs, dsm):
         lon = float(np.nanmean(fx["lon_deg"].to_numpy(float)))
         h = float(np.nanmean(fx["alt_m"].to_numpy(float))) if "alt_m" in fx.columns else 0.0
         h = h if np.isfinite(h) else 0.0
-        from pyproj import Transformer
-        x, y = Transformer.from_crs("EPSG:4326", crs, always_xy=True).transform(lon, lat)
+        x, y = transform_xy(lon, lat, "EPSG:4326", crs)
         return (float(x), float(y)), np.asarray(geodetic_to_ecef(lat, lon, h), float).ravel()
     if initial == "wls":
         from gisvis.gnss.geometry import ecef_to_crs
@@ -915,9 +915,7 @@ def shadow_match_log(log, nav, dsm, *, initial="fix", initial_crs=None, **shadow
     if not isinstance(initial, str):
         x, y = (float(v) for v in initial)
         if initial_crs is not None and not to_crs(initial_crs) == grid.crs:
-            from pyproj import Transformer
-            x, y = Transformer.from_crs(to_crs(initial_crs), grid.crs,
-                                        always_xy=True).transform(x, y)
+            x, y = transform_xy(x, y, initial_crs, grid.crs)
         initial = f"{x!r},{y!r}"
     lg = read_android(log)
     nv = read_nav([str(p) for p in (nav if isinstance(nav, (list, tuple)) else [nav])])

@@ -61,9 +61,9 @@ def _xy_table(df, crs, what):
     if {"lat_deg", "lon_deg"} <= cols:
         if crs is None:
             raise ParameterError(f"{what}: lat/lon given but the DSM has no CRS")
-        from pyproj import Transformer
-        tr = Transformer.from_crs("EPSG:4326", crs, always_xy=True)
-        x, y = tr.transform(df["lon_deg"].to_numpy(np.float64), df["lat_deg"].to_numpy(np.float64))
+        from gisvis.geo import transform_xy
+        x, y = transform_xy(df["lon_deg"].to_numpy(np.float64), df["lat_deg"].to_numpy(np.float64),
+                            "EPSG:4326", crs)
         return np.asarray(x, float), np.asarray(y, float)
     raise ParameterError(f"{what} needs x_m/y_m, a geometry, or lat_deg/lon_deg columns")
 

@@ -143,3 +143,12 @@ def test_threads_get_the_same_numbers():
         t.join()
     assert [g[0] for g in got] == [want] * 4
     assert len({g[1] for g in got}) == 1
+
+
+def test_transform_xy_is_pyprojs_always_xy_transform():
+    lon, lat = np.array([4.36, 4.37]), np.array([52.0, 52.01])
+    want = Transformer.from_crs("EPSG:4326", "EPSG:28992", always_xy=True).transform(lon, lat)
+    got = geo.transform_xy(lon, lat, "EPSG:4326", CRS("EPSG:28992"))
+    np.testing.assert_array_equal(got, want)
+    back = geo.transform_xy(*got, "EPSG:28992", "EPSG:4326")
+    np.testing.assert_allclose(back, (lon, lat), atol=1e-9)
