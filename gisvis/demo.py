@@ -254,7 +254,7 @@ def run_demo(out_dir="demo_out", *, overwrite: bool = False, quiet: bool = False
         If an output exists and ``overwrite`` is False (checked before any work).
     """
     from gisvis.dem.build import build_dem
-    from gisvis.batch.horizons import horizon_batch, read_stations
+    from gisvis.batch import horizon_batch, read_stations
     from gisvis.report import build_report, write_run_figures
     from gisvis.sample import sample_paths
     from gisvis.viz.styles import style_outputs

@@ -42,8 +42,10 @@ computed again.  So after a kill of the client, of a worker, or of the whole
 machine, rerunning the same command loses and duplicates nothing and redoes
 only unfinished work.
 
-:class:`gisvis.batch.horizons.horizon_batch` keeps its checkpoint here; the
-generic :func:`gisvis.batch.executors.map_partitions` takes one too.
+Every batch of :mod:`gisvis.batch` keeps its checkpoint here
+(:func:`~gisvis.batch.horizons.horizon_batch`, the session batches of
+:mod:`gisvis.batch.sessions`, :func:`~gisvis.batch.dem_streamed.build_dem_streamed`);
+the generic :func:`gisvis.batch.executors.map_partitions` takes one too.
 """
 
 from __future__ import annotations

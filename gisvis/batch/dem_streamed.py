@@ -427,7 +427,6 @@ def build_dem_streamed(input, output, *, res_m: float = 0.5, crs=None, method: s
         sha = write_part(ck.part_path(_SPILL), _spill_record(counts, n_read, extent))
         ck.record(_SPILL, [], sha)
     summary.n_items = int(n_read)
-    spill_peak_mb = peak_rss_mb()  # tile tasks in this process reset the high-water mark
     grid_args = (grid.x0, grid.y_top, grid.res, grid.width, grid.height, grid.crs)
     parts = [Partition(index=i, name=f"{tid:06d}", rows=np.array([tid]),
                        tile=divmod(tid, ntx), bounds=grid.window(*win).bounds, window=win,
@@ -476,8 +475,7 @@ def build_dem_streamed(input, output, *, res_m: float = 0.5, crs=None, method: s
     summary.recomputed_partitions += int(n_grown)  # tiles whose buffer had to grow
     ck.remove()
     me = os.getpid()
-    summary.worker_peak_rss_mb[me] = max(summary.worker_peak_rss_mb.get(me, 0.0), spill_peak_mb,
-                                         peak_rss_mb())
+    summary.worker_peak_rss_mb[me] = max(summary.worker_peak_rss_mb.get(me, 0.0), peak_rss_mb())
     summary.seconds = time.perf_counter() - t_start
     logger.info("streamed DEM: %d points, %d tiles of %d x %d cells (buffer %.1f m, grown "
                 "for %d tiles), %.1f s, peak RSS %.0f MiB", summary.n_items, len(tiles), n, n,

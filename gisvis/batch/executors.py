@@ -121,8 +121,8 @@ class RunSummary:
 def _run_task(func, part, path, single_thread, *args):
     """Run ``func(part, *args)`` on a worker; write its part file when ``path`` is set."""
     t0 = time.perf_counter()
-    reset_peak_rss()  # so the reported peak is this task's, not an earlier one's
-    if single_thread:
+    if single_thread:  # a dask worker: the reported peak is this task's, not an earlier one's
+        reset_peak_rss()
         import numba
         numba.set_num_threads(1)
     result = func(part, *args)
@@ -150,7 +150,7 @@ class InProcessExecutor:
     def scatter(self, obj):
         return obj
 
-    def map_unordered(self, fn, items, *args, max_in_flight=None):
+    def map_unordered(self, fn, items, *args):
         """Yield ``(item, fn(item, *args))`` lazily, in order."""
         for it in items:
             yield it, fn(it, *args)
@@ -179,43 +179,28 @@ class DaskExecutor:
     def scatter(self, obj):
         return self.client.scatter(obj, broadcast=True)
 
-    def map_unordered(self, fn, items, *args, max_in_flight: int | None = None):
-        """Submit the items; yield ``(item, result)`` as they finish.
+    def map_unordered(self, fn, items, *args):
+        """Submit every item; yield ``(item, fn(item, *args))`` as they finish.
 
-        At most ``max_in_flight`` tasks are queued at once (default: all), so
-        large results never pile up on the workers.  A task whose worker dies
-        is rescheduled by dask; a task raising an exception cancels the rest
-        and re-raises here.
+        The results are small (with a checkpoint, a part's hash and meta: the
+        bytes stay on the worker), so all items are queued at once.  A task
+        whose worker dies is rescheduled by dask; a task raising an exception
+        cancels the rest and re-raises here.
         """
         from distributed import as_completed
 
-        items = list(items)
-        if not items:
-            return
         token = os.urandom(4).hex()
         name = getattr(fn, "__name__", "task")
-        limit = len(items) if max_in_flight is None else max(1, int(max_in_flight))
         futs = {}
-        queue = iter(enumerate(items))
-
-        def submit_next(ac=None):
-            nxt = next(queue, None)
-            if nxt is None:
-                return None
-            i, it = nxt
+        for i, it in enumerate(items):
             f = self.client.submit(fn, it, *args, key=f"gisvis-{name}-{token}-{i}", pure=False)
             futs[f.key] = (f, it)
-            if ac is not None:
-                ac.add(f)
-            return f
-
-        first = [f for f in (submit_next() for _ in range(limit)) if f is not None]
-        ac = as_completed(first)
+        if not futs:
+            return
         try:
-            for f in ac:
+            for f in as_completed([f for f, _ in futs.values()]):
                 res = f.result()
                 _, it = futs.pop(f.key)
-                submit_next(ac)
                 yield it, res
                 f.release()
         finally:

@@ -74,8 +74,9 @@ def build(ctx, input, output, res_m, crs, method, classes, max_edge_m, dedup, ti
         return _build_streamed(ctx, input, output, res_m, crs, method, classes, max_edge_m, dedup,
                                tile_size_m, workers, buffer_m, executor, resume, cog, tin_output,
                                overwrite, quiet)
-    for flag, v in (("--buffer-m", buffer_m), ("--executor", executor)):
-        if v is not None:
+    for flag, v in (("--buffer-m", buffer_m), ("--executor", executor),
+                    ("--no-resume", None if resume else False)):
+        if v is not None:  # only the streamed build has a checkpoint to resume
             raise ParameterError(f"{flag} needs --streamed")
     path = build_dem(input, output, res_m=res_m, crs=crs, method=method, classes=classes,
                      max_edge_m=max_edge_m, dedup=dedup, tile_size_m=tile_size_m, cog=cog,

@@ -187,6 +187,9 @@ def test_deprecated_executor_flags_warn_and_still_work(tmp_path, sample_dir):
                                                     str(tmp_path / "x.tif"), "--executor",
                                                     "processes:1"]))
     assert "--executor needs --streamed" in line
+    line = _one_error_line(CliRunner().invoke(cli, ["dem", "build", str(laz), "-o",
+                                                    str(tmp_path / "x.tif"), "--no-resume"]))
+    assert "--no-resume needs --streamed" in line and not (tmp_path / "x.tif").exists()
 
 
 def test_executor_flag_in_every_batch_help():
