@@ -26,7 +26,7 @@ def invisible_satellites(chars) -> set:
     """Signal-invisible satellites of a classification table.
 
     ``chars`` is a :func:`~gisvis.method.classify.classify_signals` table
-    (``signal_visible``), a :func:`~gisvis.method.classify.combine_with_skymask`
+    (``signal_visible``), a :func:`~gisvis.method.combine.combine_with_skymask`
     table (``final``: the excluded ones count as invisible), or an iterable of
     names.
     """

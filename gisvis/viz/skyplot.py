@@ -9,7 +9,7 @@ and the outer circle -- is shaded; uncertainty bands (an object with
 Satellite classes
 -----------------
 Tracks are coloured by the satellite's final class (:data:`SV_CLASSES`),
-derived from :func:`gisvis.method.classify.combine_with_skymask` by
+derived from :func:`gisvis.method.combine.combine_with_skymask` by
 :func:`final_classes`:
 
 =====================  ===============================================
@@ -48,7 +48,7 @@ def final_classes(classes) -> dict:
     Parameters
     ----------
     classes : DataFrame, Series or dict
-        A :func:`~gisvis.method.classify.combine_with_skymask` table (columns
+        A :func:`~gisvis.method.combine.combine_with_skymask` table (columns
         ``sv, category, final, sky_visible``), the ``sv_classes`` layer of a
         position GeoPackage (``sv, category, final_class, sky_class``), a
         table with ``sv`` and ``cls`` columns, or a mapping ``sv -> class``.

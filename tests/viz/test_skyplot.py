@@ -91,7 +91,7 @@ def test_final_classes_from_combined_table():
 
 
 def test_final_classes_from_real_combination():
-    from gisvis.method.classify import combine_with_skymask
+    from gisvis.method.combine import combine_with_skymask
 
     classes = pd.DataFrame({"sv": ["G1", "G2", "G3"], "signal_visible": [True, True, False],
                             "signal_reason": ["", "", "EA"]})
