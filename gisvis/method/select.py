@@ -108,8 +108,7 @@ def ensure_enough(table: pd.DataFrame, classes: pd.DataFrame, *, min_selected: i
         A :func:`~gisvis.method.combine.combine_with_skymask` table with the
         columns ``sky_class``, ``sky_los_frac`` and ``cn0_mean_dbhz`` added
         (as :func:`~gisvis.method.uncertainty.combine_with_uncertainty`
-        builds it).  Changed in place and returned (or replaced by the
-        single-mask selection).
+        builds it); not modified.
     classes : pandas.DataFrame
         :func:`gisvis.method.classify.classify_signals` output.
     min_selected : int or None, default 4
@@ -154,7 +153,7 @@ def ensure_enough(table: pd.DataFrame, classes: pd.DataFrame, *, min_selected: i
     gmax = _finite("max_gdop", max_gdop, positive=True)
     one_of("clocks", clocks, ("held", "constellation"))
     geo = None if geometry is None else _geometry_arrays(geometry)
-    out = table
+    out = table.copy()
     attrs = dict(out.attrs)
     out["readmitted"] = False
     out["readmit_rank"] = np.nan
