@@ -70,7 +70,7 @@ around it: inputs, the initial position, the report CRS, accuracy, writing.
 7. **Accuracy** against ``truth`` (optional): session means, per-epoch
    horizontal errors and :func:`gisvis.gnss.accuracy.accuracy_report`
    (ΔX, ΔY, ΔD, ΔH, Eq. 7 rate of improvement) in the report CRS: the DSM's
-   projected CRS, or ``output_crs=`` (``crs=`` of :func:`run_position_table`)
+   projected CRS, or ``output_crs=``
    when given, else (no DSM) the WGS 84 / UTM
    zone of the initial position.
 
@@ -264,12 +264,17 @@ def report_crs(dsm_crs=None, crs=None, lon_deg=None, lat_deg=None):
     Raises
     ------
     CRSError
-        The chosen CRS is not projected.
+        The chosen CRS is not projected, or ``crs`` is not the DSM's CRS (the sky mask, its
+        layers and the station are computed on the DSM, in its CRS).
     """
     from gisvis.grid import to_crs
 
     if crs is not None:
         c = to_crs(crs)
+        if dsm_crs is not None and not c.equals(to_crs(dsm_crs), ignore_axis_order=True):
+            raise CRSError(f"output_crs {c.to_string()} is not the DSM's CRS "
+                           f"({to_crs(dsm_crs).to_string()}): with a DSM the outputs are in the "
+                           "DSM's CRS; leave --output-crs out, or reproject the DSM")
     elif dsm_crs is not None:
         c = to_crs(dsm_crs)
     else:
@@ -279,7 +284,7 @@ def report_crs(dsm_crs=None, crs=None, lon_deg=None, lat_deg=None):
         info = query_utm_crs_info(datum_name="WGS 84", area_of_interest=AreaOfInterest(
             lon_deg, lat_deg, lon_deg, lat_deg))
         if not info:
-            raise CRSError(f"no UTM zone for lon {lon_deg}, lat {lat_deg}; pass crs=")
+            raise CRSError(f"no UTM zone for lon {lon_deg}, lat {lat_deg}; pass output_crs=")
         c = to_crs(f"{info[0].auth_name}:{info[0].code}")
     if not c.is_projected:
         raise CRSError(f"the report needs a projected CRS (metres), got {c.name!r}")
@@ -380,7 +385,7 @@ def _sv_table(classes, combined, pred_sv):
 # --------------------------------------------------------------------------- table driver
 
 def run_position_table(obs_table, *, dsm=None, initial="fix", initial_crs=None, phone_fix=None,
-                       truth=None, truth_crs=None, crs=None, mask_deg: float = 15.0, corr_min: float = 0.4,
+                       truth=None, truth_crs=None, output_crs=None, mask_deg: float = 15.0, corr_min: float = 0.4,
                        observer_height_m: float = 1.5, step_deg: float = 1.0, max_distance_m: float = 300.0,
                        mode: str = "sector", weights: str = "sigma", drift: str = "median",
                        clocks: str = "constellation", station_id: str = "station", output=None,
@@ -413,8 +418,9 @@ def run_position_table(obs_table, *, dsm=None, initial="fix", initial_crs=None, 
         Truth point in ``truth_crs`` (``h`` ellipsoidal for a meaningful ΔH).
     truth_crs : CRS-like, optional
         Default the report CRS.
-    crs : CRS-like, optional
-        Report CRS (default the DSM's, else the UTM zone of the initial position).
+    output_crs : CRS-like, optional
+        Report CRS (default the DSM's, else the UTM zone of the initial position).  With a
+        DSM it must be the DSM's CRS: the sky mask and its layers are in the DSM's CRS.
     mask_deg, corr_min : float
         Elevation mask of the signal classification (15 deg) and candidate
         correlation threshold (0.4), paper sections 2.5.4 and 3.2.
@@ -527,7 +533,7 @@ def run_position_table(obs_table, *, dsm=None, initial="fix", initial_crs=None, 
             dsm_crs = dsm_grid.crs
             if dsm_crs is None:
                 raise CRSError("the DSM has no CRS; the sky mask and the report need a projected CRS")
-        rcrs = report_crs(dsm_crs, crs, m_all["lon_deg"], m_all["lat_deg"])
+        rcrs = report_crs(dsm_crs, output_crs, m_all["lon_deg"], m_all["lat_deg"])
 
         # 4. initial position
         def initial_position():
@@ -773,7 +779,7 @@ def run_position(log, *, nav=None, sp3=None, clk=None, dsm=None, initial="fix", 
                   (None if dsm is None else "<array>"), "receiver_source": obs.receiver_source,
                   "ephemeris_summary": obs.ephemeris_summary()}
         return run_position_table(obs.table, dsm=dsm, initial=init, initial_crs=initial_crs, phone_fix=phone_fix,
-                                  truth=truth, truth_crs=truth_crs, crs=output_crs, mask_deg=mask_deg,
+                                  truth=truth, truth_crs=truth_crs, output_crs=output_crs, mask_deg=mask_deg,
                                   corr_min=corr_min, observer_height_m=observer_height_m, step_deg=step_deg,
                                   max_distance_m=max_distance_m, mode=mode, weights=weights, drift=drift,
                                   clocks=clocks, station_id=station_id, output=output, overwrite=overwrite,

@@ -18,7 +18,7 @@ import pandas as pd
 import pytest
 from pyproj import Transformer
 
-from gisvis.errors import CoverageError, InsufficientSatellitesError, OutputExistsError, ParameterError
+from gisvis.errors import CoverageError, CRSError, InsufficientSatellitesError, OutputExistsError, ParameterError
 from gisvis.pipelines.position import run_position, run_position_table
 
 CRS = "EPSG:5186"
@@ -153,6 +153,16 @@ def test_station_outside_dsm_raises_coverage_error(low_rise):
     r, _, _ = low_rise
     with pytest.raises(CoverageError, match="initial position"):
         run_position_table(r.obs, dsm=r.params["dsm"], initial=(350000.0, 170000.0))
+
+
+def test_output_crs_other_than_the_dsms_is_refused_by_name(low_rise):
+    # The sky mask is computed on the DSM: a report CRS that is not the DSM's used to end in a
+    # misleading "outside the DSM"; now the error names both CRSs and the option.
+    r, _, _ = low_rise
+    with pytest.raises(CRSError, match=r"output_crs EPSG:32652 is not the DSM's CRS .*EPSG:5186"):
+        run_position_table(r.obs, dsm=r.params["dsm"], initial="wls", output_crs="EPSG:32652")
+    same = run_position_table(r.obs, dsm=r.params["dsm"], initial="wls", output_crs="EPSG:5186")
+    assert same.crs.to_epsg() == 5186
 
 
 def test_fewer_than_four_satellites_raise(low_rise):
