@@ -1,7 +1,7 @@
 """Shadow matching of many sessions (layer 9): in process or on dask; resumable.
 
 :func:`shadow_batch` runs the ``gisvis shadow-match`` pipeline
-(:func:`gisvis.shadow.shadow_match_log`: ``read_android`` -> ``add_sv_states`` ->
+(:func:`gisvis.pipelines.shadow.shadow_match_log`: ``read_android`` -> ``add_sv_states`` ->
 ``add_el_az`` -> :func:`gisvis.shadow.shadow_match`) on every session of a
 folder or CSV list (:func:`gisvis.batch.sessions.read_sessions`), one
 partition per session, with the checkpointed engine
@@ -73,7 +73,7 @@ def _truth_in(spec, crs):
 def _run_session(spec: dict, tif: Path, params: dict):
     """The pipeline of one session; writes its score GeoTIFF, returns the summary dict."""
     from gisvis.provenance import provenance
-    from gisvis.shadow import shadow_match_log
+    from gisvis.pipelines.shadow import shadow_match_log
 
     p = dict(params)
     per_epoch = bool(p.get("per_epoch", False))

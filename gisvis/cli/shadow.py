@@ -1,6 +1,6 @@
 """``gisvis shadow-match``: grid shadow matching of GnssLogger sessions.
 
-Layer 11 (faces): a thin wrapper over :func:`gisvis.shadow.shadow_match_log`
+Layer 11 (faces): a thin wrapper over :func:`gisvis.pipelines.shadow.shadow_match_log`
 (``read_android`` -> ``add_sv_states`` -> ``add_el_az`` ->
 :func:`gisvis.shadow.shadow_match`; the score surface is written as a GeoTIFF
 and the position printed) and :func:`gisvis.batch.shadow_matches.shadow_batch`.
@@ -31,7 +31,7 @@ def shadow_match():
     """
 
 
-@wraps_api("gisvis.shadow.match:shadow_match_log", "gisvis.shadow.match:shadow_match",
+@wraps_api("gisvis.pipelines.shadow:shadow_match_log", "gisvis.shadow.match:shadow_match",
            "gisvis.shadow.match:ShadowMatchResult.write_geotiff")
 @shadow_match.command("session")
 @click.argument("log", type=click.Path(dir_okay=False))
@@ -56,7 +56,7 @@ def shadow_match_session(ctx, log, nav, dsm, initial, initial_crs, output, overw
     position line is the result and prints even with --quiet.
     """
     from gisvis.provenance import check_output
-    from gisvis.shadow import shadow_match_log
+    from gisvis.pipelines.shadow import shadow_match_log
 
     check_output(output, overwrite)
     show = progress_enabled(ctx, quiet)
@@ -72,7 +72,7 @@ def shadow_match_session(ctx, log, nav, dsm, initial, initial_crs, output, overw
         click.echo(f"fallback: {res.fallback_reason}")
 
 
-@wraps_api("gisvis.batch.shadow_matches:shadow_batch", "gisvis.shadow.match:shadow_match_log",
+@wraps_api("gisvis.batch.shadow_matches:shadow_batch", "gisvis.pipelines.shadow:shadow_match_log",
            "gisvis.shadow.match:shadow_match")
 @shadow_match.command("batch")
 @click.argument("sessions", type=click.Path())

@@ -9,6 +9,6 @@ from gisvis._lazy import attach
 __getattr__, __dir__, __all__ = attach(__name__, {
     "ShadowMatchResult": "match", "HybridResult": "match", "p_los_from_cn0": "match",
     "measurement_arrays": "match", "score_grid": "match", "score_reference": "match",
-    "shadow_match": "match", "hybrid_match": "match", "shadow_match_log": "match",
+    "shadow_match": "match", "hybrid_match": "match",
     "ESTIMATORS": "match",
 }, submodules=("match",))

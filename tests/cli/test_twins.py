@@ -375,7 +375,7 @@ def test_old_spelling_end_to_end(wall_dsm, tmp_path):
 FORWARDS = {
     "position session": ("gisvis.pipelines.position", "run_position"),
     "position batch": ("gisvis.batch.positions", "position_batch"),
-    "shadow-match session": ("gisvis.shadow", "shadow_match_log"),
+    "shadow-match session": ("gisvis.pipelines.shadow", "shadow_match_log"),
     "shadow-match batch": ("gisvis.batch.shadow_matches", "shadow_batch"),
     "simulate": ("gisvis.simulate.scenario", "simulate_session"),
 }
