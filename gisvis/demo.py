@@ -214,11 +214,11 @@ def _shadow_stage(sh, res, dsm, truth, score_path, overwrite):
     hy = {"n_selected": len(h.selected), "selected": list(h.selected)}
     f = h.fixes
     if f is not None and len(f):
-        from pyproj import Transformer
+        from gisvis.geo import transform_xy
 
         ok = np.isfinite(f["lat_deg"].to_numpy(float))
-        x, y = Transformer.from_crs("EPSG:4326", res.crs, always_xy=True).transform(
-            f["lon_deg"].to_numpy(float)[ok], f["lat_deg"].to_numpy(float)[ok])
+        x, y = transform_xy(f["lon_deg"].to_numpy(float)[ok], f["lat_deg"].to_numpy(float)[ok],
+                            "EPSG:4326", res.crs)
         x, y = np.asarray(x), np.asarray(y)
         if x.size:
             mx, my = float(x.mean()), float(y.mean())

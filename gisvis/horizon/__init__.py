@@ -19,6 +19,6 @@ __getattr__, __dir__, __all__ = attach(__name__, {
     "candidate_horizons": "candidates", "horizon_azimuth": "candidates",
     "HorizonEngine": "sweep", "azimuths": "sweep", "compute_horizon": "sweep",
     "compute_horizons": "sweep", "horizon_arrays": "sweep", "load_dsm": "sweep",
-    "meridian_convergence": "sweep", "observer_z": "sweep",
+    "observer_z": "sweep",
     "EDGE_POLICIES": "sweep", "MODES": "sweep", "NORTHS": "sweep",
 }, submodules=("sweep", "candidates"))

@@ -14,9 +14,9 @@ from gisvis.horizon import (
     compute_horizons,
     horizon_arrays,
     load_dsm,
-    meridian_convergence,
     observer_z,
 )
+from gisvis.geo import meridian_convergence
 from gisvis.horizon import _reference as R
 from gisvis.skymask import SkyMask
 

@@ -271,7 +271,7 @@ def test_true_azimuths_converted_with_meridian_convergence():
 
 def test_true_azimuth_session_matches_grid_session(dsm):
     # The same sky given in true azimuths (grid + convergence) gives the same result.
-    from gisvis.horizon.sweep import meridian_convergence
+    from gisvis.geo import meridian_convergence
 
     obs = synthetic_session(*TRUTH, n_epochs=6)
     conv = float(meridian_convergence(dsm[1].crs, [TRUTH[0]], [TRUTH[1]])[0])
@@ -330,7 +330,7 @@ def test_cli_shadow_match_on_simulated_log(sim_session_dir, tmp_path):
 def test_hybrid_recomputes_mask_at_matched_position_and_selects(sim_session_dir):
     pytest.importorskip("gisvis.method.classify")
     from gisvis.gnss.geometry import add_el_az, add_sv_states, crs_to_ecef
-    from gisvis.horizon.sweep import meridian_convergence
+    from gisvis.geo import meridian_convergence
     from gisvis.sample import sample_paths
     from gisvis.simulate import read_session
 

@@ -9,7 +9,8 @@ import pytest
 from gisvis.errors import CoverageError, InsufficientSatellitesError, OutputExistsError, ParameterError
 from gisvis.gnss.readers.android import read_android
 from gisvis.gnss.geometry import add_sv_states
-from gisvis.horizon.sweep import load_dsm, meridian_convergence
+from gisvis.geo import meridian_convergence
+from gisvis.horizon.sweep import load_dsm
 from gisvis.sample import campus_stations
 from gisvis.simulate.scenario import read_session, scenario_session, simulate_session, write_session
 
