@@ -7,6 +7,7 @@ first use, so ``import gisvis.gnss`` stays cheap:
 * :mod:`gisvis.gnss.signals` -- constellation and signal naming (``G10``, ``R7``, ``J193``).
 * :mod:`gisvis.gnss.constants`, :mod:`gisvis.gnss.timesys` -- constants, time scales.
 * :mod:`gisvis.gnss.orbits` -- broadcast ephemeris selection and satellite states.
+* :mod:`gisvis.gnss.precise` -- satellite states from SP3 orbits and RINEX clocks.
 * :mod:`gisvis.gnss.geometry` -- transmit time, Sagnac, iono / tropo, el / az.
 * :mod:`gisvis.gnss.observables` -- ``compute_observables``: log + orbits -> the
   measurement table with satellite states, el / az and corrections.
@@ -20,10 +21,11 @@ __getattr__, __dir__, __all__ = attach(__name__, {
     "read_android": "readers.android", "AndroidLog": "readers.android",
     "read_rinex_obs": "readers.rinex_obs", "read_nav": "readers.nav",
     "read_sp3": "readers.sp3", "read_clk": "readers.sp3",
+    "sp3_states": "precise", "clk_interp": "precise",
     "add_sv_states": "geometry", "add_el_az": "geometry",
     "compute_observables": "observables", "write_observables": "observables",
     "read_observables": "observables", "Observables": "observables",
     "solve_wls": "wls", "solve_velocity": "wls", "session_mean": "wls",
     "normalize_sv": "signals",
 }, submodules=("readers", "signals", "orbits", "geometry", "timesys", "observables",
-               "constants", "wls", "accuracy"))
+               "constants", "wls", "accuracy", "precise"))

@@ -229,9 +229,9 @@ def add_sv_states(obs_df, nav=None, sp3=None, clk=None, receiver_ecef=None, *, m
 
     def states(t_rel):
         if sp3 is not None:
-            from gisvis.gnss.readers.sp3 import _sp3_states_rel
+            from gisvis.gnss.precise import sp3_states_rel
 
-            return _sp3_states_rel(sp3, sv, float(t_ref), t_rel, clk)
+            return sp3_states_rel(sp3, sv, float(t_ref), t_rel, clk)
         out, ok, _ = orbits.sv_states_rel(nav, sv, float(t_ref), t_rel, f, max_age_s)
         return out, ok
 
