@@ -530,11 +530,10 @@ def summary_frame(rows: list):
 
 
 def write_summary_csv(path, df, *, overwrite: bool) -> None:
-    """Write a batch's summary table as CSV, atomically."""
-    from gisvis.provenance import atomic_output
+    """Write a batch's summary table as CSV, atomically (:func:`gisvis.io.table.write_csv`)."""
+    from gisvis.io.table import write_csv
 
-    with atomic_output(path, overwrite) as tmp:
-        df.to_csv(tmp, index=False)
+    write_csv(df, path, overwrite=overwrite)
 
 
 def write_points_gpkg(path, layers: dict, *, overwrite: bool, fallback=None):
@@ -577,7 +576,7 @@ def write_points_parquet(path, layers: dict, *, overwrite: bool, fallback=None):
     import geopandas as gpd
     import pandas as pd
 
-    from gisvis.skymask.parquet import write_geoparquet
+    from gisvis.io.table import write_geoparquet
 
     frames, crss = [], set()
     for name, (df, xc, yc, crs) in layers.items():

@@ -603,6 +603,7 @@ def write_observables(obs: Observables, path, *, overwrite=False):
     ------
     OutputExistsError, OutputWriteError, ParameterError
     """
+    from gisvis.io.table import write_csv, write_parquet
     from gisvis.provenance import atomic_output, check_output
 
     path = Path(path)
@@ -615,22 +616,16 @@ def write_observables(obs: Observables, path, *, overwrite=False):
         side = Path(str(path) + ".json")
         check_output(side, overwrite)
         rec["columns"] = _dtype_spec(df)
-        with atomic_output(path, overwrite) as tmp:
-            df.to_csv(tmp, index=False, float_format=None, lineterminator="\n")
-            with atomic_output(side, overwrite) as stmp:
-                stmp.write_text(json.dumps(rec, indent=1, sort_keys=True, default=str))
+        with atomic_output(side, overwrite) as stmp:  # the sidecar lands only once the table has
+            stmp.write_text(json.dumps(rec, indent=1, sort_keys=True, default=str))
+            write_csv(df, path, overwrite=overwrite, float_format=None)
         return path
     try:
-        import pyarrow as pa
-        import pyarrow.parquet as pq
+        import pyarrow  # noqa: F401
     except ImportError:  # pragma: no cover - pyarrow is a dependency
         raise ParameterError("writing .parquet needs pyarrow (pip install pyarrow), or write .csv") from None
-    table = pa.Table.from_pandas(df, preserve_index=False)
-    meta = dict(table.schema.metadata or {})
-    meta[b"gisvis"] = json.dumps(rec, sort_keys=True, default=str).encode()
-    table = table.replace_schema_metadata(meta)
-    with atomic_output(path, overwrite) as tmp:
-        pq.write_table(table, tmp)
+    write_parquet(df, path, overwrite=overwrite,
+                  metadata={"gisvis": json.dumps(rec, sort_keys=True, default=str)})
     return path
 
 

@@ -303,6 +303,7 @@ def write_visibility(per_epoch, path, *, per_sv=None, summary_path=None, overwri
     import json
     from pathlib import Path
 
+    from gisvis.io.table import write_csv
     from gisvis.provenance import atomic_output, check_output, provenance
 
     path = Path(path)
@@ -318,9 +319,8 @@ def write_visibility(per_epoch, path, *, per_sv=None, summary_path=None, overwri
         check_output(p, overwrite)
         check_output(Path(str(p) + ".json"), overwrite)
     rec = provenance({**(params or {}), **{k: v for k, v in per_epoch.attrs.items()}}, list(inputs))
-    for df, p in targets:
-        with atomic_output(p, overwrite) as tmp:
-            df.to_csv(tmp, index=False, lineterminator="\n")
-            with atomic_output(Path(str(p) + ".json"), overwrite) as stmp:
-                stmp.write_text(json.dumps(rec, indent=1, sort_keys=True, default=str))
+    for df, p in targets:  # the sidecar lands only once its table has
+        with atomic_output(Path(str(p) + ".json"), overwrite) as stmp:
+            stmp.write_text(json.dumps(rec, indent=1, sort_keys=True, default=str))
+            write_csv(df, p, overwrite=overwrite)
     return [p for _, p in targets]

@@ -622,6 +622,7 @@ def write_session(session: Session, out_dir, *, overwrite: bool = False, compres
     """
     import gzip
 
+    from gisvis.io.table import write_csv
     from gisvis.provenance import atomic_output, provenance
     from gisvis.simulate.constellation import write_rinex3_nav
 
@@ -643,14 +644,13 @@ def write_session(session: Session, out_dir, *, overwrite: bool = False, compres
 
     put(paths["log"], session.log_text)
     write_rinex3_nav(session.nav, paths["nav"], overwrite=overwrite)
-    put(paths["truth"], session.truth.to_csv(index=False, float_format="%.4f", lineterminator="\n")
-        .replace("\r", ""))
+    write_csv(session.truth, paths["truth"], overwrite=overwrite, float_format="%.4f")  # numeric columns: no "\r" in the text
     lab = session.labels.drop(columns=["truth_gps_time_ns", "rinex_sv", "wall_dist_m"])
     # Written to 0.01 deg / mm (compressed: 0.1 deg / cm, which gzips ~2x better).
     nd = (1, 2) if compress else (2, 3)
     lab = lab.round({"el_deg": nd[0], "az_deg": nd[0], "extra_delay_m": nd[1], "pr_error_m": nd[1],
                      "reflector_x_m": 2, "reflector_y_m": 2, "reflector_z_m": 2})
-    put(paths["labels"], lab.to_csv(index=False, lineterminator="\n", float_format="%.10g"))
+    write_csv(lab, paths["labels"], overwrite=overwrite, float_format="%.10g")
     dsm = session.params.get("dsm")
     inputs = [dsm] if dsm and Path(dsm).is_file() else []
     meta = {**provenance(session.params, inputs), "files": {k: p.name for k, p in paths.items()}}

@@ -48,7 +48,8 @@ Derived geometry
 
 Files
 -----
-The vector files are written by :mod:`gisvis.io.vector` (atomic, provenance, QGIS styles).
+The vector files are written by :mod:`gisvis.io.vector` (atomic, provenance, QGIS styles), the
+CSV by :mod:`gisvis.io.table`.
 
 * ``.csv`` -- one row per azimuth (columns of :meth:`SkyMask.to_frame`) plus a
   JSON sidecar ``<stem>.skymask.json`` with observer, CRS (WKT), params, station id
@@ -525,8 +526,10 @@ class SkyMask:
         """Write the table as CSV plus a JSON sidecar ``<stem>.skymask.json``.
 
         Floats are written with round-trip precision, so :func:`read_skymask`
-        restores an equal object.
+        restores an equal object.  Through :func:`gisvis.io.table.write_csv`.
         """
+        from gisvis.io.table import write_csv
+
         self._require_crs("CSV")
         path = Path(path)
         side = sidecar_path(path)
@@ -536,8 +539,7 @@ class SkyMask:
         check_output(side, overwrite)
         with atomic_output(side, overwrite) as tmp:
             tmp.write_text(json.dumps(self._meta(), indent=1, sort_keys=True))
-        with atomic_output(path, overwrite) as tmp:
-            self.to_frame().to_csv(tmp, index=False, float_format=None)
+        write_csv(self.to_frame(), path, overwrite=overwrite, float_format=None)
         return path
 
     def to_geodataframes(self, *, scale_m: float = DEFAULT_GLYPH_SCALE_M) -> dict:

@@ -21,9 +21,9 @@ bounding boxes of the whole file) and the gisvis provenance record under the
 ``gisvis_provenance`` key.  :func:`read_skymasks_parquet` reads it back into
 :class:`~gisvis.skymask.SkyMask` objects equal to the ones written.
 
-Small single-table outputs (the position / shadow-match summaries) go
-through :func:`write_geoparquet`, a thin atomic wrapper of
-:meth:`geopandas.GeoDataFrame.to_parquet`.
+The row groups go through :class:`gisvis.io.table.GeoParquetStream`; small
+single-table outputs (the position / shadow-match summaries) through
+:func:`gisvis.io.table.write_geoparquet`.
 """
 
 from __future__ import annotations
@@ -35,16 +35,16 @@ import numpy as np
 
 from gisvis._validate import existing_file
 from gisvis.errors import EmptyInputError, InputFormatError
+from gisvis.io.table import PROVENANCE_KEY, GeoParquetStream
 from gisvis.provenance import atomic_output
 
 __all__ = ["PARQUET_SUFFIXES", "is_parquet", "skymasks_to_table", "read_skymasks_parquet",
-           "write_skymasks_parquet", "write_geoparquet", "read_parquet_provenance",
-           "GeoParquetStream"]
+           "write_skymasks_parquet", "read_parquet_provenance"]
 
 PARQUET_SUFFIXES = (".parquet",)
 GEOMETRY_COLUMNS = ("geometry", "footprint", "glyph", "skyline")
 ARRAY_COLUMNS = ("az_deg", "el_deg", "dist_m", "x_m", "y_m", "z_m", "edge")
-_PROV_KEY = b"gisvis_provenance"
+_PROV_KEY = PROVENANCE_KEY.encode()
 _STATIONS_PER_GROUP = 1000  # row group size: ~1000 x 360 azimuths per group
 
 
@@ -84,75 +84,6 @@ def skymasks_to_table(masks, *, scale_m: float):
         dt = bool if k == "edge" else np.float64
         gdf[k] = [np.asarray(getattr(m, k), dt) for m in masks]
     return gdf
-
-
-class GeoParquetStream:
-    """Write GeoDataFrames sharing one schema into one GeoParquet file, group by group.
-
-    Each :meth:`write` is one row group; :meth:`close` writes the ``geo``
-    metadata of the whole file (geometry types and bbox over all groups) and
-    the extra key-value metadata.  The caller owns atomicity (write to a
-    temporary path).
-    """
-
-    def __init__(self, path):
-        self.path = Path(path)
-        self._writer = None
-        self._schema = None
-        self._geo = None
-        self._types = {}
-        self._bbox = {}
-        self.n_rows = 0
-
-    def write(self, gdf) -> None:
-        """Append ``gdf`` (same columns and CRS as the first) as a row group."""
-        import pyarrow as pa
-        import pyarrow.parquet as pq
-        from geopandas.io.arrow import _geopandas_to_arrow
-
-        try:
-            tbl = _geopandas_to_arrow(gdf, index=False, geometry_encoding="WKB")
-        except TypeError:  # geopandas < 1.0: WKB is the only encoding
-            tbl = _geopandas_to_arrow(gdf, index=False)
-        geo = json.loads(tbl.schema.metadata[b"geo"])
-        for name, col in geo["columns"].items():
-            self._types.setdefault(name, set()).update(col.get("geometry_types", []))
-            b = col.get("bbox")
-            if b and all(np.isfinite(b)):
-                old = self._bbox.get(name)
-                self._bbox[name] = b if old is None else [
-                    min(old[0], b[0]), min(old[1], b[1]), max(old[2], b[2]), max(old[3], b[3])]
-        if self._writer is None:
-            # an all-null column has no type yet: store it as string
-            fields = [pa.field(f.name, pa.string()) if pa.types.is_null(f.type) else f
-                      for f in tbl.schema]
-            # no metadata now: readers take "geo" from the footer, written at close with
-            # the types and bbox of all groups (an embedded Arrow schema would shadow it)
-            self._schema = pa.schema(fields)
-            self._geo = geo
-            self._writer = pq.ParquetWriter(self.path, self._schema, compression="zstd",
-                                            store_schema=False)
-        tbl = tbl.replace_schema_metadata(None).cast(self._schema)
-        self._writer.write_table(tbl)
-        self.n_rows += tbl.num_rows
-
-    def close(self, metadata: dict | None = None) -> None:
-        """Finish the file; ``metadata`` (str -> JSON-able) is stored as key-value metadata."""
-        if self._writer is None:
-            raise EmptyInputError("nothing to write")
-        geo = self._geo
-        for name, col in geo["columns"].items():
-            col["geometry_types"] = sorted(self._types.get(name, ()))
-            if name in self._bbox:
-                col["bbox"] = self._bbox[name]
-            else:
-                col.pop("bbox", None)
-        kv = {"geo": json.dumps(geo)}
-        for k, v in (metadata or {}).items():
-            kv[k] = v if isinstance(v, str) else json.dumps(v, sort_keys=True)
-        self._writer.add_key_value_metadata(kv)
-        self._writer.close()
-        self._writer = None
 
 
 def write_skymasks_parquet(masks, path, *, scale_m: float | None = None,
@@ -239,22 +170,3 @@ def read_parquet_provenance(path) -> dict:
     md = pq.read_schema(path).metadata or {}
     raw = md.get(_PROV_KEY)
     return json.loads(raw) if raw else {}
-
-
-def write_geoparquet(gdf, path, *, overwrite: bool = False,
-                     provenance_record: dict | None = None) -> Path:
-    """``gdf.to_parquet`` into ``path`` atomically, with the provenance as metadata.
-
-    The CRS is kept (GeoParquet ``geo`` metadata, PROJJSON).
-    """
-    import pyarrow.parquet as pq
-
-    path = Path(path)
-    with atomic_output(path, overwrite) as tmp:
-        gdf.to_parquet(tmp, index=False, compression="zstd")
-        if provenance_record is not None:  # add our key to the file's metadata
-            tbl = pq.read_table(tmp)
-            md = dict(tbl.schema.metadata or {})
-            md[_PROV_KEY] = json.dumps(provenance_record, sort_keys=True).encode()
-            pq.write_table(tbl.replace_schema_metadata(md), tmp, compression="zstd")
-    return path
