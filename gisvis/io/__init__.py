@@ -5,7 +5,7 @@
 * :mod:`gisvis.io.vector` -- GeoPackage and GeoJSON writing (atomic, ``overwrite=``,
   provenance in ``gpkg_metadata``, QGIS styles in ``layer_styles``, RFC 7946 GeoJSON).
 * :mod:`gisvis.io.styles` -- the QGIS styles (QML) of every known gisvis layer.
-* :mod:`gisvis.io.table` -- CSV, Parquet and GeoParquet writing (atomic, ``overwrite=``,
+* :mod:`gisvis.io.table` -- text, CSV, Parquet and GeoParquet writing (atomic, ``overwrite=``,
   ``"\\n"`` line endings, key-value metadata, the provenance record in GeoParquet).
 """
 
@@ -18,6 +18,6 @@ __getattr__, __dir__, __all__ = attach(__name__, {
     "read_gpkg_provenance": "vector", "write_geojson": "vector", "geojson_text": "vector",
     "style_gpkg": "styles", "layer_qml": "styles", "raster_qml": "styles",
     "write_raster_qml": "styles", "write_vector_qml": "styles", "known_layer": "styles",
-    "write_csv": "table", "write_parquet": "table", "write_geoparquet": "table",
+    "write_text": "table", "write_csv": "table", "write_parquet": "table", "write_geoparquet": "table",
     "GeoParquetStream": "table",
 }, submodules=("raster", "vector", "styles", "table"))

@@ -12,6 +12,8 @@ here, so every file gets the same treatment:
 * **CSV** (:func:`write_csv`): UTF-8, ``"\\n"`` line endings on every platform, no index;
   a ``.gz`` name is gzip-compressed deterministically (no time stamp, no file name in
   the header), so equal tables give equal bytes.
+* **Text** (:func:`write_text`): any other text file (a RINEX file, a log, a JSON
+  sidecar), with the same ``.gz`` rule; :func:`write_csv` compresses through it.
 * **Parquet** (:func:`write_parquet`): a pandas DataFrame or a pyarrow Table, with extra
   key-value metadata (e.g. a provenance record) beside the schema's own.
 * **GeoParquet** (:func:`write_geoparquet` for one GeoDataFrame, :class:`GeoParquetStream`
@@ -31,7 +33,7 @@ import numpy as np
 from gisvis.errors import EmptyInputError
 from gisvis.provenance import atomic_output
 
-__all__ = ["write_csv", "write_parquet", "write_geoparquet", "GeoParquetStream",
+__all__ = ["write_text", "write_csv", "write_parquet", "write_geoparquet", "GeoParquetStream",
            "PROVENANCE_KEY"]
 
 #: Parquet key-value metadata key of the gisvis provenance record (GeoParquet files).
@@ -47,7 +49,41 @@ def _metadata_bytes(value) -> bytes:
     return json.dumps(value, sort_keys=True, default=str).encode()
 
 
-# --------------------------------------------------------------------------- CSV
+# --------------------------------------------------------------------------- text and CSV
+
+def write_text(path, text: str, *, overwrite: bool = False, encoding: str = "utf-8") -> Path:
+    """Write a text file atomically; a ``.gz`` name is gzip-compressed deterministically.
+
+    Parameters
+    ----------
+    path : path-like
+        Output file; a name ending in ``.gz`` is gzip-compressed (level 9, no time stamp
+        and no file name in the header: equal texts give equal bytes).
+    text : str
+        Written as it is (no line-ending translation).
+    overwrite : bool, default False
+        Replace an existing file.
+    encoding : str, default "utf-8"
+
+    Returns
+    -------
+    pathlib.Path
+
+    Raises
+    ------
+    OutputExistsError
+        ``path`` exists and ``overwrite`` is False.
+    OutputWriteError
+        The folder is missing or not writable.
+    """
+    path = Path(path)
+    data = text.encode(encoding)
+    if path.suffix.lower() == ".gz":
+        data = gzip.compress(data, compresslevel=9, mtime=0)
+    with atomic_output(path, overwrite) as tmp:
+        tmp.write_bytes(data)
+    return path
+
 
 def write_csv(df, path, *, overwrite: bool = False, float_format=None, index: bool = False,
               lineterminator: str = "\n", **to_csv) -> Path:
@@ -84,12 +120,10 @@ def write_csv(df, path, *, overwrite: bool = False, float_format=None, index: bo
     """
     path = Path(path)
     kw = dict(index=index, float_format=float_format, lineterminator=lineterminator, **to_csv)
+    if path.suffix.lower() == ".gz":
+        return write_text(path, df.to_csv(None, **kw), overwrite=overwrite)
     with atomic_output(path, overwrite) as tmp:
-        if path.suffix.lower() == ".gz":
-            data = df.to_csv(None, **kw).encode("utf-8")
-            tmp.write_bytes(gzip.compress(data, compresslevel=9, mtime=0))
-        else:
-            df.to_csv(tmp, compression=None, encoding="utf-8", **kw)
+        df.to_csv(tmp, compression=None, encoding="utf-8", **kw)
     return path
 
 

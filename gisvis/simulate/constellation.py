@@ -507,11 +507,8 @@ def write_rinex3_nav(nav: NavData, path, *, overwrite: bool = False) -> Path:
     ParameterError
         A value does not fit a RINEX field.
     """
-    import gzip
-
-    from gisvis.provenance import atomic_output
-
     from gisvis.gnss.signals import rinex_sv
+    from gisvis.io.table import write_text
 
     rows = []
     names = rinex_sv(nav.records["sv"].to_numpy())  # canonical "J193" -> the file's "J01"
@@ -526,10 +523,4 @@ def write_rinex3_nav(nav: NavData, path, *, overwrite: bool = False) -> Path:
             epoch = r["toc_gps_s"]
         rows.append({**r, "epoch_sys_s": epoch})
     text = _render(rows, nav.iono_alpha, nav.iono_beta, nav.leap_seconds)
-    path = Path(path)
-    with atomic_output(path, overwrite=overwrite) as tmp:
-        data = text.encode("ascii")
-        if path.suffix == ".gz":
-            data = gzip.compress(data, mtime=0)
-        tmp.write_bytes(data)
-    return path
+    return write_text(path, text, overwrite=overwrite, encoding="ascii")

@@ -620,10 +620,8 @@ def write_session(session: Session, out_dir, *, overwrite: bool = False, compres
     OutputExistsError
         An output exists and ``overwrite`` is False (checked before writing anything).
     """
-    import gzip
-
-    from gisvis.io.table import write_csv
-    from gisvis.provenance import atomic_output, provenance
+    from gisvis.io.table import write_csv, write_text
+    from gisvis.provenance import provenance
     from gisvis.simulate.constellation import write_rinex3_nav
 
     out = Path(out_dir)
@@ -635,14 +633,7 @@ def write_session(session: Session, out_dir, *, overwrite: bool = False, compres
                                     "(--overwrite) to replace them")
     out.mkdir(parents=True, exist_ok=True)
 
-    def put(path, text):
-        data = text.encode("utf-8")
-        if path.suffix == ".gz":
-            data = gzip.compress(data, compresslevel=9, mtime=0)
-        with atomic_output(path, overwrite=overwrite) as tmp:
-            tmp.write_bytes(data)
-
-    put(paths["log"], session.log_text)
+    write_text(paths["log"], session.log_text, overwrite=overwrite)
     write_rinex3_nav(session.nav, paths["nav"], overwrite=overwrite)
     write_csv(session.truth, paths["truth"], overwrite=overwrite, float_format="%.4f")  # numeric columns: no "\r" in the text
     lab = session.labels.drop(columns=["truth_gps_time_ns", "rinex_sv", "wall_dist_m"])
@@ -654,7 +645,7 @@ def write_session(session: Session, out_dir, *, overwrite: bool = False, compres
     dsm = session.params.get("dsm")
     inputs = [dsm] if dsm and Path(dsm).is_file() else []
     meta = {**provenance(session.params, inputs), "files": {k: p.name for k, p in paths.items()}}
-    put(paths["json"], json.dumps(meta, indent=1, sort_keys=True) + "\n")
+    write_text(paths["json"], json.dumps(meta, indent=1, sort_keys=True) + "\n", overwrite=overwrite)
     return paths
 
 

@@ -19,7 +19,7 @@ from shapely import Point
 
 from gisvis.errors import EmptyInputError, OutputExistsError
 from gisvis.io.table import (PROVENANCE_KEY, GeoParquetStream, write_csv, write_geoparquet,
-                             write_parquet)
+                             write_parquet, write_text)
 
 CRS = "EPSG:28992"
 RECORD = {"software": "gisvis test", "params": {"a": 1}, "inputs": []}
@@ -71,6 +71,24 @@ def test_csv_gzip_deterministic(tmp_path):
     assert gzip.decompress(a.read_bytes()) == write_csv(df, tmp_path / "p.csv").read_bytes()
     pd.testing.assert_frame_equal(pd.read_csv(a), df)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a.csv.gz", "b.csv.gz", "p.csv"]
+
+
+def test_text_plain_and_gzip(tmp_path):
+    text = "a\r\nb\n\u00e9\n"
+    p = write_text(tmp_path / "t.txt", text)
+    assert p.read_bytes() == text.encode("utf-8")  # as given: no line-ending translation
+    a = write_text(tmp_path / "a.txt.gz", text)
+    b = write_text(tmp_path / "b.txt.gz", text)
+    assert a.read_bytes() == b.read_bytes() == gzip.compress(text.encode(), compresslevel=9, mtime=0)
+    assert gzip.decompress(a.read_bytes()) == text.encode("utf-8")
+    with pytest.raises(OutputExistsError):
+        write_text(p, "new")
+    assert p.read_bytes() == text.encode("utf-8")
+    write_text(p, "new", overwrite=True, encoding="ascii")
+    assert p.read_bytes() == b"new"
+    with pytest.raises(UnicodeEncodeError):
+        write_text(tmp_path / "x.txt", "\u00e9", encoding="ascii")
+    assert sorted(q.name for q in tmp_path.iterdir()) == ["a.txt.gz", "b.txt.gz", "t.txt"]
 
 
 def test_csv_overwrite(tmp_path):
