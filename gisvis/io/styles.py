@@ -54,7 +54,7 @@ from gisvis.provenance import atomic_output
 
 __all__ = ["style_gpkg", "write_raster_qml", "write_vector_qml", "layer_qml", "raster_qml",
            "known_layer", "STYLE_NAME", "LAYER_STYLES", "SOLUTIONS",
-           "GNSS_LAYERS", "SOLUTION_FIELD", "FINAL_CLASSES"]
+           "GNSS_LAYERS", "SOLUTION_FIELD", "FINAL_CLASSES", "SV_CLASSES", "CLASS_COLORS"]
 
 STYLE_NAME = "gisvis"
 QGIS_VERSION = "3.22.0-Białowieża"
@@ -69,12 +69,26 @@ SOLUTIONS = {
 #: Field holding the solution name in the GNSS layers.
 SOLUTION_FIELD = "solution"
 
-#: Final classes of the ``satellites`` layer (field ``final_class``) -> (label, colour);
-#: the colours of the figures' ``selected`` and ``excluded by signal`` classes
-#: (:data:`gisvis.viz.figure.CLASS_COLORS`, checked equal by the tests).
+#: Final satellite classes (sky mask x signal classification), in legend order.
+SV_CLASSES = ("selected", "candidate accepted", "candidate rejected", "excluded by signal",
+              "below the mask", "visible", "unclassified")
+
+#: Class -> colour (colour-blind safe Okabe-Ito palette), the same in the QGIS styles and
+#: the figures (:mod:`gisvis.viz.figure` uses these).
+CLASS_COLORS = {
+    "selected": "#009E73",            # green
+    "candidate accepted": "#0072B2",  # blue
+    "candidate rejected": "#E69F00",  # orange
+    "excluded by signal": "#D55E00",  # vermillion
+    "below the mask": "#7F7F7F",      # grey
+    "visible": "#009E73",             # above the mask, no signal classification
+    "unclassified": "#CC79A7",
+}
+
+#: Final classes of the ``satellites`` layer (field ``final_class``) -> (label, colour).
 FINAL_CLASSES = {
-    "selected": ("selected (LOS)", "#009E73"),
-    "excluded": ("excluded (NLOS / signal-invisible)", "#D55E00"),
+    "selected": ("selected (LOS)", CLASS_COLORS["selected"]),
+    "excluded": ("excluded (NLOS / signal-invisible)", CLASS_COLORS["excluded by signal"]),
 }
 
 #: Layer names of the GNSS results (:data:`LAYER_STYLES` styles them).

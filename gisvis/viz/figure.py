@@ -14,25 +14,11 @@ from __future__ import annotations
 from pathlib import Path
 
 from gisvis.errors import ParameterError
+from gisvis.io.styles import CLASS_COLORS, SV_CLASSES  # one palette with the QGIS styles
 from gisvis.provenance import atomic_output, check_output
 
 __all__ = ["SV_CLASSES", "CLASS_COLORS", "SOLUTION_COLORS", "solution_color", "new_figure",
            "figure_rgba", "save_figure", "figure_png_bytes"]
-
-#: Final satellite classes (sky mask x signal classification), in legend order.
-SV_CLASSES = ("selected", "candidate accepted", "candidate rejected", "excluded by signal",
-              "below the mask", "visible", "unclassified")
-
-#: Class -> colour (colour-blind safe Okabe-Ito palette).
-CLASS_COLORS = {
-    "selected": "#009E73",            # green
-    "candidate accepted": "#0072B2",  # blue
-    "candidate rejected": "#E69F00",  # orange
-    "excluded by signal": "#D55E00",  # vermillion
-    "below the mask": "#7F7F7F",      # grey
-    "visible": "#009E73",             # above the mask, no signal classification
-    "unclassified": "#CC79A7",
-}
 
 #: Solution name -> colour for fixes and error vectors.
 SOLUTION_COLORS = {"wls_all": "#D55E00", "selected": "#0072B2", "sm": "#0072B2",
