@@ -57,7 +57,7 @@ from gisvis._validate import finite, in_range, positive, positive_int
 from gisvis.geo import crs_to_ecef, ecef_to_geodetic, meridian_convergence
 from gisvis.gnss.geometry import el_az, klobuchar_m, sagnac_rotate, tropo_m
 from gisvis.gnss.readers.nav import NavData, read_nav
-from gisvis.sample import SESSION_STATIONS
+from gisvis.sample import SESSION_FILES, SESSION_STATIONS
 from gisvis.simulate import propagation as P
 from gisvis.simulate.logger import encode_received_sv_time, format_gnss_log
 from gisvis.simulate.phone import get_phone
@@ -590,11 +590,10 @@ def _bar(progress, total):
 
 
 def session_files(out_dir, *, compress=False) -> dict:
-    """Output paths of :func:`write_session`."""
+    """Output paths of :func:`write_session`: the names of :data:`gisvis.sample.SESSION_FILES`
+    (the shipped, compressed sessions), without ``.gz`` unless ``compress``."""
     out = Path(out_dir)
-    gz = ".gz" if compress else ""
-    return {"log": out / f"gnss_log.txt{gz}", "nav": out / f"nav.rnx{gz}", "truth": out / "truth.csv",
-            "labels": out / f"labels.csv{gz}", "json": out / "session.json"}
+    return {k: out / (v if compress else v.removesuffix(".gz")) for k, v in SESSION_FILES.items()}
 
 
 def write_session(session: Session, out_dir, *, overwrite: bool = False, compress: bool = False) -> dict:
