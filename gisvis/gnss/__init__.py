@@ -18,9 +18,9 @@ first use, so ``import gisvis.gnss`` stays cheap:
 from gisvis._lazy import attach
 
 __getattr__, __dir__, __all__ = attach(__name__, {
-    "read_android": "readers.android", "AndroidLog": "readers.android",
-    "read_rinex_obs": "readers.rinex_obs", "read_nav": "readers.nav",
-    "read_sp3": "readers.sp3", "read_clk": "readers.sp3",
+    # the readers through gisvis.gnss.readers' own lazy names (it says which file has each)
+    "read_android": "readers", "AndroidLog": "readers", "read_rinex_obs": "readers",
+    "read_nav": "readers", "read_sp3": "readers", "read_clk": "readers",
     "sp3_states": "precise", "clk_interp": "precise",
     "add_sv_states": "geometry", "add_el_az": "geometry",
     "compute_observables": "observables", "write_observables": "observables",

@@ -3,7 +3,8 @@
 * :mod:`.android` -- Android GnssLogger raw logs (v1.4 to v3) -> per-signal pseudoranges.
 * :mod:`.rinex_obs` -- RINEX 3 observation files -> the same table.
 * :mod:`.nav` -- RINEX 2 / 3 broadcast navigation files.
-* :mod:`.sp3` -- SP3 precise orbits and RINEX clock files (and their interpolation).
+* :mod:`.sp3` -- SP3 precise orbits and RINEX clock files (interpolating them into
+  satellite states is :mod:`gisvis.gnss.precise`).
 * :mod:`.text` -- plain or gzip text input, recognised by content, for all of them.
 """
 
