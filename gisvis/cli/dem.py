@@ -11,9 +11,9 @@ from __future__ import annotations
 
 import click
 
-from gisvis.cli.options import (crs_opt, echo_dashboard, executor_options, option, output_option,
-                                overwrite_opt, progress_enabled, quiet_opt, resume_opt,
-                                wraps_api)
+from gisvis.cli.options import (crs_opt, echo_dashboard, executor_options, old_workers_executor,
+                                option, output_option, overwrite_opt, progress_enabled,
+                                quiet_opt, resume_opt, wraps_api)
 
 
 def _parse_classes(ctx, param, value):
@@ -97,12 +97,7 @@ def _build_streamed(ctx, input, output, res_m, crs, method, classes, max_edge_m,
     if tin_output is not None:
         raise ParameterError("--tin-output is not available with --streamed (no whole TIN)")
     if workers is not None:  # with --streamed, --workers used to mean a local dask cluster
-        click.echo("--workers is deprecated; use --executor processes:N", err=True)
-        if executor is not None:
-            raise ParameterError("give at most one of --executor, --workers, --scheduler")
-        if workers < 1:
-            raise ParameterError(f"--workers must be a positive integer, got {workers}")
-        executor = f"processes:{workers}"
+        executor = old_workers_executor(ctx, workers)
     show = progress_enabled(ctx, quiet)
     with get_executor(executor) as ex:
         echo_dashboard(ex.client, show)

@@ -262,6 +262,25 @@ _EXECUTOR_KEY = "gisvis.cli.options.executor"
 _EXECUTOR_OLD = {"--workers": "processes:N", "--scheduler": "tcp://HOST:PORT"}
 
 
+def _executors_given(ctx) -> list:
+    """The ``(flag, spec)`` executor choices made so far on ``ctx``'s command line."""
+    return ctx.meta.setdefault((_EXECUTOR_KEY, id(ctx)), [])
+
+
+def _add_executor(ctx, flag: str, spec: str) -> None:
+    got = _executors_given(ctx)
+    got.append((flag, spec))
+    if len(got) > 1:
+        from gisvis.errors import ParameterError
+        raise ParameterError(f"give at most one of --executor, --workers, --scheduler (got "
+                             f"{', '.join(fl for fl, _ in got)})")
+
+
+def _add_old_executor(ctx, flag: str, spec: str) -> None:
+    click.echo(f"{flag} is deprecated; use --executor {_EXECUTOR_OLD[flag]}", err=True)
+    _add_executor(ctx, flag, spec)
+
+
 def executor_options(f=None, *, old_workers: bool = True):
     """``--executor TEXT`` of every batch command, with its old spellings as hidden aliases.
 
@@ -272,36 +291,26 @@ def executor_options(f=None, *, old_workers: bool = True):
     stderr and becomes ``--executor processes:N`` / ``--executor ADDRESS``.
     Giving more than one of the three is an error.  Use as ``@executor_options``,
     or ``@executor_options(old_workers=False)`` in a command whose own
-    ``--workers`` means something else (``gisvis dem build``).
+    ``--workers`` means something else (``gisvis dem build``), which then
+    turns it into an executor itself where it is the old spelling
+    (:func:`old_workers_executor`).
     """
     if f is None:
         return lambda g: executor_options(g, old_workers=old_workers)
 
-    def given(ctx):
-        return ctx.meta.setdefault((_EXECUTOR_KEY, id(ctx)), [])
-
-    def add(ctx, flag, spec):
-        got = given(ctx)
-        got.append((flag, spec))
-        if len(got) > 1:
-            from gisvis.errors import ParameterError
-            raise ParameterError(f"give at most one of --executor, --workers, --scheduler (got "
-                                 f"{', '.join(fl for fl, _ in got)})")
-
     def take(ctx, param, value):
         if ctx.get_parameter_source(param.name) in _GIVEN:
-            add(ctx, "--executor", value)
+            _add_executor(ctx, "--executor", value)
             return value
         # not given: click processes it after every option that was, so an old one is in
-        old = given(ctx)
+        old = _executors_given(ctx)
         return old[0][1] if old else value
 
     def store_old(flag, to_spec):
         def cb(ctx, param, value):
             if value is None or ctx.get_parameter_source(param.name) not in _GIVEN:
                 return
-            click.echo(f"{flag} is deprecated; use --executor {_EXECUTOR_OLD[flag]}", err=True)
-            add(ctx, flag, to_spec(value))
+            _add_old_executor(ctx, flag, to_spec(value))
         return cb
 
     f = click.option("--scheduler", "_old_executor_scheduler", default=None, hidden=True,
@@ -313,6 +322,23 @@ def executor_options(f=None, *, old_workers: bool = True):
     return click.option("--executor", "executor", default=None, metavar="TEXT",
                         callback=take,
                         help="in-process (default), processes:N, or tcp://HOST:PORT")(f)
+
+
+def old_workers_executor(ctx: click.Context, workers: int) -> str:
+    """``--workers N`` read as the old spelling of ``--executor processes:N``.
+
+    For a command that keeps a ``--workers`` of its own
+    (``@executor_options(old_workers=False)``) and where it is the old
+    spelling only in some uses (``gisvis dem build --streamed``): prints the
+    same deprecation line as the hidden alias, and fails the same way when
+    ``--executor`` or ``--scheduler`` was given too.
+    """
+    from gisvis.errors import ParameterError
+
+    _add_old_executor(ctx, "--workers", f"processes:{workers}")
+    if workers < 1:
+        raise ParameterError(f"--workers must be a positive integer, got {workers}")
+    return f"processes:{workers}"
 
 
 resume_opt = click.option("--resume/--no-resume", default=True, show_default=True,
