@@ -41,10 +41,7 @@ import pandas as pd
 from gisvis._validate import finite, one_of
 from gisvis.errors import InsufficientSatellitesError, ParameterError
 
-__all__ = ["MethodResult", "run_method", "MODES"]
-
-#: Sky-mask modes of :func:`gisvis.horizon.sweep.compute_horizon`.
-MODES = ("ray", "sector")
+__all__ = ["MethodResult", "run_method"]
 
 
 @dataclass
@@ -188,6 +185,7 @@ def run_method(obs: pd.DataFrame, *, dsm=None, initial_xy=None, skymask=None, in
         The initial position lies outside the DSM / on nodata.
     """
     from gisvis.gnss import wls as W
+    from gisvis.horizon.sweep import MODES
     from gisvis.method import classify as CL
     from gisvis.method.select import SELECTED_CLOCKS, selected_satellites, solve_selected
 
