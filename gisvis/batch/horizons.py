@@ -652,28 +652,13 @@ def _assemble(output, ck, st, src, stations, kw, chunk_size, scale_m, dsm_id, ov
     if output.suffix.lower() == ".parquet":  # GeoParquet: one row per station (gisvis.batch)
         return _assemble_parquet(output, ck, wanted, record, scale_m, overwrite)
 
-    def mask_lists():
-        """Each recorded chunk's masks, each station once."""
-        seen = set()
-        for name in sorted(ck.chunks, key=int):
-            ms = []
-            for m in _masks_from_npz(io.BytesIO(ck.read_part(name))):
-                if m.station_id not in seen and m.station_id in wanted:
-                    seen.add(m.station_id)
-                    ms.append(m)
-            yield ms
-        missing = wanted - seen
-        if missing:  # cannot happen unless the manifest was edited by hand
-            raise CheckpointError(f"{len(missing)} station(s) missing from the checkpoint: "
-                                  f"{_list_ids(sorted(missing))}")
-
-    write_skymasks_gpkg_streamed(mask_lists, output, crs=src.grid.crs, provenance_record=record,
-                                 overwrite=overwrite, scale_m=scale_m,
+    write_skymasks_gpkg_streamed(lambda: _recorded_masks(ck, wanted), output, crs=src.grid.crs,
+                                 provenance_record=record, overwrite=overwrite, scale_m=scale_m,
                                  flush_stations=_FLUSH_STATIONS)
 
 
-def _assemble_parquet(output, ck, wanted, record, scale_m, overwrite) -> None:
-    """Final merge of a checkpointed horizon batch into GeoParquet (each station once).
+def _recorded_masks(ck, wanted):
+    """Each recorded chunk's masks (a list per chunk, in partition order), each station once.
 
     ``ck`` is the batch's :class:`~gisvis.batch.checkpoint.Checkpoint`,
     ``wanted`` the set of station ids of the batch.  Parts are read (and
@@ -682,18 +667,23 @@ def _assemble_parquet(output, ck, wanted, record, scale_m, overwrite) -> None:
     recompute it.
     """
     seen = set()
+    for name in sorted(ck.chunks, key=int):
+        ms = []
+        for m in _masks_from_npz(io.BytesIO(ck.read_part(name))):
+            if m.station_id not in seen and m.station_id in wanted:
+                seen.add(m.station_id)
+                ms.append(m)
+        yield ms
+    missing = wanted - seen
+    if missing:  # cannot happen unless the checkpoint was edited by hand
+        raise CheckpointError(f"{len(missing)} station(s) missing from the checkpoint: "
+                              f"{_list_ids(sorted(missing))}")
 
-    def masks():
-        for name in sorted(ck.chunks, key=int):
-            for m in _masks_from_npz(io.BytesIO(ck.read_part(name))):
-                if m.station_id not in seen and m.station_id in wanted:
-                    seen.add(m.station_id)
-                    yield m
-        missing = wanted - seen
-        if missing:  # cannot happen unless the checkpoint was edited by hand
-            raise CheckpointError(f"{len(missing)} station(s) missing from the checkpoint: "
-                                  f"{_list_ids(sorted(missing))}")
+
+def _assemble_parquet(output, ck, wanted, record, scale_m, overwrite) -> None:
+    """Final merge of a checkpointed horizon batch into GeoParquet (each station once)."""
     from gisvis.skymask.parquet import write_skymasks_parquet
 
-    write_skymasks_parquet(masks(), output, scale_m=scale_m, overwrite=overwrite,
+    masks = (m for ms in _recorded_masks(ck, wanted) for m in ms)
+    write_skymasks_parquet(masks, output, scale_m=scale_m, overwrite=overwrite,
                            provenance_record=record)
