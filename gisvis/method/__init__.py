@@ -27,5 +27,5 @@ __getattr__, __dir__, __all__ = attach(__name__, {
     "predict_with_uncertainty": "uncertainty", "combine_with_uncertainty": "uncertainty",
     "selected_satellites": "select", "ensure_enough": "select", "session_gdop": "select",
     "solve_selected": "select",
-    "run_method": "run", "MethodResult": "run",
+    "run_method": "run", "MethodResult": "run", "check_options": "run",
 }, submodules=("predict", "classify", "combine", "uncertainty", "select", "run"))

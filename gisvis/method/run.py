@@ -41,7 +41,7 @@ import pandas as pd
 from gisvis._validate import finite, one_of
 from gisvis.errors import InsufficientSatellitesError, ParameterError
 
-__all__ = ["MethodResult", "run_method"]
+__all__ = ["MethodResult", "run_method", "check_options"]
 
 
 @dataclass
@@ -109,6 +109,35 @@ class _Clock:
         finally:
             self.t[name] = self.t.get(name, 0.0) + time.perf_counter() - t0
             self.cpu[name] = self.cpu.get(name, 0.0) + time.process_time() - c0
+
+
+def check_options(*, mask_deg=15.0, corr_min=0.4, observer_height_m=1.5, selected_clocks="held-isb",
+                  mode="sector", obs_north="true", uncertainty_radius_m=None, dsm=None) -> None:
+    """The option checks of :func:`run_method` (same names and defaults), written once.
+
+    :func:`run_method` runs them first; a caller with work of its own before the method
+    (:func:`gisvis.pipelines.position.run_position_table`: the all-satellite WLS) runs them
+    before that work, so a bad option fails at once.
+
+    Raises
+    ------
+    ParameterError
+        A non-finite ``mask_deg`` / ``corr_min`` / ``observer_height_m``, an unknown
+        ``selected_clocks`` / ``mode`` / ``obs_north``, an ``uncertainty_radius_m`` that is
+        not a positive number or comes without a ``dsm``.
+    """
+    from gisvis.horizon.sweep import MODES
+    from gisvis.method.select import SELECTED_CLOCKS
+
+    for name, v in (("mask_deg", mask_deg), ("corr_min", corr_min), ("observer_height_m", observer_height_m)):
+        finite(name, v)
+    one_of("selected_clocks", selected_clocks, SELECTED_CLOCKS)
+    one_of("mode", mode, MODES)
+    one_of("obs_north", obs_north, ("true", "grid"))
+    if uncertainty_radius_m is not None:
+        finite("uncertainty_radius_m", uncertainty_radius_m, positive=True)
+        if dsm is None:
+            raise ParameterError("uncertainty_radius_m needs a dsm")
 
 
 def run_method(obs: pd.DataFrame, *, dsm=None, initial_xy=None, skymask=None, initial_ecef=None,
@@ -185,21 +214,14 @@ def run_method(obs: pd.DataFrame, *, dsm=None, initial_xy=None, skymask=None, in
         The initial position lies outside the DSM / on nodata.
     """
     from gisvis.gnss import wls as W
-    from gisvis.horizon.sweep import MODES
     from gisvis.method import classify as CL
-    from gisvis.method.select import SELECTED_CLOCKS, selected_satellites, solve_selected
+    from gisvis.method.select import selected_satellites, solve_selected
 
     if not isinstance(obs, pd.DataFrame):
         raise ParameterError(f"obs must be a pandas DataFrame, got {type(obs).__name__}")
-    for name, v in (("mask_deg", mask_deg), ("corr_min", corr_min), ("observer_height_m", observer_height_m)):
-        finite(name, v)
-    one_of("selected_clocks", selected_clocks, SELECTED_CLOCKS)
-    one_of("mode", mode, MODES)
-    one_of("obs_north", obs_north, ("true", "grid"))
-    if uncertainty_radius_m is not None:
-        finite("uncertainty_radius_m", uncertainty_radius_m, positive=True)
-        if dsm is None:
-            raise ParameterError("uncertainty_radius_m needs a dsm")
+    check_options(mask_deg=mask_deg, corr_min=corr_min, observer_height_m=observer_height_m,
+                  selected_clocks=selected_clocks, mode=mode, obs_north=obs_north,
+                  uncertainty_radius_m=uncertainty_radius_m, dsm=dsm)
     if (classes is None) != (prc is None):
         raise ParameterError("give both classes and prc (or neither)")
     if initial_xy is None and ((dsm is not None and skymask is None) or uncertainty_radius_m is not None):

@@ -92,7 +92,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from gisvis._validate import finite, one_of
+from gisvis._validate import one_of
 from gisvis.errors import (CoverageError, CRSError, GisvisWarning, InsufficientSatellitesError,
                            ParameterError)
 from gisvis.geo import transform_xy
@@ -468,19 +468,16 @@ def run_position_table(obs_table, *, dsm=None, initial="fix", initial_crs=None, 
     """
     from gisvis.gnss import wls as W
     from gisvis.method.combine import final_table
-    from gisvis.method.run import run_method
+    from gisvis.method.run import check_options, run_method
     from gisvis.gnss.accuracy import accuracy_report, fix_errors, truth_point
 
     if not isinstance(obs_table, pd.DataFrame):
         raise ParameterError(f"obs_table must be a pandas DataFrame, got {type(obs_table).__name__}")
     init = _parse_initial(initial)
-    _check_selected_clocks(selected_clocks)
-    if uncertainty_radius_m is not None:
-        finite("uncertainty_radius_m", uncertainty_radius_m, positive=True)
-        if dsm is None:
-            raise ParameterError("uncertainty_radius_m needs a dsm")
-    for name, v in (("mask_deg", mask_deg), ("corr_min", corr_min), ("observer_height_m", observer_height_m)):
-        finite(name, v)
+    # run_method's option checks, before the all-satellite WLS
+    check_options(mask_deg=mask_deg, corr_min=corr_min, observer_height_m=observer_height_m,
+                  selected_clocks=selected_clocks, mode=mode, uncertainty_radius_m=uncertainty_radius_m,
+                  dsm=dsm)
     from gisvis.pipelines.position_layers import _check_track_step
 
     _check_track_step(track_step_s)

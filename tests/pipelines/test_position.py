@@ -191,6 +191,22 @@ def test_bad_options_and_existing_output(low_rise):
         run_position_table(r.obs, initial="wls", output=out.with_suffix(".shp"))
 
 
+@pytest.mark.parametrize("kw", [dict(mode="disc"), dict(selected_clocks="one"), dict(mask_deg=float("nan")),
+                                dict(uncertainty_radius_m=5.0)])
+def test_method_options_fail_before_the_wls(low_rise, monkeypatch, kw):
+    # run_method's own checks (gisvis.method.run.check_options), run before any work:
+    # the all-satellite WLS is never reached
+    import gisvis.gnss.wls as W
+
+    def no_wls(*a, **k):
+        raise AssertionError("the WLS ran before the option check")
+
+    monkeypatch.setattr(W, "solve_wls", no_wls)
+    r, _, _ = low_rise
+    with pytest.raises(ParameterError, match=next(iter(kw))):
+        run_position_table(r.obs, initial="wls", **kw)  # no dsm: uncertainty_radius_m needs one
+
+
 # --------------------------------------------------------------------------- GSDC 2023 (real phone)
 
 GSDC = "gnss/google_decimeter_2023/2023-09-07-18-59-us-ca/pixel7pro"
