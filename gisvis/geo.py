@@ -66,11 +66,12 @@ def _cache() -> dict:
 def _cached(parts, make):
     """``make()`` once per thread and ``parts`` (strings, or CRS objects taken by
     identity: hashing a pyproj CRS writes its WKT, slower than the transform itself).
-    The entry keeps the objects alive, so their ids cannot be reused meanwhile."""
+    The entry keeps the objects alive, so while it is cached no other object can have
+    their ids: an equal key is the same objects."""
     c = _cache()
-    key = tuple(p if isinstance(p, str) else id(p) for p in parts)
+    key = tuple([p if isinstance(p, str) else id(p) for p in parts])
     hit = c.get(key)
-    if hit is not None and all(a is b or isinstance(a, str) for a, b in zip(hit[0], parts)):
+    if hit is not None:
         return hit[1]
     if len(c) >= _CACHE_SIZE:
         c.pop(next(iter(c)))
@@ -217,11 +218,7 @@ def meridian_convergence(crs, x, y) -> np.ndarray:
         ``crs`` is missing, unparsable or geographic.
     """
     crs = _parse(crs)
-    hit = _cache().get(("conv", id(crs)))  # the hot path (one call per station)
-    if hit is None or hit[0][1] is not crs:
-        tr, proj = _cached(("conv", crs), lambda: _convergence_objects(crs))
-    else:
-        tr, proj = hit[1]
+    tr, proj = _cached(("conv", crs), lambda: _convergence_objects(crs))
     lon, lat = tr.transform(np.atleast_1d(np.asarray(x, float)),
                             np.atleast_1d(np.asarray(y, float)))
     return np.atleast_1d(np.asarray(proj.get_factors(lon, lat).meridian_convergence, float))

@@ -121,6 +121,17 @@ def test_true_and_grid_azimuths_are_inverse_turns():
                                atol=1e-12)
 
 
+def test_fresh_crs_objects_never_get_a_dropped_ones_numbers():
+    # CRS objects are cached by id; made and dropped in turn, a new object may sit where an
+    # old one was, and must still get its own CRS's convergence (pyproj's, computed here).
+    codes = ["EPSG:32631", "EPSG:32632", "EPSG:32633"] * 30
+    for i, code in enumerate(codes):
+        crs = CRS(code)
+        x, y = 500000.0 + 1000.0 * i, 5800000.0
+        assert geo.meridian_convergence(crs, [x], [y])[0] == _pyproj_convergence(code, x, y)
+        del crs
+
+
 def test_convergence_needs_a_projected_crs():
     with pytest.raises(CRSError, match="projected"):
         geo.meridian_convergence("EPSG:4326", 5.0, 52.0)
