@@ -227,9 +227,13 @@ def run_method(obs: pd.DataFrame, *, dsm=None, initial_xy=None, skymask=None, in
     if initial_xy is None and ((dsm is not None and skymask is None) or uncertainty_radius_m is not None):
         raise ParameterError("a sky mask from dsm (or uncertainty_radius_m) needs initial_xy")
     if initial_xy is not None:
-        initial_xy = tuple(finite("initial_xy", float(v)) for v in initial_xy)
-        if len(initial_xy) != 2:
+        try:
+            xy = tuple(initial_xy)
+        except TypeError:  # not a sequence
+            xy = ()
+        if len(xy) != 2:
             raise ParameterError(f"initial_xy must be (x, y), got {initial_xy!r}")
+        initial_xy = tuple(finite("initial_xy", v) for v in xy)
     ck = _Clock()
 
     # 1. all-satellite WLS and its inter-system biases

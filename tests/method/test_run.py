@@ -106,7 +106,8 @@ def test_no_satellite_selected_gives_no_solution_and_a_warning(canyon):
 
 @pytest.mark.parametrize("kw", [dict(mode="disc"), dict(selected_clocks="one"), dict(obs_north="magnetic"),
                                 dict(corr_min=float("nan")), dict(uncertainty_radius_m=-1.0),
-                                dict(dsm=None, uncertainty_radius_m=5.0)])
+                                dict(dsm=None, uncertainty_radius_m=5.0), dict(initial_xy=("x", 1.0)),
+                                dict(initial_xy=5.0), dict(initial_xy=(1.0, 2.0, 3.0))])
 def test_bad_options_raise_parameter_error(canyon, kw):
     obs, dsm, _, _ = canyon
     args = dict(dsm=dsm, initial_xy=(X, Y))
