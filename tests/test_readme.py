@@ -12,6 +12,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
+import pandas as pd
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -45,7 +47,7 @@ def test_readme_python_section_runs(tmp_path):
         stdout += proc.stdout
 
     pyogrio = pytest.importorskip("pyogrio")
-    from gisvis.sample import sample_paths
+    from gisvis.sample import sample_paths, sample_sessions
 
     # the sky mask of HR1 and the position's map layers
     layers = {name for name, _ in pyogrio.list_layers(tmp_path / "hr1.gpkg")}
@@ -53,6 +55,17 @@ def test_readme_python_section_runs(tmp_path):
     foot = pyogrio.read_dataframe(tmp_path / "hr1.gpkg", layer="skymask_footprint")
     assert list(foot["station_id"]) == ["HR1"]
     assert (tmp_path / "lr1.gpkg").is_file()
+    # the position's accuracy table: per solution, the median 2D distance of its fixes
+    # from the antenna of the simulator's own truth file
+    truth = pd.read_csv(sample_sessions()["low_rise"]["truth"])
+    tx, ty = truth["x_m"].mean(), truth["y_m"].mean()
+    fixes = pyogrio.read_dataframe(tmp_path / "lr1.gpkg", layer="fixes")
+    acc = pyogrio.read_dataframe(tmp_path / "lr1.gpkg", layer="accuracy",
+                                 read_geometry=False).set_index("solution")
+    for solution in ("wls_all", "selected"):
+        f = fixes[fixes["solution"] == solution]
+        err = np.hypot(f.geometry.x - tx, f.geometry.y - ty)
+        assert acc.loc[solution, "err_2d_median_m"] == pytest.approx(np.median(err), abs=1e-3)
     # the batch: one sky mask per row of the sample's station table
     with open(sample_paths()["stations"], newline="") as f:
         ids = sorted(row["station_id"] for row in csv.DictReader(f))
