@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import click
 
-from gisvis.cli.options import (crs_opt, echo_dashboard, executor_options, old_workers_executor,
+from gisvis.cli.options import (crs_opt, executor_options, old_workers_executor, open_executor,
                                 option, output_option, overwrite_opt, progress_enabled,
                                 quiet_opt, resume_opt, wraps_api)
 
@@ -91,7 +91,6 @@ def _build_streamed(ctx, input, output, res_m, crs, method, classes, max_edge_m,
                     quiet):
     """``--streamed``: :func:`gisvis.batch.dem_streamed.build_dem_streamed` (tiles in-process or on dask)."""
     from gisvis.batch.dem_streamed import build_dem_streamed
-    from gisvis.batch.executors import get_executor
     from gisvis.errors import ParameterError
 
     if tin_output is not None:
@@ -99,8 +98,7 @@ def _build_streamed(ctx, input, output, res_m, crs, method, classes, max_edge_m,
     if workers is not None:  # with --streamed, --workers used to mean a local dask cluster
         executor = old_workers_executor(ctx, workers)
     show = progress_enabled(ctx, quiet)
-    with get_executor(executor) as ex:
-        echo_dashboard(ex.client, show)
+    with open_executor(executor, show) as ex:
         summary = build_dem_streamed(input, output, res_m=res_m, crs=crs, method=method,
                                      classes=classes, max_edge_m=max_edge_m, dedup=dedup,
                                      tile_size_m=250.0 if tile_size_m is None else tile_size_m,

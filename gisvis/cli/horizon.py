@@ -14,8 +14,8 @@ from pathlib import Path
 
 import click
 
-from gisvis.cli.options import (candidate_grid_options, crs_opt, echo_dashboard,
-                                executor_options, option, output_opt,
+from gisvis.cli.options import (candidate_grid_options, crs_opt, executor_options,
+                                open_executor, option, output_opt,
                                 overwrite_opt, progress_enabled, quiet_opt, resume_opt,
                                 sweep_options, wraps_api)
 
@@ -68,7 +68,6 @@ def point(ctx, dsm, x, y, z, observer_height_m, step_deg, max_distance_m, mode, 
 
 
 @wraps_api("gisvis.batch.horizons:horizon_batch")
-@wraps_api("gisvis.batch.horizons:horizon_batch")
 @horizon.command("batch")
 @click.argument("dsm", type=click.Path(dir_okay=False))
 @click.argument("stations", type=click.Path(dir_okay=False))
@@ -97,12 +96,10 @@ def batch(ctx, dsm, stations, crs, observer_height_m, step_deg, max_distance_m, 
     Without --executor the stations run in this process (numba threads); a
     rerun after an interruption resumes from OUTPUT.work/.
     """
-    from gisvis.batch.executors import get_executor
     from gisvis.batch.horizons import horizon_batch
 
     show = progress_enabled(ctx, quiet)
-    with get_executor(executor) as ex:
-        echo_dashboard(ex.client, show)
+    with open_executor(executor, show) as ex:
         summary = horizon_batch(dsm, stations, output, crs=crs,
                                 observer_height_m=observer_height_m, step_deg=step_deg,
                                 max_distance_m=max_distance_m, mode=mode,

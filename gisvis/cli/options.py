@@ -16,6 +16,8 @@ The command line is the twin of the Python API:
   ``--quiet`` from here.
 """
 
+import contextlib
+
 import click
 from click.core import ParameterSource
 
@@ -345,20 +347,20 @@ resume_opt = click.option("--resume/--no-resume", default=True, show_default=Tru
                           help="Continue an interrupted run with the same parameters.")
 
 
-def echo_dashboard(client, show: bool) -> None:
-    """Print the dask dashboard link (stderr) of ``client`` when there is one.
+@contextlib.contextmanager
+def open_executor(executor, show: bool):
+    """:func:`gisvis.batch.executors.get_executor` of a batch command's ``--executor``.
 
-    ``client`` is the ``.client`` of the executor a batch command opened with
-    :func:`gisvis.batch.executors.get_executor` (None in process).
+    Prints the dask dashboard link (stderr) when there is one and ``show``;
+    the command passes the yielded executor on as ``executor=``.
     """
-    if client is None or not show:
-        return
-    try:
-        link = client.dashboard_link
-    except Exception:  # no dashboard (bokeh missing or disabled)
-        link = None
-    if link:
-        click.echo(f"dask dashboard: {link}", err=True)
+    from gisvis.batch.executors import get_executor
+
+    with get_executor(executor) as ex:
+        link = ex.dashboard_link
+        if show and link:
+            click.echo(f"dask dashboard: {link}", err=True)
+        yield ex
 
 
 class DefaultCommandGroup(click.Group):

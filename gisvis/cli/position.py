@@ -13,7 +13,7 @@ from __future__ import annotations
 import click
 
 from gisvis.cli.options import (FLOAT_OR_NONE, DefaultCommandGroup, _apply, clk_opt,
-                                echo_dashboard, echo_session_batch, initial_crs_opt, nav_opt,
+                                echo_session_batch, initial_crs_opt, nav_opt, open_executor,
                                 option, output_option, overwrite_opt, parse_initial,
                                 parse_numbers, progress_enabled, quiet_opt,
                                 session_batch_options, sp3_opt, sweep_options, truth_crs_opt,
@@ -157,12 +157,10 @@ def batch(ctx, sessions, nav, sp3, clk, out_dir, errors, summary_format, executo
     process; a rerun after an interruption resumes from
     OUTPUT/sessions_summary.work/.  Exit status 1 when a session failed.
     """
-    from gisvis.batch.executors import get_executor
     from gisvis.batch.positions import SUMMARY_NAME, position_batch
 
     show = progress_enabled(ctx, quiet)
-    with get_executor(executor) as ex:
-        echo_dashboard(ex.client, show)
+    with open_executor(executor, show) as ex:
         summary, table = position_batch(
             sessions, out_dir, nav=list(nav) or None, sp3=list(sp3) or None, clk=list(clk) or None,
             executor=ex, resume=resume, overwrite=overwrite, progress=show, errors=errors,

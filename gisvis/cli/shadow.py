@@ -15,8 +15,8 @@ from __future__ import annotations
 
 import click
 
-from gisvis.cli.options import (DefaultCommandGroup, echo_dashboard, echo_session_batch,
-                                initial_crs_opt, output_option, overwrite_opt, parse_initial,
+from gisvis.cli.options import (DefaultCommandGroup, echo_session_batch,
+                                initial_crs_opt, open_executor, output_option, overwrite_opt, parse_initial,
                                 progress_enabled, quiet_opt, session_batch_options,
                                 shadow_match_options, truth_crs_opt, wraps_api)
 
@@ -98,12 +98,10 @@ def batch(ctx, sessions, nav, dsm, initial, out_dir, errors, summary_format, exe
     all.  A rerun after an interruption resumes from
     OUTPUT/shadow_summary.work/.  Exit status 1 when a session failed.
     """
-    from gisvis.batch.executors import get_executor
     from gisvis.batch.shadow_matches import shadow_batch
 
     show = progress_enabled(ctx, quiet)
-    with get_executor(executor) as ex:
-        echo_dashboard(ex.client, show)
+    with open_executor(executor, show) as ex:
         summary, table = shadow_batch(
             sessions, out_dir, nav=list(nav) or None, dsm=dsm, initial=initial,
             executor=ex, resume=resume, overwrite=overwrite, progress=show, errors=errors,
