@@ -230,10 +230,6 @@ def _xy(mean):
     return (np.nan, np.nan) if mean is None else (mean["x_m"], mean["y_m"])
 
 
-def _selected(combined):
-    return [] if combined is None else combined.loc[combined["final"] == "selected", "sv"].tolist()
-
-
 def run_scenario(sid, seeds, dsm, *, truth_xy=None, cross_az_deg=0.0, radius_m=None, verbose=False,
                  selected_clocks="held-isb", initial="fix"):
     """One row per seed: each method's session position error and LOS/NLOS decisions.
@@ -245,6 +241,7 @@ def run_scenario(sid, seeds, dsm, *, truth_xy=None, cross_az_deg=0.0, radius_m=N
     """
     from gisvis.horizon import compute_horizon
     from gisvis.method.predict import predict_from_skymask
+    from gisvis.method.select import selected_satellites
     from gisvis.pipelines.position import run_position, run_position_table
     from gisvis.simulate import simulate_session
     from gisvis.simulate.scenario import write_session
@@ -277,7 +274,7 @@ def run_scenario(sid, seeds, dsm, *, truth_xy=None, cross_az_deg=0.0, radius_m=N
         rec["wls_all"] = _xy(res.means["wls_all"])
         dec["wls_all"] = {s: True for s in obs["sv"].astype(str).unique()}
         rec["paper"] = _xy(res.means["selected"])
-        sel = _selected(res.combined)
+        sel = selected_satellites(res.combined)
         dec["paper"] = {s: s in sel for s in res.combined["sv"]}
         # uncertainty-aware masks over the initial position's error circle: the same
         # product path on the same observations, from the same initial position
@@ -291,7 +288,7 @@ def run_scenario(sid, seeds, dsm, *, truth_xy=None, cross_az_deg=0.0, radius_m=N
             rec["uncert_fallback"] = ru.combined.attrs["fallback"]
             rec["uncert_readmitted"] = " ".join(ru.combined.attrs["readmitted"])
             rec["uncert"] = _xy(ru.means["selected"])
-            selu = _selected(ru.combined)
+            selu = selected_satellites(ru.combined)
         except Exception as exc:  # noqa: BLE001 - reported, the benchmark goes on
             if verbose:
                 print(f"  {sid} seed {seed}: uncertainty mask failed: {exc}")
