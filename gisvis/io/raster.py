@@ -90,10 +90,15 @@ def open_raster_grid(path) -> tuple[Grid, float | None]:
         The raster has no CRS.
     """
     with _open(path) as src:
-        if src.crs is None:
-            raise CRSError(f"{path}: raster has no CRS; assign one, e.g. "
-                           f"gdal_edit.py -a_srs EPSG:XXXX {path}")
-        return Grid.from_transform(src.transform, src.width, src.height, src.crs), src.nodata
+        return _grid_nodata(src, path)
+
+
+def _grid_nodata(src, path) -> tuple[Grid, float | None]:
+    """The :class:`Grid` and nodata of an open rasterio dataset (CRSError without a CRS)."""
+    if src.crs is None:
+        raise CRSError(f"{path}: raster has no CRS; assign one, e.g. "
+                       f"gdal_edit.py -a_srs EPSG:XXXX {path}")
+    return Grid.from_transform(src.transform, src.width, src.height, src.crs), src.nodata
 
 
 def read_raster(path, window: tuple[int, int, int, int] | None = None) -> tuple[np.ndarray, Grid]:
@@ -115,8 +120,8 @@ def read_raster(path, window: tuple[int, int, int, int] | None = None) -> tuple[
     """
     from rasterio.windows import Window
 
-    grid, nodata = open_raster_grid(path)
     with _open(path) as src:
+        grid, nodata = _grid_nodata(src, path)
         if window is None:
             r0, c0, h, w = 0, 0, src.height, src.width
         else:
