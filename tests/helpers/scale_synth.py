@@ -1,4 +1,4 @@
-"""Synthetic DSM scene and stations shared by the tests/scale modules."""
+"""Synthetic DSM scene and stations shared by the tests/batch modules."""
 
 import os
 
