@@ -63,7 +63,7 @@ import pandas as pd
 from gisvis._validate import in_range, one_of, positive_int
 from gisvis.errors import ParameterError
 from gisvis.gnss import wls as _wls
-from gisvis.gnss.signals import sv_sort_key
+from gisvis.gnss.signals import sort_by_sv
 
 __all__ = [
     "prc_series",
@@ -88,11 +88,6 @@ def _sort_codes(values):
     """Integer codes ordered as the sorted unique values (a stable sort key, missing last)."""
     codes, uniq = pd.factorize(values, sort=True, use_na_sentinel=True)
     return np.where(codes < 0, len(uniq), codes)
-
-
-def _sorted(df):
-    key = df["sv"].map(sv_sort_key)
-    return df.iloc[np.argsort(key.to_numpy(), kind="stable")].reset_index(drop=True)
 
 
 # --------------------------------------------------------------------------- Prc series
@@ -272,7 +267,7 @@ def signal_characteristics(obs: pd.DataFrame, *, mask_deg: float = 15.0, drift: 
     chars = agg.reset_index()
     chars = chars[["sv", "constellation", "signal", "n_epochs", "el_deg", "el_min_deg", "el_max_deg",
                    "cn0_mean_dbhz", "cn0_std_dbhz", "prc_mean_mps", "prc_std_mps", "n_prc"]]
-    chars = _sorted(chars)
+    chars = sort_by_sv(chars)
     chars.attrs.update(mask_deg=float(mask_deg), drift=drift, method=method, n_epochs_session=int(n_ep))
     return (chars, ser) if return_series else chars
 

@@ -22,7 +22,8 @@ import pandas as pd
 
 from gisvis.errors import ParameterError
 from gisvis.gnss import wls as _wls
-from gisvis.method.classify import _const_of, _sorted
+from gisvis.gnss.signals import sort_by_sv
+from gisvis.method.classify import _const_of
 
 __all__ = ["candidate_correlation", "combine_with_skymask", "final_table", "CONSTELLATION_COLUMNS"]
 
@@ -173,7 +174,7 @@ def combine_with_skymask(classes: pd.DataFrame, predicted, *, corr_min: float = 
             "candidate_corr", "final", "final_reason"]
     df["signal_visible"] = df["signal_visible"].astype("boolean").fillna(False).astype(bool)
     df["signal_reason"] = df["signal_reason"].fillna("not observed")
-    out = _sorted(df[cols])
+    out = sort_by_sv(df[cols])
     out.attrs.update(n_common=len(common), n_candidates=int((cat == "candidate").sum()),
                      n_selected=int((final == "selected").sum()), corr_min=float(corr_min))
     return out
@@ -185,7 +186,7 @@ def final_table(combined: pd.DataFrame) -> pd.DataFrame:
     Columns ``GPS, GLO, QZS, BDS, GAL``; each column lists that
     constellation's selected satellites from the top, padded with ``""``.
     """
-    sel = _sorted(combined[combined["final"] == "selected"][["sv"]].copy())
+    sel = sort_by_sv(combined[combined["final"] == "selected"][["sv"]].copy())
     cols = {k: [] for k in ("GPS", "GLO", "QZS", "BDS", "GAL")}
     for s in sel["sv"]:
         col = CONSTELLATION_COLUMNS.get(s[:1])

@@ -36,6 +36,7 @@ import pandas as pd
 
 from gisvis._validate import in_range, one_of
 from gisvis.errors import ParameterError
+from gisvis.gnss.signals import sort_by_sv
 
 __all__ = ["predict_visibility", "predict_from_skymask", "write_visibility", "true_north_grid_bearing_deg",
            "RULES"]
@@ -220,14 +221,10 @@ def predict_from_skymask(obs: pd.DataFrame, skymask, *, interp: str = "linear",
         "n_predicted": per_sv["n_predicted"].to_numpy(np.int64),
     })
     out.attrs.update(per_sv.attrs)
-    from gisvis.method.classify import _sorted
-
-    return _sorted(out)
+    return sort_by_sv(out)
 
 
 def _summary(d, geo, known, vis, rule, min_fraction, station):
-    from gisvis.gnss.signals import sort_by_sv
-
     rows = []
     sv_all = d["sv"].to_numpy()
     codes, names = pd.factorize(sv_all)

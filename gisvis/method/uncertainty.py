@@ -446,9 +446,9 @@ def predict_with_uncertainty(obs, umask: UncertainSkyMask, *, interp: str = "lin
     g["sky_visible"] = vis
     g["sky_uncertain"] = ~vis & ~blk
     g["sky_class"] = np.where(vis, "visible", np.where(blk, "blocked", "uncertain"))
-    from gisvis.method.classify import _sorted
+    from gisvis.gnss.signals import sort_by_sv
 
-    g = _sorted(g)
+    g = sort_by_sv(g)
     return g[["sv", "sky_visible_frac", "sky_margin_med_deg", "sky_visible", "sky_blocked_frac",
               "sky_uncertain", "sky_class", "sky_los_frac"]]
 
