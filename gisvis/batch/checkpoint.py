@@ -62,7 +62,7 @@ from pathlib import Path
 from gisvis.errors import CheckpointError
 
 __all__ = ["Checkpoint", "run_key", "write_json_atomic", "write_part", "sha256_bytes",
-           "CorruptPartError", "append_line", "read_state"]
+           "CorruptPartError", "append_line", "read_state", "work_dir_for"]
 
 logger = logging.getLogger(__name__)
 
@@ -76,6 +76,12 @@ class CorruptPartError(CheckpointError):
     def __init__(self, name, msg):
         super().__init__(msg)
         self.name = name
+
+
+def work_dir_for(output) -> Path:
+    """The work folder of a batch writing the file ``output``: ``<output>.work`` beside it."""
+    output = Path(output)
+    return output.with_name(output.name + ".work")
 
 
 def sha256_bytes(data: bytes) -> str:

@@ -60,6 +60,7 @@ from pathlib import Path
 import numpy as np
 
 from gisvis._validate import finite, one_of, positive
+from gisvis.batch.checkpoint import work_dir_for
 from gisvis.errors import DegenerateGeometryError
 from gisvis.grid import Grid, aligned_grid, to_crs
 
@@ -273,12 +274,6 @@ def _spill_from_record(data: bytes, with_extent: bool):
             extent = CloudExtent(tuple(float(v) for v in z["bbox"]), int(z["n"]),
                                  hull=hull if len(hull) else None)
     return counts, n_read, extent
-
-
-def work_dir_for(output) -> Path:
-    """The work folder (spill files and checkpoint) of a streamed build: ``<output>.work``."""
-    output = Path(output)
-    return output.with_name(output.name + ".work")
 
 
 _SPILL = "spill"  # checkpoint entry recording a finished spill pass

@@ -56,6 +56,7 @@ from pathlib import Path
 
 import numpy as np
 
+from gisvis.batch.checkpoint import work_dir_for
 from gisvis.errors import (CheckpointError, CoverageError, CRSError, EmptyInputError,
                       InputFormatError, NodataError, ParameterError)
 from gisvis.grid import Grid, to_crs
@@ -372,12 +373,6 @@ def _chunks(stations, block_size_m: float, chunk_size: int):
     from gisvis.batch.partition import station_tiles
     return station_tiles(stations["x_m"].to_numpy(float), stations["y_m"].to_numpy(float),
                          block_size_m, chunk_size)
-
-
-def work_dir_for(output) -> Path:
-    """The checkpoint folder of a batch output: ``<output>.work``."""
-    output = Path(output)
-    return output.with_name(output.name + ".work")
 
 
 def _write_json_atomic(path: Path, obj) -> None:
