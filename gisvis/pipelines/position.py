@@ -590,7 +590,8 @@ def run_position_table(obs_table, *, dsm=None, initial="fix", initial_crs=None, 
                 ini["h_m"] = float(mask.observer[2])  # DSM heights taken as ellipsoidal
         else:
             station = {"station_id": station_id, "x_m": ini["x_m"], "y_m": ini["y_m"], "z_m": ini["h_m"]}
-        ecef = _to_ecef_from_map(ini["x_m"], ini["y_m"], ini["h_m"], rcrs)
+        if ecef is None:  # the given point, now with its DSM height
+            ecef = _to_ecef_from_map(ini["x_m"], ini["y_m"], ini["h_m"], rcrs)
         ini.update(x_ecef_m=float(ecef[0]), y_ecef_m=float(ecef[1]), z_ecef_m=float(ecef[2]))
         f_sel = meth.fixes_selected
 
