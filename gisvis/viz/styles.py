@@ -73,9 +73,12 @@ def style_outputs(run_dir) -> dict:
         done[str(p)] = [str(write_raster_qml(p, kind))]
     for p in _run_files(run_dir, ["*.geojson"]):
         try:
-            feats = json.loads(p.read_text()).get("features", [])
+            doc = json.loads(p.read_text())
         except (OSError, ValueError):
             continue
+        feats = doc.get("features") if isinstance(doc, dict) else None
+        if not (isinstance(feats, list) and all(isinstance(f, dict) for f in feats)):
+            continue  # JSON, but no GeoJSON feature collection: not a sky mask
         layers = {str((f.get("properties") or {}).get("layer", "")) for f in feats}
         if (feats and layers <= set(_SKYMASK_GEOJSON_LAYERS)
                 and any(v.startswith("skymask_") for v in layers)):

@@ -149,6 +149,17 @@ def test_style_outputs(demo_run, tmp_path):
     assert gj.find("renderer-v2").get("attr") == "layer"
 
 
+def test_style_outputs_skips_json_that_is_no_feature_collection(demo_run, tmp_path):
+    run = tmp_path / "run"
+    shutil.copytree(demo_run, run)
+    (run / "list.geojson").write_text("[1, 2]")
+    (run / "numbers.geojson").write_text('{"type": "FeatureCollection", "features": [1]}')
+    done = style_outputs(run)
+    assert set(Path(p).name for p in done) == {"skymasks.gpkg", "campus_dsm.tif",
+                                               "skymasks.geojson"}
+    assert not (run / "list.qml").exists() and not (run / "numbers.qml").exists()
+
+
 # -- PyQGIS (system python), skipped where QGIS is not installed ---------------------------------
 QGIS_PY = "/usr/bin/python3"
 
