@@ -35,6 +35,7 @@ from gisvis.provenance import atomic_output
 from gisvis.horizon import _kernels as K
 from gisvis.horizon.sweep import (
     EARTH_RADIUS_M,
+    NORTHS,
     _check_options,
     _directions,
     _tan_to_deg,
@@ -328,8 +329,6 @@ def _grid_ray_mode(arr, rows, cols, rr, cg, z, res, de, dn, t_max, a, step_cells
 _BLOCK_M = 5.0  # block side of the low-percentile ground estimate
 _BLOCK_PCT = 10.0
 
-NORTHS = ("true", "grid")
-
 
 def horizon_azimuth(az_deg, obs_north, horizon_north, crs, x, y):
     """Satellite azimuths in the horizon's north reference.
@@ -360,8 +359,6 @@ def _dsm_grid(dsm):
 def _ground_at(dsm, dtm, xs, ys, window_m):
     """Ground height under each node (DTM, or the blocked low-percentile estimate)."""
     from scipy.ndimage import minimum_filter
-
-    from gisvis.horizon.sweep import load_dsm, observer_z
 
     xx, yy = np.meshgrid(xs, ys)
     if dtm is not None:
