@@ -277,13 +277,12 @@ def _import_distributed():
     return distributed
 
 
-def _log_dashboard(client):
-    try:
-        link = client.dashboard_link
-    except Exception:
-        link = None
+def _logged(ex: DaskExecutor) -> DaskExecutor:
+    """``ex``, its dashboard link logged at INFO when it has one."""
+    link = ex.dashboard_link
     if link:
         logger.info("dask dashboard: %s", link)
+    return ex
 
 
 @contextlib.contextmanager
@@ -329,8 +328,7 @@ def get_executor(executor=None, *, memory_limit="auto"):
         except (OSError, TimeoutError) as exc:
             raise ParameterError(f"cannot connect to dask scheduler {value}: {exc}") from None
         with client:
-            _log_dashboard(client)
-            yield DaskExecutor(client, value)
+            yield _logged(DaskExecutor(client, value))
         return
     env = {"NUMBA_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1",
            "OPENBLAS_NUM_THREADS": "1"}
@@ -339,8 +337,7 @@ def get_executor(executor=None, *, memory_limit="auto"):
             n_workers=value, threads_per_worker=1, processes=True, memory_limit=memory_limit,
             dashboard_address=":0", env=env, silence_logs=logging.ERROR))
         client = stack.enter_context(distributed.Client(cluster))
-        _log_dashboard(client)
-        yield DaskExecutor(client, "LocalCluster")
+        yield _logged(DaskExecutor(client, "LocalCluster"))
 
 
 def map_partitions(func, partitions, *, args=(), executor=None, checkpoint=None,
