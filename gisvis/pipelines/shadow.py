@@ -85,7 +85,10 @@ def shadow_match_log(log, nav, dsm, *, initial="fix", initial_crs=None, **shadow
         raise ParameterError("shadow matching needs a navigation file (nav=, --nav)")
     grid, _ = open_raster_grid(dsm)
     if not isinstance(initial, str):
-        x, y = (float(v) for v in initial)
+        try:
+            x, y = (float(v) for v in initial)
+        except (TypeError, ValueError):
+            raise ParameterError(f"initial must be 'fix', 'wls' or (x, y), got {initial!r}") from None
         if initial_crs is not None and not to_crs(initial_crs) == grid.crs:
             x, y = transform_xy(x, y, initial_crs, grid.crs)
         initial = f"{x!r},{y!r}"
