@@ -15,8 +15,8 @@ from __future__ import annotations
 
 import click
 
-from gisvis.cli.options import (DefaultCommandGroup, echo_session_batch,
-                                initial_crs_opt, open_executor, output_option, overwrite_opt, parse_initial,
+from gisvis.cli.options import (DefaultCommandGroup, echo_session_batch, initial_crs_opt,
+                                open_executor, output_option, overwrite_opt, parse_initial,
                                 progress_enabled, quiet_opt, session_batch_options,
                                 shadow_match_options, truth_crs_opt, wraps_api)
 
