@@ -267,8 +267,15 @@ def read_gpkg_provenance(path, table: str | None = None) -> list:
     -------
     list of dict
         Oldest first; empty for a file without records (or not a GeoPackage).
+
+    Raises
+    ------
+    InputNotFoundError
+        ``path`` is not a file.
     """
-    con = sqlite3.connect(f"file:{Path(path)}?mode=ro", uri=True)
+    from gisvis._validate import existing_file
+
+    con = sqlite3.connect(f"file:{existing_file(path)}?mode=ro", uri=True)
     try:
         q = ("SELECT DISTINCT m.id, m.metadata FROM gpkg_metadata m JOIN gpkg_metadata_reference r "
              "ON r.md_file_id = m.id WHERE m.mime_type = 'application/json'")

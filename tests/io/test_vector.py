@@ -20,7 +20,7 @@ from click.testing import CliRunner
 from pyproj import Transformer
 from shapely import LineString, Point, Polygon
 
-from gisvis.errors import OutputExistsError
+from gisvis.errors import InputNotFoundError, OutputExistsError
 from gisvis.grid import Grid, to_crs
 from gisvis.io.raster import write_raster
 from gisvis.io.vector import (geojson_text, gpkg_writer, read_gpkg_provenance, write_geojson,
@@ -73,6 +73,14 @@ def test_gpkg_round_trip_with_provenance_and_styles(tmp_path):
     assert set(styles) == {"station", "skymask_footprint", "skyline"}  # the known layers
     for qml, default in styles.values():
         assert default == 1 and ET.fromstring(qml).tag == "qgis"
+
+
+def test_provenance_of_a_missing_or_foreign_file(tmp_path):
+    with pytest.raises(InputNotFoundError, match="no.gpkg: no such file"):
+        read_gpkg_provenance(tmp_path / "no.gpkg")  # was sqlite3's 'unable to open database file'
+    (tmp_path / "t.txt").write_text("not a GeoPackage\n")
+    assert read_gpkg_provenance(tmp_path / "t.txt") == []
+    assert [q.name for q in tmp_path.iterdir()] == ["t.txt"]  # read-only: nothing created
 
 
 def test_gpkg_no_clobber_overwrite_and_append(tmp_path):
