@@ -16,7 +16,7 @@ from pathlib import Path
 import click
 
 from gisvis.cli.options import (clk_opt, nav_opt, option, output_opt, overwrite_opt,
-                                progress_enabled, quiet_opt, sp3_opt, wraps_api)
+                                parse_numbers, progress_enabled, quiet_opt, sp3_opt, wraps_api)
 
 
 @click.group("gnss")
@@ -25,20 +25,13 @@ def gnss():
 
 
 def _parse_receiver(text):
-    from gisvis.errors import ParameterError
-
+    """``--receiver``: ``"auto"``, ``"none"`` (None) or an ECEF point from ``"X,Y,Z"``."""
     t = text.strip().lower()
     if t == "auto":
         return "auto"
     if t == "none":
         return None
-    try:
-        xyz = tuple(float(v) for v in text.split(","))
-    except ValueError:
-        xyz = ()
-    if len(xyz) != 3:
-        raise ParameterError(f"--receiver must be 'auto', 'none' or X,Y,Z (ECEF metres), got {text!r}")
-    return xyz
+    return parse_numbers(text, (3,), "--receiver ('auto', 'none' or ECEF metres X,Y,Z)")
 
 
 @wraps_api("gisvis.gnss.observables:compute_observables",
