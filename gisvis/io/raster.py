@@ -16,7 +16,7 @@ import numpy as np
 
 from pyproj import CRS
 
-from gisvis.errors import CRSError, InputFormatError, ParameterError
+from gisvis.errors import CRSError, InputFormatError, InputNotFoundError, ParameterError
 from gisvis.grid import Grid
 from gisvis.provenance import atomic_output
 
@@ -71,8 +71,8 @@ def _open(path):
     from rasterio.errors import RasterioIOError
 
     p = Path(path)
-    if not p.exists():
-        raise InputFormatError(f"{p}: no such file")
+    if not p.exists():  # exists, not is_file: GDAL opens some formats from a folder
+        raise InputNotFoundError(f"{p}: no such file")
     try:
         return rasterio.open(p)
     except RasterioIOError as exc:

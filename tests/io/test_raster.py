@@ -5,7 +5,7 @@ import pytest
 import rasterio
 from rasterio.transform import Affine
 
-from gisvis.errors import CRSError, InputFormatError, OutputExistsError
+from gisvis.errors import CRSError, InputFormatError, InputNotFoundError, OutputExistsError
 from gisvis.grid import Grid, to_crs
 from gisvis.io.raster import read_raster, write_raster
 
@@ -65,6 +65,8 @@ def test_corrupt_raster(tmp_path, grid):
     with pytest.raises(InputFormatError):
         read_raster(tmp_path / "bad.tif")
     with pytest.raises(InputFormatError):
+        read_raster(tmp_path / "nothing.tif")
+    with pytest.raises(InputNotFoundError, match="nothing.tif: no such file"):  # as every reader
         read_raster(tmp_path / "nothing.tif")
 
 
