@@ -14,15 +14,16 @@ from __future__ import annotations
 from pathlib import Path
 
 from gisvis.errors import ParameterError
-from gisvis.io.styles import CLASS_COLORS, SV_CLASSES  # one palette with the QGIS styles
+from gisvis.io.styles import CLASS_COLORS, SOLUTIONS, SV_CLASSES  # one palette with QGIS
 from gisvis.provenance import atomic_output, check_output
 
 __all__ = ["SV_CLASSES", "CLASS_COLORS", "SOLUTION_COLORS", "solution_color", "new_figure",
            "figure_rgba", "save_figure", "figure_png_bytes"]
 
-#: Solution name -> colour for fixes and error vectors.
-SOLUTION_COLORS = {"wls_all": "#D55E00", "selected": "#0072B2", "sm": "#0072B2",
-                   "shadow": "#CC79A7", "truth": "#000000"}
+#: Solution name -> colour for fixes and error vectors (the QGIS styles' colours).
+SOLUTION_COLORS = {"wls_all": SOLUTIONS["wls_all"][1], "selected": SOLUTIONS["selected"][1],
+                   "sm": SOLUTIONS["selected"][1], "shadow": SOLUTIONS["shadow"][1],
+                   "truth": "#000000"}
 _EXTRA = ("#009E73", "#E69F00", "#56B4E9", "#F0E442")
 
 
