@@ -92,7 +92,6 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from gisvis._validate import one_of
 from gisvis.errors import (CoverageError, CRSError, GisvisWarning, InsufficientSatellitesError,
                            ParameterError)
 from gisvis.geo import transform_xy
@@ -302,12 +301,6 @@ def _usable_rows(obs):
         if c in obs.columns:
             keep &= obs[c].fillna(False).to_numpy(bool)
     return obs.loc[keep].reset_index(drop=True)
-
-
-def _check_selected_clocks(v):
-    from gisvis.method.select import SELECTED_CLOCKS
-
-    one_of("selected_clocks", v, SELECTED_CLOCKS)
 
 
 def _parse_initial(initial):
@@ -746,11 +739,15 @@ def run_position(log, *, nav=None, sp3=None, clk=None, dsm=None, initial="fix", 
         (checked before any work).
     """
     from gisvis.gnss.observables import compute_observables
+    from gisvis.method.run import check_options
 
     from gisvis.pipelines.position_layers import _check_track_step
 
     init = _parse_initial(initial)
-    _check_selected_clocks(selected_clocks)
+    # before reading the log: run_method's option checks (run_position_table repeats them)
+    check_options(mask_deg=mask_deg, corr_min=corr_min, observer_height_m=observer_height_m,
+                  selected_clocks=selected_clocks, mode=mode, uncertainty_radius_m=uncertainty_radius_m,
+                  dsm=dsm)
     _check_track_step(track_step_s)
     if output is not None:
         from gisvis.pipelines.position_layers import check_position_outputs

@@ -207,6 +207,13 @@ def test_method_options_fail_before_the_wls(low_rise, monkeypatch, kw):
         run_position_table(r.obs, initial="wls", **kw)  # no dsm: uncertainty_radius_m needs one
 
 
+@pytest.mark.parametrize("kw", [dict(mode="disc"), dict(corr_min="high")])
+def test_run_position_checks_the_method_options_before_reading_the_log(tmp_path, kw):
+    # the log does not exist: a bad option is named first, not InputNotFoundError
+    with pytest.raises(ParameterError, match=next(iter(kw))):
+        run_position(tmp_path / "no_log.txt", nav=tmp_path / "no_nav.rnx", quiet=True, **kw)
+
+
 # --------------------------------------------------------------------------- GSDC 2023 (real phone)
 
 GSDC = "gnss/google_decimeter_2023/2023-09-07-18-59-us-ca/pixel7pro"
