@@ -433,9 +433,7 @@ def build_dem_streamed(input, output, *, res_m: float = 0.5, crs=None, method: s
     n_grown = 0
     t0 = time.perf_counter()
     with get_executor(executor) as ex:
-        summary.executor = getattr(ex, "label", ex.kind)
-        summary.n_workers = ex.n_workers
-        summary.dashboard_link = ex.dashboard_link
+        summary.ran_on(ex)
         dask = ex.kind == "dask"
         # in-process: let points_to_dem fork its own workers; on dask one process per task
         tin = None if method != "tin" else (extent, buf, spill_buf, n, nty, ntx, dask,

@@ -107,6 +107,11 @@ class RunSummary:
         """Computed items per second of compute phase."""
         return self.n_computed / self.compute_seconds if self.compute_seconds > 0 else 0.0
 
+    def ran_on(self, ex) -> None:
+        """Record where the run happens: the executor's label, worker count and dashboard."""
+        self.executor, self.n_workers = ex.label, ex.n_workers
+        self.dashboard_link = ex.dashboard_link
+
     def line(self, unit: str = "stations") -> str:
         """One human-readable line."""
         mem = (f", worker peak RSS {max(self.worker_peak_rss_mb.values()):.0f} MiB"
@@ -142,7 +147,7 @@ def _run_task(func, part, path, single_thread, *args):
 class InProcessExecutor:
     """Run tasks one after another in this process."""
 
-    kind = "in-process"
+    kind = label = "in-process"
     client = None
     dashboard_link = None
     n_workers = 1

@@ -534,8 +534,7 @@ def horizon_batch(dsm, stations, output, *, crs=None, observer_height_m: float =
 
     scale_m_ = None if scale_m is None else float(scale_m)
     with get_executor(executor) as ex:
-        summary.executor, summary.n_workers = getattr(ex, "label", ex.kind), ex.n_workers
-        summary.dashboard_link = ex.dashboard_link
+        summary.ran_on(ex)
         if ex.kind == "dask":
             logger.info("horizon batch on %s (%d workers), dashboard %s", summary.executor,
                         summary.n_workers, summary.dashboard_link)

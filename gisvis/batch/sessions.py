@@ -465,8 +465,7 @@ def run_session_batch(specs, out_dir, *, runner, runner_args, key_obj: dict, sum
 
     rows = {}
     with get_executor(executor) as ex:
-        summary.executor, summary.n_workers = getattr(ex, "label", ex.kind), ex.n_workers
-        summary.dashboard_link = ex.dashboard_link
+        summary.ran_on(ex)
         if ex.kind == "dask":
             logger.info("%s on %s (%d workers), dashboard %s", label, summary.executor,
                         summary.n_workers, summary.dashboard_link)
