@@ -60,7 +60,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from gisvis._validate import in_range, one_of, positive_int
+from gisvis._validate import finite, in_range, one_of, positive_int
 from gisvis.errors import ParameterError
 from gisvis.gnss import wls as _wls
 from gisvis.gnss.signals import sort_by_sv
@@ -344,8 +344,7 @@ def classify_windows(obs: pd.DataFrame, window_s: float, *, mask_deg: float = 15
         signal is not its satellite's primary one) and ``signal_reason``.
     """
     _wls.require_columns(obs, ["gps_time_ns", "sv"], "classify_windows")
-    if not window_s > 0:
-        raise ParameterError(f"window_s must be > 0, got {window_s!r}")
+    finite("window_s", window_s, positive=True)
     t = obs["gps_time_ns"].to_numpy(np.int64)
     win = ((t - t.min()) // int(round(window_s * 1e9))).astype(np.int64)
     vis = pd.Series(pd.NA, index=obs.index, dtype="boolean")

@@ -20,7 +20,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from gisvis.errors import ParameterError
+from gisvis._validate import in_range
 from gisvis.gnss import wls as _wls
 from gisvis.gnss.signals import sort_by_sv
 from gisvis.method.classify import _const_of
@@ -111,8 +111,7 @@ def combine_with_skymask(classes: pd.DataFrame, predicted, *, corr_min: float = 
         ``n_candidates``, ``n_selected``, ``corr_min``.
     """
     _wls.require_columns(classes, ["sv", "signal_visible", "signal_reason"], "combine_with_skymask")
-    if not -1 <= corr_min <= 1:
-        raise ParameterError(f"corr_min must be in [-1, 1], got {corr_min!r}")
+    in_range("corr_min", corr_min, -1.0, 1.0)
     pred, names_only = _predicted_frame(predicted)
     cl = classes.copy()
     cl["sv"] = cl["sv"].astype(str)

@@ -67,8 +67,7 @@ import warnings
 import numpy as np
 import pandas as pd
 
-from gisvis._validate import finite as _finite, one_of
-from gisvis._validate import sat_rows
+from gisvis._validate import finite as _finite, one_of, positive_int, sat_rows
 from gisvis.errors import GisvisWarning, InsufficientSatellitesError, ParameterError
 from gisvis.method.combine import combine_with_skymask
 
@@ -138,16 +137,7 @@ def ensure_enough(table: pd.DataFrame, classes: pd.DataFrame, *, min_selected: i
         Bad ``min_selected``, ``max_gdop``, ``clocks``, ``single_predicted``
         or ``geometry``.
     """
-    if min_selected is None:
-        need = 0
-    elif isinstance(min_selected, (bool, np.bool_)) or not isinstance(min_selected,
-                                                                      (int, np.integer)):
-        raise ParameterError(f"min_selected must be a non-negative integer or None, "
-                             f"got {min_selected!r}")
-    else:
-        need = int(min_selected)
-        if need < 0:
-            raise ParameterError(f"min_selected must be >= 0, got {min_selected!r}")
+    need = 0 if min_selected is None else positive_int("min_selected", min_selected, minimum=0)
     if single_predicted is not None and not isinstance(single_predicted, pd.DataFrame):
         raise ParameterError("single_predicted must be a predict_from_skymask table (DataFrame)")
     gmax = _finite("max_gdop", max_gdop, positive=True)

@@ -97,8 +97,7 @@ from pathlib import Path
 import numpy as np
 
 from gisvis.shadow import _kernels as K
-from gisvis._validate import finite as _finite, one_of
-from gisvis._validate import sat_rows
+from gisvis._validate import finite as _finite, in_range, one_of, sat_rows
 from gisvis.errors import (CoverageError, InsufficientSatellitesError, ParameterError)
 from gisvis.grid import Grid
 from gisvis.horizon.candidates import candidate_horizons, horizon_azimuth
@@ -368,9 +367,7 @@ def measurement_arrays(obs, *, mask_deg: float = 15.0, cn0_mid_dbhz: float = 35.
         raise ParameterError(f"measurement table lacks column(s) {missing} "
                              "(run add_sv_states and add_el_az first)")
     mask = _finite("mask_deg", mask_deg)
-    pnr = _finite("p_not_received", p_not_received)
-    if not 0 <= pnr <= 1:
-        raise ParameterError(f"p_not_received must be in [0, 1], got {p_not_received!r}")
+    pnr = in_range("p_not_received", p_not_received, 0.0, 1.0)
     t = obs[need].copy()
     t["sv"] = t["sv"].astype(str)
     t["_c"] = t["cn0_dbhz"].astype(float).fillna(-np.inf)
