@@ -126,7 +126,7 @@ def write_skymasks_parquet(masks, path, *, scale_m: float | None = None,
             stream.write(skymasks_to_table(buf, scale_m=scale_m))
         if stream.n_rows == 0:
             raise EmptyInputError("no stations to write")
-        stream.close({_PROV_KEY.decode(): provenance_record or {}})
+        stream.close({PROVENANCE_KEY: provenance_record or {}})
     return path
 
 
@@ -165,8 +165,22 @@ def read_skymasks_parquet(path) -> list:
 
 
 def read_parquet_provenance(path) -> dict:
-    """The gisvis provenance record stored in a GeoParquet file ({} if none)."""
+    """The gisvis provenance record stored in a GeoParquet file ({} if none).
+
+    Raises
+    ------
+    InputNotFoundError
+        ``path`` is not a file.
+    InputFormatError
+        Not a Parquet file.
+    """
+    import pyarrow as pa
     import pyarrow.parquet as pq
-    md = pq.read_schema(path).metadata or {}
+
+    path = existing_file(path)
+    try:
+        md = pq.read_schema(path).metadata or {}
+    except pa.ArrowException as exc:
+        raise InputFormatError(f"{path}: not a Parquet file ({exc})") from None
     raw = md.get(_PROV_KEY)
     return json.loads(raw) if raw else {}
