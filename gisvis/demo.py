@@ -13,9 +13,9 @@ Stages, in order, each writing into ``out_dir``:
    phone's fix as the initial position and the session's truth (mean of
    ``truth.csv``) -> ``<env>/position.gpkg`` + ``.geojson`` + ``.json``; the
    observables table (:func:`gisvis.gnss.observables.write_observables`,
-   ``<env>/observables.csv`` + ``.json``, for the signal figures); and, when
-   :mod:`gisvis.shadow` is available, grid shadow matching around the
-   initial position -> ``<env>/shadow_score.tif`` and the hybrid solution
+   ``<env>/observables.csv`` + ``.json``, for the signal figures); and grid
+   shadow matching around the initial position -> ``<env>/shadow_score.tif``
+   and the hybrid solution
    (:func:`gisvis.shadow.hybrid_match`).
 4. **Review** -- QGIS styles (:func:`gisvis.viz.styles.style_outputs`), the
    figures as PNG + SVG in ``figures/`` (:func:`gisvis.report.write_run_figures`)
@@ -55,27 +55,16 @@ _DEM = {"res_m": 0.5, "method": "tin", "max_edge_m": 5.0}
 _HORIZON = {"max_distance_m": 300.0, "step_deg": 1.0, "mode": "sector"}
 
 
-def _shadow_module():
-    """:mod:`gisvis.shadow` when it provides ``shadow_match``, else None."""
-    try:
-        from gisvis import shadow
-    except ImportError:
-        return None
-    return shadow if hasattr(shadow, "shadow_match") else None
-
-
 def demo_outputs(out_dir) -> dict:
     """Output name -> path of :func:`run_demo` (files and the ``figures`` folder).
 
     Session outputs are named ``<env>_position`` (the ``.gpkg``; its
     ``.geojson`` / ``.json`` siblings are ``<env>_position_geojson`` /
-    ``<env>_position_json``), ``<env>_observables`` and ``<env>_shadow_score``
-    (only when :mod:`gisvis.shadow` is available).
+    ``<env>_position_json``), ``<env>_observables`` and ``<env>_shadow_score``.
     """
     out = Path(out_dir)
     paths = {"dsm": out / "campus_dsm.tif", "skymasks_gpkg": out / "skymasks.gpkg",
              "skymasks_geojson": out / "skymasks.geojson"}
-    shadow = _shadow_module() is not None
     for env in SESSION_ENVIRONMENTS:
         d = out / env
         paths[f"{env}_position"] = d / "position.gpkg"
@@ -83,8 +72,7 @@ def demo_outputs(out_dir) -> dict:
         paths[f"{env}_position_json"] = d / "position.json"
         paths[f"{env}_observables"] = d / "observables.csv"
         paths[f"{env}_observables_json"] = d / "observables.csv.json"
-        if shadow:
-            paths[f"{env}_shadow_score"] = d / "shadow_score.tif"
+        paths[f"{env}_shadow_score"] = d / "shadow_score.tif"
     paths["figures"] = out / "figures"
     paths["report"] = out / "report.html"
     paths["summary"] = out / "demo_summary.json"
@@ -178,36 +166,30 @@ def _run_session(env, session_dir, dsm, paths, overwrite):
         rate = v if math.isfinite(v) else None
     entry["rate_of_improvement_pct"] = rate
 
-    sh = _shadow_module()
-    if sh is not None:
-        entry["shadow"] = _shadow_stage(sh, res, dsm, truth, paths[f"{env}_shadow_score"],
-                                        overwrite)
+    entry["shadow"] = _shadow_stage(res, dsm, truth, paths[f"{env}_shadow_score"], overwrite)
     return entry
 
 
-def _shadow_stage(sh, res, dsm, truth, score_path, overwrite):
+def _shadow_stage(res, dsm, truth, score_path, overwrite):
     """Grid shadow matching around the initial position, the score GeoTIFF, the hybrid."""
     import numpy as np
 
     from gisvis.errors import GisvisError
+    from gisvis.shadow import hybrid_match, shadow_match
 
     xy0 = (res.initial["x_m"], res.initial["y_m"])
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", category=Warning)  # a clipped grid is reported below
-        sm = sh.shadow_match(res.obs, dsm, xy0, **SHADOW_PARAMS)
+        sm = shadow_match(res.obs, dsm, xy0, **SHADOW_PARAMS)
     sm.write_geotiff(score_path, overwrite=overwrite)
     out = {"x_m": float(sm.x), "y_m": float(sm.y), "dx_m": float(sm.x - truth[0]),
            "dy_m": float(sm.y - truth[1]), "dd_m": float(math.hypot(sm.x - truth[0], sm.y - truth[1])),
            "n_best": int(sm.n_best), "spread_m": float(sm.spread_m),
            "n_candidates": int(sm.valid.sum()), "params": dict(SHADOW_PARAMS),
-           "fallback": bool(getattr(sm, "fallback", False)),
-           "fallback_reason": str(getattr(sm, "fallback_reason", ""))}
-    hyb = getattr(sh, "hybrid_match", None)
-    if hyb is None:
-        return out
+           "fallback": bool(sm.fallback), "fallback_reason": str(sm.fallback_reason)}
     try:
-        h = hyb(res.obs, dsm, xy0, shadow=sm, classes=res.characteristics, prc_series=res.prc,
-                max_distance_m=_HORIZON["max_distance_m"])
+        h = hybrid_match(res.obs, dsm, xy0, shadow=sm, classes=res.characteristics,
+                         prc_series=res.prc, max_distance_m=_HORIZON["max_distance_m"])
     except GisvisError as exc:
         out["hybrid"] = {"error": str(exc)}
         return out
@@ -297,7 +279,7 @@ def run_demo(out_dir="demo_out", *, overwrite: bool = False, quiet: bool = False
         "outputs": {k: str(v) for k, v in paths.items() if k != "summary"},
         "params": {"dem": _DEM, "horizon": _HORIZON,
                    "position": {"initial": "fix", "truth": "mean of truth.csv"},
-                   "shadow": dict(SHADOW_PARAMS) if _shadow_module() is not None else None},
+                   "shadow": dict(SHADOW_PARAMS)},
         "stations": _station_summary(paths["skymasks_gpkg"]),
         "sessions": sessions,
     }
