@@ -332,7 +332,7 @@ def _phone_fix_ecef(phone_fix):
 
 
 def _to_ecef_from_map(x, y, h, crs):
-    from gisvis.gnss.geometry import crs_to_ecef
+    from gisvis.geo import crs_to_ecef
 
     e = crs_to_ecef(x, y, h, crs)
     return np.array([float(np.asarray(v)) for v in e])
@@ -534,7 +534,7 @@ def run_position_table(obs_table, *, dsm=None, initial="fix", initial_crs=None, 
                                   "all-satellite WLS session mean", GisvisWarning, stacklevel=3)
                     source = "wls"
                 else:
-                    from gisvis.gnss.geometry import ecef_to_geodetic
+                    from gisvis.geo import ecef_to_geodetic
 
                     lat, lon, h = (float(np.asarray(v)) for v in ecef_to_geodetic(*fx_ecef))
                     x, y = _map_xy(lat, lon, rcrs)

@@ -20,8 +20,8 @@ def _initial_xy(initial, log, obs_states, crs, dsm):
     """The initial position in the DSM CRS and an ECEF guess for the geometry."""
     import numpy as np
 
-    from gisvis.errors import InputFormatError, ParameterError
-    from gisvis.gnss.geometry import crs_to_ecef, geodetic_to_ecef
+    from gisvis.errors import InputFormatError
+    from gisvis.geo import crs_to_ecef, geodetic_to_ecef
 
     if initial == "fix":
         fx = log.fix
@@ -34,7 +34,7 @@ def _initial_xy(initial, log, obs_states, crs, dsm):
         x, y = transform_xy(lon, lat, "EPSG:4326", crs)
         return (float(x), float(y)), np.asarray(geodetic_to_ecef(lat, lon, h), float).ravel()
     if initial == "wls":
-        from gisvis.gnss.geometry import ecef_to_crs
+        from gisvis.geo import ecef_to_crs
         from gisvis.gnss.wls import session_mean, solve_wls
         m = session_mean(solve_wls(obs_states))
         x, y, _ = ecef_to_crs(m["x_ecef_m"], m["y_ecef_m"], m["z_ecef_m"], crs)
