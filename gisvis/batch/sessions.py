@@ -398,6 +398,7 @@ def run_session_batch(specs, out_dir, *, runner, runner_args, key_obj: dict, sum
 
     t_start = time.perf_counter()
     one_of("errors", errors, ("continue", "raise"))
+    one_of("summary_format", summary_format, ("gpkg", "parquet"))
     check_executor(executor)
     hasher = _Hasher()
     key_j = json.loads(json.dumps(key_obj, default=str))
@@ -416,9 +417,6 @@ def run_session_batch(specs, out_dir, *, runner, runner_args, key_obj: dict, sum
                                   f"({_diff(old, key_j)}); rerun with the same ones, or with "
                                   "overwrite=True / resume=False (--overwrite / --no-resume) to "
                                   "start over")
-    if summary_format not in ("gpkg", "parquet"):
-        raise ParameterError(f"summary_format must be 'gpkg' or 'parquet', got "
-                             f"{summary_format!r}")
     paths = {"csv": out_dir / f"{summary_name}.csv",
              "vector": out_dir / f"{summary_name}.{summary_format}"}
     if not (accepted or overwrite or (resume and man_path.is_file())):
