@@ -550,7 +550,9 @@ def run_position_table(obs_table, *, dsm=None, initial="fix", initial_crs=None, 
             if icrs is None:
                 raise ParameterError("an (x, y) initial point without a DSM needs initial_crs")
             lon, lat = transform_xy(*init, icrs, "EPSG:4326")
-            x, y = _map_xy(lat, lon, rcrs)
+            # In the report CRS already (the usual case): the point as given, not a round trip.
+            x, y = (float(v) for v in init) if icrs.equals(rcrs) else \
+                (float(v) for v in transform_xy(*init, icrs, rcrs))
             return {"source": "given", "x_m": x, "y_m": y, "h_m": m_all["h_m"], "lat_deg": float(lat),
                     "lon_deg": float(lon)}
 

@@ -88,9 +88,9 @@ def test_the_pipeline_runs_the_same_computation(canyon):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", GisvisWarning)
         p = run_position_table(obs, dsm=dsm, initial=(X, Y))
-    # the pipeline's initial point, after its trip through WGS 84 (sub-metre off (X, Y) here)
+    # the pipeline's initial point: the given point itself (the DSM's CRS is the report CRS)
     ini = (p.initial["x_m"], p.initial["y_m"])
-    assert ini == pytest.approx((X, Y), abs=1.0)
+    assert ini == (X, Y)
     r = run_method(obs, dsm=dsm, initial_xy=ini)
     pd.testing.assert_frame_equal(p.fixes["selected"], r.fixes_selected)
     pd.testing.assert_frame_equal(p.combined, r.combined)
