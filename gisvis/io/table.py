@@ -297,9 +297,9 @@ class GeoParquetStream:
                 col["bbox"] = self._bbox[name]
             else:
                 col.pop("bbox", None)
-        kv = {"geo": json.dumps(geo)}
+        kv = {"geo": json.dumps(geo).encode()}
         for k, v in (metadata or {}).items():
-            kv[k] = v if isinstance(v, str) else json.dumps(v, sort_keys=True)
+            kv[k] = _metadata_bytes(v)
         self._writer.add_key_value_metadata(kv)
         self._writer.close()
         self._writer = None
