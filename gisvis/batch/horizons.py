@@ -56,6 +56,7 @@ from pathlib import Path
 
 import numpy as np
 
+from gisvis._validate import positive, positive_int
 from gisvis.batch.checkpoint import work_dir_for
 from gisvis.errors import (CheckpointError, CoverageError, CRSError, EmptyInputError,
                       InputFormatError, NodataError, ParameterError)
@@ -478,13 +479,10 @@ def horizon_batch(dsm, stations, output, *, crs=None, observer_height_m: float =
         raise ParameterError(f"{output}: batch output must be a .gpkg or .parquet")
     check_output(output, overwrite)
     check_executor(executor)
-    if chunk_size is not None and not (isinstance(chunk_size, (int, np.integer))
-                                       and not isinstance(chunk_size, bool) and chunk_size >= 1):
-        raise ParameterError(f"chunk_size must be a positive integer, got {chunk_size!r}")
-    if not (max_distance_m > 0) or not math.isfinite(max_distance_m):
-        raise ParameterError(f"max_distance_m must be positive, got {max_distance_m!r}")
-    if block_size_m is not None and (not (block_size_m > 0) or not math.isfinite(block_size_m)):
-        raise ParameterError(f"block_size_m must be positive, got {block_size_m!r}")
+    if chunk_size is not None:
+        positive_int("chunk_size", chunk_size)
+    max_distance_m = positive("max_distance_m", max_distance_m)
+    block_size_m = positive("block_size_m", block_size_m, allow_none=True)
 
     src = _DSM(dsm)
     block_size_m, chunk_size = _tiling(src.grid.res, max_distance_m, step_deg, memory_mb,
