@@ -214,7 +214,7 @@ def write_geoparquet(gdf, path, *, overwrite: bool = False,
         if provenance_record is not None:  # add our key to the file's metadata
             tbl = pq.read_table(tmp)
             md = dict(tbl.schema.metadata or {})
-            md[PROVENANCE_KEY.encode()] = json.dumps(provenance_record, sort_keys=True).encode()
+            md[PROVENANCE_KEY.encode()] = _metadata_bytes(provenance_record)
             pq.write_table(tbl.replace_schema_metadata(md), tmp, compression="zstd")
     return path
 
