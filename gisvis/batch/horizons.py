@@ -376,16 +376,6 @@ def _chunks(stations, block_size_m: float, chunk_size: int):
                          block_size_m, chunk_size)
 
 
-def _write_json_atomic(path: Path, obj) -> None:
-    from gisvis.batch.checkpoint import write_json_atomic
-    write_json_atomic(path, obj)
-
-
-def _manifest_writer(path, obj):
-    # late-bound so that a patched _write_json_atomic (crash tests) is used
-    _write_json_atomic(path, obj)
-
-
 def _station_key(row) -> list:
     def val(k):
         v = row.get(k) if hasattr(row, "get") else None
@@ -470,7 +460,7 @@ def horizon_batch(dsm, stations, output, *, crs=None, observer_height_m: float =
     ParameterError
         Bad parameters or ``executor``.
     """
-    from gisvis.batch.checkpoint import Checkpoint, CorruptPartError
+    from gisvis.batch.checkpoint import Checkpoint, CorruptPartError, run_key
     from gisvis.batch.executors import RunSummary, check_executor, get_executor
 
     t_start = time.perf_counter()
@@ -511,12 +501,10 @@ def horizon_batch(dsm, stations, output, *, crs=None, observer_height_m: float =
     from gisvis import __version__
     dsm_id = src.identity()
     key_src = {"params": kw, "dsm": dsm_id, "software": __version__, "v": _MANIFEST_VERSION}
-    run_key = hashlib.sha256(json.dumps(key_src, sort_keys=True).encode()).hexdigest()
-
     work = work_dir_for(output)
-    ck = Checkpoint.open(work, key=run_key, meta={"params": kw, "dsm": dsm_id}, resume=resume,
-                         overwrite=overwrite, version=_MANIFEST_VERSION, what="DSM",
-                         writer=_manifest_writer)
+    ck = Checkpoint.open(work, key=run_key(key_src), meta={"params": kw, "dsm": dsm_id},
+                         resume=resume, overwrite=overwrite, version=_MANIFEST_VERSION,
+                         what="DSM")
     done = ck.stations
     records = st.to_dict("records")
     changed = [sid for sid, row in zip(ids, records)
