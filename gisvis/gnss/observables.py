@@ -256,10 +256,17 @@ def _load_products(nav, sp3, clk):
 # --------------------------------------------------------------------------- time spans
 
 def _iso(gps_s: float) -> str:
+    """A GPS second as UTC text; a time no calendar can hold (NaN, inf, 1e300) as its value.
+
+    It builds error messages, so it must never raise itself.
+    """
     from gisvis.gnss.timesys import gps_to_utc_s
 
-    utc = float(gps_to_utc_s(gps_s))
-    return (_GPS_EPOCH + timedelta(seconds=utc)).strftime("%Y-%m-%d %H:%M:%S UTC")
+    try:
+        utc = float(gps_to_utc_s(gps_s))
+        return (_GPS_EPOCH + timedelta(seconds=utc)).strftime("%Y-%m-%d %H:%M:%S UTC")
+    except (ValueError, OverflowError, TypeError):
+        return f"GPS second {gps_s:g}" if isinstance(gps_s, (int, float)) else f"GPS second {gps_s!r}"
 
 
 def _coverage(nav, sp3, max_age_s):
