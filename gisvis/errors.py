@@ -20,7 +20,10 @@ __all__ = [
     "CheckpointError",
     "EphemerisError",
     "InsufficientSatellitesError",
+    "MeasurementsFilteredError",
+    "NonFiniteResultError",
     "GisvisWarning",
+    "MeasurementsDroppedWarning",
     "ClippedWarning",
     "NodataWarning",
 ]
@@ -82,8 +85,20 @@ class InsufficientSatellitesError(GisvisError, ValueError):
     """Too few usable satellites for a position solution."""
 
 
+class MeasurementsFilteredError(EmptyInputError):
+    """The measurement filters removed every epoch of a log (the message names the filter and its flag)."""
+
+
+class NonFiniteResultError(GisvisError, ValueError):
+    """A result holds NaN or infinity where a number must be written (the message names the field)."""
+
+
 class GisvisWarning(UserWarning):
     """Base class of gisvis warnings, for ``warnings.filterwarnings``."""
+
+
+class MeasurementsDroppedWarning(GisvisWarning):
+    """The measurement filters removed > 20 % of a log's epochs or every row of a constellation."""
 
 
 class ClippedWarning(GisvisWarning):
