@@ -4,9 +4,6 @@ Every reader is vectorised (laspy, ``numpy.fromfile``/``numpy.loadtxt``); no
 per-point Python loops.  The CRS comes from the file or from ``crs=`` and is
 never guessed.  Bad input raises a specific :mod:`gisvis.errors` exception that
 names the file.
-
-A data model (layer 3): the DEM engine (:mod:`gisvis.dem`) and the streamed batch build
-read clouds through it; it imports only the core.
 """
 
 from __future__ import annotations
