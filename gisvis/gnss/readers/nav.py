@@ -8,6 +8,13 @@ RINEX columns, so Fortran ``D`` exponents and glued fields
 record's first line, so the per-system line counts (GLONASS 4 lines in 3.04,
 5 in 3.05) need no table.
 
+A record is kept only when it is whole and plausible: 8 lines (GLONASS 4 or 5), every
+value ending on its 19-column boundary (a file cut inside a field, ``2.328306436539``
+for ``2.328306436539D-10``, is a cut record, not 2.33 s), every value finite, and the
+physical fields in range (``0 <= e < 1``, ``sqrt(a)``, week, group delays, GLONASS
+position).  Otherwise it raises InputFormatError naming file and line, or, with
+``on_bad_lines="skip"``, the record is left out and listed in ``NavData.bad_lines``.
+
 All record times are converted to GPS seconds since the GPS epoch
 (``toc_gps_s``, ``toe_gps_s``): BeiDou from BDT (+14 s, week + 1356), GLONASS
 from UTC(SU) (+ leap seconds).  Units are SI and part of the column names;
@@ -22,6 +29,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from gisvis._validate import one_of
 from gisvis.errors import EmptyInputError, InputFormatError
 from gisvis.gnss import timesys as ts
 from gisvis.gnss.readers.text import open_text
@@ -98,6 +106,9 @@ class NavData:
     skipped : dict
         Records skipped per system letter (SBAS "S", IRNSS "I").
     files : list of str
+    bad_lines : list of (int, str)
+        Records left out with ``on_bad_lines="skip"``: (line number of the record's
+        first line, message naming file and line).
     """
 
     records: pd.DataFrame
@@ -107,6 +118,7 @@ class NavData:
     leap_seconds: int | None = None
     skipped: dict = field(default_factory=dict)
     files: list = field(default_factory=list)
+    bad_lines: list = field(default_factory=list)
 
     def __len__(self) -> int:
         return len(self.records)
@@ -122,13 +134,50 @@ def _num(s: str, path, lineno: int, what: str) -> float:
     if not s:
         return np.nan
     try:
-        return float(s.replace("D", "E").replace("d", "e"))
+        v = float(s.replace("D", "E").replace("d", "e"))
     except ValueError:
         raise InputFormatError(f"{path}:{lineno}: cannot parse {what} {s!r}") from None
+    if not np.isfinite(v):  # 'nan', 'inf', 1e309: no broadcast value is any of these
+        raise InputFormatError(f"{path}:{lineno}: {what} {s!r} is not a finite number")
+    return v
 
 
 def _fields(line: str, start: int, n: int, path, lineno: int) -> list[float]:
+    line = line.rstrip()
+    # Values are right-aligned D19.12 fields: a line that stops inside a field was cut
+    # (a truncated file), and its last value lost digits or its exponent.
+    if len(line) > start and (len(line) - start) % 19:
+        k = (len(line) - start) // 19
+        raise InputFormatError(
+            f"{path}:{lineno}: value {line[start + 19 * k:].strip()!r} ends before its "
+            f"19-column field (line cut short: truncated file?)"
+        )
     return [_num(line[start + 19 * k : start + 19 * (k + 1)], path, lineno, "value") for k in range(n)]
+
+
+# Kepler fields that every GPS/Galileo/BeiDou/QZSS record carries (indices into
+# KEPLER_COLUMNS): all but the system-dependent spares 20, 22 and 28.
+_KEPLER_NEEDED = [*range(0, 20), 21, 23, 24, 25, 26, 27]
+# Plausible ranges of physical fields (generous: a bound catches nonsense, not physics).
+_KEPLER_RANGES = {
+    "af0_s": (-1.0, 1.0), "e": (0.0, 0.999), "sqrt_a_sqrtm": (1.0e3, 1.0e4),
+    "toe_sow_s": (0.0, 604800.0), "week": (0.0, 1.0e4), "health": (0.0, 1.0e9),
+    "_f25": (-1.0e-5, 1.0e-5),
+}
+_GLO_RANGES = {
+    "clock_bias_s": (-1.0, 1.0), "x_m": (-1.0e5, 1.0e5), "y_m": (-1.0e5, 1.0e5),
+    "z_m": (-1.0e5, 1.0e5), "vx_mps": (-20.0, 20.0), "vy_mps": (-20.0, 20.0),
+    "vz_mps": (-20.0, 20.0), "health": (0.0, 1.0e9), "freq_num": (-7.0, 13.0),
+}
+
+
+def _check_ranges(row: dict, ranges: dict, path, lineno: int, sv: str):
+    for name, (lo, hi) in ranges.items():
+        v = row.get(name, np.nan)
+        if np.isfinite(v) and not lo <= v <= hi:
+            shown = _RENAME.get(sv[0], {}).get(name, name)
+            raise InputFormatError(f"{path}:{lineno}: {sv} {shown} = {v:g} outside [{lo:g}, {hi:g}] "
+                                   "(corrupt record)")
 
 
 def _parse_header(lines, path):
@@ -187,59 +236,90 @@ def _epoch(line: str, v3: bool, path, lineno: int):
             y += 2000 if y < 80 else 1900
     except ValueError:
         raise InputFormatError(f"{path}:{lineno}: bad record epoch/satellite {line[:23]!r}") from None
-    if not (1 <= mo <= 12 and 1 <= d <= 31 and 0 <= h <= 24 and 0 <= mi <= 60 and 0 <= s <= 61):
+    if not (1980 <= y <= 2200 and 1 <= mo <= 12 and 1 <= d <= 31 and 0 <= h <= 24 and 0 <= mi <= 60
+            and 0 <= s <= 61 and 0 <= prn <= 999):
         raise InputFormatError(f"{path}:{lineno}: bad record epoch {line[:23]!r}")
     return sysc, prn, ts.civil_to_seconds(y, mo, d, h, mi, s)
 
 
-def _read_one(path: Path):
+def _read_one(path: Path, on_bad_lines: str = "error", bad: list | None = None):
     lines = open_text(path, what="navigation file").splitlines()
     if not lines:
         raise EmptyInputError(f"{path}: empty navigation file")
     hdr, body = _parse_header(lines, path)
     v3 = hdr["version"] >= 3
-    data_col = 4 if v3 else 3
-    first_col = 23 if v3 else 22
     # Record starts: a non-blank first column (v3: system letter; v2: PRN).
     starts = [i for i in range(body, len(lines)) if lines[i][: (1 if v3 else 2)].strip()]
+    kep, glo, skipped = [], [], {}
+
     trailing = [i for i in range(body, starts[0] if starts else len(lines)) if lines[i].strip()]
     if trailing:
-        raise InputFormatError(f"{path}:{trailing[0] + 1}: data line outside a record")
-    kep, glo, skipped = [], [], {}
+        msg = f"{path}:{trailing[0] + 1}: data line outside a record"
+        if on_bad_lines == "error":
+            raise InputFormatError(msg)
+        bad.extend((i + 1, msg if i == trailing[0] else f"{path}:{i + 1}: data line outside a record")
+                   for i in trailing)
     bounds = starts + [len(lines)]
     for r, i0 in enumerate(starts):
         i1 = bounds[r + 1]
         while i1 > i0 + 1 and not lines[i1 - 1].strip():
             i1 -= 1  # blank trailing lines
-        first = lines[i0]
-        sysc, prn, epoch_s = _epoch(first, v3, path, i0 + 1)
-        if sysc is None:
-            sysc = hdr["sys"]
-        if sysc not in _KNOWN:
-            raise InputFormatError(f"{path}:{i0 + 1}: unknown satellite system {sysc!r}")
-        if sysc in _SKIP_SYSTEMS:
-            skipped[sysc] = skipped.get(sysc, 0) + 1
+        try:
+            out = _record(lines, i0, i1, hdr, v3, path)
+        except InputFormatError as exc:
+            if on_bad_lines == "error":
+                raise
+            bad.append((i0 + 1, str(exc)))
             continue
-        vals = _fields(first, first_col, 3, path, i0 + 1)
-        for k in range(i0 + 1, i1):
-            vals += _fields(lines[k], data_col, 4, path, k + 1)
-        need = _GLO_REQUIRED if sysc == "R" else _KEPLER_REQUIRED
-        n_lines_min = 4 if sysc == "R" else 7
-        if i1 - i0 < n_lines_min or not np.all(np.isfinite(vals[:need])):
-            raise InputFormatError(
-                f"{path}:{i0 + 1}: truncated or incomplete {sysc}{prn:02d} record "
-                f"({i1 - i0} lines, {int(np.isfinite(vals[:need]).sum())}/{need} required values)"
-            )
-        meta = {"sv": f"{sysc}{prn:02d}", "constellation": sysc, "prn": prn, "epoch_s": epoch_s,
-                "file": str(path), "line": i0 + 1}
-        if sysc == "R":
-            row = dict(zip(GLONASS_COLUMNS, (vals + [np.nan] * 15)[:15]))
-            glo.append({**meta, **row})
+        if isinstance(out, str):
+            skipped[out] = skipped.get(out, 0) + 1
+        elif out["constellation"] == "R":
+            glo.append(out)
         else:
-            row = dict(zip(KEPLER_COLUMNS, (vals + [np.nan] * 29)[:29]))
-            row = {_RENAME[sysc].get(k, k): v for k, v in row.items()}
-            kep.append({**meta, **row})
+            kep.append(out)
     return hdr, kep, glo, skipped
+
+
+def _record(lines, i0, i1, hdr, v3, path):
+    """One record ``lines[i0:i1]`` -> a row dict, or the system letter of a skipped system."""
+    data_col = 4 if v3 else 3
+    first_col = 23 if v3 else 22
+    first = lines[i0]
+    sysc, prn, epoch_s = _epoch(first, v3, path, i0 + 1)
+    if sysc is None:
+        sysc = hdr["sys"]
+    if sysc not in _KNOWN:
+        raise InputFormatError(f"{path}:{i0 + 1}: unknown satellite system {sysc!r}")
+    if sysc in _SKIP_SYSTEMS:
+        return sysc
+    sv = f"{sysc}{prn:02d}"
+    n_lines = (4, 5) if sysc == "R" else (8,)
+    if i1 - i0 not in n_lines:
+        raise InputFormatError(
+            f"{path}:{i0 + 1}: truncated or incomplete {sv} record ({i1 - i0} lines, "
+            f"a {sysc} record has {' or '.join(map(str, n_lines))})"
+        )
+    vals = _fields(first, first_col, 3, path, i0 + 1)
+    for k in range(i0 + 1, i1):
+        vals += _fields(lines[k], data_col, 4, path, k + 1)
+    need = list(range(_GLO_REQUIRED)) if sysc == "R" else _KEPLER_NEEDED
+    have = np.isfinite(np.asarray(vals + [np.nan] * 29, dtype=np.float64)[need])
+    if not have.all():
+        raise InputFormatError(
+            f"{path}:{i0 + 1}: truncated or incomplete {sv} record "
+            f"({i1 - i0} lines, {int(have.sum())}/{len(need)} required values)"
+        )
+    meta = {"sv": sv, "constellation": sysc, "prn": prn, "epoch_s": epoch_s,
+            "file": str(path), "line": i0 + 1}
+    if sysc == "R":
+        row = dict(zip(GLONASS_COLUMNS, (vals + [np.nan] * 15)[:15]))
+        _check_ranges(row, _GLO_RANGES, path, i0 + 1, sv)
+        return {**meta, **row}
+    row = dict(zip(KEPLER_COLUMNS, (vals + [np.nan] * 29)[:29]))
+    ranges = dict(_KEPLER_RANGES, **({"_f26": _KEPLER_RANGES["_f25"]} if sysc in "EC" else {}))
+    _check_ranges(row, ranges, path, i0 + 1, sv)
+    row = {_RENAME[sysc].get(k, k): v for k, v in row.items()}
+    return {**meta, **row}
 
 
 def _finish_kepler(df: pd.DataFrame) -> pd.DataFrame:
@@ -284,13 +364,17 @@ def _finish_glonass(df: pd.DataFrame) -> pd.DataFrame:
     return df
 
 
-def read_nav(paths) -> NavData:
+def read_nav(paths, *, on_bad_lines="error") -> NavData:
     """Read one or several RINEX 2/3 navigation files, merged.
 
     Parameters
     ----------
     paths : str, path-like, or sequence of them
         GPS ``.n``, GLONASS ``.g`` or RINEX 3 ``.rnx`` files (optionally gzip).
+    on_bad_lines : {"error", "skip"}, default "error"
+        What to do with a corrupt, cut or implausible record: raise InputFormatError
+        naming the file and line, or leave the record out and list it in
+        :attr:`NavData.bad_lines`.  A corrupt header always raises.
 
     Returns
     -------
@@ -304,16 +388,20 @@ def read_nav(paths) -> NavData:
     InputNotFoundError
         A file does not exist.
     InputFormatError
-        A header or record is corrupt; the message names the file and line.
+        A header or record is corrupt, cut or implausible; the message names the file
+        and line.
     EmptyInputError
         No GPS/GLONASS/Galileo/BeiDou/QZSS record in any file.
+    ParameterError
+        ``on_bad_lines`` is not "error" or "skip".
     """
+    one_of("on_bad_lines", on_bad_lines, ("error", "skip"))
     if isinstance(paths, (str, Path)):
         paths = [paths]
     paths = [Path(p) for p in paths]
-    kep, glo, skipped, iono, leap = [], [], {}, {}, None
+    kep, glo, skipped, iono, leap, bad = [], [], {}, {}, None, []
     for p in paths:
-        hdr, k, g, s = _read_one(p)
+        hdr, k, g, s = _read_one(p, on_bad_lines, bad)
         kep += k
         glo += g
         for key, v in s.items():
@@ -346,4 +434,5 @@ def read_nav(paths) -> NavData:
         leap_seconds=leap,
         skipped=skipped,
         files=[str(p) for p in paths],
+        bad_lines=bad,
     )
