@@ -43,10 +43,11 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from gisvis._validate import one_of
+from gisvis._validate import finite, one_of
 from gisvis.errors import EmptyInputError, InputFormatError, ParameterError
 from gisvis.gnss.readers.text import read_bytes
 from gisvis.gnss.constants import C_MPS
+from gisvis.gnss.filters import stage_report
 from gisvis.gnss.constants import DAY_NS as _DAY_NS
 from gisvis.gnss.constants import WEEK_NS as _WEEK_NS
 from gisvis.gnss.signals import constellation_letter, signal_from_carrier, sv_names
@@ -117,6 +118,8 @@ FILTER_REASONS = (
     "state: millisecond ambiguity",
     "ReceivedSvTimeUncertaintyNanos too large",
     "implausible pseudorange",
+    "C/N0 below the floor",
+    "multipath indicator set",
 )
 
 # Columns whose values exceed 2**53 ns: parsed from text to int64 exactly.
@@ -233,6 +236,9 @@ class AndroidLog:
         ``platform``, ``manufacturer``, ``model`` from the version line (when given).
     bad_lines : list of (int, str)
         Lines left out with ``on_bad_lines="skip"``: (line number, reason).
+    drop_report : dict
+        Rows and epochs each filter removed, per constellation
+        (:func:`gisvis.gnss.filters.stage_report`).
     """
 
     raw: pd.DataFrame
@@ -244,6 +250,7 @@ class AndroidLog:
     record_counts: dict = field(default_factory=dict)
     header: dict = field(default_factory=dict)
     bad_lines: list = field(default_factory=list)
+    drop_report: dict = field(default_factory=dict)
 
 
 def read_android(
@@ -251,9 +258,13 @@ def read_android(
     *,
     keep_invalid=False,
     max_sv_time_sigma_ns=500.0,
-    max_bias_sigma_ns=40.0,
+    max_bias_sigma_ns=1e7,
     max_time_offset_ns=1e9,
-    range_limits_m=(1.0e7, 4.5e7),
+    min_pseudorange_m=1.0e7,
+    max_pseudorange_m=4.5e7,
+    min_cn0_dbhz=0.0,
+    drop_multipath=False,
+    check_state=True,
     on_bad_lines="error",
 ):
     """Read an Android GnssLogger raw log (any header version).
@@ -270,14 +281,24 @@ def read_android(
         the inputs allow (NaN otherwise).
     max_sv_time_sigma_ns : float, default 500
         Rows with ``ReceivedSvTimeUncertaintyNanos`` above this are rejected
-        (500 ns = 150 m).
-    max_bias_sigma_ns : float, default 40
-        Rows with ``BiasUncertaintyNanos`` above this are rejected.
+        (500 ns = 150 m; Google's ``MAXTOWUNCNS``).
+    max_bias_sigma_ns : float, default 1e7
+        Rows with ``BiasUncertaintyNanos`` above this are rejected (Google's
+        "fine time" filter, 10 ms; see :mod:`gisvis.gnss.filters` for why not 40 ns).
     max_time_offset_ns : float, default 1e9
         Rows with ``|TimeOffsetNanos|`` above this are rejected.
-    range_limits_m : (float, float), default (1e7, 4.5e7)
+    min_pseudorange_m, max_pseudorange_m : float, default 1e7, 4.5e7
         Plausible pseudoranges; 4.5e7 m leaves room for BeiDou GEO/IGSO at the
         horizon (~4.2e7 m).
+    min_cn0_dbhz : float, default 0
+        Rows with a C/N0 below this are rejected (0: no floor, as Google's tools).
+    drop_multipath : bool, default False
+        Reject rows whose ``MultipathIndicator`` is 1 (multipath detected).
+    check_state : bool, default True
+        Reject rows whose ``State`` lacks code lock or the full time of week/day,
+        or flags a millisecond ambiguity (:data:`STATE_REQUIREMENTS`).  False keeps
+        them: their pseudoranges may be off by the ambiguity (the pseudorange range
+        check still applies).
     on_bad_lines : {"error", "skip"}, default "error"
         What to do with a truncated line or a non-numeric field: raise
         InputFormatError (nothing is returned), or leave the line out, list it in
@@ -314,11 +335,15 @@ def read_android(
         For non-positive thresholds.
     """
     one_of("on_bad_lines", on_bad_lines, ("error", "skip"))
-    if max_sv_time_sigma_ns <= 0 or max_bias_sigma_ns <= 0 or max_time_offset_ns <= 0:
-        raise ParameterError("thresholds must be > 0")
-    lo, hi = range_limits_m
+    for name, v in (("max_sv_time_sigma_ns", max_sv_time_sigma_ns),
+                    ("max_bias_sigma_ns", max_bias_sigma_ns), ("max_time_offset_ns", max_time_offset_ns)):
+        _threshold(name, v)
+    lo = finite("min_pseudorange_m", min_pseudorange_m)
+    hi = _threshold("max_pseudorange_m", max_pseudorange_m)
     if not 0 <= lo < hi:
-        raise ParameterError(f"range_limits_m must satisfy 0 <= low < high, got {range_limits_m}")
+        raise ParameterError(f"min_pseudorange_m and max_pseudorange_m must satisfy 0 <= min < max, "
+                             f"got {min_pseudorange_m}, {max_pseudorange_m}")
+    min_cn0_dbhz = finite("min_cn0_dbhz", min_cn0_dbhz)
     path = Path(path)
     lines = _Lines(read_bytes(path, what="GnssLogger log"), path)
     headers, version, hdr_info = _parse_header(lines.header_lines())
@@ -340,9 +365,18 @@ def read_android(
     raw = _raw_table(
         raw_df, keep_invalid=keep_invalid, max_sv_time_sigma_ns=max_sv_time_sigma_ns,
         max_bias_sigma_ns=max_bias_sigma_ns, max_time_offset_ns=max_time_offset_ns,
-        range_limits_m=(lo, hi),
+        range_limits_m=(lo, hi), min_cn0_dbhz=min_cn0_dbhz, drop_multipath=bool(drop_multipath),
+        check_state=bool(check_state),
     )
     report = raw.attrs.pop("filter_report")
+    values = {"max_sv_time_sigma_ns": max_sv_time_sigma_ns, "max_bias_sigma_ns": max_bias_sigma_ns,
+              "max_time_offset_ns": max_time_offset_ns, "min_pseudorange_m": lo,
+              "max_pseudorange_m": hi, "min_cn0_dbhz": min_cn0_dbhz,
+              "drop_multipath": bool(drop_multipath), "check_state": bool(check_state),
+              "on_bad_lines": on_bad_lines}
+    first, ep, const = raw.attrs.pop("first_failing")
+    drops = stage_report(first, FILTER_REASONS, ep, const, values=values,
+                         bad_lines=raw_df.attrs["n_bad"])
     skipped = pd.DataFrame({"reason": ["malformed line (skipped)"],
                             "count": [raw_df.attrs["n_bad"]], "n_failing": [raw_df.attrs["n_bad"]]})
     report = pd.concat([skipped, report], ignore_index=True)
@@ -353,7 +387,16 @@ def read_android(
     return AndroidLog(
         raw=raw, fix=fix, status=status, filter_report=report, header_version=version,
         source=str(path), record_counts=dict(counts), header=hdr_info, bad_lines=bad,
+        drop_report=drops,
     )
+
+
+def _threshold(name, v):
+    """A filter's upper limit: a number > 0; ``inf`` turns the filter off."""
+    f = float("inf") if isinstance(v, (int, float)) and v == float("inf") else None
+    if f is None:
+        f = finite(name, v, positive=True)
+    return f
 
 
 # ---------------------------------------------------------------------------
@@ -603,7 +646,8 @@ def _leap_ns(gps_int_ns, leap_col):
 
 
 def _raw_table(df, *, keep_invalid, max_sv_time_sigma_ns, max_bias_sigma_ns,
-               max_time_offset_ns, range_limits_m):
+               max_time_offset_ns, range_limits_m, min_cn0_dbhz=0.0, drop_multipath=False,
+               check_state=True):
     path, lines = df.attrs["path"], df.attrs["line"]
     n = len(df)
     nan = np.full(n, np.nan)
@@ -629,6 +673,8 @@ def _raw_table(df, *, keep_invalid, max_sv_time_sigma_ns, max_bias_sigma_ns,
     toff = fcol("TimeOffsetNanos")
     sv_sigma = fcol("ReceivedSvTimeUncertaintyNanos")
     carrier = fcol("CarrierFrequencyHz")
+    cn0 = fcol("Cn0DbHz")
+    mp = fcol("MultipathIndicator")
     state = np.where(np.isfinite(state_f), state_f, 0).astype(np.int64)
 
     # Exact receiver time: int64 for the ~1.4e18 ns parts, float for sub-ns parts.
@@ -674,11 +720,13 @@ def _raw_table(df, *, keep_invalid, max_sv_time_sigma_ns, max_bias_sigma_ns,
         (gps_time_ns < _GPS_TIME_MIN_NS) | (gps_time_ns > _GPS_TIME_MAX_NS),
         ~(bias_sigma <= max_bias_sigma_ns),
         ~(np.abs(toff) <= max_time_offset_ns),
-        known & ((state & need_lock) == 0),
-        known & ((state & need_time) == 0),
-        (state & STATE_MSEC_AMBIGUOUS) != 0,
+        check_state & known & ((state & need_lock) == 0),
+        check_state & known & ((state & need_time) == 0),
+        check_state & ((state & STATE_MSEC_AMBIGUOUS) != 0),
         ~(sv_sigma <= max_sv_time_sigma_ns),
         ~((pr >= range_limits_m[0]) & (pr <= range_limits_m[1])),
+        ~(cn0 >= min_cn0_dbhz) if min_cn0_dbhz > 0 else np.zeros(n, bool),
+        (mp == 1) if drop_multipath else np.zeros(n, bool),
     ]
     fails = np.vstack(checks)
     any_fail = fails.any(axis=0)
@@ -755,6 +803,7 @@ def _raw_table(df, *, keep_invalid, max_sv_time_sigma_ns, max_bias_sigma_ns,
         out = {k: v[ok] for k, v in out.items()}
     raw = pd.DataFrame(out, copy=False)
     raw.attrs["filter_report"] = report
+    raw.attrs["first_failing"] = (first, epoch, const)
     return raw
 
 

@@ -157,7 +157,7 @@ def test_pixel4_v2_log_skip_bad_line(shared_data):
 def test_filter_test_reasons(shared_data):
     """filter_test.txt: 30 Raw rows, each corrupted on purpose; reasons read off the file."""
     log = read_android(shared_data / "gnss/android/measurements/filter_test.txt",
-                       keep_invalid=True)
+                       keep_invalid=True, max_bias_sigma_ns=40.0)
     raw = log.raw
     assert len(raw) == 30 and not raw.valid.any()
     rep = log.filter_report.set_index("reason")
