@@ -12,12 +12,14 @@ renamed file all read the same.
 from __future__ import annotations
 
 import gzip
+import math
 import zlib
 from pathlib import Path
 
 from gisvis.errors import InputFormatError, InputNotFoundError
 
-__all__ = ["is_gzip", "is_gzip_file", "read_bytes", "open_text", "head_bytes", "logical_suffix"]
+__all__ = ["is_gzip", "is_gzip_file", "read_bytes", "open_text", "head_bytes", "logical_suffix",
+           "civil_epoch_s"]
 
 _GZIP_MAGIC = b"\x1f\x8b"
 
@@ -165,3 +167,37 @@ def logical_suffix(path) -> str:
     if p.suffix.lower() == ".gz":
         p = p.with_suffix("")
     return p.suffix.lower()
+
+
+def civil_epoch_s(where: str, year, month, day, hour, minute, second) -> float:
+    """Seconds since 1980-01-06 of a file's civil epoch, after checking every field.
+
+    The readers' one gate for epoch fields: a year outside 1980-2200, a month, day,
+    hour or minute out of range, or a NaN/inf/negative second would otherwise become
+    a time no later step can use (or an OverflowError).
+
+    Parameters
+    ----------
+    where : str
+        ``"path:line"`` for the message.
+    year, month, day, hour, minute : int
+    second : float
+
+    Returns
+    -------
+    float
+        As :func:`gisvis.gnss.timesys.civil_to_seconds` (no leap seconds added).
+
+    Raises
+    ------
+    InputFormatError
+        A field out of range; the message starts with ``where``.
+    """
+    from gisvis.gnss.timesys import civil_to_seconds
+
+    ok = (1980 <= year <= 2200 and 1 <= month <= 12 and 1 <= day <= 31 and 0 <= hour <= 24
+          and 0 <= minute <= 60 and math.isfinite(second) and 0 <= second <= 61)
+    if not ok:
+        raise InputFormatError(f"{where}: epoch {year} {month} {day} {hour} {minute} {second} "
+                               "out of range")
+    return float(civil_to_seconds(year, month, day, hour, minute, second))
