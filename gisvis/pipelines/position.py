@@ -678,7 +678,10 @@ def run_position(log, *, nav=None, sp3=None, clk=None, dsm=None, initial="fix", 
     Parameters
     ----------
     log : path-like, AndroidLog or pandas.DataFrame
-        GnssLogger raw log (plain or gzip) or RINEX 3 observation file.
+        GnssLogger raw log (plain or gzip), RINEX 3 observation file, or a GSDC
+        ``device_gnss.csv`` (2022 / 2023; 2021 ``*_derived.csv`` too), whose satellite
+        states are used instead of navigation files
+        (:func:`gisvis.gnss.gsdc.gsdc_observables`).
     nav, sp3, clk : path-like or list of them, optional
         Broadcast navigation / precise orbit / clock files
         (:func:`gisvis.gnss.observables.compute_observables`; ``nav`` or
@@ -757,12 +760,20 @@ def run_position(log, *, nav=None, sp3=None, clk=None, dsm=None, initial="fix", 
         check_position_outputs(output, overwrite)
     if station_id is None:
         station_id = Path(str(log)).name.split(".")[0] if isinstance(log, (str, Path)) else "station"
-        if station_id in ("gnss_log", "") and isinstance(log, (str, Path)):
+        if station_id in ("gnss_log", "device_gnss", "") and isinstance(log, (str, Path)):
             station_id = Path(str(log)).resolve().parent.name or "station"
     st = _Stages(STAGES, quiet)
     try:
-        # compute_observables reads plain and gzip logs itself (by content).
-        obs = st.run("observables", compute_observables, log, nav=nav, sp3=sp3, clk=clk, receiver="auto")
+        from gisvis.gnss.gsdc import gsdc_observables, is_gsdc_table
+
+        if is_gsdc_table(log):  # a GSDC device_gnss.csv carries Google's satellite states
+            if nav or sp3 or clk:
+                warnings.warn(f"{log}: a GSDC table carries its own satellite states; the "
+                              "nav/sp3/clk files are not used", GisvisWarning, stacklevel=2)
+            obs = st.run("observables", gsdc_observables, log)
+        else:  # compute_observables reads plain and gzip logs itself (by content).
+            obs = st.run("observables", compute_observables, log, nav=nav, sp3=sp3, clk=clk,
+                         receiver="auto")
         # initial="fix": the mean of the log's own Fix records (None without any), the same
         # mean compute_observables took as its receiver.
         phone_fix = _phone_fix_ecef(obs.fix)[0] if obs.fix is not None else None
