@@ -11,6 +11,8 @@ first use, so ``import gisvis.gnss`` stays cheap:
 * :mod:`gisvis.gnss.geometry` -- transmit time, Sagnac, iono / tropo, el / az.
 * :mod:`gisvis.gnss.observables` -- ``compute_observables``: log + orbits -> the
   measurement table with satellite states, el / az and corrections.
+* :mod:`gisvis.gnss.gsdc` -- ``gsdc_observables``: a GSDC ``device_gnss.csv`` with Google's
+  satellite states as observables (no navigation file).
 * :mod:`gisvis.gnss.wls` -- weighted least squares position, clocks and velocity.
 * :mod:`gisvis.gnss.accuracy` -- errors and statistics against a truth point.
 """
@@ -27,5 +29,6 @@ __getattr__, __dir__, __all__ = attach(__name__, {
     "read_observables": "observables", "Observables": "observables",
     "solve_wls": "wls", "solve_velocity": "wls", "session_mean": "wls",
     "normalize_sv": "signals",
-}, submodules=("readers", "signals", "orbits", "geometry", "timesys", "observables",
+    "read_gsdc": "readers", "gsdc_observables": "gsdc",
+}, submodules=("readers", "gsdc", "signals", "orbits", "geometry", "timesys", "observables",
                "constants", "wls", "accuracy", "precise"))
