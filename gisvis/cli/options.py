@@ -146,6 +146,41 @@ truth_crs_opt = click.option("--truth-crs", "truth_crs", default=None,
                              help="CRS of the truth (default the DSM's).")
 
 
+def measurement_filter_options(f):
+    """The measurement filters of every command that reads a phone log, spelled once.
+
+    The parameters of :func:`gisvis.gnss.readers.android.read_android` (and of every
+    function above it), with the defaults of :data:`gisvis.gnss.filters.FILTER_DEFAULTS`;
+    ``inf`` turns a maximum off.  ``--on-bad-lines`` picks what a truncated or corrupt
+    line does.
+    """
+    return _apply(f, [
+        click.option("--max-bias-sigma-ns", "max_bias_sigma_ns", type=float, default=1e7,
+                     show_default=True,
+                     help="Drop rows whose BiasUncertaintyNanos is above this, ns (inf: off)."),
+        click.option("--max-sv-time-sigma-ns", "max_sv_time_sigma_ns", type=float, default=500.0,
+                     show_default=True,
+                     help="Drop rows whose ReceivedSvTimeUncertaintyNanos is above this, ns."),
+        click.option("--max-time-offset-ns", "max_time_offset_ns", type=float, default=1e9,
+                     show_default=True, help="Drop rows whose |TimeOffsetNanos| is above this, ns."),
+        click.option("--min-pseudorange-m", "min_pseudorange_m", type=float, default=1.0e7,
+                     show_default=True, help="Drop pseudoranges shorter than this, m."),
+        click.option("--max-pseudorange-m", "max_pseudorange_m", type=float, default=4.5e7,
+                     show_default=True, help="Drop pseudoranges longer than this, m."),
+        click.option("--min-cn0-dbhz", "min_cn0_dbhz", type=float, default=0.0, show_default=True,
+                     help="Drop rows with a C/N0 below this, dB-Hz (0: no floor)."),
+        click.option("--drop-multipath/--no-drop-multipath", "drop_multipath", default=False,
+                     show_default=True, help="Drop rows whose MultipathIndicator says multipath."),
+        click.option("--check-state/--no-check-state", "check_state", default=True,
+                     show_default=True,
+                     help="Drop rows whose State lacks code lock or the full time of week/day."),
+        click.option("--on-bad-lines", "on_bad_lines", type=click.Choice(["error", "skip"]),
+                     default="error", show_default=True,
+                     help="A truncated or corrupt line: stop with its file and line number, or "
+                          "skip it and count it."),
+    ])
+
+
 def candidate_grid_options(f):
     """``--half-width-m`` and ``--spacing-m`` of a candidate grid (horizon grid, shadow matching)."""
     return _apply(f, [
@@ -383,17 +418,33 @@ class DefaultCommandGroup(click.Group):
         return super().parse_args(ctx, args)
 
 
+class OnErrorChoice(click.Choice):
+    """``fail|skip``; the old ``--errors`` values ``raise|continue`` still parse (as fail|skip)."""
+
+    _OLD = {"raise": "fail", "continue": "skip"}
+
+    def __init__(self):
+        super().__init__(["fail", "skip"])
+
+    def convert(self, value, param, ctx):
+        return super().convert(self._OLD.get(value, value), param, ctx)
+
+
+on_error_opt = option("--on-error", "on_error", old="--errors", type=OnErrorChoice(),
+                      default="fail", show_default=True,
+                      help="A failing item stops the batch (fail), or is recorded in the "
+                           "failures table and the batch goes on (skip).")
+
+
 def session_batch_options(help_output: str):
-    """``-o OUT_DIR``, ``--errors``, executor, ``--resume``, ``--overwrite``, ``--quiet``.
+    """``-o OUT_DIR``, ``--on-error``, executor, ``--resume``, ``--overwrite``, ``--quiet``.
 
     The tail of ``gisvis position batch`` and ``gisvis shadow-match batch``.
     """
     opts = [
         click.option("-o", "--output", "out_dir", required=True, type=click.Path(file_okay=False),
                      help=help_output),
-        click.option("--errors", "errors", type=click.Choice(["continue", "raise"]),
-                     default="continue", show_default=True,
-                     help="Go on after a failing session, or stop at the first."),
+        on_error_opt,
         click.option("--summary-format", "summary_format",
                      type=click.Choice(["gpkg", "parquet"]), default="gpkg", show_default=True,
                      help="Merged point summary: GeoPackage or GeoParquet."),
@@ -402,10 +453,13 @@ def session_batch_options(help_output: str):
     return lambda f: _apply(f, opts)
 
 
-def echo_session_batch(ctx: click.Context, summary, table, show: bool, also: str) -> None:
-    """Report a session batch: warnings, failures, the summary line; exit 1 on failure.
+def echo_session_batch(ctx: click.Context, summary, table, show: bool, also: str,
+                       on_error: str = "fail") -> None:
+    """Report a session batch: warnings, failures, the summary line.
 
-    ``also`` names the other summary output, e.g. ``".gpkg"``.
+    ``also`` names the other summary output, e.g. ``".gpkg"``.  Failed sessions
+    (only possible with ``--on-error skip``) print one line each and a closing
+    warning; the exit status stays 0, since skipping them was asked for.
     """
     failed = table[table["status"] == "failed"]
     if show:
@@ -416,10 +470,14 @@ def echo_session_batch(ctx: click.Context, summary, table, show: bool, also: str
             click.echo(f"failed {r.session_id}: {r.error}", err=True)
         click.echo(f"{summary.output} (+ {also}): written; {summary.line('sessions')}, "
                    f"{len(failed)} failed")
-    if len(failed):
+    if len(failed) and on_error != "skip":  # not expected: "fail" raises at the first
         click.echo(f"Error: {len(failed)} of {len(table)} session(s) failed (see {summary.output}); "
                    "rerun the same command to retry them", err=True)
         ctx.exit(1)
+    if len(failed):
+        click.echo(f"Warning: {len(failed)} of {len(table)} session(s) failed and were skipped "
+                   f"(the failures table of {also}, and {summary.output}); rerun the same "
+                   "command to retry them", err=True)
 
 
 def shadow_match_options(f):
