@@ -15,8 +15,9 @@ from pathlib import Path
 
 import click
 
-from gisvis.cli.options import (clk_opt, nav_opt, option, output_opt, overwrite_opt,
-                                parse_numbers, progress_enabled, quiet_opt, sp3_opt, wraps_api)
+from gisvis.cli.options import (clk_opt, measurement_filter_options, nav_opt, option, output_opt,
+                                overwrite_opt, parse_numbers, progress_enabled, quiet_opt, sp3_opt,
+                                wraps_api)
 
 
 @click.group("gnss")
@@ -45,11 +46,13 @@ def _parse_receiver(text):
               help="Receiver ECEF 'X,Y,Z' in metres, 'auto' (Fix mean, else WLS) or 'none'.")
 @click.option("--keep-invalid", "keep_invalid", is_flag=True, default=False,
               help="Keep rows rejected by the measurement checks (valid / reject_reason columns).")
+@measurement_filter_options
 @output_opt
 @overwrite_opt
 @quiet_opt
 @click.pass_context
-def observables(ctx, log, nav, sp3, clk, receiver, keep_invalid, output, overwrite, quiet):
+def observables(ctx, log, nav, sp3, clk, receiver, keep_invalid, output, overwrite, quiet,
+                **filters):
     """Satellite states, clock, iono/tropo and el/az for every measurement of LOG.
 
     LOG is a GnssLogger raw log or a RINEX 3 observation file; OUTPUT is .csv
@@ -66,17 +69,26 @@ def observables(ctx, log, nav, sp3, clk, receiver, keep_invalid, output, overwri
     if ext == ".csv":
         check_output(output + ".json", overwrite)
     obs = compute_observables(log, nav=list(nav) or None, sp3=list(sp3) or None, clk=list(clk) or None,
-                              receiver=_parse_receiver(receiver), keep_invalid=keep_invalid)
+                              receiver=_parse_receiver(receiver), keep_invalid=keep_invalid,
+                              **filters)
     write_observables(obs, output, overwrite=overwrite)
     if progress_enabled(ctx, quiet):
+        from gisvis.gnss.filters import drop_warnings
+
+        for msg in drop_warnings(obs.drop_report):
+            click.echo(f"Warning: {msg}", err=True)
         _print_reports(obs, output)
 
 
 def _print_reports(obs, output):
+    from gisvis.gnss.filters import drop_line
+
     rep = obs.filter_report
     rejected = rep[rep["count"] > 0]
     n_rej = int(rep["count"].sum())
     click.echo(f"{obs.source}: {len(obs.table)} rows written to {output}")
+    if obs.drop_report:
+        click.echo(drop_line(obs.drop_report))
     click.echo(f"filter report: {n_rej} rows rejected" + (":" if n_rej else ""))
     for r in rejected.itertuples():
         click.echo(f"  {r.count:8d}  {r.reason}")

@@ -56,7 +56,7 @@ import pandas as pd
 
 from gisvis._validate import existing_file
 from gisvis.errors import (EmptyInputError, EphemerisError, InputFormatError,
-                           InsufficientSatellitesError, ParameterError)
+                           InsufficientSatellitesError, MeasurementsFilteredError, ParameterError)
 
 __all__ = [
     "fix_mean_ecef",
@@ -112,6 +112,10 @@ class Observables:
         Parameters of the run (JSON-serialisable), for provenance.
     inputs : list of str
         Input files (log, nav, sp3, clk) for provenance hashes.
+    drop_report : dict
+        Rows and epochs each measurement filter removed, per constellation, the
+        rows without an ephemeris last (:mod:`gisvis.gnss.filters`); also in the
+        written metadata.
     """
 
     table: pd.DataFrame
@@ -123,6 +127,7 @@ class Observables:
     params: dict = field(default_factory=dict)
     inputs: list = field(default_factory=list)
     fix: pd.DataFrame | None = None
+    drop_report: dict = field(default_factory=dict)
 
     def ephemeris_summary(self) -> dict:
         """Totals of :attr:`ephemeris_report` over the measurement rows with a pseudorange.
@@ -175,14 +180,34 @@ def _sniff(path: Path) -> str:
                            "observation file ('RINEX VERSION / TYPE')")
 
 
-def read_measurements(log, *, keep_invalid=False):
-    """Read a measurement log into ``(table, filter_report, fixes, source, kind)``.
+def _epoch_key(table):
+    return table["epoch"].to_numpy() if "epoch" in table else table["gps_time_ns"].to_numpy()
+
+
+def _table_drop_report(table, removed, reason, bad_lines=0, values=None):
+    from gisvis.gnss.filters import stage_report
+
+    stage = np.where(np.asarray(removed, bool), 0, -1)
+    const = table["constellation"].astype(str).to_numpy() if "constellation" in table \
+        else np.full(len(table), "?")
+    return stage_report(stage, [reason], _epoch_key(table), const, values=values, bad_lines=bad_lines)
+
+
+def read_measurements(log, *, keep_invalid=False, on_bad_lines="error", **filters):
+    """Read a measurement log into ``(table, filter_report, fixes, source, kind, drop_report)``.
 
     Parameters
     ----------
     log : path-like, AndroidLog or pandas.DataFrame
     keep_invalid : bool, default False
         Keep rejected rows (``valid`` False, NaN pseudorange where none can be formed).
+    on_bad_lines : {"error", "skip"}, default "error"
+        A truncated or corrupt line: an InputFormatError naming file and line, or
+        left out and counted (GnssLogger logs; RINEX files where the reader takes it).
+    **filters
+        The measurement filters of :func:`gisvis.gnss.readers.android.read_android`
+        (:data:`gisvis.gnss.filters.FILTER_DEFAULTS`); a RINEX file has only the
+        code-observation check.
 
     Returns
     -------
@@ -191,30 +216,48 @@ def read_measurements(log, *, keep_invalid=False):
     fixes : pandas.DataFrame or None
     source : str
     kind : {"android", "rinex", "table"}
+    drop_report : dict
+        :func:`gisvis.gnss.filters.stage_report` of the reader's checks.
     """
+    import inspect
+
     from gisvis.gnss.readers.android import AndroidLog, read_android
 
     if isinstance(log, AndroidLog):
-        return log.raw, log.filter_report, log.fix, log.source, "android"
+        return log.raw, log.filter_report, log.fix, log.source, "android", \
+            _copy_report(log.drop_report) or _table_drop_report(log.raw, np.zeros(len(log.raw), bool), "")
     if isinstance(log, pd.DataFrame):
         rep = pd.DataFrame({"reason": pd.Series([], dtype=object), "count": pd.Series([], dtype=np.int64),
                             "n_failing": pd.Series([], dtype=np.int64)})
-        return log, rep, None, "<DataFrame>", "table"
+        drops = _table_drop_report(log, np.zeros(len(log), bool), "") if "gps_time_ns" in log else {}
+        return log, rep, None, "<DataFrame>", "table", drops
     path = existing_file(log)
     if _sniff(path) == "android":
-        a = read_android(path, keep_invalid=keep_invalid)
-        return a.raw, a.filter_report, a.fix, str(path), "android"
+        a = read_android(path, keep_invalid=keep_invalid, on_bad_lines=on_bad_lines, **filters)
+        return a.raw, a.filter_report, a.fix, str(path), "android", a.drop_report
     from gisvis.gnss.readers.rinex_obs import read_rinex_obs
 
-    t = read_rinex_obs(path)
+    # on_bad_lines goes to the RINEX reader once it takes one
+    kw = {"on_bad_lines": on_bad_lines} \
+        if "on_bad_lines" in inspect.signature(read_rinex_obs).parameters else {}
+    t = read_rinex_obs(path, **kw)
     no_code = ~np.isfinite(t["pseudorange_m"].to_numpy(np.float64))
     rep = pd.DataFrame({"reason": ["no code (C) observation"], "count": [int(no_code.sum())],
                         "n_failing": [int(no_code.sum())]})
+    n_bad = len(t.attrs.get("bad_lines", ()))
+    drops = _table_drop_report(t, no_code, "no code (C) observation", bad_lines=n_bad,
+                               values={"on_bad_lines": on_bad_lines})
     if keep_invalid:
         t = t.assign(valid=~no_code, reject_reason=np.where(no_code, "no code (C) observation", ""))
     else:
         t = t.loc[~no_code].reset_index(drop=True)
-    return t, rep, None, str(path), "rinex"
+    return t, rep, None, str(path), "rinex", drops
+
+
+def _copy_report(rep):
+    import copy
+
+    return copy.deepcopy(rep) if rep else rep
 
 
 def _as_list(paths):
@@ -371,7 +414,10 @@ def _wls_position(first_pass):
 # --------------------------------------------------------------------------- main
 
 def compute_observables(log, *, nav=None, sp3=None, clk=None, receiver="auto", keep_invalid=False,
-                        max_age_s=None):
+                        max_age_s=None, max_bias_sigma_ns=1e7, max_sv_time_sigma_ns=500.0,
+                        max_time_offset_ns=1e9, min_pseudorange_m=1.0e7, max_pseudorange_m=4.5e7,
+                        min_cn0_dbhz=0.0, drop_multipath=False, check_state=True,
+                        on_bad_lines="error"):
     """Read a log and add satellite states, clock, atmosphere and elevation/azimuth.
 
     Parameters
@@ -396,6 +442,21 @@ def compute_observables(log, *, nav=None, sp3=None, clk=None, receiver="auto", k
     max_age_s : dict, optional
         Per-system ephemeris age limits, see
         :data:`gisvis.gnss.orbits.DEFAULT_MAX_AGE_S`.
+    max_bias_sigma_ns, max_sv_time_sigma_ns, max_time_offset_ns : float
+        Reader checks of ``BiasUncertaintyNanos`` (default 1e7),
+        ``ReceivedSvTimeUncertaintyNanos`` (500) and ``|TimeOffsetNanos|`` (1e9)
+        (:func:`gisvis.gnss.readers.android.read_android`; ``inf`` turns one off).
+    min_pseudorange_m, max_pseudorange_m : float, default 1e7, 4.5e7
+        Plausible pseudoranges.
+    min_cn0_dbhz : float, default 0
+        C/N0 floor (0: none).
+    drop_multipath : bool, default False
+        Reject rows flagged by ``MultipathIndicator``.
+    check_state : bool, default True
+        Require code lock and the full time of week/day in ``State``.
+    on_bad_lines : {"error", "skip"}, default "error"
+        A truncated or corrupt line: an error naming file and line, or left out
+        and counted in :attr:`Observables.drop_report` (``bad_lines_skipped``).
 
     Returns
     -------
@@ -406,7 +467,10 @@ def compute_observables(log, *, nav=None, sp3=None, clk=None, receiver="auto", k
     InputNotFoundError, InputFormatError, EmptyInputError
         Unreadable log or product files; a log without any pseudorange.
     ParameterError
-        Neither ``nav`` nor ``sp3``; a bad ``receiver``.
+        Neither ``nav`` nor ``sp3``; a bad ``receiver``; a bad filter value.
+    MeasurementsFilteredError
+        The filters removed every row (the message names the filter that removed
+        the most and the flag that relaxes it).
     EphemerisError
         No measurement has a valid ephemeris (the message names the log, the
         files and both time spans).
@@ -419,7 +483,14 @@ def compute_observables(log, *, nav=None, sp3=None, clk=None, receiver="auto", k
         if isinstance(receiver, str):
             raise ParameterError(f"receiver must be 'auto', None or (x, y, z), got {receiver!r}")
         receiver = _validate_rx(receiver)
-    table, report, fixes, source, kind = read_measurements(log, keep_invalid=keep_invalid)
+    from gisvis.gnss.filters import json_value
+
+    filters = {"max_bias_sigma_ns": max_bias_sigma_ns, "max_sv_time_sigma_ns": max_sv_time_sigma_ns,
+               "max_time_offset_ns": max_time_offset_ns, "min_pseudorange_m": min_pseudorange_m,
+               "max_pseudorange_m": max_pseudorange_m, "min_cn0_dbhz": min_cn0_dbhz,
+               "drop_multipath": drop_multipath, "check_state": check_state}
+    table, report, fixes, source, kind, drops = read_measurements(
+        log, keep_invalid=keep_invalid, on_bad_lines=on_bad_lines, **filters)
     missing = [c for c in ("gps_time_ns", "sv", "constellation", "svid", "pseudorange_m") if c not in table]
     if missing:
         raise ParameterError(f"{source}: measurement table lacks column(s) {missing}")
@@ -430,6 +501,10 @@ def compute_observables(log, *, nav=None, sp3=None, clk=None, receiver="auto", k
     if "valid" in table:  # keep_invalid: a rejected row's pseudorange may be ambiguous
         has_pr &= table["valid"].to_numpy(bool)
     if not has_pr.any():
+        if drops and drops.get("n_rows"):
+            from gisvis.gnss.filters import filtered_out_message
+
+            raise MeasurementsFilteredError(filtered_out_message(drops, source))
         raise EmptyInputError(f"{source}: no measurement with a valid pseudorange "
                               f"({len(table)} rows, see the filter report)")
     t_ns = table["gps_time_ns"].to_numpy(np.int64)
@@ -483,6 +558,12 @@ def compute_observables(log, *, nav=None, sp3=None, clk=None, receiver="auto", k
         err = _no_ephemeris_error(source, files, t_ns[has_pr], nav_d, sp3_d, max_age_s, nav_names[has_pr])
         raise EphemerisError(f"{err} (orbits found, but no clock value for any row)")
     eph_rep = _ephemeris_report(out, has_pr, nav_names, nav_d, sp3_d, no_clk)
+    if drops:
+        from gisvis.gnss.filters import add_stage
+
+        const = out["constellation"].astype(str).to_numpy()
+        add_stage(drops, "no ephemeris", ~out["eph_ok"].to_numpy(bool)[has_pr],
+                  _epoch_key(out)[has_pr], const[has_pr], parameter=None)
     params = {
         "log": source, "kind": kind, "nav": [f for f in files if nav_d is not None and f in nav_d.files],
         "sp3": list(sp3_d.files) if sp3_d is not None else None,
@@ -490,11 +571,13 @@ def compute_observables(log, *, nav=None, sp3=None, clk=None, receiver="auto", k
         "receiver": "auto" if isinstance(receiver, str) else (None if receiver is None else list(map(float, receiver))),
         "receiver_ecef_m": None if rx is None else [float(v) for v in rx],
         "receiver_source": rx_source, "keep_invalid": bool(keep_invalid), "max_age_s": max_age_s,
+        **{k: json_value(v) for k, v in filters.items()},
+        "on_bad_lines": on_bad_lines,
     }
     inputs = ([source] if kind != "table" and not source.startswith("<") else []) + files
     return Observables(table=out, filter_report=report, ephemeris_report=eph_rep, receiver_ecef=rx,
                        receiver_source=rx_source, source=source, params=params, inputs=inputs,
-                       fix=fixes if fixes is not None and len(fixes) else None)
+                       fix=fixes if fixes is not None and len(fixes) else None, drop_report=drops)
 
 
 def _product_names(constellation, svid):
@@ -566,6 +649,7 @@ def _provenance_record(obs: Observables):
     rec["receiver_ecef_m"] = None if obs.receiver_ecef is None else [float(v) for v in obs.receiver_ecef]
     rec["receiver_source"] = obs.receiver_source
     rec["ephemeris_summary"] = obs.ephemeris_summary()
+    rec["drop_report"] = obs.drop_report
     return rec
 
 
