@@ -525,9 +525,16 @@ def _read_records(path, lines, idx, names, big_int=(), on_bad_lines="error", bad
             df = pd.DataFrame({n: pd.Series(dtype=slow[n]) for n in names[1:]})
             break
         data = lines.join(kidx)
+        undecodable = _undecodable(path, lines, kidx, data)
+        if undecodable:
+            if on_bad_lines == "error":
+                raise InputFormatError(undecodable[0][1])
+            pos = np.searchsorted(idx, [k for k, _ in undecodable])
+            msgs.update({int(p): m for p, (_, m) in zip(pos, undecodable)})
+            continue
         try:
             df = pd.read_csv(io.BytesIO(data), dtype=slow, **kw)
-        except UnicodeDecodeError as e:
+        except UnicodeDecodeError as e:  # pragma: no cover - _undecodable found them first
             raise InputFormatError(f"{path}: not a text GnssLogger log ({e})") from None
         except (ValueError, OverflowError):
             found = _bad_fields(path, data, names, kidx, set(_STRING_COLS) | set(big))
@@ -545,6 +552,7 @@ def _read_records(path, lines, idx, names, big_int=(), on_bad_lines="error", bad
                 pass  # gaps / float notation / junk: sorted out below and in _exact_int
         garbage = [(k, m) for n in big if df[n].dtype == object
                    for k, m in _garbage_ints(df[n], n, kidx, path)]
+        garbage += _infinite_fields(path, df, kidx)
         if not garbage:
             break
         if on_bad_lines == "error":
@@ -559,10 +567,45 @@ def _read_records(path, lines, idx, names, big_int=(), on_bad_lines="error", bad
     return df
 
 
+def _undecodable(path, lines, idx, data):
+    """(line index, message) for every line of ``lines[idx]`` that is not UTF-8 text."""
+    try:
+        data.decode("utf-8")
+        return []
+    except UnicodeDecodeError:
+        pass
+    out = []
+    for k in idx:
+        try:
+            lines.lines[k].decode("utf-8")
+        except UnicodeDecodeError as e:
+            out.append((int(k), f"{path}:{k + 1}: byte {lines.lines[k][e.start:e.start + 1]!r} "
+                                f"at column {e.start + 1} is not UTF-8 text (corrupt line)"))
+    return out
+
+
+def _infinite_fields(path, df, idx):
+    """(line index, message) for every inf cell (``inf``, ``1e309``) of the float columns.
+
+    No GnssLogger field is infinite (unknown values are empty or FLT_MAX), so an
+    infinite one is corrupt; it would also overflow every integer conversion.
+    """
+    found = {}
+    for n in df.columns:
+        if df[n].dtype != np.float64:
+            continue
+        v = df[n].to_numpy()
+        for k in np.flatnonzero(np.isinf(v)):
+            found.setdefault(int(idx[k]), f"{path}:{idx[k] + 1}: field {n}={v[k]!r} is not a finite "
+                                           "number")
+    return sorted(found.items())
+
+
 def _bad_fields(path, buf, names, idx, skip):
     """(line index, message) for every non-numeric cell of the numeric columns."""
     df = pd.read_csv(io.BytesIO(buf), header=None, names=names, dtype=object,
-                     keep_default_na=False, na_values=[""], encoding="utf-8")
+                     keep_default_na=False, na_values=[""], encoding="utf-8",
+                     encoding_errors="replace")
     found = {}
     for n in names[1:]:
         if n in skip:
@@ -807,10 +850,20 @@ def _raw_table(df, *, keep_invalid, max_sv_time_sigma_ns, max_bias_sigma_ns,
     return raw
 
 
+_INT64_LIMIT = 2.0**63
+
+
 def _as_int(v):
-    """float column -> int64 when complete, nullable Int64 when integral with gaps."""
+    """float column -> int64 when complete, nullable Int64 when integral with gaps.
+
+    Never raises: a column with an inf, a value beyond int64 (``1e300``) or a fraction
+    stays float64 (the readers refuse inf fields before this; huge values are left for
+    the filters to judge instead of wrapping around silently).
+    """
     v = np.asarray(v, dtype=np.float64)
     finite = np.isfinite(v)
+    if np.isinf(v).any() or np.any(np.abs(v[finite]) >= _INT64_LIMIT):
+        return v
     if finite.all():
         return v.astype(np.int64)
     if np.all(v[finite] == np.rint(v[finite])):
