@@ -27,6 +27,7 @@ from gisvis.errors import (
     ParameterError,
 )
 from gisvis.grid import to_crs
+from gisvis.pointcloud import _laz
 from gisvis.provenance import atomic_output
 
 __all__ = [
@@ -278,11 +279,14 @@ def _las_file_crs(header, path, arg_crs):
         return None
 
 
-def _open_las(path):
+def _open_las(path, whole_read=False):
+    """laspy's reader, after the header was checked against the file (see :mod:`._laz`)."""
     import laspy
 
+    _laz.check_layout(path, _laz.read_header(path), whole_read=whole_read)
     try:
-        return laspy.open(path)
+        with _laz.quiet_laspy():
+            return laspy.open(path)
     except GisvisError:
         raise
     except Exception as exc:
@@ -297,10 +301,10 @@ def _las_points_to_cloud(pts, crs, source) -> PointCloud:
                       np.asarray(pts.z, dtype=np.float64), crs, cls, rn, source)
 
 
-def _iter_las(path, chunk_size, crs, classes, bounds):
+def _iter_las(path, chunk_size, crs, classes, bounds, whole_read=False):
     """Yield filtered chunks (possibly empty) of a LAS/LAZ file, checking the count."""
-    reader = _open_las(path)
-    with reader:
+    reader = _open_las(path, whole_read)
+    with reader, _laz.quiet_laspy():
         header = reader.header
         out_crs = _resolve_crs(_las_file_crs(header, path, crs), crs, path)
         n_total = int(header.point_count)
@@ -317,8 +321,11 @@ def _iter_las(path, chunk_size, crs, classes, bounds):
             for pts in reader.chunk_iterator(chunk_size):
                 if len(pts) == 0:
                     break
+                cloud = _las_points_to_cloud(pts, out_crs, path.name)
+                _check_finite(path, cloud.x, cloud.y, cloud.z, n_read)
+                _check_in_header_box(path, header, cloud, n_read)
                 n_read += len(pts)
-                yield _select(_las_points_to_cloud(pts, out_crs, path.name), classes, bounds, path)
+                yield _select(cloud, classes, bounds, path)
         except GisvisError:
             raise
         except Exception as exc:  # laspy/lazrs raise ValueError, LazrsError, EOFError...
@@ -329,6 +336,26 @@ def _iter_las(path, chunk_size, crs, classes, bounds):
             raise InputFormatError(
                 f"{path}: LAS/LAZ file is truncated: header says {n_total} points, "
                 f"only {n_read} could be read")
+
+
+def _check_in_header_box(path, header, cloud, row_offset):
+    """Points outside the header's min/max box: corrupt data (a flipped byte in a LAZ chunk
+    decodes to garbage without any error) or a stale header, which would also put the
+    points outside a grid built from the header extent."""
+    if len(cloud) == 0:
+        return
+    mins = np.asarray(header.mins, dtype=np.float64)
+    maxs = np.asarray(header.maxs, dtype=np.float64)
+    tol = np.abs(np.asarray(header.scales, dtype=np.float64)) + 1e-9 * np.abs(maxs - mins)
+    for i, c in enumerate((cloud.x, cloud.y, cloud.z)):
+        out = (c < mins[i] - tol[i]) | (c > maxs[i] + tol[i])
+        if out.any():
+            k = int(np.flatnonzero(out)[0])
+            raise InputFormatError(
+                f"{path}: point {k + row_offset} has {'xyz'[i]} = {float(c[k]):.10g}, outside "
+                f"the header's range {float(mins[i]):.10g}..{float(maxs[i]):.10g} "
+                f"({int(out.sum())} such points in this chunk); the data is corrupt or the "
+                "header stale (rewrite it, e.g. with laspy or pdal translate)")
 
 
 # --------------------------------------------------------------------------- PLY
@@ -773,7 +800,8 @@ def read_points(path, *, crs=None, classes=None, columns=None, delimiter=None,
     classes = _check_classes(classes)
     bounds = _check_bounds(bounds)
     if path.suffix.lower() in _LAS_EXT:
-        parts = [c for c in _iter_las(path, _LAS_READ_CHUNK, crs, classes, bounds) if len(c)]
+        parts = [c for c in _iter_las(path, _LAS_READ_CHUNK, crs, classes, bounds,
+                                      whole_read=bounds is None) if len(c)]
         if not parts:
             with _open_las(path) as r:
                 n_total = int(r.header.point_count)
