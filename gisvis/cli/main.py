@@ -32,6 +32,7 @@ COMMANDS = {
     "shadow-match": "gisvis.cli.shadow:shadow_match",
     "gnss": "gisvis.cli.gnss:gnss",
     "position": "gisvis.cli.position:position",
+    "qgis": "gisvis.cli.qgis:qgis",
 }
 
 
