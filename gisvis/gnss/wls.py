@@ -72,7 +72,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from gisvis._validate import one_of, positive, positive_int
+from gisvis._validate import finite, one_of, positive, positive_int
 from gisvis.errors import InsufficientSatellitesError, ParameterError
 from gisvis.geo import ecef_to_geodetic
 from gisvis.gnss import _wls_kernels as K
@@ -419,7 +419,8 @@ def _flag_outliers(pos, status, gdop, reference_ecef, max_offset_m, max_gdop):
 def solve_wls(obs: pd.DataFrame, *, weights: str = "sigma", sats=None, signals: str = "primary",
               clocks: str = "constellation", initial_ecef=None, sagnac="auto", max_iter: int = 20,
               tol_m: float = 1e-4, cn0_el_params=(3.0, 150.0), residuals: bool = False, isb_m=None,
-              reference_ecef=None, max_offset_m: float | None = 1000.0, max_gdop: float | None = 50.0):
+              reference_ecef=None, max_offset_m: float | None = 1000.0, max_gdop: float | None = 50.0,
+              mask_deg: float = 0.0):
     """Per-epoch WLS position fixes of a measurement table (numba batch kernel).
 
     Parameters
@@ -463,6 +464,10 @@ def solve_wls(obs: pd.DataFrame, *, weights: str = "sigma", sats=None, signals: 
         ``(a_m, b)`` of the ``"cn0_el"`` model.
     residuals : bool, default False
         Also return post-fit residuals aligned with ``obs`` rows.
+    mask_deg : float, default 0
+        Elevation mask: rows whose ``el_deg`` is below it are not used (rows
+        without an elevation are; a table without ``el_deg`` is used whole).
+        ``fixes.attrs["n_rows_masked"]`` counts them.
 
     Returns
     -------
@@ -503,8 +508,14 @@ def solve_wls(obs: pd.DataFrame, *, weights: str = "sigma", sats=None, signals: 
     w = _weights(obs, weights, cn0_el_params)
     positive("max_offset_m", max_offset_m, allow_none=True)
     positive("max_gdop", max_gdop, allow_none=True)
+    mask_deg = finite("mask_deg", mask_deg)
     names, grp = _groups(obs, clocks)
     use = np.isfinite(pr) & np.isfinite(S).all(axis=1) & np.isfinite(w) & (w > 0) & _sats_mask(obs, sats)
+    n_masked = 0
+    if "el_deg" in obs:
+        low = obs["el_deg"].to_numpy(np.float64) < mask_deg
+        n_masked = int((use & low).sum())
+        use &= ~low
     if signals == "primary":
         use &= primary_signals(obs)
     held = isb_m is not None
@@ -565,7 +576,8 @@ def solve_wls(obs: pd.DataFrame, *, weights: str = "sigma", sats=None, signals: 
                        isb_m=({str(nm): float(isb_g[k]) for k, nm in enumerate(held_names)
                                if np.isfinite(isb_g[k])} if held else None),
                        n_sats_no_isb=n_no_isb, groups_no_isb=groups_no_isb, weights=weights, sagnac=sg,
-                       max_offset_m=max_offset_m, max_gdop=max_gdop)
+                       max_offset_m=max_offset_m, max_gdop=max_gdop, mask_deg=mask_deg,
+                       n_rows_masked=n_masked)
     if residuals:
         r = np.full(len(obs), np.nan)
         r[order] = res
