@@ -87,7 +87,7 @@ from gisvis.provenance import atomic_output, check_output, provenance
 __all__ = ["SkyMask", "read_skymask", "read_skymasks", "write_skymasks_gpkg",
            "write_skymasks_gpkg_streamed", "skymasks_to_geodataframes", "read_gpkg_provenance",
            "sidecar_path", "LAYERS", "GEOJSON_LAYERS", "PARAM_COLUMNS", "DEFAULT_GLYPH_SCALE_M",
-           "SIDECAR_SUFFIX"]
+           "SIDECAR_SUFFIX", "checked_read"]
 
 DEFAULT_GLYPH_SCALE_M = 10.0
 
@@ -878,6 +878,53 @@ def sidecar_path(path) -> Path:
     return path.with_name(path.stem + SIDECAR_SUFFIX)
 
 
+def checked_read(path, build) -> "SkyMask":
+    """``build()`` -> a mask read from ``path``, its values checked; every failure an
+    InputFormatError naming the file.
+
+    A file's values must be what a horizon can hold: elevations NaN or within
+    [-90, 90] deg, distances NaN or finite and >= 0, obstruction coordinates NaN or
+    finite (a corrupt file gives inf, 1e300 or a negative distance, which no later
+    step can detect).
+
+    Parameters
+    ----------
+    path : path-like
+        The file, for the message.
+    build : callable
+        Makes the :class:`SkyMask` from the file's columns.
+
+    Returns
+    -------
+    SkyMask
+
+    Raises
+    ------
+    InputFormatError
+        Bad values, or ``build`` failed (bad azimuths, JSON, columns...).
+    """
+    try:
+        m = build()
+    except (InputFormatError, CRSError):
+        raise
+    except Exception as exc:
+        raise InputFormatError(f"{path}: not a readable sky mask ({exc})") from None
+    sid = f" station {m.station_id!r}:" if m.station_id else ""
+    checks = (("el_deg", lambda v: np.abs(v) <= 90.0, "within [-90, 90] deg"),
+              ("dist_m", lambda v: np.isfinite(v) & (v >= 0.0), "finite and >= 0 m"),
+              ("x_m", np.isfinite, "finite"), ("y_m", np.isfinite, "finite"),
+              ("z_m", np.isfinite, "finite"))
+    for name, ok, what in checks:
+        v = getattr(m, name)
+        with np.errstate(invalid="ignore"):
+            bad = ~np.isnan(v) & ~ok(v)
+        if bad.any():
+            k = int(np.flatnonzero(bad)[0])
+            raise InputFormatError(f"{path}:{sid} {name} = {v[k]!r} at az {m.az_deg[k]:g} deg is not "
+                                   f"{what} ({int(bad.sum())} such values; corrupt sky mask)")
+    return m
+
+
 def _read_csv(path: Path) -> list:
     import pandas as pd
     side = sidecar_path(path)
@@ -901,10 +948,11 @@ def _read_csv(path: Path) -> list:
                                                       "0": False})
             if edge.isna().any():
                 raise ValueError("bad values in column 'edge'")
-        m = SkyMask(*(df[c].to_numpy(np.float64) for c in _FRAME_COLUMNS[:-1]),
-                    edge=edge.to_numpy(bool), observer=tuple(meta["observer"]),
-                    crs=meta.get("crs_wkt"), params=meta.get("params", {}),
-                    station_id=meta.get("station_id", ""))
+        m = checked_read(path, lambda: SkyMask(
+            *(df[c].to_numpy(np.float64) for c in _FRAME_COLUMNS[:-1]),
+            edge=edge.to_numpy(bool), observer=tuple(meta["observer"]),
+            crs=meta.get("crs_wkt"), params=meta.get("params", {}),
+            station_id=meta.get("station_id", "")))
     except (InputFormatError, ParameterError, CRSError):
         raise
     except Exception as exc:
@@ -933,10 +981,11 @@ def _read_gpkg(path: Path, layer_prefix: str, station_id) -> list:
             raise InputFormatError(f"{path}: station {sid!r} has no barrier points")
         g = g.sort_values("az_deg")
         crs = row.get("crs_wkt") or st.crs
-        out.append(SkyMask(*(g[c].to_numpy(np.float64) for c in _FRAME_COLUMNS[:-1]),
-                           edge=g["edge"].to_numpy(bool),
-                           observer=(row["obs_x_m"], row["obs_y_m"], row["obs_z_m"]),
-                           crs=crs, params=json.loads(row["params_json"]), station_id=sid))
+        out.append(checked_read(path, lambda g=g, row=row, crs=crs, sid=sid: SkyMask(
+            *(g[c].to_numpy(np.float64) for c in _FRAME_COLUMNS[:-1]),
+            edge=g["edge"].to_numpy(bool),
+            observer=(row["obs_x_m"], row["obs_y_m"], row["obs_z_m"]),
+            crs=crs, params=json.loads(row["params_json"]), station_id=sid)))
     return out
 
 

@@ -146,6 +146,7 @@ def read_skymasks_parquet(path) -> list:
     import geopandas as gpd
 
     from gisvis.skymask import SkyMask
+    from gisvis.skymask.mask import checked_read
 
     path = existing_file(path)
     try:
@@ -156,11 +157,11 @@ def read_skymasks_parquet(path) -> list:
         raise InputFormatError(f"{path}: not a gisvis sky mask GeoParquet ({exc})") from None
     out = []
     for r in gdf.itertuples(index=False):
-        out.append(SkyMask(*(np.asarray(getattr(r, k), np.float64) for k in ARRAY_COLUMNS[:-1]),
-                           edge=np.asarray(r.edge, bool),
-                           observer=(r.obs_x_m, r.obs_y_m, r.obs_z_m),
-                           crs=r.crs_wkt or gdf.crs, params=json.loads(r.params_json),
-                           station_id=r.station_id))
+        out.append(checked_read(path, lambda r=r: SkyMask(
+            *(np.asarray(getattr(r, k), np.float64) for k in ARRAY_COLUMNS[:-1]),
+            edge=np.asarray(r.edge, bool), observer=(r.obs_x_m, r.obs_y_m, r.obs_z_m),
+            crs=r.crs_wkt or gdf.crs, params=json.loads(r.params_json),
+            station_id=r.station_id)))
     return out
 
 
