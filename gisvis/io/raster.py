@@ -77,6 +77,8 @@ def _open(path):
         return rasterio.open(p)
     except RasterioIOError as exc:
         raise InputFormatError(f"{p}: not a readable raster ({exc})") from None
+    except Exception as exc:  # GDAL's other complaints about a corrupt file (CPLE_*, ...)
+        raise InputFormatError(f"{p}: not a readable raster ({type(exc).__name__}: {exc})") from None
 
 
 def open_raster_grid(path) -> tuple[Grid, float | None]:
@@ -94,11 +96,27 @@ def open_raster_grid(path) -> tuple[Grid, float | None]:
 
 
 def _grid_nodata(src, path) -> tuple[Grid, float | None]:
-    """The :class:`Grid` and nodata of an open rasterio dataset (CRSError without a CRS)."""
+    """The :class:`Grid` and nodata of an open rasterio dataset (CRSError without a CRS).
+
+    A file's georeferencing is checked at the door: a NaN/inf or zero cell size or
+    origin, or an empty raster, is an InputFormatError (it would otherwise turn every
+    coordinate into NaN downstream); a rotated or non-square grid is one too.
+    """
     if src.crs is None:
         raise CRSError(f"{path}: raster has no CRS; assign one, e.g. "
                        f"gdal_edit.py -a_srs EPSG:XXXX {path}")
-    return Grid.from_transform(src.transform, src.width, src.height, src.crs), src.nodata
+    t = src.transform
+    if not all(math.isfinite(v) for v in (t.a, t.b, t.c, t.d, t.e, t.f)) or t.a == 0 or t.e == 0:
+        raise InputFormatError(f"{path}: corrupt georeferencing (geotransform "
+                               f"{[t.c, t.a, t.b, t.f, t.d, t.e]})")
+    if src.width < 1 or src.height < 1 or src.count < 1:
+        raise InputFormatError(f"{path}: empty raster ({src.width} x {src.height}, "
+                               f"{src.count} bands)")
+    try:
+        grid = Grid.from_transform(t, src.width, src.height, src.crs)
+    except ParameterError as exc:
+        raise InputFormatError(f"{path}: unsupported raster grid ({exc})") from None
+    return grid, src.nodata
 
 
 def read_raster(path, window: tuple[int, int, int, int] | None = None) -> tuple[np.ndarray, Grid]:
