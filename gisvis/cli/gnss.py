@@ -159,3 +159,13 @@ def predict(ctx, obs_table, skymask, station_id, layer_prefix, interp, rule, min
         click.echo(f"  invisible: {', '.join(inv) or '-'}")
         if unk:
             click.echo(f"  unknown (no el/az or mask): {', '.join(unk)}")
+
+
+def _register_to_rinex():
+    """``gisvis gnss to-rinex`` lives in :mod:`gisvis.cli.gnss_rinex`; it joins the group here."""
+    from gisvis.cli.gnss_rinex import to_rinex
+
+    gnss.add_command(to_rinex)
+
+
+_register_to_rinex()
