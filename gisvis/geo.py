@@ -41,6 +41,8 @@ __all__ = [
     "meridian_convergence",
     "true_to_grid_az",
     "grid_to_true_az",
+    "area_of_use_bounds",
+    "check_in_area_of_use",
 ]
 
 #: WGS 84 semi-major axis (m) and first eccentricity squared (the compiled WLS kernel's
@@ -194,6 +196,99 @@ def transform_xy(x, y, src_crs, dst_crs):
         CRS pair (building one costs ~5 ms).
     """
     return _transformer(_parse(src_crs), _parse(dst_crs)).transform(x, y)
+
+
+def area_of_use_bounds(crs, margin: float = 0.25):
+    """The CRS's area of use in its own x/y (always_xy) units, widened by ``margin``.
+
+    Parameters
+    ----------
+    crs : anything :func:`gisvis.grid.to_crs` accepts
+    margin : float, default 0.25
+        Share of the width and height added on each side of a projected CRS's
+        area (a map CRS is usable somewhat beyond its nominal area); a geographic
+        CRS keeps the exact limits of latitude (±90) and longitude (-180..360).
+
+    Returns
+    -------
+    (xmin, ymin, xmax, ymax) or None
+        None when the CRS declares no area of use (or it cannot be transformed).
+    """
+    c = _parse(crs)
+    if c.is_geographic:
+        return (-180.0, -90.0, 360.0, 90.0)
+    aou = c.area_of_use
+    if aou is None:
+        return None
+    try:
+        x0, y0, x1, y1 = _transformer(_parse(_LONLAT), c).transform_bounds(*aou.bounds, densify_pts=21)
+    except Exception:  # pyproj raises ProjError for areas it cannot project
+        return None
+    if not all(np.isfinite(v) for v in (x0, y0, x1, y1)):
+        return None
+    dx, dy = (x1 - x0) * margin, (y1 - y0) * margin
+    return (x0 - dx, y0 - dy, x1 + dx, y1 + dy)
+
+
+def _axis_names(c):
+    return ("lon", "lat") if c.is_geographic else ("easting", "northing")
+
+
+def check_in_area_of_use(x, y, crs, *, what: str = "point", margin: float = 0.25):
+    """Fail when a point given in ``crs`` lies outside that CRS's area of use.
+
+    Catches coordinates given in the wrong order (``LAT,LON`` for a geographic CRS,
+    northing/easting) or in the wrong CRS before any work is done on them.
+
+    Parameters
+    ----------
+    x, y : float
+        The point, in the CRS's x/y order (always_xy: lon, lat for a geographic CRS;
+        easting, northing for a projected one).
+    crs : anything :func:`gisvis.grid.to_crs` accepts
+    what : str, default "point"
+        Names the point in the message (``"truth (--truth)"``).
+    margin : float, default 0.25
+        See :func:`area_of_use_bounds`.
+
+    Returns
+    -------
+    (float, float)
+        ``(x, y)`` as floats.
+
+    Raises
+    ------
+    CoverageError
+        A non-finite coordinate, or the point outside the area of use; the message
+        names the axis order the CRS expects and says whether the swapped point
+        ``(y, x)`` would be inside.
+    """
+    from gisvis.errors import CoverageError
+
+    c = _parse(crs)
+    try:
+        xf, yf = float(x), float(y)
+    except (TypeError, ValueError):
+        raise CoverageError(f"{what}: coordinates must be numbers, got {x!r}, {y!r}") from None
+    ax, ay = _axis_names(c)
+    if not (np.isfinite(xf) and np.isfinite(yf)):
+        raise CoverageError(f"{what} ({xf}, {yf}) is not a finite point")
+    b = area_of_use_bounds(c, margin)
+    if b is None:
+        return xf, yf
+
+    def inside(u, v):
+        return b[0] <= u <= b[2] and b[1] <= v <= b[3]
+
+    if inside(xf, yf):
+        return xf, yf
+    name = c.to_string() if c.to_epsg() is None else f"EPSG:{c.to_epsg()}"
+    swapped = inside(yf, xf)
+    raise CoverageError(
+        f"{what} X,Y = {xf:g},{yf:g} lies outside the area of use of {name} ({c.name}): "
+        f"X ({ax}) {b[0]:g}..{b[2]:g}, Y ({ay}) {b[1]:g}..{b[3]:g}; this CRS expects X,Y = {ax},{ay}"
+        + (f"; swapped, {yf:g},{xf:g} is inside: were the coordinates given as {ay},{ax}?"
+           if swapped else f" (swapped, {yf:g},{xf:g} is outside too: is it the right CRS?)"))
 
 
 def meridian_convergence(crs, x, y) -> np.ndarray:
