@@ -26,8 +26,10 @@ on the ``executor=`` of every batch (``None``, ``"processes:N"``, a dask
   ``.geojson`` is gone), is recomputed.  Other parameters raise
   :class:`~gisvis.errors.CheckpointError` (``resume=False`` or
   ``overwrite=True`` start afresh); a session whose files changed too.
-* **Failures.**  With ``errors="continue"`` (default) a failing session is
-  reported (status ``"failed"`` and its one-line error) and the others go on;
+* **Failures.**  By default (``on_error="fail"``) a failing session stops the
+  batch with an error that names it.  With ``on_error="skip"`` it is
+  reported (status ``"failed"`` and its one-line error, a row of the
+  ``failures`` table) and the others go on;
   failed sessions are not recorded, so a rerun tries them again, and the work
   folder is kept until every session succeeded.
 * **Outputs never clobbered.**  Without ``overwrite``, session outputs or a
@@ -43,9 +45,10 @@ from pathlib import Path
 
 from gisvis._validate import finite
 from gisvis.errors import ParameterError
-from gisvis.batch.sessions import (RESULT_COLUMNS, SESSION_COLUMNS, BatchResult, read_sessions,
-                       run_session_batch, session_part_name, session_specs, summary_frame,
-                       write_points_gpkg, write_summary_csv)
+from gisvis.batch.sessions import (RESULT_COLUMNS, SESSION_COLUMNS, BatchResult, failures_frame,
+                                   read_sessions, run_session_batch, session_part_name,
+                                   session_specs, summary_frame, write_points_gpkg,
+                                   write_summary_csv)
 
 __all__ = ["read_sessions", "position_batch", "BatchResult", "SESSION_COLUMNS",
            "RESULT_COLUMNS", "SUMMARY_NAME", "work_dir_for", "session_part_name"]
@@ -118,7 +121,7 @@ def _check_params(kwargs) -> dict:
 def position_batch(sessions, out_dir, *, nav=None, sp3=None, clk=None, dsm=None,
                    initial=None, initial_crs=None, truth_crs=None, executor=None,
                    resume: bool = True, overwrite: bool = False, progress: bool = True,
-                   errors: str = "continue", summary_format: str = "gpkg",
+                   on_error: str = "fail", summary_format: str = "gpkg",
                    **run_position_kwargs) -> BatchResult:
     """Position every session of ``sessions`` into ``out_dir``, in process or on dask.
 
@@ -150,8 +153,11 @@ def position_batch(sessions, out_dir, *, nav=None, sp3=None, clk=None, dsm=None,
         parameters.
     progress : bool
         tqdm bar over sessions (partitions done / total).
-    errors : {"continue", "raise"}
-        Record a failing session and go on, or stop the batch with its error.
+    on_error : {"fail", "skip"}
+        ``"fail"`` (default): a failing session stops the batch with its error,
+        which names the session (the sessions finished before it are kept for a
+        rerun); ``"skip"``: record it (status ``"failed"``, ``error``,
+        ``error_type``; the ``failures`` table of the summary GeoPackage) and go on.
     summary_format : {"gpkg", "parquet"}
         The merged point summary: a GeoPackage (one layer per solution) or
         one GeoParquet table (layers stacked, column ``layer``).
@@ -177,7 +183,7 @@ def position_batch(sessions, out_dir, *, nav=None, sp3=None, clk=None, dsm=None,
     OutputExistsError
         Outputs in ``out_dir`` that this batch did not write, without ``overwrite``.
     ParameterError
-        Bad or reserved keywords, a bad ``executor`` or ``errors``.
+        Bad or reserved keywords, a bad ``executor`` or ``on_error``.
     InputFormatError, InputNotFoundError
         Unreadable sessions list.
     """
@@ -191,7 +197,7 @@ def position_batch(sessions, out_dir, *, nav=None, sp3=None, clk=None, dsm=None,
                              runner_args=(params,), key_obj=key_obj, summary_name=SUMMARY_NAME,
                              outputs_of=outputs_of, write_summary=_write_summary,
                              sessions_name=_name(sessions, len(specs)), label="position batch",
-                             executor=executor, resume=resume, overwrite=overwrite, progress=progress, errors=errors,
+                             executor=executor, resume=resume, overwrite=overwrite, progress=progress, on_error=on_error,
                              summary_format=summary_format)
 
 
@@ -241,4 +247,5 @@ def _write_summary(paths: dict, table, records: dict, *, overwrite: bool):
         else:  # sessions in several CRSs: WGS 84 layers
             layers[sol] = (sub, "mean_lon_deg", "mean_lat_deg", "EPSG:4326")
     write_points_gpkg(paths["vector"], layers, overwrite=overwrite,
-                      fallback=df[["session_id", "status", "error"]])
+                      fallback=df[["session_id", "status", "error"]],
+                      failures=failures_frame(table))

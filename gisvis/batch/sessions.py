@@ -15,9 +15,12 @@ batch``).  :func:`run_session_batch` runs one task per session through
   longer matches the recorded hash (or another output that is gone), is
   recomputed; a session whose files changed, or other parameters, raise
   :class:`~gisvis.errors.CheckpointError`;
-* a failing session (``errors="continue"``) is reported, not recorded, so a
-  rerun tries it again; the work folder is kept until every session
-  succeeded, then removed;
+* a failing session stops the batch (``on_error="fail"``, the default: the
+  error names the session and the option; the finished sessions stay in the
+  checkpoint for a rerun), or (``on_error="skip"``) is reported in the
+  summary table (status ``"failed"``, its one-line error) and in the
+  ``failures`` table, not recorded, so a rerun tries it again; the work folder
+  is kept until every session succeeded, then removed;
 * outputs in ``OUT_DIR`` that no accepted checkpoint owns are never replaced
   without ``overwrite`` (:class:`~gisvis.errors.OutputExistsError`, before any
   work).
@@ -42,8 +45,8 @@ from gisvis._validate import one_of
 from gisvis.errors import (CheckpointError, GisvisWarning, InputFormatError, InputNotFoundError,
                       OutputExistsError, ParameterError)
 
-__all__ = ["read_sessions", "run_session_batch", "session_task", "BatchResult",
-           "SESSION_COLUMNS", "RESULT_COLUMNS", "session_part_name", "summary_frame",
+__all__ = ["ON_ERROR", "FAILURE_COLUMNS", "failures_frame", "read_sessions", "run_session_batch",
+           "session_task", "BatchResult", "SESSION_COLUMNS", "RESULT_COLUMNS", "session_part_name", "summary_frame",
            "write_summary_csv"]
 
 logger = logging.getLogger(__name__)
@@ -52,7 +55,7 @@ logger = logging.getLogger(__name__)
 SESSION_COLUMNS = ("session_id", "log", "nav", "sp3", "clk", "dsm", "initial", "initial_crs",
                    "truth_x", "truth_y", "truth_z", "truth_crs")
 #: Columns of the per-session results table of a batch.
-RESULT_COLUMNS = ["session_id", "status", "output", "error", "seconds", "warnings"]
+RESULT_COLUMNS = ["session_id", "status", "output", "error", "error_type", "seconds", "warnings"]
 
 
 class BatchResult(NamedTuple):
@@ -296,7 +299,36 @@ def _error_line(exc) -> str:
     return msg if isinstance(exc, GisvisError) else f"{type(exc).__name__}: {msg}"
 
 
-def session_task(part, out_dir, runner, runner_args, errors):
+ON_ERROR = ("fail", "skip")
+FAILURE_COLUMNS = ("item_id", "error_type", "message")
+
+
+def failures_frame(table, id_column: str = "session_id"):
+    """The ``failures`` table of a batch: one row per failed item (``FAILURE_COLUMNS``)."""
+    import pandas as pd
+
+    failed = table[table["status"] == "failed"]
+    return pd.DataFrame({"item_id": failed[id_column].astype(str).to_numpy(),
+                         "error_type": failed["error_type"].astype(str).to_numpy(),
+                         "message": failed["error"].astype(str).to_numpy()},
+                        columns=list(FAILURE_COLUMNS))
+
+
+def _with_item(exc, sid: str):
+    """``exc`` again with the failing session named, for ``on_error="fail"``."""
+    from gisvis.errors import GisvisError
+
+    note = (f"session {sid} failed: {' '.join(str(exc).split())}; sessions finished before it "
+            "are kept for a rerun; on_error='skip' (--on-error skip) goes on past failing sessions")
+    if isinstance(exc, GisvisError):
+        try:
+            return type(exc)(note)
+        except TypeError:  # a subclass with another constructor: keep it as raised
+            return exc
+    return exc
+
+
+def session_task(part, out_dir, runner, runner_args, on_error):
     """Run ``runner(spec, out_dir, *runner_args)`` for one session (on a worker).
 
     ``runner`` writes the session's outputs into ``out_dir`` and returns the
@@ -305,8 +337,8 @@ def session_task(part, out_dir, runner, runner_args, errors):
     Returns
     -------
     (bytes, dict)
-        The JSON bytes (or, on failure with ``errors="continue"``, an error
-        record) and ``status, error, warnings, seconds``.
+        The JSON bytes (or, on failure with ``on_error="skip"``, an error
+        record) and ``status, error, error_type, warnings, seconds``.
     """
     spec = part.data
     t0 = time.perf_counter()
@@ -314,16 +346,16 @@ def session_task(part, out_dir, runner, runner_args, errors):
         warnings.simplefilter("always", GisvisWarning)
         try:
             data = Path(runner(spec, Path(out_dir), *runner_args)).read_bytes()
-            status, err = "done", ""
+            status, err, etype = "done", "", ""
         except Exception as exc:  # one bad session must not stop the batch
-            if errors == "raise":
-                raise
-            err = _error_line(exc)
+            if on_error == "fail":
+                raise _with_item(exc, spec["session_id"]) from exc
+            err, etype = _error_line(exc), type(exc).__name__
             data = json.dumps({"session_id": spec["session_id"], "error": err}).encode()
             status = "failed"
     msgs = [" ".join(str(w.message).split()) for w in caught
             if issubclass(w.category, GisvisWarning)]
-    return data, {"status": status, "error": err, "warnings": msgs,
+    return data, {"status": status, "error": err, "error_type": etype, "warnings": msgs,
                   "seconds": time.perf_counter() - t0}
 
 
@@ -355,7 +387,7 @@ def _diff(manifest: dict, key_j: dict) -> str:
 def run_session_batch(specs, out_dir, *, runner, runner_args, key_obj: dict, summary_name: str,
                       outputs_of, write_summary, sessions_name: str = "sessions",
                       label: str = "session batch", executor=None, resume: bool = True, overwrite: bool = False, progress: bool = True,
-                      errors: str = "continue", summary_format: str = "gpkg") -> "BatchResult":
+                      on_error: str = "fail", summary_format: str = "gpkg") -> "BatchResult":
     """The checkpointed engine of a session batch (module docstring).
 
     Parameters
@@ -382,7 +414,7 @@ def run_session_batch(specs, out_dir, *, runner, runner_args, key_obj: dict, sum
         ``records`` session id -> parsed JSON.
     sessions_name, label : str
         For messages and logs.
-    executor, resume, overwrite, progress, errors, summary_format
+    executor, resume, overwrite, progress, on_error, summary_format
         As in :func:`gisvis.batch.positions.position_batch`.
 
     Returns
@@ -397,7 +429,7 @@ def run_session_batch(specs, out_dir, *, runner, runner_args, key_obj: dict, sum
     from gisvis.batch.partition import Partition
 
     t_start = time.perf_counter()
-    one_of("errors", errors, ("continue", "raise"))
+    one_of("on_error", on_error, ON_ERROR)
     one_of("summary_format", summary_format, ("gpkg", "parquet"))
     check_executor(executor)
     hasher = _Hasher()
@@ -469,7 +501,7 @@ def run_session_batch(specs, out_dir, *, runner, runner_args, key_obj: dict, sum
                         summary.n_workers, summary.dashboard_link)
         t0 = time.perf_counter()
         for p, meta in map_partitions(session_task, parts,
-                                      args=(str(out_dir), runner, tuple(runner_args), errors),
+                                      args=(str(out_dir), runner, tuple(runner_args), on_error),
                                       executor=ex, checkpoint=ck, keys=keys, progress=progress,
                                       desc="sessions"):
             sid = p.data["session_id"]
@@ -485,7 +517,8 @@ def run_session_batch(specs, out_dir, *, runner, runner_args, key_obj: dict, sum
                 logger.info("session %s: %s", sid, w)
             rows[sid] = {"session_id": sid, "status": meta["status"],
                          "output": str(outputs_of(out_dir, sid)[0]) if meta["status"] == "done"
-                         else "", "error": meta["error"], "seconds": float(meta["seconds"]),
+                         else "", "error": meta["error"],
+                         "error_type": meta.get("error_type", ""), "seconds": float(meta["seconds"]),
                          "warnings": "; ".join(meta.get("warnings", []))}
         summary.compute_seconds = time.perf_counter() - t0
 
@@ -494,7 +527,8 @@ def run_session_batch(specs, out_dir, *, runner, runner_args, key_obj: dict, sum
         sid = s["session_id"]
         if sid not in rows:  # resumed
             rows[sid] = {"session_id": sid, "status": "resumed",
-                         "output": str(outputs_of(out_dir, sid)[0]), "error": "", "seconds": 0.0,
+                         "output": str(outputs_of(out_dir, sid)[0]), "error": "",
+                         "error_type": "", "seconds": 0.0,
                          "warnings": ""}
         if names[sid] in ck.chunks:
             records[sid] = json.loads(ck.read_part(names[sid]))
@@ -533,12 +567,14 @@ def write_summary_csv(path, df, *, overwrite: bool) -> None:
     write_csv(df, path, overwrite=overwrite)
 
 
-def write_points_gpkg(path, layers: dict, *, overwrite: bool, fallback=None):
+def write_points_gpkg(path, layers: dict, *, overwrite: bool, fallback=None, failures=None):
     """Write point layers ``name -> (DataFrame, x_col, y_col, crs)`` into one GeoPackage.
 
     Through :func:`gisvis.io.vector.write_gpkg` (atomic, QGIS styles).  Empty layers
     are skipped; when all are empty ``fallback`` (a DataFrame) is written as an
-    attribute-only layer ``sessions``.  A
+    attribute-only layer ``sessions``.  ``failures`` (:func:`failures_frame`)
+    becomes the attribute table ``failures`` (GeoPackage) or, when it has rows,
+    ``<stem>.failures.parquet`` beside a GeoParquet summary.  A
     ``.parquet`` path gets one GeoParquet table instead (the layers stacked,
     their name in a column ``layer``; see :func:`write_points_parquet`).
     """
@@ -547,6 +583,10 @@ def write_points_gpkg(path, layers: dict, *, overwrite: bool, fallback=None):
     from gisvis.io.vector import write_gpkg
 
     if Path(path).suffix.lower() == ".parquet":
+        if failures is not None and len(failures):
+            from gisvis.io.table import write_parquet
+            write_parquet(Path(path).with_suffix(".failures.parquet"), failures,
+                          overwrite=True)
         return write_points_parquet(path, layers, overwrite=overwrite, fallback=fallback)
 
     out = {}
@@ -560,6 +600,8 @@ def write_points_gpkg(path, layers: dict, *, overwrite: bool, fallback=None):
         if not out:
             fb = fallback if fallback is not None else gpd.pd.DataFrame({"session_id": []})
             out["sessions"] = gpd.GeoDataFrame(fb, geometry=[None] * len(fb))
+        if failures is not None:
+            out["failures"] = failures.reset_index(drop=True)
         write_gpkg(path, out, overwrite=overwrite)
 
 

@@ -31,8 +31,8 @@ import os
 from pathlib import Path
 
 from gisvis.errors import ParameterError
-from gisvis.batch.sessions import (BatchResult, run_session_batch, session_specs, summary_frame,
-                       write_points_gpkg, write_summary_csv)
+from gisvis.batch.sessions import (BatchResult, failures_frame, run_session_batch, session_specs,
+                                   summary_frame, write_points_gpkg, write_summary_csv)
 
 __all__ = ["shadow_batch", "SUMMARY_NAME", "work_dir_for"]
 
@@ -141,7 +141,7 @@ def _check_params(kwargs) -> dict:
 
 def shadow_batch(sessions, out_dir, *, nav=None, dsm=None, initial=None, initial_crs=None,
                  truth_crs=None, executor=None, resume: bool = True, overwrite: bool = False,
-                 progress: bool = True, errors: str = "continue",
+                 progress: bool = True, on_error: str = "fail",
                  summary_format: str = "gpkg", **shadow_kwargs) -> BatchResult:
     """Shadow-match every session of ``sessions`` into ``out_dir``.
 
@@ -158,7 +158,7 @@ def shadow_batch(sessions, out_dir, *, nav=None, dsm=None, initial=None, initial
     executor : optional
         ``None`` (in process), ``"processes:N"``, a :class:`distributed.Client`
         or ``"tcp://HOST:PORT"`` (:func:`gisvis.batch.executors.check_executor`).
-    resume, overwrite, progress, errors, summary_format
+    resume, overwrite, progress, on_error, summary_format
         As in :func:`gisvis.batch.positions.position_batch` (``summary_format``
         ``"parquet"`` writes ``shadow_summary.parquet``).
     **shadow_kwargs
@@ -192,7 +192,7 @@ def shadow_batch(sessions, out_dir, *, nav=None, dsm=None, initial=None, initial
                              runner_args=(params,), key_obj=key_obj, summary_name=SUMMARY_NAME,
                              outputs_of=outputs_of, write_summary=_write_summary,
                              sessions_name=name, label="shadow-match batch",
-                             executor=executor, resume=resume, overwrite=overwrite, progress=progress, errors=errors,
+                             executor=executor, resume=resume, overwrite=overwrite, progress=progress, on_error=on_error,
                              summary_format=summary_format)
 
 
@@ -231,4 +231,5 @@ def _write_summary(paths: dict, table, records: dict, *, overwrite: bool):
             ok.loc[m, "lon_deg"], ok.loc[m, "lat_deg"] = lon, lat
         layers = {"shadow_match": (ok, "lon_deg", "lat_deg", "EPSG:4326")}
     write_points_gpkg(paths["vector"], layers, overwrite=overwrite,
-                      fallback=df[["session_id", "status", "error"]])
+                      fallback=df[["session_id", "status", "error"]],
+                      failures=failures_frame(table))

@@ -144,7 +144,7 @@ def position_session(ctx, log, nav, sp3, clk, initial, truth, output, overwrite,
 @session_batch_options("Output folder: <session_id>.gpkg/.geojson/.json and "
                        "sessions_summary.csv/.gpkg.")
 @click.pass_context
-def batch(ctx, sessions, nav, sp3, clk, out_dir, errors, summary_format, executor, resume,
+def batch(ctx, sessions, nav, sp3, clk, out_dir, on_error, summary_format, executor, resume,
           overwrite, quiet, **run_kw):
     """Position every session of SESSIONS into the folder OUTPUT.
 
@@ -163,6 +163,6 @@ def batch(ctx, sessions, nav, sp3, clk, out_dir, errors, summary_format, executo
     with open_executor(executor, show) as ex:
         summary, table = position_batch(
             sessions, out_dir, nav=list(nav) or None, sp3=list(sp3) or None, clk=list(clk) or None,
-            executor=ex, resume=resume, overwrite=overwrite, progress=show, errors=errors,
+            executor=ex, resume=resume, overwrite=overwrite, progress=show, on_error=on_error,
             summary_format=summary_format, **run_kw)
-    echo_session_batch(ctx, summary, table, show, f"{SUMMARY_NAME}.{summary_format}")
+    echo_session_batch(ctx, summary, table, show, f"{SUMMARY_NAME}.{summary_format}", on_error)

@@ -88,7 +88,7 @@ def shadow_match_session(ctx, log, nav, dsm, initial, initial_crs, output, overw
 @shadow_match_options
 @session_batch_options("Output folder: <session_id>.tif/.json and shadow_summary.csv/.gpkg.")
 @click.pass_context
-def batch(ctx, sessions, nav, dsm, initial, out_dir, errors, summary_format, executor, resume,
+def batch(ctx, sessions, nav, dsm, initial, out_dir, on_error, summary_format, executor, resume,
           overwrite, quiet, **shadow_kw):
     """Shadow-match every session of SESSIONS into the folder OUTPUT.
 
@@ -104,6 +104,6 @@ def batch(ctx, sessions, nav, dsm, initial, out_dir, errors, summary_format, exe
     with open_executor(executor, show) as ex:
         summary, table = shadow_batch(
             sessions, out_dir, nav=list(nav) or None, dsm=dsm, initial=initial,
-            executor=ex, resume=resume, overwrite=overwrite, progress=show, errors=errors,
+            executor=ex, resume=resume, overwrite=overwrite, progress=show, on_error=on_error,
             summary_format=summary_format, **shadow_kw)
-    echo_session_batch(ctx, summary, table, show, f".{summary_format}")
+    echo_session_batch(ctx, summary, table, show, f".{summary_format}", on_error)

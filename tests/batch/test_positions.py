@@ -259,7 +259,7 @@ def test_failing_session_recorded_and_retried(tmp_path, sessions_dir, dsm, refer
              "truth_z": reference[SESSIONS[0]]["truth"][2], "truth_crs": "EPSG:5186"},
             {"session_id": "broken", "log": tmp_path / "missing_log.txt"}]
     out = tmp_path / "f"
-    s, table = run(sess, out, dsm)
+    s, table = run(sess, out, dsm, on_error="skip")
     t = table.set_index("session_id")
     assert t.loc[SESSIONS[0], "status"] == "done" and t.loc["broken", "status"] == "failed"
     assert "missing_log.txt" in t.loc["broken", "error"] and "\n" not in t.loc["broken", "error"]
@@ -267,11 +267,18 @@ def test_failing_session_recorded_and_retried(tmp_path, sessions_dir, dsm, refer
     summ = pd.read_csv(out / "sessions_summary.csv").set_index("session_id")
     assert summ.loc["broken", "status"] == "failed" and np.isnan(summ.loc["broken", "wls_all_mean_x_m"])
     assert work_dir_for(out).exists()              # kept: the failed session is not finished
+    assert t.loc["broken", "error_type"] == "InputNotFoundError"
+    # the failures table of the summary GeoPackage: the failed session and its reason
+    fails = pyogrio.read_dataframe(out / "sessions_summary.gpkg", layer="failures")
+    assert list(fails["item_id"]) == ["broken"] and "missing_log.txt" in fails["message"][0]
+    assert list(fails["error_type"]) == ["InputNotFoundError"]
     calls = _counting(monkeypatch)
-    s, table = run(sess, out, dsm)                 # the rerun tries only the failed one
+    s, table = run(sess, out, dsm, on_error="skip")  # the rerun tries only the failed one
     assert calls == ["broken"] and list(table["status"]) == ["resumed", "failed"]
-    with pytest.raises(FileNotFoundError):
-        run(sess, tmp_path / "g", dsm, errors="raise")
+    # the default, on_error="fail": the first failure stops the batch and names the session
+    with pytest.raises(FileNotFoundError, match="session broken failed: .*--on-error skip"):
+        run(sess, tmp_path / "g", dsm)
+    assert (tmp_path / "g" / f"{SESSIONS[0]}.json").is_file()  # finished before it: kept
 
 
 def test_existing_outputs_and_bad_arguments(tmp_path, sessions_dir, dsm):
@@ -287,8 +294,8 @@ def test_existing_outputs_and_bad_arguments(tmp_path, sessions_dir, dsm):
         run(sessions_dir, out, dsm, truth=(1, 2))
     with pytest.raises(ParameterError, match="unknown"):
         run(sessions_dir, out, dsm, mask=3)
-    with pytest.raises(ParameterError, match="errors"):
-        run(sessions_dir, out, dsm, errors="ignore")
+    with pytest.raises(ParameterError, match="on_error"):
+        run(sessions_dir, out, dsm, on_error="ignore")
     with pytest.raises(InputNotFoundError, match="no_dsm.tif"):  # shared input: before any work
         run(sessions_dir, tmp_path / "n", tmp_path / "no_dsm.tif")
     assert not (tmp_path / "n").exists()
@@ -343,7 +350,7 @@ def test_batch_is_resumable(ideal_session, tmp_path, monkeypatch):
     bad = pd.DataFrame({"session_id": ["x"], "log": [str(tmp_path / "missing.txt")],
                         "nav": [str(p["nav"])]})
     bad.to_csv(tmp_path / "s.csv", index=False)
-    f = batch(tmp_path / "s.csv", tmp_path / "bad")
+    f = batch(tmp_path / "s.csv", tmp_path / "bad", on_error="skip")
     assert list(f["status"]) == ["failed"] and "no such file" in f["error"].iloc[0]
     with pytest.raises(Exception, match="no such file"):
-        batch(tmp_path / "s.csv", tmp_path / "bad", errors="raise")
+        batch(tmp_path / "s.csv", tmp_path / "bad2")

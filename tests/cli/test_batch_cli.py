@@ -68,19 +68,31 @@ def test_position_batch_csv_with_a_failing_session(tmp_path, session, reference)
                   "nav": [d / "nav.rnx.gz", ""], "truth_x": [tx, None], "truth_y": [ty, None],
                   "truth_z": [tz, None], "truth_crs": ["EPSG:5186", ""]}).to_csv(csv, index=False)
     out = tmp_path / "out"
-    res = CliRunner().invoke(cli, ["position", "batch", str(csv), "--dsm", str(dsm), "-o", str(out)])
+    # the default --on-error fail: one error line that names the session and the option
+    res = CliRunner().invoke(cli, ["position", "batch", str(csv), "--dsm", str(dsm), "-o",
+                                   str(tmp_path / "stop")])
     err = _one_error_line(res)
-    assert "1 of 2 session(s) failed" in err
+    assert "session broken failed" in err and "no_such_log.txt" in err and "--on-error skip" in err
+    res = CliRunner().invoke(cli, ["position", "batch", str(csv), "--dsm", str(dsm), "-o", str(out),
+                                   "--on-error", "skip"])
+    assert res.exit_code == 0, res.output
+    assert "1 of 2 session(s) failed and were skipped" in res.output
     assert "failed broken: " in res.output and "no_such_log.txt" in res.output
     assert _numbers(out / f"{SESSION}.json") == reference
     summ = pd.read_csv(out / "sessions_summary.csv").set_index("session_id")
     assert list(summ["status"]) == ["done", "failed"]
     w = reference["solutions"]["wls_all"]
     assert summ.loc[SESSION, "wls_all_dd_m"] == pytest.approx(w["dd_m"], abs=1e-9)
-    # --quiet: only the error line
+    # --quiet: only the closing warning
     res = CliRunner().invoke(cli, ["position", "batch", str(csv), "--dsm", str(dsm), "-o", str(out),
-                                   "--quiet"])
-    assert len(res.output.strip().splitlines()) == 1 and _one_error_line(res)
+                                   "--on-error", "skip", "--quiet"])
+    assert res.exit_code == 0
+    assert res.output.strip().splitlines() == [
+        l for l in res.output.strip().splitlines() if l.startswith("Warning: 1 of 2")]
+    # the old spelling still works, with one deprecation line
+    res = CliRunner().invoke(cli, ["position", "batch", str(csv), "--dsm", str(dsm), "-o", str(out),
+                                   "--errors", "continue", "--quiet"])
+    assert res.exit_code == 0 and "--errors is deprecated; use --on-error" in res.output
 
 
 def test_position_batch_on_scheduler_then_rerun_refused(tmp_path, sample_dir, session, reference,

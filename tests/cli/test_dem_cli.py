@@ -47,7 +47,7 @@ def test_build_options_reach_the_api(las_nocrs, tmp_path):
     r = CliRunner().invoke(cli, ["dem", "build", str(las_nocrs), "-o", str(tmp_path / "t.tif"),
                                  "--crs", "EPSG:28992", "--tile-size-m", "8",
                                  "--tin-output", str(tmp_path / "m.vtp")])
-    assert r.exit_code == 1 and "tin_output" in r.output and "Traceback" not in r.output
+    assert r.exit_code == 1 and "--tin-output" in r.output and "Traceback" not in r.output
     r = CliRunner().invoke(cli, ["dem", "build", str(las_nocrs), "-o", str(tmp_path / "t.tif"),
                                  "--crs", "EPSG:28992", "--cog", "--dedup", "min",
                                  "--tin-output", str(tmp_path / "m.vtp"), "--quiet"])
@@ -72,11 +72,11 @@ def test_tile_size_progress_and_quiet(las_nocrs, tmp_path):
 
 
 @pytest.mark.parametrize("args, msg", [
-    (["--res-m", "0"], "res_m"),
-    (["--res-m", "-1"], "res_m"),
+    (["--res-m", "0"], "--res-m"),
+    (["--res-m", "-1"], "--res-m"),
     ([], "CRS"),                                   # file has none and no --crs
     (["--crs", "EPSG:28992", "--classes", "9"], "class"),
-    (["--crs", "EPSG:28992", "--max-edge-m", "-2"], "max_edge_m"),
+    (["--crs", "EPSG:28992", "--max-edge-m", "-2"], "--max-edge-m"),
     (["--crs", "NOT-A-CRS"], "CRS"),
 ])
 def test_errors_are_one_line_without_traceback(las_nocrs, tmp_path, args, msg):

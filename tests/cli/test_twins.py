@@ -296,7 +296,8 @@ def _old_spellings():
 
 def _dummy(p: click.Parameter) -> str:
     """A value that parses for ``p`` and is not its default."""
-    for text in ("7.25", "7", "given.value"):
+    choices = list(getattr(p.type, "choices", ()))
+    for text in ("7.25", "7", "given.value", *reversed(choices)):  # defaults come first
         try:
             value = p.type.convert(text, p, None)
         except click.BadParameter:
