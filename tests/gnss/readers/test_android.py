@@ -341,3 +341,37 @@ def test_signal_names_from_carrier():
     assert list(sig) == ["L1", "L5", "E1", "E5a", "B1I", "B2a", "G1", "G1", "L1", "unknown"]
     assert k[6] == 5 and k[7] == -7 and np.isnan(k[0])
     assert list(sv_names(["G", "R", "J"], [10, 7, 193])) == ["G10", "R7", "J193"]
+
+
+# --------------------------------------------------------------------------- issue 21
+
+@pytest.mark.parametrize("value", ["inf", "1e309", "-Infinity"])
+def test_infinite_integer_field_is_a_bad_field(shared_data, tmp_path, value):
+    # Issue 21 defect 2: OverflowError in _as_int.
+    lines, ln = _edit_raw(_lines(shared_data / PIXEL6), 7, HardwareClockDiscontinuityCount=value)
+    p = _write(tmp_path, lines)
+    with pytest.raises(InputFormatError,
+                       match=rf"log.txt:{ln}: field HardwareClockDiscontinuityCount=.* not a finite"):
+        read_android(p)
+    full = read_android(shared_data / PIXEL6, keep_invalid=True)
+    got = read_android(p, on_bad_lines="skip", keep_invalid=True)
+    assert [k for k, _ in got.bad_lines] == [ln]
+    assert len(got.raw) == len(full.raw) - 1
+    assert set(full.raw["line"]) - set(got.raw["line"]) == {ln}
+
+
+def test_invalid_utf8_plus_non_numeric_field(shared_data, tmp_path):
+    # Issue 21 defect 2: UnicodeDecodeError from the bad-field diagnosis.
+    lines, ln_text = _edit_raw(_lines(shared_data / PIXEL6), 9, Cn0DbHz="28.9x")
+    raw = [i for i, s in enumerate(lines) if s.startswith("Raw,")]
+    k = raw[3]
+    data = [s.encode() for s in lines]
+    data[k] = data[k][:40] + b"\xff\xfe" + data[k][42:]
+    p = tmp_path / "log.txt"
+    p.write_bytes(b"\n".join(data))
+    with pytest.raises(InputFormatError, match=rf"log.txt:{k + 1}: byte .* not UTF-8"):
+        read_android(p)
+    got = read_android(p, on_bad_lines="skip", keep_invalid=True)
+    full = read_android(shared_data / PIXEL6, keep_invalid=True)
+    assert sorted(k for k, _ in got.bad_lines) == sorted([k + 1, ln_text])
+    assert set(full.raw["line"]) - set(got.raw["line"]) == {k + 1, ln_text}

@@ -4,6 +4,7 @@ import re
 import shutil
 
 import numpy as np
+import pandas as pd
 import pytest
 
 from gisvis.errors import InputFormatError, InputNotFoundError
@@ -159,3 +160,86 @@ def test_not_a_nav_file_and_missing(tmp_path, nav_dir):
         read_nav(tmp_path / "nope.rnx")
     shutil.copy(nav_dir / "brdc1190.21n", tmp_path / "ok.21n")
     assert len(read_nav(tmp_path / "ok.21n")) == len(read_nav(nav_dir / "brdc1190.21n"))
+
+
+# --------------------------------------------------------------------------- issue 21
+
+def _galileo_bgd_line(lines):
+    """(first line, BGD line) indices of the last Galileo record of a RINEX 3 file."""
+    i0 = max(i for i, line in enumerate(lines) if line.startswith("E"))
+    return i0, i0 + 6  # line 7 holds SISA, health, BGD E5a/E1, BGD E5b/E1
+
+
+def test_galileo_record_cut_before_exponent_is_refused(tmp_path, nav_dir):
+    # Issue 21 defect 6: the file ends inside the BGD field, "4.656612873077" without
+    # "e-09"; the record used to be kept with a BGD of 4.66 s.
+    src = nav_dir / "BRDC00WRD_S_20230730000_01D_MN.rnx"
+    lines = src.read_text().splitlines()
+    i0, k = _galileo_bgd_line(lines)
+    exp = lines[k].rstrip().rindex("e")
+    cut = tmp_path / "cut.rnx"
+    cut.write_text("\n".join(lines[:k] + [lines[k][:exp]]))
+    with pytest.raises(InputFormatError, match=rf"cut\.rnx:{i0 + 1}: truncated"):
+        read_nav(cut)
+    # The same line shortened in the middle of the file (the record keeps its 8 lines):
+    mid = tmp_path / "mid.rnx"
+    mid.write_text("\n".join(lines[:k] + [lines[k][:exp]] + lines[k + 1:]) + "\n")
+    with pytest.raises(InputFormatError, match=rf"mid\.rnx:{k + 1}: value .* ends before"):
+        read_nav(mid)
+    # skip: exactly that record goes, every other record is the original's.
+    full = read_nav(src).records
+    got = read_nav(mid, on_bad_lines="skip")
+    assert [line for line, _ in got.bad_lines] == [i0 + 1]
+    keep = full[full["line"] != i0 + 1].drop(columns="file").reset_index(drop=True)
+    pd.testing.assert_frame_equal(got.records.drop(columns="file"), keep)
+    assert np.all(np.abs(got.records["group_delay_s"]) < 1e-6)
+
+
+@pytest.mark.parametrize("value", ["nan", "inf", "1e309", "-INF"])
+def test_non_finite_week_or_field_is_refused(tmp_path, nav_dir, value):
+    # A NaN week made toe NaN, and the "no valid ephemeris" message then crashed (defect 5).
+    src = nav_dir / "brdc1190.21n"
+    lines = src.read_text().splitlines()
+    body = next(i for i, line in enumerate(lines) if "END OF HEADER" in line) + 1
+    k = body + 5  # 6th line of the first record: IDOT, L2 codes, week, L2P flag
+    lines[k] = lines[k][:41] + value.rjust(19) + lines[k][60:]
+    bad = tmp_path / "bad.21n"
+    bad.write_text("\n".join(lines) + "\n")
+    with pytest.raises(InputFormatError, match=rf"bad\.21n:{k + 1}: value .* not a finite number"):
+        read_nav(bad)
+    got = read_nav(bad, on_bad_lines="skip")
+    assert len(got) == len(read_nav(src)) - 1 and got.bad_lines[0][0] == body + 1
+    assert np.isfinite(got.records["toe_gps_s"]).all()
+
+
+def test_implausible_eccentricity_is_refused(tmp_path, nav_dir):
+    src = nav_dir / "brdc1190.21n"
+    lines = src.read_text().splitlines()
+    body = next(i for i, line in enumerate(lines) if "END OF HEADER" in line) + 1
+    k = body + 2  # 3rd line: Cuc, e, Cus, sqrt(A)
+    lines[k] = lines[k][:22] + " 1.500000000000D+00" + lines[k][41:]
+    bad = tmp_path / "ecc.21n"
+    bad.write_text("\n".join(lines) + "\n")
+    with pytest.raises(InputFormatError, match=rf"ecc\.21n:{body + 1}: G\d+ e = 1.5 outside"):
+        read_nav(bad)
+
+
+def test_on_bad_lines_checked(nav_dir):
+    from gisvis.errors import ParameterError
+
+    with pytest.raises(ParameterError, match="on_bad_lines"):
+        read_nav(nav_dir / "brdc1190.21n", on_bad_lines="ignore")
+
+
+def test_nan_toe_no_ephemeris_message_does_not_crash(shared_data, nav_dir):
+    # Defect 5 at the other end: products that hold a NaN time (built in memory, as a
+    # caller may) still give the EphemerisError with readable times, not a ValueError.
+    from gisvis.errors import EphemerisError
+    from gisvis.gnss.observables import compute_observables
+
+    log = shared_data / "gnss" / "android" / "measurements" / "pixel6.txt"
+    nav = read_nav(nav_dir / "brdc1190.21n")  # 2021: two years before the log
+    nav.records.loc[0, "toe_gps_s"] = np.nan
+    with pytest.raises(EphemerisError, match="no measurement has a valid ephemeris") as e:
+        compute_observables(log, nav=nav)
+    assert "2023-11-07" in str(e.value)

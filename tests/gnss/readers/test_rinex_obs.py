@@ -162,3 +162,62 @@ def test_gzip_file_reads_the_same(pixel6_obs, shared_data, tmp_path):
     gz = tmp_path / "pixel6.23o.gz"
     gz.write_bytes(gzip.compress((shared_data / PIXEL6_OBS).read_bytes()))
     pd.testing.assert_frame_equal(read_rinex_obs(gz), pixel6_obs)
+
+
+# --------------------------------------------------------------------------- issue 21
+
+def test_file_ending_inside_satellite_block(shared_data, tmp_path):
+    # Issue 21 defect 4: this raised IndexError.
+    src = shared_data / PIXEL6_OBS
+    lines = src.read_text().splitlines()
+    last = max(i for i, ln in enumerate(lines) if ln.startswith(">"))
+    nsat = int(lines[last][32:35])
+    for keep in (0, 2, nsat - 1):
+        cut = tmp_path / f"cut{keep}.23o"
+        cut.write_text("\n".join(lines[:last + 1 + keep]) + "\n")
+        with pytest.raises(InputFormatError,
+                           match=rf"cut{keep}\.23o:{last + 1}: epoch announces {nsat} satellites"):
+            read_rinex_obs(cut)
+    got = read_rinex_obs(tmp_path / "cut2.23o", on_bad_lines="skip")
+    full = read_rinex_obs(src)
+    assert [line for line, _ in got.attrs["bad_lines"]] == [last + 1]
+    pd.testing.assert_frame_equal(got, full[full["line"] < last + 1].reset_index(drop=True))
+
+
+@pytest.mark.parametrize("value", ["inf", "nan", "1e309", "-5.000", "999.000"])
+def test_implausible_cn0_refused_or_skipped(shared_data, tmp_path, value):
+    # Issue 21 defect 4: an inf C/N0 was accepted.
+    src = shared_data / PIXEL6_OBS
+    lines = src.read_text().splitlines()
+    k = next(i for i, ln in enumerate(lines) if ln.startswith("G") and i > 20)
+    # the 4th observation of the first code group of GPS is S1C (C1C L1C D1C S1C)
+    a = 3 + 16 * 3
+    lines[k] = lines[k][:a] + value.rjust(14) + lines[k][a + 14:]
+    bad = tmp_path / "cn0.23o"
+    bad.write_text("\n".join(lines) + "\n")
+    with pytest.raises(InputFormatError, match=rf"cn0\.23o:{k + 1}: S1C field"):
+        read_rinex_obs(bad)
+    got = read_rinex_obs(bad, on_bad_lines="skip")
+    full = read_rinex_obs(src)
+    assert [line for line, _ in got.attrs["bad_lines"]] == [k + 1]
+    pd.testing.assert_frame_equal(got, full[full["line"] != k + 1].reset_index(drop=True))
+    assert got["cn0_dbhz"].between(0, 100).all()
+
+
+def test_crlf_and_garbled_epoch_skip(shared_data, tmp_path):
+    src = shared_data / PIXEL6_OBS
+    lines = src.read_text().splitlines()
+    full = read_rinex_obs(src)
+    crlf = tmp_path / "crlf.23o"
+    crlf.write_bytes(("\r\n".join(lines) + "\r\n").encode())
+    pd.testing.assert_frame_equal(read_rinex_obs(crlf), full)
+    ep = [i for i, ln in enumerate(lines) if ln.startswith(">")]
+    lines[ep[3]] = lines[ep[3]][:7] + "13" + lines[ep[3]][9:]  # month 13
+    bad = tmp_path / "ep.23o"
+    bad.write_text("\n".join(lines) + "\n")
+    with pytest.raises(InputFormatError, match=rf"ep\.23o:{ep[3] + 1}: epoch .* out of range"):
+        read_rinex_obs(bad)
+    got = read_rinex_obs(bad, on_bad_lines="skip")
+    inside = (full["line"] > ep[3] + 1) & (full["line"] <= ep[4])  # 1-based satellite lines
+    assert [line for line, _ in got.attrs["bad_lines"]] == [ep[3] + 1]
+    assert len(got) == len(full) - int(inside.sum()) and inside.any()

@@ -46,3 +46,65 @@ def test_gzip_products_and_any_name_spelling(gnss_dir, tmp_path):
     assert "J193" in sp3.svs and "C6" in sp3.svs and not any(s[1:].startswith("0") for s in sp3.svs)
     clk, clk_gz = (read_clk(p) for p in names["clk"])
     pd.testing.assert_frame_equal(clk_gz.records, clk.records)
+
+
+# --------------------------------------------------------------------------- issue 21
+
+def _mutate_lines(src, tmp_path, name, edits):
+    """Copy ``src`` with ``edits`` {line index: function(line) -> line} applied."""
+    lines = src.read_text().splitlines()
+    for k, f in edits.items():
+        lines[k] = f(lines[k])
+    out = tmp_path / name
+    out.write_text("\n".join(lines) + "\n")
+    return out
+
+
+@pytest.mark.parametrize("value", ["inf", "-inf", "nan", "1e309"])
+def test_sp3_non_finite_position_refused_or_skipped(tmp_path, gnss_dir, value):
+    # Issue 21 defect 7: +-inf positions were accepted.
+    src = gnss_dir / "sp3" / "COD0OPSRAP_20230730000_01D_05M_ORB.SP3"
+    lines = src.read_text().splitlines()
+    k = next(i for i, line in enumerate(lines) if line.startswith("PG05"))
+    bad = _mutate_lines(src, tmp_path, "inf.sp3", {k: lambda s: s[:18] + value.rjust(14) + s[32:]})
+    with pytest.raises(InputFormatError, match=rf"inf\.sp3:{k + 1}: bad SP3 position .*finite"):
+        read_sp3(bad)
+    good, got = read_sp3(src), read_sp3(bad, on_bad_lines="skip")
+    assert [line for line, _ in got.bad_lines] == [k + 1]
+    i = got.svs.index("G5")
+    assert np.isnan(got.pos_m[0, i]).all() and np.isfinite(good.pos_m[0, i]).all()
+    got.pos_m[0, i] = good.pos_m[0, i]
+    np.testing.assert_array_equal(got.pos_m, good.pos_m)
+
+
+def test_sp3_position_beyond_orbit_refused(tmp_path, gnss_dir):
+    src = gnss_dir / "sp3" / "COD0OPSRAP_20230730000_01D_05M_ORB.SP3"
+    lines = src.read_text().splitlines()
+    k = next(i for i, line in enumerate(lines) if line.startswith("PG05"))
+    bad = _mutate_lines(src, tmp_path, "far.sp3", {k: lambda s: s[:18] + " 1.000000e+300" + s[32:]})
+    with pytest.raises(InputFormatError, match=rf"far\.sp3:{k + 1}: G5 position .* km"):
+        read_sp3(bad)
+
+
+def test_clk_corrupt_as_records(tmp_path, gnss_dir):
+    # Issue 21 defect 3: a huge integer in an AS epoch raised OverflowError; an inf
+    # bias and NaN epoch seconds were accepted.
+    src = gnss_dir / "clk" / "COD0OPSRAP_20230730000_01D_30S_CLK.CLK"
+    lines = src.read_text().splitlines()
+    ks = [i for i, line in enumerate(lines) if line.startswith("AS ")][:3]
+    edits = {
+        ks[0]: lambda s: s.replace(" 2023 ", " 99999999999999999999999 ", 1),
+        ks[1]: lambda s: s[:40] + "inf".rjust(19) + s[59:],
+        ks[2]: lambda s: s[:25] + "nan".rjust(9) + s[34:],
+    }
+    for k, f in edits.items():
+        one = _mutate_lines(src, tmp_path, f"one{k}.clk", {k: f})
+        with pytest.raises(InputFormatError, match=rf"one{k}\.clk:{k + 1}:"):
+            read_clk(one)
+    bad = _mutate_lines(src, tmp_path, "bad.clk", edits)
+    good, got = read_clk(src), read_clk(bad, on_bad_lines="skip")
+    assert [line for line, _ in got.bad_lines] == [k + 1 for k in ks]
+    assert len(got.records) == len(good.records) - 3
+    assert np.isfinite(got.records[["gps_time_s", "clock_s"]].to_numpy()).all()
+    merged = good.records.merge(got.records, on=["sv", "gps_time_s"], suffixes=("", "_got"))
+    np.testing.assert_array_equal(merged["clock_s"], merged["clock_s_got"])
