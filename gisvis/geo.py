@@ -198,47 +198,46 @@ def transform_xy(x, y, src_crs, dst_crs):
     return _transformer(_parse(src_crs), _parse(dst_crs)).transform(x, y)
 
 
-def area_of_use_bounds(crs, margin: float = 0.25):
-    """The CRS's area of use in its own x/y (always_xy) units, widened by ``margin``.
+def area_of_use_bounds(crs, margin: float = 0.5, min_margin_deg: float = 1.0):
+    """The CRS's area of use as WGS 84 ``(west, south, east, north)`` degrees, widened.
 
     Parameters
     ----------
     crs : anything :func:`gisvis.grid.to_crs` accepts
-    margin : float, default 0.25
-        Share of the width and height added on each side of a projected CRS's
-        area (a map CRS is usable somewhat beyond its nominal area); a geographic
-        CRS keeps the exact limits of latitude (±90) and longitude (-180..360).
+    margin : float, default 0.5
+        Share of the area's width and height added on each side (a map CRS is
+        usable somewhat beyond its nominal area) ...
+    min_margin_deg : float, default 1
+        ... and at least this many degrees.  A geographic CRS keeps the exact
+        limits of latitude (±90) and longitude (-180..360).
 
     Returns
     -------
-    (xmin, ymin, xmax, ymax) or None
-        None when the CRS declares no area of use (or it cannot be transformed).
+    (west, south, east, north) or None
+        None when the CRS declares no area of use, or one across the antimeridian.
     """
     c = _parse(crs)
     if c.is_geographic:
         return (-180.0, -90.0, 360.0, 90.0)
     aou = c.area_of_use
-    if aou is None:
+    if aou is None or aou.west > aou.east:
         return None
-    try:
-        x0, y0, x1, y1 = _transformer(_parse(_LONLAT), c).transform_bounds(*aou.bounds, densify_pts=21)
-    except Exception:  # pyproj raises ProjError for areas it cannot project
-        return None
-    if not all(np.isfinite(v) for v in (x0, y0, x1, y1)):
-        return None
-    dx, dy = (x1 - x0) * margin, (y1 - y0) * margin
-    return (x0 - dx, y0 - dy, x1 + dx, y1 + dy)
+    dx = max(min_margin_deg, (aou.east - aou.west) * margin)
+    dy = max(min_margin_deg, (aou.north - aou.south) * margin)
+    return (aou.west - dx, max(-90.0, aou.south - dy), aou.east + dx, min(90.0, aou.north + dy))
 
 
 def _axis_names(c):
     return ("lon", "lat") if c.is_geographic else ("easting", "northing")
 
 
-def check_in_area_of_use(x, y, crs, *, what: str = "point", margin: float = 0.25):
+def check_in_area_of_use(x, y, crs, *, what: str = "point", margin: float = 0.5):
     """Fail when a point given in ``crs`` lies outside that CRS's area of use.
 
     Catches coordinates given in the wrong order (``LAT,LON`` for a geographic CRS,
-    northing/easting) or in the wrong CRS before any work is done on them.
+    northing/easting) or in the wrong CRS before any work is done on them.  A
+    projected point is taken to WGS 84 and compared with the area of use there
+    (:func:`area_of_use_bounds`, widened by ``margin``).
 
     Parameters
     ----------
@@ -248,7 +247,7 @@ def check_in_area_of_use(x, y, crs, *, what: str = "point", margin: float = 0.25
     crs : anything :func:`gisvis.grid.to_crs` accepts
     what : str, default "point"
         Names the point in the message (``"truth (--truth)"``).
-    margin : float, default 0.25
+    margin : float, default 0.5
         See :func:`area_of_use_bounds`.
 
     Returns
@@ -276,17 +275,24 @@ def check_in_area_of_use(x, y, crs, *, what: str = "point", margin: float = 0.25
     b = area_of_use_bounds(c, margin)
     if b is None:
         return xf, yf
+    to_ll = None if c.is_geographic else _transformer(c, _parse(_LONLAT))
 
     def inside(u, v):
-        return b[0] <= u <= b[2] and b[1] <= v <= b[3]
+        if to_ll is not None:
+            try:
+                u, v = to_ll.transform(u, v, errcheck=True)
+            except Exception:  # pyproj ProjError: the point is outside the projection's domain
+                return False
+        return bool(np.isfinite(u) and np.isfinite(v) and b[0] <= u <= b[2] and b[1] <= v <= b[3])
 
     if inside(xf, yf):
         return xf, yf
     name = c.to_string() if c.to_epsg() is None else f"EPSG:{c.to_epsg()}"
     swapped = inside(yf, xf)
+    area = f"lon {b[0]:g}..{b[2]:g}, lat {b[1]:g}..{b[3]:g}" + ("" if c.is_geographic else " (widened)")
     raise CoverageError(
-        f"{what} X,Y = {xf:g},{yf:g} lies outside the area of use of {name} ({c.name}): "
-        f"X ({ax}) {b[0]:g}..{b[2]:g}, Y ({ay}) {b[1]:g}..{b[3]:g}; this CRS expects X,Y = {ax},{ay}"
+        f"{what} X,Y = {xf:g},{yf:g} lies outside the area of use of {name} ({c.name}: {area}); "
+        f"this CRS expects X,Y = {ax},{ay}"
         + (f"; swapped, {yf:g},{xf:g} is inside: were the coordinates given as {ay},{ax}?"
            if swapped else f" (swapped, {yf:g},{xf:g} is outside too: is it the right CRS?)"))
 
