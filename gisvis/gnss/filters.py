@@ -33,8 +33,10 @@ __all__ = [
     "FILTER_DEFAULTS",
     "REASON_PARAMETERS",
     "flag_of",
+    "json_value",
     "stage_report",
     "add_stage",
+    "table_stages",
     "drop_warnings",
     "drop_line",
     "filtered_out_message",
@@ -164,11 +166,21 @@ def stage_report(stage, names, epoch, const, *, values=None, bad_lines=0):
     return rep
 
 
+def json_value(v):
+    """A filter value for JSON: ``inf`` (a filter turned off) as the string ``"inf"``."""
+    if isinstance(v, (bool, np.bool_)):
+        return bool(v)
+    if isinstance(v, (int, float, np.floating, np.integer)):
+        f = float(v)
+        return "inf" if f == float("inf") else f
+    return v
+
+
 def _entry(name, values, rows, epochs, by):
     par = REASON_PARAMETERS.get(name)
-    val = values.get(par) if par else None
+    val = json_value(values.get(par)) if par else None
     if par == "min_pseudorange_m":
-        val = [values.get("min_pseudorange_m"), values.get("max_pseudorange_m")]
+        val = [json_value(values.get("min_pseudorange_m")), json_value(values.get("max_pseudorange_m"))]
     return {"filter": name, "parameter": par, "flag": flag_of(par), "value": val,
             "rows": rows, "epochs": epochs, "by_constellation": by}
 
@@ -218,9 +230,62 @@ def add_stage(report, name, removed, epoch, const, *, parameter=None, value=None
     report["n_rows_kept"] = max(0, report["n_rows_kept"] - int(rm.sum()))
     report["n_epochs_kept"] = max(0, report["n_epochs_kept"] - lost_e)
     par = parameter if parameter is not None else REASON_PARAMETERS.get(name)
-    report["filters"].append({"filter": name, "parameter": par, "flag": flag_of(par), "value": value,
+    report["filters"].append({"filter": name, "parameter": par, "flag": flag_of(par),
+                              "value": json_value(value),
                               "rows": int(rm.sum()), "epochs": lost_e, "by_constellation": by})
     return report
+
+
+def table_stages(table, *, max_bias_sigma_ns=1e7, max_sv_time_sigma_ns=500.0,
+                 max_time_offset_ns=1e9, min_pseudorange_m=1.0e7, max_pseudorange_m=4.5e7,
+                 min_cn0_dbhz=0.0, drop_multipath=False):
+    """The row filters of the reader, on a measurement table's columns (where it has them).
+
+    For tables that did not come through :func:`gisvis.gnss.readers.android.read_android`
+    (a GSDC ``device_gnss.csv``, a table built in Python); on a table that did, the
+    rows already pass and nothing is removed.  The ``State`` checks need the
+    reader's per-constellation bits and are not repeated.
+
+    Returns
+    -------
+    list of (reason, parameter, value, removed)
+        ``removed``: bool array over the table's rows, each stage on its own (the
+        caller applies them in order).
+    """
+    n = len(table)
+
+    def col(*names):
+        for c in names:
+            if c in table:
+                return table[c].astype("float64").to_numpy()  # nullable Int64: NA -> NaN
+        return None
+
+    out = []
+
+    def above(v, lim):
+        return np.zeros(n, bool) if v is None else (np.isfinite(v) & (v > lim))
+
+    out.append(("BiasUncertaintyNanos too large", "max_bias_sigma_ns", max_bias_sigma_ns,
+                above(col("bias_sigma_ns", "BiasUncertaintyNanos"), max_bias_sigma_ns)))
+    toff = col("time_offset_ns", "TimeOffsetNanos")
+    out.append(("TimeOffsetNanos too large", "max_time_offset_ns", max_time_offset_ns,
+                above(None if toff is None else np.abs(toff), max_time_offset_ns)))
+    out.append(("ReceivedSvTimeUncertaintyNanos too large", "max_sv_time_sigma_ns", max_sv_time_sigma_ns,
+                above(col("received_sv_time_sigma_ns", "ReceivedSvTimeUncertaintyNanos"),
+                      max_sv_time_sigma_ns)))
+    pr = col("pseudorange_m")
+    bad_pr = np.zeros(n, bool) if pr is None else \
+        (np.isfinite(pr) & ((pr < min_pseudorange_m) | (pr > max_pseudorange_m)))
+    out.append(("implausible pseudorange", "min_pseudorange_m",
+                [json_value(min_pseudorange_m), json_value(max_pseudorange_m)], bad_pr))
+    cn0 = col("cn0_dbhz", "Cn0DbHz")
+    out.append(("C/N0 below the floor", "min_cn0_dbhz", min_cn0_dbhz,
+                np.zeros(n, bool) if cn0 is None or not min_cn0_dbhz > 0 else
+                (np.isfinite(cn0) & (cn0 < min_cn0_dbhz))))
+    mp = col("multipath", "MultipathIndicator")
+    out.append(("multipath indicator set", "drop_multipath", bool(drop_multipath),
+                np.zeros(n, bool) if mp is None or not drop_multipath else (mp == 1)))
+    return out
 
 
 def _worst(filters, key="epochs", const=None):

@@ -93,7 +93,7 @@ import numpy as np
 import pandas as pd
 
 from gisvis.errors import (CoverageError, CRSError, GisvisWarning, InsufficientSatellitesError,
-                           ParameterError)
+                           MeasurementsDroppedWarning, MeasurementsFilteredError, ParameterError)
 from gisvis.geo import transform_xy
 
 __all__ = ["PositionResult", "run_position", "run_position_table", "SOLUTIONS",
@@ -180,6 +180,10 @@ class PositionResult:
     uncertain_skymask : gisvis.method.uncertainty.UncertainSkyMask or None
         Inner/outer masks over the initial position's error circle (only with
         ``uncertainty_radius_m``).
+    drop_report : dict or None
+        Rows and epochs each measurement filter removed, per constellation, down
+        to the epochs the all-satellite WLS could not solve
+        (:mod:`gisvis.gnss.filters`); in ``OUT.json``.
     outputs : dict
         Written files (``gpkg``, ``geojson``, ``json``), empty when none.
     """
@@ -210,6 +214,7 @@ class PositionResult:
     cpu_timings: dict = field(default_factory=dict)
     isb_m: dict | None = None
     uncertain_skymask: object = None
+    drop_report: dict | None = None
 
     def summary(self) -> dict:
         """The ``OUT.json`` summary (see :func:`gisvis.pipelines.position_layers.summary_dict`)."""
@@ -303,6 +308,28 @@ def _usable_rows(obs):
     return obs.loc[keep].reset_index(drop=True)
 
 
+_TABLE_FILTERS = ("max_bias_sigma_ns", "max_sv_time_sigma_ns", "max_time_offset_ns",
+                  "min_pseudorange_m", "max_pseudorange_m", "min_cn0_dbhz", "drop_multipath")
+
+
+def _check_point(xy, crs, what):
+    """A given point checked against its CRS's area of use (:func:`gisvis.geo.check_in_area_of_use`)."""
+    from gisvis.geo import check_in_area_of_use
+
+    if xy is not None and not isinstance(xy, str) and crs is not None:
+        v = [float(t) for t in xy]
+        check_in_area_of_use(v[0], v[1], crs, what=what)
+
+
+def _no_epoch(rep, exc):
+    """The error of a run that solves no epoch: the filters' message when they removed rows."""
+    from gisvis.gnss.filters import filtered_out_message
+
+    if rep is not None and rep.get("filters"):
+        return MeasurementsFilteredError(f"{filtered_out_message(rep)} ({exc})")
+    return exc
+
+
 def _parse_initial(initial):
     if isinstance(initial, str):
         if initial not in _INITIAL:
@@ -375,6 +402,98 @@ def _sv_table(classes, combined, pred_sv):
     return out.reset_index(drop=True)
 
 
+def _filtered_rows(obs_table, tfilters, wls_mask_deg, drop_report):
+    """Usable rows after the table filters, and the drop report down to them.
+
+    ``drop_report`` (from the observables) already counts the reader's filters and
+    the rows without ephemeris; without one, the rows without satellite states
+    are its first stage.  The WLS elevation mask is counted, not applied here
+    (``solve_wls`` applies it; the classification keeps those rows).
+    """
+    import copy
+
+    from gisvis.gnss import filters as FL
+
+    obs = _usable_rows(obs_table)
+    if drop_report:
+        drops = copy.deepcopy(drop_report)
+    else:
+        t = obs_table
+        key = t["epoch"].to_numpy() if "epoch" in t else t["gps_time_ns"].to_numpy()
+        const = t["constellation"].astype(str).to_numpy() if "constellation" in t else \
+            np.full(len(t), "?")
+        bad = ~_usable_mask(t)
+        drops = FL.stage_report(np.where(bad, 0, -1), ["no satellite state"], key, const)
+    stages = FL.table_stages(obs, **tfilters)
+    keep = np.ones(len(obs), bool)
+    for name, par, value, removed in stages:
+        rm = removed[keep]
+        if rm.any():
+            sub = obs.loc[keep]
+            FL.add_stage(drops, name, rm, _epoch_of(sub), _const_of(sub), parameter=par, value=value)
+            keep[np.flatnonzero(keep)[rm]] = False
+    if not keep.all():
+        obs = obs.loc[keep].reset_index(drop=True)
+    if "el_deg" in obs:
+        low = obs["el_deg"].to_numpy(np.float64) < wls_mask_deg
+        FL.add_stage(drops, "elevation below the WLS mask", low, _epoch_of(obs), _const_of(obs),
+                     parameter="wls_mask_deg", value=wls_mask_deg)
+    return obs, drops
+
+
+def _epoch_of(t):
+    return t["epoch"].to_numpy() if "epoch" in t else t["gps_time_ns"].to_numpy()
+
+
+def _const_of(t):
+    return t["constellation"].astype(str).to_numpy() if "constellation" in t else np.full(len(t), "?")
+
+
+def _usable_mask(obs):
+    from gisvis.gnss import wls as W
+
+    keep = np.ones(len(obs), bool)
+    cols = [c for c in W.SV_POS_COLS if c in obs]
+    if len(cols) == len(W.SV_POS_COLS):
+        keep &= np.isfinite(obs[cols].to_numpy(np.float64)).all(axis=1)
+    else:
+        keep[:] = False
+    if "pseudorange_m" in obs:
+        keep &= np.isfinite(obs["pseudorange_m"].to_numpy(np.float64))
+    for c in ("eph_ok", "valid"):
+        if c in obs.columns:
+            keep &= obs[c].fillna(False).to_numpy(bool)
+    return keep
+
+
+def _unsolved_stage(drops, obs, fixes, wls_mask_deg):
+    """The rows of the epochs the all-satellite WLS left unsolved, as the last stage."""
+    from gisvis.gnss import filters as FL
+
+    ok = np.isfinite(fixes["x_ecef_m"].to_numpy(np.float64))
+    solved_t = set(fixes["gps_time_ns"].to_numpy()[ok].tolist())
+    t = obs["gps_time_ns"].to_numpy()
+    live = np.ones(len(obs), bool)
+    if "el_deg" in obs:
+        live &= ~(obs["el_deg"].to_numpy(np.float64) < wls_mask_deg)
+    unsolved = ~np.isin(t, np.fromiter(solved_t, dtype=t.dtype, count=len(solved_t)))
+    sub = obs.loc[live]
+    FL.add_stage(drops, "epoch not solved (too few satellites)", unsolved[live], _epoch_of(sub),
+                 _const_of(sub))
+
+
+def _check_truth_near(txyh, truth, m_all, rcrs, limit_m=100e3):
+    """A truth 100 km or more from the all-satellite solution is in the wrong order or CRS."""
+    x, y = _map_xy(m_all["lat_deg"], m_all["lon_deg"], rcrs)
+    d = math.hypot(txyh[0] - x, txyh[1] - y)
+    if math.isfinite(d) and d <= limit_m:
+        return
+    raise CoverageError(
+        f"truth {', '.join(f'{float(v):g}' for v in truth)} is {d / 1e3:.0f} km from the "
+        f"all-satellite solution (lat {m_all['lat_deg']:.5f}, lon {m_all['lon_deg']:.5f}): give it as "
+        "X,Y in --truth-crs (for a geographic CRS X,Y = lon,lat), or check --truth-crs")
+
+
 # --------------------------------------------------------------------------- table driver
 
 def run_position_table(obs_table, *, dsm=None, initial="fix", initial_crs=None, phone_fix=None,
@@ -384,7 +503,11 @@ def run_position_table(obs_table, *, dsm=None, initial="fix", initial_crs=None, 
                        clocks: str = "constellation", station_id: str = "station", output=None,
                        overwrite: bool = False, quiet: bool = True, track_step_s: float | None = 10.0,
                        selected_clocks: str = "held-isb", uncertainty_radius_m: float | None = None,
-                       _stages=None, _params=None, _inputs=()) -> PositionResult:
+                       wls_mask_deg: float = 0.0, max_bias_sigma_ns: float = 1e7,
+                       max_sv_time_sigma_ns: float = 500.0, max_time_offset_ns: float = 1e9,
+                       min_pseudorange_m: float = 1.0e7, max_pseudorange_m: float = 4.5e7,
+                       min_cn0_dbhz: float = 0.0, drop_multipath: bool = False,
+                       _stages=None, _params=None, _inputs=(), _drop_report=None) -> PositionResult:
     """Steps 2-7 of :func:`run_position` on a measurement table with satellite states.
 
     Parameters
@@ -443,6 +566,14 @@ def run_position_table(obs_table, *, dsm=None, initial="fix", initial_crs=None, 
     track_step_s : float or None, default 10
         Seconds between the points of a satellite track in the ``satellites``
         layer (:func:`gisvis.pipelines.position_layers.position_layers`); None: every epoch.
+    wls_mask_deg : float, default 0
+        Elevation mask of the all-satellite WLS (:func:`gisvis.gnss.wls.solve_wls`
+        ``mask_deg``; 0: only rows below the horizon are left out, as Google's WLS).
+    max_bias_sigma_ns, max_sv_time_sigma_ns, max_time_offset_ns, min_pseudorange_m, max_pseudorange_m, min_cn0_dbhz, drop_multipath
+        The measurement filters of :func:`gisvis.gnss.readers.android.read_android`,
+        applied to the table's columns where it has them (``bias_sigma_ns``,
+        ``received_sv_time_sigma_ns``, ``time_offset_ns``, ``pseudorange_m``,
+        ``cn0_dbhz``, ``multipath``); each removal is in :attr:`PositionResult.drop_report`.
 
     Returns
     -------
@@ -454,6 +585,12 @@ def run_position_table(obs_table, *, dsm=None, initial="fix", initial_crs=None, 
         Bad options, missing columns, a single-epoch session.
     InsufficientSatellitesError
         No epoch can be solved with all satellites.
+    MeasurementsFilteredError
+        No epoch is left once the filters ran (the message names the filter that
+        removed the most and the flag that relaxes it).
+    CoverageError
+        ``truth`` or an ``(x, y)`` initial point outside the area of use of its
+        CRS (coordinates in the wrong order), or a truth far from the solution.
     CoverageError, NodataError
         The station lies outside the DSM / on nodata.
     CRSError
@@ -464,9 +601,20 @@ def run_position_table(obs_table, *, dsm=None, initial="fix", initial_crs=None, 
     from gisvis.method.run import check_options, run_method
     from gisvis.gnss.accuracy import accuracy_report, fix_errors, truth_point
 
+    from gisvis._validate import finite
+    from gisvis.gnss import filters as FL
+
     if not isinstance(obs_table, pd.DataFrame):
         raise ParameterError(f"obs_table must be a pandas DataFrame, got {type(obs_table).__name__}")
     init = _parse_initial(initial)
+    wls_mask_deg = finite("wls_mask_deg", wls_mask_deg)
+    # coordinates at the door: a given CRS is known now (the default ones once the report CRS is)
+    _check_point(truth, truth_crs, "truth (--truth in --truth-crs)")
+    _check_point(init, initial_crs, "initial point (--initial in --initial-crs)")
+    tfilters = {"max_bias_sigma_ns": max_bias_sigma_ns, "max_sv_time_sigma_ns": max_sv_time_sigma_ns,
+                "max_time_offset_ns": max_time_offset_ns, "min_pseudorange_m": min_pseudorange_m,
+                "max_pseudorange_m": max_pseudorange_m, "min_cn0_dbhz": min_cn0_dbhz,
+                "drop_multipath": drop_multipath}
     # run_method's option checks, before the all-satellite WLS
     check_options(mask_deg=mask_deg, corr_min=corr_min, observer_height_m=observer_height_m,
                   selected_clocks=selected_clocks, mode=mode, uncertainty_radius_m=uncertainty_radius_m,
@@ -485,9 +633,10 @@ def run_position_table(obs_table, *, dsm=None, initial="fix", initial_crs=None, 
     own = _stages is None
     st = _Stages(_TABLE_STAGES, quiet) if own else _stages
     try:
-        obs = _usable_rows(obs_table)
+        obs, drops = _filtered_rows(obs_table, tfilters, wls_mask_deg, _drop_report)
         if obs.empty:
-            raise InsufficientSatellitesError("no measurement with satellite states: nothing to solve")
+            raise _no_epoch(drops, InsufficientSatellitesError(
+                "no measurement with satellite states: nothing to solve"))
         n_sv = obs["sv"].nunique()
         if n_sv < 4:
             raise InsufficientSatellitesError(
@@ -501,7 +650,11 @@ def run_position_table(obs_table, *, dsm=None, initial="fix", initial_crs=None, 
 
         # 2. all-satellite WLS + velocity
         def wls_all():
-            f = W.solve_wls(obs, weights=weights, clocks=clocks, initial_ecef=fx_ecef)
+            try:
+                f = W.solve_wls(obs, weights=weights, clocks=clocks, initial_ecef=fx_ecef,
+                                mask_deg=wls_mask_deg)
+            except InsufficientSatellitesError as exc:
+                raise _no_epoch(drops, exc) from None
             vel = None
             if {"prr_mps", *W.SV_VEL_COLS} <= set(obs.columns):
                 try:
@@ -511,6 +664,9 @@ def run_position_table(obs_table, *, dsm=None, initial="fix", initial_crs=None, 
             return f, vel
 
         f_all, vel = st.run("wls_all", wls_all)
+        _unsolved_stage(drops, obs, f_all, wls_mask_deg)
+        for msg in FL.drop_warnings(drops, int(f_all.attrs.get("n_solved", 0))):
+            warnings.warn(msg, MeasurementsDroppedWarning, stacklevel=2)
         m_all = W.session_mean(f_all)
 
         # report CRS (needs the DSM grid or the position)
@@ -524,6 +680,10 @@ def run_position_table(obs_table, *, dsm=None, initial="fix", initial_crs=None, 
             if dsm_crs is None:
                 raise CRSError("the DSM has no CRS; the sky mask and the report need a projected CRS")
         rcrs = report_crs(dsm_crs, output_crs, m_all["lon_deg"], m_all["lat_deg"])
+        if truth_crs is None:
+            _check_point(truth, rcrs, "truth (--truth, in the report CRS: give --truth-crs)")
+        if initial_crs is None and dsm_crs is not None:
+            _check_point(init, dsm_crs, "initial point (--initial, in the DSM's CRS)")
 
         # 4. initial position
         def initial_position():
@@ -597,6 +757,7 @@ def run_position_table(obs_table, *, dsm=None, initial="fix", initial_crs=None, 
             txyh = None
             if truth is not None:
                 txyh = truth_point(truth, truth_crs if truth_crs is not None else rcrs, rcrs)
+                _check_truth_near(txyh, truth, m_all, rcrs)
             for k, f in fixes.items():
                 if f is None:
                     means[k] = errs[k] = None
@@ -645,13 +806,16 @@ def run_position_table(obs_table, *, dsm=None, initial="fix", initial_crs=None, 
         "weights": weights, "drift": drift, "clocks": clocks, "selected_clocks": selected_clocks,
         "station_id": station_id,
         "track_step_s": None if track_step_s is None else float(track_step_s),
+        "wls_mask_deg": float(wls_mask_deg),
     })
+    for k, v in tfilters.items():
+        params.setdefault(k, FL.json_value(v))
     res = PositionResult(obs=obs, fixes=fixes, means=means, errors=errs, velocity=vel, characteristics=classes,
                          prc=series, skymask=mask, prediction=pred, prediction_sv=pred_sv, combined=combined,
                          sv_table=sv_tab, final_table=ftab, accuracy=rep, initial=ini, station=station,
                          truth=txyh, crs=rcrs, counts=counts, params=params, inputs=inputs, timings=st.t,
                          cpu_timings=st.cpu, isb_m=None if isb is None else isb.to_json(),
-                         uncertain_skymask=umask)
+                         uncertain_skymask=umask, drop_report=drops)
     try:
         if output is not None:
             from gisvis.pipelines.position_layers import write_position_outputs
@@ -672,7 +836,12 @@ def run_position(log, *, nav=None, sp3=None, clk=None, dsm=None, initial="fix", 
                  weights: str = "sigma", drift: str = "median", output=None, overwrite: bool = False,
                  quiet: bool = False, output_crs=None, clocks: str = "constellation",
                  station_id: str | None = None, track_step_s: float | None = 10.0,
-                 selected_clocks: str = "held-isb", uncertainty_radius_m: float | None = None) -> PositionResult:
+                 selected_clocks: str = "held-isb", uncertainty_radius_m: float | None = None,
+                 wls_mask_deg: float = 0.0, max_bias_sigma_ns: float = 1e7,
+                 max_sv_time_sigma_ns: float = 500.0, max_time_offset_ns: float = 1e9,
+                 min_pseudorange_m: float = 1.0e7, max_pseudorange_m: float = 4.5e7,
+                 min_cn0_dbhz: float = 0.0, drop_multipath: bool = False, check_state: bool = True,
+                 on_bad_lines: str = "error") -> PositionResult:
     """Position a static phone session: all-satellite WLS and the shadow-matching selection.
 
     Parameters
@@ -728,6 +897,18 @@ def run_position(log, *, nav=None, sp3=None, clk=None, dsm=None, initial="fix", 
     track_step_s : float or None, default 10
         Thinning of the satellite tracks in the outputs (see
         :func:`run_position_table`); None keeps a point per epoch.
+    wls_mask_deg : float, default 0
+        Elevation mask of the all-satellite WLS, deg.
+    max_bias_sigma_ns, max_sv_time_sigma_ns, max_time_offset_ns, min_pseudorange_m, max_pseudorange_m, min_cn0_dbhz, drop_multipath, check_state
+        The measurement filters (:func:`gisvis.gnss.readers.android.read_android`,
+        defaults :data:`gisvis.gnss.filters.FILTER_DEFAULTS`).  What each removed
+        is in :attr:`PositionResult.drop_report` and ``OUT.json``; a loss of
+        more than 20 % of the log's epochs, or of a whole constellation, warns
+        (:class:`~gisvis.errors.MeasurementsDroppedWarning`) with the filter and
+        its flag.
+    on_bad_lines : {"error", "skip"}, default "error"
+        A truncated or corrupt log line: an error naming file and line, or
+        skipped and counted (``drop_report["bad_lines_skipped"]``).
 
     Returns
     -------
@@ -748,7 +929,12 @@ def run_position(log, *, nav=None, sp3=None, clk=None, dsm=None, initial="fix", 
 
     from gisvis.pipelines.position_layers import _check_track_step
 
+    from gisvis._validate import finite
+
     init = _parse_initial(initial)
+    finite("wls_mask_deg", wls_mask_deg)
+    _check_point(truth, truth_crs, "truth (--truth in --truth-crs)")
+    _check_point(init, initial_crs, "initial point (--initial in --initial-crs)")
     # before reading the log: run_method's option checks (run_position_table repeats them)
     check_options(mask_deg=mask_deg, corr_min=corr_min, observer_height_m=observer_height_m,
                   selected_clocks=selected_clocks, mode=mode, uncertainty_radius_m=uncertainty_radius_m,
@@ -763,6 +949,10 @@ def run_position(log, *, nav=None, sp3=None, clk=None, dsm=None, initial="fix", 
         if station_id in ("gnss_log", "device_gnss", "") and isinstance(log, (str, Path)):
             station_id = Path(str(log)).resolve().parent.name or "station"
     st = _Stages(STAGES, quiet)
+    filters = {"max_bias_sigma_ns": max_bias_sigma_ns, "max_sv_time_sigma_ns": max_sv_time_sigma_ns,
+               "max_time_offset_ns": max_time_offset_ns, "min_pseudorange_m": min_pseudorange_m,
+               "max_pseudorange_m": max_pseudorange_m, "min_cn0_dbhz": min_cn0_dbhz,
+               "drop_multipath": drop_multipath}
     try:
         from gisvis.gnss.gsdc import gsdc_observables, is_gsdc_table
 
@@ -773,7 +963,8 @@ def run_position(log, *, nav=None, sp3=None, clk=None, dsm=None, initial="fix", 
             obs = st.run("observables", gsdc_observables, log)
         else:  # compute_observables reads plain and gzip logs itself (by content).
             obs = st.run("observables", compute_observables, log, nav=nav, sp3=sp3, clk=clk,
-                         receiver="auto")
+                         receiver="auto", check_state=check_state, on_bad_lines=on_bad_lines,
+                         **filters)
         # initial="fix": the mean of the log's own Fix records (None without any), the same
         # mean compute_observables took as its receiver.
         phone_fix = _phone_fix_ecef(obs.fix)[0] if obs.fix is not None else None
@@ -785,15 +976,16 @@ def run_position(log, *, nav=None, sp3=None, clk=None, dsm=None, initial="fix", 
         params = {"log": source, "nav": obs.params.get("nav"), "sp3": obs.params.get("sp3"),
                   "clk": obs.params.get("clk"), "dsm": str(dsm) if isinstance(dsm, (str, Path)) else
                   (None if dsm is None else "<array>"), "receiver_source": obs.receiver_source,
-                  "ephemeris_summary": obs.ephemeris_summary()}
+                  "ephemeris_summary": obs.ephemeris_summary(),
+                  "check_state": bool(check_state), "on_bad_lines": on_bad_lines}
         return run_position_table(obs.table, dsm=dsm, initial=init, initial_crs=initial_crs, phone_fix=phone_fix,
                                   truth=truth, truth_crs=truth_crs, output_crs=output_crs, mask_deg=mask_deg,
                                   corr_min=corr_min, observer_height_m=observer_height_m, step_deg=step_deg,
                                   max_distance_m=max_distance_m, mode=mode, weights=weights, drift=drift,
                                   clocks=clocks, station_id=station_id, output=output, overwrite=overwrite,
                                   quiet=True, track_step_s=track_step_s, selected_clocks=selected_clocks,
-                                  uncertainty_radius_m=uncertainty_radius_m,
-                                  _stages=st, _params=params,
-                                  _inputs=inputs)
+                                  uncertainty_radius_m=uncertainty_radius_m, wls_mask_deg=wls_mask_deg,
+                                  **filters, _stages=st, _params=params, _inputs=inputs,
+                                  _drop_report=obs.drop_report)
     finally:
         st.close()

@@ -74,7 +74,7 @@ import pandas as pd
 from gisvis._validate import positive
 from gisvis.errors import ParameterError
 
-__all__ = ["output_paths", "check_position_outputs", "position_layers", "summary_dict",
+__all__ = ["output_paths", "check_position_outputs", "position_layers", "summary_dict", "check_finite_json",
            "write_position_outputs", "SPATIAL_LAYERS", "TABLE_LAYERS", "FORMAT", "DEFAULT_TRACK_STEP_S"]
 
 FORMAT = "gisvis-position"
@@ -350,6 +350,30 @@ def position_layers(result, *, glyph_scale_m: float | None = None, epoch_vectors
     return out
 
 
+def check_finite_json(obj, what="summary", _path=""):
+    """Fail before writing when a JSON record holds NaN or infinity (the key path is named).
+
+    NaN is written as null on purpose where a value can be missing (:func:`_nan_none`);
+    anything non-finite left is a result that went wrong (a truth in the wrong axis order,
+    a diverged solution) and never reaches the file.
+
+    Raises
+    ------
+    NonFiniteResultError
+    """
+    from gisvis.errors import NonFiniteResultError
+
+    if isinstance(obj, dict):
+        for k, v in obj.items():
+            check_finite_json(v, what, f"{_path}.{k}" if _path else str(k))
+    elif isinstance(obj, (list, tuple)):
+        for i, v in enumerate(obj):
+            check_finite_json(v, what, f"{_path}[{i}]")
+    elif isinstance(obj, (float, np.floating)) and not np.isfinite(obj):
+        raise NonFiniteResultError(f"{what}: {_path} is {float(obj)}; the result is not finite "
+                                   "(a coordinate in the wrong order or CRS, or a diverged fix?)")
+
+
 def summary_dict(result, outputs=None, provenance_record=None) -> dict:
     """The ``OUT.json`` summary of a session.
 
@@ -361,8 +385,9 @@ def summary_dict(result, outputs=None, provenance_record=None) -> dict:
     n_sats_median`` and, with a truth, ``dx_m, dy_m, dd_m, dh_m,
     err_2d_median_m, err_2d_rms_m, err_2d_p95_m`` (``selected`` also
     ``rate_of_improvement_pct``), ``rate_of_improvement_pct`` (Eq. 7, or
-    None), ``timings_s``, ``outputs`` (file names) and ``provenance``.
-    NaN is written as null.
+    None), ``drop_report`` (what each measurement filter removed, per
+    constellation: :mod:`gisvis.gnss.filters`), ``timings_s``, ``outputs``
+    (file names) and ``provenance``.  NaN is written as null.
     """
     sols = {}
     acc = result.accuracy
@@ -404,6 +429,7 @@ def summary_dict(result, outputs=None, provenance_record=None) -> dict:
         "truth": tr, "counts": result.counts, "classification": cls, "solutions": sols,
         "rate_of_improvement_pct": rate,
         "isb_m": getattr(result, "isb_m", None),
+        "drop_report": getattr(result, "drop_report", None),
         "timings_s": {k: round(float(v), 6) for k, v in result.timings.items()},
     }
     if outputs is not None:
@@ -445,6 +471,7 @@ def write_position_outputs(result, output, *, overwrite: bool = False, glyph_sca
     record["format"] = FORMAT
     names = {k: p.name for k, p in paths.items()}
     summary = summary_dict(result, outputs=names, provenance_record=record)
+    check_finite_json(summary, "OUT.json")
     text_json = json.dumps(summary, indent=1, sort_keys=True, allow_nan=False, default=_nan_none)
     text_geojson = geojson_text({n: layers[n] for n in SPATIAL_LAYERS if n in layers},
                                 name=paths["geojson"].stem, provenance_record=record,
