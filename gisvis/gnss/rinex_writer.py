@@ -103,13 +103,13 @@ class RinexWriteResult:
     source: str = ""
 
 
-def _read(log):
+def _read(log, filters):
     from gisvis.gnss.readers.android import AndroidLog, read_android
 
     if isinstance(log, AndroidLog):
         return log
     if isinstance(log, (str, Path)):
-        return read_android(log)
+        return read_android(log, **filters)
     raise ParameterError(f"log must be a GnssLogger log path or an AndroidLog, got {type(log).__name__}")
 
 
@@ -176,7 +176,11 @@ def _glo_slot_lines(slots):
     return lines
 
 
-def rinex_obs_text(log, *, marker_name: str | None = None):
+def rinex_obs_text(log, *, marker_name: str | None = None, max_bias_sigma_ns: float = 1e7,
+                   max_sv_time_sigma_ns: float = 500.0, max_time_offset_ns: float = 1e9,
+                   min_pseudorange_m: float = 1.0e7, max_pseudorange_m: float = 4.5e7,
+                   min_cn0_dbhz: float = 0.0, drop_multipath: bool = False, check_state: bool = True,
+                   on_bad_lines: str = "error"):
     """The RINEX 3.03 observation text of a GnssLogger log, and what went in.
 
     Parameters
@@ -187,6 +191,11 @@ def rinex_obs_text(log, *, marker_name: str | None = None):
         or a log already read, e.g. with other thresholds.
     marker_name : str, optional
         ``MARKER NAME`` (default the log's file stem).
+    max_bias_sigma_ns, max_sv_time_sigma_ns, max_time_offset_ns, min_pseudorange_m, \
+max_pseudorange_m, min_cn0_dbhz, drop_multipath, check_state, on_bad_lines
+        The measurement checks of :func:`gisvis.gnss.readers.android.read_android` (same
+        names and defaults, :data:`gisvis.gnss.filters.FILTER_DEFAULTS`) used to read a
+        log given as a path; a log already read keeps the rows it has.
 
     Returns
     -------
@@ -199,7 +208,11 @@ def rinex_obs_text(log, *, marker_name: str | None = None):
     EmptyInputError
         No row of the log can be written (module docstring).
     """
-    a = _read(log)
+    a = _read(log, dict(max_bias_sigma_ns=max_bias_sigma_ns, max_sv_time_sigma_ns=max_sv_time_sigma_ns,
+                        max_time_offset_ns=max_time_offset_ns, min_pseudorange_m=min_pseudorange_m,
+                        max_pseudorange_m=max_pseudorange_m, min_cn0_dbhz=min_cn0_dbhz,
+                        drop_multipath=drop_multipath, check_state=check_state,
+                        on_bad_lines=on_bad_lines))
     raw = a.raw
     dropped = {}
     codes = _codes(raw)
@@ -325,7 +338,12 @@ def rinex_obs_text(log, *, marker_name: str | None = None):
     return text, res
 
 
-def write_rinex_obs(log, output, *, overwrite: bool = False, marker_name: str | None = None):
+def write_rinex_obs(log, output, *, overwrite: bool = False, marker_name: str | None = None,
+                    max_bias_sigma_ns: float = 1e7, max_sv_time_sigma_ns: float = 500.0,
+                    max_time_offset_ns: float = 1e9, min_pseudorange_m: float = 1.0e7,
+                    max_pseudorange_m: float = 4.5e7, min_cn0_dbhz: float = 0.0,
+                    drop_multipath: bool = False, check_state: bool = True,
+                    on_bad_lines: str = "error"):
     """Write a GnssLogger log as a RINEX 3.03 observation file.
 
     Parameters
@@ -340,6 +358,9 @@ def write_rinex_obs(log, output, *, overwrite: bool = False, marker_name: str | 
         Replace an existing file.
     marker_name : str, optional
         ``MARKER NAME`` (default the log's file stem).
+    max_bias_sigma_ns, max_sv_time_sigma_ns, max_time_offset_ns, min_pseudorange_m, \
+max_pseudorange_m, min_cn0_dbhz, drop_multipath, check_state, on_bad_lines
+        Measurement checks of the log's reader (:func:`rinex_obs_text`).
 
     Returns
     -------
@@ -357,7 +378,13 @@ def write_rinex_obs(log, output, *, overwrite: bool = False, marker_name: str | 
     from gisvis.provenance import check_output
 
     check_output(output, overwrite)
-    text, res = rinex_obs_text(log, marker_name=marker_name)
+    text, res = rinex_obs_text(log, marker_name=marker_name, max_bias_sigma_ns=max_bias_sigma_ns,
+                               max_sv_time_sigma_ns=max_sv_time_sigma_ns,
+                               max_time_offset_ns=max_time_offset_ns,
+                               min_pseudorange_m=min_pseudorange_m,
+                               max_pseudorange_m=max_pseudorange_m, min_cn0_dbhz=min_cn0_dbhz,
+                               drop_multipath=drop_multipath, check_state=check_state,
+                               on_bad_lines=on_bad_lines)
     path = write_text(output, text, overwrite=overwrite, encoding="ascii")
     return RinexWriteResult(path=path, n_epochs=res.n_epochs, n_records=res.n_records,
                             obs_types=res.obs_types, dropped=res.dropped, source=res.source)
