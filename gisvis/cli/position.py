@@ -13,7 +13,8 @@ from __future__ import annotations
 import click
 
 from gisvis.cli.options import (FLOAT_OR_NONE, DefaultCommandGroup, _apply, clk_opt,
-                                echo_session_batch, initial_crs_opt, nav_opt, open_executor,
+                                echo_session_batch, initial_crs_opt, measurement_filter_options,
+                                nav_opt, open_executor,
                                 option, output_option, overwrite_opt, parse_initial,
                                 parse_numbers, progress_enabled, quiet_opt,
                                 session_batch_options, sp3_opt, sweep_options, truth_crs_opt,
@@ -69,6 +70,10 @@ def _session_options(with_truth: bool):
                      show_default=True,
                      help="Thinning of the satellite tracks in the map layers, s; 'none' keeps "
                           "a point per epoch."),
+        click.option("--wls-mask-deg", "wls_mask_deg", type=float, default=0.0, show_default=True,
+                     help="Elevation mask of the all-satellite WLS (deg; 0: below the horizon "
+                          "only, as Google's WLS)."),
+        measurement_filter_options,
     ]
     if with_truth:
         opts.append(click.option("--station-id", "station_id", default=None,
@@ -132,6 +137,10 @@ def position_session(ctx, log, nav, sp3, clk, initial, truth, output, overwrite,
         if "dd_m" in v and v["dd_m"] is not None:
             line += f"  dX {v['dx_m']:+.3f}  dY {v['dy_m']:+.3f}  dD {v['dd_m']:.3f} m"
         click.echo(line)
+    if r.drop_report:
+        from gisvis.gnss.filters import drop_line
+
+        click.echo("  " + drop_line(r.drop_report, r.counts.get("wls_all_solved")))
     if s["rate_of_improvement_pct"] is not None:
         click.echo(f"  rate of improvement (Eq. 7): {s['rate_of_improvement_pct']:.0f}%")
     click.echo(f"written {', '.join(str(p) for p in r.outputs.values())}")
