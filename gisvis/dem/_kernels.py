@@ -22,12 +22,14 @@ over triangles race-free and the result independent of triangle order.
 from __future__ import annotations
 
 import numpy as np
-from numba import njit, prange
+from numba import prange
+
+from gisvis._jit import jit
 
 DEDUP_MAX, DEDUP_MIN, DEDUP_MEAN = 0, 1, 2
 
 
-@njit(cache=True)
+@jit
 def _hash_mix(a, b):
     # splitmix64-style mixing of the two coordinate bit patterns.
     h = a * np.uint64(0x9E3779B97F4A7C15) ^ (b + np.uint64(0x632BE59BD9B4E019))
@@ -37,7 +39,7 @@ def _hash_mix(a, b):
     return h
 
 
-@njit(cache=True)
+@jit
 def _dedup_xy(x, y, z, mode):
     """Merge points with identical (x, y); returns (kept index, merged z).
 
@@ -89,7 +91,7 @@ def _dedup_xy(x, y, z, mode):
     return first[:m].copy(), zout[:m].copy()
 
 
-@njit(cache=True)
+@jit
 def _edges_within(vx, vy, tri, max_edge):
     """True for triangles whose three edges are all <= max_edge."""
     m = tri.shape[0]
@@ -104,7 +106,7 @@ def _edges_within(vx, vy, tri, max_edge):
     return out
 
 
-@njit(cache=True)
+@jit
 def _boundary_bits(neigh, keep):
     """Bit k set where the neighbour opposite vertex k is missing or dropped."""
     m = neigh.shape[0]
@@ -117,12 +119,12 @@ def _boundary_bits(neigh, keep):
     return out
 
 
-@njit(cache=True)
+@jit
 def _less(ax, ay, bx, by):
     return ax < bx or (ax == bx and ay < by)
 
 
-@njit(cache=True)
+@jit
 def _rasterize_range(vx, vy, vz, tri, bnd, t0, t1, col0, row_top, res, out, owner, track):
     """Rasterize triangles ``t0 .. t1-1`` into ``out`` (see :func:`_rasterize_tin`)."""
     height, width = out.shape
@@ -200,7 +202,7 @@ def _rasterize_range(vx, vy, vz, tri, bnd, t0, t1, col0, row_top, res, out, owne
                     owner[r, c] = t
 
 
-@njit(cache=True, parallel=True)
+@jit(parallel=True)
 def _rasterize_tin(vx, vy, vz, tri, bnd, col0, row_top, res, height, width, owner):
     """Linear (barycentric) interpolation of a TIN at cell centres.
 
@@ -241,7 +243,7 @@ def _rasterize_tin(vx, vy, vz, tri, bnd, col0, row_top, res, height, width, owne
     return out
 
 
-@njit(cache=True)
+@jit
 def _rasterize_tin_serial(vx, vy, vz, tri, bnd, col0, row_top, res, height, width, owner):
     """:func:`_rasterize_tin` without threads (for forked worker processes)."""
     out = np.full((height, width), np.nan)
@@ -252,7 +254,7 @@ def _rasterize_tin_serial(vx, vy, vz, tri, bnd, col0, row_top, res, height, widt
     return out
 
 
-@njit(cache=True)
+@jit
 def _max_into(out, x, y, z, col0, row_top, res):
     """Raise ``out`` (NaN = empty) to the highest point per cell, in place."""
     height, width = out.shape
@@ -266,7 +268,7 @@ def _max_into(out, x, y, z, col0, row_top, res):
             out[r, c] = z[i]
 
 
-@njit(cache=True)
+@jit
 def _rasterize_max(x, y, z, col0, row_top, res, height, width):
     """Highest point per cell (local frame); NaN where a cell holds no point.
 
@@ -278,7 +280,7 @@ def _rasterize_max(x, y, z, col0, row_top, res, height, width):
     return out
 
 
-@njit(cache=True)
+@jit
 def _extreme_points(x, y):
     """Indices of the points extreme in x, y, x+y and x-y (8 directions), one pass."""
     ids = np.zeros(8, np.int64)
@@ -294,7 +296,7 @@ def _extreme_points(x, y):
     return ids
 
 
-@njit(cache=True)
+@jit
 def _outside_convex(x, y, px, py):
     """True for points not strictly inside the convex polygon (px, py) (CCW)."""
     n = x.size
@@ -309,7 +311,7 @@ def _outside_convex(x, y, px, py):
     return out
 
 
-@njit(cache=True)
+@jit
 def _circumcircles(vx, vy, tri, sel):
     """Centres (x, y) and radii of the circumcircles of ``tri[sel]``; inf radius if flat.
 
@@ -338,7 +340,7 @@ def _circumcircles(vx, vy, tri, sel):
     return cx_out, cy_out, r_out
 
 
-@njit(cache=True)
+@jit
 def _unseen_point_in_disks(x, y, seen, cx, cy, r):
     """True if a point not ``seen`` by a tile lies in any of the disks.
 
@@ -367,7 +369,7 @@ def _unseen_point_in_disks(x, y, seen, cx, cy, r):
     return False
 
 
-@njit(cache=True)
+@jit
 def _dist_to_ring(x, y, px, py):
     """Distance of each point to the closed polyline (px, py) (e.g. the hull boundary)."""
     n = x.size
