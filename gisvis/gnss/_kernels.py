@@ -9,8 +9,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit, prange
+from numba import prange
 
+from gisvis._jit import jit
 from gisvis.gnss.constants import GLO_AE_M as GLO_AE
 from gisvis.gnss.constants import GLO_GM as GLO_MU
 from gisvis.gnss.constants import GLO_J2
@@ -31,7 +32,7 @@ _COS5 = math.cos(math.radians(-5.0))
 GLO_STEP_S = 60.0
 
 
-@njit(cache=True, inline="always")
+@jit(inline="always")
 def _kepler_one(p, t, out):
     tk = t - p[K_TOE]
     mu = p[K_MU]
@@ -114,7 +115,7 @@ def _kepler_one(p, t, out):
     out[7] = p[K_AF1] + 2.0 * p[K_AF2] * dtc + p[K_F] * e * sqa * cos_e * ek_dot
 
 
-@njit(cache=True, parallel=True)
+@jit(parallel=True)
 def kepler_states(params, rec, t):
     """States from Keplerian records: ``params[rec[j]]`` at time ``t[j]``.
 
@@ -130,7 +131,7 @@ def kepler_states(params, rec, t):
     return out
 
 
-@njit(cache=True, inline="always")
+@jit(inline="always")
 def _glo_deriv(s, acc, d):
     x, y, z, vx, vy, vz = s[0], s[1], s[2], s[3], s[4], s[5]
     r2 = x * x + y * y + z * z
@@ -148,7 +149,7 @@ def _glo_deriv(s, acc, d):
     d[5] = (c - 2.0 * a) * z + acc[2]
 
 
-@njit(cache=True)
+@jit
 def _glo_one(p, t, out):
     dt = t - p[0]
     nstep = max(1, int(math.ceil(abs(dt) / GLO_STEP_S)))
@@ -181,7 +182,7 @@ def _glo_one(p, t, out):
     out[7] = p[2]
 
 
-@njit(cache=True, parallel=True)
+@jit(parallel=True)
 def glonass_states(params, rec, t):
     """GLONASS states by RK4 integration (60 s steps) from the record's epoch."""
     n = t.shape[0]
@@ -193,7 +194,7 @@ def glonass_states(params, rec, t):
     return out
 
 
-@njit(cache=True, parallel=True)
+@jit(parallel=True)
 def lagrange_states(epochs, pos, isv, t, order):
     """Lagrange interpolation of sampled positions and their time derivative.
 

@@ -11,8 +11,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit, prange
+from numba import prange
 
+from gisvis._jit import jit
 from gisvis.geo import WGS84_A_M as _WGS84_A
 from gisvis.geo import WGS84_E2 as _WGS84_E2
 from gisvis.gnss.constants import C_MPS, OMEGA_E
@@ -24,7 +25,7 @@ from gisvis.gnss.constants import C_MPS, OMEGA_E
 OK, INSUFFICIENT, NOT_CONVERGED, SINGULAR = 0, 1, 2, 3
 
 
-@njit(cache=True, inline="always")
+@jit(inline="always")
 def _design_row(sv, i, x, sagnac, U):
     """Row ``i`` of the geometric part of the design matrix (``U[i] = -unit vector``); return
     the geometric range.  The clock part of the row is one-hot (a 1 in column ``3 + k``), so
@@ -44,7 +45,7 @@ def _design_row(sv, i, x, sagnac, U):
     return rho
 
 
-@njit(cache=True, inline="always")
+@jit(inline="always")
 def _accumulate(N, b, U, i, k, wi, ri):
     """Add row ``i`` (geometric part ``U[i]``, clock column ``3 + k``, weight ``wi``) to the lower
     triangle of ``N = H^T W H`` and to ``b = H^T W r``.
@@ -69,7 +70,7 @@ def _accumulate(N, b, U, i, k, wi, ri):
     b[c] += wi * ri
 
 
-@njit(cache=True)
+@jit
 def _cholesky(A, n, L):
     """Lower Cholesky factor of SPD ``A[:n, :n]`` (lower triangle read) into ``L``; False if not SPD."""
     for j in range(n):
@@ -87,7 +88,7 @@ def _cholesky(A, n, L):
     return True
 
 
-@njit(cache=True)
+@jit
 def _cholesky_backsolve(L, b, n, x, y):
     """Solve ``L L^T x = b`` (``y`` is scratch)."""
     for i in range(n):
@@ -102,7 +103,7 @@ def _cholesky_backsolve(L, b, n, x, y):
         x[i] = s / L[i, i]
 
 
-@njit(cache=True)
+@jit
 def _geodetic_lat_lon(x, y, z):
     """Geodetic latitude/longitude (radians) by Bowring's formula (DOP rotation only)."""
     lon = math.atan2(y, x)
@@ -114,7 +115,7 @@ def _geodetic_lat_lon(x, y, z):
     return lat, lon
 
 
-@njit(cache=True)
+@jit
 def _epoch(sv, pr, w, grp, n_groups, x0, sagnac, max_iter, tol_m, pos_out, clk_out, dop_out, res_out):
     """One epoch, rows already sliced.  Returns (status, n_iter).
 
@@ -204,7 +205,7 @@ def _epoch(sv, pr, w, grp, n_groups, x0, sagnac, max_iter, tol_m, pos_out, clk_o
     return status, it
 
 
-@njit(cache=True, inline="always")
+@jit(inline="always")
 def _solve_epoch(e, offsets, sv, pr, w, grp, n_groups, x0, sagnac, max_iter, tol_m, pos, clk, dop, status,
                  n_iter, n_used, res):
     a, b = offsets[e], offsets[e + 1]
@@ -221,13 +222,13 @@ def _solve_epoch(e, offsets, sv, pr, w, grp, n_groups, x0, sagnac, max_iter, tol
             res[i] = np.nan
 
 
-@njit(cache=True)
+@jit
 def _outputs(E, n_groups, n_rows):
     return (np.full((E, 3), np.nan), np.full((E, n_groups), np.nan), np.full((E, 4), np.nan),
             np.zeros(E, np.int8), np.zeros(E, np.int32), np.zeros(E, np.int32), np.full(n_rows, np.nan))
 
 
-@njit(cache=True, parallel=True)
+@jit(parallel=True)
 def wls_batch(offsets, sv, pr, w, grp, n_groups, x0, sagnac, max_iter, tol_m):
     """All epochs at once, epochs in parallel.
 
@@ -245,7 +246,7 @@ def wls_batch(offsets, sv, pr, w, grp, n_groups, x0, sagnac, max_iter, tol_m):
     return pos, clk, dop, status, n_iter, n_used, res
 
 
-@njit(cache=True)
+@jit
 def wls_batch_serial(offsets, sv, pr, w, grp, n_groups, x0, sagnac, max_iter, tol_m):
     """:func:`wls_batch` on one thread (same results): for a few hundred epochs (~1 ms of work)
     waking the thread pool costs more than it saves, and on a shared machine a parallel loop

@@ -16,7 +16,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit, prange
+from numba import prange
+
+from gisvis._jit import jit
 
 # Two cell-boundary crossings closer than this (cell units) are one corner.
 CORNER_EPS = 1e-8
@@ -29,7 +31,7 @@ LINE_NUDGE = 1e-9
 MIN_DIST_M = 1e-9
 
 
-@njit(cache=True)
+@jit
 def _target(h, z0, d_in, d_out, a):
     """Best point of a flat cell top seen over distances [d_in, d_out].
 
@@ -51,7 +53,7 @@ def _target(h, z0, d_in, d_out, a):
     return dh - a * d * d, d
 
 
-@njit(cache=True)
+@jit
 def _setup_axis(p0, dp, n):
     """Amanatides-Woo set-up along one axis.
 
@@ -70,7 +72,7 @@ def _setup_axis(p0, dp, n):
     return cell, 0, np.inf, np.inf, np.inf
 
 
-@njit(cache=True, inline="always")
+@jit(inline="always")
 def _dda_step(c, r, sc, sr, tmx, tmy, tdx, tdy, corner):
     """One Amanatides-Woo step: ``(c, r, tmx, tmy)`` of the next cell, across
     the column line, the row line, or both at once at a ``corner``."""
@@ -81,7 +83,7 @@ def _dda_step(c, r, sc, sr, tmx, tmy, tdx, tdy, corner):
     return c, r + sr, tmx, tmy + tdy
 
 
-@njit(cache=True)
+@jit
 def _cell_slab(p0, dp, cell, strict):
     """Ray parameters ``(ta, tb)`` over which ``p0 + dp * t`` lies in
     ``[cell, cell + 1]`` (slab method).  For ``dp == 0`` all or nothing:
@@ -95,7 +97,7 @@ def _cell_slab(p0, dp, cell, strict):
     return (ta, tb) if ta <= tb else (tb, ta)
 
 
-@njit(cache=True)
+@jit
 def _nan_on_ray(u0, v0, du, dv, t_end, nan_r, nan_c, n):
     """Does the ray (closed cells, observer's cells excluded) touch a listed cell?"""
     for i in range(n):
@@ -113,7 +115,7 @@ def _nan_on_ray(u0, v0, du, dv, t_end, nan_r, nan_c, n):
     return False
 
 
-@njit(cache=True)
+@jit
 def near_nan_cells(nan_r, nan_c, u0, v0, t_max, out_r, out_c):
     """Copy the nodata cells within ``t_max`` (cells) of the observer to ``out``.
 
@@ -135,7 +137,7 @@ def near_nan_cells(nan_r, nan_c, u0, v0, t_max, out_r, out_c):
     return m
 
 
-@njit(cache=True)
+@jit
 def trace_ray(dsm, u0, v0, z0, res, de, dn, t_max, dh_max, a, has_nan, nan_r, nan_c,
               n_nan):
     """Exact horizon of one ray by cell-by-cell traversal (Amanatides-Woo).
@@ -147,7 +149,7 @@ def trace_ray(dsm, u0, v0, z0, res, de, dn, t_max, dh_max, a, has_nan, nan_r, na
                        n_nan, np.zeros((1, 1)), 0, dummy, dummy, dummy, -1.0)
 
 
-@njit(cache=True)
+@jit
 def ray_block_suffix(sbm, sshift, u0, v0, du, dv, t_end, z0, res, s_t, s_m, s_u):
     """Exact bounds of what lies ahead on a ray, from block maxima.
 
@@ -205,7 +207,7 @@ def ray_block_suffix(sbm, sshift, u0, v0, du, dv, t_end, z0, res, s_t, s_m, s_u)
     return n
 
 
-@njit(cache=True)
+@jit
 def _ray_seed(dsm, u0, v0, du, dv, z0, res, t_seed, t_end, a):
     """A lower bound of a ray's horizon from cells near ``t_seed`` (cells) on it.
 
@@ -246,7 +248,7 @@ def _ray_seed(dsm, u0, v0, du, dv, z0, res, t_seed, t_end, a):
     return best
 
 
-@njit(cache=True, inline="always")
+@jit(inline="always")
 def _side_cells(dsm, r, c, sr, sc, z0, dc, a, evaluate, best, best_d, best_h):
     """The two side cells ``(r, c + sc)`` and ``(r + sr, c)`` that a ray
     touches at a cell corner ``dc`` metres away; with ``evaluate``, each
@@ -271,7 +273,7 @@ def _side_cells(dsm, r, c, sr, sc, z0, dc, a, evaluate, best, best_d, best_h):
     return best, best_d, best_h, nan_seen
 
 
-@njit(cache=True)
+@jit
 def _exit_corner(dsm, u0, v0, du, dv, z0, res, t_leave, a, best, best_d, best_h):
     """Side cells of a ray that leaves the DSM exactly through a cell corner.
 
@@ -297,7 +299,7 @@ def _exit_corner(dsm, u0, v0, du, dv, z0, res, t_leave, a, best, best_d, best_h)
     return best, best_d, best_h
 
 
-@njit(cache=True, inline="always")  # a call per ray costs ~10 %
+@jit(inline="always")  # a call per ray costs ~10 %
 def _chunk_exact(dsm, r0, c0, z0, res, m0, m1, tin, tout, drow, dcol, t_end, a, scan_only,
                  best, best_d, best_m, edge):
     """Per-entry traversal of one chunk with every check (range ends, DSM
@@ -332,7 +334,7 @@ def _chunk_exact(dsm, r0, c0, z0, res, m0, m1, tin, tout, drow, dcol, t_end, a, 
     return best, best_d, best_m, edge, False
 
 
-@njit(cache=True, inline="always")
+@jit(inline="always")
 def _flat_entry(dsf, base, z0, m, d_near, d_far, doff, best, best_d, best_m, edge):
     """One flat-Earth entry ``m`` read at ``base + doff[m]``, with its
     entry/exit distances ``d_near``/``d_far`` (m): the step of
@@ -348,7 +350,7 @@ def _flat_entry(dsf, base, z0, m, d_near, d_far, doff, best, best_d, best_m, edg
     return best, best_d, best_m, edge
 
 
-@njit(cache=True, inline="always")
+@jit(inline="always")
 def _chunk_flat(dsf, base, z0, m0, m1, tin, tout, din, dout, doff, t_end, res, best, best_d,
                 best_m, edge):
     """:func:`_chunk_exact` for flat Earth on entries ``m0:m1`` that start
@@ -368,7 +370,7 @@ def _chunk_flat(dsf, base, z0, m0, m1, tin, tout, din, dout, doff, t_end, res, b
     return best, best_d, best_m, edge, False
 
 
-@njit(cache=True)
+@jit
 def _trace_core(dsm, u0, v0, z0, res, de, dn, t_max, dh_max, a, has_nan, nan_r, nan_c,
                 n_nan, sbm, sshift, s_t, s_m, s_u, t_seed):
     """Exact horizon of one ray by cell-by-cell traversal (Amanatides-Woo).
@@ -533,7 +535,7 @@ def _trace_core(dsm, u0, v0, z0, res, de, dn, t_max, dh_max, a, has_nan, nan_r, 
     return best, best_d, best_h, edge
 
 
-@njit(cache=True)
+@jit
 def trace(dsm, u0, v0, z0, res, de, dn, t_max, dh_max, a, has_nan, nan_r, nan_c, n_nan,
           sbm, sshift, s_t, s_m, s_u, t_seed):
     """:func:`trace_ray` with closed cells also for rays along a grid line.
@@ -563,7 +565,7 @@ def trace(dsm, u0, v0, z0, res, de, dn, t_max, dh_max, a, has_nan, nan_r, nan_c,
 NAN_LIST_MAX = 256  # nodata cells in range checked per ray instead of scanning on
 
 
-@njit(cache=True)
+@jit
 def block_prep(dsm, shift):
     """Block maxima and per-block nodata counts in one pass (``+-inf`` count as nodata).
 
@@ -601,7 +603,7 @@ def block_prep(dsm, shift):
     return bm, bcnt
 
 
-@njit(cache=True)
+@jit
 def block_nodata_cells(dsm, shift, bcnt):
     """Rows and columns of the non-finite cells, row by row (as :func:`nan_cells`),
     reading only the blocks of :func:`block_prep` that hold any.
@@ -633,7 +635,7 @@ def block_nodata_cells(dsm, shift, bcnt):
     return rr, cc, n_inf
 
 
-@njit(cache=True)
+@jit
 def _station_rays(dsm, u0, v0, z0, res, dir_e, dir_n, t_max, hmax, a, has_nan, nan_r, nan_c,
                   sbm, sshift, seeded, o_tan, o_d, o_e, o_n, o_h, o_edge):
     cap = int(1.5 * t_max / (1 << sshift)) + 16
@@ -663,7 +665,7 @@ def _station_rays(dsm, u0, v0, z0, res, dir_e, dir_n, t_max, hmax, a, has_nan, n
         o_edge[k] = e
 
 
-@njit(cache=True, parallel=True)
+@jit(parallel=True)
 def batch_rays(dsm, us, vs, zs, res, dir_e, dir_n, dir_idx, t_max, hmax, a, has_nan,
                nan_r, nan_c, sbm, sshift, seeded, o_tan, o_d, o_e, o_n, o_h,
                o_edge):
@@ -683,7 +685,7 @@ def batch_rays(dsm, us, vs, zs, res, dir_e, dir_n, dir_idx, t_max, hmax, a, has_
                       o_d[i], o_e[i], o_n[i], o_h[i], o_edge[i])
 
 
-@njit(cache=True)
+@jit
 def batch_rays_serial(dsm, us, vs, zs, res, dir_e, dir_n, dir_idx, t_max, hmax, a,
                       has_nan, nan_r, nan_c, sbm, sshift, seeded, o_tan, o_d,
                       o_e, o_n, o_h, o_edge):
@@ -702,7 +704,7 @@ def batch_rays_serial(dsm, us, vs, zs, res, dir_e, dir_n, dir_idx, t_max, hmax, 
 # at cell centres.
 # --------------------------------------------------------------------------
 
-@njit(cache=True)
+@jit
 def build_offset_table(dir_e, dir_n, t_max):
     """Cells crossed by rays from a cell centre, for every azimuth.
 
@@ -761,7 +763,7 @@ def build_offset_table(dir_e, dir_n, t_max):
     return start, dcol[:m].copy(), drow[:m].copy(), tin[:m].copy(), tout[:m].copy()
 
 
-@njit(cache=True, parallel=True)
+@jit(parallel=True)
 def grid_rays(dsm, rows, cols, zs, res, dir_e, dir_n, start, dcol, drow, tin, tout,
               t_max, hmax, a, has_nan, o_tan, o_d, o_edge):
     """Ray-mode horizons of nodes at cell centres ``(rows[i], cols[i])``.
@@ -820,7 +822,7 @@ def grid_rays(dsm, rows, cols, zs, res, dir_e, dir_n, start, dcol, drow, tin, to
 # Sector mode: every cell inside the radius, clipped by each sector's wedge.
 # --------------------------------------------------------------------------
 
-@njit(cache=True)
+@jit
 def _clip(px, py, n, nx, ny, eps, qx, qy):
     """Clip polygon ``(px, py)[:n]`` to the half-plane ``nx*x + ny*y >= -eps``.
 
@@ -844,7 +846,7 @@ def _clip(px, py, n, nx, ny, eps, qx, qy):
     return m
 
 
-@njit(cache=True)
+@jit
 def _nearest_on_polygon(px, py, n):
     """Point of a convex polygon (origin outside or on it) nearest the origin."""
     bx = px[0]
@@ -874,7 +876,7 @@ def _nearest_on_polygon(px, py, n):
     return bx, by, math.sqrt(bd2)
 
 
-@njit(cache=True)
+@jit
 def _sector_span(x_lo, x_hi, y_lo, y_hi, az0, step, margin):
     """Sectors ``kmin..kmax`` (unwrapped) that a box not containing the origin overlaps."""
     xc = 0.5 * (x_lo + x_hi)
@@ -901,7 +903,7 @@ def _sector_span(x_lo, x_hi, y_lo, y_hi, az0, step, margin):
     return kmin, kmax
 
 
-@njit(cache=True)
+@jit
 def _sector_eval(h, x_lo, x_hi, y_lo, y_hi, z0, res, az0, step, k, kk, rad, a, best, bd,
                  be, bn, bh, edge, px, py, qx, qy, key, bkey):
     """Clip one cell square by sector ``k``'s wedge and update sector ``kk = k % n_az``.
@@ -968,7 +970,7 @@ def _sector_eval(h, x_lo, x_hi, y_lo, y_hi, z0, res, az0, step, k, kk, rad, a, b
             bn[kk] = fy
 
 
-@njit(cache=True)
+@jit
 def _sector_cell(dsm, r, c, u0, v0, z0, res, az0, step, n_az, rad, a, best, bd, be, bn, bh,
                  edge, px, py, qx, qy, bkey):
     h = dsm[r, c]
@@ -988,12 +990,12 @@ def _sector_cell(dsm, r, c, u0, v0, z0, res, az0, step, n_az, rad, a, best, bd, 
                      best, bd, be, bn, bh, edge, px, py, qx, qy, -1, bkey)
 
 
-@njit(cache=True)
+@jit
 def _outside(x, y, xmin, xmax, ymin, ymax):
     return x < xmin or x > xmax or y < ymin or y > ymax
 
 
-@njit(cache=True)
+@jit
 def _sector_init(nrow, ncol, u0, v0, res, az0, step, n_az, rad, best, bd, be, bn, bh, edge):
     """Reset the outputs; set ``edge`` where the wedge-disk reaches outside the DSM."""
     for k in range(n_az):
@@ -1022,7 +1024,7 @@ def _sector_init(nrow, ncol, u0, v0, res, az0, step, n_az, rad, best, bd, be, bn
                     edge[k] = True
 
 
-@njit(cache=True)
+@jit
 def sector_station(dsm, u0, v0, z0, res, az0, step, n_az, rad, hmax, a, has_nan,
                    best, bd, be, bn, bh, edge):
     """Sector-mode horizon of one station (all angles in radians).
@@ -1069,7 +1071,7 @@ def sector_station(dsm, u0, v0, z0, res, az0, step, n_az, rad, hmax, a, has_nan,
                                      best, bd, be, bn, bh, edge, px, py, qx, qy, bkey)
 
 
-@njit(cache=True, parallel=True)
+@jit(parallel=True)
 def batch_sectors(dsm, us, vs, zs, res, az0s, step, n_az, rad, hmax, a, has_nan,
                   o_tan, o_d, o_e, o_n, o_h, o_edge):
     """Sector-mode horizons of many stations, in parallel."""
@@ -1100,7 +1102,7 @@ GRID_GROUP = 8  # chunks per group: one tile bound skips a whole group
 GRID_SHAPES = np.array([(3, 12), (5, 10), (7, 7), (10, 5), (12, 3), (12, 12)], np.int64)
 
 
-@njit(cache=True)
+@jit
 def chunk_boxes(start, drow, dcol):
     """Top-left offsets of the cell box of each ``GRID_CHUNK``-entry chunk.
 
@@ -1147,7 +1149,7 @@ def chunk_boxes(start, drow, dcol):
     return cstart, cbr, cbc, csh
 
 
-@njit(cache=True, inline="always")
+@jit(inline="always")
 def _vmax(dst, a, b, n):
     """``dst[:n] = max(a[:n], b[:n])`` (a select LLVM turns into SIMD maxima)."""
     for c in range(n):
@@ -1156,7 +1158,7 @@ def _vmax(dst, a, b, n):
         dst[c] = x if x > y else y
 
 
-@njit(cache=True)
+@jit
 def _up32(x):
     """Smallest float32 >= ``x`` (a bound stays a bound)."""
     f = np.float32(x)
@@ -1165,7 +1167,7 @@ def _up32(x):
     return f
 
 
-@njit(cache=True, parallel=True)
+@jit(parallel=True)
 def window_max_shapes(a, pad, shapes):
     """Rectangular-window maxima of ``a`` padded with ``pad`` NaN cells per side.
 
@@ -1242,7 +1244,7 @@ def window_max_shapes(a, pad, shapes):
     return out
 
 
-@njit(cache=True)
+@jit
 def _ubound(hm, z0, d_near, d_far):
     """Upper bound of tan(el) of cell tops <= ``hm`` at distances [d_near, d_far].
 
@@ -1260,7 +1262,7 @@ def _ubound(hm, z0, d_near, d_far):
     return v + 1e-12 * abs(v)  # head-room for rounding: never prune a tie
 
 
-@njit(cache=True, inline="always")  # a call per ray costs ~10 %
+@jit(inline="always")  # a call per ray costs ~10 %
 def _node_seed(dsm, dsf, base, seed_m, iy, ix, r0, c0, z0, res, s0, tin, tout, din, dout, drow,
                dcol, doff, t_end, a):
     """Seed tangent of node ``(iy, ix)`` (``-inf``: none).
@@ -1294,7 +1296,7 @@ def _node_seed(dsm, dsf, base, seed_m, iy, ix, r0, c0, z0, res, s0, tin, tout, d
     return best - (mg if mg > 1e-200 else 1e-200)
 
 
-@njit(cache=True, parallel=True)
+@jit(parallel=True)
 def grid_rays_seeded(dsm, wt, wn, wsh, pad, tile, tile_cells, rows, cols, zs, res, dir_e, dir_n,
                      start, dcol, drow, tin, tout, cstart, cbr, cbc, csh, t_max, a, has_nan,
                      az_order, o_tan, o_d, o_edge):
@@ -1567,7 +1569,7 @@ def grid_rays_seeded(dsm, wt, wn, wsh, pad, tile, tile_cells, rows, cols, zs, re
 # reach with the maximum found so far, so results equal the plain kernels.
 # --------------------------------------------------------------------------
 
-@njit(cache=True)
+@jit
 def build_pyramid(dsm, n_lev):
     """Maxima and nodata flags of ``2**l`` square blocks, ``l = 1 .. n_lev``.
 
@@ -1632,7 +1634,7 @@ def build_pyramid(dsm, n_lev):
     return hmx, nanf, off, nr, nc, n_nan
 
 
-@njit(cache=True)
+@jit
 def _box_dist(x_lo, x_hi, y_lo, y_hi):
     """Nearest and farthest distance of a box from the origin."""
     ddx = x_lo if x_lo > 0.0 else (-x_hi if x_hi < 0.0 else 0.0)
@@ -1642,7 +1644,7 @@ def _box_dist(x_lo, x_hi, y_lo, y_hi):
     return math.sqrt(ddx * ddx + ddy * ddy), math.sqrt(fx * fx + fy * fy)
 
 
-@njit(cache=True)
+@jit
 def _bound(hm, z0, d_in, d_out, a):
     """Upper bound of tan(el) of any cell top <= ``hm`` at distances [d_in, d_out]."""
     num, d = _target(hm, z0, d_in, d_out, a)
@@ -1650,7 +1652,7 @@ def _bound(hm, z0, d_in, d_out, a):
     return v + 1e-12 * abs(v)  # head-room for rounding: never prune a tie
 
 
-@njit(cache=True)
+@jit
 def _seed_ray(dsm, u0, v0, z0, res, de, dn, t_max, dh_max, a):
     """Cell of the highest elevation on one ray (simplified traversal), or (-1, -1).
 
@@ -1691,7 +1693,7 @@ def _seed_ray(dsm, u0, v0, z0, res, de, dn, t_max, dh_max, a):
     return br, bc
 
 
-@njit(cache=True)
+@jit
 def _fast_cell(dsm, r, c, r0, c0, u0, v0, z0, res, az0, step, n_az, rad, a, only_k, best, bd,
                be, bn, bh, edge, px, py, qx, qy, bkey):
     """:func:`_sector_cell` that skips sectors the cell cannot raise (exact).
@@ -1734,7 +1736,7 @@ def _fast_cell(dsm, r, c, r0, c0, u0, v0, z0, res, az0, step, n_az, rad, a, only
 LEAF_LEVEL = 2  # pyramid level whose blocks are scanned cell by cell
 
 
-@njit(cache=True)
+@jit
 def sector_station_fast(dsm, hmx, nanf, off, pnr, pnc, u0, v0, z0, res, az0, step, n_az,
                         rad, hmax, a, best, bd, be, bn, bh, edge):
     """:func:`sector_station` pruned with the max-height pyramid (same result).
@@ -1860,7 +1862,7 @@ def sector_station_fast(dsm, hmx, nanf, off, pnr, pnc, u0, v0, z0, res, az0, ste
             sp += 1
 
 
-@njit(cache=True, parallel=True)
+@jit(parallel=True)
 def batch_sectors_fast(dsm, hmx, nanf, off, pnr, pnc, us, vs, zs, res, az0s, step, n_az,
                        rad, hmax, a, o_tan, o_d, o_e, o_n, o_h, o_edge):
     """:func:`batch_sectors` through :func:`sector_station_fast`."""
@@ -1872,7 +1874,7 @@ def batch_sectors_fast(dsm, hmx, nanf, off, pnr, pnc, us, vs, zs, res, az0s, ste
                             o_h[i], o_edge[i])
 
 
-@njit(cache=True, parallel=True)
+@jit(parallel=True)
 def tan_to_deg(t):
     """``t[i] = degrees(atan(t[i]))`` in place (1-D); threads only for large arrays.
 
@@ -1887,13 +1889,13 @@ def tan_to_deg(t):
             t[i] = _deg(t[i])
 
 
-@njit(cache=True, inline="always")
+@jit(inline="always")
 def _deg(t):
     """The one tangent -> degrees conversion (every path agrees bit for bit)."""
     return math.degrees(math.atan(t))
 
 
-@njit(cache=True, parallel=True)
+@jit(parallel=True)
 def az_to_node_major(tan, dist, edge, el_out, d_out, e_out):
     """Azimuth-major ``(n_az, n)`` grid outputs to node-major ``(n, n_az)``:
     ``el_out[i, k] = degrees(atan(tan[k, i]))`` (as :func:`tan_to_deg`),
@@ -1907,7 +1909,7 @@ def az_to_node_major(tan, dist, edge, el_out, d_out, e_out):
                 e_out[i, k] = edge[k, i]
 
 
-@njit(cache=True)
+@jit
 def any_inf(arr):
     """Does the array hold +-inf?"""
     n = 0
@@ -1916,7 +1918,7 @@ def any_inf(arr):
     return n > 0
 
 
-@njit(cache=True)
+@jit
 def nan_cells(dsm, n):
     """Rows and columns of the ``n`` nodata cells, row by row."""
     rr = np.empty(n, np.int64)
@@ -1931,7 +1933,7 @@ def nan_cells(dsm, n):
     return rr, cc
 
 
-@njit(cache=True)
+@jit
 def batch_sectors_fast_serial(dsm, hmx, nanf, off, pnr, pnc, us, vs, zs, res, az0s, step,
                               n_az, rad, hmax, a, o_tan, o_d, o_e, o_n, o_h, o_edge):
     """Serial :func:`batch_sectors_fast`, for a handful of stations."""

@@ -10,10 +10,12 @@ probability and its epoch.
 from __future__ import annotations
 
 import numpy as np
-from numba import njit, prange
+from numba import prange
+
+from gisvis._jit import jit
 
 
-@njit(cache=True)
+@jit
 def azimuth_weights(az_deg, step_deg, n_az):
     """Index of the lower azimuth sample and the linear weight of the upper one."""
     m = az_deg.shape[0]
@@ -33,7 +35,7 @@ def azimuth_weights(az_deg, step_deg, n_az):
     return i0, t
 
 
-@njit(cache=True, parallel=True)
+@jit(parallel=True)
 def score_nodes(horizon_el, i0, t, el_deg, p_los, epoch, n_epochs, soft_deg, out):
     """Per-node, per-epoch shadow-matching score.
 

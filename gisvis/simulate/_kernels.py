@@ -15,7 +15,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit, prange
+from numba import prange
+
+from gisvis._jit import jit
 
 # Facet table columns: axis (0: wall on a vertical grid line x = c, 1: on a
 # horizontal grid line y = c), c, along-wall extent a0 < a1 (y for axis 0,
@@ -26,7 +28,7 @@ N_FACET = 7
 _BIG = 1e300
 
 
-@njit(cache=True, inline="always")
+@jit(inline="always")
 def _dda_axis(pos, cell, d, res):
     """Grid-walk setup along one axis: (cell step, distance to the first cell edge,
     distance between edges); ``d`` is the ray direction along that axis."""
@@ -37,7 +39,7 @@ def _dda_axis(pos, cell, d, res):
     return 0, _BIG, _BIG
 
 
-@njit(cache=True)
+@jit
 def ray_blocked(dsm, x0, y_top, res, ox, oy, oz, dx, dy, slope, max_s, zmax, skip_first):
     """True if the ray from ``(ox, oy, oz)`` is blocked within horizontal range ``max_s``.
 
@@ -83,7 +85,7 @@ def ray_blocked(dsm, x0, y_top, res, ox, oy, oz, dx, dy, slope, max_s, zmax, ski
     return False
 
 
-@njit(cache=True, parallel=True)
+@jit(parallel=True)
 def los_batch(dsm, x0, y_top, res, ox, oy, oz, ux, uy, uz, zmax):
     """Direct line-of-sight test per row: ``True`` = visible (not blocked).
 
@@ -104,7 +106,7 @@ def los_batch(dsm, x0, y_top, res, ox, oy, oz, ux, uy, uz, zmax):
     return out
 
 
-@njit(cache=True)
+@jit
 def _leg_clear(dsm, x0, y_top, res, px, py, pz, rx, ry, rz, zmax):
     """Receiver -> reflection point: no cell between them rises above the segment."""
     ddx = rx - px
@@ -116,7 +118,7 @@ def _leg_clear(dsm, x0, y_top, res, px, py, pz, rx, ry, rz, zmax):
                            L - 1e-7, zmax, True)
 
 
-@njit(cache=True, parallel=True)
+@jit(parallel=True)
 def reflect_batch(dsm, x0, y_top, res, facets, ox, oy, oz, ux, uy, uz, max_dist, zmax):
     """Image-method search of single specular wall reflections, per row.
 

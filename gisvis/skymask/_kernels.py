@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import numpy as np
-from numba import njit, prange
+from numba import prange
+
+from gisvis._jit import jit
 
 
-@njit(cache=True, inline="always")
+@jit(inline="always")
 def _seg_dist2(px, py, ax, ay, bx, by):
     """Squared distance from (px, py) to the segment (a, b)."""
     dx = bx - ax
@@ -21,7 +23,7 @@ def _seg_dist2(px, py, ax, ay, bx, by):
     return qx * qx + qy * qy
 
 
-@njit(cache=True)
+@jit
 def _dp_ring(x, y, tol2, n_anchor, keep, stack):
     """Mark in ``keep`` the vertices of one closed ring that Douglas-Peucker keeps.
 
@@ -63,7 +65,7 @@ def _dp_ring(x, y, tol2, n_anchor, keep, stack):
                 top += 2
 
 
-@njit(cache=True, parallel=True)
+@jit(parallel=True)
 def simplify_rings(x, y, rows, tol, n_anchor):
     """Vertices kept of the rings ``x[i], y[i]`` for ``i`` in ``rows``: (n, m) bool."""
     n, m = x.shape
