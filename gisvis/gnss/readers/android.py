@@ -568,19 +568,32 @@ def _read_records(path, lines, idx, names, big_int=(), on_bad_lines="error", bad
 
 
 def _undecodable(path, lines, idx, data):
-    """(line index, message) for every line of ``lines[idx]`` that is not UTF-8 text."""
+    """(line index, message) for every line of ``lines[idx]`` that the CSV parser would not
+    see as one line of UTF-8 text: invalid UTF-8, or a quote, NUL or lone carriage return
+    (which would merge or split rows and misalign every later line number)."""
     try:
         data.decode("utf-8")
-        return []
+        text = True
     except UnicodeDecodeError:
-        pass
+        text = False
+    if text and b'"' not in data and b"\x00" not in data and \
+            b"\r" not in data.replace(b"\r\n", b"\n").rstrip(b"\r"):
+        return []
     out = []
     for k in idx:
+        ln = lines.lines[k]
+        body = ln[:-1] if ln.endswith(b"\r") else ln
         try:
-            lines.lines[k].decode("utf-8")
+            ln.decode("utf-8")
         except UnicodeDecodeError as e:
-            out.append((int(k), f"{path}:{k + 1}: byte {lines.lines[k][e.start:e.start + 1]!r} "
+            out.append((int(k), f"{path}:{k + 1}: byte {ln[e.start:e.start + 1]!r} "
                                 f"at column {e.start + 1} is not UTF-8 text (corrupt line)"))
+            continue
+        for ch, what in ((b'"', "a quote"), (b"\x00", "a NUL byte"), (b"\r", "a carriage return")):
+            if ch in body:
+                out.append((int(k), f"{path}:{k + 1}: {what} at column {body.index(ch) + 1} "
+                                    "(corrupt line)"))
+                break
     return out
 
 
