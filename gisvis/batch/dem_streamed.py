@@ -87,7 +87,7 @@ def _core_tiles(x, y, grid, tile_m, nty, ntx):
 
 
 def _spill(input, spill, grid, n, nty, ntx, buf, crs, classes, chunk_size, progress,
-           extent=None, need_hull=False):
+           extent=None, need_hull=False, filters=None, window=None):
     """Append every point to the file of each tile whose buffered bounds hold it.
 
     ``extent`` (a :class:`gisvis.dem.build.CloudExtent`), when given, grows by every
@@ -104,7 +104,8 @@ def _spill(input, spill, grid, n, nty, ntx, buf, crs, classes, chunk_size, progr
     t0 = time.perf_counter()
     with tqdm(desc="spill points", unit="pt", unit_scale=True, disable=not progress) as bar:
         for part in pointcloud.iter_point_chunks(input, chunk_size=chunk_size, crs=crs,
-                                                 classes=classes):
+                                                 classes=classes, bounds=window,
+                                                 filters=filters):
             x, y, z = part.x, part.y, part.z
             n_read += x.size
             if extent is not None:
@@ -283,7 +284,8 @@ def build_dem_streamed(input, output, *, res_m: float = 0.5, crs=None, method: s
                        classes=None, max_edge_m=None, tile_size_m: float = 250.0,
                        buffer_m=None, cog: bool = True, overwrite: bool = False,
                        resume: bool = True, executor=None, progress: bool = True,
-                       dedup: str = "max", chunk_size: int = 2_000_000):
+                       dedup: str = "max", chunk_size: int = 2_000_000,
+                       keep_noise: bool = False, z_min=None, z_max=None, bounds=None):
     """Build a DEM/DSM GeoTIFF from a point cloud too large for memory.
 
     Parameters
@@ -329,6 +331,11 @@ def build_dem_streamed(input, output, *, res_m: float = 0.5, crs=None, method: s
         Height kept where points share x, y.
     chunk_size : int
         Points read per chunk in the spill pass.
+    keep_noise, z_min, z_max, bounds
+        As in :func:`gisvis.dem.build_dem` (the point-local filters run on each chunk of
+        the spill pass; the statistical outlier filter needs the cloud in memory and is
+        not offered here).  What they removed goes to the provenance tag (not counted
+        again when the spill pass is resumed).
 
     Returns
     -------
@@ -357,6 +364,7 @@ def build_dem_streamed(input, output, *, res_m: float = 0.5, crs=None, method: s
     from gisvis.batch.partition import Partition
     from gisvis.dem.build import METHODS, CloudExtent
     from gisvis.io.raster import raster_window_writer
+    from gisvis.pointcloud.filters import PointFilters
     from gisvis.provenance import check_output, provenance
 
     t_start = time.perf_counter()
@@ -371,7 +379,11 @@ def build_dem_streamed(input, output, *, res_m: float = 0.5, crs=None, method: s
     check_output(output, overwrite)
     classes = None if classes is None else [int(c) for c in classes]
 
-    bounds, n_header, file_crs = pointcloud.read_header_bounds(input, crs=crs)
+    filters = PointFilters(keep_noise=keep_noise, z_min=z_min, z_max=z_max)
+    window = bounds
+    bounds, n_header, file_crs = pointcloud.read_header_bounds(input, crs=crs, bounds=window)
+    if window is not None:  # checked there, and clipped to the file's extent
+        window = bounds
     file_crs = to_crs(file_crs)
     grid = aligned_grid(*bounds, res_m, file_crs)
     area = max((bounds[2] - bounds[0]) * (bounds[3] - bounds[1]), res_m ** 2)
@@ -387,7 +399,8 @@ def build_dem_streamed(input, output, *, res_m: float = 0.5, crs=None, method: s
     params = {"step": "dem.build_streamed", "res_m": res_m, "crs": file_crs.to_string(),
               "method": method, "classes": classes, "max_edge_m": max_edge_m,
               "dedup": dedup, "tile_size_m": n * res_m, "buffer_m": buf,
-              "nodata": -9999.0}
+              "nodata": -9999.0, "bounds": None if window is None else list(window),
+              **{k: v for k, v in filters.settings().items() if not k.startswith("outlier")}}
     record = provenance(params, [input])  # hashes the input once, for the tag and the key
     tags = {"gisvis_provenance": json.dumps(record, sort_keys=True)}
     ident = {"name": Path(input).name, "sha256": record["inputs"][0]["sha256"]}
@@ -418,7 +431,9 @@ def build_dem_streamed(input, output, *, res_m: float = 0.5, crs=None, method: s
             extent = CloudExtent(None)
         counts, n_read = _spill(input, spill, grid, n, nty, ntx, spill_buf, crs, classes,
                                 int(chunk_size), progress, extent=extent,
-                                need_hull=max_edge_m is None)
+                                need_hull=max_edge_m is None, filters=filters, window=window)
+        record["params"]["filters"] = filters.report.as_dict()
+        tags = {"gisvis_provenance": json.dumps(record, sort_keys=True)}
         sha = write_part(ck.part_path(_SPILL), _spill_record(counts, n_read, extent))
         ck.record(_SPILL, [], sha)
     summary.n_items = int(n_read)

@@ -16,6 +16,18 @@ from gisvis.cli.options import (crs_opt, executor_options, old_workers_executor,
                                 quiet_opt, resume_opt, wraps_api)
 
 
+def _parse_bounds(ctx, param, value):
+    if value is None:
+        return None
+    try:
+        v = tuple(float(t) for t in value.split(","))
+    except ValueError:
+        v = ()
+    if len(v) != 4:
+        raise click.BadParameter(f"expected XMIN,YMIN,XMAX,YMAX (four numbers), got {value!r}")
+    return v
+
+
 def _parse_classes(ctx, param, value):
     if value is None:
         return None
@@ -58,6 +70,21 @@ def dem():
              "max(10 x spacing, 4 x res, 3 x max-edge)).")
 @executor_options(old_workers=False)
 @resume_opt
+@click.option("--bounds", callback=_parse_bounds, default=None, metavar="XMIN,YMIN,XMAX,YMAX",
+              help="Read and grid only the points in this window (CRS units; COPC reads only "
+                   "the octree nodes it meets).")
+@click.option("--keep-noise", "keep_noise", is_flag=True, default=False,
+              help="Keep ASPRS noise classes 7 and 18 (dropped by default).")
+@click.option("--z-min", "z_min", type=float, default=None,
+              help="Drop points below this height (the cloud's vertical units).")
+@click.option("--z-max", "z_max", type=float, default=None,
+              help="Drop points above this height (the cloud's vertical units).")
+@click.option("--outlier-k", "outlier_k", type=int, default=None,
+              help="Statistical outlier filter (as PDAL filters.outlier) with this many "
+                   "neighbours, e.g. 8; off by default.")
+@click.option("--outlier-std", "outlier_std", type=float, default=2.0, show_default=True,
+              help="Outlier threshold: mean neighbour distance above mean + this many "
+                   "standard deviations.")
 @click.option("--cog", is_flag=True, default=False, help="Write a Cloud Optimized GeoTIFF.")
 @click.option("--tin-output", "tin_output", type=click.Path(dir_okay=False), default=None,
               help="Also save the TIN mesh (.ply, .vtk or .vtp).")
@@ -65,15 +92,18 @@ def dem():
 @quiet_opt
 @click.pass_context
 def build(ctx, input, output, res_m, crs, method, classes, max_edge_m, dedup, tile_size_m,
-          workers, streamed, buffer_m, executor, resume, cog, tin_output, overwrite, quiet):
+          workers, streamed, buffer_m, executor, resume, bounds, keep_noise, z_min, z_max,
+          outlier_k, outlier_std, cog, tin_output, overwrite, quiet):
     """Build a DEM/DSM GeoTIFF from a LAS/LAZ/PLY/XYZ point cloud INPUT."""
     from gisvis.dem import build_dem
     from gisvis.errors import ParameterError
 
+    filters = dict(keep_noise=keep_noise, z_min=z_min, z_max=z_max, outlier_k=outlier_k,
+                   outlier_std=outlier_std)
     if streamed:
         return _build_streamed(ctx, input, output, res_m, crs, method, classes, max_edge_m, dedup,
                                tile_size_m, workers, buffer_m, executor, resume, cog, tin_output,
-                               overwrite, quiet)
+                               overwrite, quiet, bounds, filters)
     for flag, v in (("--buffer-m", buffer_m), ("--executor", executor),
                     ("--no-resume", None if resume else False)):
         if v is not None:  # only the streamed build has a checkpoint to resume
@@ -81,20 +111,23 @@ def build(ctx, input, output, res_m, crs, method, classes, max_edge_m, dedup, ti
     path = build_dem(input, output, res_m=res_m, crs=crs, method=method, classes=classes,
                      max_edge_m=max_edge_m, dedup=dedup, tile_size_m=tile_size_m, cog=cog,
                      overwrite=overwrite, quiet=not progress_enabled(ctx, quiet),
-                     tin_output=tin_output, workers=workers)
+                     tin_output=tin_output, workers=workers, bounds=bounds, **filters)
     if progress_enabled(ctx, quiet):
         click.echo(f"wrote {path}", err=True)
 
 
 def _build_streamed(ctx, input, output, res_m, crs, method, classes, max_edge_m, dedup,
                     tile_size_m, workers, buffer_m, executor, resume, cog, tin_output, overwrite,
-                    quiet):
+                    quiet, bounds, filters):
     """``--streamed``: :func:`gisvis.batch.dem_streamed.build_dem_streamed` (tiles in-process or on dask)."""
     from gisvis.batch.dem_streamed import build_dem_streamed
     from gisvis.errors import ParameterError
 
     if tin_output is not None:
         raise ParameterError("--tin-output is not available with --streamed (no whole TIN)")
+    if filters["outlier_k"] is not None:
+        raise ParameterError("--outlier-k needs the whole cloud in memory; it is not available "
+                             "with --streamed")
     if workers is not None:  # with --streamed, --workers used to mean a local dask cluster
         executor = old_workers_executor(ctx, workers)
     show = progress_enabled(ctx, quiet)
@@ -103,6 +136,8 @@ def _build_streamed(ctx, input, output, res_m, crs, method, classes, max_edge_m,
                                      classes=classes, max_edge_m=max_edge_m, dedup=dedup,
                                      tile_size_m=250.0 if tile_size_m is None else tile_size_m,
                                      buffer_m=buffer_m, cog=cog, overwrite=overwrite,
-                                     resume=resume, executor=ex, progress=show)
+                                     resume=resume, executor=ex, progress=show, bounds=bounds,
+                                     keep_noise=filters["keep_noise"], z_min=filters["z_min"],
+                                     z_max=filters["z_max"])
     if show:
         click.echo(f"wrote {summary.output}; {summary.line('points')}", err=True)

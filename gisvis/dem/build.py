@@ -657,7 +657,8 @@ def _tiles(grid: Grid, tile_size_m):
 def build_dem(input, output, *, res_m: float = 0.5, crs=None, method: str = "tin", classes=None,
               max_edge_m=None, dedup: str = "max", tile_size_m=None, cog: bool = False,
               overwrite: bool = False, quiet: bool = False, tin_output=None,
-              workers=None) -> Path:
+              workers=None, keep_noise: bool = False, z_min=None, z_max=None,
+              outlier_k=None, outlier_std: float = 2.0, bounds=None) -> Path:
     """Build a DEM/DSM GeoTIFF from a point cloud file.
 
     Parameters
@@ -695,6 +696,21 @@ def build_dem(input, output, *, res_m: float = 0.5, crs=None, method: str = "tin
     workers : int, optional
         Processes for triangulation (see :func:`points_to_dem`); tiles are
         spread over them.
+    keep_noise : bool
+        Keep ASPRS noise classes 7 and 18 (default: dropped).
+    z_min, z_max : float, optional
+        Height window: keep ``z_min <= z <= z_max`` (the cloud's vertical units).
+    outlier_k : int, optional
+        Statistical outlier filter with this many neighbours (PDAL
+        ``filters.outlier``; off when None).  Needs the cloud in memory, so not
+        with ``tile_size_m``.
+    outlier_std : float
+        Outlier threshold in standard deviations above the mean neighbour distance.
+    bounds : (xmin, ymin, xmax, ymax), optional
+        Read and grid only this window (COPC: only the octree nodes it meets).
+        The filters (:mod:`gisvis.pointcloud.filters`) run after ``classes`` and
+        ``bounds``; what each removed goes to the provenance tag and, unless
+        ``quiet``, one line on stderr.
 
     Returns
     -------
@@ -709,11 +725,19 @@ def build_dem(input, output, *, res_m: float = 0.5, crs=None, method: str = "tin
     DegenerateGeometryError, OutputExistsError, OutputWriteError
         No partial output is left behind on any error.
     """
+    import sys
+
     from gisvis import pointcloud
+    from gisvis.pointcloud.filters import PointFilters
     from gisvis.provenance import check_output, provenance_json
     from gisvis.io.raster import write_raster
 
     _check_params(res_m, method, dedup, max_edge_m, tile_size_m)
+    filters = PointFilters(keep_noise=keep_noise, z_min=z_min, z_max=z_max,
+                           outlier_k=outlier_k, outlier_std=outlier_std)
+    if filters.needs_whole_cloud and tile_size_m is not None:
+        raise ParameterError("outlier_k (--outlier-k) needs the whole cloud in memory; "
+                             "it cannot be combined with tile_size_m (--tile-size-m)")
     output = Path(output)
     check_output(output, overwrite)
     if tin_output is not None:
@@ -726,26 +750,43 @@ def build_dem(input, output, *, res_m: float = 0.5, crs=None, method: str = "tin
             raise ParameterError(f"tin_output must end in .ply, .vtk or .vtp, got {tin_output}")
         check_output(tin_output, overwrite)
     classes = None if classes is None else [int(c) for c in classes]
-    bounds, n_points, file_crs = pointcloud.read_header_bounds(input, crs=crs)
+    window = bounds
+    bounds, n_points, file_crs = pointcloud.read_header_bounds(input, crs=crs, bounds=window)
+    if window is not None:  # checked there, and clipped to the file's extent
+        window = bounds
     file_crs = to_crs(file_crs)
     grid = aligned_grid(*bounds, float(res_m), file_crs)
     if tile_size_m is None and n_points > AUTO_TILE_POINTS and method == "tin" \
-            and tin_output is None:
+            and tin_output is None and not filters.needs_whole_cloud:
         area = max((bounds[2] - bounds[0]) * (bounds[3] - bounds[1]), 1.0)
         tile_size_m = math.sqrt(area * _AUTO_TILE_TARGET / n_points)
     params = {"step": "dem.build", "res_m": float(res_m), "crs": file_crs.to_string(),
               "method": method, "classes": classes, "max_edge_m": max_edge_m, "dedup": dedup,
-              "tile_size_m": tile_size_m, "nodata": -9999.0}
-    tags = {"gisvis_provenance": provenance_json(params, [input])}
+              "tile_size_m": tile_size_m, "nodata": -9999.0,
+              "bounds": None if window is None else [float(v) for v in window]}
+
+    def tags():  # after the read: the filters' counts are part of the record
+        return {"gisvis_provenance": provenance_json(
+            {**params, "filters": filters.report.as_dict()}, [input])}
+
+    def done(path):
+        if not quiet:
+            print(filters.report.line(), file=sys.stderr)
+        return Path(path)
 
     if method == "max":  # one streaming pass; only the raster is held in memory
         dem = np.full(grid.shape, np.nan)
         (ox, oy), (col0, row_top) = _lower_left(grid), _window_frame(grid, _lower_left(grid))
-        for part in pointcloud.iter_point_chunks(input, crs=crs, classes=classes):
+        parts = ([pointcloud.read_points(input, crs=crs, classes=classes, bounds=window,
+                                         filters=filters)] if filters.needs_whole_cloud else
+                 pointcloud.iter_point_chunks(input, crs=crs, classes=classes, bounds=window,
+                                              filters=filters))
+        for part in parts:
             K._max_into(dem, part.x - ox, part.y - oy, part.z, col0, row_top, float(grid.res))
-        return write_raster(output, dem, grid, tags=tags, cog=cog, overwrite=overwrite)
+        return done(write_raster(output, dem, grid, tags=tags(), cog=cog, overwrite=overwrite))
     if tile_size_m is None:
-        cloud = pointcloud.read_points(input, crs=crs, classes=classes)
+        cloud = pointcloud.read_points(input, crs=crs, classes=classes, bounds=window,
+                                       filters=filters)
         if tin_output is not None:
             from gisvis.dem.tin import build_tin
             tin = build_tin(cloud, crs=file_crs, dedup=dedup, max_edge_m=max_edge_m,
@@ -762,32 +803,41 @@ def build_dem(input, output, *, res_m: float = 0.5, crs=None, method: str = "tin
             # The mesh is written first and removed again if the DEM fails.
             tin.save(tin_output, overwrite=overwrite)
             try:
-                write_raster(output, dem, grid, tags=tags, cog=cog, overwrite=overwrite)
+                write_raster(output, dem, grid, tags=tags(), cog=cog, overwrite=overwrite)
             except BaseException:
                 Path(tin_output).unlink(missing_ok=True)
                 raise
-            return output
-        return write_raster(output, dem, grid, tags=tags, cog=cog, overwrite=overwrite)
-    return _build_tiled(input, output, grid, crs, classes, max_edge_m, dedup, tile_size_m,
-                        cog, overwrite, quiet, tags, workers)
+            return done(output)
+        return done(write_raster(output, dem, grid, tags=tags(), cog=cog, overwrite=overwrite))
+    return done(_build_tiled(input, output, grid, crs, classes, max_edge_m, dedup, tile_size_m,
+                             cog, overwrite, quiet, tags, workers, filters, window))
 
 
 class _FilePoints:
     """Callable streaming the (deduplicated) points of a file inside some bounds.
 
     A class rather than a closure so that spawned worker processes can receive it.
+    ``filters`` (point-local :class:`gisvis.pointcloud.filters.PointFilters`) and
+    ``window`` (the ``bounds=`` of the build) apply as in the untiled read.
     """
 
-    def __init__(self, path, crs, classes, dedup):
+    def __init__(self, path, crs, classes, dedup, filters=None, window=None):
         self.path, self.crs, self.classes, self.dedup = path, crs, classes, dedup
+        self.filters, self.window = filters, window
 
     def __call__(self, b):
         from gisvis import pointcloud
 
+        if self.window is not None:
+            w = self.window
+            b = (max(b[0], w[0]), max(b[1], w[1]), min(b[2], w[2]), min(b[3], w[3]))
+            if b[0] > b[2] or b[1] > b[3]:
+                return np.empty(0), np.empty(0), np.empty(0)
         xs, ys, zs = [], [], []
         try:
-            for part in pointcloud.iter_point_chunks(self.path, crs=self.crs,
-                                                     classes=self.classes, bounds=b):
+            for part in pointcloud.iter_point_chunks(
+                    self.path, crs=self.crs, classes=self.classes, bounds=b,
+                    filters=None if self.filters is None else self.filters.copy()):
                 xs.append(part.x)
                 ys.append(part.y)
                 zs.append(part.z)
@@ -800,7 +850,7 @@ class _FilePoints:
 
 
 def _build_tiled(input, output, grid, crs, classes, max_edge_m, dedup, tile_size_m, cog,
-                 overwrite, quiet, tags, workers):
+                 overwrite, quiet, tags, workers, filters=None, window=None):
     from tqdm.auto import tqdm
 
     from gisvis import pointcloud
@@ -808,16 +858,19 @@ def _build_tiled(input, output, grid, crs, classes, max_edge_m, dedup, tile_size
 
     need_hull = max_edge_m is None
     extent = CloudExtent(None)
-    for part in pointcloud.iter_point_chunks(input, crs=crs, classes=classes):
+    # this pass also counts what the filters remove (the tiles' reads count nothing)
+    for part in pointcloud.iter_point_chunks(input, crs=crs, classes=classes, bounds=window,
+                                             filters=filters):
         extent.merge(part.x, part.y, need_hull)
     windows = list(_tiles(grid, tile_size_m))
     nw = _resolve_workers(workers, extent.n) if len(windows) > 1 else 1
     engine = TileEngine(grid, max_edge_m, extent, serial=nw > 1)
 
-    points_in = _FilePoints(input, crs, classes, dedup)
+    points_in = _FilePoints(input, crs, classes, dedup, filters, window)
 
     any_value = False
-    with raster_window_writer(output, grid, tags=tags, cog=cog, overwrite=overwrite) as dst:
+    with raster_window_writer(output, grid, tags=tags() if callable(tags) else tags, cog=cog,
+                              overwrite=overwrite) as dst:
         with tqdm(total=len(windows), desc="DEM tiles", unit="tile", disable=quiet) as bar:
             for window, tile in _run_windows(engine, windows, points_in, nw, "spawn"):
                 any_value = any_value or bool(np.isfinite(tile).any())

@@ -15,8 +15,9 @@ Three filters, applied in this order by :func:`filter_points` (and by
    (``workers=-1``), so memory stays ``O(block * k)`` besides the tree.
 
 The first two look at one point at a time, so a streamed read applies them chunk by chunk
-(:meth:`PointFilters.apply_local`); the outlier filter needs every neighbour, so it runs
-on the whole cloud in memory.
+(:meth:`PointFilters.apply_local`, as ``read_points(..., filters=)`` and
+``iter_point_chunks(..., filters=)`` do); the outlier filter needs every neighbour, so it
+runs on the whole cloud in memory.
 """
 
 from __future__ import annotations
@@ -147,6 +148,9 @@ class FilterReport:
 class PointFilters:
     """The filters' settings, checked once; apply them to clouds or chunks.
 
+    :attr:`report` keeps the running totals, so one instance passed through a chunked
+    read (``read_points(..., filters=)``) counts the whole file.
+
     Parameters
     ----------
     keep_noise : bool
@@ -177,6 +181,13 @@ class PointFilters:
         self.z_max = None if z_max is None else float(z_max)
         self.outlier_k = None if outlier_k is None else int(outlier_k)
         self.outlier_std = float(outlier_std)
+        #: running totals of every cloud or chunk filtered so far
+        self.report = FilterReport(0, {}, self.settings())
+
+    def copy(self) -> "PointFilters":
+        """The same settings with a fresh (zero) :attr:`report`."""
+        return PointFilters(keep_noise=self.keep_noise, z_min=self.z_min, z_max=self.z_max,
+                            outlier_k=self.outlier_k, outlier_std=self.outlier_std)
 
     @property
     def needs_whole_cloud(self) -> bool:
@@ -192,16 +203,14 @@ class PointFilters:
     def apply_local(self, cloud):
         """Noise classes and the height window (point by point: fine on a chunk).
 
-        Returns
-        -------
-        (PointCloud, FilterReport)
+        Adds the chunk's points and removals to :attr:`report`; returns the points kept.
         """
-        report = FilterReport(len(cloud), {}, self.settings())
         keep = np.ones(len(cloud), bool)
+        removed = {}
         if not self.keep_noise:
             noise = (np.isin(cloud.classification, NOISE_CLASSES)
                      if cloud.classification is not None else np.zeros(len(cloud), bool))
-            report.removed["noise"] = int(noise.sum())
+            removed["noise"] = int(noise.sum())
             keep &= ~noise
         if self.z_min is not None or self.z_max is not None:
             inside = np.ones(len(cloud), bool)
@@ -209,27 +218,29 @@ class PointFilters:
                 inside &= cloud.z >= self.z_min
             if self.z_max is not None:
                 inside &= cloud.z <= self.z_max
-            report.removed["z_window"] = int((keep & ~inside).sum())
+            removed["z_window"] = int((keep & ~inside).sum())
             keep &= inside
-        return (cloud if keep.all() else cloud.filter(keep)), report
+        self.report = self.report.add(FilterReport(len(cloud), removed, self.settings()))
+        return cloud if keep.all() else cloud.filter(keep)
+
+    def apply_outliers(self, cloud):
+        """The statistical outlier filter on a whole cloud (no-op when ``outlier_k`` is None).
+
+        Adds its removals to :attr:`report`; returns the points kept.
+        """
+        if self.outlier_k is None:
+            return cloud
+        out = outlier_mask(cloud.x, cloud.y, cloud.z, self.outlier_k, self.outlier_std)
+        self.report = self.report.add(FilterReport(0, {"outliers": int(out.sum())}))
+        return cloud.filter(~out) if out.any() else cloud
 
     def apply(self, cloud):
-        """All three filters on a whole cloud.
+        """All three filters on a whole cloud (:meth:`apply_local`, then outliers)."""
+        return self.apply_outliers(self.apply_local(cloud))
 
-        Returns
-        -------
-        (PointCloud, FilterReport)
-        """
-        cloud, report = self.apply_local(cloud)
-        if self.outlier_k is not None:
-            out = outlier_mask(cloud.x, cloud.y, cloud.z, self.outlier_k, self.outlier_std)
-            report.removed["outliers"] = int(out.sum())
-            if out.any():
-                cloud = cloud.filter(~out)
-        return cloud, report
-
-    def check_not_empty(self, report: FilterReport, source) -> None:
-        """EmptyInputError naming the filters when they removed every point."""
+    def check_not_empty(self, source) -> None:
+        """EmptyInputError naming the options when the filters removed every point."""
+        report = self.report
         if report.n_in > 0 and report.n_out == 0:
             flags = {"noise": "keep_noise=True (--keep-noise)",
                      "z_window": "a wider z_min/z_max (--z-min/--z-max)",
@@ -274,6 +285,6 @@ def filter_points(cloud, *, keep_noise: bool = False, z_min=None, z_max=None, ou
     """
     flt = PointFilters(keep_noise=keep_noise, z_min=z_min, z_max=z_max, outlier_k=outlier_k,
                        outlier_std=outlier_std)
-    out, report = flt.apply(cloud)
-    flt.check_not_empty(report, cloud.source or "point cloud")
-    return out, report
+    out = flt.apply(cloud)
+    flt.check_not_empty(cloud.source or "point cloud")
+    return out, flt.report

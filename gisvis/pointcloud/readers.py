@@ -301,8 +301,12 @@ def _las_points_to_cloud(pts, crs, source) -> PointCloud:
                       np.asarray(pts.z, dtype=np.float64), crs, cls, rn, source)
 
 
-def _iter_las(path, chunk_size, crs, classes, bounds, whole_read=False):
-    """Yield filtered chunks (possibly empty) of a LAS/LAZ file, checking the count."""
+def _iter_las(path, chunk_size, crs, classes, bounds, whole_read=False, filters=None):
+    """Yield filtered chunks (possibly empty) of a LAS/LAZ file, checking the count.
+
+    ``filters`` (a :class:`~gisvis.pointcloud.filters.PointFilters`) applies its
+    point-local filters to each chunk after ``classes`` and ``bounds``.
+    """
     reader = _open_las(path, whole_read)
     with reader, _laz.quiet_laspy():
         header = reader.header
@@ -325,7 +329,8 @@ def _iter_las(path, chunk_size, crs, classes, bounds, whole_read=False):
                 _check_finite(path, cloud.x, cloud.y, cloud.z, n_read)
                 _check_in_header_box(path, header, cloud, n_read)
                 n_read += len(pts)
-                yield _select(cloud, classes, bounds, path)
+                cloud = _select(cloud, classes, bounds, path)
+                yield cloud if filters is None else filters.apply_local(cloud)
         except GisvisError:
             raise
         except Exception as exc:  # laspy/lazrs raise ValueError, LazrsError, EOFError...
@@ -747,7 +752,7 @@ def _read_other(path, crs, columns, delimiter, skip_header) -> PointCloud:
 
 
 def read_points(path, *, crs=None, classes=None, columns=None, delimiter=None,
-                skip_header=None, bounds=None) -> PointCloud:
+                skip_header=None, bounds=None, filters=None) -> PointCloud:
     """Read a point cloud file.
 
     Parameters
@@ -775,7 +780,13 @@ def read_points(path, *, crs=None, classes=None, columns=None, delimiter=None,
         True/False forces it; an int skips that many lines (the last skipped
         line must be the header if columns are given by name).
     bounds : (xmin, ymin, xmax, ymax), optional
-        Keep only points with ``xmin <= x <= xmax`` and ``ymin <= y <= ymax``.
+        Keep only points with ``xmin <= x <= xmax`` and ``ymin <= y <= ymax``.  A COPC
+        file decompresses only the octree nodes that meet the window.
+    filters : gisvis.pointcloud.filters.PointFilters, optional
+        Noise classes, height window and statistical outliers
+        (:mod:`gisvis.pointcloud.filters`), applied after ``classes`` and ``bounds``; the
+        point-local ones chunk by chunk while reading.  Its ``report`` counts what each
+        removed.
 
     Returns
     -------
@@ -789,30 +800,48 @@ def read_points(path, *, crs=None, classes=None, columns=None, delimiter=None,
         Unknown extension, corrupt/truncated file, non-numeric values, NaN or
         infinite coordinates.
     EmptyInputError
-        No points, or none left after filtering by ``classes``/``bounds``.
+        No points, or none left after filtering by ``classes``/``bounds``/``filters``.
     CRSError
         Neither the file nor ``crs`` gives a CRS.
     ParameterError
-        Bad ``classes``, ``bounds`` or ``columns``; ``classes`` on a file
+        Bad ``classes``, ``bounds``, ``columns`` or ``filters``; ``classes`` on a file
         without classification.
     """
     path = _check_path(path)
     classes = _check_classes(classes)
     bounds = _check_bounds(bounds)
+    _check_filters(filters)
     if path.suffix.lower() in _LAS_EXT:
         parts = [c for c in _iter_las(path, _LAS_READ_CHUNK, crs, classes, bounds,
-                                      whole_read=bounds is None) if len(c)]
+                                      whole_read=bounds is None, filters=filters) if len(c)]
         if not parts:
+            if filters is not None:
+                filters.check_not_empty(path)
             with _open_las(path) as r:
                 n_total = int(r.header.point_count)
             raise _empty_error(path, n_total, classes, bounds)
-        return _concat(parts, parts[0].crs, path.name)
-    cloud = _read_other(path, crs, columns, delimiter, skip_header)
-    out = _select(cloud, classes, bounds, path)
-    if len(out) == 0:
-        present = None if cloud.classification is None else np.unique(cloud.classification)
-        raise _empty_error(path, len(cloud), classes, bounds, present)
+        out = _concat(parts, parts[0].crs, path.name)
+    else:
+        cloud = _read_other(path, crs, columns, delimiter, skip_header)
+        out = _select(cloud, classes, bounds, path)
+        if len(out) == 0:
+            present = None if cloud.classification is None else np.unique(cloud.classification)
+            raise _empty_error(path, len(cloud), classes, bounds, present)
+        if filters is not None:
+            out = filters.apply_local(out)
+    if filters is not None:
+        if len(out):
+            out = filters.apply_outliers(out)
+        filters.check_not_empty(path)
     return out
+
+
+def _check_filters(filters):
+    from gisvis.pointcloud.filters import PointFilters
+
+    if filters is not None and not isinstance(filters, PointFilters):
+        raise ParameterError(f"filters must be a gisvis.pointcloud.filters.PointFilters or "
+                             f"None, got {type(filters).__name__}")
 
 
 def iter_point_chunks(path, *, chunk_size=1_000_000, crs=None, classes=None, **kw):
@@ -831,7 +860,8 @@ def iter_point_chunks(path, *, chunk_size=1_000_000, crs=None, classes=None, **k
     crs, classes
         As in :func:`read_points`.
     **kw
-        ``bounds`` and, for text files, ``columns``, ``delimiter``,
+        ``bounds``, ``filters`` (its point-local filters only: noise classes and
+        height window) and, for text files, ``columns``, ``delimiter``,
         ``skip_header`` (see :func:`read_points`).
 
     Yields
@@ -845,7 +875,7 @@ def iter_point_chunks(path, *, chunk_size=1_000_000, crs=None, classes=None, **k
     EmptyInputError
         When no chunk has any point.  Other errors as :func:`read_points`.
     """
-    unknown = set(kw) - {"bounds", "columns", "delimiter", "skip_header"}
+    unknown = set(kw) - {"bounds", "columns", "delimiter", "skip_header", "filters"}
     if unknown:
         raise ParameterError(f"unknown keyword(s) for iter_point_chunks: {sorted(unknown)}")
     if isinstance(chunk_size, bool) or not isinstance(chunk_size, (int, np.integer)) or chunk_size <= 0:
@@ -854,33 +884,41 @@ def iter_point_chunks(path, *, chunk_size=1_000_000, crs=None, classes=None, **k
     path = _check_path(path)
     classes_ = _check_classes(classes)
     bounds = _check_bounds(kw.get("bounds"))
+    filters = kw.pop("filters", None)
+    _check_filters(filters)
+    if filters is not None and filters.needs_whole_cloud:
+        raise ParameterError("the statistical outlier filter (outlier_k, --outlier-k) needs "
+                             "the whole cloud in memory; it cannot run on a streamed read "
+                             "(tile_size_m, --streamed)")
     if path.suffix.lower() in _LAS_EXT:
         with _open_las(path) as r:
             _resolve_crs(_las_file_crs(r.header, path, crs), crs, path)
-        return _iter_las_nonempty(path, int(chunk_size), crs, classes_, bounds)
+        return _iter_las_nonempty(path, int(chunk_size), crs, classes_, bounds, filters)
     _resolve_crs(None, crs, path)
-    return _iter_slices(path, int(chunk_size), crs, classes, kw)
+    return _iter_slices(path, int(chunk_size), crs, classes, kw, filters)
 
 
-def _iter_las_nonempty(path, chunk_size, crs, classes, bounds):
+def _iter_las_nonempty(path, chunk_size, crs, classes, bounds, filters):
     n_yielded = 0
-    for part in _iter_las(path, chunk_size, crs, classes, bounds):
+    for part in _iter_las(path, chunk_size, crs, classes, bounds, filters=filters):
         if len(part):
             n_yielded += len(part)
             yield part
     if n_yielded == 0:
+        if filters is not None:
+            filters.check_not_empty(path)
         with _open_las(path) as r:
             n_total = int(r.header.point_count)
         raise _empty_error(path, n_total, classes, bounds)
 
 
-def _iter_slices(path, chunk_size, crs, classes, kw):
-    cloud = read_points(path, crs=crs, classes=classes, **kw)
+def _iter_slices(path, chunk_size, crs, classes, kw, filters):
+    cloud = read_points(path, crs=crs, classes=classes, filters=filters, **kw)
     for start in range(0, len(cloud), chunk_size):
         yield cloud.filter(slice(start, start + chunk_size))
 
 
-def read_header_bounds(path, crs=None, **kw):
+def read_header_bounds(path, crs=None, bounds=None, **kw):
     """Extent, point count and CRS of a point cloud file, cheaply.
 
     LAS/LAZ answer from the header without reading points; other formats are
@@ -892,6 +930,8 @@ def read_header_bounds(path, crs=None, **kw):
         As in :func:`read_points`.
     crs : str, int or pyproj.CRS, optional
         As in :func:`read_points`.
+    bounds : (xmin, ymin, xmax, ymax), optional
+        A window: the extent returned is the file's clipped to it.
     **kw
         Text-file options (``columns``, ``delimiter``, ``skip_header``).
 
@@ -905,8 +945,12 @@ def read_header_bounds(path, crs=None, **kw):
     Raises
     ------
     CRSError, EmptyInputError, InputFormatError, InputNotFoundError
+        ``EmptyInputError`` also when ``bounds`` misses the file's extent.
+    ParameterError
+        Bad ``bounds``.
     """
     path = _check_path(path)
+    window = _check_bounds(bounds)
     if path.suffix.lower() in _LAS_EXT:
         with _open_las(path) as r:
             h = r.header
@@ -915,9 +959,19 @@ def read_header_bounds(path, crs=None, **kw):
             if n == 0:
                 raise EmptyInputError(f"{path} holds no points")
             mins, maxs = h.mins, h.maxs
-        return (float(mins[0]), float(mins[1]), float(maxs[0]), float(maxs[1])), n, out_crs
-    cloud = read_points(path, crs=crs, **kw)
-    return cloud.bounds, len(cloud), cloud.crs
+        ext = (float(mins[0]), float(mins[1]), float(maxs[0]), float(maxs[1]))
+    else:
+        cloud = read_points(path, crs=crs, **kw)
+        ext, n, out_crs = cloud.bounds, len(cloud), cloud.crs
+    if window is not None:
+        clipped = (max(ext[0], window[0]), max(ext[1], window[1]),
+                   min(ext[2], window[2]), min(ext[3], window[3]))
+        if clipped[0] > clipped[2] or clipped[1] > clipped[3]:
+            raise EmptyInputError(
+                f"{path}: bounds {list(window)} miss the file's extent "
+                f"{[round(v, 3) for v in ext]}; pass a window that overlaps it (--bounds)")
+        ext = clipped
+    return ext, n, out_crs
 
 
 def write_las(path, cloud: PointCloud, *, overwrite=False, scale=0.001):

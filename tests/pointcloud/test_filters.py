@@ -117,12 +117,14 @@ def test_all_filters_in_order_and_report_adds_up():
 
 def test_chunk_reports_add_up_to_the_whole():
     c = _cloud(2000, seed=4)
-    flt = PointFilters(z_min=1.0)
-    _, whole = flt.apply_local(c)
-    a, ra = flt.apply_local(c.filter(slice(0, 700)))
-    b, rb = flt.apply_local(c.filter(slice(700, None)))
-    total = ra.add(rb)
-    assert total.removed == whole.removed and total.n_in == whole.n_in
+    whole = PointFilters(z_min=1.0)
+    whole.apply_local(c)
+    chunked = PointFilters(z_min=1.0)
+    a = chunked.apply_local(c.filter(slice(0, 700)))
+    b = chunked.apply_local(c.filter(slice(700, None)))
+    assert chunked.report.removed == whole.report.removed
+    assert chunked.report.n_in == whole.report.n_in == 2000
+    assert len(a) + len(b) == whole.report.n_out
 
 
 def test_empty_after_filters_names_the_option():
