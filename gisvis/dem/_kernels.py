@@ -392,3 +392,48 @@ def _dist_to_ring(x, y, px, py):
                 best = d
         out[i] = np.sqrt(best)
     return out
+
+
+@jit
+def _dist_to_ring_capped(x, y, px, py, qx, qy, cap):
+    """Distance to the closed ring (px, py), exact up to ``cap``, a lower bound above it.
+
+    (qx, qy) is a convex polygon (counter-clockwise) inside the ring's convex
+    polygon (e.g. the hull's extreme points).  A point at distance d inside
+    it is at least d from the ring, so points deeper than ``cap`` skip the
+    loop over the ring's edges and get d instead: ``out <= cap`` is exact.
+    """
+    n = x.size
+    k = px.size
+    kq = qx.size
+    out = np.empty(n)
+    for i in range(n):
+        lb = np.inf
+        for e in range(kq):
+            f = (e + 1) % kq
+            ex, ey = qx[f] - qx[e], qy[f] - qy[e]
+            L = np.sqrt(ex * ex + ey * ey)
+            if L == 0.0:
+                continue
+            d = (ex * (y[i] - qy[e]) - ey * (x[i] - qx[e])) / L
+            if d < lb:
+                lb = d
+        if kq >= 3 and lb > cap:
+            out[i] = lb
+            continue
+        best = np.inf
+        for e in range(k):
+            f = (e + 1) % k
+            ex, ey = px[f] - px[e], py[f] - py[e]
+            L2 = ex * ex + ey * ey
+            t = 0.0
+            if L2 > 0.0:
+                t = ((x[i] - px[e]) * ex + (y[i] - py[e]) * ey) / L2
+                t = min(max(t, 0.0), 1.0)
+            dx = px[e] + t * ex - x[i]
+            dy = py[e] + t * ey - y[i]
+            d = dx * dx + dy * dy
+            if d < best:
+                best = d
+        out[i] = np.sqrt(best)
+    return out

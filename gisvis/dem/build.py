@@ -42,6 +42,8 @@ from __future__ import annotations
 import functools
 import logging
 import math
+import mmap
+import os
 from pathlib import Path
 
 import numpy as np
@@ -144,9 +146,11 @@ def points_to_dem(cloud_or_arrays, *, res_m: float = 0.5, method: str = "tin", m
         Triangulate in tiles of this size (with verified buffers); the result is
         identical, memory per tile is smaller.
     workers : int, optional
-        Processes that triangulate in parallel (vertical strips or tiles with
-        verified buffers; identical result).  Default 1: Triangle holds the GIL,
-        so only processes help, and they pay off only on otherwise idle cores.
+        Processes that triangulate in parallel (vertical strips, of at most
+        about 6e6 points each, or tiles with verified buffers; identical
+        result).  Triangle holds the GIL, so only forked processes help.
+        Default: every available core (at most 4) from 300 000 points on,
+        else 1; ``workers=1`` triangulates the whole cloud in this process.
 
     Returns
     -------
@@ -177,8 +181,9 @@ def points_to_dem(cloud_or_arrays, *, res_m: float = 0.5, method: str = "tin", m
         raise DegenerateGeometryError(f"need at least 3 distinct points, got {x.size}")
     if tile_size_m is None and nw == 1:
         return _tin_window(x, y, z, grid, (0, 0, grid.height, grid.width), max_edge_m), grid
-    if tile_size_m is None:  # one vertical strip per worker
-        edges = np.linspace(0, grid.width, nw + 1).round().astype(int)
+    if tile_size_m is None:  # vertical strips, a whole number per worker
+        k = nw * max(1, math.ceil(x.size / (nw * _STRIP_POINTS)))
+        edges = np.linspace(0, grid.width, k + 1).round().astype(int)
         windows = [(0, int(a), grid.height, int(b - a)) for a, b in zip(edges[:-1], edges[1:])
                    if b > a]
     else:
@@ -191,19 +196,52 @@ def points_to_dem(cloud_or_arrays, *, res_m: float = 0.5, method: str = "tin", m
         m = (x >= b[0]) & (x <= b[2]) & (y >= b[1]) & (y <= b[3])
         return x[m], y[m], z[m]
 
-    dem = np.full(grid.shape, np.nan)
-    for (r0, c0, h, w), tile in _run_windows(engine, windows, points_in, nw):
-        dem[r0:r0 + h, c0:c0 + w] = tile
+    # Forked workers write their windows straight into a shared buffer (no pickling).
+    shared = nw > 1 and len(windows) > 1
+    dem = _shared_nan(grid.shape) if shared else np.full(grid.shape, np.nan)
+    for (r0, c0, h, w), tile in _run_windows(engine, windows, points_in, nw,
+                                             out=dem if shared else None):
+        if tile is not None:
+            dem[r0:r0 + h, c0:c0 + w] = tile
     return dem, grid
 
 
+# Points per window when points_to_dem splits the grid into strips for its workers.
+_STRIP_POINTS = 6_000_000
+# Below this many points the default is one process (forking costs more than it saves).
+_PARALLEL_POINTS = 300_000
+_MAX_DEFAULT_WORKERS = 4
+
+
+def _shared_nan(shape) -> np.ndarray:
+    """A NaN-filled float64 array in anonymous shared memory (seen by forked children)."""
+    import mmap
+
+    n = int(np.prod(shape))
+    buf = mmap.mmap(-1, max(n, 1) * 8)
+    a = np.frombuffer(buf, dtype=np.float64, count=n).reshape(shape)
+    a.fill(np.nan)
+    return a
+
+
+def _available_cpus() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        return os.cpu_count() or 1
+
+
 def _resolve_workers(workers, n_points) -> int:
-    """Worker processes; ``None`` = 1 (on the shared 2-core test machine two
-    processes were measured slower than one, see benchmarks/bench_dem.py)."""
+    """Worker processes.
+
+    ``None``: every available core (at most 4) from :data:`_PARALLEL_POINTS`
+    points on, else 1; 1 as well where processes cannot be forked.
+    """
     import multiprocessing as mp
 
     if workers is None:
-        workers = 1
+        workers = (min(_available_cpus(), _MAX_DEFAULT_WORKERS)
+                   if n_points >= _PARALLEL_POINTS else 1)
     positive_int("workers", workers)
     if workers > 1 and "fork" not in mp.get_all_start_methods():
         return 1
@@ -226,10 +264,14 @@ def _warm_serial_kernels():
         engine.run((0, 0, 8, 8), points_in)
 
 
-def _child(engine, windows, points_in, conn):
+def _child(engine, windows, points_in, conn, out=None):
     try:
         for w in windows:
-            conn.send(("tile", (w, engine.run(w, points_in))))
+            tile = engine.run(w, points_in)
+            if out is not None:  # shared memory: send only the window back
+                out[w[0]:w[0] + w[2], w[1]:w[1] + w[3]] = tile
+                tile = None
+            conn.send(("tile", (w, tile)))
         conn.send(("done", None))
     except BaseException as exc:  # re-raised in the parent
         conn.send(("error", exc))
@@ -237,8 +279,11 @@ def _child(engine, windows, points_in, conn):
         conn.close()
 
 
-def _run_windows(engine, windows, points_in, workers, start_method="fork"):
+def _run_windows(engine, windows, points_in, workers, start_method="fork", out=None):
     """Yield (window, array) for every window, using ``workers`` processes.
+
+    With ``out`` (an array in shared memory, :func:`_shared_nan`) forked
+    workers write their windows into it and yield ``(window, None)``.
 
     Triangle holds the GIL, so threads do not help; forked processes share the
     points without copying and send back one tile at a time (the pipe gives
@@ -261,7 +306,9 @@ def _run_windows(engine, windows, points_in, workers, start_method="fork"):
     try:
         for i in range(min(workers, len(windows))):
             rd, wr = ctx.Pipe(duplex=False)
-            p = ctx.Process(target=_child, args=(engine, windows[i::workers], points_in, wr),
+            shared = out if start_method == "fork" else None
+            p = ctx.Process(target=_child,
+                            args=(engine, windows[i::workers], points_in, wr, shared),
                             daemon=True)
             p.start()
             wr.close()
@@ -515,12 +562,24 @@ class TileEngine:
         self.buffer_m = float(buffer_m)
         self.retries = 0
 
-    def _hull_dist(self):
-        if getattr(self, "_hdist", None) is None:
+    def _hull_dist(self, buf=None):
+        """Distance of every in-memory point to the hull, exact where <= ``buf``.
+
+        Points deep inside the polygon of the cloud's 8 extreme points only get a
+        lower bound (one pass over 8 edges instead of all hull edges).
+        """
+        buf = self.buffer_m if buf is None else buf
+        if getattr(self, "_hdist", None) is None or self._hdist_cap < buf:
             X, Y, _ = self.points
             hi = self.extent.hull_indices()
-            self._hdist = K._dist_to_ring(X, Y, np.ascontiguousarray(X[hi]),
-                                          np.ascontiguousarray(Y[hi]))
+            ids = np.unique(K._extreme_points(X, Y))
+            qx, qy = X[ids], Y[ids]
+            order = np.argsort(np.arctan2(qy - qy.mean(), qx - qx.mean()))
+            self._hdist_cap = 4.0 * buf
+            self._hdist = K._dist_to_ring_capped(
+                X, Y, np.ascontiguousarray(X[hi]), np.ascontiguousarray(Y[hi]),
+                np.ascontiguousarray(qx[order]), np.ascontiguousarray(qy[order]),
+                self._hdist_cap)
         return self._hdist
 
     def _bounds(self, window, buf):
@@ -562,7 +621,7 @@ class TileEngine:
                 if self.max_edge_m is None:
                     # Without max_edge, cells along the hull lie under long slivers whose
                     # vertices run along the boundary: add the points near the hull.
-                    near = (self._hull_dist() <= buf) & ~self._seen
+                    near = (self._hull_dist(buf) <= buf) & ~self._seen
                     x, y, z = (np.concatenate((x, X[near])), np.concatenate((y, Y[near])),
                                np.concatenate((z, Z[near])))
                     self._seen |= near
