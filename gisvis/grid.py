@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from affine import Affine
@@ -19,7 +20,7 @@ from pyproj import CRS
 from gisvis._validate import positive
 from gisvis.errors import CRSError, ParameterError
 
-__all__ = ["Grid", "aligned_grid", "to_crs"]
+__all__ = ["Grid", "aligned_grid", "to_crs", "CrsUnits", "crs_units"]
 
 
 def to_crs(crs) -> CRS:
@@ -169,3 +170,66 @@ def aligned_grid(xmin: float, ymin: float, xmax: float, ymax: float, res: float,
     width = int(round((x1 - x0) / res))
     height = int(round((y1 - y0) / res))
     return Grid(x0, y1, res, width, height, None if crs is None else to_crs(crs))
+
+
+class CrsUnits(NamedTuple):
+    """Linear units of a CRS, as metres per unit (:func:`crs_units`)."""
+
+    horizontal_m: float   # metres per horizontal unit (0.3048 for the international foot)
+    vertical_m: float     # metres per height unit
+    horizontal: str       # unit names, e.g. "metre", "foot", "US survey foot"
+    vertical: str
+    vertical_given: bool  # False: the CRS names no height unit (taken as the horizontal one)
+
+    @property
+    def metric(self) -> bool:
+        """True when both units are the metre (no conversion needed)."""
+        return self.horizontal_m == 1.0 and self.vertical_m == 1.0
+
+
+def crs_units(crs) -> CrsUnits:
+    """The horizontal and vertical units of a projected CRS.
+
+    gisvis's ``_m`` parameters and outputs are metres whatever the CRS; the
+    engines that meet a CRS in feet convert with these factors.  The vertical
+    unit is the CRS's own when it has a height axis (a compound CRS such as
+    ``EPSG:2992+6360``); otherwise it is taken as equal to the horizontal one
+    (``vertical_given`` False: callers warn).
+
+    Parameters
+    ----------
+    crs : anything :func:`to_crs` accepts, or None
+        None (a DSM without CRS) is taken as metres.
+
+    Returns
+    -------
+    CrsUnits
+
+    Raises
+    ------
+    CRSError
+        A geographic CRS (degrees are no length: reproject to a projected CRS).
+
+    Examples
+    --------
+    >>> crs_units("EPSG:2992")[:3]
+    (0.3048, 0.3048, 'foot')
+    >>> crs_units("EPSG:28992").metric
+    True
+    """
+    if crs is None:
+        return CrsUnits(1.0, 1.0, "metre", "metre", False)
+    c = to_crs(crs)
+    if c.is_geographic:
+        raise CRSError(f"{c.name} ({c.to_string()}) is geographic: its coordinates are "
+                       "degrees, not lengths; reproject the raster to a projected CRS "
+                       "(e.g. gdalwarp -t_srs EPSG:<UTM zone>)")
+    axes = c.axis_info
+    hor = [a for a in axes if a.direction in ("east", "west", "north", "south")]
+    up = [a for a in axes if a.direction in ("up", "down")]
+    if not hor:
+        return CrsUnits(1.0, 1.0, "metre", "metre", False)
+    h_m, h_name = float(hor[0].unit_conversion_factor), hor[0].unit_name
+    if up:
+        return CrsUnits(h_m, float(up[0].unit_conversion_factor), h_name, up[0].unit_name, True)
+    return CrsUnits(h_m, h_m, h_name, h_name, False)

@@ -82,6 +82,14 @@ Geometry
   pass are clipped as above.  Exact ties go to the cell the plain ring walk
   would keep.  The plain kernels stay available (``_fast=False``) and the
   tests check that both agree.
+* **Units.**  ``_m`` parameters and outputs are metres whatever the CRS.
+  On a DSM whose CRS is in feet (international or US survey), heights are
+  brought to the horizontal unit (the CRS's vertical unit when it names one,
+  else the horizontal one, with a warning), the kernels run in CRS units
+  (``max_distance_m`` and heights divided by metres-per-unit, curvature
+  scaled), and ``dist_m``, ``z_m`` and the observer height come back in
+  metres; ``x_m``/``y_m`` stay coordinates of the DSM's CRS.  A geographic
+  CRS is refused (:func:`gisvis.grid.crs_units`).
 * **Reuse.**  :class:`HorizonEngine` prepares a DSM once (read, +-inf
   replaced, block maxima, nodata list) for many calls; every
   public function accepts it in place of ``dsm`` and returns the same
@@ -99,9 +107,9 @@ import numpy as np
 from pyproj import CRS
 
 from gisvis._validate import finite, one_of, positive_int
-from gisvis.errors import CoverageError, CRSError, NodataError, ParameterError
+from gisvis.errors import CoverageError, CRSError, GisvisWarning, NodataError, ParameterError
 from gisvis.geo import meridian_convergence
-from gisvis.grid import to_crs
+from gisvis.grid import crs_units, to_crs
 from gisvis.horizon import _kernels as K
 from gisvis.io.raster import read_dsm
 
@@ -213,8 +221,19 @@ def load_dsm(dsm, *, x=None, y=None, max_distance_m=None):
         Unreadable raster.
     ParameterError
         Array and grid shapes disagree, or bad ``max_distance_m``.
+    CRSError
+        A DSM whose CRS is not in metres: the pipelines that load a DSM this
+        way (positioning, shadow matching) use its heights with ECEF
+        coordinates, so they take metric DSMs only (the horizon functions
+        convert feet themselves).
     """
-    return _load_dsm(dsm, x, y, max_distance_m, True)
+    arr, grid = _load_dsm(dsm, x, y, max_distance_m, True)
+    u = crs_units(grid.crs)
+    if not u.metric:
+        raise CRSError(f"the DSM's CRS ({grid.crs.name}) is in {u.horizontal}, not metres; "
+                       "positioning and shadow matching need a metric DSM: reproject it "
+                       "(e.g. gdalwarp -t_srs EPSG:<UTM zone> in.tif out.tif)")
+    return arr, grid
 
 
 def _load_dsm(dsm, x, y, max_distance_m, check_inf):
@@ -225,6 +244,52 @@ def _load_dsm(dsm, x, y, max_distance_m, check_inf):
     if max_distance_m is not None:
         finite("max_distance_m", max_distance_m, positive=True)
     return read_dsm(dsm, x=x, y=y, margin_m=max_distance_m, finite=check_inf)
+
+
+def _dsm_units(grid):
+    """Metres per unit of a DSM's CRS, or None when it is metric (nothing to convert)."""
+    u = crs_units(grid.crs)
+    if u.metric:
+        return None
+    if not u.vertical_given:
+        import warnings
+        warnings.warn(f"the DSM's CRS ({grid.crs.name}) is in {u.horizontal} and names no "
+                      f"height unit: its heights are taken in {u.horizontal} too; parameters "
+                      "and outputs stay in metres (give the raster a compound CRS, e.g. "
+                      "EPSG:2992+6360, to say otherwise)", GisvisWarning, stacklevel=3)
+    return u
+
+
+def _heights_in_horizontal_units(arr, u):
+    """DSM heights in the horizontal unit, so that elevation angles come out right."""
+    if u.vertical_m == u.horizontal_m:
+        return arr
+    return np.ascontiguousarray(arr * (u.vertical_m / u.horizontal_m))
+
+
+def _in_units(f, rad, observer_height_m, zs, heights):
+    """Metre parameters in DSM units (metres per unit ``f``)."""
+    return (rad / f, observer_height_m / f,
+            None if zs is None else np.asarray(zs, float) / f,
+            None if heights is None else np.asarray(heights, float) / f)
+
+
+def _out_in_metres(out, f, unit_name, max_distance_m, observer_height_m):
+    """``_solve``'s result (DSM units) with its lengths and heights in metres.
+
+    The parameters given in metres are recorded as given (not round-tripped).
+    """
+    out["dist_m"] = out["dist_m"] * f
+    out["z_m"] = out["z_m"] * f
+    out["observer"] = out["observer"].copy()
+    out["observer"][:, 2] *= f
+    h = out["heights_m"] * f  # the default height as given, not round-tripped
+    out["heights_m"] = np.where(np.isclose(h, observer_height_m, rtol=1e-12, atol=0.0),
+                                float(observer_height_m), h)
+    p = out["params"]
+    p.update(observer_height_m=float(observer_height_m), max_distance_m=float(max_distance_m),
+             res_m=float(p["res_m"]) * f, crs_unit=unit_name)
+    return out
 
 
 def observer_z(dsm, grid, x, y):
@@ -300,6 +365,16 @@ def _window(arr, us, vs, valid, t_max):
     return np.ascontiguousarray(arr[r0:r1, c0:c1]), r0, c0
 
 
+def _outside(i, x, y, grid) -> str:
+    """The message of an observer outside the DSM: plain numbers, and a hint if x/y look swapped."""
+    x, y = float(x), float(y)
+    hint = ""
+    if math.isfinite(x) and math.isfinite(y) and bool(grid.contains(y, x)):
+        hint = f"; x and y swapped? ({y:.3f}, {x:.3f}) lies inside"
+    bounds = ", ".join(f"{float(b):.3f}" for b in grid.bounds)
+    return f"observer {i} at ({x:.3f}, {y:.3f}) lies outside the DSM (bounds {bounds}){hint}"
+
+
 def _stations(grid, dsm, xs, ys, zs, heights, observer_height_m, errors):
     xs = np.atleast_1d(np.asarray(xs, float)).ravel()
     ys = np.atleast_1d(np.asarray(ys, float)).ravel()
@@ -324,12 +399,11 @@ def _stations(grid, dsm, xs, ys, zs, heights, observer_height_m, errors):
     if errors == "raise":
         if not inside.all():
             i = int(np.flatnonzero(~inside)[0])
-            raise CoverageError(
-                f"observer {i} at ({xs[i]!r}, {ys[i]!r}) lies outside the DSM "
-                f"(bounds {tuple(round(b, 3) for b in grid.bounds)})")
+            raise CoverageError(_outside(i, xs[i], ys[i], grid))
         if nodata.any():
             i = int(np.flatnonzero(nodata)[0])
-            raise NodataError(f"observer {i} at ({xs[i]!r}, {ys[i]!r}) stands on DSM nodata")
+            raise NodataError(f"observer {i} at ({float(xs[i]):.3f}, {float(ys[i]):.3f}) stands "
+                              "on DSM nodata")
     valid = inside & ~nodata
     z = np.where(valid, z, np.nan)
     return xs, ys, z, hts, given, valid
@@ -459,11 +533,8 @@ def _ray_one(arr_full, win, grid, bounds, r_off, c_off, rays, nan_near, converge
     surf = _observer_z_one(arr_full, grid, bounds, x, y)
     if math.isnan(surf):
         if not (bounds[0] <= x <= bounds[2] and bounds[1] <= y <= bounds[3]):
-            raise CoverageError(
-                f"observer 0 at ({np.float64(x)!r}, {np.float64(y)!r}) lies outside the DSM "
-                f"(bounds {tuple(round(b, 3) for b in grid.bounds)})")
-        raise NodataError(
-            f"observer 0 at ({np.float64(x)!r}, {np.float64(y)!r}) stands on DSM nodata")
+            raise CoverageError(_outside(0, x, y, grid))
+        raise NodataError(f"observer 0 at ({float(x):.3f}, {float(y):.3f}) stands on DSM nodata")
     z0 = surf + height
     given = False
     if z is not None:
@@ -568,6 +639,9 @@ class HorizonEngine:
         if isinstance(dsm, HorizonEngine):
             raise ParameterError("dsm is already a HorizonEngine")
         arr, grid = _load_dsm(dsm, None, None, None, True)
+        self._units = _dsm_units(grid)
+        if self._units is not None:
+            arr = _heights_in_horizontal_units(arr, self._units)
         if isinstance(dsm, tuple) and np.shares_memory(arr, np.asarray(dsm[0])):
             arr = arr.copy()
         self._arr = arr
@@ -638,7 +712,7 @@ class HorizonEngine:
                                          refraction_coeff, observer_height_m)
         scalar = (isinstance(x, numbers.Real) and isinstance(y, numbers.Real)
                   and (z is None or isinstance(z, numbers.Real)))
-        if mode != "ray" or not scalar:
+        if mode != "ray" or not scalar or self._units is not None:
             out = self._arrays([x], [y], None if z is None else [z], None, observer_height_m,
                                step, n_az, rad, mode, edge_policy, north, curvature,
                                refraction_coeff, "raise", False, 4096)
@@ -652,6 +726,11 @@ class HorizonEngine:
                 edge_policy, north, curvature, refraction_coeff, errors, progress, chunk_size):
         """:func:`horizon_arrays` on this DSM (options already checked)."""
         arr, grid = self._arr, self.grid
+        f, given_m = 1.0, (rad, observer_height_m)
+        if self._units is not None:  # the kernels work in the CRS's unit
+            f = self._units.horizontal_m
+            rad, observer_height_m, zs, heights = _in_units(f, rad, observer_height_m, zs,
+                                                            heights)
         xs, ys, z, hts, given, valid = _stations(grid, arr, xs, ys, zs, heights,
                                                  observer_height_m, errors)
         res = float(grid.res)
@@ -678,10 +757,11 @@ class HorizonEngine:
                 raise CRSError("north='true' needs a DSM with a CRS")
             if valid.any():
                 conv[valid] = self._convergence(xs[valid], ys[valid])
-        return _solve(win, grid, xs, ys, z, hts, given, valid, conv,
-                      np.where(valid, us - c_off, 0.0), np.where(valid, vs - r_off, 0.0),
-                      rays, pyr, True, step, n_az, rad, mode, edge_policy, north, curvature,
-                      refraction_coeff, observer_height_m, progress, chunk_size)
+        out = _solve(win, grid, xs, ys, z, hts, given, valid, conv,
+                     np.where(valid, us - c_off, 0.0), np.where(valid, vs - r_off, 0.0),
+                     rays, pyr, True, step, n_az, rad, mode, edge_policy, north, curvature,
+                     refraction_coeff, observer_height_m, progress, chunk_size, unit_m=f)
+        return out if f == 1.0 else _out_in_metres(out, f, self._units.horizontal, *given_m)
 
 
 # --------------------------------------------------------------------------
@@ -753,6 +833,13 @@ def horizon_arrays(dsm, xs, ys, *, zs=None, heights=None, observer_height_m: flo
                                progress, chunk_size)
         dsm = (dsm._arr, dsm.grid)
     arr, grid = _load_dsm(dsm, xs, ys, rad, not _fast)
+    units, f, given_m = _dsm_units(grid), 1.0, (rad, observer_height_m)
+    if units is not None:  # the kernels work in the CRS's unit
+        f = units.horizontal_m
+        if not isinstance(dsm, tuple):  # the window was read for metres: read it in units
+            arr, grid = _load_dsm(dsm, xs, ys, rad / f, not _fast)
+        arr = _heights_in_horizontal_units(arr, units)
+        rad, observer_height_m, zs, heights = _in_units(f, rad, observer_height_m, zs, heights)
     rays = pyr = None
     if _fast and mode == "ray":
         arr_full, arr, r_off, c_off, rays = _crop(arr, grid, xs, ys, rad, True)
@@ -793,9 +880,10 @@ def horizon_arrays(dsm, xs, ys, *, zs=None, heights=None, observer_height_m: flo
             nan_r, nan_c = (np.ascontiguousarray(v, dtype=np.int64)
                             for v in np.nonzero(nan_mask))
         rays = _RayData(np.zeros((1, 1)), 0, hmax, has_nan, nan_r, nan_c)
-    return _solve(arr, grid, xs, ys, z, hts, given, valid, conv, us, vs, rays, pyr, _fast,
-                  step, n_az, rad, mode, edge_policy, north, curvature, refraction_coeff,
-                  observer_height_m, progress, chunk_size)
+    out = _solve(arr, grid, xs, ys, z, hts, given, valid, conv, us, vs, rays, pyr, _fast,
+                 step, n_az, rad, mode, edge_policy, north, curvature, refraction_coeff,
+                 observer_height_m, progress, chunk_size, unit_m=f)
+    return out if f == 1.0 else _out_in_metres(out, f, units.horizontal, *given_m)
 
 
 def _crop(arr, grid, xs, ys, rad, ray_data=False):
@@ -833,11 +921,14 @@ def _crop(arr, grid, xs, ys, rad, ray_data=False):
 
 def _solve(arr, grid, xs, ys, z, hts, given, valid, conv, us, vs, rays, pyr, fast, step, n_az,
            rad, mode, edge_policy, north, curvature, refraction_coeff, observer_height_m,
-           progress, chunk_size):
-    """Run the kernels over ``arr`` (window coordinates ``us, vs``) and pack the result."""
+           progress, chunk_size, unit_m=1.0):
+    """Run the kernels over ``arr`` (window coordinates ``us, vs``) and pack the result.
+
+    Lengths are in the DSM's unit (``unit_m`` metres each; the Earth radius too).
+    """
     n = xs.size
     az = np.arange(n_az) * step
-    a = (1.0 - refraction_coeff) / (2.0 * EARTH_RADIUS_M) if curvature else 0.0
+    a = (1.0 - refraction_coeff) / (2.0 * EARTH_RADIUS_M / unit_m) if curvature else 0.0
     res = float(grid.res)
     o_tan = np.full((n, n_az), -np.inf)
     o_d = np.full((n, n_az), np.nan)
@@ -1037,6 +1128,13 @@ def compute_horizon(dsm, x: float, y: float, *, z: float | None = None,
         step, n_az, rad = _check_options(step_deg, max_distance_m, mode, edge_policy, north,
                                          refraction_coeff, observer_height_m)
         arr, grid = _load_dsm(dsm, [x], [y], rad, False)
+        if not crs_units(grid.crs).metric:  # the array path converts the units
+            return _masks_from_arrays(horizon_arrays(
+                dsm, [x], [y], zs=None if z is None else [z],
+                observer_height_m=observer_height_m, step_deg=step_deg,
+                max_distance_m=max_distance_m, mode=mode, edge_policy=edge_policy, north=north,
+                curvature=curvature, refraction_coeff=refraction_coeff, errors="raise"),
+                [station_id])[0]
         arr_full, win, r_off, c_off, rays = _crop(arr, grid, [x], [y], rad, True)
         return _ray_one(arr_full, win, grid, tuple(float(b) for b in grid.bounds), r_off,
                         c_off, rays, lambda u, v, t: (rays.has_nan, rays.nan_r, rays.nan_c),
