@@ -96,7 +96,7 @@ def _run_session(spec: dict, tif: Path, params: dict):
             "cov_m2": [[float(v) for v in row] for row in res.cov], "n_best": res.n_best,
             "n_candidates": res.params["n_candidates"], "n_epochs": res.params["n_epochs"],
             "truth": None if truth is None else {"x_m": truth[0], "y_m": truth[1]},
-            "error": err, "outputs": {"tif": tif.name},
+            "error": err, "outputs": {"tif": tif.name}, "drop_report": res.drop_report,
             "params": res.params_for_tags(),
             "provenance": provenance({**params, "initial": spec.get("initial")}, inputs)}
 
@@ -126,16 +126,20 @@ def _nan_none(v):
 def _check_params(kwargs) -> dict:
     import inspect
 
+    from gisvis.pipelines.shadow import shadow_match_log
     from gisvis.shadow import shadow_match
 
-    sig = inspect.signature(shadow_match)
+    sig = dict(inspect.signature(shadow_match).parameters)
+    # shadow_match_log's own keywords (the measurement filters, on_bad_lines)
+    sig.update({n: p for n, p in inspect.signature(shadow_match_log).parameters.items()
+                if p.kind == p.KEYWORD_ONLY and n not in ("initial", "initial_crs")})
     bad = sorted(set(kwargs) & set(_RESERVED))
     if bad:
         raise ParameterError(f"{', '.join(bad)} cannot be given to a shadow-match batch")
-    unknown = sorted(set(kwargs) - set(sig.parameters))
+    unknown = sorted(set(kwargs) - set(sig))
     if unknown:
         raise ParameterError(f"unknown keyword(s) for shadow_match: {unknown}")
-    return {n: kwargs.get(n, p.default) for n, p in sig.parameters.items()
+    return {n: kwargs.get(n, p.default) for n, p in sig.items()
             if n not in _RESERVED}
 
 

@@ -16,7 +16,7 @@ from __future__ import annotations
 import click
 
 from gisvis.cli.options import (DefaultCommandGroup, echo_session_batch, initial_crs_opt,
-                                open_executor, output_option, overwrite_opt, parse_initial,
+                                measurement_filter_options, open_executor, output_option, overwrite_opt, parse_initial,
                                 progress_enabled, quiet_opt, session_batch_options,
                                 shadow_match_options, truth_crs_opt, wraps_api)
 
@@ -44,6 +44,7 @@ def shadow_match():
                    "--initial-crs.")
 @initial_crs_opt
 @shadow_match_options
+@measurement_filter_options
 @output_option("Score surface GeoTIFF.")
 @overwrite_opt
 @quiet_opt
@@ -58,11 +59,23 @@ def shadow_match_session(ctx, log, nav, dsm, initial, initial_crs, output, overw
     from gisvis.provenance import check_output
     from gisvis.pipelines.shadow import shadow_match_log
 
+    import warnings
+
+    from gisvis.errors import GisvisWarning
+    from gisvis.gnss.filters import drop_line
+
     check_output(output, overwrite)
     show = progress_enabled(ctx, quiet)
-    res, xy = shadow_match_log(log, list(nav), dsm, initial=parse_initial(initial),
-                               initial_crs=initial_crs,
-                               **shadow_kw)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", GisvisWarning)
+        res, xy = shadow_match_log(log, list(nav), dsm, initial=parse_initial(initial),
+                                   initial_crs=initial_crs,
+                                   **shadow_kw)
+    if show:
+        for w in caught:
+            if issubclass(w.category, GisvisWarning):
+                click.echo(f"Warning: {w.message}", err=True)
+        click.echo(drop_line(res.drop_report))
     res.write_geotiff(output, per_epoch=shadow_kw["per_epoch"], overwrite=overwrite)
     if show:
         click.echo(f"initial {xy[0]:.3f} {xy[1]:.3f}")
@@ -86,6 +99,7 @@ def shadow_match_session(ctx, log, nav, dsm, initial, initial_crs, output, overw
 @initial_crs_opt
 @truth_crs_opt
 @shadow_match_options
+@measurement_filter_options
 @session_batch_options("Output folder: <session_id>.tif/.json and shadow_summary.csv/.gpkg.")
 @click.pass_context
 def batch(ctx, sessions, nav, dsm, initial, out_dir, on_error, summary_format, executor, resume,

@@ -51,7 +51,10 @@ def _initial_xy(initial, log, obs_states, crs, dsm):
     return (x, y), rx
 
 
-def shadow_match_log(log, nav, dsm, *, initial="fix", initial_crs=None, **shadow_kwargs):
+def shadow_match_log(log, nav, dsm, *, initial="fix", initial_crs=None, max_bias_sigma_ns=1e7,
+                     max_sv_time_sigma_ns=500.0, max_time_offset_ns=1e9, min_pseudorange_m=1.0e7,
+                     max_pseudorange_m=4.5e7, min_cn0_dbhz=0.0, drop_multipath=False,
+                     check_state=True, on_bad_lines="error", **shadow_kwargs):
     """Shadow-match one GnssLogger session, as ``gisvis shadow-match LOG`` does.
 
     Parameters
@@ -66,6 +69,11 @@ def shadow_match_log(log, nav, dsm, *, initial="fix", initial_crs=None, **shadow
         Initial position: the log's Fix mean, the session-mean WLS, or a point.
     initial_crs : optional
         CRS of an ``(x, y)`` initial point (default the DSM's).
+    max_bias_sigma_ns, max_sv_time_sigma_ns, max_time_offset_ns, min_pseudorange_m, max_pseudorange_m, min_cn0_dbhz, drop_multipath, check_state, on_bad_lines
+        The measurement filters and the bad-line policy of
+        :func:`gisvis.gnss.readers.android.read_android`; what they removed is
+        ``result.drop_report``, and a loss of > 20 % of the epochs or of a whole
+        constellation warns (:class:`~gisvis.errors.MeasurementsDroppedWarning`).
     **shadow_kwargs
         Keywords of :func:`gisvis.shadow.shadow_match`.
 
@@ -74,7 +82,18 @@ def shadow_match_log(log, nav, dsm, *, initial="fix", initial_crs=None, **shadow
     result : gisvis.shadow.ShadowMatchResult
     initial_xy : (float, float)
         The initial position in the DSM CRS.
+
+    Raises
+    ------
+    MeasurementsFilteredError
+        The filters left no measurement (the message names the filter and its flag).
+    CoverageError
+        An ``(x, y)`` initial point outside the area of use of its CRS.
     """
+    import warnings
+
+    from gisvis.errors import MeasurementsDroppedWarning, MeasurementsFilteredError
+    from gisvis.gnss.filters import drop_warnings, filtered_out_message
     from gisvis.gnss.readers.android import read_android
     from gisvis.gnss.geometry import add_el_az, add_sv_states
     from gisvis.gnss.readers.nav import read_nav
@@ -89,12 +108,25 @@ def shadow_match_log(log, nav, dsm, *, initial="fix", initial_crs=None, **shadow
             x, y = (float(v) for v in initial)
         except (TypeError, ValueError):
             raise ParameterError(f"initial must be 'fix', 'wls' or (x, y), got {initial!r}") from None
+        from gisvis.geo import check_in_area_of_use
+
+        check_in_area_of_use(x, y, initial_crs if initial_crs is not None else grid.crs,
+                             what="initial point (--initial in --initial-crs)")
         if initial_crs is not None and not to_crs(initial_crs) == grid.crs:
             x, y = transform_xy(x, y, initial_crs, grid.crs)
         initial = f"{x!r},{y!r}"
-    lg = read_android(log)
+    lg = read_android(log, max_bias_sigma_ns=max_bias_sigma_ns, max_sv_time_sigma_ns=max_sv_time_sigma_ns,
+                      max_time_offset_ns=max_time_offset_ns, min_pseudorange_m=min_pseudorange_m,
+                      max_pseudorange_m=max_pseudorange_m, min_cn0_dbhz=min_cn0_dbhz,
+                      drop_multipath=drop_multipath, check_state=check_state, on_bad_lines=on_bad_lines)
+    if lg.raw.empty:
+        raise MeasurementsFilteredError(filtered_out_message(lg.drop_report, str(log)))
+    for msg in drop_warnings(lg.drop_report):
+        warnings.warn(msg, MeasurementsDroppedWarning, stacklevel=2)
     nv = read_nav([str(p) for p in (nav if isinstance(nav, (list, tuple)) else [nav])])
     states = add_sv_states(lg.raw, nv) if initial == "wls" else None
     xy, rx = _initial_xy(initial, lg, states, grid.crs, dsm)
     obs = add_el_az(add_sv_states(lg.raw, nv, receiver_ecef=rx), rx)
-    return shadow_match(obs, dsm, xy, **shadow_kwargs), xy
+    res = shadow_match(obs, dsm, xy, **shadow_kwargs)
+    res.drop_report = lg.drop_report
+    return res, xy

@@ -183,6 +183,9 @@ class ShadowMatchResult:
         ``share_best`` (max-score nodes / candidates) and
         ``contrast_per_epoch`` (``(S_max - S_median) / n_epochs``), computed
         whether or not the fallback is enabled.
+    drop_report : dict
+        What the measurement filters removed from the log
+        (:func:`gisvis.pipelines.shadow.shadow_match_log` fills it; empty otherwise).
     """
 
     xs: np.ndarray
@@ -202,6 +205,7 @@ class ShadowMatchResult:
     fallback: bool = False
     fallback_reason: str = ""
     flatness: dict = field(default_factory=dict)
+    drop_report: dict = field(default_factory=dict)
 
     @property
     def spread_m(self) -> float:
