@@ -1,7 +1,7 @@
 """gisvis.pointcloud.filters against brute force and plain numpy masks.
 
 The outlier reference is PDAL's ``filters.outlier`` statistical method written out as an
-O(N^2) loop over a full distance matrix (no tree), on a few thousand points: real AHN3
+O(N^2) loop over full distance rows (tests/helpers/knn_reference.py), on a few thousand points: real AHN3
 points with injected far points, and a synthetic cloud with duplicates.
 """
 
@@ -13,27 +13,9 @@ from gisvis.errors import EmptyInputError, ParameterError
 from gisvis.pointcloud import PointCloud, read_points
 from gisvis.pointcloud.filters import (NOISE_CLASSES, PointFilters, filter_points,
                                        mean_knn_distance, outlier_mask)
+from knn_reference import brute_mean_knn, brute_outliers  # tests/helpers
 
 RD = pyproj.CRS("EPSG:28992")
-
-
-def brute_mean_knn(x, y, z, k):
-    """Mean distance to the k nearest other points, from the full N x N distance matrix."""
-    p = np.column_stack((x, y, z))
-    out = np.empty(len(p))
-    for i in range(len(p)):
-        d = np.sqrt(((p - p[i]) ** 2).sum(axis=1))
-        d = np.delete(d, i)  # the point itself; its duplicates stay as neighbours at 0
-        out[i] = np.sort(d)[:k].mean()
-    return out
-
-
-def brute_outliers(x, y, z, k, mult):
-    d = brute_mean_knn(x, y, z, k)
-    n = d.size
-    mean = d.sum() / n
-    stdev = np.sqrt(((d - mean) ** 2).sum() / (n - 1))
-    return d > mean + mult * stdev
 
 
 @pytest.fixture(scope="module")
