@@ -617,3 +617,38 @@ def test_delft_laz_real(delft_laz):
     chunks = list(iter_point_chunks(delft_laz, chunk_size=50_000, crs=RD))
     assert len(chunks) == 5
     np.testing.assert_array_equal(np.concatenate([c.x for c in chunks]), pc.x)
+
+
+@pytest.mark.parametrize("point_format", [6, 7, 8, 9, 10])
+@pytest.mark.parametrize("ext", [".las", ".laz"])
+def test_las14_point_formats_from_real_points(delft_laz, tmp_path, point_format, ext):
+    # LAS 1.4 point formats 6-10 (RGB, NIR, waveform packets) written by laspy from the real
+    # AHN3 points, with the classes only LAS 1.4 stores (18 high noise, 64+ user classes) and
+    # return numbers above 7; the truth is laspy's own read-back
+    src = laspy.read(str(delft_laz))
+    n = 30_000
+    hdr = laspy.LasHeader(version="1.4", point_format=point_format)
+    hdr.scales, hdr.offsets = src.header.scales, src.header.offsets
+    hdr.add_crs(RD)
+    las = laspy.LasData(hdr)
+    las.x, las.y, las.z = src.x[:n], src.y[:n], src.z[:n]
+    cls = np.asarray(src.classification[:n]).copy()
+    cls[::97], cls[::101] = 18, 77
+    las.classification = cls
+    rn = np.random.default_rng(0).integers(1, 16, n)
+    las.number_of_returns, las.return_number = np.full(n, 15), rn
+    if "red" in las.point_format.dimension_names:
+        las.red = np.arange(n) % 65536
+    path = tmp_path / f"pf{point_format}{ext}"
+    las.write(str(path))
+    truth = laspy.read(str(path))
+    got = read_points(path)
+    assert got.crs.equals(RD)
+    assert np.array_equal(got.x, truth.x) and np.array_equal(got.z, truth.z)
+    assert np.array_equal(got.classification, truth.classification)
+    assert np.array_equal(got.return_number, truth.return_number)
+    assert (got.classification == 18).sum() == (cls == 18).sum()
+    win = (85010.0, 447420.0, 85050.0, 447470.0)
+    part = read_points(path, bounds=win)
+    m = (truth.x >= win[0]) & (truth.x <= win[2]) & (truth.y >= win[1]) & (truth.y <= win[3])
+    assert np.array_equal(part.x, np.asarray(truth.x)[m])
