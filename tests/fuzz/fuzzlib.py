@@ -258,6 +258,10 @@ def _semantic_las(path: Path, rng) -> str:
 def _semantic_gpkg(path: Path, rng) -> str:
     con = sqlite3.connect(path)
     try:
+        # The R-tree triggers call SpatiaLite functions plain sqlite lacks; attribute
+        # edits leave the spatial index right without them.
+        for (name,) in con.execute("SELECT name FROM sqlite_master WHERE type = 'trigger'").fetchall():
+            con.execute(f'DROP TRIGGER "{name}"')
         table, cols = [("barrier_points", ["el_deg", "dist_m", "az_deg", "x_m", "y_m", "z_m", "edge"]),
                        ("station", ["obs_x_m", "obs_y_m", "obs_z_m", "params_json", "station_id"])][
             int(rng.random() < 0.3)]
@@ -586,6 +590,15 @@ READERS = {
 }
 
 
+def _read_abort(p, mode):
+    os.abort()  # what lazrs' failed 32 GB allocation did to the whole process
+
+
+READERS["abort"] = (_read_abort, lambda res: [])
+# Not a reader: checks that a worker dying on a mutant is charged to it and resumed after.
+PROBES = {"abort probe": Target("abort probe", "abort", ["pixel6.txt"])}
+
+
 class _Timeout(BaseException):
     """Raised by the alarm; a BaseException so a reader's ``except Exception`` keeps it."""
 
@@ -636,7 +649,7 @@ def _worker(args):
     import resource
 
     resource.setrlimit(resource.RLIMIT_AS, (MEMORY_LIMIT_BYTES, MEMORY_LIMIT_BYTES))
-    target = TARGETS_BY_NAME[args.target]
+    target = TARGETS_BY_NAME.get(args.target) or PROBES[args.target]
     with open(args.results, "a") as f:
         for i in range(args.start, args.stop):
             f.write(json.dumps({"i": i, "state": "start"}) + "\n")
