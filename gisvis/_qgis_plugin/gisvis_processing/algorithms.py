@@ -46,10 +46,12 @@ from qgis.core import (
     QgsWkbTypes,
 )
 from qgis.PyQt.QtCore import QVariant
+from qgis.PyQt.QtGui import QIcon
 from qgis.PyQt.QtXml import QDomDocument
 
-from .runner import WorkDir, move_output, run_gisvis
+from .runner import WorkDir, has_option, move_output, run_gisvis
 
+ICON = Path(__file__).resolve().parent / "icon.svg"
 # id-like attribute names gisvis itself accepts for stations (gisvis.batch.horizons)
 _ID_FIELDS = ("station_id", "id", "station", "name", "site", "point_id", "pid", "fid")
 _POSITION = re.compile(r"^position\s+(\S+)\s+(\S+)\s+spread\s+(\S+)\s+m\s+best nodes\s+(\d+)"
@@ -195,9 +197,7 @@ class GisvisAlgorithm(QgsProcessingAlgorithm):
         return self.HELP
 
     def icon(self):
-        from .provider import GisvisProvider
-
-        return GisvisProvider().icon()
+        return QIcon(str(ICON))
 
     def createInstance(self):
         return type(self)()
@@ -330,7 +330,10 @@ class SkyMask(GisvisAlgorithm):
             feedback.pushInfo(f"{n} station(s), reprojected to {crs.authid() or 'the DSM CRS'}")
             (work / "stations.prj").write_text(crs.toWkt(), encoding="utf-8")
             out = work / "skymasks.gpkg"
-            run_gisvis(["horizon", "batch", dsm, str(stations), "-o", str(out),
+            # gisvis releases whose batch writes only footprints by default take --layers
+            layers = (["--layers", "footprint,glyph"]
+                      if has_option(["horizon", "batch"], "--layers") else [])
+            run_gisvis(["horizon", "batch", dsm, str(stations), "-o", str(out), *layers,
                         "--observer-height-m", _num(self.parameterAsDouble(
                             parameters, "HEIGHT", context)),
                         "--max-distance-m", _num(self.parameterAsDouble(

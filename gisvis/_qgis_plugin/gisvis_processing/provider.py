@@ -1,13 +1,10 @@
 """The ``gisvis`` Processing provider and its one setting, the gisvis executable."""
 
-from pathlib import Path
-
 from qgis.core import QgsProcessingProvider
 from qgis.PyQt.QtGui import QIcon
 
+from .algorithms import ALGORITHMS, ICON
 from .runner import EXECUTABLE_SETTING, recorded_executable
-
-ICON = Path(__file__).resolve().parent / "icon.svg"
 
 
 class GisvisProvider(QgsProcessingProvider):
@@ -46,8 +43,6 @@ class GisvisProvider(QgsProcessingProvider):
         ProcessingConfig.removeSetting(EXECUTABLE_SETTING)
 
     def loadAlgorithms(self):
-        from .algorithms import ALGORITHMS
-
         for cls in ALGORITHMS:
             self.addAlgorithm(cls())
 

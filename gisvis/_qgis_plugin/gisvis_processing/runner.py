@@ -103,6 +103,7 @@ def _reader(stream, kind, q):
             q.put((kind, p))
     if buf:
         q.put((kind, buf))
+    stream.close()
     q.put((kind, None))
 
 
@@ -188,6 +189,16 @@ def run_gisvis(args, feedback, *, progress=(0.0, 100.0)) -> list:
         raise QgsProcessingException(msg)
     feedback.setProgress(hi)
     return out
+
+
+def has_option(subcommand, flag: str) -> bool:
+    """Whether ``gisvis SUBCOMMAND --help`` lists ``flag`` (options newer gisvis releases add)."""
+    try:
+        r = subprocess.run(command() + list(subcommand) + ["--help"], capture_output=True,
+                           text=True, env=_child_env(), timeout=120)
+    except (OSError, subprocess.TimeoutExpired):
+        return False
+    return re.search(rf"(^|[\s,]){re.escape(flag)}([\s=,]|$)", r.stdout, re.M) is not None
 
 
 def move_output(src, dest) -> Path:
