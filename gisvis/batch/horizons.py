@@ -1,10 +1,18 @@
-"""Horizons of many stations into one GeoPackage (layer 9): windowed, parallel, resumable.
+"""Horizons of many stations into one GeoPackage or GeoParquet (layer 9): windowed, parallel,
+resumable, written while computing.
 
 :func:`horizon_batch` is the one entry point: it computes the sky mask of
-every station of a table and writes them all into one GeoPackage with the
-layers of :meth:`gisvis.skymask.SkyMask.write_gpkg` (every station in each
-layer, keyed by ``station_id``), or into one GeoParquet table.
+every station of a table and writes them all into one file.
 
+* **Compact by default.**  One feature per station on the ``skymask_footprint``
+  layer (:mod:`gisvis.skymask.compact`): the footprint polygon, the sky view
+  factor, the obstruction share and the elevation profile (GeoPackage: one
+  BLOB in the documented ``GSM1`` encoding; GeoParquet: list columns), about
+  4 KB a station; the run parameters once, in the file's metadata.  The full
+  layers of :meth:`gisvis.skymask.SkyMask.write_gpkg` (``skymask_glyph``,
+  ``skyline``, ``barrier_points`` and ``station``, as before) are written
+  when ``layers=`` asks for them (``"glyph,skyline,barrier"`` or ``"all"``).
+  :func:`gisvis.skymask.read_skymasks` reads either back.
 * **Windowed.**  Stations are grouped into square spatial tiles
   (``block_size_m``) and partitions of at most ``chunk_size`` stations; by
   default both come from :func:`gisvis.batch.partition.auto_tiling` (tiles
@@ -13,11 +21,22 @@ layer, keyed by ``station_id``), or into one GeoParquet table.
   ``max_distance_m`` plus two cells), so DSMs larger than memory work.  A
   window reaches every cell a ray of ``max_distance_m`` can meet, so results
   equal a computation on the whole DSM, for any tiling.
-* **Parallel.**  Each chunk goes through :func:`gisvis.horizon.sweep.compute_horizons`,
-  whose numba kernel runs its stations in parallel (``prange``).
+* **Parallel.**  Each chunk goes through :func:`gisvis.horizon.horizon_arrays`,
+  whose numba kernel runs its stations in parallel (``prange``); the task
+  also builds the chunk's compact rows (footprints, encoded profiles), so
+  with worker processes that work is parallel too.
+* **Written while computing.**  A writer thread (:class:`_Sink`) takes each
+  chunk as soon as the checkpoint records it and streams its rows into the
+  compact layer of the temporary output (one GDAL session for the whole
+  layer, or one GeoParquet row group per chunk); the full layers, when asked
+  for, are added from the checkpoint at the end.
 * **Checked first.**  Before any work every station is checked: stations
-  outside the DSM or on a nodata cell fail the whole batch
-  with one :class:`CoverageError` / :class:`NodataError` listing all offending ids.
+  outside the DSM or on a nodata cell fail the whole batch with one
+  :class:`CoverageError` / :class:`NodataError` listing all offending ids
+  (with a hint when x and y look swapped, or the CRS was assumed), or, with
+  ``on_error="skip"``, are left out and listed in the ``failures`` table.
+  A station table without a CRS is taken to be in the DSM's CRS, with a
+  warning.
 * **Resumable.**  Work goes to a folder ``<output>.work/`` beside the output:
   one ``chunk_NNNNN.npz`` per finished chunk (written atomically), a
   ``manifest.json`` base state and an append-only journal (one checksummed,
@@ -26,14 +45,15 @@ layer, keyed by ``station_id``), or into one GeoParquet table.
   gisvis version and the DSM's SHA-256.  A rerun with the same key skips the
   finished stations (a chunk written but not yet journalled is recomputed,
   so no station is duplicated); a different key raises :class:`CheckpointError`
-  unless ``overwrite=True`` or ``resume=False`` (which start afresh).  When all
-  stations are done the GeoPackage is assembled in a temporary file, renamed to
-  ``output`` and the work folder removed: the output never exists in partial
-  form.  Rows are grouped by spatial block, not in input order; join on
-  ``station_id``.  Two runs must not share one output at the same time.
-  The manifest also records the SHA-256 of every chunk file
+  unless ``overwrite=True`` or ``resume=False`` (which start afresh).  The
+  output is written as a temporary file, renamed to ``output`` when complete,
+  and the work folder removed: the output never exists in partial form.  A
+  run that was killed leaves its temporary file behind; the next run of the
+  same output deletes it.  Rows are grouped by spatial block, not in input
+  order; join on ``station_id``.  Two runs must not share one output at the
+  same time.  The manifest also records the SHA-256 of every chunk file
   (:class:`gisvis.batch.checkpoint.Checkpoint`): a missing, truncated or
-  altered chunk is detected on resume and at assembly and its stations are
+  altered chunk is detected on resume and when written and its stations are
   computed again.
 * **Scale out.**  ``executor=`` runs the partitions in process (default),
   on ``"processes:N"`` local worker processes, on a :class:`distributed.Client`
@@ -51,6 +71,8 @@ import json
 import logging
 import math
 import os
+import queue
+import threading
 import time
 from pathlib import Path
 
@@ -63,7 +85,8 @@ from gisvis.errors import (CheckpointError, CoverageError, CRSError, EmptyInputE
 from gisvis.grid import Grid, to_crs
 from gisvis.provenance import check_output, file_sha256, provenance
 
-__all__ = ["read_stations", "horizon_batch", "work_dir_for"]
+__all__ = ["read_stations", "horizon_batch", "work_dir_for", "LAYER_CHOICES", "ON_ERROR",
+           "FAILURE_COLUMNS"]
 
 logger = logging.getLogger(__name__)
 
@@ -75,6 +98,9 @@ _H_ALIASES = ("height_m", "height", "observer_height_m", "obs_h_m", "antenna_hei
               "ant_height", "hgt")
 _MANIFEST_VERSION = 2  # 2: chunk hashes
 _FLUSH_STATIONS = 2_000  # stations buffered before a GeoPackage append of their polygons
+# A compact row is ~3.8 KB: with SQLite's default 4 KB pages each takes a page and an
+# overflow page (4.5 KB a station); 64 KB pages hold 16 rows each.
+_GPKG_PAGE_SIZE = 65536
 
 
 def _pick(columns, aliases):
@@ -302,9 +328,13 @@ def _window_for(grid: Grid, xs, ys, reach_m):
 
 
 # -- chunks ----------------------------------------------------------------------------------
-def _compute_chunk(dsm: _DSM, stations, kw: dict) -> list:
-    """Sky masks of one chunk of stations, on its DSM window."""
-    from gisvis.horizon.sweep import compute_horizons
+def _compute_chunk(dsm: _DSM, stations, kw: dict, full: bool = False) -> dict:
+    """Horizons of one chunk of stations, on its DSM window.
+
+    Returns the :func:`gisvis.horizon.horizon_arrays` dict (``station_id``
+    added); with ``full`` also ``masks``, the stations' SkyMask objects.
+    """
+    from gisvis.horizon import compute_horizons, horizon_arrays
 
     xs = stations["x_m"].to_numpy(float)
     ys = stations["y_m"].to_numpy(float)
@@ -316,18 +346,51 @@ def _compute_chunk(dsm: _DSM, stations, kw: dict) -> list:
     hs = stations["height_m"].to_numpy(float) if "height_m" in stations else None
     if hs is not None:  # a missing per-station height falls back to the batch's
         hs = np.where(np.isfinite(hs), hs, kw["observer_height_m"])
-    return compute_horizons(src, xs, ys, zs=zs, heights=hs,
-                            station_ids=list(stations["station_id"]), progress=False, **kw)
+    ids = [str(s) for s in stations["station_id"]]
+    if not full:
+        out = horizon_arrays(src, xs, ys, zs=zs, heights=hs, errors="raise", progress=False,
+                             **kw)
+        out["station_id"] = ids
+        return out
+    masks = compute_horizons(src, xs, ys, zs=zs, heights=hs, station_ids=ids, progress=False,
+                             **kw)
+    out = {k: np.stack([getattr(m, k) for m in masks]) for k in _FULL_ARRAYS}
+    out.update(az_deg=masks[0].az_deg, observer=np.array([m.observer for m in masks], float),
+               heights_m=np.array([m.params["observer_height_m"] for m in masks], float),
+               z_given=np.array([m.params["z_given"] for m in masks], bool),
+               convergence_deg=np.array([m.params["convergence_deg"] for m in masks], float),
+               params={k: v for k, v in masks[0].params.items() if k not in _STATION_PARAMS},
+               crs=masks[0].crs, station_id=ids, masks=masks)
+    return out
 
 
-def _partition_task(part, dsm_ref, kw):
-    """Sky masks of one partition -> (npz bytes, meta); runs in process or on a worker.
+_FULL_ARRAYS = ("el_deg", "dist_m", "x_m", "y_m", "z_m", "edge")
+_STATION_PARAMS = ("x", "y", "z", "z_given", "observer_height_m", "convergence_deg")
+
+
+def _one_line(exc) -> str:
+    return " ".join(str(exc).split()) or type(exc).__name__
+
+
+def _partition_task(part, dsm_ref, kw, opts=None):
+    """Horizons of one partition -> (npz bytes, meta); runs in process or on a worker.
 
     ``dsm_ref`` is a :class:`_DSM` (in process), a file path (read only in the
     partition's window) or an ``(array, Grid)`` scattered once to every worker.
+    ``opts``: ``full`` (keep everything the full layers need), ``tol_m``
+    (footprint tolerance), ``on_error`` (``"skip"``: a station whose horizon
+    fails is recorded in the chunk's failures instead of failing the batch).
+    The compact columns (footprint, profile, svf) are made here, on the
+    worker, so the writer only appends them.
     """
+    from gisvis.errors import GisvisError
+    from gisvis.skymask.compact import footprint_tolerance_m
+
+    opts = dict(opts or {})
+    full = bool(opts.get("full", False))
     t0 = time.perf_counter()
     src = dsm_ref if isinstance(dsm_ref, _DSM) else _DSM(dsm_ref)
+    tol_m = opts.get("tol_m") or footprint_tolerance_m(src.grid.res)
     stations = part.data
     xs = stations["x_m"].to_numpy(float)
     ys = stations["y_m"].to_numpy(float)
@@ -335,35 +398,91 @@ def _partition_task(part, dsm_ref, kw):
     # the window actually read (clipped to the DSM), for memory accounting
     r1, c1 = min(r0 + h, src.grid.height), min(c0 + w, src.grid.width)
     cells = max(r1 - max(r0, 0), 0) * max(c1 - max(c0, 0), 0)
-    masks = _compute_chunk(src, stations, kw)
-    return _chunk_bytes(masks), {"n": len(masks), "window_cells": int(cells),
-                                 "compute_s": time.perf_counter() - t0}
+    failures = []
+    try:
+        arrays = _compute_chunk(src, stations, kw, full)
+    except GisvisError:
+        if opts.get("on_error", "fail") != "skip":
+            raise
+        bad = np.zeros(len(stations), bool)
+        for i in range(len(stations)):  # find the failing stations one by one
+            try:
+                _compute_chunk(src, stations.iloc[i:i + 1], kw, full)
+            except GisvisError as exc:
+                bad[i] = True
+                failures.append((str(stations["station_id"].iloc[i]), type(exc).__name__,
+                                 _one_line(exc)))
+        rest = stations[~bad]
+        arrays = _compute_chunk(src, rest, kw, full) if len(rest) else None
+    data = _chunk_bytes(arrays, tol_m, full, failures)
+    return data, {"n": 0 if arrays is None else len(arrays["station_id"]),
+                  "window_cells": int(cells), "compute_s": time.perf_counter() - t0}
 
 
-def _chunk_bytes(masks) -> bytes:
-    """The ``.npz`` bytes of a chunk of sky masks."""
-    payload = {
-        "station_id": np.array([m.station_id for m in masks]),
-        "observer": np.array([m.observer for m in masks], float),
-        "params_json": np.array([json.dumps(m.params, sort_keys=True) for m in masks]),
-        "crs_wkt": np.array(masks[0].crs.to_wkt("WKT2_2019")),
-    }
-    for k in ("az_deg", "el_deg", "dist_m", "x_m", "y_m", "z_m", "edge"):
-        payload[k] = np.stack([getattr(m, k) for m in masks])
+def _chunk_bytes(arrays, tol_m, full, failures) -> bytes:
+    """The ``.npz`` bytes of a chunk: the compact columns (+ the full masks' arrays)."""
+    import shapely
+
+    from gisvis.skymask.compact import footprints, obstruction_shares, sky_view_factors
+
+    payload = {"fail_id": np.array([f[0] for f in failures], dtype=str),
+               "fail_type": np.array([f[1] for f in failures], dtype=str),
+               "fail_msg": np.array([f[2] for f in failures], dtype=str)}
+    if arrays is not None and len(arrays["station_id"]):
+        a = arrays
+        obs = np.asarray(a["observer"], float)
+        geoms = footprints(obs, a["x_m"], a["y_m"], a["dist_m"], mode=a["params"]["mode"],
+                           tol_m=tol_m)
+        wkb = shapely.to_wkb(geoms)
+        null = np.array([g is None for g in wkb], bool)
+        lens = np.array([0 if g is None else len(g) for g in wkb], np.int64)
+        payload.update(
+            station_id=np.array(a["station_id"], dtype=str),
+            obs_x_m=obs[:, 0], obs_y_m=obs[:, 1], obs_z_m=obs[:, 2],
+            obs_h_m=np.asarray(a["heights_m"], float), z_given=np.asarray(a["z_given"], bool),
+            conv_deg=np.asarray(a["convergence_deg"], float),
+            svf=sky_view_factors(a["az_deg"], a["el_deg"]),
+            obstr_share=obstruction_shares(a["az_deg"], a["el_deg"]),
+            fp_wkb=np.frombuffer(b"".join(g for g in wkb if g is not None), np.uint8),
+            fp_off=np.concatenate([[0], np.cumsum(lens)]), fp_null=null,
+            fp_bounds=shapely.bounds(geoms),
+            az_deg=np.asarray(a["az_deg"], float),
+            run_params=np.array(json.dumps(_plain(a["params"]), sort_keys=True)),
+            edge=np.asarray(a["edge"], bool))
+        if full:  # float64 arrays + what the full layers need
+            masks = a["masks"]
+            payload.update({k: np.asarray(a[k]) for k in _FULL_ARRAYS})
+            payload["observer"] = obs
+            payload["params_json"] = np.array([json.dumps(m.params, sort_keys=True)
+                                               for m in masks])
+            payload["crs_wkt"] = np.array(masks[0].crs.to_wkt("WKT2_2019"))
+        else:
+            payload["el_deg"] = np.asarray(a["el_deg"], np.float32)
+            payload["dist_m"] = np.asarray(a["dist_m"], np.float32)
     buf = io.BytesIO()
     np.savez(buf, **payload)
     return buf.getvalue()
 
 
-def _masks_from_npz(src) -> list:
-    from gisvis.skymask import SkyMask
-    # Each ``z[key]`` decompresses the whole array again: read each once, and
-    # parse the CRS once per chunk, not once per station.
+def _plain(params: dict) -> dict:
+    return {k: (v.item() if isinstance(v, np.generic) else v) for k, v in params.items()}
+
+
+def _load_npz(src) -> dict:
+    # Each ``z[key]`` decompresses the whole array again: read each once.
     with np.load(src, allow_pickle=False) as z:
-        a = {k: z[k] for k in z.files}
-    crs = to_crs(str(a["crs_wkt"]))
+        return {k: z[k] for k in z.files}
+
+
+def _masks_from_npz(a: dict) -> list:
+    """The full SkyMasks of a chunk written with the full layers."""
+    from gisvis.skymask import SkyMask
+
+    if "station_id" not in a:
+        return []
+    crs = to_crs(str(a["crs_wkt"]))  # parsed once per chunk, not once per station
     obs = a["observer"].tolist()
-    return [SkyMask(a["az_deg"][i], a["el_deg"][i], a["dist_m"][i], a["x_m"][i], a["y_m"][i],
+    return [SkyMask(a["az_deg"], a["el_deg"][i], a["dist_m"][i], a["x_m"][i], a["y_m"][i],
                     a["z_m"][i], a["edge"][i], tuple(obs[i]), crs,
                     json.loads(str(a["params_json"][i])), str(a["station_id"][i]))
             for i in range(len(a["station_id"]))]
@@ -383,10 +502,69 @@ def _station_key(row) -> list:
     return [float(row["x_m"]), float(row["y_m"]), val("z_m"), val("height_m")]
 
 
+# -- layers, failures --------------------------------------------------------------------------
+#: The layers ``layers=`` may name; ``footprint`` (the compact layer) is always written.
+LAYER_CHOICES = ("footprint", "glyph", "skyline", "barrier")
+#: GeoPackage layer of each full layer (as gisvis.skymask.LAYERS names them).
+_FULL_LAYER_NAMES = {"glyph": "skymask_glyph", "skyline": "skyline", "barrier": "barrier_points"}
+ON_ERROR = ("fail", "skip")
+FAILURE_COLUMNS = ("item_id", "error_type", "message")
+FAILURES_LAYER = "failures"
+
+
+def _check_layers(layers) -> tuple:
+    """``layers=`` as a tuple of :data:`LAYER_CHOICES` (footprint first, always present)."""
+    if layers is None:
+        return ("footprint",)
+    if isinstance(layers, str):
+        items = [p.strip().lower() for p in layers.split(",") if p.strip()]
+    else:
+        try:
+            items = [str(p).strip().lower() for p in layers]
+        except TypeError:
+            raise ParameterError(f"layers must be a comma-separated list of "
+                                 f"{', '.join(LAYER_CHOICES)} or 'all', got {layers!r}") from None
+    if items == ["all"]:
+        items = list(LAYER_CHOICES)
+    bad = [p for p in items if p not in LAYER_CHOICES]
+    if bad:
+        raise ParameterError(f"unknown layer(s) {', '.join(bad)} in layers= (--layers); choose "
+                             f"from {', '.join(LAYER_CHOICES)} or 'all'")
+    return tuple(p for p in LAYER_CHOICES if p == "footprint" or p in items)
+
+
+def _failures_frame(rows):
+    import pandas as pd
+    return pd.DataFrame({c: [r[i] for r in rows] for i, c in enumerate(FAILURE_COLUMNS)},
+                        columns=list(FAILURE_COLUMNS))
+
+
+def _remove_orphans(output: Path) -> list:
+    """Delete the temporary files a killed earlier run left beside ``output``.
+
+    :func:`gisvis.provenance.atomic_output` names them ``.<stem>.<random>.partial<suffix>``
+    (plus SQLite's ``-journal`` / ``-wal``); only one run may write an output at a
+    time, so any such file is an orphan.
+    """
+    removed = []
+    for p in output.parent.glob(f".{output.stem}.*.partial{output.suffix}*"):
+        try:
+            p.unlink()
+            removed.append(p.name)
+        except OSError:
+            pass
+    if removed:
+        logger.info("removed %d partial file(s) of an interrupted run: %s", len(removed),
+                    ", ".join(sorted(removed)))
+    return removed
+
+
+# -- the batch ---------------------------------------------------------------------------------
 def horizon_batch(dsm, stations, output, *, crs=None, observer_height_m: float = 1.5,
                   step_deg: float = 1.0, max_distance_m: float = 300.0, mode: str = "ray",
                   edge_policy: str = "ignore", north: str = "grid", curvature: bool = False,
-                  refraction_coeff: float = 0.13, overwrite: bool = False, resume: bool = True,
+                  refraction_coeff: float = 0.13, layers=None, on_error: str = "fail",
+                  overwrite: bool = False, resume: bool = True,
                   chunk_size: int | None = None, block_size_m: float | None = None,
                   memory_mb: float = 400.0, progress: bool = True,
                   scale_m: float | None = None, executor=None):
@@ -400,9 +578,10 @@ def horizon_batch(dsm, stations, output, *, crs=None, observer_height_m: float =
         window reads; same results and checkpoint key as its (array, Grid)).
     stations : path-like or DataFrame
         Stations, read by :func:`read_stations` (reprojected to the DSM's CRS).
+        A table without a CRS (and no ``crs``) is taken to be in the DSM's
+        CRS, with a warning.
     output : path-like
-        ``.gpkg`` to write, or ``.parquet`` for GeoParquet (one row per station,
-        see :mod:`gisvis.skymask.parquet`).
+        ``.gpkg`` to write, or ``.parquet`` for GeoParquet.
     crs : optional
         CRS of ``stations`` when the file has none (a CSV).
     observer_height_m, step_deg, max_distance_m, mode
@@ -411,6 +590,22 @@ def horizon_batch(dsm, stations, output, *, crs=None, observer_height_m: float =
         As in :func:`gisvis.horizon.sweep.compute_horizon`.  A station's
         ``height_m`` column overrides ``observer_height_m``; a ``z_m`` column
         gives the absolute observer height (NaN entries stand on the DSM).
+    layers : str or sequence of str, optional
+        What to write besides the compact ``footprint`` layer (one feature
+        per station, :mod:`gisvis.skymask.compact`; always written):
+        ``"glyph"``, ``"skyline"``, ``"barrier"`` (the ``skymask_glyph``,
+        ``skyline``, ``barrier_points`` and ``station`` layers as
+        :func:`gisvis.skymask.write_skymasks_gpkg` writes them), a
+        comma-separated string of them, or ``"all"``.  In GeoParquet any full
+        layer gives the full one-row-per-station table of
+        :mod:`gisvis.skymask.parquet` instead of the compact one.
+    on_error : {"fail", "skip"}
+        ``"fail"`` (default): a station outside the DSM, on nodata or whose
+        horizon fails stops the batch (before any work for the first two),
+        naming every such station.  ``"skip"``: such stations are left out and
+        recorded in the ``failures`` table (GeoPackage attribute table;
+        GeoParquet key-value metadata ``gisvis_failures``; columns
+        ``item_id, error_type, message``) and in ``summary.failures``.
     overwrite : bool
         Replace an existing output; also discards a checkpoint made with other
         parameters.
@@ -446,22 +641,27 @@ def horizon_batch(dsm, stations, output, *, crs=None, observer_height_m: float =
     RunSummary
         ``.output`` is ``output`` (the summary is path-like: ``os.fspath``
         gives it); ``.line()`` one summary line (stations, partitions, resumed,
-        seconds, stations/s, worker peak memory).
+        seconds, stations/s, worker peak memory); ``.failures`` the failures
+        table (a DataFrame, empty unless ``on_error="skip"`` skipped some).
 
     Raises
     ------
     CoverageError, NodataError
-        Stations outside the DSM or on nodata; raised before any
-        work, listing every offending station id.
+        Stations outside the DSM or on nodata (``on_error="fail"``); raised
+        before any work, listing every offending station id.
     CheckpointError
         A checkpoint from a run with different parameters or DSM exists.
     OutputExistsError
         ``output`` exists and ``overwrite`` is False.
     ParameterError
-        Bad parameters or ``executor``.
+        Bad parameters, ``layers`` or ``executor``.
     """
+    import warnings
+
+    from gisvis._validate import one_of
     from gisvis.batch.checkpoint import Checkpoint, CorruptPartError, run_key
     from gisvis.batch.executors import RunSummary, check_executor, get_executor
+    from gisvis.errors import GisvisWarning
 
     t_start = time.perf_counter()
     output = Path(output)
@@ -469,38 +669,65 @@ def horizon_batch(dsm, stations, output, *, crs=None, observer_height_m: float =
         raise ParameterError(f"{output}: batch output must be a .gpkg or .parquet")
     check_output(output, overwrite)
     check_executor(executor)
+    layers = _check_layers(layers)
+    one_of("on_error", on_error, ON_ERROR)
     if chunk_size is not None:
         positive_int("chunk_size", chunk_size)
     max_distance_m = positive("max_distance_m", max_distance_m)
     block_size_m = positive("block_size_m", block_size_m, allow_none=True)
+    _remove_orphans(output)
 
     src = _DSM(dsm)
     block_size_m, chunk_size = _tiling(src.grid.res, max_distance_m, step_deg, memory_mb,
                                        block_size_m, chunk_size)
-    st = read_stations(stations, crs=crs, dsm_crs=src.grid.crs)
-    st = st.reset_index(drop=True)
+    st_src, assumed = _read_stations_for(stations, crs, src.grid.crs)
+    if assumed:
+        warnings.warn(f"{_name_of(stations)} has no CRS: taken to be in the DSM's CRS "
+                      f"({src.grid.crs.to_string()}); pass crs= (--crs EPSG:...) if it is not",
+                      GisvisWarning, stacklevel=2)
+    st = _to_crs(st_src, src.grid.crs).reset_index(drop=True)
     ids = st["station_id"].to_numpy()
 
-    # Fail before any work, naming every bad station.
+    # Check every station before any work, naming every bad one.
+    pre_failures = []
     inside = src.grid.contains(st["x_m"].to_numpy(), st["y_m"].to_numpy())
     if not inside.all():
-        raise CoverageError(f"{(~inside).sum()} station(s) outside the DSM "
-                            f"{tuple(round(b, 3) for b in src.grid.bounds)}: "
-                            f"{_list_ids(ids[~inside])}")
+        msg = _outside_message(st_src, st, inside, src.grid, assumed)
+        if on_error == "fail":
+            raise CoverageError(msg)
+        logger.warning("%s; skipped (on_error='skip')", msg)
+        pre_failures += [(str(i), "CoverageError", "outside the DSM") for i in ids[~inside]]
+        st = st[inside].reset_index(drop=True)
     if "z_m" in st and st["z_m"].isna().all():
         st = st.drop(columns="z_m")
-    # The sweep refuses observers on nodata cells (even with an absolute z).
-    v = src.values_at(st["x_m"].to_numpy(), st["y_m"].to_numpy())
-    if np.isnan(v).any():
-        raise NodataError(f"{np.isnan(v).sum()} station(s) on DSM nodata (move them or fill "
-                          f"the DSM): {_list_ids(ids[np.isnan(v)])}")
+    if len(st):
+        # The sweep refuses observers on nodata cells (even with an absolute z).
+        v = src.values_at(st["x_m"].to_numpy(), st["y_m"].to_numpy())
+        holes = np.isnan(v)
+        if holes.any():
+            bad_ids = st["station_id"].to_numpy()[holes]
+            msg = (f"{holes.sum()} station(s) on DSM nodata (move them or fill the DSM): "
+                   f"{_list_ids(bad_ids)}")
+            if on_error == "fail":
+                raise NodataError(msg)
+            logger.warning("%s; skipped (on_error='skip')", msg)
+            pre_failures += [(str(i), "NodataError", "on DSM nodata") for i in bad_ids]
+            st = st[~holes].reset_index(drop=True)
+    if len(st) == 0:
+        raise EmptyInputError(f"none of the {len(ids)} station(s) can be computed: "
+                              + "; ".join(f"{f[0]}: {f[2]}" for f in pre_failures[:20]))
+    ids = st["station_id"].to_numpy()
 
     kw = dict(observer_height_m=float(observer_height_m), step_deg=float(step_deg),
               max_distance_m=float(max_distance_m), mode=mode, edge_policy=edge_policy,
               north=north, curvature=bool(curvature), refraction_coeff=float(refraction_coeff))
+    full = any(p != "footprint" for p in layers)
     from gisvis import __version__
+    from gisvis.skymask.compact import footprint_tolerance_m
     dsm_id = src.identity()
-    key_src = {"params": kw, "dsm": dsm_id, "software": __version__, "v": _MANIFEST_VERSION}
+    tol_m = footprint_tolerance_m(src.grid.res)
+    key_src = {"params": kw, "dsm": dsm_id, "software": __version__, "v": _MANIFEST_VERSION,
+               "chunks": "full" if full else "compact", "on_error": on_error}
     work = work_dir_for(output)
     ck = Checkpoint.open(work, key=run_key(key_src), meta={"params": kw, "dsm": dsm_id},
                          resume=resume, overwrite=overwrite, version=_MANIFEST_VERSION,
@@ -512,28 +739,29 @@ def horizon_batch(dsm, stations, output, *, crs=None, observer_height_m: float =
     if changed:
         raise CheckpointError(f"station(s) {_list_ids(changed)} changed since the checkpoint "
                               f"in {work}; rerun with resume=False (--no-resume)")
-    summary = RunSummary(output=output, n_items=int(len(st)))
+    summary = RunSummary(output=output, n_items=int(len(ids) + len(pre_failures)))
     # a recorded chunk whose file is missing or corrupt is recomputed
     summary.recomputed_partitions += len(ck.verify())
     summary.resumed_partitions = len(ck.chunks)
     summary.resumed_items = len(done)
 
     scale_m_ = None if scale_m is None else float(scale_m)
+    opts = {"full": full, "tol_m": tol_m, "on_error": on_error}
+    job = _Job(output=output, ck=ck, st=st, src=src, stations=stations, kw=kw,
+               layers=layers, chunk_size=chunk_size, block_size_m=block_size_m,
+               scale_m=scale_m_, dsm_id=dsm_id, overwrite=overwrite, progress=progress,
+               summary=summary, opts=opts, pre_failures=pre_failures, tol_m=tol_m)
     with get_executor(executor) as ex:
         summary.ran_on(ex)
         if ex.kind == "dask":
             logger.info("horizon batch on %s (%d workers), dashboard %s", summary.executor,
                         summary.n_workers, summary.dashboard_link)
-        dsm_ref = src if ex.kind != "dask" else (
+        job.ex = ex
+        job.dsm_ref = src if ex.kind != "dask" else (
             str(src.path) if src.path is not None else ex.scatter((src.array, src.grid)))
         for _attempt in range(4):
-            t0 = time.perf_counter()
-            _compute_missing(st, ck, ex, dsm_ref, kw, block_size_m, chunk_size, progress,
-                             summary)
-            summary.compute_seconds += time.perf_counter() - t0
             try:
-                _assemble(output, ck, st, src, stations, kw, chunk_size, scale_m_, dsm_id,
-                          overwrite)
+                job.run()
                 break
             except CorruptPartError as exc:  # changed under our feet: recompute it
                 logger.warning("%s; recomputing it", exc)
@@ -543,10 +771,348 @@ def horizon_batch(dsm, stations, output, *, crs=None, observer_height_m: float =
             raise CheckpointError(f"chunk files in {work} keep changing during assembly; is "
                                   "another run writing the same output?")
     summary.n_partitions = len(ck.chunks)
+    summary.failures = _failures_frame(job.failures)
     ck.remove()
     summary.seconds = time.perf_counter() - t_start
     logger.info("horizon batch done: %s", summary.line())
     return summary
+
+
+def _name_of(stations) -> str:
+    return str(stations) if isinstance(stations, (str, os.PathLike)) else "the station table"
+
+
+def _read_stations_for(stations, crs, dsm_crs):
+    """``(stations in their own CRS, crs_assumed)``; a table without a CRS takes the DSM's."""
+    try:
+        return read_stations(stations, crs=crs), False
+    except CRSError as exc:
+        if crs is not None or "has no CRS" not in str(exc):
+            raise
+    return read_stations(stations, crs=dsm_crs), True
+
+
+def _to_crs(st, dsm_crs):
+    """Stations reprojected (pyproj, x/y order) to the DSM's CRS; x_m, y_m updated."""
+    if to_crs(dsm_crs) == st.crs:
+        return st
+    out = st.to_crs(to_crs(dsm_crs))
+    out["x_m"] = out.geometry.x.to_numpy(float)
+    out["y_m"] = out.geometry.y.to_numpy(float)
+    return out
+
+
+def _outside_message(st_src, st, inside, grid, assumed) -> str:
+    """The CoverageError text: the stations, the DSM bounds and CRS, and a hint when x and y
+    look swapped (they would fall inside exchanged) or the CRS was assumed."""
+    ids = st["station_id"].to_numpy()
+    bounds = tuple(round(b, 3) for b in grid.bounds)
+    msg = (f"{(~inside).sum()} station(s) outside the DSM (bounds {bounds} in "
+           f"{grid.crs.to_string()}): {_list_ids(ids[~inside])}")
+    # x and y exchanged in the stations' own CRS, then into the DSM's
+    out_rows = np.flatnonzero(~inside)
+    sx = st_src["y_m"].to_numpy(float)[out_rows]
+    sy = st_src["x_m"].to_numpy(float)[out_rows]
+    try:
+        if to_crs(st_src.crs) == grid.crs:
+            tx, ty = sx, sy
+        else:
+            from pyproj import Transformer
+            tr = Transformer.from_crs(to_crs(st_src.crs), grid.crs, always_xy=True)
+            with np.errstate(all="ignore"):
+                tx, ty = tr.transform(sx, sy, errcheck=False)
+        swapped = grid.contains(np.asarray(tx, float), np.asarray(ty, float))
+    except Exception:  # a failed transform only means no hint
+        swapped = np.zeros(len(out_rows), bool)
+    if swapped.any():
+        msg += (f"; with x and y exchanged {swapped.sum()} of them would fall inside: are the "
+                f"columns swapped (x = easting/longitude, y = northing/latitude)?")
+    if assumed:
+        msg += (f"; the table has no CRS, so the DSM's ({grid.crs.to_string()}) was assumed: "
+                "pass crs= (--crs EPSG:...), e.g. EPSG:4326 for longitude/latitude")
+    return msg
+
+
+class _Job:
+    """One attempt at a batch's output: the writer thread, the missing work, the extra layers."""
+
+    def __init__(self, **kw):
+        self.__dict__.update(kw)
+        self.failures = []
+
+    def run(self):
+        parquet = self.output.suffix.lower() == ".parquet"
+        if parquet and any(p != "footprint" for p in self.layers):
+            return self._run_full_parquet()
+        from gisvis.provenance import atomic_output
+        from gisvis.io.table import PROVENANCE_KEY, GeoParquetStream
+        from gisvis.io.vector import gpkg_writer
+
+        record = self._record()
+        if parquet:
+            with atomic_output(self.output, self.overwrite) as tmp:
+                stream = GeoParquetStream(tmp)
+                sink = _Sink(self, stream=stream)
+                self._feed(sink)
+                from gisvis.skymask.compact import FAILURES_KEY, FORMAT_KEY
+                stream.close({PROVENANCE_KEY: record, FORMAT_KEY: sink.format_record(),
+                              FAILURES_KEY: [dict(zip(FAILURE_COLUMNS, f))
+                                             for f in self.failures]})
+            return
+        with gpkg_writer(self.output, overwrite=self.overwrite, provenance_record=record,
+                         page_size=_GPKG_PAGE_SIZE) as w:
+            sink = _Sink(self, gpkg=w)
+            self._feed(sink)
+            record["skymask_format"] = sink.format_record()
+            if any(p != "footprint" for p in self.layers):
+                from gisvis.skymask.mask import write_skymask_layers
+                names = [_FULL_LAYER_NAMES[p] for p in self.layers if p != "footprint"]
+                write_skymask_layers(w, lambda: _recorded_masks(self.ck, set(sink.seen)),
+                                     [*names, "station"], crs=self.src.grid.crs,
+                                     scale_m=record["params"]["glyph_scale_m"],
+                                     flush_stations=_FLUSH_STATIONS)
+            if self.opts["on_error"] == "skip":
+                w.write(FAILURES_LAYER, _failures_frame(self.failures))
+
+    def _record(self) -> dict:
+        from gisvis.skymask.mask import DEFAULT_GLYPH_SCALE_M
+        scale_m = DEFAULT_GLYPH_SCALE_M if self.scale_m is None else self.scale_m
+        record = provenance({**self.kw, "n_stations": int(len(self.st)),
+                             "chunk_size": int(self.chunk_size), "glyph_scale_m": scale_m,
+                             "layers": list(self.layers), "on_error": self.opts["on_error"]},
+                            [p for p in (self.src.path, self.stations)
+                             if isinstance(p, (str, os.PathLike))])
+        record["dsm"] = self.dsm_id
+        return record
+
+    def _feed(self, sink):
+        """Recorded chunks first, then the missing ones as they finish; all through ``sink``."""
+        with sink:
+            for name in sorted(self.ck.chunks, key=int):
+                sink.put(name)
+            t0 = time.perf_counter()
+            _compute_missing(self, sink)
+            self.summary.compute_seconds += time.perf_counter() - t0
+        fails = {f[0]: f for f in self.pre_failures}
+        fails.update({f[0]: f for f in sink.failures if f[0] not in sink.seen})
+        self.failures = list(fails.values())
+        missing = set(self.st["station_id"]) - sink.seen - set(fails)
+        if missing:  # cannot happen unless the checkpoint was edited by hand
+            raise CheckpointError(f"{len(missing)} station(s) missing from the checkpoint: "
+                                  f"{_list_ids(sorted(missing))}")
+
+    def _run_full_parquet(self):
+        """GeoParquet with full layers: the full one-row-per-station table (as before)."""
+        from gisvis.skymask.parquet import write_skymasks_parquet
+
+        sink = _Sink(self)  # records only: the table is written from the checkpoint after
+        self._feed(sink)
+        record = self._record()
+        wanted = set(sink.seen)
+        masks = (m for ms in _recorded_masks(self.ck, wanted) for m in ms)
+        write_skymasks_parquet(masks, self.output, scale_m=record["params"]["glyph_scale_m"],
+                               overwrite=self.overwrite, provenance_record=record)
+
+
+class _Sink:
+    """The writer thread of a batch: appends each finished chunk's compact rows to the output.
+
+    The main thread hands over chunk names (:meth:`put`) as the checkpoint
+    records them; the thread reads each part (hash-checked), drops stations
+    already written or not in the batch (so every station is written once)
+    and streams the rows into the compact layer: a GeoPackage layer in one
+    GDAL session (``gpkg``) or GeoParquet row groups (``stream``).  Without
+    either it only tracks what the chunks hold.  An error in the thread is
+    raised in the main thread by the next :meth:`put` or at exit.
+    """
+
+    def __init__(self, job, *, gpkg=None, stream=None):
+        self.job = job
+        self.gpkg = gpkg
+        self.stream = stream
+        self.wanted = set(job.st["station_id"])
+        self.seen = set()
+        self.failures = []
+        self.params = None
+        self.az_deg = None
+        self.error = None
+        self.closed = False  # the thread has taken the end (or abort) marker
+        self.q = queue.Queue(maxsize=16)
+        self.thread = threading.Thread(target=self._run, name="horizon-batch-writer",
+                                       daemon=True)
+
+    def __enter__(self):
+        self.thread.start()
+        return self
+
+    def __exit__(self, et, ev, tb):
+        self.q.put(_ABORT if et is not None else _END)
+        self.thread.join()
+        if et is None and self.error is not None:
+            raise self.error
+        return False
+
+    def put(self, name):
+        if self.error is not None:
+            raise self.error
+        self.q.put(name)
+
+    def format_record(self) -> dict:
+        from gisvis.skymask.compact import COMPACT_LAYER, format_record
+
+        params = self.params or {**self.job.kw, "res_m": float(self.job.src.grid.res)}
+        az = self.az_deg if self.az_deg is not None else (
+            np.arange(int(round(360.0 / self.job.kw["step_deg"]))) * self.job.kw["step_deg"])
+        names = [COMPACT_LAYER] + [_FULL_LAYER_NAMES[p] for p in self.job.layers
+                                   if p != "footprint"]
+        return format_record(params, az, self.job.src.grid.crs, self.job.tol_m, layers=names)
+
+    def _chunks(self):
+        """Decoded chunks in arrival order (dicts of arrays), rows filtered; until the end."""
+        while True:
+            name = self.q.get()
+            if name is _END or name is _ABORT:
+                self.closed = True
+                if name is _ABORT:
+                    raise _Aborted()
+                return
+            a = _load_npz(io.BytesIO(self.job.ck.read_part(name)))
+            self.failures += list(zip(a["fail_id"].tolist(), a["fail_type"].tolist(),
+                                      a["fail_msg"].tolist()))
+            if "station_id" not in a:
+                continue
+            ids = a["station_id"].astype(object)
+            keep = np.array([s not in self.seen and s in self.wanted for s in ids], bool)
+            self.seen.update(ids[keep].tolist())
+            if self.params is None:
+                self.params = json.loads(str(a["run_params"]))
+                self.az_deg = a["az_deg"]
+            if keep.any():
+                yield a, ids, keep
+
+    def _run(self):
+        try:
+            if self.gpkg is not None:
+                from gisvis.skymask.compact import COMPACT_LAYER
+                schema = _gpkg_schema()
+                batches = (_gpkg_batch(a, ids, keep, schema) for a, ids, keep in self._chunks())
+                import pyarrow as pa
+                self.gpkg.write_arrow(COMPACT_LAYER,
+                                      pa.RecordBatchReader.from_batches(schema, batches),
+                                      geometry_type="Polygon", crs=self.job.src.grid.crs)
+            elif self.stream is not None:
+                for a, ids, keep in self._chunks():
+                    tbl, bbox = _parquet_batch(a, ids, keep)
+                    self.stream.write_arrow(tbl, crs=self.job.src.grid.crs,
+                                            geometry_types={"geometry": ["Polygon"]},
+                                            bbox={"geometry": bbox})
+            else:
+                for _ in self._chunks():
+                    pass
+        except _Aborted:
+            pass
+        except BaseException as exc:  # handed to the main thread (unless it is failing)
+            if not (self.closed and self.q.empty() and _aborted_cause(exc)):
+                self.error = exc
+        finally:
+            while not self.closed:  # drain, so a put() never blocks on a dead writer
+                item = self.q.get()
+                self.closed = item is _END or item is _ABORT
+
+
+_END = object()
+_ABORT = object()
+
+
+class _Aborted(Exception):
+    """The main thread failed: stop writing."""
+
+
+def _aborted_cause(exc) -> bool:
+    """Whether ``exc`` (maybe wrapped by GDAL/pyogrio) comes from an :class:`_Aborted`."""
+    while exc is not None:
+        if isinstance(exc, _Aborted) or "_Aborted" in str(exc):
+            return True
+        exc = exc.__cause__ or exc.__context__
+    return False
+
+
+def _wkb_array(a, keep):
+    """The chunk's footprint WKB as a pyarrow binary array (null where none), rows ``keep``."""
+    import pyarrow as pa
+
+    off = a["fp_off"]
+    data = a["fp_wkb"].tobytes()
+    vals = [None if a["fp_null"][i] else data[off[i]:off[i + 1]]
+            for i in np.flatnonzero(keep)]
+    return pa.array(vals, pa.binary())
+
+
+def _attr_arrays(a, ids, keep):
+    import pyarrow as pa
+    cols = [pa.array(ids[keep].tolist(), pa.string())]
+    for k in ("obs_x_m", "obs_y_m", "obs_z_m", "obs_h_m"):
+        cols.append(pa.array(a[k][keep], pa.float64()))
+    cols.append(pa.array(a["z_given"][keep], pa.bool_()))
+    for k in ("conv_deg", "svf", "obstr_share"):
+        cols.append(pa.array(a[k][keep], pa.float64()))
+    return cols
+
+
+def _attr_fields():
+    import pyarrow as pa
+    from gisvis.skymask.compact import ATTR_COLUMNS
+    return [pa.field(c, pa.string() if c == "station_id" else
+                     pa.bool_() if c == "z_given" else pa.float64()) for c in ATTR_COLUMNS]
+
+
+def _gpkg_schema():
+    import pyarrow as pa
+    return pa.schema(_attr_fields() + [pa.field("profile", pa.binary()),
+                                       pa.field("geom", pa.binary())])
+
+
+def _gpkg_batch(a, ids, keep, schema):
+    import pyarrow as pa
+
+    from gisvis.skymask.compact import encode_profiles
+
+    prof = encode_profiles(a["el_deg"][keep].astype(np.float32),
+                           a["dist_m"][keep].astype(np.float32), a["edge"][keep])
+    n, width = prof.shape
+    offsets = pa.py_buffer((np.arange(n + 1, dtype=np.int32) * width).tobytes())
+    prof_arr = pa.Array.from_buffers(pa.binary(), n, [None, offsets, pa.py_buffer(prof.tobytes())])
+    return pa.record_batch(_attr_arrays(a, ids, keep) + [prof_arr, _wkb_array(a, keep)],
+                           schema=schema)
+
+
+def _list_array(values2d, typ):
+    import pyarrow as pa
+    n, m = values2d.shape
+    offsets = pa.array(np.arange(n + 1, dtype=np.int32) * m)
+    return pa.ListArray.from_arrays(offsets, pa.array(values2d.reshape(-1), typ))
+
+
+def _parquet_batch(a, ids, keep):
+    """``(pyarrow.Table, bbox)`` of a chunk's compact GeoParquet rows."""
+    import pyarrow as pa
+
+    from gisvis.skymask.compact import ATTR_COLUMNS
+
+    from gisvis.skymask.compact import quantize_distances
+
+    codes, scale = quantize_distances(np.asarray(a["dist_m"][keep], np.float32))
+    cols = _attr_arrays(a, ids, keep)
+    cols += [_list_array(np.asarray(a["el_deg"][keep], np.float32), pa.float32()),
+             _list_array(codes, pa.uint16()), pa.array(scale, pa.float32()),
+             _list_array(np.asarray(a["edge"][keep], bool), pa.bool_()),
+             _wkb_array(a, keep)]
+    names = list(ATTR_COLUMNS) + ["el_deg", "dist_code", "dist_scale_m", "edge", "geometry"]
+    b = a["fp_bounds"][keep]
+    ok = np.isfinite(b).all(axis=1)
+    bbox = ([float(b[ok, 0].min()), float(b[ok, 1].min()), float(b[ok, 2].max()),
+             float(b[ok, 3].max())] if ok.any() else None)
+    return pa.table(cols, names=names), bbox
 
 
 def _tiling(res_m, max_distance_m, step_deg, memory_mb, block_size_m, chunk_size):
@@ -566,20 +1132,21 @@ def _tiling(res_m, max_distance_m, step_deg, memory_mb, block_size_m, chunk_size
             cap if chunk_size is None else int(chunk_size))
 
 
-def _compute_missing(st, ck, ex, dsm_ref, kw, block_size_m, chunk_size, progress, summary):
-    """Compute every station the checkpoint lacks, recording each chunk as it arrives."""
+def _compute_missing(job, sink):
+    """Compute every station the checkpoint lacks; hand each chunk to ``sink`` as it is recorded."""
     from tqdm.auto import tqdm
 
     from gisvis.batch.executors import map_partitions
     from gisvis.batch.partition import Partition
 
+    st, ck, summary = job.st, job.ck, job.summary
     done = ck.stations
     todo = st[~st["station_id"].isin(list(done))].reset_index(drop=True)
     if len(todo) == 0:
         return
     first = ck.next_index()
     parts = []
-    for i, idx in enumerate(_chunks(todo, block_size_m, chunk_size)):
+    for i, idx in enumerate(_chunks(todo, job.block_size_m, job.chunk_size)):
         sub = todo.iloc[idx]
         xs, ys = sub["x_m"].to_numpy(float), sub["y_m"].to_numpy(float)
         parts.append(Partition(index=i, name=f"{first + i:05d}", rows=np.asarray(idx),
@@ -592,11 +1159,13 @@ def _compute_missing(st, ck, ex, dsm_ref, kw, block_size_m, chunk_size, progress
         return list(p.data["station_id"]), [_station_key(r) for r in p.data.to_dict("records")]
 
     t0 = time.perf_counter()
-    with tqdm(total=len(st), initial=len(st) - len(todo), disable=not progress,
+    with tqdm(total=len(st), initial=len(st) - len(todo), disable=not job.progress,
               unit="station", desc="horizons") as bar:
         n_parts = 0
-        for p, meta in map_partitions(_partition_task, parts, args=(dsm_ref, kw), executor=ex,
-                                      checkpoint=ck, keys=keys):
+        for p, meta in map_partitions(_partition_task, parts, args=(job.dsm_ref, job.kw,
+                                                                     job.opts),
+                                      executor=job.ex, checkpoint=ck, keys=keys):
+            sink.put(p.name)
             n_parts += 1
             summary.n_computed += p.n
             summary.max_window_cells = max(summary.max_window_cells,
@@ -618,30 +1187,11 @@ def pd_records(df):
     return pd.DataFrame({c: df[c].to_numpy() for c in cols})
 
 
-def _assemble(output, ck, st, src, stations, kw, chunk_size, scale_m, dsm_id, overwrite):
-    """Write the GeoPackage from the recorded chunks, each station once (atomic)."""
-    from gisvis.skymask.mask import DEFAULT_GLYPH_SCALE_M, write_skymasks_gpkg_streamed
-
-    scale_m = DEFAULT_GLYPH_SCALE_M if scale_m is None else scale_m
-    ids = st["station_id"].to_numpy()
-    record = provenance({**kw, "n_stations": int(len(st)), "chunk_size": int(chunk_size),
-                         "glyph_scale_m": scale_m},
-                        [p for p in (src.path, stations) if isinstance(p, (str, os.PathLike))])
-    record["dsm"] = dsm_id
-    wanted = set(ids)
-    if output.suffix.lower() == ".parquet":  # GeoParquet: one row per station (gisvis.batch)
-        return _assemble_parquet(output, ck, wanted, record, scale_m, overwrite)
-
-    write_skymasks_gpkg_streamed(lambda: _recorded_masks(ck, wanted), output, crs=src.grid.crs,
-                                 provenance_record=record, overwrite=overwrite, scale_m=scale_m,
-                                 flush_stations=_FLUSH_STATIONS)
-
-
 def _recorded_masks(ck, wanted):
-    """Each recorded chunk's masks (a list per chunk, in partition order), each station once.
+    """Each recorded chunk's full masks (a list per chunk, in partition order), each station once.
 
     ``ck`` is the batch's :class:`~gisvis.batch.checkpoint.Checkpoint`,
-    ``wanted`` the set of station ids of the batch.  Parts are read (and
+    ``wanted`` the set of station ids to write.  Parts are read (and
     hash-checked) in partition order; a bad one raises
     :class:`~gisvis.batch.checkpoint.CorruptPartError` for the batch to
     recompute it.
@@ -649,21 +1199,8 @@ def _recorded_masks(ck, wanted):
     seen = set()
     for name in sorted(ck.chunks, key=int):
         ms = []
-        for m in _masks_from_npz(io.BytesIO(ck.read_part(name))):
+        for m in _masks_from_npz(_load_npz(io.BytesIO(ck.read_part(name)))):
             if m.station_id not in seen and m.station_id in wanted:
                 seen.add(m.station_id)
                 ms.append(m)
         yield ms
-    missing = wanted - seen
-    if missing:  # cannot happen unless the checkpoint was edited by hand
-        raise CheckpointError(f"{len(missing)} station(s) missing from the checkpoint: "
-                              f"{_list_ids(sorted(missing))}")
-
-
-def _assemble_parquet(output, ck, wanted, record, scale_m, overwrite) -> None:
-    """Final merge of a checkpointed horizon batch into GeoParquet (each station once)."""
-    from gisvis.skymask.parquet import write_skymasks_parquet
-
-    masks = (m for ms in _recorded_masks(ck, wanted) for m in ms)
-    write_skymasks_parquet(masks, output, scale_m=scale_m, overwrite=overwrite,
-                           provenance_record=record)

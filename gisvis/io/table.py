@@ -280,6 +280,51 @@ class GeoParquetStream:
         self._writer.write_table(tbl)
         self.n_rows += tbl.num_rows
 
+    def write_arrow(self, table, *, crs, geometry_types: dict, bbox: dict | None = None) -> None:
+        """Append a pyarrow Table whose geometry columns already hold WKB, as a row group.
+
+        The fast path of streamed writers (no GeoDataFrame, no shapely round trip):
+        the caller gives what :meth:`write` would find in the geometries.
+
+        Parameters
+        ----------
+        table : pyarrow.Table or pyarrow.RecordBatch
+            Same schema for every call; geometry columns are binary WKB (null allowed).
+        crs : pyproj.CRS or str
+            CRS of every geometry column (stored as PROJJSON).
+        geometry_types : dict of str -> list of str
+            Geometry column -> its GeoParquet geometry types (e.g. ``["Polygon"]``);
+            the first column is the primary one.
+        bbox : dict of str -> [xmin, ymin, xmax, ymax] or None, optional
+            Bounding box of each geometry column's values in this group.
+        """
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+
+        from gisvis.grid import to_crs
+
+        tbl = pa.Table.from_batches([table]) if isinstance(table, pa.RecordBatch) else table
+        if self._geo is None:
+            projjson = to_crs(crs).to_json_dict()
+            self._geo = {"version": "1.1.0", "primary_column": next(iter(geometry_types)),
+                         "columns": {name: {"encoding": "WKB", "crs": projjson,
+                                            "geometry_types": []}
+                                     for name in geometry_types}}
+        for name, types in geometry_types.items():
+            self._types.setdefault(name, set()).update(types)
+            b = (bbox or {}).get(name)
+            if b and all(np.isfinite(b)):
+                old = self._bbox.get(name)
+                self._bbox[name] = list(b) if old is None else [
+                    min(old[0], b[0]), min(old[1], b[1]), max(old[2], b[2]), max(old[3], b[3])]
+        if self._writer is None:
+            self._schema = tbl.schema.remove_metadata()
+            self._writer = pq.ParquetWriter(self.path, self._schema, compression="zstd",
+                                            store_schema=False)
+        tbl = tbl.replace_schema_metadata(None).cast(self._schema)
+        self._writer.write_table(tbl)
+        self.n_rows += tbl.num_rows
+
     def close(self, metadata: dict | None = None) -> None:
         """Finish the file; ``metadata`` (str -> JSON-able) is stored as key-value metadata.
 

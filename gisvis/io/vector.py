@@ -46,16 +46,19 @@ PROVENANCE_URI = "https://github.com/gisvis/gisvis#provenance"
 # --------------------------------------------------------------------------- GeoPackage
 
 @contextlib.contextmanager
-def _fast_sqlite():
+def _fast_sqlite(page_size: int | None = None):
     """GDAL's SQLite writes without a sync per transaction, restored afterwards.
 
     Safe here: every GeoPackage is written as a temporary file, synced once and renamed
     into place only when complete (one sync instead of one per layer: ~8x faster on a
     many-layer file); for the same reason the rollback journal is kept in memory.
+    ``page_size`` sets SQLite's page size of a file being created.
     """
     import pyogrio
 
     options = {"OGR_SQLITE_SYNCHRONOUS": "OFF", "OGR_SQLITE_JOURNAL": "MEMORY"}
+    if page_size is not None:
+        options["OGR_SQLITE_PRAGMA"] = f"page_size={int(page_size)}"
     old = {k: pyogrio.get_gdal_config_option(k) for k in options}
     pyogrio.set_gdal_config_options(options)
     try:
@@ -75,9 +78,14 @@ class GpkgWriter:
         The layers written so far, in order.
     """
 
-    def __init__(self, tmp: Path):
+    def __init__(self, tmp: Path, page_size: int | None = None):
         self.path = tmp
         self.layers = []
+        self.page_size = page_size
+
+    def _page_size(self):
+        # only a file being created takes a page size
+        return None if self.path.exists() else self.page_size
 
     def _written(self, name):
         if name not in self.layers:
@@ -94,7 +102,7 @@ class GpkgWriter:
         """
         import pyogrio
 
-        with _fast_sqlite():
+        with _fast_sqlite(self._page_size()):
             pyogrio.write_dataframe(frame, self.path, layer=name, driver="GPKG",
                                     append=self.path.exists(), use_arrow=True)
         self._written(name)
@@ -122,7 +130,7 @@ class GpkgWriter:
 
         from gisvis.grid import to_crs
 
-        with _fast_sqlite():
+        with _fast_sqlite(self._page_size()):
             write_arrow(reader, self.path, layer=name, driver="GPKG",
                         geometry_name=geometry_name, geometry_type=geometry_type,
                         crs=to_crs(crs).to_wkt(), append=self.path.exists())
@@ -131,7 +139,8 @@ class GpkgWriter:
 
 @contextlib.contextmanager
 def gpkg_writer(path, *, overwrite: bool = False, append: bool = False,
-                provenance_record: dict | None = None, styles: bool = True):
+                provenance_record: dict | None = None, styles: bool = True,
+                page_size: int | None = None):
     """Context manager writing a GeoPackage layer by layer, atomically.
 
     Yields a :class:`GpkgWriter`; on a clean exit the provenance record is stored for
@@ -151,6 +160,9 @@ def gpkg_writer(path, *, overwrite: bool = False, append: bool = False,
         Stored in ``gpkg_metadata`` (see :func:`add_gpkg_metadata`).
     styles : bool, default True
         Store QGIS default styles (:func:`gisvis.io.styles.style_gpkg`).
+    page_size : int, optional
+        SQLite page size of a new file (a power of two, 512 to 65536); large rows
+        (a few KB) pack without waste in large pages.  Default SQLite's (4096).
 
     Raises
     ------
@@ -165,7 +177,7 @@ def gpkg_writer(path, *, overwrite: bool = False, append: bool = False,
     with atomic_output(path, overwrite or append) as tmp:
         if append and path.exists():
             shutil.copy2(path, tmp)
-        w = GpkgWriter(tmp)
+        w = GpkgWriter(tmp, page_size=page_size)
         yield w
         if tmp.exists():
             if provenance_record is not None:

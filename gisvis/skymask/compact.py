@@ -6,8 +6,9 @@ is one feature per station:
 
 * the **footprint** polygon (:meth:`SkyMask.footprint`, the visible range
   around the station), simplified by Douglas-Peucker within
-  ``footprint_tolerance_m`` (half a DSM cell: the obstruction points are
-  cell-quantised anyway; collinear points along a wall go).  The ring of a
+  ``footprint_tolerance_m`` (two DSM cells: the obstruction points are
+  cell-quantised anyway, and collinear points along a wall go; within 1 m on
+  a 0.5 m DSM, a line width at the scale of a 300 m footprint).  The ring of a
   ray-mode mask whose obstruction points are all known is star-shaped around
   the observer; eight anchor vertices 45 degrees apart are always kept, so the
   simplified ring stays star-shaped, hence valid, without a validity test.
@@ -20,9 +21,10 @@ is one feature per station:
   (:meth:`SkyMask.sky_view_factor`) and the **obstruction share** (the share of
   the azimuth circle, weighted as the sky view factor, whose horizon rises
   above the eye, ``el_deg > 0``);
-* the **profile**: in GeoParquet list columns ``el_deg`` (float32),
-  ``dist_m`` (float32) and ``edge`` (bool); in GeoPackage one BLOB
-  ``profile`` in the *profile encoding* below.
+* the **profile**: in GeoPackage one BLOB ``profile`` in the *profile
+  encoding* below; in GeoParquet the same values as list columns ``el_deg``
+  (float32), ``dist_code`` (uint16) with ``dist_scale_m`` (float32) and
+  ``edge`` (bool).
 
 The run parameters, the azimuths and the CRS are stored once, in the file's
 metadata (:func:`format_record`): the GeoPackage provenance record's
@@ -63,7 +65,8 @@ import numpy as np
 from gisvis.errors import DegenerateGeometryError, InputFormatError
 
 __all__ = ["COMPACT_LAYER", "FORMAT", "FORMAT_KEY", "FAILURES_KEY", "ATTR_COLUMNS",
-           "encode_profiles", "decode_profile", "footprint_tolerance_m", "sky_view_factors",
+           "encode_profiles", "decode_profile", "quantize_distances",
+           "dequantize_distances", "footprint_tolerance_m", "sky_view_factors",
            "obstruction_shares", "footprints", "compact_columns", "format_record",
            "mask_from_row", "read_format_record", "profile_nbytes"]
 
@@ -91,6 +94,36 @@ def profile_nbytes(n_az: int) -> int:
     return _HEAD.size + 6 * n_az + (n_az + 7) // 8
 
 
+def quantize_distances(dist_m) -> tuple:
+    """``(codes, scale_m)``: distances as uint16 codes (module docstring), per station.
+
+    Parameters
+    ----------
+    dist_m : array_like, shape (n, n_az)
+
+    Returns
+    -------
+    codes : ndarray of uint16, shape (n, n_az)
+        ``dist_m = codes * scale_m``; 65535 where the distance is unknown.
+    scale_m : ndarray of float32, shape (n,)
+        The station's largest known distance / 65534 (1 when none).
+    """
+    d = np.asarray(dist_m, np.float64)
+    fin = np.isfinite(d)
+    top = np.max(np.where(fin, d, 0.0), axis=1, initial=0.0)
+    scale = np.where(top > 0, top / 65534.0, 1.0).astype(np.float32)
+    s64 = scale.astype(np.float64)[:, None]
+    codes = np.where(fin, np.rint(np.where(fin, d, 0.0) / s64), _NAN_CODE)
+    return np.clip(codes, 0, _NAN_CODE).astype("<u2"), scale
+
+
+def dequantize_distances(codes, scale_m) -> np.ndarray:
+    """Distances in metres of :func:`quantize_distances` codes (NaN for 65535)."""
+    c = np.asarray(codes)
+    s = np.asarray(scale_m, np.float32).astype(np.float64)
+    return np.where(c == _NAN_CODE, np.nan, c.astype(np.float64) * (s[..., None] if s.ndim else s))
+
+
 def encode_profiles(el_deg, dist_m, edge) -> np.ndarray:
     """Encode many profiles at once (module docstring).
 
@@ -105,15 +138,9 @@ def encode_profiles(el_deg, dist_m, edge) -> np.ndarray:
         Row ``i`` is the profile of station ``i`` (``row.tobytes()``).
     """
     el = np.asarray(el_deg, np.float64)
-    d = np.asarray(dist_m, np.float64)
     e = np.asarray(edge, bool)
     n, m = el.shape
-    fin = np.isfinite(d)
-    top = np.max(np.where(fin, d, 0.0), axis=1, initial=0.0)
-    scale = np.where(top > 0, top / 65534.0, 1.0).astype(np.float32)
-    s64 = scale.astype(np.float64)[:, None]
-    codes = np.where(fin, np.rint(np.where(fin, d, 0.0) / s64), _NAN_CODE)
-    codes = np.clip(codes, 0, _NAN_CODE).astype("<u2")
+    codes, scale = quantize_distances(dist_m)
     head = np.zeros((n, _HEAD.size), np.uint8)
     head[:, :4] = np.frombuffer(_MAGIC, np.uint8)
     head[:, 4:8] = np.full(n, m, "<u4").view(np.uint8).reshape(n, 4)
@@ -140,16 +167,15 @@ def decode_profile(blob) -> tuple:
                                f"expected {profile_nbytes(m)}")
     o = _HEAD.size
     el = np.frombuffer(b, "<f4", m, o).astype(np.float64)
-    codes = np.frombuffer(b, "<u2", m, o + 4 * m)
-    dist = np.where(codes == _NAN_CODE, np.nan, codes.astype(np.float64) * float(scale))
+    dist = dequantize_distances(np.frombuffer(b, "<u2", m, o + 4 * m), np.float32(scale))
     edge = np.unpackbits(np.frombuffer(b, np.uint8, (m + 7) // 8, o + 6 * m),
                          bitorder="little")[:m].astype(bool)
     return el, dist, edge
 
 
 def footprint_tolerance_m(res_m: float) -> float:
-    """Douglas-Peucker tolerance of the compact footprints: half a DSM cell."""
-    return 0.5 * float(res_m)
+    """Douglas-Peucker tolerance of the compact footprints: two DSM cells."""
+    return 2.0 * float(res_m)
 
 
 def _az_weights(az_deg) -> np.ndarray:
@@ -333,8 +359,8 @@ def mask_from_row(row: dict, record: dict, crs=None):
     Parameters
     ----------
     row : dict
-        :data:`ATTR_COLUMNS` values and either ``profile`` (bytes) or the list
-        columns ``el_deg``, ``dist_m``, ``edge``.
+        :data:`ATTR_COLUMNS` values and either ``profile`` (bytes) or the
+        GeoParquet columns ``el_deg``, ``dist_code``, ``dist_scale_m``, ``edge``.
     record : dict
         The file's :func:`format_record`.
     crs : pyproj.CRS, optional
@@ -353,7 +379,8 @@ def mask_from_row(row: dict, record: dict, crs=None):
         el, dist, edge = decode_profile(row["profile"])
     else:
         el = np.asarray(row["el_deg"], np.float32).astype(np.float64)
-        dist = np.asarray(row["dist_m"], np.float32).astype(np.float64)
+        dist = dequantize_distances(np.asarray(row["dist_code"], np.uint16),
+                                    np.float32(row["dist_scale_m"]))
         edge = np.asarray(row["edge"], bool)
     az = np.asarray(record["az_deg"], np.float64)
     if el.shape != az.shape:

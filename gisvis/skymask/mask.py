@@ -85,7 +85,7 @@ from gisvis.grid import to_crs
 from gisvis.provenance import atomic_output, check_output, provenance
 
 __all__ = ["SkyMask", "read_skymask", "read_skymasks", "write_skymasks_gpkg",
-           "write_skymasks_gpkg_streamed", "skymasks_to_geodataframes", "read_gpkg_provenance",
+           "write_skymasks_gpkg_streamed", "write_skymask_layers", "skymasks_to_geodataframes", "read_gpkg_provenance",
            "sidecar_path", "LAYERS", "GEOJSON_LAYERS", "PARAM_COLUMNS", "DEFAULT_GLYPH_SCALE_M",
            "SIDECAR_SUFFIX", "checked_read"]
 
@@ -844,31 +844,77 @@ def write_skymasks_gpkg_streamed(mask_lists, path, *, crs, provenance_record: di
     OutputExistsError
         ``path`` exists and ``overwrite`` is False.
     """
-    from gisvis.errors import EmptyInputError
     from gisvis.io.vector import gpkg_writer
 
     path = Path(path)
-    small = [n for n in LAYERS if n != "barrier_points"]  # one row per station
     with gpkg_writer(path, overwrite=overwrite, provenance_record=provenance_record) as w:
+        write_skymask_layers(w, mask_lists, LAYERS, crs=crs, scale_m=scale_m,
+                             flush_stations=flush_stations)
+    return path
+
+
+def write_skymask_layers(writer, mask_lists, layers, *, crs,
+                         scale_m: float = DEFAULT_GLYPH_SCALE_M,
+                         flush_stations: int = 2_000) -> None:
+    """Add the named layers of :data:`LAYERS` for masks arriving in lists to an open GeoPackage.
+
+    The engine of :func:`write_skymasks_gpkg_streamed`, for writers that add
+    other layers to the same file (the batch's compact layer): the
+    one-row-per-station layers are appended every ``flush_stations``
+    stations, then ``barrier_points`` is streamed in one GDAL session.
+
+    Parameters
+    ----------
+    writer : gisvis.io.vector.GpkgWriter
+        From :func:`gisvis.io.vector.gpkg_writer`.
+    mask_lists : callable
+        ``mask_lists()`` returns a fresh iterable of lists of SkyMask (all in
+        ``crs``); called once per pass (twice with ``barrier_points``).
+    layers : sequence of str
+        A subset of :data:`LAYERS`, written in this order (``barrier_points`` last).
+    crs : pyproj.CRS or str
+    scale_m : float
+        Glyph scale.
+    flush_stations : int
+        Stations buffered before an append of their station-level layers.
+
+    Raises
+    ------
+    EmptyInputError
+        ``mask_lists()`` holds no mask.
+    ParameterError
+        A layer not in :data:`LAYERS`.
+    """
+    from gisvis.errors import EmptyInputError
+
+    bad = [n for n in layers if n not in LAYERS]
+    if bad:
+        raise ParameterError(f"unknown layer(s) {bad}; choose from {list(LAYERS)}")
+    small = [n for n in LAYERS if n in layers and n != "barrier_points"]  # one row per station
+    n_masks = 0
+    if small:
         buf = []
 
         def flush():
             if buf:
                 for name, gdf in skymasks_to_geodataframes(buf, scale_m=scale_m,
                                                            layers=small).items():
-                    w.write(name, gdf)
+                    writer.write(name, gdf)
                 buf.clear()
         for masks in mask_lists():
             buf.extend(masks)
+            n_masks += len(masks)
             if len(buf) >= flush_stations:
                 flush()
         flush()
-        if not w.layers:
-            raise EmptyInputError("no sky masks to write")
+    else:
+        n_masks = sum(len(ms) for ms in mask_lists())
+    if not n_masks:
+        raise EmptyInputError("no sky masks to write")
+    if "barrier_points" in layers:
         # The big layer in a second pass, streamed in one GDAL session.
-        w.write_arrow("barrier_points", _barrier_batches(mask_lists()),
-                      geometry_type="Point Z", crs=crs)
-    return path
+        writer.write_arrow("barrier_points", _barrier_batches(mask_lists()),
+                           geometry_type="Point Z", crs=crs)
 
 
 # -- readers ---------------------------------------------------------------------------------
