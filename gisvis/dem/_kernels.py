@@ -406,16 +406,19 @@ def _dist_to_ring_capped(x, y, px, py, qx, qy, cap):
     n = x.size
     k = px.size
     kq = qx.size
+    nx = np.zeros(kq)  # unit inward normals of the inner polygon's edges
+    ny = np.zeros(kq)
+    for e in range(kq):
+        f = (e + 1) % kq
+        ex, ey = qx[f] - qx[e], qy[f] - qy[e]
+        L = np.sqrt(ex * ex + ey * ey)
+        if L > 0.0:
+            nx[e], ny[e] = -ey / L, ex / L
     out = np.empty(n)
     for i in range(n):
         lb = np.inf
         for e in range(kq):
-            f = (e + 1) % kq
-            ex, ey = qx[f] - qx[e], qy[f] - qy[e]
-            L = np.sqrt(ex * ex + ey * ey)
-            if L == 0.0:
-                continue
-            d = (ex * (y[i] - qy[e]) - ey * (x[i] - qx[e])) / L
+            d = nx[e] * (x[i] - qx[e]) + ny[e] * (y[i] - qy[e])
             if d < lb:
                 lb = d
         if kq >= 3 and lb > cap:

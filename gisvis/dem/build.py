@@ -176,11 +176,13 @@ def points_to_dem(cloud_or_arrays, *, res_m: float = 0.5, method: str = "tin", m
                                grid.height, grid.width)
         return dem, grid
     nw = _resolve_workers(workers, x.size)
-    x, y, z = dedup_points(x, y, z, dedup)
-    if x.size < 3:
-        raise DegenerateGeometryError(f"need at least 3 distinct points, got {x.size}")
     if tile_size_m is None and nw == 1:
+        x, y, z = dedup_points(x, y, z, dedup)
+        if x.size < 3:
+            raise DegenerateGeometryError(f"need at least 3 distinct points, got {x.size}")
         return _tin_window(x, y, z, grid, (0, 0, grid.height, grid.width), max_edge_m), grid
+    # Tiles and strips deduplicate their own points (in the workers): duplicates share
+    # x, y, so they all fall in the same windows, and keep their relative order.
     if tile_size_m is None:  # vertical strips, a whole number per worker
         k = nw * max(1, math.ceil(x.size / (nw * _STRIP_POINTS)))
         edges = np.linspace(0, grid.width, k + 1).round().astype(int)
@@ -188,7 +190,8 @@ def points_to_dem(cloud_or_arrays, *, res_m: float = 0.5, method: str = "tin", m
                    if b > a]
     else:
         windows = list(_tiles(grid, tile_size_m))
-    engine = TileEngine(grid, max_edge_m, CloudExtent.of(x, y), serial=nw > 1, points=(x, y, z))
+    engine = TileEngine(grid, max_edge_m, CloudExtent.of(x, y), serial=nw > 1, points=(x, y, z),
+                        dedup=dedup)
     if max_edge_m is None:
         engine._hull_dist()  # once, before the workers fork
 
@@ -538,16 +541,20 @@ class TileEngine:
         Use the single-threaded rasterizer (when tiles run in parallel processes).
     points : (ndarray, ndarray, ndarray), optional
         All points in memory, to verify against the actual unseen points.
+    dedup : {"max", "min", "mean"}, optional
+        With ``points``: they may hold duplicates, and each tile's points are
+        deduplicated with this rule (``points_in`` then returns raw points).
     """
 
     def __init__(self, grid: Grid, max_edge_m, extent: CloudExtent, buffer_m=None, serial=False,
-                 points=None):
+                 points=None, dedup=None):
         self.grid = grid
         self.serial = serial
         # In memory, (x, y, z) of all (deduplicated) points: tiles then also get the
         # hull vertices (so near-hull cells need no huge buffer), and triangles are
         # verified against the actual unseen points rather than the area they lie in.
         self.points = points
+        self.dedup = None if points is None else dedup
         self.max_edge_m = max_edge_m
         self.extent = extent
         bx0, by0, bx1, by1 = extent.bbox
@@ -625,6 +632,8 @@ class TileEngine:
                     x, y, z = (np.concatenate((x, X[near])), np.concatenate((y, Y[near])),
                                np.concatenate((z, Z[near])))
                     self._seen |= near
+            if self.dedup is not None:
+                x, y, z = dedup_points(x, y, z, self.dedup)
             r0, c0, h, w = window
             if x.size < 3:
                 if self.max_edge_m is not None and not covers_all:

@@ -133,3 +133,25 @@ def test_build_dem_on_the_laz_file(delft_laz, delft, tmp_path):
     dg, _ = read_raster(g)
     both = np.isfinite(dg) & np.isfinite(da)
     assert (dg[both] <= da[both] + 0.05).mean() > 0.99  # ground never above the DSM
+
+
+@pytest.mark.parametrize("name", ["ahn3_cropped_1.laz", "ahn3_cropped_2.laz"])
+def test_default_build_equals_single_process_build(delft_laz, name, monkeypatch):
+    """Real AHN3 tiles: the default in-memory build (forked strips, per-strip dedup)
+    gives the DSM of the whole cloud triangulated in one process, bit for bit."""
+    import laspy
+
+    import gisvis.dem.build as B
+
+    path = delft_laz.with_name(name)
+    if not path.exists():
+        pytest.skip(f"{path} missing")
+    las = laspy.read(str(path))
+    x, y, z = np.asarray(las.x), np.asarray(las.y), np.asarray(las.z)
+    monkeypatch.setattr(B, "_STRIP_POINTS", max(x.size // 5, 1000))  # several strips each
+    monkeypatch.setattr(B, "_PARALLEL_POINTS", 1000)
+    for me in (None, 2.0):
+        one, grid = points_to_dem((x, y, z), crs="EPSG:28992", max_edge_m=me, workers=1)
+        auto, g2 = points_to_dem((x, y, z), crs="EPSG:28992", max_edge_m=me)
+        assert g2 == grid
+        assert np.array_equal(auto, one, equal_nan=True)

@@ -88,3 +88,53 @@ def test_hull_helper_against_scipy(rng):
     MPath = pytest.importorskip("matplotlib.path").Path
     inside = MPath(h).contains_points(np.column_stack((px, py)))
     assert np.array_equal(_in_hull(h, px, py, tol=0.0), inside)
+
+
+@pytest.mark.parametrize("dedup", ["max", "min", "mean"])
+def test_default_parallel_strips_equal_untiled(rng, monkeypatch, dedup):
+    """The default path (several forked strips, each deduplicating its own points)
+    equals the whole cloud triangulated in one process, duplicates included."""
+    import gisvis.dem.build as B
+
+    monkeypatch.setattr(B, "_PARALLEL_POINTS", 1000)
+    monkeypatch.setattr(B, "_STRIP_POINTS", 4000)
+    x, y, z = _cloud(rng, 20000, 90, 60, quantum=0.01)
+    dup = rng.integers(0, x.size, 3000)  # same x, y, other heights
+    x, y = np.concatenate((x, x[dup])), np.concatenate((y, y[dup]))
+    z = np.concatenate((z, z[dup] + rng.normal(0, 1, dup.size)))
+    if B._resolve_workers(None, x.size) < 2:
+        pytest.skip("one CPU (or no fork): the default is the serial path")
+    for me in (None, 2.0):
+        one, grid = points_to_dem((x, y, z), max_edge_m=me, dedup=dedup, workers=1)
+        auto, g2 = points_to_dem((x, y, z), max_edge_m=me, dedup=dedup)
+        assert g2 == grid
+        assert np.array_equal(auto, one, equal_nan=True)
+        assert np.isfinite(one).mean() > 0.5
+
+
+def test_hull_distance_bound_is_exact_below_the_cap(rng):
+    """The capped hull distance equals the brute-force distance to the hull ring
+    wherever either is <= cap, and never exceeds it elsewhere."""
+    from gisvis.dem import _kernels as K
+    from gisvis.dem.build import _hull_indices
+
+    x, y = rng.random(5000) * 100, rng.random(5000) * 60
+    x[:50] = 50 + 40 * np.cos(np.linspace(0, 6.2, 50))  # a round part of the hull
+    y[:50] = 30 + 40 * np.sin(np.linspace(0, 6.2, 50))
+    hi = _hull_indices(x, y)
+    px, py = x[hi], y[hi]
+    # brute force: distance to each segment of the ring
+    ax, ay = px[:, None], py[:, None]
+    bx, by = np.roll(px, -1)[:, None], np.roll(py, -1)[:, None]
+    ex, ey = bx - ax, by - ay
+    t = np.clip(((x - ax) * ex + (y - ay) * ey) / (ex * ex + ey * ey), 0, 1)
+    ref = np.sqrt((ax + t * ex - x) ** 2 + (ay + t * ey - y) ** 2).min(axis=0)
+    ids = np.unique(K._extreme_points(x, y))
+    order = np.argsort(np.arctan2(y[ids] - y[ids].mean(), x[ids] - x[ids].mean()))
+    q = ids[order]
+    for cap in (0.5, 3.0, 20.0):
+        d = K._dist_to_ring_capped(x, y, px.copy(), py.copy(), x[q].copy(), y[q].copy(), cap)
+        exact = (d <= cap) | (ref <= cap)
+        assert np.allclose(d[exact], ref[exact], rtol=0, atol=1e-9)
+        assert np.all(d[~exact] <= ref[~exact] + 1e-9)
+        assert (~exact).any() and exact.any()
