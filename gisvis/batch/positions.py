@@ -184,6 +184,9 @@ def position_batch(sessions, out_dir, *, nav=None, sp3=None, clk=None, dsm=None,
         Outputs in ``out_dir`` that this batch did not write, without ``overwrite``.
     ParameterError
         Bad or reserved keywords, a bad ``executor`` or ``on_error``.
+    CoverageError
+        A session's truth or initial point outside the area of use of its CRS
+        (:func:`gisvis.geo.check_in_area_of_use`), before any session runs.
     InputFormatError, InputNotFoundError
         Unreadable sessions list.
     """
@@ -192,6 +195,7 @@ def position_batch(sessions, out_dir, *, nav=None, sp3=None, clk=None, dsm=None,
         finite("track_step_s", params["track_step_s"], positive=True)
     specs, ident = session_specs(sessions, nav=nav, sp3=sp3, clk=clk, dsm=dsm, initial=initial,
                                  initial_crs=initial_crs, truth_crs=truth_crs)
+    _check_coordinates(specs)  # a truth or initial point in the wrong order fails before any work
     key_obj = {"params": params, "inputs": ident, "task": "position"}
     return run_session_batch(specs, Path(out_dir).absolute(), runner=_position_runner,
                              runner_args=(params,), key_obj=key_obj, summary_name=SUMMARY_NAME,
@@ -199,6 +203,25 @@ def position_batch(sessions, out_dir, *, nav=None, sp3=None, clk=None, dsm=None,
                              sessions_name=_name(sessions, len(specs)), label="position batch",
                              executor=executor, resume=resume, overwrite=overwrite, progress=progress, on_error=on_error,
                              summary_format=summary_format)
+
+
+def _check_coordinates(specs):
+    """Each session's truth / (x, y) initial point against its CRS's area of use."""
+    from gisvis.geo import check_in_area_of_use
+
+    for spec in specs:
+        sid = spec.get("session_id")
+        t, tc = spec.get("truth"), spec.get("truth_crs")
+        if t is not None and tc is not None:
+            check_in_area_of_use(t[0], t[1], tc, what=f"session {sid}: truth (truth_x, truth_y)")
+        ini, ic = spec.get("initial"), spec.get("initial_crs")
+        if isinstance(ini, str) and "," in ini:
+            try:
+                ini = tuple(float(v) for v in ini.split(","))
+            except ValueError:
+                ini = None
+        if ini is not None and not isinstance(ini, str) and ic is not None:
+            check_in_area_of_use(ini[0], ini[1], ic, what=f"session {sid}: initial point")
 
 
 def _name(sessions, n):
