@@ -60,7 +60,8 @@ def dem():
 @option("--tile-size-m", "tile_size_m", old="--tile-size", type=float, default=None,
         help="Process in tiles of this size (m), for clouds larger than memory.")
 @click.option("--workers", type=int, default=None,
-              help="Processes for triangulation (default 1; identical result).  With "
+              help="Processes for triangulation (default: every core, at most 4, from "
+                   "300 000 points on; 1 = one process; identical result).  With "
                    "--streamed deprecated: use --executor processes:N.")
 @click.option("--streamed", is_flag=True, default=False,
               help="Stream the cloud through per-tile spill files (bounded memory for 10^8 "
