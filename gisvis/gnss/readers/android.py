@@ -597,8 +597,19 @@ def _undecodable(path, lines, idx, data):
     return out
 
 
+# Values a GnssLogger field can hold at all (a field outside is corrupt, not a weak
+# signal: the filters judge plausible values, these only the possible ones).
+_FIELD_RANGES = {
+    "Svid": (0, 1000), "Cn0DbHz": (0, 100),
+    "BasebandCn0DbHz": (0, 100), "MultipathIndicator": (0, 2), "State": (0, 2**31),
+    "AccumulatedDeltaRangeState": (0, 2**31), "HardwareClockDiscontinuityCount": (0, 2**31),
+    "LeapSecond": (0, 100), "CarrierFrequencyHz": (0, 1e10),
+}
+
+
 def _infinite_fields(path, df, idx):
-    """(line index, message) for every inf cell (``inf``, ``1e309``) of the float columns.
+    """(line index, message) for every inf cell (``inf``, ``1e309``) of the float columns,
+    and every cell outside the values its field can hold (:data:`_FIELD_RANGES`).
 
     No GnssLogger field is infinite (unknown values are empty or FLT_MAX), so an
     infinite one is corrupt; it would also overflow every integer conversion.
@@ -611,6 +622,12 @@ def _infinite_fields(path, df, idx):
         for k in np.flatnonzero(np.isinf(v)):
             found.setdefault(int(idx[k]), f"{path}:{idx[k] + 1}: field {n}={v[k]!r} is not a finite "
                                            "number")
+        lo, hi = _FIELD_RANGES.get(n, (-np.inf, np.inf))
+        with np.errstate(invalid="ignore"):
+            out = np.isfinite(v) & ((v < lo) | (v > hi))
+        for k in np.flatnonzero(out):
+            found.setdefault(int(idx[k]), f"{path}:{idx[k] + 1}: field {n}={v[k]:g} is outside "
+                                           f"[{lo:g}, {hi:g}] (corrupt line)")
     return sorted(found.items())
 
 

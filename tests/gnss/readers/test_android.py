@@ -375,3 +375,15 @@ def test_invalid_utf8_plus_non_numeric_field(shared_data, tmp_path):
     full = read_android(shared_data / PIXEL6, keep_invalid=True)
     assert sorted(k for k, _ in got.bad_lines) == sorted([k + 1, ln_text])
     assert set(full.raw["line"]) - set(got.raw["line"]) == {k + 1, ln_text}
+
+
+@pytest.mark.parametrize("field, value", [("Svid", "1e300"), ("Cn0DbHz", "99999999999999999999999"),
+                                          ("Cn0DbHz", "-3")])
+def test_impossible_field_value_is_a_bad_field(shared_data, tmp_path, field, value):
+    # Found by tests/fuzz: these parsed into satellite "G1e+300" and a 1e23 dB-Hz C/N0.
+    lines, ln = _edit_raw(_lines(shared_data / PIXEL6), 7, **{field: value})
+    p = _write(tmp_path, lines)
+    with pytest.raises(InputFormatError, match=rf"log.txt:{ln}: field {field}=.* is outside"):
+        read_android(p)
+    got = read_android(p, on_bad_lines="skip")
+    assert [k for k, _ in got.bad_lines] == [ln] and got.raw["cn0_dbhz"].between(0, 100).all()
