@@ -10,8 +10,14 @@ from __future__ import annotations
 
 import click
 
-from gisvis.cli.options import (measurement_filter_options, output_option, overwrite_opt,
-                                progress_enabled, quiet_opt, wraps_api)
+from gisvis.cli.options import (
+    measurement_filter_options,
+    output_option,
+    overwrite_opt,
+    progress_enabled,
+    quiet_opt,
+    wraps_api,
+)
 
 
 @wraps_api("gisvis.gnss.rinex_writer:write_rinex_obs")

@@ -27,7 +27,7 @@ import pandas as pd
 
 from gisvis.gnss.readers.gsdc import GsdcLog, gsdc_layout, read_gsdc
 
-__all__ = ["gsdc_observables", "is_gsdc_table", "NO_STATE_REASON"]
+__all__ = ["NO_STATE_REASON", "gsdc_observables", "is_gsdc_table"]
 
 #: ``ephemeris_report`` reason of rows that Google left without a satellite state.
 NO_STATE_REASON = "no state in the GSDC table"
@@ -139,7 +139,7 @@ def _ephemeris_report(table):
         per_ep = d.groupby("gps_time_ns")["eph_ok"].any()
         miss = int((~ok).sum())
         rows.append({"sv": sv, "constellation": d["constellation"].iloc[0], "n_rows": len(d),
-                     "n_rows_missing": miss, "n_epochs": int(len(per_ep)),
+                     "n_rows_missing": miss, "n_epochs": len(per_ep),
                      "n_epochs_missing": int((~per_ep).sum()),
                      "reason": NO_STATE_REASON if miss else ""})
     cols = ["sv", "constellation", "n_rows", "n_rows_missing", "n_epochs", "n_epochs_missing", "reason"]

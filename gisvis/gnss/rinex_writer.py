@@ -44,8 +44,13 @@ from gisvis.errors import EmptyInputError, ParameterError
 from gisvis.gnss.constants import C_MPS
 from gisvis.gnss.signals import carrier_frequency_hz, rinex_sv, sv_sort_key
 
-__all__ = ["write_rinex_obs", "rinex_obs_text", "RinexWriteResult", "DEFAULT_ATTRIBUTES",
-           "RINEX_BANDS"]
+__all__ = [
+    "DEFAULT_ATTRIBUTES",
+    "RINEX_BANDS",
+    "RinexWriteResult",
+    "rinex_obs_text",
+    "write_rinex_obs",
+]
 
 #: Signal -> RINEX 3 band digit, per system (the inverse of the reader's table).
 RINEX_BANDS = {
@@ -208,11 +213,11 @@ max_pseudorange_m, min_cn0_dbhz, drop_multipath, check_state, on_bad_lines
     EmptyInputError
         No row of the log can be written (module docstring).
     """
-    a = _read(log, dict(max_bias_sigma_ns=max_bias_sigma_ns, max_sv_time_sigma_ns=max_sv_time_sigma_ns,
-                        max_time_offset_ns=max_time_offset_ns, min_pseudorange_m=min_pseudorange_m,
-                        max_pseudorange_m=max_pseudorange_m, min_cn0_dbhz=min_cn0_dbhz,
-                        drop_multipath=drop_multipath, check_state=check_state,
-                        on_bad_lines=on_bad_lines))
+    a = _read(log, {"max_bias_sigma_ns": max_bias_sigma_ns, "max_sv_time_sigma_ns": max_sv_time_sigma_ns,
+                    "max_time_offset_ns": max_time_offset_ns, "min_pseudorange_m": min_pseudorange_m,
+                    "max_pseudorange_m": max_pseudorange_m, "min_cn0_dbhz": min_cn0_dbhz,
+                    "drop_multipath": drop_multipath, "check_state": check_state,
+                    "on_bad_lines": on_bad_lines})
     raw = a.raw
     dropped = {}
     codes = _codes(raw)

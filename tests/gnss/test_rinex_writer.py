@@ -79,7 +79,7 @@ def test_glonass_channels_equal_gnsslogger_header(shared_data, tmp_path):
     ours = [ln for ln in text.splitlines() if ln[60:].strip() == "GLONASS SLOT / FRQ #"]
     theirs = [ln for ln in _need(shared_data, PIXEL6_RINEX).read_text().splitlines()
               if ln[60:].strip() == "GLONASS SLOT / FRQ #"]
-    parse = (lambda lines: {s: int(k) for ln in lines for s, k in  # noqa: E731
+    parse = (lambda lines: {s: int(k) for ln in lines for s, k in
                             re.findall(r"(R\d\d) +(-?\d+)", ln[:60])})
     assert parse(ours) == parse(theirs)
 
@@ -118,7 +118,7 @@ def test_pseudoranges_agree_with_gnsslogger_rinex(shared_data, tmp_path):
 def test_carrier_phase_and_lli_from_a_log_with_valid_adr(shared_data, tmp_path):
     log = gsdc_log(_need(shared_data, GSDC22), tmp_path / "gnss_log.txt")
     out = write_rinex_obs(log, tmp_path / "g.obs")
-    raw, back, m = _joined(log, out.path)
+    raw, _, m = _joined(log, out.path)
     assert len(m) == len(raw)
     st = m["adr_state"].to_numpy()  # the log's (RINEX has none)
     valid = (st & 1) != 0
@@ -170,7 +170,7 @@ def test_outputs_checked_first_and_gzip(shared_data, tmp_path):
     assert out.read_text() == "keep"
     gz = write_rinex_obs(log, tmp_path / "x.obs.gz")
     text, _ = rinex_obs_text(log)
-    body = lambda s: [ln for ln in s.splitlines() if "PGM / RUN BY / DATE" not in ln]  # noqa: E731
+    body = lambda s: [ln for ln in s.splitlines() if "PGM / RUN BY / DATE" not in ln]
     assert body(gzip.decompress(gz.path.read_bytes()).decode()) == body(text)
     pd.testing.assert_frame_equal(read_rinex_obs(gz.path), read_rinex_obs(write_rinex_obs(
         log, tmp_path / "y.obs").path))

@@ -44,9 +44,14 @@ import pandas as pd
 from gisvis._validate import existing_file
 from gisvis.errors import EmptyInputError, InputFormatError
 from gisvis.gnss.readers.text import head_bytes, open_text
-from gisvis.gnss.signals import ANDROID_CONSTELLATIONS, constellation_letter, signal_from_carrier, sv_names
+from gisvis.gnss.signals import (
+    ANDROID_CONSTELLATIONS,
+    constellation_letter,
+    signal_from_carrier,
+    sv_names,
+)
 
-__all__ = ["GsdcLog", "read_gsdc", "gsdc_layout", "GSDC_LAYOUTS"]
+__all__ = ["GSDC_LAYOUTS", "GsdcLog", "gsdc_layout", "read_gsdc"]
 
 #: Layouts :func:`read_gsdc` knows, by the first column names of the header line.
 GSDC_LAYOUTS = {
