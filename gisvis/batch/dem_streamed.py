@@ -61,7 +61,7 @@ import numpy as np
 
 from gisvis._validate import finite, one_of, positive
 from gisvis.batch.checkpoint import work_dir_for
-from gisvis.errors import DegenerateGeometryError
+from gisvis.errors import DegenerateGeometryError, EmptyInputError
 from gisvis.grid import Grid, aligned_grid, to_crs
 
 __all__ = ["build_dem_streamed", "work_dir_for"]
@@ -429,9 +429,14 @@ def build_dem_streamed(input, output, *, res_m: float = 0.5, crs=None, method: s
         spill.mkdir()
         if method == "tin":
             extent = CloudExtent(None)
-        counts, n_read = _spill(input, spill, grid, n, nty, ntx, spill_buf, crs, classes,
-                                int(chunk_size), progress, extent=extent,
-                                need_hull=max_edge_m is None, filters=filters, window=window)
+        try:
+            counts, n_read = _spill(input, spill, grid, n, nty, ntx, spill_buf, crs, classes,
+                                    int(chunk_size), progress, extent=extent,
+                                    need_hull=max_edge_m is None, filters=filters,
+                                    window=window)
+        except EmptyInputError:
+            ck.remove()  # no point passed the filters: a property of the input, nothing to resume
+            raise
         record["params"]["filters"] = filters.report.as_dict()
         tags = {"gisvis_provenance": json.dumps(record, sort_keys=True)}
         sha = write_part(ck.part_path(_SPILL), _spill_record(counts, n_read, extent))

@@ -172,3 +172,20 @@ def test_interrupted_build_resumes_from_its_work_folder(tmp_path, laz, reference
     calls.update(tiles=0, spills=0)
     s = build_dem_streamed(laz, tmp_path / "f.tif", resume=False, **kw)
     assert calls == {"tiles": 20, "spills": 1} and s.resumed_partitions == 0
+
+
+@pytest.mark.parametrize("kw, option", [({"z_min": 1000.0}, "--z-min"),
+                                        ({"classes": [9]}, "classes")])
+def test_empty_after_filtering_leaves_nothing(tmp_path, laz, kw, option):
+    """No point passes the filters: EmptyInputError naming the option; no GeoTIFF, no work
+    folder (nothing to resume), for the streamed and the in-memory build alike."""
+    from gisvis.errors import EmptyInputError
+
+    for build in (build_dem_streamed, build_dem):
+        out = tmp_path / f"{build.__name__}.tif"
+        extra = {"progress": False} if build is build_dem_streamed else {"quiet": True}
+        with pytest.raises(EmptyInputError, match=option):
+            build(laz, out, **kw, **extra)
+        assert not out.exists()
+        assert not work_dir_for(out).exists()
+        assert list(tmp_path.iterdir()) == []
