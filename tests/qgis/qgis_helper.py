@@ -11,6 +11,8 @@ runs here, in a child process, and prints one JSON document:
   into a standalone Processing, run ``ALG``, record progress and errors; with ``cancel``
   the feedback is cancelled as soon as the gisvis command has been started.
 * ``model PLUGINS_DIR OUT.model3``: write the two-step model (dembuild -> skymask).
+* ``toolbox PLUGINS_DIR OUT.png``: grab QGIS's Processing toolbox tree, filtered to the
+  gisvis provider (the README's screenshot, ``docs/img/qgis_toolbox.png``).
 """
 
 import json
@@ -20,11 +22,11 @@ import zipfile
 from pathlib import Path
 
 
-def _app():
+def _app(gui=False):
     from qgis.core import QgsApplication
 
     QgsApplication.setPrefixPath("/usr", True)
-    app = QgsApplication([], False)
+    app = QgsApplication([], gui)
     app.initQgis()
     return app
 
@@ -79,7 +81,7 @@ def run(args):
 
     plugins_dir, alg_id, params = args[0], args[1], json.loads(args[2])
     cancel = len(args) > 3 and args[3] == "cancel"
-    registry, _ = _processing(plugins_dir)
+    registry, plugin = _processing(plugins_dir)  # keep the plugin (and its provider) alive
     alg = registry.createAlgorithmById(alg_id)
     record = {"progress": [], "errors": [], "commands": [], "info": []}
 
@@ -111,7 +113,7 @@ def model(args):
                            QgsProcessingParameterVectorLayer, QgsProcessing)
 
     plugins_dir, out = args
-    _processing(plugins_dir)
+    _, plugin = _processing(plugins_dir)  # keep the plugin (and its provider) alive
     m = QgsProcessingModelAlgorithm("dsm then sky masks", "gisvis")
     for p in (QgsProcessingParameterFile("cloud", "Point cloud"),
               QgsProcessingParameterVectorLayer("stations", "Stations",
@@ -145,9 +147,38 @@ def model(args):
     return {"model": out, "parameters": [p.name() for p in m.parameterDefinitions()]}
 
 
+def toolbox(args):
+    from qgis.core import QgsApplication
+    from qgis.gui import QgsProcessingToolboxTreeView
+    from qgis.PyQt.QtCore import QSize
+    from qgis.PyQt.QtWidgets import QLabel, QLineEdit, QVBoxLayout, QWidget
+
+    plugins_dir, out = args
+    _, plugin = _processing(plugins_dir)  # keep the plugin (and its provider) alive
+    w = QWidget()
+    lay = QVBoxLayout(w)
+    lay.addWidget(QLabel("<b>Processing Toolbox</b>"))
+    search = QLineEdit()
+    search.setText("gisvis")
+    lay.addWidget(search)
+    tree = QgsProcessingToolboxTreeView(w, QgsApplication.processingRegistry())
+    tree.setHeaderHidden(True)
+    tree.setIconSize(QSize(20, 20))
+    tree.setFilterString("gisvis")
+    tree.expandAll()
+    lay.addWidget(tree)
+    w.resize(420, 300)
+    w.show()
+    QgsApplication.processEvents()
+    tree.clearSelection()
+    QgsApplication.processEvents()
+    return {"saved": bool(w.grab().save(out)), "png": out}
+
+
 if __name__ == "__main__":
-    app = _app()
-    result = {"layers": layers, "unzip": unzip, "run": run, "model": model}[sys.argv[1]](sys.argv[2:])
+    app = _app(gui=sys.argv[1] == "toolbox")
+    result = {"layers": layers, "unzip": unzip, "run": run, "model": model,
+              "toolbox": toolbox}[sys.argv[1]](sys.argv[2:])
     sys.stdout.write("\n@@JSON@@" + json.dumps(result) + "\n")
     sys.stdout.flush()
     os._exit(0)  # skip QGIS's exit-time teardown (slow, and noisy offscreen)

@@ -67,8 +67,9 @@ class Qgis:
     def env(self) -> dict:
         env = {k: v for k, v in os.environ.items()
                if k not in ("PYTHONPATH", "PYTHONHOME", "VIRTUAL_ENV")}
+        # GDAL_PAM_ENABLED=NO: QGIS writes no .aux.xml statistics beside the sample's DSM
         env.update(QGIS_CUSTOM_CONFIG_PATH=str(self.config), QT_QPA_PLATFORM="offscreen",
-                   XDG_RUNTIME_DIR=str(self.runtime))
+                   XDG_RUNTIME_DIR=str(self.runtime), GDAL_PAM_ENABLED="NO")
         return env
 
     def process(self, *args, check=True, timeout=300):

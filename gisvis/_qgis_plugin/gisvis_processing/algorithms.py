@@ -180,6 +180,8 @@ class GisvisAlgorithm(QgsProcessingAlgorithm):
     NAME = ""
     TITLE = ""
     HELP = ""
+    GROUP = ""
+    TAGS = ()
 
     def name(self):
         return self.NAME
@@ -188,13 +190,17 @@ class GisvisAlgorithm(QgsProcessingAlgorithm):
         return self.TITLE
 
     def group(self):
-        return "gisvis"
+        return self.GROUP
 
     def groupId(self):
-        return "gisvis"
+        return self.GROUP.lower().replace(" ", "")
 
     def shortHelpString(self):
         return self.HELP
+
+    def tags(self):
+        # the toolbox search matches tags: "gisvis" finds all four
+        return ["gisvis", self.NAME, *self.TAGS]
 
     def icon(self):
         return QIcon(str(ICON))
@@ -206,7 +212,8 @@ class GisvisAlgorithm(QgsProcessingAlgorithm):
 class DemBuild(GisvisAlgorithm):
     """``gisvis dem build``: point cloud -> DSM GeoTIFF."""
 
-    NAME, TITLE = "dembuild", "Build DSM from point cloud"
+    NAME, TITLE, GROUP = "dembuild", "Build DSM from point cloud", "Surface models"
+    TAGS = ("dsm", "dem", "tin", "lidar", "point cloud")
     HELP = ("Point cloud (LAS/LAZ/PLY/XYZ) -> DEM/DSM GeoTIFF through a Delaunay TIN "
             "('gisvis dem build'). Classes keeps only those ASPRS classes (e.g. 2,6); "
             "Max edge turns longer triangles into nodata. Further options (the CLI's other "
@@ -262,7 +269,8 @@ class DemBuild(GisvisAlgorithm):
 class SkyMask(GisvisAlgorithm):
     """``gisvis horizon batch``: one sky mask per station of a point layer."""
 
-    NAME, TITLE = "skymask", "Sky masks of stations"
+    NAME, TITLE, GROUP = "skymask", "Sky masks of stations", "Sky masks"
+    TAGS = ("horizon", "sky view factor", "svf", "gnss", "visibility")
     HELP = ("DSM raster + point layer of stations (any CRS; reprojected to the DSM's) -> "
             "sky-mask footprints (the visible range, polygons) and sky-plot glyphs, one "
             "feature per station with its station_id and sky view factor (svf) "
@@ -385,7 +393,8 @@ def _session_args(alg, parameters, context, dsm_required: bool):
 class Position(GisvisAlgorithm):
     """``gisvis position``: the WLS and shadow-matching selection solutions of a session."""
 
-    NAME, TITLE = "position", "Position a phone session"
+    NAME, TITLE, GROUP = "position", "Position a phone session", "GNSS positioning"
+    TAGS = ("gnss", "smartphone", "wls", "gnsslogger", "nlos")
     HELP = ("GnssLogger log + navigation file(s) + optional DSM -> the position layers of "
             "'gisvis position' (fixes, means, error vectors, satellites...) in one GeoPackage, "
             "with a WGS 84 .geojson and a .json summary beside it. The command's report "
@@ -441,7 +450,8 @@ class Position(GisvisAlgorithm):
 class ShadowMatch(GisvisAlgorithm):
     """``gisvis shadow-match``: the score raster and the estimated point."""
 
-    NAME, TITLE = "shadowmatch", "Shadow-match a phone session"
+    NAME, TITLE, GROUP = "shadowmatch", "Shadow-match a phone session", "GNSS positioning"
+    TAGS = ("gnss", "smartphone", "shadow matching", "urban canyon")
     HELP = ("GnssLogger log + navigation file(s) + DSM -> the shadow-matching score "
             "surface (GeoTIFF) on a candidate grid around the initial position, and the "
             "estimate as a point ('gisvis shadow-match').")
