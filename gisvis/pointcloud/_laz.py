@@ -190,7 +190,10 @@ def _check_laz(path, header, n, start, size):
             raise InputFormatError(f"{path}: LAZ chunk table cannot be decoded ({exc})") from None
     counts = np.array([c[0] for c in table], dtype=np.int64)
     nbytes = np.array([c[1] for c in table], dtype=np.int64)
-    if len(table) != n_chunks or np.any(nbytes <= 0) or int(nbytes.sum()) != data_bytes:
+    # (an empty last chunk, 0 points in 0 bytes, is what lazrs writes after a final
+    # finish_current_chunk; harmless)
+    if len(table) != n_chunks or np.any(nbytes < 0) or np.any((nbytes == 0) & (counts > 0)) \
+            or int(nbytes.sum()) != data_bytes:
         raise InputFormatError(
             f"{path}: LAZ chunk table disagrees with the file: its {len(table)} chunks "
             f"hold {int(nbytes.sum())} bytes, the compressed data is {data_bytes} bytes")

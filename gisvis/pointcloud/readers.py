@@ -27,7 +27,7 @@ from gisvis.errors import (
     ParameterError,
 )
 from gisvis.grid import to_crs
-from gisvis.pointcloud import _laz
+from gisvis.pointcloud import _copc, _laz
 from gisvis.provenance import atomic_output
 
 __all__ = [
@@ -320,9 +320,13 @@ def _iter_las(path, chunk_size, crs, classes, bounds, whole_read=False, filters=
             hx1, hy1 = header.maxs[:2]
             if hx0 > bounds[2] or hx1 < bounds[0] or hy0 > bounds[3] or hy1 < bounds[1]:
                 return
+        # COPC: a window decompresses only the octree nodes it meets
+        window_only = bounds is not None and _copc.is_copc(header)
+        source = (_copc.iter_window(path, header, bounds, chunk_size) if window_only
+                  else reader.chunk_iterator(chunk_size))
         n_read = 0
         try:
-            for pts in reader.chunk_iterator(chunk_size):
+            for pts in source:
                 if len(pts) == 0:
                     break
                 cloud = _las_points_to_cloud(pts, out_crs, path.name)
@@ -337,7 +341,7 @@ def _iter_las(path, chunk_size, crs, classes, bounds, whole_read=False, filters=
             raise InputFormatError(
                 f"{path}: LAS/LAZ data is corrupt or truncated after {n_read} of {n_total} "
                 f"points ({type(exc).__name__}: {exc})") from None
-        if n_read != n_total:
+        if n_read != n_total and not window_only:
             raise InputFormatError(
                 f"{path}: LAS/LAZ file is truncated: header says {n_total} points, "
                 f"only {n_read} could be read")
