@@ -11,7 +11,7 @@ import pytest
 from pyproj import CRS, Proj, Transformer
 
 from gisvis import geo
-from gisvis.errors import CRSError
+from gisvis.errors import CoverageError, CRSError
 
 A, E2 = 6378137.0, 6.69437999014e-3
 B = A * math.sqrt(1 - E2)
@@ -163,3 +163,38 @@ def test_transform_xy_is_pyprojs_always_xy_transform():
     np.testing.assert_array_equal(got, want)
     back = geo.transform_xy(*got, "EPSG:28992", "EPSG:4326")
     np.testing.assert_allclose(back, (lon, lat), atol=1e-9)
+
+
+# -- coordinates at the door: the CRS's area of use (issue #17) --------------------------------
+def test_area_of_use_bounds_are_pyprojs_area_widened():
+    a = CRS("EPSG:28992").area_of_use
+    w, s, e, n = geo.area_of_use_bounds("EPSG:28992")
+    dx, dy = max(1.0, 0.5 * (a.east - a.west)), max(1.0, 0.5 * (a.north - a.south))
+    assert (w, s, e, n) == pytest.approx((a.west - dx, a.south - dy, a.east + dx, a.north + dy))
+    assert geo.area_of_use_bounds("EPSG:4326") == (-180.0, -90.0, 360.0, 90.0)
+
+
+def test_lat_lon_for_a_geographic_crs_names_the_order_and_the_swap():
+    # the issue's case: --truth LAT,LON with --truth-crs EPSG:4326 (Mountain View)
+    with pytest.raises(CoverageError) as e:
+        geo.check_in_area_of_use(37.4221, -122.0841, "EPSG:4326", what="truth (--truth)")
+    msg = str(e.value)
+    assert "X,Y = lon,lat" in msg and "-122.084,37.4221 is inside" in msg and "--truth" in msg
+    assert geo.check_in_area_of_use(-122.0841, 37.4221, "EPSG:4326") == (-122.0841, 37.4221)
+
+
+def test_swapped_easting_northing_and_a_wrong_crs():
+    x, y = 85000.0, 447500.0  # Delft in RD New
+    assert geo.check_in_area_of_use(x, y, "EPSG:28992") == (x, y)
+    # the same point swapped lands in the Atlantic / off the area: refused, the swap suggested
+    with pytest.raises(CoverageError, match="X,Y = easting,northing.*swapped, 85000,447500 is inside"):
+        geo.check_in_area_of_use(y, x, "EPSG:28992")
+    # lon/lat degrees given to a projected CRS: outside, swapped too
+    with pytest.raises(CoverageError, match="outside too: is it the right CRS"):
+        geo.check_in_area_of_use(4.37, 52.0, "EPSG:28992")
+    with pytest.raises(CoverageError, match="not a finite point"):
+        geo.check_in_area_of_use(float("nan"), 52.0, "EPSG:4326")
+    # independent: pyproj says the refused point is far outside the area of use
+    lon, lat = Transformer.from_crs("EPSG:28992", "EPSG:4326", always_xy=True).transform(y, x)
+    a = CRS("EPSG:28992").area_of_use
+    assert not (a.west - 2 <= lon <= a.east + 2 and a.south - 1.5 <= lat <= a.north + 1.5)
