@@ -420,3 +420,24 @@ def test_outlier_flags_and_session_mean(clean):
     assert nc["outlier"].to_numpy().tolist() == (nc["status"] != "ok").tolist()
     with pytest.raises(ParameterError):
         solve_wls(obs, max_gdop=-1)
+
+
+def test_elevation_mask_equals_dropping_the_low_rows_first(simulated_table):
+    # issue #17: the WLS-all elevation mask is the same as solving without the rows below it
+    obs = simulated_table
+    el = obs["el_deg"].to_numpy(float)
+    assert (el < 25).any() and (el >= 25).any()
+    masked = solve_wls(obs, mask_deg=25.0)
+    pre = solve_wls(obs[el >= 25].reset_index(drop=True))
+    m = masked.set_index("gps_time_ns")
+    p = pre.set_index("gps_time_ns")
+    common = p.index[np.isfinite(p["x_ecef_m"].to_numpy())]
+    assert len(common) > 0.5 * len(m)
+    cols = ["x_ecef_m", "y_ecef_m", "z_ecef_m", "n_sats"]
+    np.testing.assert_allclose(m.loc[common, cols].to_numpy(float), p.loc[common, cols].to_numpy(float),
+                               rtol=0, atol=1e-6)
+    assert masked.attrs["n_rows_masked"] > 0 and masked.attrs["mask_deg"] == 25.0
+    # no mask: every row above the horizon is used (as before the mask existed)
+    assert solve_wls(obs).attrs["n_rows_masked"] == int((el < 0).sum())
+    with pytest.raises(ParameterError):
+        solve_wls(obs, mask_deg=float("nan"))
