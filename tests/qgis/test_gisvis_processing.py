@@ -81,10 +81,11 @@ def stations(sample_dir, tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def cli_dsm(sample_dir, tmp_path_factory):
-    """``gisvis dem build`` of the sample cloud at 2 m, with classes and a max edge."""
+    """``gisvis dem build`` of a window of the sample cloud at 1 m, with the DEM filters."""
     out = tmp_path_factory.mktemp("cli_dem") / "dsm.tif"
-    _cli("dem", "build", sample_dir / "campus.laz", "-o", out, "--res-m", "2",
-         "--classes", "2,5,6", "--max-edge-m", "12", "--quiet")
+    _cli("dem", "build", sample_dir / "campus.laz", "-o", out, "--res-m", "1",
+         "--classes", "2,5,6", "--max-edge-m", "12", "--bounds", "358700,177600,358850,177750",
+         "--z-min", "50", "--z-max", "200", "--outlier-k", "8", "--outlier-std", "3", "--quiet")
     return out
 
 
@@ -97,8 +98,9 @@ def test_provider_lists_the_four_algorithms(qgis):
 
 def test_dembuild_equals_the_cli(qgis, sample_dir, cli_dsm, tmp_path):
     out = tmp_path / "dsm.tif"
-    res = qgis.run("gisvis:dembuild", INPUT=sample_dir / "campus.laz", RES_M=2, CLASSES="2,5,6",
-                   MAX_EDGE_M=12, OUTPUT=out)
+    res = qgis.run("gisvis:dembuild", INPUT=sample_dir / "campus.laz", RES_M=1, CLASSES="2,5,6",
+                   MAX_EDGE_M=12, BOUNDS="358700,358850,177600,177750",  # QGIS: x, x, y, y
+                   Z_MIN=50, Z_MAX=200, OUTLIER_K=8, OUTLIER_STD=3, OUTPUT=out)
     assert Path(res["OUTPUT"]) == out
     a, ga = read_raster(out)
     b, gb = read_raster(cli_dsm)
@@ -239,7 +241,7 @@ def test_cancel_kills_the_command_and_leaves_nothing(qgis, sample_dir, tmp_path)
             continue  # the process ended meanwhile
 
 
-def test_the_model_of_two_steps(qgis, sample_dir, stations, cli_dsm, tmp_path):
+def test_the_model_of_two_steps(qgis, sample_dir, stations, tmp_path):
     fp, gl = tmp_path / "footprints.gpkg", tmp_path / "glyphs.gpkg"
     r = qgis.process("--json", "run", MODEL, "--", f"cloud={sample_dir / 'campus.laz'}",
                      f"stations={stations['5186']}", f"skymask:footprints={fp}",

@@ -29,9 +29,11 @@ from qgis.core import (
     QgsProcessingException,
     QgsProcessingLayerPostProcessorInterface,
     QgsProcessingOutputString,
+    QgsProcessingParameterBoolean,
     QgsProcessingParameterCrs,
     QgsProcessingParameterDefinition,
     QgsProcessingParameterEnum,
+    QgsProcessingParameterExtent,
     QgsProcessingParameterFeatureSink,
     QgsProcessingParameterFeatureSource,
     QgsProcessingParameterField,
@@ -102,6 +104,11 @@ def _files(alg, parameters, name, context) -> list:
         if not Path(p).is_file():
             raise QgsProcessingException(f"{name}: no such file: {p!r}")
     return paths
+
+
+def _given(parameters, name) -> bool:
+    """An optional parameter with a value (not left empty)."""
+    return parameters.get(name) not in (None, "")
 
 
 def _num(value) -> str:
@@ -216,8 +223,9 @@ class DemBuild(GisvisAlgorithm):
     TAGS = ("dsm", "dem", "tin", "lidar", "point cloud")
     HELP = ("Point cloud (LAS/LAZ/PLY/XYZ) -> DEM/DSM GeoTIFF through a Delaunay TIN "
             "('gisvis dem build'). Classes keeps only those ASPRS classes (e.g. 2,6); "
-            "Max edge turns longer triangles into nodata. Further options (the CLI's other "
-            "DEM filters) go in 'Further gisvis options'.")
+            "Max edge turns longer triangles into nodata. The advanced parameters are the "
+            "CLI's DEM filters (window, noise classes, height range, statistical outliers); "
+            "any other option of 'gisvis dem build' goes in 'Further gisvis options'.")
     METHODS = ["tin", "max"]
     DEDUPS = ["max", "min", "mean"]
 
@@ -238,6 +246,21 @@ class DemBuild(GisvisAlgorithm):
             optional=True, minValue=0.0))
         self.addParameter(_advanced(QgsProcessingParameterEnum(
             "DEDUP", "Height kept where points share x, y", self.DEDUPS, defaultValue=0)))
+        # the DEM filters of `gisvis dem build` (each passed only when given)
+        self.addParameter(_advanced(QgsProcessingParameterExtent(
+            "BOUNDS", "Window to grid (in the cloud's CRS)", optional=True)))
+        self.addParameter(_advanced(QgsProcessingParameterBoolean(
+            "KEEP_NOISE", "Keep ASPRS noise classes 7 and 18", defaultValue=False)))
+        for name, label in (("Z_MIN", "Drop points below this height"),
+                            ("Z_MAX", "Drop points above this height")):
+            self.addParameter(_advanced(QgsProcessingParameterNumber(
+                name, label, QgsProcessingParameterNumber.Double, optional=True)))
+        self.addParameter(_advanced(QgsProcessingParameterNumber(
+            "OUTLIER_K", "Outlier filter: neighbours (e.g. 8; off when empty)",
+            QgsProcessingParameterNumber.Integer, optional=True, minValue=1)))
+        self.addParameter(_advanced(QgsProcessingParameterNumber(
+            "OUTLIER_STD", "Outlier filter: threshold in standard deviations",
+            QgsProcessingParameterNumber.Double, 2.0, minValue=0.0)))
         self.addParameter(_extra_param())
         self.addParameter(QgsProcessingParameterRasterDestination("OUTPUT", "DSM"))
 
@@ -254,9 +277,20 @@ class DemBuild(GisvisAlgorithm):
         classes = (self.parameterAsString(parameters, "CLASSES", context) or "").strip()
         if classes:
             args += ["--classes", classes]
-        if parameters.get("MAX_EDGE_M") not in (None, ""):
-            args += ["--max-edge-m", _num(self.parameterAsDouble(parameters, "MAX_EDGE_M",
-                                                                 context))]
+        for name, flag in (("MAX_EDGE_M", "--max-edge-m"), ("Z_MIN", "--z-min"),
+                           ("Z_MAX", "--z-max")):
+            if _given(parameters, name):
+                args += [flag, _num(self.parameterAsDouble(parameters, name, context))]
+        if _given(parameters, "BOUNDS"):
+            e = self.parameterAsExtent(parameters, "BOUNDS", context)
+            args += ["--bounds", ",".join(_num(v) for v in (e.xMinimum(), e.yMinimum(),
+                                                            e.xMaximum(), e.yMaximum()))]
+        if self.parameterAsBoolean(parameters, "KEEP_NOISE", context):
+            args += ["--keep-noise"]
+        if _given(parameters, "OUTLIER_K"):
+            args += ["--outlier-k", str(self.parameterAsInt(parameters, "OUTLIER_K", context)),
+                     "--outlier-std", _num(self.parameterAsDouble(parameters, "OUTLIER_STD",
+                                                                  context))]
         with WorkDir() as work:
             out = work / "dsm.tif"
             run_gisvis(args + _extra(self, parameters, context) + ["-o", str(out)], feedback,
