@@ -79,8 +79,8 @@ from pathlib import Path
 import numpy as np
 
 from gisvis._validate import one_of, positive, existing_file
-from gisvis.errors import (CRSError, DegenerateGeometryError, InputFormatError, OutputExistsError,
-                     ParameterError)
+from gisvis.errors import (CRSError, DegenerateGeometryError, EmptyInputError, InputFormatError,
+                           OutputExistsError, ParameterError)
 from gisvis.grid import to_crs
 from gisvis.provenance import atomic_output, check_output, provenance
 
@@ -1014,6 +1014,8 @@ def _read_gpkg(path: Path, layer_prefix: str, station_id) -> list:
                                      read_geometry=False)
     except Exception as exc:
         raise InputFormatError(f"{path}: not a gisvis sky mask GeoPackage ({exc})") from None
+    if st.empty:
+        raise EmptyInputError(f"{path}: holds no sky mask (empty {layer_prefix}station layer)")
     if station_id is not None:
         st = st[st["station_id"] == str(station_id)]
         if st.empty:
