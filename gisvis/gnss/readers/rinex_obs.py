@@ -218,6 +218,9 @@ def _parse_header(path, lines):
         if label == "SYS / # / OBS TYPES":
             if ln[0] != " ":
                 cur = ln[0]
+                if cur not in _KNOWN_SYSTEMS:
+                    raise InputFormatError(f"{path}:{i + 1}: unknown satellite system {cur!r} in "
+                                           "SYS / # / OBS TYPES")
                 try:
                     hdr["obs_types"][cur] = {"n": int(ln[3:6]), "codes": []}
                 except ValueError:

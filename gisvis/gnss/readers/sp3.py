@@ -104,7 +104,7 @@ def _to_gps(t, system: str):
 def _sv_name(s: str) -> str:
     """Canonical name of a file's satellite id (SP3-a ids without letter are GPS)."""
     name = _normalize_one(s)
-    if len(name) < 2 or not name[1:].isdigit():
+    if len(name) < 2 or name[0] not in "GRECJSI" or not name[1:].isdigit():
         raise ValueError(f"bad satellite id {s!r}")
     return name
 
