@@ -107,11 +107,11 @@ def test_pseudoranges_agree_with_gnsslogger_rinex(shared_data, tmp_path):
         assert set(m["sv"]) >= set(g["sv"]) - {"R1"}  # same satellites (R1: no pseudorange there)
     r = np.abs(np.concatenate(res))
     assert n_ep >= 10 and len(r) > 300
-    # measured: median 1.3 m, 95 % 9 m (L1 / G1 code noise over 1 s); a time-tag or ms error
-    # is hundreds of metres per satellite
+    # measured: median 1.36 m, 95 % 11.6 m (L1 / G1 code noise over 1 s); a time-tag or ms
+    # error is hundreds of metres per satellite
     assert np.median(r) < 2.5 and np.percentile(r, 95) < 15
-    # the per-epoch offset is the receiver clock over the second (drift ~ 50 m/s), not a bias
-    # of the file: the same for every satellite, within 100 m
+    # one offset per epoch, the same for every satellite (measured 44-70 m = 150-230 ns): a
+    # receiver-clock term the two writers tag differently, absorbed by any position solution
     assert np.abs(common).max() < 100
 
 
