@@ -83,3 +83,25 @@ def test_derived_2021_table_positions(shared_data):
     e = _errors(f["gps_time_ns"].to_numpy(), f["lat_deg"].to_numpy(), f["lon_deg"].to_numpy(), _truth(gt))
     assert np.median(e) < 5.0  # measured 2.1 m (no C/N0 in the 2021 layout: sigma weights)
     assert r.station["station_id"] == "Pixel4_derived"
+
+
+def test_command_on_a_table_equals_the_api(shared_data, tmp_path):
+    """``gisvis position device_gnss.csv`` (no --nav): the fixes it writes are the API's."""
+    import json
+
+    import pyogrio
+    from click.testing import CliRunner
+
+    from gisvis.cli.main import cli
+
+    dev, _ = _paths(shared_data, DEVICE["2023"])
+    out = tmp_path / "p.gpkg"
+    res = CliRunner().invoke(cli, ["position", str(dev), "--initial", "wls", "-o", str(out), "--quiet"])
+    assert res.exit_code == 0, res.output
+    counts = json.loads(out.with_suffix(".json").read_text())["counts"]
+    assert counts["wls_all_solved"] == counts["n_epochs"] == 5
+    fx = pyogrio.read_dataframe(out, layer="fixes", read_geometry=False)
+    fx = fx[fx["solution"] == "wls_all"].reset_index(drop=True)
+    api = run_position(dev, initial="wls", quiet=True).fixes["wls_all"]
+    np.testing.assert_array_equal(fx["gps_time_ns"].to_numpy(np.int64), api["gps_time_ns"].to_numpy(np.int64))
+    np.testing.assert_allclose(fx["lat_deg"], api["lat_deg"], atol=1e-9)
