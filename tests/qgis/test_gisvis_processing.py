@@ -212,16 +212,25 @@ def test_a_cli_error_is_the_processing_error(qgis, sample_dir, stations, tmp_pat
     assert not fp.exists() and not (tmp_path / "gl.gpkg").exists()
 
 
-def test_progress_reaches_the_feedback(qgis, sample_dir, tmp_path):
+def test_progress_and_the_drop_report_reach_the_feedback(qgis, sample_dir, tmp_path):
     d = sample_dir / "sessions" / SESSION
     params = {"LOG": str(d / "gnss_log.txt.gz"), "NAV": [str(d / "nav.rnx.gz")],
-              "DSM": str(sample_dir / "campus_dsm.tif"), "OUTPUT": str(tmp_path / "p.gpkg")}
+              "DSM": str(sample_dir / "campus_dsm.tif"), "MIN_CN0_DBHZ": 25.0,
+              "OUTPUT": str(tmp_path / "p.gpkg")}
     rec = qgis.helper("run", qgis.plugins_dir, "gisvis:position", json.dumps(params))
     assert rec["ok"], rec["errors"]
     p = rec["progress"]
     # the CLI's tqdm stages (8 of them) arrive as percentages, in order, ending at 100
     assert len({v for v in p if 0 < v < 100}) >= 3, p
     assert p == sorted(p) and p[-1] == 100
+    # the command's report lines are in the log, the drop report among them, as the CLI
+    # prints them for the same filter
+    printed = _cli("position", d / "gnss_log.txt.gz", "--nav", d / "nav.rnx.gz", "--dsm",
+                   sample_dir / "campus_dsm.tif", "--min-cn0-dbhz", "25", "-o",
+                   tmp_path / "cli.gpkg")
+    report = [ln.strip() for ln in printed.splitlines() if ln.strip().startswith("measurements:")]
+    assert report and "C/N0 below the floor" in report[0]
+    assert report[0] in [ln.strip() for ln in rec["info"]]
 
 
 def test_cancel_kills_the_command_and_leaves_nothing(qgis, sample_dir, tmp_path):

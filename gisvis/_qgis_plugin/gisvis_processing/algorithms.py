@@ -443,6 +443,12 @@ class Position(GisvisAlgorithm):
             QgsProcessingParameterNumber.Double, 1.5))
         self.addParameter(QgsProcessingParameterString(
             "TRUTH", "Truth point X,Y[,Z] (DSM CRS; optional)", optional=True))
+        # measurement filters of `gisvis position` (passed only when changed)
+        self.addParameter(_advanced(QgsProcessingParameterNumber(
+            "MIN_CN0_DBHZ", "Drop measurements with a C/N0 below (dB-Hz; 0: no floor)",
+            QgsProcessingParameterNumber.Double, 0.0, minValue=0.0)))
+        self.addParameter(_advanced(QgsProcessingParameterBoolean(
+            "DROP_MULTIPATH", "Drop measurements flagged as multipath", defaultValue=False)))
         self.addParameter(_extra_param())
         self.addParameter(QgsProcessingParameterFileDestination(
             "OUTPUT", "Position layers", "GeoPackage (*.gpkg)"))
@@ -461,6 +467,11 @@ class Position(GisvisAlgorithm):
         truth = (self.parameterAsString(parameters, "TRUTH", context) or "").strip()
         if truth:
             args += ["--truth", truth]
+        cn0 = self.parameterAsDouble(parameters, "MIN_CN0_DBHZ", context)
+        if cn0 > 0:
+            args += ["--min-cn0-dbhz", _num(cn0)]
+        if self.parameterAsBoolean(parameters, "DROP_MULTIPATH", context):
+            args += ["--drop-multipath"]
         with WorkDir() as work:
             out = work / "position.gpkg"
             run_gisvis(args + _extra(self, parameters, context) + ["-o", str(out)], feedback)
