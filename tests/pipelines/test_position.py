@@ -325,3 +325,101 @@ def test_selected_holds_isbs_of_wls_all(low_rise):
     assert r3.fixes["selected"].attrs["clock_model"] == "estimated"
     with pytest.raises(ParameterError):
         run_position_table(r.obs, dsm=r.params["dsm"], phone_fix=ini, selected_clocks="held")
+
+
+# -- issue #17: filters as parameters, the drop report, coordinates at the door ----------------
+@pytest.fixture(scope="module")
+def raised_log(sample_dir, tmp_path_factory):
+    """The low-rise session with BiasUncertaintyNanos 500 ns in every 4th epoch (75 of 300)."""
+    from android_edit import edit_raw, raw_records, read_lines, write_lines
+
+    d = sample_dir / "sessions" / "low_rise"
+    lines = read_lines(d / "gnss_log.txt.gz")
+    raised = {ep for _, ep, _ in raw_records(lines) if ep % 4 == 0}
+    out = edit_raw(lines, "BiasUncertaintyNanos", lambda ep, f: 500.0 if ep in raised else None)
+    tmp = tmp_path_factory.mktemp("raised")
+    return d, write_lines(tmp / "gnss_log.txt", out), raised, lines, tmp
+
+
+def test_bias_filter_loses_exactly_the_raised_epochs(raised_log):
+    from gisvis.errors import MeasurementsDroppedWarning
+
+    d, log, raised, lines, _ = raised_log
+    nav = d / "nav.rnx.gz"
+    base = run_position(d / "gnss_log.txt.gz", nav=nav, quiet=True)
+    # default (1e7 ns): the raised uncertainty changes nothing at all
+    same = run_position(log, nav=nav, quiet=True)
+    np.testing.assert_array_equal(same.fixes["wls_all"]["x_ecef_m"], base.fixes["wls_all"]["x_ecef_m"])
+    assert same.drop_report["n_epochs_kept"] == 300
+    # 40 ns: 75 of 300 epochs (25 %) go, a warning names the filter and its flag
+    with pytest.warns(MeasurementsDroppedWarning, match="--max-bias-sigma-ns"):
+        strict = run_position(log, nav=nav, quiet=True, max_bias_sigma_ns=40.0)
+    rep = strict.drop_report
+    bias = next(f for f in rep["filters"] if f["filter"] == "BiasUncertaintyNanos too large")
+    assert bias["epochs"] == len(raised) == 75
+    assert rep["n_epochs_kept"] == 300 - 75 == strict.counts["n_epochs"]
+    # the epochs kept are the full log's rows of those epochs, solved by the same WLS
+    from gisvis.gnss.wls import solve_wls
+
+    f1 = strict.fixes["wls_all"].set_index("gps_time_ns")
+    t0 = base.obs[base.obs["gps_time_ns"].isin(f1.index)]
+    assert len(f1) == 225 and len(t0) == len(strict.obs)
+    f0 = solve_wls(t0).set_index("gps_time_ns")
+    np.testing.assert_allclose(f1["x_ecef_m"], f0.loc[f1.index, "x_ecef_m"], atol=1e-3)
+    assert strict.params["max_bias_sigma_ns"] == 40.0
+
+
+def test_no_epoch_left_fails_with_the_filter_and_its_flag(raised_log):
+    from android_edit import edit_raw, write_lines
+
+    from gisvis.errors import MeasurementsFilteredError
+
+    d, _, _, lines, tmp = raised_log
+    allr = write_lines(tmp / "all_raised.txt", edit_raw(lines, "BiasUncertaintyNanos", lambda ep, f: 500.0))
+    with pytest.raises(MeasurementsFilteredError, match=r"all 300 epochs.*--max-bias-sigma-ns") as e:
+        run_position(allr, nav=d / "nav.rnx.gz", quiet=True, max_bias_sigma_ns=40.0)
+    assert "not enough satellites" not in str(e.value) and "BiasUncertaintyNanos" in str(e.value)
+    # the WLS elevation mask can empty a run too: the same error, naming --wls-mask-deg
+    with pytest.raises(MeasurementsFilteredError, match="--wls-mask-deg"):
+        run_position(d / "gnss_log.txt.gz", nav=d / "nav.rnx.gz", quiet=True, wls_mask_deg=89.0)
+
+
+def test_wls_mask_and_the_json_drop_report(sample_dir, tmp_path):
+    d, truth = _session(sample_dir, "low_rise")
+    out = tmp_path / "m.gpkg"
+    r = run_position(d / "gnss_log.txt.gz", nav=d / "nav.rnx.gz", quiet=True, wls_mask_deg=20.0,
+                     output=out)
+    el = r.obs["el_deg"].to_numpy(float)
+    masked = next(f for f in r.drop_report["filters"] if f["filter"] == "elevation below the WLS mask")
+    assert masked["rows"] == int((el < 20.0).sum()) > 0 and masked["flag"] == "--wls-mask-deg"
+    js = json.loads(out.with_suffix(".json").read_text())
+    assert js["drop_report"] == json.loads(json.dumps(r.drop_report))
+    assert js["provenance"]["params"]["wls_mask_deg"] == 20.0
+
+
+def test_truth_lat_lon_for_a_geographic_crs_fails_at_the_door(sample_dir):
+    from gisvis.geo import transform_xy
+
+    d, truth = _session(sample_dir, "low_rise")
+    lon, lat = transform_xy(truth[0], truth[1], CRS, "EPSG:4326")
+    with pytest.raises(CoverageError, match=r"X,Y = lon,lat.*is inside: were the coordinates given as lat,lon"):
+        run_position(d / "gnss_log.txt.gz", nav=d / "nav.rnx.gz", quiet=True, truth=(lat, lon),
+                     truth_crs="EPSG:4326")
+    # the right order runs, and its accuracy is that of the projected truth
+    r = run_position(d / "gnss_log.txt.gz", nav=d / "nav.rnx.gz", quiet=True, truth=(lon, lat),
+                     truth_crs="EPSG:4326", output_crs=CRS)
+    assert r.truth[0] == pytest.approx(truth[0], abs=1e-3) and r.truth[1] == pytest.approx(truth[1], abs=1e-3)
+
+
+def test_non_finite_never_reaches_the_json():
+    from gisvis.errors import NonFiniteResultError
+    from gisvis.pipelines.position_layers import check_finite_json
+
+    good = {"a": 1.0, "b": [None, 2, {"c": "x"}]}
+    check_finite_json(good)
+    json.dumps(good, allow_nan=False)
+    for bad, where in (({"a": {"b": [1.0, float("inf")]}}, r"a\.b\[1\]"), ({"x": np.nan}, "x")):
+        with pytest.raises(ValueError):
+            json.dumps(bad, allow_nan=False)  # what the writer would have raised, as a traceback
+        with pytest.raises(NonFiniteResultError, match=where):
+            check_finite_json(bad)
