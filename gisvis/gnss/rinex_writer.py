@@ -42,7 +42,7 @@ import pandas as pd
 
 from gisvis.errors import EmptyInputError, ParameterError
 from gisvis.gnss.constants import C_MPS
-from gisvis.gnss.signals import carrier_frequency_hz, rinex_sv, sv_sort_key
+from gisvis.gnss.signals import carrier_frequency_hz, rinex_sv
 
 __all__ = [
     "DEFAULT_ATTRIBUTES",
@@ -276,27 +276,46 @@ max_pseudorange_m, min_cn0_dbhz, drop_multipath, check_state, on_bad_lines
     t100 = (t_ns // _NS) * 10_000_000 + np.rint(((t_ns % _NS) + d["frac"].to_numpy()) / 100.0).astype(np.int64)
     d = d.assign(_t100=t100, _i=np.arange(len(d)))
 
+    # One pass over the rows sorted by epoch, system, satellite: each row fills the four
+    # fields of its code in its satellite's record (strings formatted once per value).
+    sv_arr = d["sv"].to_numpy(object)
+    key = np.array([(_SYSTEM_ORDER.index(v[0]), int(v[1:])) for v in sv_arr], dtype=np.int64).reshape(-1, 2)
+    order = np.lexsort((np.arange(len(d)), key[:, 1], key[:, 0], d["epoch"].to_numpy()))
+    code_arr = d["code"].to_numpy(object)
+    base = np.array([col_of[(v[0], "C" + c)] for v, c in zip(sv_arr, code_arr)], dtype=np.int64)
+    ssi_s = [str(v) if v else "" for v in ssi]
+    f_c = [_f14(v, "", q) for v, q in zip(pr, ssi_s)]
+    f_l = [_f14(v, str(k) if k else "", q) for v, k, q in zip(cyc, lli, ssi_s)]
+    f_d = [_f14(v) for v in dop]
+    f_s = [_f14(v) for v in cn0]
+    ep_arr = d["epoch"].to_numpy()
+    t100_arr = d["_t100"].to_numpy()
     records = []
     n_records = 0
-    for _, g in d.groupby("epoch", sort=True):
-        t = int(g["_t100"].iloc[0])
-        y, mo, dd, hh, mi, sec = _civil(t)
-        sats = sorted(set(g["sv"]), key=lambda s: (_SYSTEM_ORDER.index(s[0]), sv_sort_key(s)))
-        records.append(f"> {y:4d} {mo:02d} {dd:02d} {hh:02d} {mi:02d}{sec:>11s}  0{len(sats):3d}")
-        by_sv = {sv: rows for sv, rows in g.groupby("sv", sort=False)}
-        for sv in sats:
-            rows = by_sv[sv]
-            letter = sv[0]
-            fields = [" " * 16] * len(obs_types[letter])
-            for i in rows["_i"].to_numpy():
-                code = d["code"].iat[i]
-                s = str(ssi[i]) if ssi[i] else ""
-                fields[col_of[(letter, "C" + code)]] = _f14(pr[i], "", s)
-                fields[col_of[(letter, "L" + code)]] = _f14(cyc[i], str(lli[i]) if lli[i] else "", s)
-                fields[col_of[(letter, "D" + code)]] = _f14(dop[i])
-                fields[col_of[(letter, "S" + code)]] = _f14(cn0[i])
-            records.append((sv + "".join(fields)).rstrip())
-            n_records += 1
+    blank = " " * 16
+    cur_ep, cur_sv, fields, head_at, n_sats = None, None, None, -1, 0
+
+    def close_sat():
+        records.append((cur_sv + "".join(fields)).rstrip())
+
+    for i in order:
+        e, sv = ep_arr[i], sv_arr[i]
+        if e != cur_ep:
+            if cur_sv is not None:
+                close_sat()
+                records[head_at] += f"{n_sats:3d}"
+            y, mo, dd, hh, mi, sec = _civil(int(t100_arr[i]))
+            records.append(f"> {y:4d} {mo:02d} {dd:02d} {hh:02d} {mi:02d}{sec:>11s}  0")
+            head_at, n_sats, cur_ep, cur_sv = len(records) - 1, 0, e, None
+        if sv != cur_sv:
+            if cur_sv is not None:
+                close_sat()
+            cur_sv, n_sats, n_records = sv, n_sats + 1, n_records + 1
+            fields = [blank] * len(obs_types[sv[0]])
+        b = base[i]  # C, L, D, S of a code are consecutive in obs_types
+        fields[b], fields[b + 1], fields[b + 2], fields[b + 3] = f_c[i], f_l[i], f_d[i], f_s[i]
+    close_sat()
+    records[head_at] += f"{n_sats:3d}"
 
     # Header.
     from gisvis.gnss.observables import fix_mean_ecef
