@@ -27,8 +27,10 @@ Importing this module imports nothing of numba; numba is imported by the first :
 from __future__ import annotations
 
 import contextlib
+import functools
 import os
 import sys
+import types
 import warnings
 from pathlib import Path
 
@@ -93,7 +95,7 @@ def _cache_class():
             return super(caching.UserProvidedCacheLocator, cls).from_function(py_func, py_file)
 
     class _Impl(caching.CompileResultCacheImpl):
-        _locator_classes = [_Locator]  # no fallback into __pycache__ or numba's user folder
+        _locator_classes = (_Locator,)  # no fallback into __pycache__ or numba's user folder
 
     class _Cache(caching.FunctionCache):
         _impl_class = _Impl
@@ -102,7 +104,8 @@ def _cache_class():
     return _Cache
 
 
-def jit(func=None, *, parallel: bool = False, inline: str = "never", cache: bool = True):
+def jit(func=None, *, parallel: bool = False, inline: str = "never", cache: bool = True,
+        serial_below: tuple[int, int] | None = None):
     """Declare a numba ``nopython`` kernel: ``@jit``, ``@jit(parallel=True)``, ``@jit(inline="always")``.
 
     The kernel compiles at its first call for that call's argument types (nothing at
@@ -122,29 +125,85 @@ def jit(func=None, *, parallel: bool = False, inline: str = "never", cache: bool
         Keep compiled code on disk.  Where :func:`cache_dir` cannot be created or written,
         a :class:`~gisvis.errors.GisvisWarning` says so and the kernel compiles in every
         process (it is never cached beside the source instead).
+    serial_below : (int, int), optional
+        With ``parallel=True``: ``(i, n)`` runs calls whose argument ``i`` has fewer than
+        ``n`` rows (``len``) through a serial compile of the same function, the others
+        through the parallel one; each is compiled at its first use.  A command on a
+        5-minute session or one station then never compiles the parallel variant (several
+        times the compile time of the serial one, and a thread pool to start), and a large
+        grid still runs on every core.  Only for kernels called from Python whose ``prange``
+        iterations are independent (the two give the same bits).
 
     Returns
     -------
     numba.core.registry.CPUDispatcher or callable
-        The dispatcher, or a decorator that makes one.
+        The dispatcher (a :class:`_Twin` of two with ``serial_below``), or a decorator that
+        makes one.
     """
     def decorate(f):
-        import numba
-
-        disp = numba.njit(parallel=parallel, inline=inline)(f)  # lazy: no signature
-        if cache:
-            try:
-                disp._cache = _cache_class()(disp.py_func)  # what enable_caching() sets
-            except RuntimeError:  # no locator: the folder cannot be made or written
-                from gisvis.errors import GisvisWarning
-                warnings.warn(f"numba cache folder {cache_dir()} is not writable; numerical "
-                              "kernels compile in every run (set NUMBA_CACHE_DIR to a "
-                              "writable folder)", GisvisWarning, stacklevel=2)
-        if _NOTICES:
-            _ensure_listener()
-        return disp
+        if serial_below is not None:
+            if not parallel:
+                raise ValueError("serial_below needs parallel=True")
+            return _Twin(f, serial_below, inline=inline, cache=cache)
+        return _dispatcher(f, parallel=parallel, inline=inline, cache=cache)
 
     return decorate(func) if func is not None else decorate
+
+
+def _dispatcher(f, *, parallel, inline, cache):
+    """A lazy numba dispatcher of ``f`` with the cache of :func:`cache_dir`."""
+    import numba
+
+    disp = numba.njit(parallel=parallel, inline=inline)(f)  # lazy: no signature
+    if cache:
+        try:
+            disp._cache = _cache_class()(disp.py_func)  # what enable_caching() sets
+        except RuntimeError:  # no locator: the folder cannot be made or written
+            from gisvis.errors import GisvisWarning
+            warnings.warn(f"numba cache folder {cache_dir()} is not writable; numerical "
+                          "kernels compile in every run (set NUMBA_CACHE_DIR to a "
+                          "writable folder)", GisvisWarning, stacklevel=3)
+    if _NOTICES:
+        _ensure_listener()
+    return disp
+
+
+class _Twin:
+    """A serial and a parallel compile of one kernel, chosen per call by an argument's length.
+
+    Both dispatchers are made (and compiled) only when first needed.  The serial one is
+    compiled from a copy of the function named ``<name>_serial``, so the two keep separate
+    cache entries (numba names an entry after the function, not after its options).
+    """
+
+    def __init__(self, f, serial_below, *, inline, cache):
+        self.py_func = f
+        self._arg, self._n = serial_below
+        self._opts = {"inline": inline, "cache": cache}
+        self._serial = self._parallel = None
+        functools.update_wrapper(self, f)
+
+    def serial(self):
+        """The serial dispatcher (made on first use)."""
+        if self._serial is None:
+            f = self.py_func
+            g = types.FunctionType(f.__code__, f.__globals__, f.__name__ + "_serial",
+                                   f.__defaults__, f.__closure__)
+            g.__qualname__ = f.__qualname__ + "_serial"
+            g.__module__ = f.__module__
+            g.__doc__ = f.__doc__
+            self._serial = _dispatcher(g, parallel=False, **self._opts)
+        return self._serial
+
+    def parallel(self):
+        """The parallel dispatcher (made on first use)."""
+        if self._parallel is None:
+            self._parallel = _dispatcher(self.py_func, parallel=True, **self._opts)
+        return self._parallel
+
+    def __call__(self, *args):
+        small = len(args[self._arg]) < self._n
+        return (self.serial() if small else self.parallel())(*args)
 
 
 # -- the "compiling" notice -----------------------------------------------------------------

@@ -189,6 +189,21 @@ def _show_warning(quiet: bool, verbose: bool):
     return show
 
 
+def _compiling_echo(root: click.Context):
+    """The callback of :func:`gisvis._jit.compile_notice`: the line on stderr unless quiet.
+
+    Quiet is the command's ``--quiet`` or the global ``-q``, read when the line is due
+    (the command's own options are parsed after this group's).
+    """
+    def echo(message: str) -> None:
+        from gisvis.cli.options import progress_enabled
+
+        ctx = click.get_current_context(silent=True) or root  # None in a worker thread
+        if progress_enabled(ctx, bool(ctx.params.get("quiet")) if ctx is not root else False):
+            click.echo(message, err=True)
+    return echo
+
+
 @click.group(cls=GisvisGroup, context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(__version__, "--version", prog_name="gisvis")
 @click.option("-v", "--verbose", "verbose", count=True, help="More logging; tracebacks on error.")
@@ -217,6 +232,9 @@ def cli(ctx, verbose, quiet):
         root.setLevel(prev_level)
         warnings.showwarning = prev_show
     ctx.call_on_close(restore)
+    # A first run compiles the command's numba kernels (seconds): say so once, on stderr.
+    from gisvis._jit import compile_notice
+    ctx.with_resource(compile_notice(_compiling_echo(ctx)))
 
 
 if __name__ == "__main__":  # pragma: no cover

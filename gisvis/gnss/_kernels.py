@@ -115,7 +115,7 @@ def _kepler_one(p, t, out):
     out[7] = p[K_AF1] + 2.0 * p[K_AF2] * dtc + p[K_F] * e * sqa * cos_e * ek_dot
 
 
-@jit(parallel=True)
+@jit(parallel=True, serial_below=(2, 1 << 15))
 def kepler_states(params, rec, t):
     """States from Keplerian records: ``params[rec[j]]`` at time ``t[j]``.
 
@@ -182,7 +182,7 @@ def _glo_one(p, t, out):
     out[7] = p[2]
 
 
-@jit(parallel=True)
+@jit(parallel=True, serial_below=(2, 1 << 15))
 def glonass_states(params, rec, t):
     """GLONASS states by RK4 integration (60 s steps) from the record's epoch."""
     n = t.shape[0]
@@ -194,7 +194,7 @@ def glonass_states(params, rec, t):
     return out
 
 
-@jit(parallel=True)
+@jit(parallel=True, serial_below=(3, 1 << 15))
 def lagrange_states(epochs, pos, isv, t, order):
     """Lagrange interpolation of sampled positions and their time derivative.
 

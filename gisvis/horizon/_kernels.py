@@ -1874,7 +1874,7 @@ def batch_sectors_fast(dsm, hmx, nanf, off, pnr, pnc, us, vs, zs, res, az0s, ste
                             o_h[i], o_edge[i])
 
 
-@jit(parallel=True)
+@jit(parallel=True, serial_below=(0, 1 << 14))
 def tan_to_deg(t):
     """``t[i] = degrees(atan(t[i]))`` in place (1-D); threads only for large arrays.
 
