@@ -105,3 +105,32 @@ def test_predict_missing_columns_one_line(tmp_path):
     r = invoke("predict", obs, "--skymask", tmp_path / "m.csv", "-o", tmp_path / "p.csv")
     assert r.exit_code == 1 and "el_deg" in r.output and len(r.output.strip().splitlines()) == 1
     assert not (tmp_path / "p.csv").exists()
+
+
+def test_observables_filter_flags_and_drop_report(data, tmp_path):
+    # issue #17: the real GSDC 2022 log with BiasUncertaintyNanos raised in every 3rd epoch
+    import json
+
+    from android_edit import edit_raw, raw_records, read_lines, write_lines
+
+    lines = read_lines(data["log"])
+    eps = sorted({ep for _, ep, _ in raw_records(lines)})
+    raised = {ep for ep in eps if ep % 3 == 0}
+    log = write_lines(tmp_path / "raised.txt", edit_raw(
+        lines, "BiasUncertaintyNanos", lambda ep, f: 1e3 if ep in raised else None))
+    out = tmp_path / "obs.csv"
+    r = invoke("observables", log, "--nav", data["nav"], "--max-bias-sigma-ns", "100", "-o", out)
+    assert r.exit_code == 0, r.output
+    api = compute_observables(log, nav=data["nav"], max_bias_sigma_ns=100.0)
+    side = json.loads((tmp_path / "obs.csv.json").read_text())
+    assert side["drop_report"] == json.loads(json.dumps(api.drop_report))
+    assert side["params"]["max_bias_sigma_ns"] == 100.0
+    bias = next(f for f in api.drop_report["filters"] if f["parameter"] == "max_bias_sigma_ns")
+    assert bias["epochs"] == len(raised) and bias["flag"] == "--max-bias-sigma-ns"
+    assert f"{len(eps) - len(raised)}/{len(eps)} epochs kept" in r.output
+    assert ("Warning:" in r.output) == (len(raised) > 0.2 * len(eps))
+    # a threshold that empties the log: one line naming the filter and its flag
+    bad = invoke("observables", log, "--nav", data["nav"], "--max-bias-sigma-ns", "1e-3",
+                 "-o", tmp_path / "none.csv")
+    assert bad.exit_code == 1 and "--max-bias-sigma-ns" in bad.output
+    assert len(bad.output.strip().splitlines()) == 1
