@@ -60,6 +60,7 @@ from pathlib import Path
 import numpy as np
 
 from gisvis._validate import finite, one_of, positive
+from gisvis.batch import _kernels as K
 from gisvis.batch.checkpoint import work_dir_for
 from gisvis.errors import DegenerateGeometryError, EmptyInputError
 from gisvis.grid import Grid, aligned_grid, to_crs
@@ -98,7 +99,6 @@ def _spill(input, spill, grid, n, nty, ntx, buf, crs, classes, chunk_size, progr
     from gisvis import pointcloud
 
     tile_m = n * grid.res
-    span = int(math.ceil(2 * buf / tile_m)) + 1
     counts = np.zeros(nty * ntx, np.int64)
     n_read = 0
     t0 = time.perf_counter()
@@ -110,31 +110,15 @@ def _spill(input, spill, grid, n, nty, ntx, buf, crs, classes, chunk_size, progr
             n_read += x.size
             if extent is not None:
                 extent.merge(x, y, need_hull)
-            xyz = np.column_stack((x, y, z))
-            tx_lo = np.clip(np.floor((x - buf - grid.x0) / tile_m), 0, ntx - 1).astype(np.int64)
-            tx_hi = np.clip(np.floor((x + buf - grid.x0) / tile_m), 0, ntx - 1).astype(np.int64)
-            ty_lo = np.clip(np.floor((grid.y_top - y - buf) / tile_m), 0, nty - 1).astype(np.int64)
-            ty_hi = np.clip(np.floor((grid.y_top - y + buf) / tile_m), 0, nty - 1).astype(np.int64)
-            tids, rows = [], []
-            for oy in range(span):
-                ty = ty_lo + oy
-                oky = ty <= ty_hi
-                for ox in range(span):
-                    tx = tx_lo + ox
-                    ok = oky & (tx <= tx_hi)
-                    idx = np.flatnonzero(ok)
-                    tids.append(ty[idx] * ntx + tx[idx])
-                    rows.append(idx)
-            tid = np.concatenate(tids)
-            row = np.concatenate(rows)
-            order = np.argsort(tid, kind="stable")
-            tid, row = tid[order], row[order]
-            uniq, starts = np.unique(tid, return_index=True)
-            ends = np.append(starts[1:], tid.size)
-            for t, a, b in zip(uniq, starts, ends):
+            # one O(n) pass groups the points by tile (a point near an edge goes to each
+            # tile whose buffered bounds hold it)
+            off, xyz = K._bucket_by_tile(x, y, z, float(grid.x0), float(grid.y_top),
+                                         float(tile_m), float(buf), nty, ntx)
+            for t in np.flatnonzero(np.diff(off)):
                 with open(spill / f"{t}.bin", "ab") as f:
-                    xyz[row[a:b]].tofile(f)
-                counts[t] += b - a
+                    xyz[off[t]:off[t + 1]].tofile(f)
+            counts += np.diff(off)
+            del xyz
             bar.update(x.size)
     logger.info("spilled %d points into %d tile files (%.2fx) in %.1f s", n_read,
                 int((counts > 0).sum()), counts.sum() / max(n_read, 1), time.perf_counter() - t0)

@@ -189,3 +189,25 @@ def test_empty_after_filtering_leaves_nothing(tmp_path, laz, kw, option):
         assert not out.exists()
         assert not work_dir_for(out).exists()
         assert list(tmp_path.iterdir()) == []
+
+
+def test_bucket_by_tile_matches_brute_force(rng):
+    """Each point lands in exactly the tiles whose buffered bounds hold it (a loop over
+    tiles with numpy as reference), once each, in input order within a tile."""
+    from gisvis.batch import _kernels as K
+
+    x0, y_top, tile_m, buf, nty, ntx = 1000.0, 5090.0, 25.0, 3.0, 4, 5
+    x = rng.uniform(x0 - 5, x0 + ntx * tile_m + 5, 4000)  # some beyond the grid's edges
+    y = rng.uniform(y_top - nty * tile_m - 5, y_top + 5, 4000)
+    x[:40] = x0 + tile_m * rng.integers(0, ntx, 40) + buf  # exactly on a buffered edge
+    z = rng.normal(size=x.size)
+    off, xyz = K._bucket_by_tile(x, y, z, x0, y_top, tile_m, buf, nty, ntx)
+    for ty in range(nty):
+        for tx in range(ntx):
+            lo = lambda v, n: np.clip(np.floor(v / tile_m), 0, n - 1)  # noqa: E731
+            inx = (lo(x - buf - x0, ntx) <= tx) & (tx <= lo(x + buf - x0, ntx))
+            iny = (lo(y_top - y - buf, nty) <= ty) & (ty <= lo(y_top - y + buf, nty))
+            t = ty * ntx + tx
+            ref = np.column_stack((x, y, z))[inx & iny]
+            assert np.array_equal(xyz[off[t]:off[t + 1]], ref)
+    assert off[-1] == len(xyz)
