@@ -372,8 +372,8 @@ def mutant(target: Target, i: int, seed_dir, out_dir, base_seed: int = 21) -> tu
         except Exception as exc:  # the format library refused the edit: fall back
             data, desc = mutate_bytes(src.read_bytes(), "byte_flip", rng)
             dst.write_bytes(data)
-            desc = f"{desc} (structured edit refused: {type(exc).__name__})"
-        return dst, f"{seed}: {desc}"
+            return dst, f"{seed}: byte_flip: {desc} (structured edit refused: {type(exc).__name__})"
+        return dst, f"{seed}: semantic: {desc}"
     data, desc = mutate_bytes(src.read_bytes(), kind, rng)
     dst.write_bytes(data)
     return dst, f"{seed}: {kind}: {desc}"
