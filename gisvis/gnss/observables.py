@@ -219,8 +219,6 @@ def read_measurements(log, *, keep_invalid=False, on_bad_lines="error", **filter
     drop_report : dict
         :func:`gisvis.gnss.filters.stage_report` of the reader's checks.
     """
-    import inspect
-
     from gisvis.gnss.readers.android import AndroidLog, read_android
 
     if isinstance(log, AndroidLog):
@@ -237,10 +235,7 @@ def read_measurements(log, *, keep_invalid=False, on_bad_lines="error", **filter
         return a.raw, a.filter_report, a.fix, str(path), "android", a.drop_report
     from gisvis.gnss.readers.rinex_obs import read_rinex_obs
 
-    # on_bad_lines goes to the RINEX reader once it takes one
-    kw = {"on_bad_lines": on_bad_lines} \
-        if "on_bad_lines" in inspect.signature(read_rinex_obs).parameters else {}
-    t = read_rinex_obs(path, **kw)
+    t = read_rinex_obs(path, on_bad_lines=on_bad_lines)
     no_code = ~np.isfinite(t["pseudorange_m"].to_numpy(np.float64))
     rep = pd.DataFrame({"reason": ["no code (C) observation"], "count": [int(no_code.sum())],
                         "n_failing": [int(no_code.sum())]})
@@ -268,7 +263,7 @@ def _as_list(paths):
     return [Path(p) for p in paths]
 
 
-def _load_products(nav, sp3, clk):
+def _load_products(nav, sp3, clk, on_bad_lines="error"):
     from gisvis.gnss.readers.nav import NavData, read_nav
     from gisvis.gnss.readers.sp3 import ClkData, SP3Data, read_clk, read_sp3
 
@@ -283,7 +278,7 @@ def _load_products(nav, sp3, clk):
         if not paths:
             raise ParameterError(f"{name}= is an empty list")
         files.extend(str(p) for p in paths)
-        return reader(paths)
+        return reader(paths, on_bad_lines=on_bad_lines)
 
     nav = load(nav, NavData, read_nav, "nav")
     sp3 = load(sp3, SP3Data, read_sp3, "sp3")
@@ -455,8 +450,10 @@ def compute_observables(log, *, nav=None, sp3=None, clk=None, receiver="auto", k
     check_state : bool, default True
         Require code lock and the full time of week/day in ``State``.
     on_bad_lines : {"error", "skip"}, default "error"
-        A truncated or corrupt line: an error naming file and line, or left out
-        and counted in :attr:`Observables.drop_report` (``bad_lines_skipped``).
+        A truncated or corrupt line of the log or of a nav / SP3 / CLK file: an
+        error naming file and line, or left out and counted in
+        :attr:`Observables.drop_report` (``bad_lines_skipped``, per file in
+        ``bad_lines_by_file``).
 
     Returns
     -------
@@ -494,7 +491,14 @@ def compute_observables(log, *, nav=None, sp3=None, clk=None, receiver="auto", k
     missing = [c for c in ("gps_time_ns", "sv", "constellation", "svid", "pseudorange_m") if c not in table]
     if missing:
         raise ParameterError(f"{source}: measurement table lacks column(s) {missing}")
-    nav_d, sp3_d, clk_d, files = _load_products(nav, sp3, clk)
+    nav_d, sp3_d, clk_d, files = _load_products(nav, sp3, clk, on_bad_lines)
+    if drops:  # lines the product readers skipped, beside the log's
+        by_file = {"log": int(drops.get("bad_lines_skipped", 0))}
+        for name, d in (("nav", nav_d), ("sp3", sp3_d), ("clk", clk_d)):
+            if d is not None:
+                by_file[name] = len(getattr(d, "bad_lines", ()) or ())
+        drops["bad_lines_skipped"] = sum(by_file.values())
+        drops["bad_lines_by_file"] = by_file
     table = table.reset_index(drop=True)
     pr = table["pseudorange_m"].to_numpy(np.float64)
     has_pr = np.isfinite(pr)

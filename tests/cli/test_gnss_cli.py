@@ -134,3 +134,21 @@ def test_observables_filter_flags_and_drop_report(data, tmp_path):
                  "-o", tmp_path / "none.csv")
     assert bad.exit_code == 1 and "--max-bias-sigma-ns" in bad.output
     assert len(bad.output.strip().splitlines()) == 1
+
+
+def test_on_bad_lines_reaches_the_nav_reader(data, tmp_path):
+    import json
+
+    src = data["nav"].read_text().splitlines()
+    i = next(k for k, ln in enumerate(src) if "END OF HEADER" in ln) + 1 + 8 * 20 + 2
+    bad = list(src)
+    bad[i] = bad[i][:30] + "garbage" + bad[i][37:]  # one number of one record made unreadable
+    nav = tmp_path / "bad.21n"
+    nav.write_text("\n".join(bad) + "\n")
+    r = invoke("observables", data["log"], "--nav", nav, "-o", tmp_path / "e.csv")
+    assert r.exit_code == 1 and f"bad.21n:{i + 1}:" in r.output
+    r = invoke("observables", data["log"], "--nav", nav, "--on-bad-lines", "skip", "-o", tmp_path / "s.csv")
+    assert r.exit_code == 0, r.output
+    assert "1 bad line(s) skipped" in r.output
+    side = json.loads((tmp_path / "s.csv.json").read_text())
+    assert side["drop_report"]["bad_lines_by_file"] == {"log": 0, "nav": 1}
