@@ -33,7 +33,7 @@ def _run(code: str, env_extra: dict, drop=()) -> subprocess.CompletedProcess:
     env = {k: v for k, v in os.environ.items() if k not in drop}
     env.update(env_extra)
     p = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
-                       cwd=ROOT, timeout=900)
+                       cwd=ROOT, timeout=900, check=False)
     assert p.returncode == 0, p.stderr
     return p
 
@@ -204,7 +204,7 @@ def test_cli_says_once_that_it_compiles_unless_quiet(tmp_path, quiet):
             "-o", str(out)] + (["--quiet"] if quiet else [])
     env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "c")}
     p = subprocess.run([sys.executable, "-c", code, *args], env=env, capture_output=True,
-                       text=True, cwd=ROOT, timeout=900)
+                       text=True, cwd=ROOT, timeout=900, check=False)
     assert p.returncode == 0, p.stderr
     lines = [ln for ln in p.stderr.splitlines() if ln.startswith("compiling numerical kernels")]
     assert len(lines) == (0 if quiet else 1), p.stderr
