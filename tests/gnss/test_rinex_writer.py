@@ -8,6 +8,7 @@ import subprocess
 import numpy as np
 import pandas as pd
 import pytest
+from pyproj import Transformer
 
 from gisvis.errors import EmptyInputError, OutputExistsError
 from gisvis.gnss.constants import C_MPS
@@ -19,7 +20,7 @@ PIXEL6 = "gnss/android/measurements/pixel6.txt"
 PIXEL6_RINEX = "gnss/android/rinex_obs/pixel6.23o"
 GSDC22 = "gnss/google_decimeter_2022/device_gnss.csv"
 NAV22 = "gnss/rinex/nav/brdc1190.21n"
-TRUTH22 = (37.3958171, -122.102916)  # ground_truth.csv at the first epochs (static)
+TRUTH22 = (37.3958171, -122.102916, -4.488)  # ground_truth.csv at the logged epochs (static)
 NEED_RTKLIB = pytest.mark.skipif(shutil.which("rnx2rtkp") is None or shutil.which("convbin") is None,
                                  reason="RTKLIB (rnx2rtkp, convbin) not installed")
 
@@ -135,6 +136,44 @@ def test_carrier_phase_and_lli_from_a_log_with_valid_adr(shared_data, tmp_path):
     assert out.obs_types["C"] == ["C2I", "L2I", "D2I", "S2I"]  # BeiDou B1I is band 2
 
 
+def rtklib_conf(path, navsys=1, mask_deg=5.0):
+    """rnx2rtkp single-point options; its defaults have no iono and no tropo model (heights then
+    come out ~25 m high), so the broadcast Klobuchar and Saastamoinen models, as gisvis uses.
+    A 5 deg mask: at 0 deg its Gauss-Newton diverges on the sample's horizon satellites."""
+    path.write_text(f"pos1-posmode=single\npos1-elmask={mask_deg:g}\npos1-ionoopt=brdc\n"
+                    f"pos1-tropopt=saas\npos1-navsys={navsys}\nout-timeform=tow\n")
+    return path
+
+
+def spp(obs, nav, work, navsys=1):
+    """rnx2rtkp -> array (n, 4): GPS seconds, lat, lon, height, and the quality flags."""
+    pos = work / "spp.pos"
+    subprocess.run(["rnx2rtkp", "-k", str(rtklib_conf(work / "spp.conf", navsys)), "-o", str(pos),
+                    str(obs), str(nav)], check=True, capture_output=True)
+    rows = [ln.split() for ln in pos.read_text().splitlines() if ln.strip() and not ln.startswith("%")]
+    return (np.array([[int(r[0]) * 604800 + float(r[1]), float(r[2]), float(r[3]), float(r[4])] for r in rows]),
+            [r[5] for r in rows])
+
+
+@NEED_RTKLIB
+def test_rtklib_solves_every_constellation_of_the_sample_session(sample_dir, tmp_path):
+    """The shipped simulated session (GPS, GLONASS, Galileo, BeiDou, QZSS; known truth): RTKLIB
+    on our file and the session's navigation file lands on the truth."""
+    d = sample_dir / "sessions" / "open_field"
+    out = write_rinex_obs(d / "gnss_log.txt.gz", tmp_path / "of.obs")
+    assert set(out.obs_types) == {"G", "R", "E", "C", "J"}
+    nav = tmp_path / "nav.rnx"
+    nav.write_bytes(gzip.decompress((d / "nav.rnx.gz").read_bytes()))
+    sol, q = spp(out.path, nav, tmp_path, navsys=1 + 4 + 8 + 16 + 32)
+    assert len(sol) == out.n_epochs == 300 and set(q) == {"5"}
+    truth = pd.read_csv(d / "truth.csv")  # static; lat/lon columns rounded, so from its ECEF
+    lon0, lat0, h0 = Transformer.from_crs("EPSG:4978", "EPSG:4979", always_xy=True).transform(
+        *(float(truth[c].mean()) for c in ("x_ecef_m", "y_ecef_m", "z_ecef_m")))
+    dn = (sol[:, 1] - lat0) * 111_000.0
+    de = (sol[:, 2] - lon0) * 111_000.0 * np.cos(np.radians(lat0))
+    assert np.median(np.hypot(dn, de)) < 3 and np.median(np.abs(sol[:, 3] - h0)) < 5  # measured 0.5, 1.1 m
+
+
 @NEED_RTKLIB
 def test_rtklib_reads_the_file_and_solves_every_epoch(shared_data, tmp_path):
     """RTKLIB single-point positioning on the file and the day's GPS navigation file."""
@@ -149,16 +188,12 @@ def test_rtklib_reads_the_file_and_solves_every_epoch(shared_data, tmp_path):
     m = ours.merge(again, on=["gps_time_ns", "sv", "rinex_code"], suffixes=("", "_c"))
     assert len(m) == len(ours)  # RTKLIB parsed every observation back
     np.testing.assert_allclose(m["pseudorange_m_c"], m["pseudorange_m"], atol=1e-3)
-    pos = tmp_path / "spp.pos"
-    subprocess.run(["rnx2rtkp", "-p", "0", "-m", "0", "-sys", "G", "-o", str(pos), str(out.path), str(nav)],
-                   check=True, capture_output=True)
-    rows = [ln.split() for ln in pos.read_text().splitlines() if ln and not ln.startswith("%")]
-    assert len(rows) == out.n_epochs == 6 and all(r[5] == "5" for r in rows)  # Q=5: single
-    lat = np.array([float(r[2]) for r in rows])
-    lon = np.array([float(r[3]) for r in rows])
-    dn = (lat - TRUTH22[0]) * 111_000.0
-    de = (lon - TRUTH22[1]) * 111_000.0 * np.cos(np.radians(TRUTH22[0]))
-    assert np.hypot(dn, de).max() < 10  # measured 3.6-6.6 m (GPS only, phone code)
+    sol, q = spp(out.path, nav, tmp_path)
+    assert len(sol) == out.n_epochs == 6 and set(q) == {"5"}  # Q=5: single point
+    dn = (sol[:, 1] - TRUTH22[0]) * 111_000.0
+    de = (sol[:, 2] - TRUTH22[1]) * 111_000.0 * np.cos(np.radians(TRUTH22[0]))
+    assert np.hypot(dn, de).max() < 10  # measured 2.1-5.5 m (GPS only, phone code)
+    assert np.abs(sol[:, 3] - TRUTH22[2]).max() < 15  # measured 4.2-10.2 m above
 
 
 def test_outputs_checked_first_and_gzip(shared_data, tmp_path):
