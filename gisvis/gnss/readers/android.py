@@ -408,6 +408,8 @@ class _Lines:
 
     def __init__(self, data, path):
         self.path = path
+        if data.startswith(b"\xef\xbb\xbf"):  # a byte-order mark from an editor
+            data = data[3:]
         self.lines = data.split(b"\n")
 
     def __len__(self):

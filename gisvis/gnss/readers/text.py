@@ -22,6 +22,7 @@ __all__ = ["is_gzip", "is_gzip_file", "read_bytes", "open_text", "head_bytes", "
            "civil_epoch_s"]
 
 _GZIP_MAGIC = b"\x1f\x8b"
+_UTF8_BOM = b"\xef\xbb\xbf"
 
 
 def is_gzip(raw: bytes) -> bool:
@@ -106,6 +107,7 @@ def open_text(path, *, what: str = "file", encoding: str = "ascii", errors: str 
     Returns
     -------
     str
+        The text, without a leading UTF-8 byte-order mark.
 
     Raises
     ------
@@ -115,6 +117,8 @@ def open_text(path, *, what: str = "file", encoding: str = "ascii", errors: str 
         A corrupt gzip file, or undecodable bytes with ``errors="strict"``.
     """
     raw = read_bytes(path, what=what)
+    if raw.startswith(_UTF8_BOM):  # an editor's byte-order mark is not part of the format
+        raw = raw[len(_UTF8_BOM):]
     try:
         return raw.decode(encoding, errors=errors)
     except UnicodeDecodeError as exc:

@@ -2,6 +2,8 @@
 
 import gzip
 
+import numpy as np
+import pandas as pd
 import pytest
 
 from gisvis.errors import InputFormatError, InputNotFoundError
@@ -42,3 +44,25 @@ def test_logical_suffix():
     assert logical_suffix("x/gnss_log.txt.gz") == ".txt"
     assert logical_suffix("obs.23O") == ".23o"
     assert logical_suffix("obs.23o.gz") == ".23o"
+
+
+def test_utf8_bom_is_dropped(shared_data, tmp_path):
+    # An editor's byte-order mark in front of a RINEX/SP3/GnssLogger file (issue 21 fuzz
+    # kind "BOM"): the files read exactly as without it.
+    from gisvis.gnss.readers import read_android, read_nav, read_rinex_obs, read_sp3
+
+    cases = [(read_nav, "gnss/rinex/nav/brdc1370.20n", lambda d: d.records),
+             (read_rinex_obs, "gnss/android/rinex_obs/pixel6.23o", lambda d: d),
+             (read_sp3, "gnss/sp3/com19402.sp3", lambda d: d.pos_m),
+             (read_android, "gnss/android/measurements/pixel6.txt", lambda d: d.raw)]
+    for reader, rel, part in cases:
+        src = shared_data / rel
+        bom = tmp_path / src.name
+        bom.write_bytes(b"\xef\xbb\xbf" + src.read_bytes())
+        a, b = part(reader(src)), part(reader(bom))
+        if hasattr(a, "columns"):
+            a, b = a.drop(columns=[c for c in ("file",) if c in a]), b.drop(
+                columns=[c for c in ("file",) if c in b])
+            pd.testing.assert_frame_equal(a, b)
+        else:
+            np.testing.assert_array_equal(a, b)
