@@ -167,3 +167,28 @@ def test_table_stages_on_a_table_without_a_reader():
     assert rep["filters"][0]["by_constellation"] == {"G": {"rows": 1, "epochs": 1}}
     msg = FL.filtered_out_message(rep)
     assert "--min-cn0-dbhz" in msg
+
+
+@pytest.mark.parametrize("rel", ["android/measurements/pixel6.txt",
+                                 "google_decimeter_2021/Pixel4_GnssLog.txt",
+                                 "google_decimeter_2023/2023-09-07-18-59-us-ca/pixel7pro/gnss_log.txt"])
+def test_real_logs_drop_reports_add_up(shared_data, rel):
+    p = shared_data / "gnss" / rel
+    if not p.is_file():
+        pytest.skip(f"{p} missing")
+    lines = read_lines(p)
+    recs = raw_records(lines)
+    a = read_android(p, on_bad_lines="skip")  # Pixel4_GnssLog.txt has a corrupt Fix line
+    rep = a.drop_report
+    # the log's rows and epochs, counted from the text
+    assert rep["n_rows"] == len(recs) - sum(1 for ln, _ in a.bad_lines if lines[ln - 1].startswith("Raw,"))
+    assert rep["n_epochs"] == len({ep for _, ep, _ in recs})
+    per = Counter(constellation_of(lines, f) for _, _, f in recs)
+    assert {k: v["rows"] for k, v in rep["by_constellation"].items() if k} == \
+        {k: v for k, v in per.items() if k != "?"}
+    assert sum(f["rows"] for f in rep["filters"] if f["filter"] != "malformed line (skipped)") \
+        == rep["n_rows"] - rep["n_rows_kept"] == rep["n_rows"] - len(a.raw)
+    assert rep["n_epochs_kept"] == a.raw["epoch"].nunique()
+    # every real log here reports BiasUncertaintyNanos far below both thresholds (5-25 ns):
+    # the 1e7 ns default and the former 40 ns keep the same rows on these phones
+    assert len(read_android(p, on_bad_lines="skip", max_bias_sigma_ns=40.0).raw) == len(a.raw)
