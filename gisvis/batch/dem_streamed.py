@@ -62,6 +62,7 @@ import numpy as np
 from gisvis._validate import finite, one_of, positive
 from gisvis.batch import _kernels as K
 from gisvis.batch.checkpoint import work_dir_for
+from gisvis.batch.executors import InProcessExecutor
 from gisvis.errors import DegenerateGeometryError, EmptyInputError
 from gisvis.grid import Grid, aligned_grid, to_crs
 
@@ -264,6 +265,87 @@ def _spill_from_record(data: bytes, with_extent: bool):
 _SPILL = "spill"  # checkpoint entry recording a finished spill pass
 
 
+def _default_workers() -> int:
+    """Forked tile workers of an in-process run: one per available core, at most 4."""
+    import multiprocessing as mp
+
+    if "fork" not in mp.get_all_start_methods():
+        return 1
+    try:
+        cpus = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        cpus = os.cpu_count() or 1
+    return max(1, min(cpus, 4))
+
+
+class _ForkedTiles(InProcessExecutor):
+    """In process, with the tiles spread over ``n`` forked worker processes.
+
+    Triangle holds the GIL, so threads cannot share the tile pass; forked
+    children inherit the spill index and the tile engine without pickling and
+    send back only what each task returns (with a checkpoint: the part's hash
+    and meta, the part file is written by the child).  The first item runs in
+    this process, which loads the compiled kernels once before the fork.
+    """
+
+    label = "in-process (forked tile workers)"
+
+    def __init__(self, n: int):
+        self.n_workers = int(n)
+
+    def map_unordered(self, fn, items, *args):
+        items = list(items)
+        if self.n_workers <= 1 or len(items) <= 2:
+            yield from super().map_unordered(fn, items, *args)
+            return
+        import multiprocessing as mp
+        from multiprocessing.connection import wait
+
+        yield items[0], fn(items[0], *args)
+        rest = items[1:]
+        ctx = mp.get_context("fork")
+        procs = {}
+        try:
+            for i in range(min(self.n_workers, len(rest))):
+                rd, wr = ctx.Pipe(duplex=False)
+                p = ctx.Process(target=_forked_tiles_child,
+                                args=(fn, rest, range(i, len(rest), self.n_workers), args, wr),
+                                daemon=True)
+                p.start()
+                wr.close()
+                procs[rd] = p
+            pending = set(procs)
+            while pending:
+                for rd in wait(list(pending)):
+                    try:
+                        status, k, payload = rd.recv()
+                    except EOFError:
+                        raise RuntimeError("a DEM tile worker process died") from None
+                    if status == "item":
+                        yield rest[k], payload
+                    elif status == "done":
+                        pending.discard(rd)
+                    else:
+                        raise payload
+        finally:
+            for rd, p in procs.items():
+                rd.close()
+                if p.is_alive():
+                    p.terminate()
+                p.join()
+
+
+def _forked_tiles_child(fn, items, indices, args, conn):
+    try:
+        for k in indices:
+            conn.send(("item", k, fn(items[k], *args)))
+        conn.send(("done", -1, None))
+    except BaseException as exc:  # re-raised in the parent
+        conn.send(("error", -1, exc))
+    finally:
+        conn.close()
+
+
 def build_dem_streamed(input, output, *, res_m: float = 0.5, crs=None, method: str = "tin",
                        classes=None, max_edge_m=None, tile_size_m: float = 250.0,
                        buffer_m=None, cog: bool = True, overwrite: bool = False,
@@ -305,8 +387,9 @@ def build_dem_streamed(input, output, *, res_m: float = 0.5, crs=None, method: s
         Reuse the work folder of an interrupted run with the same parameters
         and input (finished spill pass and tiles are skipped); False starts afresh.
     executor : optional
-        Where the tiles run: ``None`` (in process; ``method="max"`` tiles
-        fork their own workers), ``"processes:N"``, a
+        Where the tiles run: ``None`` (in process: ``"tin"`` tiles spread
+        over forked worker processes, one per available core up to 4;
+        ``method="max"`` tiles fork their own workers), ``"processes:N"``, a
         :class:`distributed.Client` or ``"tcp://HOST:PORT"``
         (:func:`gisvis.batch.executors.check_executor`).
     progress : bool
@@ -436,11 +519,15 @@ def build_dem_streamed(input, output, *, res_m: float = 0.5, crs=None, method: s
     any_value = False
     n_grown = 0
     t0 = time.perf_counter()
+    if executor is None and method == "tin":
+        executor = _ForkedTiles(_default_workers())
     with get_executor(executor) as ex:
         summary.ran_on(ex)
         dask = ex.kind == "dask"
-        # in-process: let points_to_dem fork its own workers; on dask one process per task
-        tin = None if method != "tin" else (extent, buf, spill_buf, n, nty, ntx, dask,
+        # in-process "max": points_to_dem forks its own workers; tiles in forked workers or
+        # on dask: one single-threaded process per task
+        serial = dask or getattr(ex, "n_workers", 1) > 1
+        tin = None if method != "tin" else (extent, buf, spill_buf, n, nty, ntx, serial,
                                              str(spill))
         args = (grid_args, method, max_edge_m, dedup, 1 if dask else None, tin)
         with raster_window_writer(output, grid, tags=tags, cog=cog,

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from gisvis.dem.build import build_dem
-from gisvis.errors import OutputExistsError, ParameterError
+from gisvis.errors import DegenerateGeometryError, OutputExistsError, ParameterError
 from gisvis.grid import to_crs
 from gisvis.pointcloud import PointCloud, write_las
 from gisvis.io.raster import read_raster
@@ -149,6 +149,7 @@ def test_interrupted_build_resumes_from_its_work_folder(tmp_path, laz, reference
         return spill(*a, **k)
     monkeypatch.setattr(DS, "_spill", counted_spill)
     monkeypatch.setattr(DS, "_dem_tile", counted_tile)
+    monkeypatch.setattr(DS, "_default_workers", lambda: 1)  # count the calls in this process
     with pytest.raises(KeyboardInterrupt):
         build_dem_streamed(laz, out, **kw)
     assert not out.exists() and work_dir_for(out).is_dir()
@@ -211,3 +212,30 @@ def test_bucket_by_tile_matches_brute_force(rng):
             ref = np.column_stack((x, y, z))[inx & iny]
             assert np.array_equal(xyz[off[t]:off[t + 1]], ref)
     assert off[-1] == len(xyz)
+
+
+def test_forked_tile_workers_equal_one_process_and_reraise(tmp_path, laz, reference, monkeypatch):
+    """The default in-process run spreads tiles over forked workers: same raster as one
+    process; a tile failing in a worker is re-raised here, no GeoTIFF, work folder kept."""
+    import gisvis.batch.dem_streamed as DS
+
+    if DS._default_workers() < 2:
+        pytest.skip("one CPU (or no fork): no forked tile workers")
+    kw = dict(tile_size_m=25.0, progress=False, cog=False)
+    s = build_dem_streamed(laz, tmp_path / "f.tif", **kw)
+    assert s.n_workers >= 2 and len(s.worker_peak_rss_mb) >= 2  # tiles ran in other processes
+    got, g = read_raster(tmp_path / "f.tif")
+    assert g == reference[1]
+    same(got, reference[0])
+    tile = DS._dem_tile
+    parent = __import__("os").getpid()
+
+    def failing(item, *a, **k):
+        if __import__("os").getpid() != parent and item[0][0] == 7:
+            raise DegenerateGeometryError("tile 7 broke")
+        return tile(item, *a, **k)
+    monkeypatch.setattr(DS, "_dem_tile", failing)
+    out = tmp_path / "x.tif"
+    with pytest.raises(DegenerateGeometryError, match="tile 7 broke"):
+        build_dem_streamed(laz, out, **kw)
+    assert not out.exists() and work_dir_for(out).is_dir()
