@@ -9,8 +9,16 @@ read clouds through it; it imports only the core.
   (:mod:`gisvis.pointcloud._laz`), so a corrupt file is an error, never an abort.
 * :mod:`gisvis.pointcloud.filters` -- what a surveyor removes before a DSM: ASPRS noise
   classes, statistical outliers (as PDAL ``filters.outlier``), a height window.
+* :mod:`gisvis.pointcloud._copc` -- COPC window reads: only the octree nodes a window meets.
 """
 
+from gisvis.pointcloud.filters import (
+    NOISE_CLASSES,
+    FilterReport,
+    PointFilters,
+    filter_points,
+    outlier_mask,
+)
 from gisvis.pointcloud.readers import (
     SUPPORTED_EXTENSIONS,
     PointCloud,
@@ -29,4 +37,9 @@ __all__ = [
     "write_las",
     "write_ply",
     "SUPPORTED_EXTENSIONS",
+    "PointFilters",
+    "FilterReport",
+    "filter_points",
+    "outlier_mask",
+    "NOISE_CLASSES",
 ]

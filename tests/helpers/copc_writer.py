@@ -5,8 +5,8 @@ test files are assembled byte by byte: a LAS 1.4 header (point format 6, 375 byt
 ``copc`` info VLR first (160 bytes), the LASzip VLR (variable-size chunks) and a WKT CRS
 VLR; then one LAZ chunk per octree node (lazrs compresses them); the LAZ chunk table; and
 the hierarchy EVLR (``copc``/1000): one 32-byte entry (key D, X, Y, Z; offset; byte size;
-point count) per node.  Points go to levels 0-``max_level`` at random, each into the node
-whose cube holds it; a node whose children have points gets at least one point itself, so
+point count) per node.  Points go to levels 0-``max_level`` at random (4x as many per level
+down, as on a surface), each into the node whose cube holds it; a node whose children have points gets at least one point itself, so
 every node on a path from the root is in the hierarchy.
 """
 
@@ -45,7 +45,9 @@ def _vlr(user, record_id, data, description=b""):
 
 def _assign_nodes(x, y, z, center, half, max_level, rng):
     """Octree key (level, i, j, k) of every point."""
-    level = np.minimum(rng.geometric(0.35, x.size) - 1, max_level)
+    # as a real COPC (a surface: 4x the points per level down), the root holds few
+    w = 4.0 ** np.arange(max_level + 1)
+    level = rng.choice(max_level + 1, x.size, p=w / w.sum())
     keys = np.empty((x.size, 4), np.int64)
     lo = center - half
     for lev in range(max_level + 1):
