@@ -1,7 +1,8 @@
 """``gisvis horizon``: sky masks of one point, of a station table, of a candidate grid.
 
 Layer 11 (faces): thin click wrappers over :func:`gisvis.horizon.compute_horizon`,
-:func:`gisvis.batch.horizons.horizon_batch` and :func:`gisvis.horizon.horizon_grid`;
+:func:`gisvis.batch.horizons.horizon_batch`, :func:`gisvis.skymask.read_skymask`
+(``horizon query``) and :func:`gisvis.horizon.horizon_grid`;
 each flag is the parameter's name with dashes (``--observer-height-m``,
 ``--step-deg``, ``--max-distance-m``, ``--half-width-m``, ``--spacing-m``;
 the old ``--height``, ``--step``, ``--max-distance``, ``--half-width``,
@@ -15,7 +16,7 @@ from pathlib import Path
 import click
 
 from gisvis.cli.options import (candidate_grid_options, crs_opt, executor_options,
-                                open_executor, option, output_opt,
+                                on_error_opt, open_executor, option, output_opt,
                                 overwrite_opt, progress_enabled, quiet_opt, resume_opt,
                                 sweep_options, wraps_api)
 
@@ -82,6 +83,10 @@ def point(ctx, dsm, x, y, z, observer_height_m, step_deg, max_distance_m, mode, 
 @click.option("--memory-mb", "memory_mb", type=float, default=400.0, show_default=True,
               help="Budget of one partition's DSM window and results (automatic tiling).")
 @scale_opt
+@click.option("--layers", "layers", default=None, metavar="LIST",
+              help="Layers besides the compact footprint layer (always written): a comma-"
+                   "separated list of glyph, skyline, barrier, or 'all'.")
+@on_error_opt
 @output_opt
 @overwrite_opt
 @resume_opt
@@ -90,11 +95,13 @@ def point(ctx, dsm, x, y, z, observer_height_m, step_deg, max_distance_m, mode, 
 @click.pass_context
 def batch(ctx, dsm, stations, crs, observer_height_m, step_deg, max_distance_m, mode,
           edge_policy, north, curvature, refraction_coeff, chunk_size, block_size_m, memory_mb,
-          scale_m, output, overwrite, resume, executor, quiet):
+          scale_m, layers, on_error, output, overwrite, resume, executor, quiet):
     """Sky masks of every station of STATIONS (CSV or point file) into one .gpkg or .parquet.
 
-    Without --executor the stations run in this process (numba threads); a
-    rerun after an interruption resumes from OUTPUT.work/.
+    By default one compact feature per station (footprint, sky view factor,
+    elevation profile); --layers adds the glyph, skyline and barrier-point
+    layers.  Without --executor the stations run in this process (numba
+    threads); a rerun after an interruption resumes from OUTPUT.work/.
     """
     from gisvis.batch.horizons import horizon_batch
 
@@ -104,12 +111,46 @@ def batch(ctx, dsm, stations, crs, observer_height_m, step_deg, max_distance_m, 
                                 observer_height_m=observer_height_m, step_deg=step_deg,
                                 max_distance_m=max_distance_m, mode=mode,
                                 edge_policy=edge_policy, north=north, curvature=curvature,
-                                refraction_coeff=refraction_coeff, overwrite=overwrite,
+                                refraction_coeff=refraction_coeff, layers=layers,
+                                on_error=on_error, overwrite=overwrite,
                                 resume=resume, chunk_size=chunk_size, block_size_m=block_size_m,
                                 memory_mb=memory_mb, progress=show, scale_m=scale_m,
                                 executor=ex)
+    failed = summary.failures
     if show:
-        click.echo(f"{summary.output}: written; {summary.line()}")
+        for r in failed.itertuples():
+            click.echo(f"failed {r.item_id}: {r.error_type}: {r.message}", err=True)
+        click.echo(f"{summary.output}: written; {summary.line()}, {len(failed)} failed")
+    if len(failed):
+        click.echo(f"Warning: {len(failed)} of {summary.n_items} station(s) failed and were "
+                   f"skipped (the failures table of {summary.output})", err=True)
+
+
+@wraps_api("gisvis.skymask.readers:read_skymask")
+@horizon.command("query")
+@click.argument("path", type=click.Path(dir_okay=False))
+@click.option("--station-id", "--station", "station_id", default=None,
+              help="The station to print (required when the file holds several).")
+@click.option("--layer-prefix", "layer_prefix", default="", show_default=True,
+              help="Layer name prefix of a GeoPackage written with one.")
+def query(path, station_id, layer_prefix):
+    """Print one station's sky mask from PATH (a batch output, .gpkg/.parquet/.csv) as CSV.
+
+    The header lines (starting with #) give the station, observer, sky view
+    factor and parameters; then one row per azimuth: az_deg, el_deg, dist_m,
+    x_m, y_m, z_m, edge.
+    """
+    import json
+
+    from gisvis.skymask import read_skymask
+
+    m = read_skymask(path, station_id, layer_prefix=layer_prefix)
+    x, y, z = m.observer
+    click.echo(f"# station {m.station_id}; observer {x:.3f} {y:.3f} {z:.3f} "
+               f"({m.crs.to_string() if m.crs is not None else 'no CRS'}); "
+               f"sky view factor {m.sky_view_factor():.4f}; {m.n} azimuths")
+    click.echo(f"# params {json.dumps(m.params, sort_keys=True)}")
+    click.echo(m.to_frame().to_csv(index=False, lineterminator="\n"), nl=False)
 
 
 @wraps_api("gisvis.horizon.candidates:horizon_grid", "gisvis.horizon.candidates:HorizonGrid.save")

@@ -85,8 +85,8 @@ from gisvis.grid import to_crs
 from gisvis.provenance import atomic_output, check_output, provenance
 
 __all__ = ["SkyMask", "read_skymask", "read_skymasks", "write_skymasks_gpkg",
-           "write_skymasks_gpkg_streamed", "write_skymask_layers", "skymasks_to_geodataframes", "read_gpkg_provenance",
-           "sidecar_path", "LAYERS", "GEOJSON_LAYERS", "PARAM_COLUMNS", "DEFAULT_GLYPH_SCALE_M",
+           "write_skymasks_gpkg_streamed", "write_skymask_layers", "skymasks_to_geodataframes",
+           "read_gpkg_provenance", "sidecar_path", "LAYERS", "GEOJSON_LAYERS", "PARAM_COLUMNS", "DEFAULT_GLYPH_SCALE_M",
            "SIDECAR_SUFFIX", "checked_read"]
 
 DEFAULT_GLYPH_SCALE_M = 10.0

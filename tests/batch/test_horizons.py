@@ -64,6 +64,8 @@ def stations_csv(tmp_path, station_table):
 
 
 def run(dsm_path, stations, out, **kw):
+    # every layer: the full masks read back exactly (the compact default: test_horizons_compact)
+    kw.setdefault("layers", "all")
     kw.setdefault("crs", RD)
     kw.setdefault("max_distance_m", MAXD)
     kw.setdefault("chunk_size", 4)
@@ -115,10 +117,11 @@ def test_batch_wall_analytic(tmp_path):
     st = pd.DataFrame({"id": ["a", "b"], "x": [30.5, 20.5], "y": [30.5, 30.5]})
     out = horizon_batch((dsm, g), st, tmp_path / "w.gpkg", crs=RD, max_distance_m=50.0,
                         progress=False).output
-    m = by_id(out)
+    m = by_id(out)  # the compact default: el as float32, distances in steps of <= 1.2 mm
     for sid, x in (("a", 30.5), ("b", 20.5)):
-        assert m[sid].el_deg[90] == pytest.approx(math.degrees(math.atan((10 - 1.5) / (40 - x))))
-        assert m[sid].dist_m[90] == pytest.approx(40 - x)
+        assert m[sid].el_deg[90] == pytest.approx(math.degrees(math.atan((10 - 1.5) / (40 - x))),
+                                                  rel=1e-6)
+        assert m[sid].dist_m[90] == pytest.approx(40 - x, abs=0.6e-3)
 
 
 def test_layers_counts_crs_and_provenance(tmp_path, dsm_path, stations_csv):
@@ -130,9 +133,10 @@ def test_layers_counts_crs_and_provenance(tmp_path, dsm_path, stations_csv):
                       "barrier_points": n * 180, "station": n}
     for name in LAYERS:
         assert CRS(pyogrio.read_info(out, layer=name)["crs"]) == CRS(RD)
-    fp = pyogrio.read_dataframe(out, layer="skymask_footprint")
-    assert fp["station_id"].is_unique and (fp["step_deg"] == 2.0).all()
-    assert (fp["max_dist_m"] == MAXD).all() and fp["svf"].between(0, 1).all()
+    fp = pyogrio.read_dataframe(out, layer="skymask_footprint")  # the compact layer
+    assert fp["station_id"].is_unique and fp["svf"].between(0, 1).all()
+    gl = pyogrio.read_dataframe(out, layer="skymask_glyph")  # the full layers as before
+    assert (gl["step_deg"] == 2.0).all() and (gl["max_dist_m"] == MAXD).all()
     rec = read_gpkg_provenance(out, "station")
     assert rec[-1]["dsm"]["sha256"] == file_sha256(dsm_path)
     assert rec[-1]["params"]["n_stations"] == n
@@ -221,12 +225,12 @@ def crash_after(monkeypatch, n_ok):
     calls = {"n": 0, "stations": 0}
     orig = B._compute_chunk
 
-    def flaky(dsm, stations, kw):
+    def flaky(dsm, stations, kw, *rest):
         calls["n"] += 1
         if calls["n"] > n_ok:
             raise KeyboardInterrupt("killed")
         calls["stations"] += len(stations)
-        return orig(dsm, stations, kw)
+        return orig(dsm, stations, kw, *rest)
     monkeypatch.setattr(B, "_compute_chunk", flaky)
     return calls
 
@@ -437,7 +441,7 @@ def test_goteborg_stations_in_wgs84(tmp_path, shared_data):
     gpd.GeoDataFrame({"name": [f"g{i}" for i in range(6)]},
                      geometry=gpd.points_from_xy(lon, lat), crs=4326).to_file(f, engine="pyogrio")
     out = horizon_batch(dsm_p, f, tmp_path / "g.gpkg", max_distance_m=50.0, chunk_size=2,
-                        block_size_m=40.0, progress=False).output
+                        block_size_m=40.0, progress=False, layers="all").output
     got = by_id(out)
     st = read_stations(f, dsm_crs=g.crs)
     assert np.allclose(st["x_m"], x, atol=1e-6) and np.allclose(st["y_m"], y, atol=1e-6)

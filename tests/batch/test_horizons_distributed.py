@@ -34,6 +34,7 @@ N_PARTS = []  # partitions of the clean run (filled by the `clean` fixture)
 
 
 def run(dsm, stations, out, **kw):
+    kw.setdefault("layers", "all")  # the full masks read back exactly
     kw.setdefault("crs", RD)
     kw.setdefault("max_distance_m", MAXD)
     kw.setdefault("chunk_size", 3)
@@ -123,7 +124,7 @@ from gisvis.batch.horizons import horizon_batch
 dsm, st, out, mode, arg = sys.argv[1:6]
 kw = {"executor": arg if mode == "scheduler" else f"processes:{arg}"}
 horizon_batch(dsm, st, out, crs="EPSG:28992", max_distance_m=%r, chunk_size=3,
-              progress=False, **kw)
+              progress=False, layers="all", **kw)
 """ % MAXD
 
 
@@ -166,6 +167,8 @@ def test_client_killed_mid_run_then_rerun(tmp_path, dsm_path, stations_csv, clea
     assert s.resumed_items == n_done and s.n_computed == 48 - n_done  # finished work kept
     assert_same(by_id(out), clean)
     assert not work_dir_for(out).exists()
+    # the killed run's temporary output (streamed into while computing) is gone too
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["c.gpkg"]
 
 
 def test_machine_killed_mid_run_then_rerun(tmp_path, dsm_path, stations_csv, clean):
@@ -175,17 +178,18 @@ def test_machine_killed_mid_run_then_rerun(tmp_path, dsm_path, stations_csv, cle
     s = run(dsm_path, stations_csv, out)  # resumed in-process: same checkpoint
     assert s.resumed_items == n_done and s.n_computed == 48 - n_done
     assert_same(by_id(out), clean)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["m.gpkg"]  # no orphaned partial
 
 
 def crash_after(monkeypatch, n_ok):
     calls = {"n": 0}
     orig = B._compute_chunk
 
-    def flaky(dsm, stations, kw):
+    def flaky(dsm, stations, kw, *rest):
         calls["n"] += 1
         if calls["n"] > n_ok:
             raise KeyboardInterrupt("killed")
-        return orig(dsm, stations, kw)
+        return orig(dsm, stations, kw, *rest)
     monkeypatch.setattr(B, "_compute_chunk", flaky)
 
 
@@ -285,13 +289,13 @@ def test_auto_tiling_same_result_fewer_reads(tmp_path, dsm_path, stations_csv, c
         return a, g
     monkeypatch.setattr(rio, "read_raster", counting)
     s = horizon_batch(dsm_path, stations_csv, tmp_path / "auto.gpkg", crs=RD,
-                      max_distance_m=MAXD, progress=False)
+                      max_distance_m=MAXD, progress=False, layers="all")
     auto_cells = sum(cells)
     cells.clear()
     # the former horizon_batch default: 2 x max-distance blocks of at most 256 stations
     legacy = horizon_batch(dsm_path, stations_csv, tmp_path / "legacy.gpkg", crs=RD,
                            max_distance_m=MAXD, progress=False, block_size_m=2 * MAXD,
-                           chunk_size=256)
+                           chunk_size=256, layers="all")
     assert_same(by_id(tmp_path / "auto.gpkg"), clean)
     assert_same(by_id(tmp_path / "legacy.gpkg"), clean)
     assert s.n_partitions <= legacy.n_partitions and auto_cells <= sum(cells)
