@@ -1,9 +1,17 @@
-"""Point-cloud input: LAS/LAZ, PLY and XYZ/CSV/TXT into one :class:`PointCloud`.
+"""Point-cloud input: LAS/LAZ (1.0-1.4, point formats 0-10), COPC, PLY and XYZ/CSV/TXT
+into one :class:`PointCloud`.
 
 Every reader is vectorised (laspy, ``numpy.fromfile``/``numpy.loadtxt``); no
 per-point Python loops.  The CRS comes from the file or from ``crs=`` and is
 never guessed.  Bad input raises a specific :mod:`gisvis.errors` exception that
 names the file.
+
+LAS/LAZ headers are checked against the file before anything is decompressed
+(:mod:`gisvis.pointcloud._laz`: chunk table, sizes, scales, a memory budget), and
+points are decompressed in bounded chunks, so a corrupt file is an error, never
+an abort.  ``bounds=`` on a COPC file reads only the octree nodes it meets
+(:mod:`gisvis.pointcloud._copc`); ``filters=`` applies
+:mod:`gisvis.pointcloud.filters` while reading.
 """
 
 from __future__ import annotations

@@ -131,3 +131,40 @@ def test_input_not_modified():
     x0 = c.x.copy()
     filter_points(c, z_min=10.0, outlier_k=4)
     assert np.array_equal(c.x, x0)
+
+
+def test_read_points_with_filters_equals_filter_points(delft_laz, tmp_path):
+    from gisvis.pointcloud import iter_point_chunks
+
+    whole = read_points(delft_laz, crs=RD)
+    flt = PointFilters(z_min=1.0, z_max=20.0, outlier_k=8)
+    got = read_points(delft_laz, crs=RD, filters=flt)
+    want, rep = filter_points(whole, z_min=1.0, z_max=20.0, outlier_k=8)
+    assert np.array_equal(got.x, want.x) and flt.report.removed == rep.removed
+    local = PointFilters(z_max=20.0)
+    parts = list(iter_point_chunks(delft_laz, crs=RD, chunk_size=50_000, filters=local))
+    assert np.array_equal(np.concatenate([p.z for p in parts]), whole.z[whole.z <= 20.0])
+    assert local.report.removed == {"noise": 0, "z_window": int((whole.z > 20.0).sum())}
+    with pytest.raises(ParameterError, match="outlier"):
+        iter_point_chunks(delft_laz, crs=RD, filters=PointFilters(outlier_k=8))
+    with pytest.raises(ParameterError, match="PointFilters"):
+        read_points(delft_laz, crs=RD, filters={"z_min": 1})
+
+
+def test_coloured_photogrammetric_ply_through_the_filters(real_sample, tmp_path):
+    # a binary PLY as photogrammetry tools write it (float xyz, uchar rgb, no classes)
+    x, y, z = real_sample
+    ply = tmp_path / "photo.ply"
+    head = ("ply\nformat binary_little_endian 1.0\nelement vertex %d\nproperty double x\n"
+            "property double y\nproperty double z\nproperty uchar red\nproperty uchar green\n"
+            "property uchar blue\nend_header\n" % x.size).encode()
+    rec = np.zeros(x.size, dtype=[("x", "<f8"), ("y", "<f8"), ("z", "<f8"), ("r", "u1"),
+                                  ("g", "u1"), ("b", "u1")])
+    rec["x"], rec["y"], rec["z"] = x, y, z
+    rec["r"] = np.arange(x.size) % 256
+    ply.write_bytes(head + rec.tobytes())
+    flt = PointFilters(outlier_k=8)
+    got = read_points(ply, crs=RD, filters=flt)
+    keep = ~brute_outliers(x, y, z, 8, 2.0)
+    assert np.array_equal(got.x, x[keep]) and np.array_equal(got.z, z[keep])
+    assert flt.report.removed == {"noise": 0, "outliers": int((~keep).sum())}
