@@ -81,14 +81,15 @@ class Qgis:
                                  f"({r.returncode}):\n{r.stdout[-3000:]}\n{r.stderr[-3000:]}")
         return r
 
-    def run(self, alg, **params):
-        """``qgis_process.bin --json run ALG -- K=V ...``; its results dict."""
+    def run(self, alg, full=False, **params):
+        """``qgis_process.bin --json run ALG -- K=V ...``: its results (all its JSON if ``full``)."""
         argv = []
         for k, v in params.items():
             for item in (v if isinstance(v, (list, tuple)) else [v]):
                 argv.append(f"{k}={item}")
         r = self.process("--json", "run", alg, "--", *argv)
-        return json.loads(r.stdout)["results"]
+        doc = json.loads(r.stdout)
+        return doc if full else doc["results"]
 
     def helper(self, *args, timeout=300):
         """Run ``qgis_helper.py ARGS`` with QGIS's Python; its JSON answer."""

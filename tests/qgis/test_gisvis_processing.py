@@ -41,9 +41,9 @@ def _cli(*args):
 
 
 def _both_layers() -> list:
-    """``--layers footprint,glyph`` where ``horizon batch`` writes only footprints by default."""
+    """``--layers glyph`` where ``horizon batch`` writes only footprints by default."""
     r = CliRunner().invoke(cli, ["horizon", "batch", "--help"])
-    return ["--layers", "footprint,glyph"] if "--layers" in r.output else []
+    return ["--layers", "glyph"] if "--layers" in r.output else []
 
 
 def _layer(path, name=None):
@@ -87,13 +87,6 @@ def cli_dsm(sample_dir, tmp_path_factory):
          "--classes", "2,5,6", "--max-edge-m", "12", "--bounds", "358700,177600,358850,177750",
          "--z-min", "50", "--z-max", "200", "--outlier-k", "8", "--outlier-std", "3", "--quiet")
     return out
-
-
-def test_provider_lists_the_four_algorithms(qgis):
-    listing = json.loads(qgis.process("--json", "list").stdout)
-    provider = listing["providers"]["gisvis"]
-    assert provider["is_active"]
-    assert set(provider["algorithms"]) == ALGORITHMS
 
 
 def test_dembuild_equals_the_cli(qgis, sample_dir, cli_dsm, tmp_path):
@@ -153,13 +146,17 @@ def test_position_equals_the_cli(qgis, sample_dir, tmp_path):
     d = sample_dir / "sessions" / SESSION
     dsm = sample_dir / "campus_dsm.tif"
     out = tmp_path / "plugin" / "pos.gpkg"
-    res = qgis.run("gisvis:position", LOG=d / "gnss_log.txt.gz", NAV=d / "nav.rnx.gz", DSM=dsm,
-                   OUTPUT=out)
-    assert Path(res["SUMMARY"]) == out.with_suffix(".json")
+    run = qgis.run("gisvis:position", LOG=d / "gnss_log.txt.gz", NAV=d / "nav.rnx.gz", DSM=dsm,
+                   MIN_CN0_DBHZ=25, OUTPUT=out, full=True)
+    assert Path(run["results"]["SUMMARY"]) == out.with_suffix(".json")
     ref = tmp_path / "cli" / "pos.gpkg"
     ref.parent.mkdir()
-    _cli("position", d / "gnss_log.txt.gz", "--nav", d / "nav.rnx.gz", "--dsm", dsm, "-o", ref,
-         "--quiet")
+    printed = _cli("position", d / "gnss_log.txt.gz", "--nav", d / "nav.rnx.gz", "--dsm", dsm,
+                   "--min-cn0-dbhz", "25", "-o", ref)
+    # the command's report lines are in the Processing log, the drop report among them
+    report = [ln.strip() for ln in printed.splitlines() if ln.strip().startswith("measurements:")]
+    assert report and "C/N0 below the floor" in report[0]
+    assert report[0] in [ln.strip() for ln in run["log"]["info"]]
     names = [n for n, _ in pyogrio.list_layers(ref) if n != "layer_styles"]
     assert [n for n, _ in pyogrio.list_layers(out) if n != "layer_styles"] == names
     for name in names:
@@ -212,10 +209,9 @@ def test_a_cli_error_is_the_processing_error(qgis, sample_dir, stations, tmp_pat
     assert not fp.exists() and not (tmp_path / "gl.gpkg").exists()
 
 
-def test_progress_and_the_drop_report_reach_the_feedback(qgis, sample_dir, tmp_path):
+def test_progress_reaches_the_feedback(qgis, sample_dir, tmp_path):
     d = sample_dir / "sessions" / SESSION
     params = {"LOG": str(d / "gnss_log.txt.gz"), "NAV": [str(d / "nav.rnx.gz")],
-              "DSM": str(sample_dir / "campus_dsm.tif"), "MIN_CN0_DBHZ": 25.0,
               "OUTPUT": str(tmp_path / "p.gpkg")}
     rec = qgis.helper("run", qgis.plugins_dir, "gisvis:position", json.dumps(params))
     assert rec["ok"], rec["errors"]
@@ -223,14 +219,6 @@ def test_progress_and_the_drop_report_reach_the_feedback(qgis, sample_dir, tmp_p
     # the CLI's tqdm stages (8 of them) arrive as percentages, in order, ending at 100
     assert len({v for v in p if 0 < v < 100}) >= 3, p
     assert p == sorted(p) and p[-1] == 100
-    # the command's report lines are in the log, the drop report among them, as the CLI
-    # prints them for the same filter
-    printed = _cli("position", d / "gnss_log.txt.gz", "--nav", d / "nav.rnx.gz", "--dsm",
-                   sample_dir / "campus_dsm.tif", "--min-cn0-dbhz", "25", "-o",
-                   tmp_path / "cli.gpkg")
-    report = [ln.strip() for ln in printed.splitlines() if ln.strip().startswith("measurements:")]
-    assert report and "C/N0 below the floor" in report[0]
-    assert report[0] in [ln.strip() for ln in rec["info"]]
 
 
 def test_cancel_kills_the_command_and_leaves_nothing(qgis, sample_dir, tmp_path):

@@ -373,7 +373,7 @@ class SkyMask(GisvisAlgorithm):
             (work / "stations.prj").write_text(crs.toWkt(), encoding="utf-8")
             out = work / "skymasks.gpkg"
             # gisvis releases whose batch writes only footprints by default take --layers
-            layers = (["--layers", "footprint,glyph"]
+            layers = (["--layers", "glyph"]
                       if has_option(["horizon", "batch"], "--layers") else [])
             run_gisvis(["horizon", "batch", dsm, str(stations), "-o", str(out), *layers,
                         "--observer-height-m", _num(self.parameterAsDouble(
