@@ -9,6 +9,8 @@ first use, so ``import gisvis.gnss`` stays cheap:
 * :mod:`gisvis.gnss.orbits` -- broadcast ephemeris selection and satellite states.
 * :mod:`gisvis.gnss.precise` -- satellite states from SP3 orbits and RINEX clocks.
 * :mod:`gisvis.gnss.geometry` -- transmit time, Sagnac, iono / tropo, el / az.
+* :mod:`gisvis.gnss.filters` -- the measurement filters' parameters and defaults, and the
+  drop report (rows and epochs each filter removed, per constellation).
 * :mod:`gisvis.gnss.observables` -- ``compute_observables``: log + orbits -> the
   measurement table with satellite states, el / az and corrections.
 * :mod:`gisvis.gnss.gsdc` -- ``gsdc_observables``: a GSDC ``device_gnss.csv`` with Google's
@@ -30,5 +32,5 @@ __getattr__, __dir__, __all__ = attach(__name__, {
     "solve_wls": "wls", "solve_velocity": "wls", "session_mean": "wls",
     "normalize_sv": "signals",
     "read_gsdc": "readers", "gsdc_observables": "gsdc",
-}, submodules=("readers", "gsdc", "signals", "orbits", "geometry", "timesys", "observables",
+}, submodules=("readers", "filters", "gsdc", "signals", "orbits", "geometry", "timesys", "observables",
                "constants", "wls", "accuracy", "precise"))
