@@ -124,6 +124,10 @@ FILTER_REASONS = (
 
 # Columns whose values exceed 2**53 ns: parsed from text to int64 exactly.
 _BIG_INT = ("TimeNanos", "FullBiasNanos", "ReceivedSvTimeNanos")
+# Raw columns every GnssLogger version writes and no row can do without: a header that
+# lacks one is corrupt (a missing Cn0DbHz would give every row an unknown C/N0).
+_RAW_REQUIRED = ("TimeNanos", "FullBiasNanos", "Svid", "ConstellationType", "State",
+                 "ReceivedSvTimeNanos", "Cn0DbHz")
 _STRING_COLS = {"CodeType", "Provider", "SolutionType"}
 # GPS time plausibility: 1990-01-01 .. 2100-01-01, seconds since 1980-01-06.
 _GPS_TIME_MIN_NS = 315_532_800 * 1_000_000_000
@@ -359,7 +363,8 @@ def read_android(
 
     bad = []
     kw = {"on_bad_lines": on_bad_lines, "bad": bad}
-    raw_df = _read_records(path, lines, rows["Raw"], headers["Raw"], big_int=_BIG_INT, **kw)
+    raw_df = _read_records(path, lines, rows["Raw"], headers["Raw"], big_int=_BIG_INT,
+                           required=_RAW_REQUIRED, **kw)
     if raw_df.empty:
         raise EmptyInputError(f"{path}: no readable 'Raw' records")
     raw = _raw_table(
@@ -493,7 +498,8 @@ def _dedupe(names):
     return out
 
 
-def _read_records(path, lines, idx, names, big_int=(), on_bad_lines="error", bad=None):
+def _read_records(path, lines, idx, names, big_int=(), on_bad_lines="error", bad=None,
+                  required=()):
     """Parse the lines ``lines[idx]`` of one record type with the header's names.
 
     Numeric columns are float64, ``big_int`` columns stay exact (object of str,
@@ -501,6 +507,10 @@ def _read_records(path, lines, idx, names, big_int=(), on_bad_lines="error", bad
     non-numeric field raises InputFormatError naming the line, or, with
     ``on_bad_lines="skip"``, is left out and listed in ``bad`` as (line, message).
     """
+    missing = [n for n in required if n not in names]
+    if missing:
+        raise InputFormatError(f"{path}: the '# {names[0]},' header has no column "
+                               f"{', '.join(missing)} (corrupt header)")
     idx = np.asarray(idx, dtype=np.int64)
     n_fields = lines.n_fields(idx)
     wrong = np.flatnonzero(n_fields != len(names))

@@ -387,3 +387,11 @@ def test_impossible_field_value_is_a_bad_field(shared_data, tmp_path, field, val
         read_android(p)
     got = read_android(p, on_bad_lines="skip")
     assert [k for k, _ in got.bad_lines] == [ln] and got.raw["cn0_dbhz"].between(0, 100).all()
+
+
+def test_raw_header_without_cn0_column_is_corrupt(shared_data, tmp_path):
+    # Found by tests/fuzz: "# Raw,...,Cn DbHz,..." (one byte lost) gave every row NaN C/N0.
+    lines = [ln.replace(",Cn0DbHz,", ",Cn DbHz,") if ln.startswith("# Raw,") else ln
+             for ln in _lines(shared_data / PIXEL6)]
+    with pytest.raises(InputFormatError, match="'# Raw,' header has no column Cn0DbHz"):
+        read_android(_write(tmp_path, lines))
