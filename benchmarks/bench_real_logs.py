@@ -21,13 +21,16 @@ Logs (``../shared/data/gnss``, see its README):
 Peers, per log where the data allows:
 
 * **Google**: ``WlsPosition*`` of ``device_gnss.csv`` (same epochs);
-* **RTKLIB** ``rnx2rtkp -p 0`` (single point) on ``gisvis gnss to-rinex`` of the log plus the
-  navigation file, GPS only (the navigation file's satellites), the same elevation mask
-  as gisvis (``--wls-mask-deg`` when the command has it, else 0).
+* **RTKLIB** ``rnx2rtkp`` single point on ``gisvis gnss to-rinex`` of the log plus the
+  navigation file: GPS only (the navigation file's satellites), broadcast Klobuchar and
+  Saastamoinen (its defaults have no atmosphere model), and a 5 deg elevation mask, the
+  same one given to gisvis on those rows (``--wls-mask-deg 5``; at 0 deg RTKLIB's iteration
+  diverges on horizon satellites).  The other rows run gisvis with its default (no mask).
 
 Each GSDC table runs twice: with the command's defaults, and with ``--weights cn0_el
 --clocks single`` (elevation + C/N0 weights; one receiver clock, since Google's
-``IsrbMeters`` already removed the inter-signal biases).  Target (issue #17): gisvis
+``IsrbMeters`` already removed the inter-signal biases).  The raw log runs with the defaults
+and with ``--weights equal`` (RTKLIB's weights use no C/N0 either).  Target (issue #17): gisvis
 solves at least as many epochs as Google and its median and p95 are no worse.
 
     python benchmarks/bench_real_logs.py [--data ../shared/data]
@@ -122,14 +125,17 @@ def run_gisvis(log, out, nav=None, extra=()):
 
 
 def run_rtklib(log, nav, work, mask_deg):
-    """``gisvis gnss to-rinex`` + ``rnx2rtkp -p 0`` (GPS) -> (t_ns, lat, lon, seconds)."""
+    """``gisvis gnss to-rinex`` + ``rnx2rtkp`` single point (GPS) -> (t_ns, lat, lon, seconds)."""
     obs = work / (Path(log).stem + ".obs")
     subprocess.run([*GISVIS, "gnss", "to-rinex", str(log), "-o", str(obs), "--overwrite", "--quiet"],
                    check=True, capture_output=True)
     pos = work / (Path(log).stem + ".pos")
+    conf = work / "spp.conf"
+    conf.write_text(f"pos1-posmode=single\npos1-elmask={mask_deg:g}\npos1-ionoopt=brdc\n"
+                    "pos1-tropopt=saas\npos1-navsys=1\nout-timeform=tow\n")
     t0 = time.perf_counter()
-    subprocess.run(["rnx2rtkp", "-p", "0", "-m", f"{mask_deg:g}", "-sys", "G", "-o", str(pos), str(obs),
-                    str(nav)], check=True, capture_output=True)
+    subprocess.run(["rnx2rtkp", "-k", str(conf), "-o", str(pos), str(obs), str(nav)], check=True,
+                   capture_output=True)
     dt = time.perf_counter() - t0
     rows = [ln.split() for ln in pos.read_text().splitlines() if ln.strip() and not ln.startswith("%")]
     t = np.array([round((int(r[0]) * 604800 + float(r[1])) * 1e9) for r in rows], dtype=np.int64)
@@ -152,7 +158,7 @@ def main(argv=None):
     from gisvis.gnss.readers import read_android, read_gsdc
 
     mask_flag = has_flag("--wls-mask-deg")
-    mask_deg = 0.0
+    mask_deg = 5.0 if mask_flag else 0.0  # RTKLIB's and gisvis's on the RTKLIB rows
     extra_mask = ["--wls-mask-deg", f"{mask_deg:g}"] if mask_flag else []
     rtklib = shutil.which("rnx2rtkp") is not None
     work = Path(tempfile.mkdtemp(prefix="bench_real_logs_"))
@@ -172,21 +178,21 @@ def main(argv=None):
         for tag, extra in (("defaults", []), ("cn0_el/single", TUNED)):
             cases.append((f"GSDC 2022 device_gnss ({tag})", d22 / "device_gnss.csv", d22 / "ground_truth.csv",
                           None, extra, d22 / "device_gnss.csv", None))
-        if nav22.is_file():
-            for tag, extra in (("defaults", []), ("cn0_el/single", TUNED)):
-                cases.append((f"GSDC 2022 raw log + brdc nav ({tag})", raw22, d22 / "ground_truth.csv", nav22,
+        if nav22.is_file():  # GPS only: one clock either way; equal weights as RTKLIB's ignore C/N0
+            for tag, extra in (("defaults", []), ("equal", ["--weights", "equal"])):
+                cases.append((f"GSDC 2022 raw log + brdc nav, mask ({tag})", raw22, d22 / "ground_truth.csv", nav22,
                               extra, d22 / "device_gnss.csv", raw22))
     if (d23 / "device_gnss.csv").is_file():
         for tag, extra in (("defaults", []), ("cn0_el/single", TUNED)):
             cases.append((f"GSDC 2023 pixel7pro device_gnss ({tag})", d23 / "device_gnss.csv",
                           d23 / "ground_truth.csv", None, extra, d23 / "device_gnss.csv", None))
 
-    print(f"gisvis position (subprocess, --initial wls{', --wls-mask-deg 0' if mask_flag else ''}) "
-          f"vs Google WlsPosition vs RTKLIB rnx2rtkp -p 0 (GPS, mask {mask_deg:g} deg)"
+    print(f"gisvis position (subprocess, --initial wls) vs Google WlsPosition vs RTKLIB rnx2rtkp single point "
+          f"(GPS, broadcast iono, Saastamoinen, mask {mask_deg:g} deg, as gisvis on those rows)"
           f"{'' if rtklib else ' [RTKLIB not installed]'}")
     print("horizontal error per epoch against ground truth at the same time; median / p95 in m; "
           "epochs solved / epochs in the log\n")
-    head = (f"{'log':46s} {'gisvis ep':>9s} {'med':>6s} {'p95':>6s} | {'Google ep':>9s} {'med':>6s} {'p95':>6s} "
+    head = (f"{'log':50s} {'gisvis ep':>9s} {'med':>6s} {'p95':>6s} | {'Google ep':>9s} {'med':>6s} {'p95':>6s} "
             f"| {'RTKLIB ep':>9s} {'med':>6s} {'p95':>6s} | {'cmd s':>6s} {'engine s':>8s} | {'target':>14s}")
     print(head)
     print("-" * len(head))
@@ -194,13 +200,13 @@ def main(argv=None):
     for i, (name, log, gt, nav, extra, gtab, rlog) in enumerate(cases):
         truth = truth_table(gt)
         out = work / f"case{i}.gpkg"
-        fx, dt, eng, err = run_gisvis(log, out, nav=nav, extra=[*extra, *extra_mask])
+        fx, dt, eng, err = run_gisvis(log, out, nav=nav, extra=[*extra, *(extra_mask if rlog else [])])
         if str(log).endswith(".txt"):
             n_log = int(read_android(log, keep_invalid=True).raw["epoch"].nunique())
         else:
             n_log = int(read_gsdc(log).table["gps_time_ns"].nunique())
         if fx is None:
-            print(f"{name:46s} failed: {' '.join(err)}")
+            print(f"{name:50s} failed: {' '.join(err)}")
             continue
         e = errors_m(fx["gps_time_ns"].to_numpy(np.int64), fx["lat_deg"].to_numpy(), fx["lon_deg"].to_numpy(),
                      truth)
@@ -227,7 +233,7 @@ def main(argv=None):
             rcol = f"{len(t):>4d}/{n_log:<4d} {rmed:6.2f} {rp95:6.2f}"
             ok = len(e) >= len(t) and med <= rmed and p95 <= rp95
             verdict = "met vs RTKLIB" if ok else "MISSED RTKLIB"
-        print(f"{name:46s} {len(e):>4d}/{n_log:<4d} {med:6.2f} {p95:6.2f} | {gcol} | {rcol} | {dt:6.2f} "
+        print(f"{name:50s} {len(e):>4d}/{n_log:<4d} {med:6.2f} {p95:6.2f} | {gcol} | {rcol} | {dt:6.2f} "
               f"{eng:8.2f} | {verdict:>14s}")
         verdicts.append((name, verdict))
     print("\nnot run: pixel6.txt (2023-11-07: no truth and no navigation file of its day; pixel6.nmea is the "
