@@ -325,7 +325,7 @@ def _semantic_tiff(path: Path, rng) -> str:
     import rasterio
     from affine import Affine
 
-    choice = int(rng.integers(0, 4))
+    choice = int(rng.integers(0, 3))  # (rasterio cannot remove a CRS in place)
     with rasterio.open(path, "r+") as ds:
         if choice == 0:
             a = ds.read(1)
@@ -341,12 +341,9 @@ def _semantic_tiff(path: Path, rng) -> str:
             vals[k] = [math.nan, math.inf, 0.0, -vals[k]][int(rng.integers(0, 4))]
             ds.transform = Affine(*vals)
             return f"geotransform[{k}] = {vals[k]!r}"
-        if choice == 2:
-            v = [np.nan, 1e38, -1e38, 0.0][int(rng.integers(0, 4))]
-            ds.nodata = v
-            return f"nodata = {v}"
-        ds.crs = None
-        return "CRS removed"
+        v = [np.nan, 1e38, -1e38, 0.0][int(rng.integers(0, 4))]
+        ds.nodata = v
+        return f"nodata = {v}"
 
 
 _SEMANTIC = {"las_header": _semantic_las, "gpkg": _semantic_gpkg, "parquet": _semantic_parquet,
