@@ -9,6 +9,10 @@ of ``numba.njit(cache=True)``, so that
   numba's own ``cache=True`` writes (the ``__pycache__`` folder beside the module);
 - a kernel compiles lazily, at its first call, for the argument types of that call, and is
   loaded from the cache in later processes: a command compiles only the kernels it runs;
+- a kernel called both on a few hundred values (one station, one session) and on millions
+  (a candidate grid) can be a serial/parallel twin (``serial_below``): each variant is
+  compiled only when a call needs it, so a small command never pays for the parallel
+  compile (several times the serial one) nor starts a thread pool;
 - the CLI can say once that a run is compiling (:func:`compile_notice`): a first run takes
   seconds, a warm one milliseconds, and a silent wait looks like a hang.
 
@@ -204,6 +208,19 @@ class _Twin:
     def __call__(self, *args):
         small = len(args[self._arg]) < self._n
         return (self.serial() if small else self.parallel())(*args)
+
+    def __reduce__(self):
+        # By reference, like a module-level function: a worker process imports the kernel
+        # module and gets its own twin with the same cache (numba pickles a dispatcher by
+        # value, and the copy would have no cache).
+        return _module_attr, (self.py_func.__module__, self.py_func.__qualname__)
+
+
+def _module_attr(module: str, qualname: str):
+    """``module.qualname``, imported (the unpickler of :class:`_Twin`)."""
+    import importlib
+
+    return getattr(importlib.import_module(module), qualname)
 
 
 # -- the "compiling" notice -----------------------------------------------------------------

@@ -163,6 +163,14 @@ def test_twin_variants_agree_bit_for_bit():
     np.testing.assert_array_equal(par[some], [math.degrees(math.atan(v)) for v in t[some]])
 
 
+def test_twin_pickles_by_reference():
+    import pickle
+
+    from gisvis.horizon import _kernels as K
+
+    assert pickle.loads(pickle.dumps(K.tan_to_deg)) is K.tan_to_deg  # a worker's own twin
+
+
 def test_serial_below_needs_parallel():
     from gisvis._jit import jit
 
