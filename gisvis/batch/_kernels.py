@@ -64,3 +64,22 @@ def _bucket_by_tile(x, y, z, x0, y_top, tile_m, buf, nty, ntx):
                 xyz[k, 2] = z[i]
                 pos[t] = k + 1
     return offsets, xyz
+
+
+@jit
+def _xyz_in_box(xyz, x0, y0, x1, y1):
+    """Columns x, y, z (contiguous copies) of the rows of ``xyz`` inside the closed box."""
+    n = xyz.shape[0]
+    m = 0
+    for i in range(n):
+        if xyz[i, 0] >= x0 and xyz[i, 0] <= x1 and xyz[i, 1] >= y0 and xyz[i, 1] <= y1:
+            m += 1
+    x = np.empty(m)
+    y = np.empty(m)
+    z = np.empty(m)
+    k = 0
+    for i in range(n):
+        if xyz[i, 0] >= x0 and xyz[i, 0] <= x1 and xyz[i, 1] >= y0 and xyz[i, 1] <= y1:
+            x[k], y[k], z[k] = xyz[i, 0], xyz[i, 1], xyz[i, 2]
+            k += 1
+    return x, y, z

@@ -19,7 +19,7 @@
 3. Finished tiles are written window by window with
    :func:`gisvis.io.raster.raster_window_writer` (atomic; COG by default).
 
-**Checkpoint.**  The spill files and one compressed part per finished tile
+**Checkpoint.**  The spill files and one part (.npy bytes) per finished tile
 live in ``<output>.work/`` with a :class:`~gisvis.batch.checkpoint.Checkpoint`
 (run key: the parameters, the input's SHA-256, the gisvis version).  A rerun
 after an interruption skips the spill pass once it finished and every
@@ -175,9 +175,8 @@ class _SpillPoints:
                         cy, cx = _core_tiles(a[:, 0], a[:, 1], g, tile_m, self.nty, self.ntx)
                         parts.append(a[(cy == t_y) & (cx == t_x)])
             xyz = np.concatenate(parts) if parts else np.empty((0, 3))
-        m = ((xyz[:, 0] >= b[0]) & (xyz[:, 0] <= b[2]) & (xyz[:, 1] >= b[1])
-             & (xyz[:, 1] <= b[3]))
-        x, y, z = xyz[m, 0].copy(), xyz[m, 1].copy(), xyz[m, 2].copy()
+        x, y, z = K._xyz_in_box(np.ascontiguousarray(xyz), float(b[0]), float(b[1]),
+                                float(b[2]), float(b[3]))
         return dedup_points(x, y, z, self.dedup)
 
 
@@ -226,16 +225,20 @@ def _dem_tile(item, grid_args, method, max_edge_m, dedup, workers, tin=None):
 
 
 def _tile_part_task(part, grid_args, method, max_edge_m, dedup, workers, tin=None):
-    """One tile -> (compressed part bytes, meta), for the checkpointed tile pass."""
+    """One tile -> (part bytes, .npy, meta), for the checkpointed tile pass."""
     arr, meta = _dem_tile(part.data, grid_args, method, max_edge_m, dedup, workers, tin)
     buf = io.BytesIO()
     np.save(buf, arr, allow_pickle=False)
     meta["any_value"] = bool(np.isfinite(arr).any())
-    return zlib.compress(buf.getvalue(), 1), meta
+    # Raw .npy bytes: zlib (even at level 1) cost a fifth of the tile pass; parts are
+    # transient (removed with the work folder) and the GeoTIFF is compressed anyway.
+    return buf.getvalue(), meta
 
 
 def _tile_from_part(data: bytes) -> np.ndarray:
-    return np.load(io.BytesIO(zlib.decompress(data)), allow_pickle=False)
+    if not data.startswith(b"\x93NUMPY"):  # a part compressed by an earlier version
+        data = zlib.decompress(data)
+    return np.load(io.BytesIO(data), allow_pickle=False)
 
 
 def _spill_record(counts, n_read, extent) -> bytes:
