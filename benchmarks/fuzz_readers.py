@@ -3,6 +3,8 @@
 Usage::
 
     .venv/bin/python benchmarks/fuzz_readers.py --mutants 1000 [--reader read_nav] [--json out.json]
+    git archive <commit> gisvis | tar -x -C /tmp/before   # a baseline tree, then
+    .venv/bin/python benchmarks/fuzz_readers.py --mutants 300 --baseline /tmp/before
 
 Seeds are real files from ``../shared/data`` and files the product writes from them; the
 mutation kinds, the per-reader oracles and the worker subprocesses (memory limit,
@@ -12,7 +14,9 @@ for 1,000).  Columns: mutants; parsed (finite, in-range values); gisvis error (a
 ``GisvisError`` subclass); other exception (anything else, a timeout or a dead worker);
 accepted nonsense (parsed, but a value the oracle refuses).  Every row of the last two
 columns is listed below the table with its mutant index, so it can be rebuilt with
-``fuzzlib.mutant(target, i, seed_dir, out_dir)``.
+``fuzzlib.mutant(target, i, seed_dir, out_dir)``.  With ``--baseline``, the same mutants
+also run on an older ``gisvis`` tree and each cell reads ``ours (baseline)``; both then
+read every mutant with ``on_bad_lines="error"`` (without it odd mutants use ``"skip"``).
 """
 
 from __future__ import annotations
@@ -37,6 +41,7 @@ def main(argv=None):
     ap.add_argument("--start", type=int, default=0, help="first mutant index")
     ap.add_argument("--json", help="write every mutant's record here")
     ap.add_argument("--work-dir", help="scratch folder (default: a temporary one)")
+    ap.add_argument("--baseline", help="folder holding an older gisvis package tree to compare")
     args = ap.parse_args(argv)
     targets = [t for t in fuzzlib.TARGETS if not args.reader or t.name in args.reader
                or t.name.split(" ")[0] in args.reader]
@@ -46,13 +51,18 @@ def main(argv=None):
             seeds = fuzzlib.make_seeds(work / "seeds")
         except FileNotFoundError as exc:
             sys.exit(f"seed missing: {exc} (needs ../shared/data)")
-        results, secs = [], []
+        results, base, secs = [], [], []
         for t in targets:
             t0 = time.perf_counter()
-            results.append(fuzzlib.run_target(t, args.mutants, seeds, work / "run", start=args.start))
+            results.append(fuzzlib.run_target(t, args.mutants, seeds, work / "run", start=args.start,
+                                              error_only=bool(args.baseline)))
             secs.append(time.perf_counter() - t0)
             print(f"{t.name}: {results[-1].counts()} ({secs[-1]:.0f} s)", file=sys.stderr, flush=True)
-    print(fuzzlib.table(results))
+            if args.baseline:
+                base.append(fuzzlib.run_target(t, args.mutants, seeds, work / "run", start=args.start,
+                                               baseline=args.baseline))
+                print(f"  baseline: {base[-1].counts()}", file=sys.stderr, flush=True)
+    print(fuzzlib.table(results, base or None))
     total = sum(len(r.records) for r in results)
     print(f"\n{total} mutants in {sum(secs):.0f} s "
           f"({1000 * sum(secs) / max(total, 1):.0f} ms per mutant incl. worker start-up)")

@@ -525,24 +525,29 @@ def _read_android(p, mode):
     return read_android(p, on_bad_lines=mode)
 
 
+def _bad_lines_kw(mode):
+    # FUZZ_ON_BAD_LINES=0: a baseline tree whose RINEX/SP3/CLK readers predate on_bad_lines.
+    return {"on_bad_lines": mode} if os.environ.get("FUZZ_ON_BAD_LINES", "1") == "1" else {}
+
+
 def _read_rinex_obs(p, mode):
     from gisvis.gnss.readers import read_rinex_obs
-    return read_rinex_obs(p, on_bad_lines=mode)
+    return read_rinex_obs(p, **_bad_lines_kw(mode))
 
 
 def _read_nav(p, mode):
     from gisvis.gnss.readers import read_nav
-    return read_nav(p, on_bad_lines=mode)
+    return read_nav(p, **_bad_lines_kw(mode))
 
 
 def _read_sp3(p, mode):
     from gisvis.gnss.readers import read_sp3
-    return read_sp3(p, on_bad_lines=mode)
+    return read_sp3(p, **_bad_lines_kw(mode))
 
 
 def _read_clk(p, mode):
     from gisvis.gnss.readers import read_clk
-    return read_clk(p, on_bad_lines=mode)
+    return read_clk(p, **_bad_lines_kw(mode))
 
 
 def _read_mask_gpkg(p, mode):
@@ -608,7 +613,7 @@ def run_one(target: Target, i: int, seed_dir, out_dir) -> dict:
 
     path, desc = mutant(target, i, seed_dir, out_dir)
     reader, check = READERS[target.reader]
-    mode = "skip" if i % 2 else "error"
+    mode = "skip" if i % 2 and os.environ.get("FUZZ_ON_BAD_LINES", "1") == "1" else "error"
     rec = {"target": target.name, "i": i, "mutation": desc, "mode": mode}
     t0 = time.perf_counter()
 
@@ -674,20 +679,29 @@ class Result:
 
 
 def run_target(target: Target, n: int, seed_dir, work_dir, *, start: int = 0,
-               batch_timeout_s: float = 3600.0) -> Result:
+               batch_timeout_s: float = 3600.0, baseline=None, error_only: bool = False) -> Result:
     """Run mutants ``start .. start + n - 1`` of ``target`` in worker subprocesses.
 
     A worker that dies (abort, memory limit, signal) is charged to the mutant it was
     reading ("other exception: process died") and a new worker resumes after it.
+    ``baseline``: a folder holding an older ``gisvis`` package tree (e.g. from
+    ``git archive``) that the workers import instead, for a before/after table; it implies
+    ``error_only`` (every mutant read with the default ``on_bad_lines="error"``, where
+    otherwise odd mutants use ``"skip"``).
     """
     work_dir = Path(work_dir)
     work_dir.mkdir(parents=True, exist_ok=True)
-    tag = re.sub(r"\W+", "_", target.name)
+    tag = re.sub(r"\W+", "_", target.name) + ("_baseline" if baseline else "") + (
+        "_error" if error_only else "")
     results = work_dir / f"{tag}.jsonl"
     results.unlink(missing_ok=True)
     out = Result(target.name)
     i, stop = start, start + n
     env = dict(os.environ, PYTHONWARNINGS="ignore", NUMBA_NUM_THREADS="1", OMP_NUM_THREADS="1")
+    if baseline:
+        env.update(PYTHONPATH=str(Path(baseline).resolve()))
+    if baseline or error_only:
+        env.update(FUZZ_ON_BAD_LINES="0")
     deadline = time.monotonic() + batch_timeout_s
     while i < stop:
         cmd = [sys.executable, str(Path(__file__).resolve()), "worker", "--target", target.name,
@@ -737,13 +751,16 @@ def mutant_description(target, i, seed_dir) -> str:
         return mutant(target, i, seed_dir, d)[1]
 
 
-def table(results) -> str:
-    """The issue's markdown table of a list of :class:`Result`."""
+def table(results, baseline=None) -> str:
+    """The issue's markdown table of a list of :class:`Result`; with ``baseline`` (the
+    same targets run on an older tree) each cell reads ``ours (baseline)``."""
     head = "| reader | mutants | parsed | gisvis error | other exception | accepted nonsense |"
     rows = [head, "|---|---|---|---|---|---|"]
-    for r in results:
+    for k, r in enumerate(results):
         c = r.counts()
-        rows.append(f"| `{r.target}` | {len(r.records)} | " + " | ".join(str(c[o]) for o in OUTCOMES) + " |")
+        b = baseline[k].counts() if baseline else None
+        cells = [f"{c[o]} ({b[o]})" if b else str(c[o]) for o in OUTCOMES]
+        rows.append(f"| `{r.target}` | {len(r.records)} | " + " | ".join(cells) + " |")
     return "\n".join(rows)
 
 
