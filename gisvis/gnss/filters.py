@@ -319,6 +319,9 @@ def filtered_out_message(report, source=""):
 def drop_warnings(report, n_epochs_solved=None, fraction=LOSS_WARN_FRACTION):
     """Warning messages of a drop report: > ``fraction`` of the epochs lost, a constellation lost.
 
+    A constellation lost warns when a filter with a flag removed the most of its rows
+    (not when its satellites have no ephemeris or state: SBAS without broadcast orbits).
+
     Parameters
     ----------
     report : dict
@@ -341,6 +344,8 @@ def drop_warnings(report, n_epochs_solved=None, fraction=LOSS_WARN_FRACTION):
     for L, b in report["by_constellation"].items():
         if b["rows"] and not b["rows_kept"]:
             worst = _worst(report["filters"], const=L)
+            if worst is None or not worst["flag"]:
+                continue  # no ephemeris / state for a system: the data's limit, not a setting
             out.append(f"every row of constellation {L} ({b['rows']} rows) was removed; "
                        f"most by {_name(worst)}")
     return out
