@@ -40,10 +40,12 @@ hull may need large buffers; pass ``max_edge_m`` for big tiled jobs.
 from __future__ import annotations
 
 import functools
+import json
 import logging
 import math
 import mmap
 import os
+import time
 from pathlib import Path
 
 import numpy as np
@@ -797,7 +799,7 @@ def build_dem(input, output, *, res_m: float = 0.5, crs=None, method: str = "tin
 
     from gisvis import pointcloud
     from gisvis.pointcloud.filters import PointFilters
-    from gisvis.provenance import check_output, provenance_json
+    from gisvis.provenance import check_output, file_sha256, provenance
     from gisvis.io.raster import write_raster
 
     _check_params(res_m, method, dedup, max_edge_m, tile_size_m)
@@ -833,9 +835,19 @@ def build_dem(input, output, *, res_m: float = 0.5, crs=None, method: str = "tin
               "tile_size_m": tile_size_m, "nodata": -9999.0,
               "bounds": None if window is None else [float(v) for v in window]}
 
+    # The input's SHA-256 (for the provenance tag) is computed in a thread while the
+    # cloud is read and triangulated: hashlib releases the GIL (a 2e7-point LAS: ~1 s).
+    from concurrent.futures import ThreadPoolExecutor
+
+    hasher = ThreadPoolExecutor(1)
+    sha = hasher.submit(file_sha256, input) if Path(input).is_file() else None
+    hasher.shutdown(wait=False)
+
     def tags():  # after the read: the filters' counts are part of the record
-        return {"gisvis_provenance": provenance_json(
-            {**params, "filters": filters.report.as_dict()}, [input])}
+        rec = provenance({**params, "filters": filters.report.as_dict()}, [])
+        rec["inputs"] = [{"name": Path(input).name,
+                          "sha256": None if sha is None else sha.result()}]
+        return {"gisvis_provenance": json.dumps(rec, sort_keys=True)}  # = provenance_json
 
     def done(path):
         if not quiet:
@@ -853,8 +865,10 @@ def build_dem(input, output, *, res_m: float = 0.5, crs=None, method: str = "tin
             K._max_into(dem, part.x - ox, part.y - oy, part.z, col0, row_top, float(grid.res))
         return done(write_raster(output, dem, grid, tags=tags(), cog=cog, overwrite=overwrite))
     if tile_size_m is None:
+        t0 = time.perf_counter()
         cloud = pointcloud.read_points(input, crs=crs, classes=classes, bounds=window,
                                        filters=filters)
+        t_read = time.perf_counter() - t0
         if tin_output is not None:
             from gisvis.dem.tin import build_tin
             tin = build_tin(cloud, crs=file_crs, dedup=dedup, max_edge_m=max_edge_m,
@@ -863,6 +877,7 @@ def build_dem(input, output, *, res_m: float = 0.5, crs=None, method: str = "tin
         else:
             dem, _ = points_to_dem(cloud, method="tin", max_edge_m=max_edge_m, dedup=dedup,
                                    grid=grid, workers=workers)
+        t_build = time.perf_counter() - t0 - t_read
         if np.isnan(dem).all():
             raise DegenerateGeometryError(
                 f"{input}: no cell centre lies in a triangle (points nearly collinear, "
@@ -876,7 +891,14 @@ def build_dem(input, output, *, res_m: float = 0.5, crs=None, method: str = "tin
                 Path(tin_output).unlink(missing_ok=True)
                 raise
             return done(output)
-        return done(write_raster(output, dem, grid, tags=tags(), cog=cog, overwrite=overwrite))
+        t1 = time.perf_counter()
+        tg = tags()
+        t_hash = time.perf_counter() - t1
+        path = write_raster(output, dem, grid, tags=tg, cog=cog, overwrite=overwrite)
+        logger.info("dem build stages: read %.2f s (%d points), build %.2f s, hash wait %.2f s, "
+                    "write %.2f s", t_read, len(cloud), t_build, t_hash,
+                    time.perf_counter() - t1 - t_hash)
+        return done(path)
     return done(_build_tiled(input, output, grid, crs, classes, max_edge_m, dedup, tile_size_m,
                              cog, overwrite, quiet, tags, workers, filters, window))
 
