@@ -114,7 +114,7 @@ def _print_reports(obs, output):
               help="Sky mask .gpkg or .csv (gisvis horizon output).")
 @click.option("--station-id", "station_id", default=None, help="Station of a multi-station GeoPackage.")
 @click.option("--layer-prefix", "layer_prefix", default="", show_default=True,
-              help="Prefix of the sky-mask layer names in the GeoPackage.")
+              help="Layer name prefix of a GeoPackage written with one.")
 @click.option("--interp", "interp", type=click.Choice(["linear", "nearest", "max"]), default="linear",
               show_default=True, help="Mask interpolation between azimuth samples.")
 @click.option("--rule", "rule", type=click.Choice(["majority", "mean"]), default="majority",
