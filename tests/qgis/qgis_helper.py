@@ -11,6 +11,10 @@ runs here, in a child process, and prints one JSON document:
   into a standalone Processing, run ``ALG``, record progress and errors; with ``cancel``
   the feedback is cancelled as soon as the gisvis command has been started.
 * ``model PLUGINS_DIR OUT.model3``: write the two-step model (dembuild -> skymask).
+* ``styled PLUGINS_DIR JSON_PARAMS REF.gpkg``: run ``gisvis:skymask`` with its outputs to be
+  loaded into the project, apply the layer post-processors QGIS's GUI applies, and
+  return each loaded layer's renderer (``dump()``) beside that of the same layer of
+  ``REF.gpkg`` (the CLI's file) opened with its default style;
 * ``toolbox PLUGINS_DIR OUT.png``: grab QGIS's Processing toolbox tree, filtered to the
   gisvis provider (the README's screenshot, ``docs/img/qgis_toolbox.png``).
 """
@@ -55,7 +59,8 @@ def layers(args):
         info = {"uri": uri, "valid": lyr.isValid(), "crs": lyr.crs().authid(),
                 "crs_valid": lyr.crs().isValid()}
         if kind == "raster" and lyr.isValid():
-            info.update(width=lyr.width(), height=lyr.height(), bands=lyr.bandCount())
+            info.update(width=lyr.width(), height=lyr.height(), bands=lyr.bandCount(),
+                        renderer=lyr.renderer().type())  # the default style QGIS loaded
         elif lyr.isValid():
             info.update(count=lyr.featureCount(), fields=lyr.fields().names(),
                         geometry=lyr.geometryType())
@@ -147,6 +152,36 @@ def model(args):
     return {"model": out, "parameters": [p.name() for p in m.parameterDefinitions()]}
 
 
+def styled(args):
+    from qgis.core import (QgsProcessingContext, QgsProcessingFeedback,
+                           QgsProcessingOutputLayerDefinition, QgsProcessingUtils, QgsProject,
+                           QgsVectorLayer)
+
+    plugins_dir, params, ref = args[0], json.loads(args[1]), args[2]
+    registry, plugin = _processing(plugins_dir)  # keep the plugin (and its provider) alive
+    alg = registry.createAlgorithmById("gisvis:skymask")
+    ctx, fb = QgsProcessingContext(), QgsProcessingFeedback()
+    ctx.setProject(QgsProject.instance())
+    for name in ("OUTPUT", "OUTPUT_GLYPHS"):
+        params[name] = QgsProcessingOutputLayerDefinition(params[name], QgsProject.instance())
+    results, ok = alg.run(params, ctx, fb)
+    out = {}
+    for (name, layer_name) in (("OUTPUT", "skymask_footprint"), ("OUTPUT_GLYPHS", "skymask_glyph")):
+        dest = results[name]
+        details = ctx.layerToLoadOnCompletionDetails(dest)
+        layer = QgsProcessingUtils.mapLayerFromString(dest, ctx)
+        post = details.postProcessor()
+        if post is not None:
+            post.postProcessLayer(layer, ctx, fb)
+        ref_layer = QgsVectorLayer(f"{ref}|layername={layer_name}", layer_name, "ogr")
+        out[name] = {"post_processor": post is not None,
+                     "renderer": layer.renderer().dump(),
+                     "opacity": layer.opacity(),
+                     "ref_renderer": ref_layer.renderer().dump(),
+                     "ref_opacity": ref_layer.opacity()}
+    return {"ok": bool(ok), "layers": out}
+
+
 def toolbox(args):
     from qgis.core import QgsApplication
     from qgis.gui import QgsProcessingToolboxTreeView
@@ -178,7 +213,7 @@ def toolbox(args):
 if __name__ == "__main__":
     app = _app(gui=sys.argv[1] == "toolbox")
     result = {"layers": layers, "unzip": unzip, "run": run, "model": model,
-              "toolbox": toolbox}[sys.argv[1]](sys.argv[2:])
+              "styled": styled, "toolbox": toolbox}[sys.argv[1]](sys.argv[2:])
     sys.stdout.write("\n@@JSON@@" + json.dumps(result) + "\n")
     sys.stdout.flush()
     os._exit(0)  # skip QGIS's exit-time teardown (slow, and noisy offscreen)

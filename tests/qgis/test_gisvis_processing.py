@@ -101,6 +101,7 @@ def test_dembuild_equals_the_cli(qgis, sample_dir, cli_dsm, tmp_path):
     (info,) = qgis.layers((out, "raster"))
     assert info["valid"] and info["crs"] == "EPSG:5186"
     assert (info["width"], info["height"]) == (a.shape[1], a.shape[0])
+    assert info["renderer"] == "singlebandpseudocolor"  # QGIS loads the .qml beside it
     # the project's raster style beside it: the one `gisvis qgis style` writes for the CLI's
     _cli("qgis", "style", cli_dsm.parent, "--quiet")
     assert out.with_suffix(".qml").read_text() == cli_dsm.with_suffix(".qml").read_text()
@@ -122,6 +123,20 @@ def test_skymask_equals_the_cli(qgis, sample_dir, stations, tmp_path):
         _same_features(g, _layer(ref, layer))
     infos = qgis.layers((fp, "vector"), (gl, "vector"))
     assert all(i["valid"] and i["crs"] == "EPSG:5186" and i["count"] == 6 for i in infos)
+
+
+def test_skymask_outputs_load_with_the_cli_styles(qgis, sample_dir, stations, tmp_path):
+    dsm = sample_dir / "campus_dsm.tif"
+    ref = tmp_path / "cli.gpkg"
+    _cli("horizon", "batch", dsm, stations["5186"], "-o", ref, "--quiet", *_both_layers())
+    params = {"DSM": str(dsm), "STATIONS": str(stations["5186"]),
+              "OUTPUT": "TEMPORARY_OUTPUT", "OUTPUT_GLYPHS": "TEMPORARY_OUTPUT"}
+    rec = qgis.helper("styled", qgis.plugins_dir, json.dumps(params), ref)
+    assert rec["ok"]
+    for name, got in rec["layers"].items():
+        # loaded into the map, each output is drawn as QGIS draws the CLI's own layer
+        assert got["post_processor"], name
+        assert got["renderer"] == got["ref_renderer"] and got["opacity"] == got["ref_opacity"]
 
 
 def test_skymask_reprojects_stations_to_the_dsm_crs(qgis, sample_dir, stations, tmp_path):
@@ -191,6 +206,7 @@ def test_shadowmatch_equals_the_cli(qgis, sample_dir, tmp_path):
     assert (est.geometry[0].x, est.geometry[0].y) == (x, y) == (est["x_m"][0], est["y_m"][0])
     infos = qgis.layers((score, "raster"), (point, "vector"))
     assert all(i["valid"] and i["crs"] == "EPSG:5186" for i in infos)
+    assert infos[0]["renderer"] == "singlebandpseudocolor"  # the score style beside it
     assert score.with_suffix(".qml").is_file()
 
 
