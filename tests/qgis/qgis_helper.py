@@ -7,9 +7,10 @@ runs here, in a child process, and prints one JSON document:
   and report validity, CRS, size;
 * ``unzip ZIP PLUGINS_DIR``: install a plugin zip as QGIS's *Install from ZIP* does (the
   root folder of the shortest ``metadata.txt`` path, extracted by QGIS's own ``unzip``);
-* ``run PLUGINS_DIR ALG JSON_PARAMS [cancel]``: load the plugin from ``PLUGINS_DIR``
+* ``run PLUGINS_DIR ALG JSON_PARAMS [cancel] [exe=PATH]``: load the plugin from ``PLUGINS_DIR``
   into a standalone Processing, run ``ALG``, record progress and errors; with ``cancel``
-  the feedback is cancelled as soon as the gisvis command has been started.
+  the feedback is cancelled as soon as the gisvis command has been started, with
+  ``exe=PATH`` the provider's "gisvis executable" setting is changed first.
 * ``model PLUGINS_DIR OUT.model3``: write the two-step model (dembuild -> skymask).
 * ``styled PLUGINS_DIR JSON_PARAMS REF.gpkg``: run ``gisvis:skymask`` with its outputs to be
   loaded into the project, apply the layer post-processors QGIS's GUI applies, and
@@ -85,8 +86,14 @@ def run(args):
     from qgis.core import QgsProcessingContext, QgsProcessingFeedback, QgsProcessingUtils
 
     plugins_dir, alg_id, params = args[0], args[1], json.loads(args[2])
-    cancel = len(args) > 3 and args[3] == "cancel"
+    cancel = "cancel" in args[3:]
+    exe = next((a[len("exe="):] for a in args[3:] if a.startswith("exe=")), None)
     registry, plugin = _processing(plugins_dir)  # keep the plugin (and its provider) alive
+    from processing.core.ProcessingConfig import ProcessingConfig
+
+    setting = ProcessingConfig.getSetting("GISVIS_EXECUTABLE")
+    if exe is not None:  # as the user sets it in Processing's options page
+        ProcessingConfig.setSettingValue("GISVIS_EXECUTABLE", exe)
     alg = registry.createAlgorithmById(alg_id)
     record = {"progress": [], "errors": [], "commands": [], "info": []}
 
@@ -107,7 +114,7 @@ def run(args):
     ctx = QgsProcessingContext()
     results, ok = alg.run(params, ctx, fb)
     record.update(ok=bool(ok), results={k: str(v) for k, v in (results or {}).items()},
-                  temp_folder=QgsProcessingUtils.tempFolder())
+                  temp_folder=QgsProcessingUtils.tempFolder(), setting=setting)
     return record
 
 

@@ -25,7 +25,7 @@ from click.testing import CliRunner
 
 from gisvis.cli.main import cli
 from gisvis.io.raster import read_raster
-from gisvis.qgis_install import package_plugin
+from gisvis.qgis_install import install_plugin, package_plugin
 from qgis_run import Qgis, gisvis_command
 
 HERE = Path(__file__).resolve().parent
@@ -252,6 +252,30 @@ def test_cancel_kills_the_command_and_leaves_nothing(qgis, sample_dir, tmp_path)
             assert str(work) not in cmdline.read_bytes().decode(errors="replace")
         except OSError:
             continue  # the process ended meanwhile
+
+
+def test_the_executable_is_the_recorded_one_and_the_setting_changes_it(qgis_tools, sample_dir,
+                                                                       tmp_path):
+    # a profile of its own: the changed setting persists in it
+    install_plugin("default", profiles_dir=tmp_path / "config" / "profiles",
+                   executable=gisvis_command())
+    qgis = Qgis(*qgis_tools, tmp_path / "config")
+    params = {"INPUT": str(sample_dir / "campus.laz"), "RES_M": 5.0,
+              "OUTPUT": str(tmp_path / "out" / "dsm.tif")}
+    other = tmp_path / "other-gisvis"  # another command, set in the options page
+    other.write_text('#!/bin/sh\necho "Error: other command ran: $1 $2" >&2\nexit 3\n')
+    other.chmod(0o755)
+    rec = qgis.helper("run", qgis.plugins_dir, "gisvis:dembuild", json.dumps(params),
+                      f"exe={other}")
+    # the setting's default is what install-plugin recorded: this environment's gisvis
+    recorded = json.loads((qgis.plugins_dir / "gisvis_processing" / "gisvis.json").read_text())
+    assert rec["setting"] == recorded["executable"] == gisvis_command()
+    # changed, it is the command the algorithm runs, and its error line is the message
+    assert rec["commands"][0].startswith(f"{other} dem build ")
+    assert not rec["ok"] and "other command ran: dem build" in " ".join(rec["errors"])
+    assert not (tmp_path / "out").exists()
+    rec = qgis.helper("run", qgis.plugins_dir, "gisvis:dembuild", json.dumps(params))
+    assert rec["setting"] == str(other)  # kept, as Processing's options keep it
 
 
 def test_the_model_of_two_steps(qgis, sample_dir, stations, tmp_path):
