@@ -33,8 +33,8 @@ from pathlib import Path
 from gisvis.errors import InputNotFoundError, OutputWriteError, ParameterError
 from gisvis.provenance import atomic_output
 
-__all__ = ["PLUGIN_NAME", "plugin_source", "default_profiles_dir", "gisvis_executable",
-           "install_plugin", "package_plugin", "enable_plugin"]
+__all__ = ["PLUGIN_NAME", "default_profiles_dir", "enable_plugin", "gisvis_executable",
+           "install_plugin", "package_plugin", "plugin_source"]
 
 #: The plugin's folder name: QGIS's plugin id, the ``[PythonPlugins]`` key.
 PLUGIN_NAME = "gisvis_processing"

@@ -83,7 +83,11 @@ def unzip(args):
 
 
 def run(args):
-    from qgis.core import QgsProcessingContext, QgsProcessingFeedback, QgsProcessingUtils
+    from qgis.core import (
+        QgsProcessingContext,
+        QgsProcessingFeedback,
+        QgsProcessingUtils,
+    )
 
     plugins_dir, alg_id, params = args[0], args[1], json.loads(args[2])
     cancel = "cancel" in args[3:]
@@ -119,10 +123,16 @@ def run(args):
 
 
 def model(args):
-    from qgis.core import (QgsProcessingModelAlgorithm, QgsProcessingModelChildAlgorithm,
-                           QgsProcessingModelChildParameterSource, QgsProcessingModelOutput,
-                           QgsProcessingModelParameter, QgsProcessingParameterFile,
-                           QgsProcessingParameterVectorLayer, QgsProcessing)
+    from qgis.core import (
+        QgsProcessing,
+        QgsProcessingModelAlgorithm,
+        QgsProcessingModelChildAlgorithm,
+        QgsProcessingModelChildParameterSource,
+        QgsProcessingModelOutput,
+        QgsProcessingModelParameter,
+        QgsProcessingParameterFile,
+        QgsProcessingParameterVectorLayer,
+    )
 
     plugins_dir, out = args
     _, plugin = _processing(plugins_dir)  # keep the plugin (and its provider) alive
@@ -133,17 +143,16 @@ def model(args):
         m.addModelParameter(p, QgsProcessingModelParameter(p.name()))
     dem = QgsProcessingModelChildAlgorithm("gisvis:dembuild")
     dem.setChildId("dembuild")
-    dem.addParameterSources("INPUT", [QgsProcessingModelChildParameterSource.fromModelParameter("cloud")])
-    dem.addParameterSources("RES_M", [QgsProcessingModelChildParameterSource.fromStaticValue(2.0)])
+    src = QgsProcessingModelChildParameterSource
+    dem.addParameterSources("INPUT", [src.fromModelParameter("cloud")])
+    dem.addParameterSources("RES_M", [src.fromStaticValue(2.0)])
     m.addChildAlgorithm(dem)
     sky = QgsProcessingModelChildAlgorithm("gisvis:skymask")
     sky.setChildId("skymask")
-    sky.addParameterSources("DSM", [QgsProcessingModelChildParameterSource.fromChildOutput(
-        "dembuild", "OUTPUT")])
-    sky.addParameterSources("STATIONS", [
-        QgsProcessingModelChildParameterSource.fromModelParameter("stations")])
+    sky.addParameterSources("DSM", [src.fromChildOutput("dembuild", "OUTPUT")])
+    sky.addParameterSources("STATIONS", [src.fromModelParameter("stations")])
     for name, value in (("HEIGHT", 1.5), ("MAX_DISTANCE", 300.0), ("AZ_STEP", 1.0)):
-        sky.addParameterSources(name, [QgsProcessingModelChildParameterSource.fromStaticValue(value)])
+        sky.addParameterSources(name, [src.fromStaticValue(value)])
     outs = {}
     for name in ("OUTPUT", "OUTPUT_GLYPHS"):
         label = {"OUTPUT": "footprints", "OUTPUT_GLYPHS": "glyphs"}[name]
@@ -160,9 +169,14 @@ def model(args):
 
 
 def styled(args):
-    from qgis.core import (QgsProcessingContext, QgsProcessingFeedback,
-                           QgsProcessingOutputLayerDefinition, QgsProcessingUtils, QgsProject,
-                           QgsVectorLayer)
+    from qgis.core import (
+        QgsProcessingContext,
+        QgsProcessingFeedback,
+        QgsProcessingOutputLayerDefinition,
+        QgsProcessingUtils,
+        QgsProject,
+        QgsVectorLayer,
+    )
 
     plugins_dir, params, ref = args[0], json.loads(args[1]), args[2]
     registry, plugin = _processing(plugins_dir)  # keep the plugin (and its provider) alive

@@ -82,7 +82,7 @@ class Qgis:
         return r
 
     def run(self, alg, full=False, **params):
-        """``qgis_process.bin --json run ALG -- K=V ...``: its results (all its JSON if ``full``)."""
+        """``qgis_process.bin --json run ALG -- K=V ...``: its results (all of its JSON: full)."""
         argv = []
         for k, v in params.items():
             for item in (v if isinstance(v, (list, tuple)) else [v]):

@@ -22,11 +22,11 @@ import pandas as pd
 import pyogrio
 import pytest
 from click.testing import CliRunner
+from qgis_run import Qgis, gisvis_command
 
 from gisvis.cli.main import cli
 from gisvis.io.raster import read_raster
 from gisvis.qgis_install import install_plugin, package_plugin
-from qgis_run import Qgis, gisvis_command
 
 HERE = Path(__file__).resolve().parent
 MODEL = HERE / "data" / "dembuild_skymask.model3"

@@ -6,8 +6,9 @@ import ast
 import configparser
 import fnmatch
 import sys
-import tomllib
 from pathlib import Path
+
+import pytest
 
 from gisvis.qgis_install import (PLUGIN_NAME, enable_plugin, gisvis_executable, install_plugin,
                                  plugin_source)
@@ -17,6 +18,7 @@ ROOT = Path(__file__).resolve().parents[2]
 
 def test_the_wheel_ships_every_plugin_file():
     """pyproject's package-data patterns cover the whole plugin folder (else a wheel lacks it)."""
+    tomllib = pytest.importorskip("tomllib")  # Python 3.11+
     cfg = tomllib.loads((ROOT / "pyproject.toml").read_text(encoding="utf-8"))
     patterns = cfg["tool"]["setuptools"]["package-data"]["gisvis"]
     pkg = ROOT / "gisvis"

@@ -198,7 +198,8 @@ def has_option(subcommand, flag: str) -> bool:
                            text=True, env=_child_env(), timeout=120)
     except (OSError, subprocess.TimeoutExpired):
         return False
-    return re.search(rf"(^|[\s,]){re.escape(flag)}([\s=,]|$)", r.stdout, re.M) is not None
+    pattern = rf"(^|[\s,]){re.escape(flag)}([\s=,]|$)"
+    return re.search(pattern, r.stdout, re.MULTILINE) is not None
 
 
 def move_output(src, dest) -> Path:
