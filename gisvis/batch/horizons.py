@@ -694,7 +694,7 @@ def horizon_batch(dsm, stations, output, *, crs=None, observer_height_m: float =
     if not inside.all():
         msg = _outside_message(st_src, st, inside, src.grid, assumed)
         if on_error == "fail":
-            raise CoverageError(msg)
+            raise CoverageError(msg + _SKIP_HINT)
         logger.warning("%s; skipped (on_error='skip')", msg)
         pre_failures += [(str(i), "CoverageError", "outside the DSM") for i in ids[~inside]]
         st = st[inside].reset_index(drop=True)
@@ -709,7 +709,7 @@ def horizon_batch(dsm, stations, output, *, crs=None, observer_height_m: float =
             msg = (f"{holes.sum()} station(s) on DSM nodata (move them or fill the DSM): "
                    f"{_list_ids(bad_ids)}")
             if on_error == "fail":
-                raise NodataError(msg)
+                raise NodataError(msg + _SKIP_HINT)
             logger.warning("%s; skipped (on_error='skip')", msg)
             pre_failures += [(str(i), "NodataError", "on DSM nodata") for i in bad_ids]
             st = st[~holes].reset_index(drop=True)
@@ -776,6 +776,9 @@ def horizon_batch(dsm, stations, output, *, crs=None, observer_height_m: float =
     summary.seconds = time.perf_counter() - t_start
     logger.info("horizon batch done: %s", summary.line())
     return summary
+
+
+_SKIP_HINT = "; on_error='skip' (--on-error skip) computes the others and lists these"
 
 
 def _name_of(stations) -> str:

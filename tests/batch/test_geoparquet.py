@@ -30,7 +30,8 @@ gpd = pytest.importorskip("geopandas")
 @pytest.fixture(scope="module")
 def both(tmp_path_factory, dsm_path, stations_csv):
     d = tmp_path_factory.mktemp("pq")
-    kw = dict(crs=RD, max_distance_m=MAXD, chunk_size=5, progress=False)
+    # every layer: the full one-row-per-station table (the compact default: test_horizons_compact)
+    kw = dict(crs=RD, max_distance_m=MAXD, chunk_size=5, progress=False, layers="all")
     g = horizon_batch(dsm_path, stations_csv, d / "h.gpkg", **kw).output
     p = horizon_batch(dsm_path, stations_csv, d / "h.parquet", **kw).output
     return g, p
@@ -62,6 +63,10 @@ def test_parquet_columns_equal_gpkg_layers(both):
         a, b = t[col].values, ref.geometry.values
         assert (shapely.is_missing(a) == shapely.is_missing(b)).all(), layer
         ok = ~shapely.is_missing(a)
+        if layer == "skymask_footprint":  # the GeoPackage's is the compact, simplified one
+            tol = read_gpkg_provenance(g)[0]["skymask_format"]["footprint_tolerance_m"]
+            assert (shapely.hausdorff_distance(a[ok], b[ok]) <= tol + 1e-9).all()
+            continue
         assert shapely.equals_exact(a[ok], b[ok], 0).all(), layer
     bp = pyogrio.read_dataframe(g, layer="barrier_points", read_geometry=False)
     for sid, grp in bp.groupby("station_id"):
@@ -92,7 +97,7 @@ def test_parquet_resumes_and_is_atomic(tmp_path, dsm_path, stations_csv, both, m
             raise KeyboardInterrupt("killed in the merge")
         return orig(*a, **k)
     monkeypatch.setattr(GP, "skymasks_to_table", dies)
-    kw = dict(crs=RD, max_distance_m=MAXD, chunk_size=5, progress=False)
+    kw = dict(crs=RD, max_distance_m=MAXD, chunk_size=5, progress=False, layers="all")
     with pytest.raises(KeyboardInterrupt):
         write_skymasks_parquet(read_skymasks(both[0]), out, stations_per_group=10)
     assert not out.exists() and list(tmp_path.iterdir()) == []  # no partial file
@@ -111,7 +116,7 @@ def test_cli_batch_parquet(tmp_path, dsm_path, stations_csv, both):
     # no --chunk-size: the automatic tiling
     r = CliRunner().invoke(cli, ["horizon", "batch", str(dsm_path), str(stations_csv), "--crs",
                                  RD, "--max-distance-m", str(MAXD), "--executor", "processes:2", "--quiet",
-                                 "-o", str(out)])
+                                 "--layers", "all", "-o", str(out)])
     assert r.exit_code == 0, r.output
     got = {m.station_id: m for m in read_skymasks_parquet(out)}
     assert got == {m.station_id: m for m in read_skymasks(both[0])}

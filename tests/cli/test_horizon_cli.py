@@ -80,7 +80,7 @@ def test_batch_equals_api(tmp_path, dsm_path):
                   "y": [40.5, 60.5, 20.5]}).to_csv(st, index=False)
     out = tmp_path / "b.gpkg"
     r = invoke("batch", dsm_path, st, "--crs", RD, "--max-distance-m", 40, "--step-deg", 5,
-               "-o", out, "--quiet")
+               "--layers", "all", "-o", out, "--quiet")
     assert r.exit_code == 0, r.output
     assert r.output == ""
     got = {m.station_id: m for m in read_skymasks(out)}
@@ -91,12 +91,16 @@ def test_batch_equals_api(tmp_path, dsm_path):
     assert r.exit_code == 1 and "exists" in r.output
 
 
-def test_batch_without_crs_is_one_line_error(tmp_path, dsm_path):
+def test_batch_without_crs_takes_the_dsms_with_a_note(tmp_path, dsm_path):
     st = tmp_path / "st.csv"
     st.write_text("id,x,y\na,40.5,40.5\n")
     r = invoke("batch", dsm_path, st, "-o", tmp_path / "b.gpkg", "--quiet")
-    assert r.exit_code == 1
-    assert r.output.strip().count("\n") == 0 and "--crs" in r.output
+    assert r.exit_code == 0, r.output
+    assert "no CRS: taken to be in the DSM's CRS" in r.output and "--crs" in r.output
+    r2 = invoke("batch", dsm_path, st, "--crs", RD, "-o", tmp_path / "c.gpkg", "--quiet")
+    assert r2.exit_code == 0, r2.output
+    assert "no CRS" not in r2.output
+    assert read_skymasks(tmp_path / "b.gpkg") == read_skymasks(tmp_path / "c.gpkg")
 
 
 def test_batch_station_outside_lists_id(tmp_path, dsm_path):
@@ -119,3 +123,33 @@ def test_grid_equals_api(tmp_path, dsm_path):
                               equal_nan=k not in ("edge", "valid"))
     r = invoke("grid", dsm_path, "--x", 40, "--y", 40, "-o", out)
     assert r.exit_code == 1 and "exists" in r.output
+
+
+def test_batch_on_error_skip_lists_failures_and_query_prints_a_mask(tmp_path, dsm_path):
+    import io
+
+    from gisvis.skymask import read_failures
+
+    st = tmp_path / "st.csv"
+    st.write_text("id,x,y\nin,40.5,40.5\nfar_away,900,40\n")
+    out = tmp_path / "b.gpkg"
+    r = invoke("batch", dsm_path, st, "--crs", RD, "--max-distance-m", 40, "--on-error", "skip",
+               "-o", out)
+    assert r.exit_code == 0, r.output
+    assert "failed far_away: CoverageError" in r.output
+    assert "1 of 2 station(s) failed and were skipped" in r.output
+    assert read_failures(out)["item_id"].tolist() == ["far_away"]
+    r = invoke("query", out, "--station", "in")
+    assert r.exit_code == 0, r.output
+    assert r.output.startswith("# station in;")
+    got = pd.read_csv(io.StringIO(r.output), comment="#")
+    ref = compute_horizon(dsm_path, 40.5, 40.5, max_distance_m=40.0)  # independent run
+    np.testing.assert_array_equal(got["az_deg"], ref.az_deg)
+    np.testing.assert_allclose(got["el_deg"], ref.el_deg, rtol=1e-6, atol=1e-6)  # float32
+    np.testing.assert_allclose(got["dist_m"], ref.dist_m, atol=1e-3)
+    assert (got["edge"].to_numpy() == ref.edge).all()
+    r = invoke("query", out, "--station", "nope")
+    assert r.exit_code == 1 and r.output.strip().count("\n") == 0 and "nope" in r.output
+    r = invoke("batch", dsm_path, st, "--crs", RD, "-o", tmp_path / "f.gpkg", "--quiet")
+    assert r.exit_code == 1 and "far_away" in r.output and "Traceback" not in r.output
+    assert "--on-error skip" in r.output  # the way past it

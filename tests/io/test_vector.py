@@ -225,7 +225,8 @@ def test_horizon_batch_gpkg_carries_qgis_styles(tmp_path):
     st = pd.DataFrame({"station_id": ["a", "b"], "x_m": [X0 + 0.5, X0 - 5.5],
                        "y_m": [Y0 + 0.5, Y0 + 3.5]})
     out = tmp_path / "b.gpkg"
-    horizon_batch(_dsm(tmp_path), st, out, crs=CRS, max_distance_m=30.0, progress=False)
+    horizon_batch(_dsm(tmp_path), st, out, crs=CRS, max_distance_m=30.0, progress=False,
+                  layers="all")
     assert set(_styles(out)) == {"skymask_footprint", "skymask_glyph", "skyline",
                                  "barrier_points", "station"}
     assert len(pyogrio.read_dataframe(out, layer="barrier_points")) == 2 * 360
