@@ -17,6 +17,20 @@ correction model); no navigation file is read.
 * Rows that Google left without a pseudorange or a state keep ``eph_ok`` False and are
   counted in :attr:`Observables.ephemeris_report` under ``"no state in the GSDC table"``.
 
+:func:`gsdc_wls_defaults` is the all-satellite WLS model that ``run_position`` uses for
+such a table when the caller names none: one receiver clock (Google's ``IsrbMeters``
+already removed the inter-signal biases, so per-constellation clocks only spend
+redundancy), and elevation + C/N0 weights where the table has both (2022 / 2023).  The
+``RawPseudorangeUncertaintyMeters`` of these tables is the phone's code-tracking noise
+alone; the pseudoranges also carry what Google's corrections leave (its ISRB estimate,
+the broadcast iono / tropo models) and multipath, which grow at low elevation and low
+C/N0 and differ by constellation.  On the GSDC 2022 log the claimed sigma ranks the
+constellations the wrong way round (BeiDou B1I claims 2 m and leaves 4.7 m median
+residuals, GLONASS claims 24 m and leaves 5.5 m), and 1/sigma^2 weights put the fix 8.6 m
+from the truth (Google's WLS: 2.5 m); elevation + C/N0 weights give 2.5 m there and beat
+Google's WLS on the 2023 log too (``benchmarks/bench_real_logs.py``).  The 2021 tables
+have no C/N0, so they keep the claimed sigma.
+
 :func:`is_gsdc_table` recognises such a file by its header line, for the pipeline's branch.
 """
 
@@ -27,7 +41,7 @@ import pandas as pd
 
 from gisvis.gnss.readers.gsdc import GsdcLog, gsdc_layout, read_gsdc
 
-__all__ = ["NO_STATE_REASON", "gsdc_observables", "is_gsdc_table"]
+__all__ = ["NO_STATE_REASON", "gsdc_observables", "gsdc_wls_defaults", "is_gsdc_table"]
 
 #: ``ephemeris_report`` reason of rows that Google left without a satellite state.
 NO_STATE_REASON = "no state in the GSDC table"
@@ -50,6 +64,29 @@ def is_gsdc_table(log) -> bool:
     if not isinstance(log, (str, bytes)) and not hasattr(log, "__fspath__"):
         return False
     return gsdc_layout(log) is not None
+
+
+def gsdc_wls_defaults(table) -> dict:
+    """The all-satellite WLS model for a GSDC table when the caller names none.
+
+    Parameters
+    ----------
+    table : pandas.DataFrame
+        The measurement table of :func:`gsdc_observables` (``Observables.table``).
+
+    Returns
+    -------
+    dict
+        ``{"weights": ..., "clocks": "single"}``: ``weights`` is ``"cn0_el"`` when
+        some row with a satellite state has both a finite ``cn0_dbhz`` and
+        ``el_deg`` (the 2022 / 2023 layouts), else ``"sigma"`` (the 2021 tables carry
+        no C/N0).  See the module docstring for why.
+    """
+    ok = table["eph_ok"].to_numpy(bool) if "eph_ok" in table else np.ones(len(table), bool)
+    have = ok.copy()
+    for c in ("cn0_dbhz", "el_deg"):
+        have &= np.isfinite(table[c].to_numpy(np.float64)) if c in table else False
+    return {"weights": "cn0_el" if have.any() else "sigma", "clocks": "single"}
 
 
 def gsdc_observables(log):

@@ -833,8 +833,8 @@ def run_position_table(obs_table, *, dsm=None, initial="fix", initial_crs=None, 
 def run_position(log, *, nav=None, sp3=None, clk=None, dsm=None, initial="fix", initial_crs=None, truth=None,
                  truth_crs=None, mask_deg: float = 15.0, corr_min: float = 0.4, observer_height_m: float = 1.5,
                  step_deg: float = 1.0, max_distance_m: float = 300.0, mode: str = "sector",
-                 weights: str = "sigma", drift: str = "median", output=None, overwrite: bool = False,
-                 quiet: bool = False, output_crs=None, clocks: str = "constellation",
+                 weights: str | None = None, drift: str = "median", output=None, overwrite: bool = False,
+                 quiet: bool = False, output_crs=None, clocks: str | None = None,
                  station_id: str | None = None, track_step_s: float | None = 10.0,
                  selected_clocks: str = "held-isb", uncertainty_radius_m: float | None = None,
                  wls_mask_deg: float = 0.0, max_bias_sigma_ns: float = 1e7,
@@ -871,7 +871,11 @@ def run_position(log, *, nav=None, sp3=None, clk=None, dsm=None, initial="fix", 
     step_deg : float, default 1
     max_distance_m : float, default 300
     mode : {"ray", "sector"}, default "sector"
-    weights : {"sigma", "cn0_el", "equal"}, default "sigma"
+    weights : {"sigma", "cn0_el", "equal"}, optional
+        WLS weights.  Default (None): ``"sigma"`` for a GnssLogger log or RINEX
+        file; for a GSDC table ``"cn0_el"`` where it has C/N0 and elevations
+        (2022 / 2023), else ``"sigma"`` (:func:`gisvis.gnss.gsdc.gsdc_wls_defaults`
+        says why).  The choice is in ``params["weights"]``.
     drift : {"median", "velocity", "none"}, default "median"
     output : path-like, optional
         ``OUT.gpkg`` (layers in the report CRS) plus ``OUT.geojson`` (WGS 84)
@@ -884,7 +888,10 @@ def run_position(log, *, nav=None, sp3=None, clk=None, dsm=None, initial="fix", 
         CRS of the report and the map layers (default the DSM's, else the
         UTM zone; module docstring).  Not ``crs``: elsewhere that names the
         CRS of an input.
-    clocks : {"constellation", "signal", "single"}, default "constellation"
+    clocks : {"constellation", "signal", "single"}, optional
+        Receiver clocks of the WLS.  Default (None): ``"constellation"`` for a
+        GnssLogger log or RINEX file, ``"single"`` for a GSDC table (its
+        ``IsrbMeters`` already removed the inter-signal biases).
     selected_clocks : {"held-isb", "constellation"}, default "held-isb"
         Clock model of the selected solution: inter-system biases from the
         all-satellite WLS held fixed, or one clock per constellation
@@ -961,7 +968,12 @@ def run_position(log, *, nav=None, sp3=None, clk=None, dsm=None, initial="fix", 
                 warnings.warn(f"{log}: a GSDC table carries its own satellite states; the "
                               "nav/sp3/clk files are not used", GisvisWarning, stacklevel=2)
             obs = st.run("observables", gsdc_observables, log)
-        else:  # compute_observables reads plain and gzip logs itself (by content).
+            from gisvis.gnss.gsdc import gsdc_wls_defaults
+
+            auto = gsdc_wls_defaults(obs.table)
+        else:
+            auto = {"weights": "sigma", "clocks": "constellation"}  # the paper's model
+            # compute_observables reads plain and gzip logs itself (by content).
             obs = st.run("observables", compute_observables, log, nav=nav, sp3=sp3, clk=clk,
                          receiver="auto", check_state=check_state, on_bad_lines=on_bad_lines,
                          **filters)
@@ -981,8 +993,9 @@ def run_position(log, *, nav=None, sp3=None, clk=None, dsm=None, initial="fix", 
         return run_position_table(obs.table, dsm=dsm, initial=init, initial_crs=initial_crs, phone_fix=phone_fix,
                                   truth=truth, truth_crs=truth_crs, output_crs=output_crs, mask_deg=mask_deg,
                                   corr_min=corr_min, observer_height_m=observer_height_m, step_deg=step_deg,
-                                  max_distance_m=max_distance_m, mode=mode, weights=weights, drift=drift,
-                                  clocks=clocks, station_id=station_id, output=output, overwrite=overwrite,
+                                  max_distance_m=max_distance_m, mode=mode,
+                                  weights=auto["weights"] if weights is None else weights, drift=drift,
+                                  clocks=auto["clocks"] if clocks is None else clocks, station_id=station_id, output=output, overwrite=overwrite,
                                   quiet=True, track_step_s=track_step_s, selected_clocks=selected_clocks,
                                   uncertainty_radius_m=uncertainty_radius_m, wls_mask_deg=wls_mask_deg,
                                   **filters, _stages=st, _params=params, _inputs=inputs,
