@@ -473,8 +473,9 @@ class Position(GisvisAlgorithm):
         if self.parameterAsBoolean(parameters, "DROP_MULTIPATH", context):
             args += ["--drop-multipath"]
         with WorkDir() as work:
-            out = work / "position.gpkg"
-            run_gisvis(args + _extra(self, parameters, context) + ["-o", str(out)], feedback)
+            out = work / dest.name  # the names the CLI prints are those the user gets
+            run_gisvis(args + _extra(self, parameters, context) + ["-o", str(out)], feedback,
+                       shown={str(work): str(dest.parent)})
             for ext in (".geojson", ".json"):
                 if out.with_suffix(ext).is_file():
                     move_output(out.with_suffix(ext), dest.with_suffix(ext))

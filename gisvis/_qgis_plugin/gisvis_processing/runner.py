@@ -118,7 +118,7 @@ def _kill(proc):
     proc.wait()
 
 
-def run_gisvis(args, feedback, *, progress=(0.0, 100.0)) -> list:
+def run_gisvis(args, feedback, *, progress=(0.0, 100.0), shown=None) -> list:
     """Run ``gisvis ARGS``; progress, log lines and Cancel through ``feedback``.
 
     Parameters
@@ -128,6 +128,9 @@ def run_gisvis(args, feedback, *, progress=(0.0, 100.0)) -> list:
     feedback : QgsProcessingFeedback
     progress : (float, float)
         The share of the algorithm's progress bar this command fills, percent.
+    shown : dict, optional
+        Text replaced in the lines shown in the log (a private folder by the
+        destination the files move to).
 
     Returns
     -------
@@ -166,6 +169,8 @@ def run_gisvis(args, feedback, *, progress=(0.0, 100.0)) -> list:
         if line is None:
             open_streams -= 1
             continue
+        for a, b in (shown or {}).items():
+            line = line.replace(a, b)
         if kind == "out":
             out.append(line)
             if line.strip():
