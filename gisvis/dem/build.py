@@ -149,7 +149,7 @@ def points_to_dem(cloud_or_arrays, *, res_m: float = 0.5, method: str = "tin", m
         identical, memory per tile is smaller.
     workers : int, optional
         Processes that triangulate in parallel (vertical strips, of at most
-        about 6e6 points each, or tiles with verified buffers; identical
+        about 2.5e6 points each, or tiles with verified buffers; identical
         result).  Triangle holds the GIL, so only forked processes help.
         Default: every available core (at most 4) from 300 000 points on,
         else 1; ``workers=1`` triangulates the whole cloud in this process.
@@ -211,8 +211,9 @@ def points_to_dem(cloud_or_arrays, *, res_m: float = 0.5, method: str = "tin", m
     return dem, grid
 
 
-# Points per window when points_to_dem splits the grid into strips for its workers.
-_STRIP_POINTS = 6_000_000
+# Points per window when points_to_dem splits the grid into strips for its workers
+# (Triangle on 5e6 points costs 18 % more CPU than on two halves; smaller gains nothing).
+_STRIP_POINTS = 2_500_000
 # Below this many points the default is one process (forking costs more than it saves).
 _PARALLEL_POINTS = 300_000
 _MAX_DEFAULT_WORKERS = 4
