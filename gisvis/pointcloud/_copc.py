@@ -40,7 +40,9 @@ def _nodes(path, f, header, bounds):
         with _laz.quiet_laspy():
             reader = CopcReader(f, close_fd=False)
             every = load_octree_for_query(f, reader.copc_info, reader.root_page)
-    except Exception as exc:  # laspy raises LaspyException, struct.error, ValueError...
+    except _laz.NOT_OURS:
+        raise
+    except BaseException as exc:  # LaspyException, struct.error, ValueError, lazrs panics
         raise InputFormatError(f"{path}: corrupt COPC hierarchy ({exc})") from None
     size = os.path.getsize(path)
     first = int(header.offset_to_point_data) + 8
@@ -110,7 +112,9 @@ def iter_window(path, header, bounds, chunk_size):
                 lazrs.decompress_points_with_chunk_table(
                     raw, vlr, out, [(nd.point_count, nd.byte_size)],
                     reader.decompression_selection)
-            except Exception as exc:  # LazrsError: the chunk is not what the node says
+            except _laz.NOT_OURS:
+                raise
+            except BaseException as exc:  # LazrsError or a panic: not what the node says
                 raise InputFormatError(
                     f"{path}: COPC node {_key(nd)} (bytes {nd.offset}..{nd.offset + nd.byte_size})"
                     f" is corrupt ({exc})") from None

@@ -40,6 +40,9 @@ _BUDGET_FRACTION = 0.75
 _LASZIP_VLR = ("laszip encoded", 22204)
 _VARIABLE_CHUNKS = 0xFFFFFFFF
 _MIN_SCALE, _MAX_SCALE, _MAX_OFFSET = 1e-12, 1e3, 1e10
+# lazrs reports some corrupt input as a Rust panic, and pyo3's PanicException derives from
+# BaseException, not Exception: readers catch BaseException and re-raise only these.
+NOT_OURS = (KeyboardInterrupt, SystemExit, GeneratorExit)
 
 
 def memory_budget_bytes() -> int:
@@ -58,7 +61,9 @@ def read_header(path):
     try:
         with open(path, "rb") as f, quiet_laspy():
             return laspy.LasHeader.read_from(f)
-    except Exception as exc:  # laspy raises LaspyException, ValueError, struct.error...
+    except NOT_OURS:
+        raise
+    except BaseException as exc:  # laspy raises LaspyException, ValueError, struct.error...
         raise InputFormatError(f"{path}: not a readable LAS/LAZ file ({exc})") from None
 
 
@@ -144,9 +149,18 @@ def _laz_vlr(path, header):
         if (vlr.user_id, vlr.record_id) == _LASZIP_VLR:
             data = vlr.record_data_bytes() if hasattr(vlr, "record_data_bytes") else vlr.record_data
             try:
-                return lazrs.LazVlr(bytes(data))
-            except Exception as exc:
+                vlr = lazrs.LazVlr(bytes(data))
+                item_size = int(vlr.item_size())
+            except NOT_OURS:
+                raise
+            except BaseException as exc:
                 raise InputFormatError(f"{path}: corrupt LASzip VLR ({exc})") from None
+            if item_size != int(header.point_format.size):
+                # (a zero item size made lazrs divide by zero)
+                raise InputFormatError(
+                    f"{path}: corrupt LASzip VLR: its items make {item_size}-byte points, "
+                    f"the header says {int(header.point_format.size)}")
+            return vlr
     raise InputFormatError(f"{path}: compressed points but no LASzip VLR; the file is corrupt")
 
 
@@ -186,7 +200,9 @@ def _check_laz(path, header, n, start, size):
         f.seek(table_at)
         try:
             table = lazrs.read_chunk_table_only(f, vlr)
-        except Exception as exc:
+        except NOT_OURS:
+            raise
+        except BaseException as exc:
             raise InputFormatError(f"{path}: LAZ chunk table cannot be decoded ({exc})") from None
     counts = np.array([c[0] for c in table], dtype=np.int64)
     nbytes = np.array([c[1] for c in table], dtype=np.int64)

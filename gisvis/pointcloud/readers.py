@@ -295,9 +295,9 @@ def _open_las(path, whole_read=False):
     try:
         with _laz.quiet_laspy():
             return laspy.open(path)
-    except GisvisError:
+    except (GisvisError, *_laz.NOT_OURS):
         raise
-    except Exception as exc:
+    except BaseException as exc:  # lazrs panics are BaseExceptions
         raise InputFormatError(f"{path}: not a readable LAS/LAZ file ({exc})") from None
 
 
@@ -343,9 +343,9 @@ def _iter_las(path, chunk_size, crs, classes, bounds, whole_read=False, filters=
                 n_read += len(pts)
                 cloud = _select(cloud, classes, bounds, path)
                 yield cloud if filters is None else filters.apply_local(cloud)
-        except GisvisError:
+        except (GisvisError, *_laz.NOT_OURS):
             raise
-        except Exception as exc:  # laspy/lazrs raise ValueError, LazrsError, EOFError...
+        except BaseException as exc:  # ValueError, LazrsError, EOFError, lazrs panics...
             raise InputFormatError(
                 f"{path}: LAS/LAZ data is corrupt or truncated after {n_read} of {n_total} "
                 f"points ({type(exc).__name__}: {exc})") from None

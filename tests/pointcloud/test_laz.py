@@ -161,3 +161,14 @@ def test_real_file_passes_the_checks(delft_laz):
     hdr = _laz.read_header(delft_laz)
     _laz.check_layout(delft_laz, hdr, whole_read=True)
     assert len(read_points(delft_laz, crs=RD)) == hdr.point_count == 208_432
+
+
+@pytest.mark.parametrize("at", [310, 312])
+def test_zero_laszip_item_size_is_an_error_not_a_panic(delft_laz, tmp_path, at):
+    # zeroed bytes inside the LASzip VLR's item list made lazrs panic (divide by zero):
+    # pyo3's PanicException is a BaseException, so it escaped every `except Exception`
+    hdr = laspy.LasHeader.read_from(open(delft_laz, "rb"))
+    assert hdr.vlrs[0].record_id == 22204  # the LASzip VLR holds byte `at`
+    bad = _mutant(tmp_path, delft_laz, "vlr.laz", lambda d: d[:at] + b"\0" * 4 + d[at + 4:])
+    with pytest.raises(InputFormatError, match="LASzip VLR"):
+        read_points(bad, crs=RD)
