@@ -173,3 +173,20 @@ def test_cli_prints_what_each_filter_removed(noisy, tmp_path):
     r = CliRunner().invoke(cli, ["dem", "build", str(noisy["noisy"]), "-o", str(out),
                                  "--overwrite", "--quiet"])
     assert r.exit_code == 0 and "filters:" not in r.output
+
+
+def test_streamed_build_takes_the_point_filters_and_bounds(noisy, tmp_path):
+    from gisvis.batch.dem_streamed import build_dem_streamed
+
+    x, y = noisy["x"], noisy["y"]
+    b = (float(x.min() + 5), float(y.min() + 5), float(x.min() + 50), float(y.min() + 45))
+    kw = dict(res_m=0.5, z_max=20.0, max_edge_m=3.0, bounds=b)
+    a = build_dem(noisy["noisy"], tmp_path / "a.tif", quiet=True, **kw)
+    s = build_dem_streamed(noisy["noisy"], tmp_path / "s.tif", tile_size_m=20.0, cog=False,
+                           progress=False, **kw)
+    (da, pa), (ds, ps) = _dsm(a), _dsm(s.output)
+    assert np.array_equal(da, ds, equal_nan=True)
+    assert pa["params"]["filters"]["removed"] == ps["params"]["filters"]["removed"]
+    r = CliRunner().invoke(cli, ["dem", "build", str(noisy["noisy"]), "-o",
+                                 str(tmp_path / "x.tif"), "--streamed", "--outlier-k", "8"])
+    assert r.exit_code != 0 and "--outlier-k" in r.output
