@@ -363,7 +363,8 @@ def _check_in_header_box(path, header, cloud, row_offset):
         return
     mins = np.asarray(header.mins, dtype=np.float64)
     maxs = np.asarray(header.maxs, dtype=np.float64)
-    tol = np.abs(np.asarray(header.scales, dtype=np.float64)) + 1e-9 * np.abs(maxs - mins)
+    # some writers round the header box to the coordinate resolution: allow 10 steps
+    tol = 10 * np.abs(np.asarray(header.scales, dtype=np.float64)) + 1e-9 * np.abs(maxs - mins)
     for i, c in enumerate((cloud.x, cloud.y, cloud.z)):
         out = (c < mins[i] - tol[i]) | (c > maxs[i] + tol[i])
         if out.any():
