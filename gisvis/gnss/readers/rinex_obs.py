@@ -240,6 +240,13 @@ def _parse_header(path, lines):
         if len(d["codes"]) != d["n"]:
             raise InputFormatError(f"{path}: system {letter} announces {d['n']} observation "
                                    f"types, lists {len(d['codes'])}")
+        for code in d["codes"]:
+            try:
+                if len(code) != 3:
+                    raise InputFormatError(f"{code!r} is not a 3-character observation code")
+                signal_from_rinex_code(letter, code[1:])
+            except InputFormatError as exc:
+                raise InputFormatError(f"{path}: system {letter} SYS / # / OBS TYPES: {exc}") from None
         types[letter] = d["codes"]
     if not types:
         raise InputFormatError(f"{path}: no SYS / # / OBS TYPES in header")

@@ -221,3 +221,15 @@ def test_crlf_and_garbled_epoch_skip(shared_data, tmp_path):
     inside = (full["line"] > ep[3] + 1) & (full["line"] <= ep[4])  # 1-based satellite lines
     assert [line for line, _ in got.attrs["bad_lines"]] == [ep[3] + 1]
     assert len(got) == len(full) - int(inside.sum()) and inside.any()
+
+
+@pytest.mark.parametrize("old, new, why", [("C1C L1C", "C9Z L1C", "unknown RINEX signal G '9Z'"),
+                                           ("C1C L1C", "C1  L1C", "'C1' is not a 3-character")])
+def test_bad_observation_code_names_file(shared_data, tmp_path, old, new, why):
+    # The header's codes are checked once, with the file in the message (the error used to
+    # come from the signal table without it).
+    src = (shared_data / PIXEL6_OBS).read_text()
+    p = tmp_path / "code.23o"
+    p.write_text(src.replace(old, new, 1))
+    with pytest.raises(InputFormatError, match=rf"code\.23o: system G SYS / # / OBS TYPES: {why}"):
+        read_rinex_obs(p)
