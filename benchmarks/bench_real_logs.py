@@ -27,10 +27,14 @@ Peers, per log where the data allows:
   same one given to gisvis on those rows (``--wls-mask-deg 5``; at 0 deg RTKLIB's iteration
   diverges on horizon satellites).  The other rows run gisvis with its default (no mask).
 
-Each GSDC table runs twice: with the command's defaults, and with ``--weights cn0_el
---clocks single`` (elevation + C/N0 weights; one receiver clock, since Google's
-``IsrbMeters`` already removed the inter-signal biases).  The raw log runs with the defaults
-and with ``--weights equal`` (RTKLIB's weights use no C/N0 either).  Target (issue #17): gisvis
+Each GSDC table runs twice: with the command's defaults, which for a GSDC table are one
+receiver clock (Google's ``IsrbMeters`` already removed the inter-signal biases) and
+elevation + C/N0 weights where the table has C/N0 (2022 / 2023; the 2021 tables keep the
+claimed sigma), see :func:`gisvis.gnss.gsdc.gsdc_wls_defaults`; and with ``--weights sigma
+--clocks constellation``, the defaults of a GnssLogger log (and of a table before the
+table defaults), side by side in the same run.  The "model" column is the weights / clocks
+the run used (its JSON's ``params``).  The raw log runs with the defaults and with
+``--weights equal`` (RTKLIB's weights use no C/N0 either).  Target (issue #17): gisvis
 solves at least as many epochs as Google and its median and p95 are no worse.
 
     python benchmarks/bench_real_logs.py [--data ../shared/data]
@@ -54,7 +58,7 @@ ROOT = Path(__file__).resolve().parents[1]
 GISVIS = [str(Path(sys.executable).with_name("gisvis"))] if Path(sys.executable).with_name("gisvis").exists() \
     else [sys.executable, "-m", "gisvis.cli.main"]
 UNIX_GPS_MS = 315_964_800_000
-TUNED = ["--weights", "cn0_el", "--clocks", "single"]
+LOG_DEFAULTS = ["--weights", "sigma", "--clocks", "constellation"]  # a GnssLogger log's defaults
 
 
 def leap_ns(gps_ns):
@@ -106,7 +110,7 @@ def has_flag(flag):
 
 
 def run_gisvis(log, out, nav=None, extra=()):
-    """``gisvis position`` as a subprocess -> (fixes, command s, engine s, error line)."""
+    """``gisvis position`` as a subprocess -> (fixes, command s, engine s, error line, model)."""
     import pyogrio
 
     cmd = [*GISVIS, "position", str(log), "--initial", "wls", "-o", str(out), "--overwrite", "--quiet",
@@ -117,11 +121,13 @@ def run_gisvis(log, out, nav=None, extra=()):
     r = subprocess.run(cmd, capture_output=True, text=True, check=False)
     dt = time.perf_counter() - t0
     if r.returncode != 0:
-        return None, dt, None, (r.stderr or r.stdout).strip().splitlines()[-1:]
+        return None, dt, None, (r.stderr or r.stdout).strip().splitlines()[-1:], ""
     fx = pyogrio.read_dataframe(out, layer="fixes", read_geometry=False)
     fx = fx[(fx["solution"] == "wls_all") & (fx["status"] == "ok") & ~fx["outlier"].astype(bool)]
     summary = json.loads(Path(out).with_suffix(".json").read_text())
-    return fx, dt, float(sum(summary["timings_s"].values())), []
+    par = summary.get("provenance", {}).get("params", {})
+    model = f"{par.get('weights', '?')}/{par.get('clocks', '?')}"
+    return fx, dt, float(sum(summary["timings_s"].values())), [], model
 
 
 def run_rtklib(log, nav, work, mask_deg):
@@ -171,20 +177,21 @@ def main(argv=None):
                           ("GSDC 2021 Pixel4 clkdiscnt", d21 / "Pixel4_derived_clkdiscnt.csv",
                            d21 / "Pixel4_ground_truth_clkdiscnt.csv")):
         if dev.is_file() and gt.is_file():
-            cases.append((name, dev, gt, None, [], None, None))
+            for tag, extra in (("defaults", []), ("sigma/constellation", LOG_DEFAULTS)):
+                cases.append((f"{name} ({tag})", dev, gt, None, extra, None, None))
     raw22 = None
     if (d22 / "device_gnss.csv").is_file():
         raw22 = gsdc_raw_log(d22 / "device_gnss.csv", work / "gsdc2022_gnss_log.txt")
-        for tag, extra in (("defaults", []), ("cn0_el/single", TUNED)):
-            cases.append((f"GSDC 2022 device_gnss ({tag})", d22 / "device_gnss.csv", d22 / "ground_truth.csv",
+        for tag, extra in (("defaults", []), ("sigma/constellation", LOG_DEFAULTS)):
+            cases.append((f"GSDC 2022 table ({tag})", d22 / "device_gnss.csv", d22 / "ground_truth.csv",
                           None, extra, d22 / "device_gnss.csv", None))
         if nav22.is_file():  # GPS only: one clock either way; equal weights as RTKLIB's ignore C/N0
             for tag, extra in (("defaults", []), ("equal", ["--weights", "equal"])):
-                cases.append((f"GSDC 2022 raw log + brdc nav, mask ({tag})", raw22, d22 / "ground_truth.csv", nav22,
+                cases.append((f"GSDC 2022 raw log + GPS nav ({tag})", raw22, d22 / "ground_truth.csv", nav22,
                               extra, d22 / "device_gnss.csv", raw22))
     if (d23 / "device_gnss.csv").is_file():
-        for tag, extra in (("defaults", []), ("cn0_el/single", TUNED)):
-            cases.append((f"GSDC 2023 pixel7pro device_gnss ({tag})", d23 / "device_gnss.csv",
+        for tag, extra in (("defaults", []), ("sigma/constellation", LOG_DEFAULTS)):
+            cases.append((f"GSDC 2023 pixel7pro table ({tag})", d23 / "device_gnss.csv",
                           d23 / "ground_truth.csv", None, extra, d23 / "device_gnss.csv", None))
 
     print(f"gisvis position (subprocess, --initial wls) vs Google WlsPosition vs RTKLIB rnx2rtkp single point "
@@ -192,7 +199,7 @@ def main(argv=None):
           f"{'' if rtklib else ' [RTKLIB not installed]'}")
     print("horizontal error per epoch against ground truth at the same time; median / p95 in m; "
           "epochs solved / epochs in the log\n")
-    head = (f"{'log':50s} {'gisvis ep':>9s} {'med':>6s} {'p95':>6s} | {'Google ep':>9s} {'med':>6s} {'p95':>6s} "
+    head = (f"{'log':48s} {'model':>19s} {'gisvis ep':>9s} {'med':>6s} {'p95':>6s} | {'Google ep':>9s} {'med':>6s} {'p95':>6s} "
             f"| {'RTKLIB ep':>9s} {'med':>6s} {'p95':>6s} | {'cmd s':>6s} {'engine s':>8s} | {'target':>14s}")
     print(head)
     print("-" * len(head))
@@ -200,13 +207,13 @@ def main(argv=None):
     for i, (name, log, gt, nav, extra, gtab, rlog) in enumerate(cases):
         truth = truth_table(gt)
         out = work / f"case{i}.gpkg"
-        fx, dt, eng, err = run_gisvis(log, out, nav=nav, extra=[*extra, *(extra_mask if rlog else [])])
+        fx, dt, eng, err, model = run_gisvis(log, out, nav=nav, extra=[*extra, *(extra_mask if rlog else [])])
         if str(log).endswith(".txt"):
             n_log = int(read_android(log, keep_invalid=True).raw["epoch"].nunique())
         else:
             n_log = int(read_gsdc(log).table["gps_time_ns"].nunique())
         if fx is None:
-            print(f"{name:50s} failed: {' '.join(err)}")
+            print(f"{name:48s} failed: {' '.join(err)}")
             continue
         e = errors_m(fx["gps_time_ns"].to_numpy(np.int64), fx["lat_deg"].to_numpy(), fx["lon_deg"].to_numpy(),
                      truth)
@@ -233,7 +240,7 @@ def main(argv=None):
             rcol = f"{len(t):>4d}/{n_log:<4d} {rmed:6.2f} {rp95:6.2f}"
             ok = len(e) >= len(t) and med <= rmed and p95 <= rp95
             verdict = "met vs RTKLIB" if ok else "MISSED RTKLIB"
-        print(f"{name:50s} {len(e):>4d}/{n_log:<4d} {med:6.2f} {p95:6.2f} | {gcol} | {rcol} | {dt:6.2f} "
+        print(f"{name:48s} {model:>19s} {len(e):>4d}/{n_log:<4d} {med:6.2f} {p95:6.2f} | {gcol} | {rcol} | {dt:6.2f} "
               f"{eng:8.2f} | {verdict:>14s}")
         verdicts.append((name, verdict))
     print("\nnot run: pixel6.txt (2023-11-07: no truth and no navigation file of its day; pixel6.nmea is the "

@@ -25,11 +25,12 @@ redundancy), and elevation + C/N0 weights where the table has both (2022 / 2023)
 alone; the pseudoranges also carry what Google's corrections leave (its ISRB estimate,
 the broadcast iono / tropo models) and multipath, which grow at low elevation and low
 C/N0 and differ by constellation.  On the GSDC 2022 log the claimed sigma ranks the
-constellations the wrong way round (BeiDou B1I claims 2 m and leaves 4.7 m median
-residuals, GLONASS claims 24 m and leaves 5.5 m), and 1/sigma^2 weights put the fix 8.6 m
-from the truth (Google's WLS: 2.5 m); elevation + C/N0 weights give 2.5 m there and beat
-Google's WLS on the 2023 log too (``benchmarks/bench_real_logs.py``).  The 2021 tables
-have no C/N0, so they keep the claimed sigma.
+constellations the wrong way round: against the truth position, BeiDou B1I rows claim
+2.1 m and are 3.9 m off (median), GLONASS rows claim 24 m and are 6.2 m off.  1/sigma^2
+weights there put the fix 8.6 m from the truth (median; Google's WLS: 2.5 m); elevation +
+C/N0 weights give 2.5 m, and beat Google's WLS on the 2023 log too (2.6 m against 2.75 m;
+``benchmarks/bench_real_logs.py``).  The 2021 tables have no C/N0, so they keep the
+claimed sigma.
 
 :func:`is_gsdc_table` recognises such a file by its header line, for the pipeline's branch.
 """
