@@ -32,7 +32,7 @@ import pandas as pd
 from gisvis._validate import one_of
 from gisvis.errors import EmptyInputError, InputFormatError
 from gisvis.gnss import timesys as ts
-from gisvis.gnss.readers.text import open_text
+from gisvis.gnss.readers.text import SKIP_HINT, open_text
 from gisvis.gnss.signals import normalize_sv, sv_sort_key
 
 __all__ = ["NavData", "read_nav", "KEPLER_COLUMNS", "GLONASS_COLUMNS"]
@@ -256,7 +256,7 @@ def _read_one(path: Path, on_bad_lines: str = "error", bad: list | None = None):
     if trailing:
         msg = f"{path}:{trailing[0] + 1}: data line outside a record"
         if on_bad_lines == "error":
-            raise InputFormatError(msg)
+            raise InputFormatError(msg + SKIP_HINT.format(what="lines"))
         bad.extend((i + 1, msg if i == trailing[0] else f"{path}:{i + 1}: data line outside a record")
                    for i in trailing)
     bounds = starts + [len(lines)]
@@ -268,7 +268,7 @@ def _read_one(path: Path, on_bad_lines: str = "error", bad: list | None = None):
             out = _record(lines, i0, i1, hdr, v3, path)
         except InputFormatError as exc:
             if on_bad_lines == "error":
-                raise
+                raise InputFormatError(str(exc) + SKIP_HINT.format(what="records")) from None
             bad.append((i0 + 1, str(exc)))
             continue
         if isinstance(out, str):

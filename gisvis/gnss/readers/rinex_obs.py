@@ -30,7 +30,7 @@ import pandas as pd
 
 from gisvis._validate import one_of
 from gisvis.errors import EmptyInputError, InputFormatError
-from gisvis.gnss.readers.text import civil_epoch_s, open_text
+from gisvis.gnss.readers.text import SKIP_HINT, civil_epoch_s, open_text
 from gisvis.gnss.constants import C_MPS
 from gisvis.gnss.signals import (
     carrier_frequency_hz,
@@ -113,7 +113,7 @@ def read_rinex_obs(path, *, on_bad_lines="error"):
 
     def reject(k, msg):
         if on_bad_lines == "error":
-            raise InputFormatError(msg)
+            raise InputFormatError(msg + SKIP_HINT.format(what="epochs or records"))
         bad.append((k + 1, msg))
 
     # Walk the epochs (Python loop over epochs only, not over fields).
@@ -306,7 +306,7 @@ class _Bad:
         for j in np.flatnonzero(rows):
             msg = f"{self.path}:{self.idx[j] + 1}: {why(j)}"
             if not self.skip:
-                raise InputFormatError(msg)
+                raise InputFormatError(msg + SKIP_HINT.format(what="satellite records"))
             if not self.mask[j]:
                 self.mask[j] = True
                 self.msgs[j] = msg

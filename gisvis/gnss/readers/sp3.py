@@ -23,7 +23,7 @@ import pandas as pd
 from gisvis._validate import one_of
 from gisvis.errors import EmptyInputError, InputFormatError
 from gisvis.gnss import timesys as ts
-from gisvis.gnss.readers.text import civil_epoch_s, open_text
+from gisvis.gnss.readers.text import SKIP_HINT, civil_epoch_s, open_text
 from gisvis.gnss.signals import _normalize_one, sv_sort_key
 
 __all__ = ["SP3Data", "ClkData", "read_sp3", "read_clk"]
@@ -175,8 +175,10 @@ def _read_sp3_one(path: Path, on_bad_lines: str = "error", bad: list | None = No
                 if cur is not False:
                     rows.append((cur, *_sp3_position(line, where)))
         except InputFormatError as exc:
-            if on_bad_lines == "error" or line.startswith("%c"):
+            if line.startswith("%c"):
                 raise
+            if on_bad_lines == "error":
+                raise InputFormatError(str(exc) + SKIP_HINT.format(what="lines")) from None
             bad.append((i + 1, str(exc)))
     if not rows:
         raise EmptyInputError(f"{path}: no SP3 position records")
@@ -300,7 +302,7 @@ def read_clk(paths, *, on_bad_lines="error") -> ClkData:
                 rows.append(_clk_record(line, f"{p}:{i + 1}"))
             except InputFormatError as exc:
                 if on_bad_lines == "error":
-                    raise
+                    raise InputFormatError(str(exc) + SKIP_HINT.format(what="records")) from None
                 bad.append((i + 1, str(exc)))
     if not rows:
         raise EmptyInputError(f"no satellite clock records in {', '.join(map(str, paths))}")

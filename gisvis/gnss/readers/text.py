@@ -19,10 +19,12 @@ from pathlib import Path
 from gisvis.errors import InputFormatError, InputNotFoundError
 
 __all__ = ["is_gzip", "is_gzip_file", "read_bytes", "open_text", "head_bytes", "logical_suffix",
-           "civil_epoch_s"]
+           "civil_epoch_s", "SKIP_HINT"]
 
 _GZIP_MAGIC = b"\x1f\x8b"
 _UTF8_BOM = b"\xef\xbb\xbf"
+#: Appended to a record's error with ``on_bad_lines="error"``: the option that changes it.
+SKIP_HINT = " (on_bad_lines='skip' leaves such {what} out)"
 
 
 def is_gzip(raw: bytes) -> bool:
