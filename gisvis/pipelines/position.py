@@ -12,7 +12,10 @@ and the map layers:
 2. **All-satellite WLS** per epoch (``"wls_all"``, the paper's "WLS"):
    :func:`gisvis.gnss.wls.solve_wls` with ``weights`` (default ``"sigma"``, the
    paper's pseudorange standard deviations), one signal per satellite, one
-   receiver clock per constellation; plus the velocity / clock drift
+   receiver clock per constellation (``clocks``); a GSDC table, whose
+   ``IsrbMeters`` removed the inter-signal biases, defaults to one clock and,
+   where it has C/N0, elevation + C/N0 weights
+   (:func:`gisvis.gnss.gsdc.gsdc_wls_defaults`); plus the velocity / clock drift
    (:func:`~gisvis.gnss.wls.solve_velocity`) when the table has rates.  An
    epoch with too few satellites is flagged and skipped (counted in the
    summary); :class:`~gisvis.errors.InsufficientSatellitesError` when none
@@ -961,16 +964,14 @@ def run_position(log, *, nav=None, sp3=None, clk=None, dsm=None, initial="fix", 
                "max_pseudorange_m": max_pseudorange_m, "min_cn0_dbhz": min_cn0_dbhz,
                "drop_multipath": drop_multipath}
     try:
-        from gisvis.gnss.gsdc import gsdc_observables, is_gsdc_table
+        from gisvis.gnss.gsdc import gsdc_observables, gsdc_wls_defaults, is_gsdc_table
 
         if is_gsdc_table(log):  # a GSDC device_gnss.csv carries Google's satellite states
             if nav or sp3 or clk:
                 warnings.warn(f"{log}: a GSDC table carries its own satellite states; the "
                               "nav/sp3/clk files are not used", GisvisWarning, stacklevel=2)
             obs = st.run("observables", gsdc_observables, log)
-            from gisvis.gnss.gsdc import gsdc_wls_defaults
-
-            auto = gsdc_wls_defaults(obs.table)
+            auto = gsdc_wls_defaults(obs.table)  # weights / clocks when the caller names none
         else:
             auto = {"weights": "sigma", "clocks": "constellation"}  # the paper's model
             # compute_observables reads plain and gzip logs itself (by content).
