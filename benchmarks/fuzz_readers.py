@@ -31,7 +31,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests" / "fuzz"))
 
-import fuzzlib  # noqa: E402
+import fuzzlib
 
 
 def main(argv=None):

@@ -366,7 +366,7 @@ def mutant(target: Target, i: int, seed_dir, out_dir, base_seed: int = 21) -> tu
         shutil.copyfile(src, dst)
         try:
             desc = _SEMANTIC[target.semantic](dst, rng)
-        except Exception as exc:  # the format library refused the edit: fall back
+        except Exception as exc:  # noqa: BLE001 - the format library refused the edit: fall back
             data, desc = mutate_bytes(src.read_bytes(), "byte_flip", rng)
             dst.write_bytes(data)
             return dst, f"{seed}: byte_flip: {desc} (structured edit refused: {type(exc).__name__})"
@@ -708,7 +708,7 @@ def run_target(target: Target, n: int, seed_dir, work_dir, *, start: int = 0,
                "--start", str(i), "--stop", str(stop), "--seed-dir", str(seed_dir),
                "--work-dir", str(work_dir / tag), "--results", str(results)]
         try:
-            proc = subprocess.run(cmd, env=env, capture_output=True,
+            proc = subprocess.run(cmd, env=env, capture_output=True, check=False,
                                   timeout=max(deadline - time.monotonic(), 1.0))
             rc, err = proc.returncode, proc.stderr.decode(errors="replace")
         except subprocess.TimeoutExpired:

@@ -15,7 +15,7 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-import fuzzlib  # noqa: E402
+import fuzzlib
 
 SHORT = 24
 LONG = 1000

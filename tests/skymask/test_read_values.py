@@ -11,8 +11,13 @@ import numpy as np
 import pytest
 
 from gisvis.errors import InputFormatError
-from gisvis.skymask import (read_skymask, read_skymasks, read_skymasks_parquet,
-                            write_skymasks_gpkg, write_skymasks_parquet)
+from gisvis.skymask import (
+    read_skymask,
+    read_skymasks,
+    read_skymasks_parquet,
+    write_skymasks_gpkg,
+    write_skymasks_parquet,
+)
 
 
 @pytest.fixture(scope="module")

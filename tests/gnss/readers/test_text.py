@@ -7,7 +7,13 @@ import pandas as pd
 import pytest
 
 from gisvis.errors import InputFormatError, InputNotFoundError
-from gisvis.gnss.readers.text import head_bytes, is_gzip_file, logical_suffix, open_text, read_bytes
+from gisvis.gnss.readers.text import (
+    head_bytes,
+    is_gzip_file,
+    logical_suffix,
+    open_text,
+    read_bytes,
+)
 
 TEXT = "     3.04           N: GNSS NAV DATA    M: MIXED            RINEX VERSION / TYPE\nline 2\n"
 
