@@ -157,7 +157,7 @@ def _fields(line: str, start: int, n: int, path, lineno: int) -> list[float]:
 
 # Kepler fields that every GPS/Galileo/BeiDou/QZSS record carries (indices into
 # KEPLER_COLUMNS): all but the system-dependent spares 20, 22 and 28.
-_KEPLER_NEEDED = [*range(0, 20), 21, 23, 24, 25, 26, 27]
+_KEPLER_NEEDED = [*range(20), 21, 23, 24, 25, 26, 27]
 # Plausible ranges of physical fields (generous: a bound catches nonsense, not physics).
 _KEPLER_RANGES = {
     "af0_s": (-1.0, 1.0), "e": (0.0, 0.999), "sqrt_a_sqrtm": (1.0e3, 1.0e4),

@@ -30,8 +30,8 @@ import pandas as pd
 
 from gisvis._validate import one_of
 from gisvis.errors import EmptyInputError, InputFormatError
-from gisvis.gnss.readers.text import SKIP_HINT, civil_epoch_s, open_text
 from gisvis.gnss.constants import C_MPS
+from gisvis.gnss.readers.text import SKIP_HINT, civil_epoch_s, open_text
 from gisvis.gnss.signals import (
     carrier_frequency_hz,
     signal_from_rinex_code,

@@ -119,8 +119,7 @@ def open_text(path, *, what: str = "file", encoding: str = "ascii", errors: str 
         A corrupt gzip file, or undecodable bytes with ``errors="strict"``.
     """
     raw = read_bytes(path, what=what)
-    if raw.startswith(_UTF8_BOM):  # an editor's byte-order mark is not part of the format
-        raw = raw[len(_UTF8_BOM):]
+    raw = raw.removeprefix(_UTF8_BOM)  # an editor's byte-order mark is not part of the format
     try:
         return raw.decode(encoding, errors=errors)
     except UnicodeDecodeError as exc:
