@@ -193,11 +193,18 @@ def _compiling_echo(root: click.Context):
     """The callback of :func:`gisvis._jit.compile_notice`: the line on stderr unless quiet.
 
     Quiet is the command's ``--quiet`` or the global ``-q``, read when the line is due
-    (the command's own options are parsed after this group's).
+    (the command's own options are parsed after this group's).  The line is for a person
+    at a terminal or reading a log, so it goes only to a stderr that is a file of the
+    process: an in-process runner that captures output in memory (click's ``CliRunner``)
+    keeps exactly the command's own output, cold cache or warm.
     """
     def echo(message: str) -> None:
         from gisvis.cli.options import progress_enabled
 
+        try:
+            sys.stderr.fileno()
+        except (AttributeError, OSError, ValueError):  # io.UnsupportedOperation: in memory
+            return
         ctx = click.get_current_context(silent=True) or root  # None in a worker thread
         if progress_enabled(ctx, bool(ctx.params.get("quiet")) if ctx is not root else False):
             click.echo(message, err=True)

@@ -217,3 +217,23 @@ def test_cli_says_once_that_it_compiles_unless_quiet(tmp_path, quiet):
     lines = [ln for ln in p.stderr.splitlines() if ln.startswith("compiling numerical kernels")]
     assert len(lines) == (0 if quiet else 1), p.stderr
     assert out.is_file()
+
+
+@pytest.mark.skipif(not SAMPLE_DSM.is_file(), reason="sample DSM missing")
+def test_cli_in_memory_runner_output_stays_the_commands_own(tmp_path):
+    # click's CliRunner captures stderr in memory: a cold cache must not add the line to
+    # the output that tests compare exactly.
+    code = f"""
+import json
+from click.testing import CliRunner
+from gisvis.cli.main import cli
+r = CliRunner().invoke(cli, ["horizon", "point", {str(SAMPLE_DSM)!r}, "--x", "358770",
+                             "--y", "177665", "-o", {str(tmp_path / "m.csv")!r}])
+from gisvis.horizon import _kernels as K
+print(json.dumps({{"output": r.output, "code": r.exit_code,
+                   "compiled": sum(K.batch_rays_serial.stats.cache_misses.values())}}))
+"""
+    out = json.loads(_run(code, {"NUMBA_CACHE_DIR": str(tmp_path / "c")}).stdout.splitlines()[-1])
+    assert out["code"] == 0 and out["compiled"] == 1  # it did compile
+    lines = out["output"].splitlines()
+    assert len(lines) == 1 and lines[0].startswith(f"{tmp_path / 'm.csv'}: 360 azimuths")
