@@ -12,9 +12,11 @@ of ``numba.njit(cache=True)``, so that
 - a kernel called both on a few hundred values (one station, one session) and on millions
   (a candidate grid) can be a serial/parallel twin (``serial_below``): each variant is
   compiled only when a call needs it, so a small command never pays for the parallel
-  compile (several times the serial one) nor starts a thread pool;
+  compile (two to three times the serial one's CPU time, measured) nor starts a thread
+  pool;
 - the CLI can say once that a run is compiling (:func:`compile_notice`): a first run takes
-  seconds, a warm one milliseconds, and a silent wait looks like a hang.
+  seconds, a warm one loads the kernels in a fraction of a second, and a silent
+  wait looks like a hang.
 
 Why not ``numba.config.CACHE_DIR``: that setting is global, so importing gisvis would move
 the cache of every other numba function of the process (a notebook's own
@@ -121,7 +123,7 @@ def jit(func=None, *, parallel: bool = False, inline: str = "never", cache: bool
         The Python function (when used as a bare ``@jit``).
     parallel : bool, default False
         numba's ``parallel`` (``prange`` loops run on threads).  Parallel kernels cost
-        several times as long to compile as serial ones and start a thread pool, so a kernel
+        two to three times as long to compile as serial ones and start a thread pool, so a kernel
         is parallel only where a command calls it on large arrays.
     inline : {"never", "always"}, default "never"
         numba's IR-level inlining into jitted callers.
@@ -133,8 +135,8 @@ def jit(func=None, *, parallel: bool = False, inline: str = "never", cache: bool
         With ``parallel=True``: ``(i, n)`` runs calls whose argument ``i`` has fewer than
         ``n`` rows (``len``) through a serial compile of the same function, the others
         through the parallel one; each is compiled at its first use.  A command on a
-        5-minute session or one station then never compiles the parallel variant (several
-        times the compile time of the serial one, and a thread pool to start), and a large
+        5-minute session or one station then never compiles the parallel variant (two to
+        three times the compile time of the serial one, and a thread pool to start), and a large
         grid still runs on every core.  Only for kernels called from Python whose ``prange``
         iterations are independent (the two give the same bits).
 
