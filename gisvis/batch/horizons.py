@@ -101,6 +101,7 @@ _FLUSH_STATIONS = 2_000  # stations buffered before a GeoPackage append of their
 # A compact row is ~3.8 KB: with SQLite's default 4 KB pages each takes a page and an
 # overflow page (4.5 KB a station); 64 KB pages hold 16 rows each.
 _GPKG_PAGE_SIZE = 65536
+_PIECE_STATIONS = 1024  # in process: stations per piece of a tile (see _compute_missing)
 
 
 def _pick(columns, aliases):
@@ -301,14 +302,26 @@ class _DSM:
         h.update(repr((self.grid.x0, self.grid.y_top, self.grid.res, self.grid.shape)).encode())
         return {"name": "<array>", "sha256": h.hexdigest()}
 
+    #: In process, the partitions of one tile ask for the same window one after the
+    #: other: keep the last one read (horizon_batch sets this; never on a worker).
+    keep_last_window = False
+    _last = None
+
     def read(self, r0, c0, h, w):
+        key = (r0, c0, h, w)
+        if self._last is not None and self._last[0] == key:
+            return self._last[1]
         g = self.grid
         r1, c1 = min(r0 + h, g.height), min(c0 + w, g.width)
         r0, c0 = max(r0, 0), max(c0, 0)
         if self.path is not None:
             from gisvis.io.raster import read_raster
-            return read_raster(self.path, window=(r0, c0, r1 - r0, c1 - c0))
-        return self.array[r0:r1, c0:c1], g.window(r0, c0, r1 - r0, c1 - c0)
+            out = read_raster(self.path, window=(r0, c0, r1 - r0, c1 - c0))
+        else:
+            out = self.array[r0:r1, c0:c1], g.window(r0, c0, r1 - r0, c1 - c0)
+        if self.keep_last_window:
+            self._last = (key, out)
+        return out
 
     def values_at(self, xs, ys):
         """DSM value of the cell holding each point (NaN for nodata)."""
@@ -328,11 +341,13 @@ def _window_for(grid: Grid, xs, ys, reach_m):
 
 
 # -- chunks ----------------------------------------------------------------------------------
-def _compute_chunk(dsm: _DSM, stations, kw: dict, full: bool = False) -> dict:
+def _compute_chunk(dsm: _DSM, stations, kw: dict, full: bool = False, window=None) -> dict:
     """Horizons of one chunk of stations, on its DSM window.
 
-    Returns the :func:`gisvis.horizon.horizon_arrays` dict (``station_id``
-    added); with ``full`` also ``masks``, the stations' SkyMask objects.
+    ``window`` (row_off, col_off, height, width), when given, covers the
+    chunk's reach (its tile's window); default the chunk's own.  Returns the
+    :func:`gisvis.horizon.horizon_arrays` dict (``station_id`` added); with
+    ``full`` also ``masks``, the stations' SkyMask objects.
     """
     from gisvis.horizon import compute_horizons, horizon_arrays
 
@@ -341,7 +356,7 @@ def _compute_chunk(dsm: _DSM, stations, kw: dict, full: bool = False) -> dict:
     if dsm.engine is not None:
         src = dsm.engine  # same results as on the window (tested)
     else:
-        src = dsm.read(*_window_for(dsm.grid, xs, ys, kw["max_distance_m"]))
+        src = dsm.read(*(window or _window_for(dsm.grid, xs, ys, kw["max_distance_m"])))
     zs = stations["z_m"].to_numpy(float) if "z_m" in stations else None
     hs = stations["height_m"].to_numpy(float) if "height_m" in stations else None
     if hs is not None:  # a missing per-station height falls back to the batch's
@@ -394,26 +409,27 @@ def _partition_task(part, dsm_ref, kw, opts=None):
     stations = part.data
     xs = stations["x_m"].to_numpy(float)
     ys = stations["y_m"].to_numpy(float)
-    r0, c0, h, w = _window_for(src.grid, xs, ys, kw["max_distance_m"])
+    win = part.window  # the tile's, shared by its partitions (in process), or the own
+    r0, c0, h, w = win or _window_for(src.grid, xs, ys, kw["max_distance_m"])
     # the window actually read (clipped to the DSM), for memory accounting
     r1, c1 = min(r0 + h, src.grid.height), min(c0 + w, src.grid.width)
     cells = max(r1 - max(r0, 0), 0) * max(c1 - max(c0, 0), 0)
     failures = []
     try:
-        arrays = _compute_chunk(src, stations, kw, full)
+        arrays = _compute_chunk(src, stations, kw, full, win)
     except GisvisError:
         if opts.get("on_error", "fail") != "skip":
             raise
         bad = np.zeros(len(stations), bool)
         for i in range(len(stations)):  # find the failing stations one by one
             try:
-                _compute_chunk(src, stations.iloc[i:i + 1], kw, full)
+                _compute_chunk(src, stations.iloc[i:i + 1], kw, full, win)
             except GisvisError as exc:
                 bad[i] = True
                 failures.append((str(stations["station_id"].iloc[i]), type(exc).__name__,
                                  _one_line(exc)))
         rest = stations[~bad]
-        arrays = _compute_chunk(src, rest, kw, full) if len(rest) else None
+        arrays = _compute_chunk(src, rest, kw, full, win) if len(rest) else None
     data = _chunk_bytes(arrays, tol_m, full, failures)
     return data, {"n": 0 if arrays is None else len(arrays["station_id"]),
                   "window_cells": int(cells), "compute_s": time.perf_counter() - t0}
@@ -678,8 +694,9 @@ def horizon_batch(dsm, stations, output, *, crs=None, observer_height_m: float =
     _remove_orphans(output)
 
     src = _DSM(dsm)
+    full = any(p != "footprint" for p in layers)
     block_size_m, chunk_size = _tiling(src.grid.res, max_distance_m, step_deg, memory_mb,
-                                       block_size_m, chunk_size)
+                                       block_size_m, chunk_size, full)
     st_src, assumed = _read_stations_for(stations, crs, src.grid.crs)
     if assumed:
         warnings.warn(f"{_name_of(stations)} has no CRS: taken to be in the DSM's CRS "
@@ -721,7 +738,6 @@ def horizon_batch(dsm, stations, output, *, crs=None, observer_height_m: float =
     kw = dict(observer_height_m=float(observer_height_m), step_deg=float(step_deg),
               max_distance_m=float(max_distance_m), mode=mode, edge_policy=edge_policy,
               north=north, curvature=bool(curvature), refraction_coeff=float(refraction_coeff))
-    full = any(p != "footprint" for p in layers)
     from gisvis import __version__
     from gisvis.skymask.compact import footprint_tolerance_m
     dsm_id = src.identity()
@@ -757,6 +773,7 @@ def horizon_batch(dsm, stations, output, *, crs=None, observer_height_m: float =
             logger.info("horizon batch on %s (%d workers), dashboard %s", summary.executor,
                         summary.n_workers, summary.dashboard_link)
         job.ex = ex
+        src.keep_last_window = ex.kind == "in-process"
         job.dsm_ref = src if ex.kind != "dask" else (
             str(src.path) if src.path is not None else ex.scatter((src.array, src.grid)))
         for _attempt in range(4):
@@ -1118,8 +1135,14 @@ def _parquet_batch(a, ids, keep):
     return pa.table(cols, names=names), bbox
 
 
-def _tiling(res_m, max_distance_m, step_deg, memory_mb, block_size_m, chunk_size):
-    """``(block_size_m, chunk_size)``: the given ones, the rest from ``auto_tiling``."""
+def _tiling(res_m, max_distance_m, step_deg, memory_mb, block_size_m, chunk_size,
+            full=True):
+    """``(block_size_m, chunk_size)``: the given ones, the rest from ``auto_tiling``.
+
+    Full layers hold each station's 7 float64 arrays three times (kernel output,
+    SkyMask, npz); compact chunks about twice (kernel output, then float32 arrays
+    and the footprint), so twice as many stations share one window read.
+    """
     from gisvis.batch.partition import auto_tiling
 
     if block_size_m is not None and chunk_size is not None:
@@ -1129,7 +1152,8 @@ def _tiling(res_m, max_distance_m, step_deg, memory_mb, block_size_m, chunk_size
     except (TypeError, ValueError, ZeroDivisionError, OverflowError):
         raise ParameterError(f"step_deg must be a positive number, got {step_deg!r}") from None
     # per station: 7 arrays of n_az float64, held as masks, as npz and in the kernel output
-    tile_m, cap = auto_tiling(float(max_distance_m), float(res_m), 3 * 7 * 8 * n_az,
+    copies = 3 if full else 1.5
+    tile_m, cap = auto_tiling(float(max_distance_m), float(res_m), copies * 7 * 8 * n_az,
                               memory_mb=memory_mb)
     return (tile_m if block_size_m is None else float(block_size_m),
             cap if chunk_size is None else int(chunk_size))
@@ -1149,13 +1173,25 @@ def _compute_missing(job, sink):
         return
     first = ck.next_index()
     parts = []
-    for i, idx in enumerate(_chunks(todo, job.block_size_m, job.chunk_size)):
-        sub = todo.iloc[idx]
-        xs, ys = sub["x_m"].to_numpy(float), sub["y_m"].to_numpy(float)
-        parts.append(Partition(index=i, name=f"{first + i:05d}", rows=np.asarray(idx),
-                               tile=(0, 0), bounds=(float(xs.min()), float(ys.min()),
-                                                    float(xs.max()), float(ys.max())),
-                               data=pd_records(sub)))
+    # In process, a tile's stations go in pieces of _PIECE_STATIONS that share the tile's
+    # window (read once, kept by _DSM): the writer thread writes one piece while the next
+    # is computed.  Worker processes take whole tiles (each task reads its own window).
+    piece = _PIECE_STATIONS if job.ex.kind == "in-process" and job.src.engine is None else None
+    for idx in _chunks(todo, job.block_size_m, job.chunk_size):
+        win = None
+        if piece is not None and len(idx) > piece:
+            t = todo.iloc[idx]
+            win = _window_for(job.src.grid, t["x_m"].to_numpy(float), t["y_m"].to_numpy(float),
+                              job.kw["max_distance_m"])
+        for a in range(0, len(idx), piece or len(idx)):
+            rows = idx[a:a + (piece or len(idx))]
+            sub = todo.iloc[rows]
+            xs, ys = sub["x_m"].to_numpy(float), sub["y_m"].to_numpy(float)
+            i = len(parts)
+            parts.append(Partition(index=i, name=f"{first + i:05d}", rows=np.asarray(rows),
+                                   tile=(0, 0), bounds=(float(xs.min()), float(ys.min()),
+                                                        float(xs.max()), float(ys.max())),
+                                   window=win, data=pd_records(sub)))
     n_all = ck.next_index() + len(parts)
 
     def keys(p):

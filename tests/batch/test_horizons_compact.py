@@ -290,3 +290,29 @@ def test_failures_table_is_in_the_gpkg(tmp_path, dsm_path, station_table):
     finally:
         con.close()
     assert rows == [("st00", "CoverageError")]
+
+
+def test_pieces_of_a_tile_share_one_window_read(tmp_path, dsm_path, stations_csv, monkeypatch):
+    """In process, a tile's stations go in pieces (overlapping the writer) that read the
+    tile's window once; the masks equal a run in one piece per tile."""
+    import gisvis.io.raster as rio
+
+    reads = []
+    orig = rio.read_raster
+
+    def counting(path, window=None):
+        if window is not None:
+            reads.append(window)
+        return orig(path, window=window)
+    monkeypatch.setattr(rio, "read_raster", counting)
+    whole = horizon_batch(dsm_path, stations_csv, tmp_path / "one.gpkg", crs=RD,
+                          max_distance_m=MAXD, progress=False)
+    n_tiles, tile_reads = whole.n_partitions, list(reads)
+    assert len(tile_reads) == n_tiles > 1
+    reads.clear()
+    monkeypatch.setattr(B, "_PIECE_STATIONS", 4)
+    s = horizon_batch(dsm_path, stations_csv, tmp_path / "pieces.gpkg", crs=RD,
+                      max_distance_m=MAXD, progress=False)
+    assert s.n_partitions > n_tiles  # tiles cut into pieces
+    assert sorted(reads) == sorted(tile_reads)  # each tile's window read once
+    assert by_id(s.output) == by_id(whole.output)
