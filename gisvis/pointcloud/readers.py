@@ -280,10 +280,12 @@ def _las_file_crs(header, path, arg_crs):
     try:
         return header.parse_crs()
     except Exception as exc:  # pyproj or laspy errors on a garbled VLR
+        why = str(exc)
+        why = why if len(why) <= 160 else why[:80] + " ... " + why[-60:]  # pyproj quotes the WKT
         if arg_crs is None:
-            raise CRSError(f"{path}: cannot parse the CRS stored in the file ({exc}); "
+            raise CRSError(f"{path}: cannot parse the CRS stored in the file ({why}); "
                            f"{_CRS_HINT}") from None
-        logger.warning("%s: cannot parse the file CRS (%s); using the crs argument", path, exc)
+        logger.warning("%s: cannot parse the file CRS (%s); using the crs argument", path, why)
         return None
 
 
