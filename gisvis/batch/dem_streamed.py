@@ -416,7 +416,8 @@ def build_dem_streamed(input, output, *, res_m: float = 0.5, crs=None, method: s
         tiles whose buffer had to grow to verify (plus corrupt parts computed
         again), ``worker_peak_rss_mb`` maps process id to peak resident memory
         (MiB) of every process that ran tiles (this one included).  Its
-        ``gisvis_provenance`` tag records the parameters.
+        ``gisvis_provenance`` tag records the parameters; ``filter_line`` (when the
+        spill pass ran, not resumed) says what the filters removed.
 
     Raises
     ------
@@ -482,6 +483,7 @@ def build_dem_streamed(input, output, *, res_m: float = 0.5, crs=None, method: s
                          overwrite=overwrite, version=1, what="point cloud", prefix="tile_",
                          suffix=".npz")
     summary = RunSummary(output=output, n_partitions=len(tiles))
+    summary.filter_line = None  # set by a spill pass that runs here (not on resume)
     summary.recomputed_partitions = len([b for b in ck.verify() if b != _SPILL])
 
     spill = work / "spill"
@@ -509,6 +511,7 @@ def build_dem_streamed(input, output, *, res_m: float = 0.5, crs=None, method: s
             raise
         record["params"]["filters"] = filters.report.as_dict()
         tags = {"gisvis_provenance": json.dumps(record, sort_keys=True)}
+        summary.filter_line = filters.report.line()
         sha = write_part(ck.part_path(_SPILL), _spill_record(counts, n_read, extent))
         ck.record(_SPILL, [], sha)
     summary.n_items = int(n_read)

@@ -141,4 +141,6 @@ def _build_streamed(ctx, input, output, res_m, crs, method, classes, max_edge_m,
                                      keep_noise=filters["keep_noise"], z_min=filters["z_min"],
                                      z_max=filters["z_max"])
     if show:
+        if summary.filter_line:
+            click.echo(summary.filter_line, err=True)
         click.echo(f"wrote {summary.output}; {summary.line('points')}", err=True)

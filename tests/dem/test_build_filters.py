@@ -190,3 +190,14 @@ def test_streamed_build_takes_the_point_filters_and_bounds(noisy, tmp_path):
     r = CliRunner().invoke(cli, ["dem", "build", str(noisy["noisy"]), "-o",
                                  str(tmp_path / "x.tif"), "--streamed", "--outlier-k", "8"])
     assert r.exit_code != 0 and "--outlier-k" in r.output
+
+
+def test_streamed_cli_prints_what_the_filters_removed(noisy, tmp_path):
+    out = tmp_path / "s.tif"
+    r = CliRunner().invoke(cli, ["dem", "build", str(noisy["noisy"]), "-o", str(out),
+                                 "--streamed", "--tile-size-m", "30", "--z-max", "20"])
+    assert r.exit_code == 0, r.output
+    _, prov = _dsm(out)
+    rem = prov["params"]["filters"]["removed"]
+    line = next(ln for ln in r.output.splitlines() if ln.startswith("filters:"))
+    assert f"{rem['noise']} noise" in line and f"{rem['z_window']} outside the z window" in line
