@@ -1,96 +1,175 @@
-"""Benchmark: points -> 0.5 m TIN DSM, gisvis vs scipy and gdal_grid, side by side.
+"""Benchmark: point cloud -> 0.5 m TIN DSM; gisvis against the floor (Triangle) and the peers.
 
-Run ``python benchmarks/bench_dem.py`` (``--sizes 1e5,1e6,5e6``, ``--repeat``,
-``--peer-max``, ``--delaunay``).  Every timing includes the Delaunay
-triangulation and the rasterization of the whole grid; inputs are in RD New
-range coordinates (x ~ 85 km, y ~ 447 km) like the Delft AHN3 tiles.
+Run ``python benchmarks/bench_dem.py`` (default sizes 1e5, 1e6, 5e6, 2e7), ``--quick``
+(1e5, 1e6) or ``--sizes 1e6,5e6``; ``--kinds lidar,photo``.  For every size and kind, side
+by side in one run:
 
-Inputs:
-* ``lidar``: a jittered grid of 4 points/m^2 (airborne LiDAR-like, scan order);
-* ``random``: the same number of uniform random points over the same square.
+* **gisvis cmd**: the whole command ``gisvis dem build IN.las -o OUT.tif`` in a fresh
+  process (start-up, LAS read, build, tiled GeoTIFF write); ``cold`` is its first run
+  (file cache cold for the new input), ``warm`` the best of ``--repeat``;
+* **gisvis in-proc**: :func:`gisvis.dem.points_to_dem` on the points in memory (a
+  warmed process), best of ``--repeat``; peak RSS of that process and its forked workers;
+* **Triangle**: Shewchuk's Triangle alone (the python package ``triangle``, its core call
+  with switches ``QzNBP``: no copies back, the fastest) on the same deduplicated points
+  in the same local frame: the floor of any linear-TIN DSM;
+* **gdal_grid** ``-a linear`` (CSV/VRT input written before the clock; up to ``--gdal-max``
+  points, it takes minutes above);
+* **whitebox-workflows** ``lidar_tin_gridding`` on the same LAS file (up to
+  ``--whitebox-max``);
+* **PDAL** (``pdal`` on PATH: ``filters.delaunay`` + ``filters.faceraster`` +
+  ``writers.raster``), where it is available.
 
-Peers: scipy ``LinearNDInterpolator`` (qhull; on locally shifted coordinates)
-and ``gdal_grid -a linear`` (when on PATH; its CSV/VRT input is written before
-the clock starts).  Ratios are peer time / gisvis time, from the same run.
-``--delaunay`` also times the triangulation alone with several options.
+Ratios: ``cmd/T`` and ``in/T`` are gisvis over Triangle (the targets of issue #18: <= 1.2
+and < 0.8); for a peer, ``x`` is peer time / gisvis whole-command time.  ``maxdiff`` is the
+largest |gdal_grid - gisvis| over cells both fill (gdal_grid writes Float32).
+
+Inputs (RD New coordinates, x ~ 85 km, y ~ 447 km, 1 mm LAS quantisation):
+
+* ``lidar``: airborne-LiDAR-like, 4 points/m^2 on a jittered grid (scan order), flat
+  roofs 6-18 m high on a grid of blocks (28 m houses on 40 m blocks), 5 % extra points
+  on the walls;
+* ``photo``: photogrammetric-like, 25 points/m^2 uniformly random, a smooth surface with
+  5 cm noise and 1 % outliers (sigma 2 m) above and below.
+
+The machine this runs on may be shared: the header prints the load average before and the
+table a column with it at the end of each row.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import shutil
 import subprocess
 import sys
 import tempfile
+import textwrap
 import time
 from pathlib import Path
 
 import numpy as np
 
 X0, Y0 = 85_000.0, 447_000.0
+REPO = Path(__file__).resolve().parents[1]
 
 
-def make_points(kind: str, n: int, seed: int = 0):
+# --------------------------------------------------------------------------- inputs
+
+def lidar_points(n: int, seed: int = 0):
+    """LiDAR-like: jittered 4 pt/m^2 grid, flat roofs on a grid of blocks, wall points."""
     rng = np.random.default_rng(seed)
-    side = np.sqrt(n / 4.0)  # 4 points per m^2
-    if kind == "lidar":
-        k = int(np.ceil(np.sqrt(n)))
-        step = side / k
-        gx, gy = np.meshgrid(np.arange(k) * step, np.arange(k) * step)
-        x = (gx.ravel() + rng.random(k * k) * step)[:n]
-        y = (gy.ravel() + rng.random(k * k) * step)[:n]
-    else:
-        x = rng.random(n) * side
-        y = rng.random(n) * side
-    z = 5 + 10 * np.sin(x / 20) * np.cos(y / 15) + rng.normal(0, 0.1, n)
-    # LAS-like 1 mm quantisation
+    n_wall = n // 20
+    n_g = n - n_wall
+    side = np.sqrt(n_g / 4.0)
+    k = int(np.ceil(np.sqrt(n_g)))
+    step = side / k
+    gx, gy = np.meshgrid(np.arange(k) * step, np.arange(k) * step)
+    x = (gx.ravel() + rng.random(k * k) * step)[:n_g]
+    y = (gy.ravel() + rng.random(k * k) * step)[:n_g]
+    blk, bld = 40.0, 28.0
+    bi, bj = np.floor(x / blk), np.floor(y / blk)
+    fx, fy = x - bi * blk, y - bj * blk
+    roof = (fx > 6) & (fx < 6 + bld) & (fy > 6) & (fy < 6 + bld)
+    z = 0.02 * x + rng.normal(0, 0.03, n_g) + np.where(roof, 6 + 3 * ((bi * 7 + bj * 13) % 5), 0)
+    nb = int(side // blk) + 1
+    wi, wj = rng.integers(0, nb, n_wall).astype(float), rng.integers(0, nb, n_wall).astype(float)
+    t, e = rng.random(n_wall) * bld, rng.integers(0, 4, n_wall)
+    wx = wi * blk + 6 + np.where(e == 0, 0, np.where(e == 1, bld, t)) + rng.normal(0, 0.05, n_wall)
+    wy = wj * blk + 6 + np.where(e == 2, 0, np.where(e == 3, bld, t)) + rng.normal(0, 0.05, n_wall)
+    wz = 0.02 * wx + rng.random(n_wall) * (6 + 3 * ((wi * 7 + wj * 13) % 5))
+    keep = (wx >= 0) & (wx <= side) & (wy >= 0) & (wy <= side)
+    x, y, z = (np.concatenate((a, b[keep])) for a, b in ((x, wx), (y, wy), (z, wz)))
     return np.round(X0 + x, 3), np.round(Y0 + y, 3), np.round(z, 3)
 
 
-def best_of(fn, repeat):
-    best, out = np.inf, None
+def photo_points(n: int, seed: int = 0):
+    """Photogrammetric-like: 25 pt/m^2 random, 5 cm noise, 1 % outliers (sigma 2 m)."""
+    rng = np.random.default_rng(seed)
+    side = np.sqrt(n / 25.0)
+    x, y = rng.random(n) * side, rng.random(n) * side
+    z = 5 + 10 * np.sin(x / 20) * np.cos(y / 15) + rng.normal(0, 0.05, n)
+    out = rng.random(n) < 0.01
+    z[out] += rng.normal(0, 2.0, int(out.sum()))
+    return np.round(X0 + x, 3), np.round(Y0 + y, 3), np.round(z, 3)
+
+
+KINDS = {"lidar": lidar_points, "photo": photo_points}
+
+
+def write_las(path, x, y, z):
+    from gisvis.pointcloud import PointCloud, write_las as _write
+
+    _write(path, PointCloud(x, y, z, "EPSG:28992"), overwrite=True)
+    import laspy  # the points as stored (1 mm), which every tool then reads
+
+    las = laspy.read(str(path))
+    return np.asarray(las.x), np.asarray(las.y), np.asarray(las.z)
+
+
+# --------------------------------------------------------------------------- timed runs
+
+# In-process timings run in a child process so its peak memory is its own.
+_INPROC = textwrap.dedent("""
+    import json, resource, sys, time
+    import numpy as np
+    from gisvis.dem import points_to_dem, dedup_points
+    from gisvis.dem.build import aligned_grid
+    d = np.load(sys.argv[1]); x, y, z = d["x"], d["y"], d["z"]; repeat = int(sys.argv[2])
+    w = None if sys.argv[3] == "auto" else int(sys.argv[3])
+    points_to_dem((x[:3000], y[:3000], z[:3000]))             # load the compiled kernels
+    points_to_dem((x[:400000], y[:400000], z[:400000]), workers=w)
+    best = np.inf
     for _ in range(repeat):
-        t = time.perf_counter()
-        out = fn()
+        t = time.perf_counter(); dem, grid = points_to_dem((x, y, z), workers=w)
         best = min(best, time.perf_counter() - t)
-    return best, out
+    me = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss  # gisvis' peak, before Triangle
+    ch = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+    np.save(sys.argv[4], dem)
+    ux, uy, _ = dedup_points(x, y, z)
+    pts = np.column_stack((ux - grid.x0, uy - (grid.y_top - grid.height * grid.res)))
+    from triangle.core import triang
+    tri = np.inf
+    for _ in range(repeat):
+        t = time.perf_counter(); triang({"pointlist": pts}, "QzNBP")
+        tri = min(tri, time.perf_counter() - t)
+    print(json.dumps({"inproc": best, "triangle": tri, "cells": int(dem.size),
+                      "rss_mb": max(me, ch) / 1024}))
+""")
 
 
-def run_gisvis(x, y, z, workers):
-    from gisvis.dem import points_to_dem
-    return points_to_dem((x, y, z), res_m=0.5, workers=workers)
+def run_inproc(x, y, z, folder, repeat, workers):
+    npz = Path(folder) / "pts.npz"
+    np.savez(npz, x=x, y=y, z=z)
+    out = Path(folder) / "dem.npy"
+    r = subprocess.run([sys.executable, "-c", _INPROC, str(npz), str(repeat), workers, str(out)],
+                       capture_output=True, text=True, check=True)
+    res = json.loads(r.stdout.strip().splitlines()[-1])
+    res["dem"] = np.load(out)
+    return res
 
 
-def run_scipy(x, y, z, grid):
-    """qhull Delaunay + find_simplex + barycentric weights: LinearNDInterpolator's algorithm.
-
-    (``LinearNDInterpolator.__call__`` itself took 39 s for 1e5 cells on scipy 1.17 here,
-    a pathological point-location walk, so its building blocks are timed instead.)
-    """
-    from scipy.spatial import Delaunay
-    ox, oy = grid.x0, grid.y_top - grid.height * grid.res
-    xs, ys = grid.cell_centers()
-    cx, cy = np.meshgrid(xs - ox, ys - oy)
-    q = np.column_stack((cx.ravel(), cy.ravel()))
-    tri = Delaunay(np.column_stack((x - ox, y - oy)))
-    s = tri.find_simplex(q)
-    t = tri.transform[s]
-    b = np.einsum("nij,nj->ni", t[:, :2], q - t[:, 2])
-    w = np.column_stack((b, 1 - b.sum(1)))
-    out = (w * z[tri.simplices[s]]).sum(1)
-    out[s < 0] = np.nan
-    return out.reshape(grid.shape)
+def gisvis_cmd(las, tif, workers):
+    exe = Path(sys.executable).with_name("gisvis")
+    cmd = [str(exe) if exe.exists() else "gisvis", "dem", "build", str(las), "-o", str(tif),
+           "--overwrite", "--quiet"]
+    if workers != "auto":
+        cmd += ["--workers", workers]
+    t = time.perf_counter()
+    subprocess.run(cmd, check=True, capture_output=True)
+    return time.perf_counter() - t
 
 
-def run_qhull(x, y, grid):
-    """scipy's Delaunay alone (the triangulation inside LinearNDInterpolator)."""
-    from scipy.spatial import Delaunay
-    ox, oy = grid.x0, grid.y_top - grid.height * grid.res
-    return Delaunay(np.column_stack((x - ox, y - oy)))
+def read_tif(path):
+    import rasterio
+
+    with rasterio.open(path) as src:
+        a = src.read(1).astype(float)
+        a[a == src.nodata] = np.nan
+    return a
 
 
-def prepare_gdal(x, y, z, grid, folder):
+def gdal_linear(x, y, z, grid, folder):
     ox, oy = grid.x0, grid.y_top - grid.height * grid.res
     csv = Path(folder) / "pts.csv"
     np.savetxt(csv, np.column_stack((x - ox, y - oy, z)), delimiter=",", header="x,y,z",
@@ -101,21 +180,41 @@ def prepare_gdal(x, y, z, grid, folder):
                    'encoding="PointFromColumns" x="x" y="y" z="z"/></OGRVRTLayer>'
                    '</OGRVRTDataSource>')
     out = Path(folder) / "gdal.tif"
-    return ["gdal_grid", "-q", "-a", "linear:radius=0:nodata=-9999", "-txe", "0",
-            repr(grid.width * grid.res), "-tye", repr(grid.height * grid.res), "0",
-            "-outsize", str(grid.width), str(grid.height), "-ot", "Float32", "-l", "pts",
-            str(vrt), str(out)], out
-
-
-def run_gdal(cmd, out):
-    import rasterio
-    if out.exists():
-        out.unlink()
+    cmd = ["gdal_grid", "-q", "-a", "linear:radius=0:nodata=-9999", "-txe", "0",
+           repr(grid.width * grid.res), "-tye", repr(grid.height * grid.res), "0",
+           "-outsize", str(grid.width), str(grid.height), "-ot", "Float32", "-l", "pts",
+           str(vrt), str(out)]
+    t = time.perf_counter()
     subprocess.run(cmd, check=True, capture_output=True)
-    with rasterio.open(out) as src:
-        a = src.read(1).astype(float)
-    a[a == -9999] = np.nan
-    return a
+    return time.perf_counter() - t, read_tif(out)
+
+
+def whitebox_tin(las, folder):
+    try:
+        import whitebox_workflows as wbw
+    except Exception:
+        return None
+    wbe = wbw.WbEnvironment()
+    wbe.verbose = False
+    out = Path(folder) / "wb.tif"
+    t = time.perf_counter()
+    wbe.lidar.interpolation_gridding.lidar_tin_gridding(
+        input=str(las), resolution=0.5, output=str(out), interpolation_parameter="elevation",
+        returns_included="all")
+    dt = time.perf_counter() - t
+    return dt if out.exists() else None
+
+
+def pdal_tin(las, folder):
+    if shutil.which("pdal") is None:
+        return None
+    pipe = Path(folder) / "pdal.json"
+    pipe.write_text(json.dumps([str(las), {"type": "filters.delaunay"},
+                                {"type": "filters.faceraster", "resolution": 0.5},
+                                {"type": "writers.raster", "filename": str(Path(folder) / "p.tif")}]))
+    t = time.perf_counter()
+    subprocess.run(["pdal", "pipeline", str(pipe)], check=True, capture_output=True)
+    return time.perf_counter() - t
 
 
 def max_diff(a, b):
@@ -123,120 +222,81 @@ def max_diff(a, b):
     return float(np.max(np.abs(a[both] - b[both]))) if both.any() else float("nan")
 
 
-def morton_order(u, v):
-    q = np.column_stack((u, v))
-    q = ((q - q.min(0)) / max(np.ptp(q, 0).max(), 1e-12) * 65535).astype(np.uint64)
-
-    def spread(a):
-        a = (a | (a << np.uint64(16))) & np.uint64(0x0000FFFF0000FFFF)
-        a = (a | (a << np.uint64(8))) & np.uint64(0x00FF00FF00FF00FF)
-        a = (a | (a << np.uint64(4))) & np.uint64(0x0F0F0F0F0F0F0F0F)
-        a = (a | (a << np.uint64(2))) & np.uint64(0x3333333333333333)
-        return (a | (a << np.uint64(1))) & np.uint64(0x5555555555555555)
-
-    return np.argsort(spread(q[:, 0]) | (spread(q[:, 1]) << np.uint64(1)), kind="stable")
-
-
-def delaunay_options(x, y, repeat):
-    """Time the triangulation alone with several tools and switches."""
-    from concurrent.futures import ThreadPoolExecutor
-
-    from scipy.spatial import Delaunay
-    from triangle.core import triang
-
-    u = x - x.min()
-    v = y - y.min()
-    pts = np.column_stack((u, v))
-    rows = []
-    for sw in ("Qz", "QzNBP", "QzNBPn", "QzNBPni", "QzNBPnF"):
-        rows.append((f"Triangle '{sw}'", best_of(lambda: triang({"pointlist": pts}, sw), repeat)[0]))
-    t_sort, order = best_of(lambda: morton_order(u, v), repeat)
-    ps = np.ascontiguousarray(pts[order])
-    t_tri = best_of(lambda: triang({"pointlist": ps}, "QzNBPn"), repeat)[0]
-    rows.append(("Triangle 'QzNBPn' on Morton-sorted input (sort + tri)", t_sort + t_tri))
-    half = u < np.median(u)
-    a, b = np.ascontiguousarray(pts[half]), np.ascontiguousarray(pts[~half])
-    with ThreadPoolExecutor(2) as ex:
-        t = best_of(lambda: list(ex.map(lambda p: triang({"pointlist": p}, "QzNBPn"), (a, b))),
-                    repeat)[0]
-    rows.append(("Triangle, two halves in two threads (GIL held?)", t))
-    rows.append(("Triangle, one half alone", best_of(lambda: triang({"pointlist": a}, "QzNBPn"),
-                                                   repeat)[0]))
-    rows.append(("scipy Delaunay 'Qbb Qc Qz Q12'",
-                 best_of(lambda: Delaunay(pts, qhull_options="Qbb Qc Qz Q12"), 1)[0]))
-    rows.append(("scipy Delaunay 'Qbb Qz Q12' (no Qc)",
-                 best_of(lambda: Delaunay(pts, qhull_options="Qbb Qz Q12"), 1)[0]))
-    return rows
-
+# --------------------------------------------------------------------------- main
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--sizes", default="1e5,1e6,5e6", help="comma-separated point counts")
-    ap.add_argument("--kinds", default="lidar,random")
+    ap.add_argument("--sizes", default="1e5,1e6,5e6,2e7", help="comma-separated point counts")
+    ap.add_argument("--quick", action="store_true", help="sizes 1e5 and 1e6 only")
+    ap.add_argument("--kinds", default="lidar,photo")
     ap.add_argument("--repeat", type=int, default=3, help="best of N (1 above 2e6 points)")
-    ap.add_argument("--peer-max", type=float, default=1e6,
-                    help="run the (slow) peers only up to this many points")
-    ap.add_argument("--scipy-full-max", type=float, default=1e5,
-                    help="full scipy interpolation only up to this many points (its point "
-                         "location is very slow on scipy 1.17); above, only its Delaunay is timed")
-    ap.add_argument("--no-gdal", action="store_true")
-    ap.add_argument("--delaunay", action="store_true", help="also time Delaunay options at 1e6")
+    ap.add_argument("--workers", default="auto", help="gisvis --workers (default: its own)")
+    ap.add_argument("--gdal-max", type=float, default=1e6,
+                    help="run gdal_grid up to this many points (it takes minutes above)")
+    ap.add_argument("--whitebox-max", type=float, default=5e6)
     args = ap.parse_args(argv)
-    sizes = [int(float(s)) for s in args.sizes.split(",")]
-    have_gdal = shutil.which("gdal_grid") is not None and not args.no_gdal
+    sizes = [100_000, 1_000_000] if args.quick else [int(float(s)) for s in args.sizes.split(",")]
+    have_gdal = shutil.which("gdal_grid") is not None
+    try:
+        import whitebox_workflows  # noqa: F401
+        have_wb = True
+    except Exception:
+        have_wb = False
+    have_pdal = shutil.which("pdal") is not None
 
-    from gisvis.dem import points_to_dem
-    x, y, z = make_points("lidar", 2000)
-    points_to_dem((x, y, z))  # compile / load the numba cache
-    points_to_dem((x, y, z), workers=2)
-
-    print(f"# bench_dem: 0.5 m TIN DSM; {os.cpu_count()} CPUs; load avg "
-          f"{os.getloadavg()[0]:.2f}; python {sys.version.split()[0]}")
-    head = (f"{'input':>7} {'points':>9} {'cells':>9} | {'gisvis 1p':>9} {'gisvis 2p':>9} | "
-            f"{'scipy full':>10} {'x':>6} {'maxdiff':>8} | {'qhull only':>10} {'x':>6} | "
-            f"{'gdal_grid':>9} {'x':>6} {'maxdiff':>8}")
+    print(f"# bench_dem: 0.5 m TIN DSM; {os.cpu_count()} CPUs; load average "
+          f"{' '.join(f'{v:.1f}' for v in os.getloadavg())}; python {sys.version.split()[0]}; "
+          f"gisvis --workers {args.workers}")
+    head = (f"{'input':>5} {'points':>10} {'cells':>10} | {'cmd cold':>8} {'cmd':>7} "
+            f"{'in-proc':>7} {'peak MB':>7} | {'Triangle':>8} {'cmd/T':>5} {'in/T':>5} | "
+            f"{'gdal_grid':>9} {'x':>5} {'maxdiff':>7} | {'whitebox':>8} {'x':>5} | "
+            f"{'PDAL':>6} {'x':>5} | {'load':>4}")
     print(head)
-    print("-" * len(head))
+    print("-" * len(head), flush=True)
+    skipped = []
     for n in sizes:
         for kind in args.kinds.split(","):
-            x, y, z = make_points(kind, n)
             rep = args.repeat if n <= 2_000_000 else 1
-            t1, (d1, grid) = best_of(lambda: run_gisvis(x, y, z, 1), rep)
-            t2, (d2, _) = best_of(lambda: run_gisvis(x, y, z, 2), rep)
-            assert np.array_equal(d1, d2, equal_nan=True)
-            best = min(t1, t2)
-            ts = tg = tq = float("nan")
-            ds = dg = float("nan")
-            if n <= args.peer_max:
-                from gisvis.dem import dedup_points
-                ux, uy, uz = dedup_points(x, y, z)  # same points for every tool
-                if n <= args.scipy_full_max:
-                    ts, ref = best_of(lambda: run_scipy(ux, uy, uz, grid), 1)
-                    ds = max_diff(d1, ref)
-                tq = best_of(lambda: run_qhull(ux, uy, grid), 1)[0]
-                if have_gdal:
-                    with tempfile.TemporaryDirectory() as tmp:
-                        cmd, out = prepare_gdal(ux, uy, uz, grid, tmp)
-                        tg, ga = best_of(lambda: run_gdal(cmd, out), 1)
-                        dg = max_diff(d1.astype(np.float32), ga)
-            print(f"{kind:>7} {n:>9,d} {grid.width * grid.height:>9,d} | {t1:>8.3f}s "
-                  f"{t2:>8.3f}s | {ts:>9.2f}s {ts / best:>5.1f}x {ds:>8.1e} | "
-                  f"{tq:>9.2f}s {tq / best:>5.1f}x | "
-                  f"{tg:>8.2f}s {tg / best:>5.1f}x {dg:>8.1e}", flush=True)
-    print("x = peer time / best gisvis time; maxdiff = max |peer - gisvis| over cells both "
-          "fill (gdal_grid writes Float32).  'scipy full' = qhull Delaunay + find_simplex + "
-          "barycentric (LinearNDInterpolator's algorithm); 'qhull only' = its triangulation, "
-          "a lower bound for any scipy-based TIN raster.  1p/2p = gisvis with 1 or 2 processes.")
-
-    if args.delaunay:
-        x, y, _ = make_points("lidar", 1_000_000)
-        xr, yr, _ = make_points("random", 1_000_000)
-        print("\n# Delaunay alone, 1e6 points (seconds, best of", args.repeat, ")")
-        a = delaunay_options(x, y, args.repeat)
-        b = delaunay_options(xr, yr, args.repeat)
-        print(f"{'option':<58} {'lidar':>7} {'random':>7}")
-        for (name, ta), (_, tb) in zip(a, b):
-            print(f"{name:<58} {ta:>7.3f} {tb:>7.3f}")
+            with tempfile.TemporaryDirectory(dir=os.environ.get("BENCH_TMP")) as tmp:
+                las = Path(tmp) / f"{kind}.las"
+                x, y, z = write_las(las, *KINDS[kind](n))
+                tif = Path(tmp) / "gisvis.tif"
+                cold = gisvis_cmd(las, tif, args.workers)
+                warm = min([cold] + [gisvis_cmd(las, tif, args.workers) for _ in range(rep - 1)])
+                ours = read_tif(tif)
+                r = run_inproc(x, y, z, tmp, rep, args.workers)
+                assert np.array_equal(np.isnan(r["dem"]), np.isnan(ours))
+                tri = r["triangle"]
+                tg = dg = tw = tp = float("nan")
+                if have_gdal and n <= args.gdal_max:
+                    from gisvis.dem import dedup_points
+                    from gisvis.grid import aligned_grid
+                    grid = aligned_grid(x.min(), y.min(), x.max(), y.max(), 0.5)
+                    ux, uy, uz = dedup_points(x, y, z)
+                    tg, ga = gdal_linear(ux, uy, uz, grid, tmp)
+                    dg = max_diff(r["dem"].astype(np.float32), ga)
+                elif have_gdal:
+                    skipped.append(f"gdal_grid at {n:.0e} {kind}")
+                if have_wb and n <= args.whitebox_max:
+                    tw = whitebox_tin(las, tmp) or float("nan")
+                elif have_wb:
+                    skipped.append(f"whitebox at {n:.0e} {kind}")
+                if have_pdal:
+                    tp = pdal_tin(las, tmp) or float("nan")
+            print(f"{kind:>5} {n:>10,d} {r['cells']:>10,d} | {cold:>7.2f}s {warm:>6.2f}s "
+                  f"{r['inproc']:>6.2f}s {r['rss_mb']:>7.0f} | {tri:>7.2f}s {warm / tri:>5.2f} "
+                  f"{r['inproc'] / tri:>5.2f} | {tg:>8.2f}s {tg / warm:>5.1f} {dg:>7.1e} | "
+                  f"{tw:>7.2f}s {tw / warm:>5.1f} | {tp:>5.1f}s {tp / warm:>5.1f} | "
+                  f"{os.getloadavg()[0]:>4.1f}", flush=True)
+    print("cmd = whole `gisvis dem build` (fresh process: start-up, read LAS, build, write "
+          "GeoTIFF), cold = its first run, else best of --repeat; in-proc = points_to_dem in a "
+          "warm process; peak MB = max RSS of that process or one of its workers; Triangle = "
+          "its core call 'QzNBP' alone on the same deduplicated points; cmd/T, in/T = gisvis "
+          "over Triangle; x = peer time / gisvis cmd time; nan = not run.")
+    if not have_pdal:
+        print("PDAL: not available here (no `pdal` on PATH, python module not importable).")
+    if skipped:
+        print("skipped (minutes each; raise --gdal-max / --whitebox-max): " + ", ".join(skipped))
 
 
 if __name__ == "__main__":
