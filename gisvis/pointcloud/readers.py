@@ -233,6 +233,11 @@ def _crs_name(crs) -> str:
     return f"EPSG:{epsg}" if epsg else crs.name
 
 
+# No coordinate on Earth in any CRS reaches this: ECEF is within 6.4e6 m, projected
+# eastings/northings within about 2e7 m (7e7 US feet); beyond it a value is corrupt.
+_MAX_ABS_COORD = 1e9
+
+
 def _check_finite(path, x, y, z, row_offset=0):
     bad = ~(np.isfinite(x) & np.isfinite(y) & np.isfinite(z))
     if bad.any():
@@ -240,6 +245,15 @@ def _check_finite(path, x, y, z, row_offset=0):
         raise InputFormatError(
             f"{path}: {idx.size} point(s) have NaN or infinite coordinates "
             f"(first at point {int(idx[0]) + row_offset}); clean the file first")
+    big = (np.abs(x) > _MAX_ABS_COORD) | (np.abs(y) > _MAX_ABS_COORD) | \
+        (np.abs(z) > _MAX_ABS_COORD)
+    if big.any():
+        idx = np.flatnonzero(big)
+        i = int(idx[0])
+        raise InputFormatError(
+            f"{path}: {idx.size} point(s) have coordinates beyond +-{_MAX_ABS_COORD:g}, "
+            f"which no CRS on Earth has (first at point {i + row_offset}: "
+            f"{float(x[i]):g}, {float(y[i]):g}, {float(z[i]):g}); the file is corrupt")
 
 
 def _select(cloud: PointCloud, classes, bounds, path) -> PointCloud:

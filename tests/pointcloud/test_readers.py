@@ -652,3 +652,19 @@ def test_las14_point_formats_from_real_points(delft_laz, tmp_path, point_format,
     part = read_points(path, bounds=win)
     m = (truth.x >= win[0]) & (truth.x <= win[2]) & (truth.y >= win[1]) & (truth.y <= win[3])
     assert np.array_equal(part.x, np.asarray(truth.x)[m])
+
+
+@pytest.mark.parametrize("value", ["-1e300", "1e10", "4e9"])
+def test_absurd_coordinate_in_text_is_an_error(delft_laz, tmp_path, value):
+    # issue #21 fuzz: a z of -1e300 in an XYZ file of the real points was accepted
+    src = laspy.read(str(delft_laz))
+    xyz = np.column_stack((src.x[:2000], src.y[:2000], src.z[:2000]))
+    lines = [f"{a:.3f} {b:.3f} {c:.3f}" for a, b, c in xyz]
+    lines[1890] = lines[1890].rsplit(" ", 1)[0] + " " + value
+    p = tmp_path / "pts.xyz"
+    p.write_text("\n".join(lines) + "\n")
+    with pytest.raises(InputFormatError, match="no CRS on Earth"):
+        read_points(p, crs=RD)
+    lines[1890] = lines[1890].rsplit(" ", 1)[0] + " 12.5"
+    p.write_text("\n".join(lines) + "\n")
+    assert len(read_points(p, crs=RD)) == 2000
