@@ -16,7 +16,8 @@ Logs (``../shared/data/gnss``, see its README):
 * GSDC 2023 pixel7pro ``device_gnss.csv`` (no navigation file covers 2023-09-07).
 * Not run: ``pixel6.txt`` (2023-11-07: neither truth nor a navigation file of its day;
   its ``pixel6.nmea`` is the phone's own fix, not a reference) and the one-epoch
-  ``Pixel4_GnssLog.txt`` (a position run needs two epochs; no navigation file of its day).
+  ``Pixel4_GnssLog.txt`` (a position run needs two epochs; no navigation file of its day),
+  and the GSDC 2023 ``gnss_log.txt`` (no navigation file of 2023-09-07).
 
 Peers, per log where the data allows:
 
@@ -244,7 +245,8 @@ def main(argv=None):
               f"{eng:8.2f} | {verdict:>14s}")
         verdicts.append((name, verdict))
     print("\nnot run: pixel6.txt (2023-11-07: no truth and no navigation file of its day; pixel6.nmea is the "
-          "phone's own fix), Pixel4_GnssLog.txt (one epoch; no navigation file of 2020-05-14)")
+          "phone's own fix), Pixel4_GnssLog.txt (one epoch; no navigation file of 2020-05-14), the GSDC 2023 "
+          "gnss_log.txt (no navigation file of 2023-09-07: its table row is the same rows with Google's states)")
     print("target: against Google on its own table (same satellites); the raw log + brdc nav rows are GPS "
           "only (the navigation file's satellites), so against RTKLIB on the same file (to-rinex), satellites "
           "and mask; Google's multi-constellation WLS is shown beside them for reference.")
