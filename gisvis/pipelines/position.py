@@ -315,12 +315,18 @@ _TABLE_FILTERS = ("max_bias_sigma_ns", "max_sv_time_sigma_ns", "max_time_offset_
                   "min_pseudorange_m", "max_pseudorange_m", "min_cn0_dbhz", "drop_multipath")
 
 
-def _check_point(xy, crs, what):
-    """A given point checked against its CRS's area of use (:func:`gisvis.geo.check_in_area_of_use`)."""
+def _check_point(xy, crs, what, grid=None):
+    """A given point checked against its CRS's area of use (:func:`gisvis.geo.check_in_area_of_use`).
+
+    A point on ``grid`` (the DSM, in ``crs``) is taken as it is: the data itself
+    places it (a synthetic scene may lie outside its CRS's nominal area).
+    """
     from gisvis.geo import check_in_area_of_use
 
     if xy is not None and not isinstance(xy, str) and crs is not None:
         v = [float(t) for t in xy]
+        if grid is not None and bool(grid.contains(v[0], v[1])):
+            return
         check_in_area_of_use(v[0], v[1], crs, what=what)
 
 
@@ -686,7 +692,7 @@ def run_position_table(obs_table, *, dsm=None, initial="fix", initial_crs=None, 
         if truth_crs is None:
             _check_point(truth, rcrs, "truth (--truth, in the report CRS: give --truth-crs)")
         if initial_crs is None and dsm_crs is not None:
-            _check_point(init, dsm_crs, "initial point (--initial, in the DSM's CRS)")
+            _check_point(init, dsm_crs, "initial point (--initial, in the DSM's CRS)", dsm_grid)
 
         # 4. initial position
         def initial_position():
