@@ -16,6 +16,11 @@ campus scene the single station cycles over ``gisvis.sample.campus_stations()``;
 elsewhere over random street points.  ``horizon_batch`` is timed end to end
 (stations file -> GeoPackage) with its compute share.
 
+``--batch`` prints only the table of ``gisvis horizon batch`` on the synthetic
+1 km city of issue #20: compute-only rate, whole-command rate and bytes per
+station for GPKG and GeoParquet, default (compact) and all layers, beside
+another checkout's ("today", ``--baseline ROOT``).
+
 Scenes: the sample scene (``sample_dem/campus_dsm.tif``) or, while it does not
 exist, a synthetic 600 x 600 0.5 m DSM with buildings; Göteborg (1 m) and a
 0.5 m Delft DSM built from AHN3 points (per-cell maximum), when
@@ -279,14 +284,125 @@ def grid_only(reps=3):
                   flush=True)
 
 
+def city(n=2000, res=0.5, seed=0):
+    """The synthetic 1 km x 1 km 0.5 m city of issue #20: boxes 5-30 m high on flat ground."""
+    rng = np.random.default_rng(seed)
+    dsm = rng.uniform(0.0, 0.2, (n, n))
+    for _ in range(int(150 * (n / 600) ** 2)):
+        r, c = rng.integers(0, n - 40, 2)
+        dsm[r:r + rng.integers(10, 40), c:c + rng.integers(10, 40)] = rng.uniform(5, 30)
+    return dsm, Grid(0.0, n * res, res, n, n, to_crs("EPSG:28992"))
+
+
+def _cli_batch(root, tif, csv, out, extra=()):
+    """Wall seconds of ``gisvis horizon batch`` in a fresh process run from ``root``."""
+    import os
+
+    env = dict(os.environ, PYTHONPATH=str(root))
+    cmd = [sys.executable, "-c", "import sys; from gisvis.cli.main import cli; "
+           "sys.argv[0] = 'gisvis'; cli()", "horizon", "batch", str(tif), str(csv),
+           "--crs", "EPSG:28992", "-o", str(out), "--quiet", *extra]
+    t = time.perf_counter()
+    r = subprocess.run(cmd, cwd=root, env=env, capture_output=True, text=True)
+    dt = time.perf_counter() - t
+    if r.returncode != 0:
+        raise RuntimeError(f"{' '.join(cmd)} failed: {r.stderr[-2000:]}")
+    return dt
+
+
+def batch_table(quick=False, baseline=None):
+    """``--batch``: horizon batch end to end on the city DSM (issue #20), ours beside today's.
+
+    Compute-only: ``horizon_arrays`` on a held ``HorizonEngine`` of the whole DSM
+    (in process, the kernel alone).  Whole command: ``gisvis horizon batch`` in a
+    fresh process (start-up, DSM and station reads, windows, checkpoint, the
+    written file), for GPKG and GeoParquet, the default (compact) layers and
+    ``--layers all``.  Rates are marginal: ``(n2 - n1) / (t2 - t1)`` between a
+    small and a large station list, so start-up and fixed costs cancel; bytes per
+    station are the large run's file size / n2.  ``baseline``: the root of
+    another checkout (e.g. ``git archive <rev>``) whose ``horizon batch`` (five
+    layers, no compact form) runs the same lists, interleaved with ours.
+    """
+    import os
+    import tempfile
+
+    import pandas as pd
+
+    n1, n2 = (300, 1500) if quick else (1000, 5000)
+    dsm, grid = city()
+    from gisvis.io.raster import write_raster
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        tif = tmp / "city.tif"
+        write_raster(tif, dsm.astype(np.float32), grid)
+        xs, ys = street_points(dsm, grid, n2, seed=7)
+        csvs = {}
+        for n in (n1, n2):
+            csvs[n] = tmp / f"st{n}.csv"
+            pd.DataFrame({"id": [f"s{i}" for i in range(n)], "x": xs[:n], "y": ys[:n]}).to_csv(
+                csvs[n], index=False)
+        # compute only, in process
+        eng = HorizonEngine(load_dsm(tif))
+        horizon_arrays(eng, xs[:4], ys[:4])
+        tc = {n: best_of(lambda n=n: horizon_arrays(eng, xs[:n], ys[:n]), reps=2)
+              for n in (n1, n2)}
+        comp_rate = (n2 - n1) / (tc[n2] - tc[n1])
+        runs = [("ours", ROOT, ext, layers) for layers in ("default", "all")
+                for ext in (".gpkg", ".parquet")]
+        if baseline is not None:
+            runs += [("today", Path(baseline), ext, "all") for ext in (".gpkg", ".parquet")]
+        # warm-up: numba's on-disk cache of each checkout, GDAL/pyproj files
+        for root in {r[1] for r in runs}:
+            _cli_batch(root, tif, csvs[n1], tmp / "warm.gpkg", ("--overwrite",))
+        rows = []
+        for who, root, ext, layers in runs:
+            extra = ("--layers", "all") if (who == "ours" and layers == "all") else ()
+            t = {}
+            for n in (n1, n2):
+                out = tmp / f"{who}_{layers}_{n}{ext}"
+                t[n] = _cli_batch(root, tif, csvs[n], out, extra)
+            size = os.path.getsize(tmp / f"{who}_{layers}_{n2}{ext}")
+            rows.append((who, ext, layers, t[n1], t[n2], (n2 - n1) / (t[n2] - t[n1]),
+                         size / n2))
+    print(f"horizon batch, synthetic city 1 km x 1 km at 0.5 m (2000 x 2000), 360 azimuths, "
+          f"300 m; stations {n1} and {n2}; machine load {os.getloadavg()[0]:.1f}")
+    print(f"compute only (HorizonEngine, in process): {n1} in {tc[n1]:.2f} s, {n2} in "
+          f"{tc[n2]:.2f} s: marginal {comp_rate:.0f} st/s")
+    hdr = (f"{'run':<8}{'format':<10}{'layers':<9}{f't {n1}':>9}{f't {n2}':>9}{'marginal':>10}"
+           f"{'x compute':>10}{'KB/st':>8}{'x today':>9}{'size x':>8}")
+    print(hdr)
+    print(f"{'':<27}{'s':>9}{'s':>9}{'st/s':>10}{'':>10}{'':>8}{'rate':>9}{'today':>8}")
+    print("-" * len(hdr))
+    today = {r[1]: r for r in rows if r[0] == "today"}
+    for who, ext, layers, t1, t2, rate, bps in rows:
+        ref = today.get(ext)
+        tx = f"{rate / ref[5]:>9.2f}" if ref else f"{'-':>9}"
+        sx = f"{ref[6] / bps:>8.1f}" if ref else f"{'-':>8}"
+        print(f"{who:<8}{ext[1:]:<10}{layers:<9}{t1:>9.2f}{t2:>9.2f}{rate:>10.0f}"
+              f"{rate / comp_rate:>10.2f}{bps / 1024:>8.2f}{tx}{sx}")
+    print("(t: whole command in a fresh process, warm numba cache; marginal: "
+          f"({n2} - {n1}) / (t {n2} - t {n1}); x compute: marginal / compute-only marginal; "
+          "x today: marginal / today's marginal, same format; size x today: today's bytes "
+          "per station / ours)")
+    return rows
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="fewer stations / azimuths")
     ap.add_argument("--grid", action="store_true",
                     help="only the candidate-grid table (plain gather, per node, seeded kernel)")
+    ap.add_argument("--batch", action="store_true",
+                    help="only the horizon batch table (compute only, whole command, bytes per "
+                         "station; GPKG and GeoParquet; default and all layers)")
+    ap.add_argument("--baseline", default=None, metavar="ROOT",
+                    help="with --batch: another checkout's root (e.g. `git archive REV | tar -x "
+                         "-C ROOT`) run side by side as 'today'")
     args = ap.parse_args(argv)
     if args.grid:
         return grid_only()
+    if args.batch:
+        return batch_table(args.quick, args.baseline)
     n_batch = 500 if args.quick else 2000
     n_ref_az = 6 if args.quick else 18
 

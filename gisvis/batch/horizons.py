@@ -437,9 +437,7 @@ def _partition_task(part, dsm_ref, kw, opts=None):
 
 def _chunk_bytes(arrays, tol_m, full, failures) -> bytes:
     """The ``.npz`` bytes of a chunk: the compact columns (+ the full masks' arrays)."""
-    import shapely
-
-    from gisvis.skymask.compact import footprints, obstruction_shares, sky_view_factors
+    from gisvis.skymask.compact import footprint_wkb, svf_and_shares
 
     payload = {"fail_id": np.array([f[0] for f in failures], dtype=str),
                "fail_type": np.array([f[1] for f in failures], dtype=str),
@@ -447,9 +445,9 @@ def _chunk_bytes(arrays, tol_m, full, failures) -> bytes:
     if arrays is not None and len(arrays["station_id"]):
         a = arrays
         obs = np.asarray(a["observer"], float)
-        geoms = footprints(obs, a["x_m"], a["y_m"], a["dist_m"], mode=a["params"]["mode"],
-                           tol_m=tol_m)
-        wkb = shapely.to_wkb(geoms)
+        wkb, bounds = footprint_wkb(obs, a["x_m"], a["y_m"], a["dist_m"],
+                                    mode=a["params"]["mode"], tol_m=tol_m)
+        svf, share = svf_and_shares(a["az_deg"], a["el_deg"])
         null = np.array([g is None for g in wkb], bool)
         lens = np.array([0 if g is None else len(g) for g in wkb], np.int64)
         payload.update(
@@ -457,11 +455,9 @@ def _chunk_bytes(arrays, tol_m, full, failures) -> bytes:
             obs_x_m=obs[:, 0], obs_y_m=obs[:, 1], obs_z_m=obs[:, 2],
             obs_h_m=np.asarray(a["heights_m"], float), z_given=np.asarray(a["z_given"], bool),
             conv_deg=np.asarray(a["convergence_deg"], float),
-            svf=sky_view_factors(a["az_deg"], a["el_deg"]),
-            obstr_share=obstruction_shares(a["az_deg"], a["el_deg"]),
+            svf=svf, obstr_share=share,
             fp_wkb=np.frombuffer(b"".join(g for g in wkb if g is not None), np.uint8),
-            fp_off=np.concatenate([[0], np.cumsum(lens)]), fp_null=null,
-            fp_bounds=shapely.bounds(geoms),
+            fp_off=np.concatenate([[0], np.cumsum(lens)]), fp_null=null, fp_bounds=bounds,
             az_deg=np.asarray(a["az_deg"], float),
             run_params=np.array(json.dumps(_plain(a["params"]), sort_keys=True)),
             edge=np.asarray(a["edge"], bool))

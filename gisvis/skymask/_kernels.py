@@ -76,3 +76,35 @@ def simplify_rings(x, y, rows, tol, n_anchor):
         stack = np.empty((m + 2, 2), dtype=np.int64)
         _dp_ring(x[i], y[i], tol2, n_anchor, keep[i], stack)
     return keep
+
+
+@jit(parallel=True)
+def svf_and_share(el, w):
+    """Sky view factor (solid angle) and share of ``el > 0`` of each row, NaN left out.
+
+    ``w``: each azimuth's weight; a row without a known sample gives NaN, NaN.
+    """
+    n, m = el.shape
+    svf = np.empty(n)
+    share = np.empty(n)
+    to_rad = np.pi / 180.0
+    for i in prange(n):
+        sw = 0.0
+        sf = 0.0
+        so = 0.0
+        for k in range(m):
+            e = el[i, k]
+            if np.isnan(e):
+                continue
+            sw += w[k]
+            ec = min(max(e, 0.0), 90.0)
+            sf += w[k] * (1.0 - np.sin(ec * to_rad))
+            if e > 0.0:
+                so += w[k]
+        if sw > 0.0:
+            svf[i] = sf / sw
+            share[i] = so / sw
+        else:
+            svf[i] = np.nan
+            share[i] = np.nan
+    return svf, share

@@ -67,7 +67,7 @@ from gisvis.errors import DegenerateGeometryError, InputFormatError
 __all__ = ["COMPACT_LAYER", "FORMAT", "FORMAT_KEY", "FAILURES_KEY", "ATTR_COLUMNS",
            "encode_profiles", "decode_profile", "quantize_distances",
            "dequantize_distances", "footprint_tolerance_m", "sky_view_factors",
-           "obstruction_shares", "footprints", "compact_columns", "format_record",
+           "obstruction_shares", "svf_and_shares", "footprints", "footprint_wkb", "compact_columns", "format_record",
            "mask_from_row", "read_format_record", "profile_nbytes"]
 
 #: Layer (GeoPackage) of the compact masks; the old files' footprint layer had the same name.
@@ -189,25 +189,28 @@ def _az_weights(az_deg) -> np.ndarray:
     return (nxt - prv) / 2.0
 
 
+def _svf_share(az_deg, el_deg):
+    from gisvis.skymask._kernels import svf_and_share
+
+    el = np.ascontiguousarray(el_deg, np.float64)
+    if el.ndim != 2:
+        raise ValueError("el_deg must be (n, n_az)")
+    return svf_and_share(el, np.ascontiguousarray(_az_weights(az_deg), np.float64))
+
+
 def sky_view_factors(az_deg, el_deg) -> np.ndarray:
     """:meth:`SkyMask.sky_view_factor` (solid angle) of many masks of shared azimuths."""
-    el = np.asarray(el_deg, np.float64)
-    w = np.broadcast_to(_az_weights(az_deg), el.shape)
-    ok = np.isfinite(el)
-    f = 1.0 - np.sin(np.radians(np.clip(np.where(ok, el, 0.0), 0.0, 90.0)))
-    sw = np.sum(np.where(ok, w, 0.0), axis=1)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        return np.where(sw > 0, np.sum(np.where(ok, w * f, 0.0), axis=1) / sw, np.nan)
+    return _svf_share(az_deg, el_deg)[0]
 
 
 def obstruction_shares(az_deg, el_deg) -> np.ndarray:
     """Share of the azimuth circle (weighted as the sky view factor) with ``el_deg > 0``."""
-    el = np.asarray(el_deg, np.float64)
-    w = np.broadcast_to(_az_weights(az_deg), el.shape)
-    ok = np.isfinite(el)
-    sw = np.sum(np.where(ok, w, 0.0), axis=1)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        return np.where(sw > 0, np.sum(np.where(ok & (el > 0), w, 0.0), axis=1) / sw, np.nan)
+    return _svf_share(az_deg, el_deg)[1]
+
+
+def svf_and_shares(az_deg, el_deg) -> tuple:
+    """``(sky_view_factors, obstruction_shares)`` in one pass."""
+    return _svf_share(az_deg, el_deg)
 
 
 def _exact_footprint(x, y, tol):
@@ -234,8 +237,35 @@ def _exact_footprint(x, y, tol):
     return orient(poly, 1.0)
 
 
-def footprints(observer, x_m, y_m, dist_m, *, mode: str, tol_m: float) -> np.ndarray:
-    """Compact footprints of many masks (module docstring): an object array of Polygons.
+_WKB_HEAD = struct.Struct("<BIII")  # little endian, Polygon, 1 ring, n points
+
+
+def _star_wkb(xr, yr, keep):
+    """WKB Polygons (one ring each, closed) of the kept vertices of each row, and bounds."""
+    n = xr.shape[0]
+    counts = keep.sum(axis=1)
+    xs, ys = xr[keep], yr[keep]
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int64)
+    npts = counts + 1
+    coords = np.empty((int(npts.sum()), 2))
+    dest = np.arange(xs.size) + np.repeat(np.arange(n), counts)  # room for each closing point
+    coords[dest, 0] = xs
+    coords[dest, 1] = ys
+    close = starts + counts + np.arange(n)
+    coords[close, 0] = xs[starts]
+    coords[close, 1] = ys[starts]
+    raw = coords.astype("<f8").tobytes()
+    offs = np.concatenate([[0], np.cumsum(npts)]) * 16
+    out = np.empty(n, dtype=object)
+    out[:] = [_WKB_HEAD.pack(1, 3, 1, int(k)) + raw[offs[i]:offs[i + 1]]
+              for i, k in enumerate(npts.tolist())]
+    bounds = np.column_stack([np.minimum.reduceat(xs, starts), np.minimum.reduceat(ys, starts),
+                              np.maximum.reduceat(xs, starts), np.maximum.reduceat(ys, starts)])
+    return out, bounds
+
+
+def footprint_wkb(observer, x_m, y_m, dist_m, *, mode: str, tol_m: float) -> tuple:
+    """Compact footprints of many masks (module docstring) as WKB, with their bounds.
 
     Parameters
     ----------
@@ -248,9 +278,11 @@ def footprints(observer, x_m, y_m, dist_m, *, mode: str, tol_m: float) -> np.nda
 
     Returns
     -------
-    ndarray of object, shape (n,)
-        A shapely Polygon each (counter-clockwise exterior), None where none
-        can be built (fewer than 3 known points, zero area).
+    wkb : ndarray of object, shape (n,)
+        Little-endian WKB of a Polygon each (counter-clockwise exterior), None
+        where none can be built (fewer than 3 known points, zero area).
+    bounds : ndarray, shape (n, 4)
+        ``xmin, ymin, xmax, ymax`` (NaN where None).
     """
     import shapely
 
@@ -260,7 +292,8 @@ def footprints(observer, x_m, y_m, dist_m, *, mode: str, tol_m: float) -> np.nda
     y = np.asarray(y_m, np.float64)
     d = np.asarray(dist_m, np.float64)
     n, m = x.shape
-    out = np.empty(n, dtype=object)
+    wkb = np.empty(n, dtype=object)
+    bounds = np.full((n, 4), np.nan)
     star = np.zeros(n, bool)
     if mode == "ray" and m >= 3 * _N_ANCHOR:
         star = np.isfinite(x).all(axis=1) & np.isfinite(y).all(axis=1) & (d > 0).all(axis=1)
@@ -271,16 +304,21 @@ def footprints(observer, x_m, y_m, dist_m, *, mode: str, tol_m: float) -> np.nda
         yr = np.ascontiguousarray(y[rows, ::-1])
         keep = simplify_rings(xr, yr, np.arange(rows.size, dtype=np.int64), float(tol_m),
                               _N_ANCHOR)
-        counts = keep.sum(axis=1)
-        coords = np.column_stack([xr[keep], yr[keep]])
-        rings = shapely.linearrings(coords, indices=np.repeat(np.arange(rows.size), counts))
-        out[rows] = shapely.polygons(rings)
+        wkb[rows], bounds[rows] = _star_wkb(xr, yr, keep)
     for i in np.flatnonzero(~star):
-        try:
-            out[i] = _exact_footprint(x[i], y[i], tol_m)
-        except DegenerateGeometryError:  # pragma: no cover - guarded above
-            out[i] = None
-    return out
+        g = _exact_footprint(x[i], y[i], tol_m)
+        if g is not None:
+            wkb[i] = shapely.to_wkb(g, byte_order=1)
+            bounds[i] = g.bounds
+    return wkb, bounds
+
+
+def footprints(observer, x_m, y_m, dist_m, *, mode: str, tol_m: float) -> np.ndarray:
+    """:func:`footprint_wkb` as shapely Polygons (None where none)."""
+    import shapely
+
+    return shapely.from_wkb(footprint_wkb(observer, x_m, y_m, dist_m, mode=mode,
+                                          tol_m=tol_m)[0])
 
 
 def compact_columns(arrays: dict, station_ids, *, tol_m: float) -> dict:
@@ -304,22 +342,19 @@ def compact_columns(arrays: dict, station_ids, *, tol_m: float) -> dict:
         :func:`encode_profiles`), ``el_deg``, ``dist_m`` (float32, (n, n_az))
         and ``edge`` ((n, n_az) bool) for the GeoParquet list columns.
     """
-    import shapely
-
     obs = np.asarray(arrays["observer"], np.float64)
     ids = np.empty(len(station_ids), dtype=object)
     ids[:] = [str(s) for s in station_ids]
-    geoms = footprints(obs, arrays["x_m"], arrays["y_m"], arrays["dist_m"],
-                       mode=arrays["params"]["mode"], tol_m=tol_m)
+    wkb, _ = footprint_wkb(obs, arrays["x_m"], arrays["y_m"], arrays["dist_m"],
+                           mode=arrays["params"]["mode"], tol_m=tol_m)
+    svf, share = svf_and_shares(arrays["az_deg"], arrays["el_deg"])
     return {
         "station_id": ids,
         "obs_x_m": obs[:, 0].copy(), "obs_y_m": obs[:, 1].copy(), "obs_z_m": obs[:, 2].copy(),
         "obs_h_m": np.asarray(arrays["heights_m"], np.float64),
         "z_given": np.asarray(arrays["z_given"], bool),
         "conv_deg": np.asarray(arrays["convergence_deg"], np.float64),
-        "svf": sky_view_factors(arrays["az_deg"], arrays["el_deg"]),
-        "obstr_share": obstruction_shares(arrays["az_deg"], arrays["el_deg"]),
-        "footprint": shapely.to_wkb(geoms),
+        "svf": svf, "obstr_share": share, "footprint": wkb,
         "profile": encode_profiles(arrays["el_deg"], arrays["dist_m"], arrays["edge"]),
         "el_deg": np.asarray(arrays["el_deg"], np.float32),
         "dist_m": np.asarray(arrays["dist_m"], np.float32),

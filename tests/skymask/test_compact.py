@@ -111,6 +111,10 @@ def test_footprints_within_tolerance_of_the_exact_ring_and_valid(tol):
         assert g.contains(shapely.Point(obs[i, :2]))
     # fewer vertices than the exact ring (walls are straight)
     assert np.mean(shapely.get_num_coordinates(got)) < 0.8 * 361
+    # the WKB written directly is what GEOS writes for the same polygons, bounds too
+    wkb, bounds = C.footprint_wkb(obs, x, y, d, mode="ray", tol_m=tol)
+    assert list(wkb) == list(shapely.to_wkb(shapely.from_wkb(wkb), byte_order=1))
+    np.testing.assert_array_equal(bounds, shapely.bounds(got))
 
 
 def test_footprint_fallback_for_unknown_points_and_sector_mode():
