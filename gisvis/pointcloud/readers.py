@@ -239,6 +239,16 @@ _MAX_ABS_COORD = 1e9
 
 
 def _check_finite(path, x, y, z, row_offset=0):
+    """InputFormatError on NaN, inf or absurd coordinates; returns ``[(min, max)] * 3``.
+
+    The fast path is six reductions (a NaN or inf shows in the min or max); the masks
+    that locate the first bad point are built only when there is one.
+    """
+    if x.size == 0:
+        return []
+    ext = [(float(a.min()), float(a.max())) for a in (x, y, z)]
+    if all(-_MAX_ABS_COORD <= lo <= hi <= _MAX_ABS_COORD for lo, hi in ext):
+        return ext  # (comparisons with NaN are False, so NaN takes the slow path)
     bad = ~(np.isfinite(x) & np.isfinite(y) & np.isfinite(z))
     if bad.any():
         idx = np.flatnonzero(bad)
@@ -254,6 +264,7 @@ def _check_finite(path, x, y, z, row_offset=0):
             f"{path}: {idx.size} point(s) have coordinates beyond +-{_MAX_ABS_COORD:g}, "
             f"which no CRS on Earth has (first at point {i + row_offset}: "
             f"{float(x[i]):g}, {float(y[i]):g}, {float(z[i]):g}); the file is corrupt")
+    return ext
 
 
 def _select(cloud: PointCloud, classes, bounds, path) -> PointCloud:
@@ -354,8 +365,8 @@ def _iter_las(path, chunk_size, crs, classes, bounds, whole_read=False, filters=
                 if len(pts) == 0:
                     break
                 cloud = _las_points_to_cloud(pts, out_crs, path.name)
-                _check_finite(path, cloud.x, cloud.y, cloud.z, n_read)
-                _check_in_header_box(path, header, cloud, n_read)
+                ext = _check_finite(path, cloud.x, cloud.y, cloud.z, n_read)
+                _check_in_header_box(path, header, cloud, ext, n_read)
                 n_read += len(pts)
                 cloud = _select(cloud, classes, bounds, path)
                 yield cloud if filters is None else filters.apply_local(cloud)
@@ -371,7 +382,7 @@ def _iter_las(path, chunk_size, crs, classes, bounds, whole_read=False, filters=
                 f"only {n_read} could be read")
 
 
-def _check_in_header_box(path, header, cloud, row_offset):
+def _check_in_header_box(path, header, cloud, ext, row_offset):
     """Points outside the header's min/max box: corrupt data (a flipped byte in a LAZ chunk
     decodes to garbage without any error) or a stale header, which would also put the
     points outside a grid built from the header extent."""
@@ -382,6 +393,8 @@ def _check_in_header_box(path, header, cloud, row_offset):
     # some writers round the header box to the coordinate resolution: allow 10 steps
     tol = 10 * np.abs(np.asarray(header.scales, dtype=np.float64)) + 1e-9 * np.abs(maxs - mins)
     for i, c in enumerate((cloud.x, cloud.y, cloud.z)):
+        if mins[i] - tol[i] <= ext[i][0] and ext[i][1] <= maxs[i] + tol[i]:
+            continue  # the chunk's extent (from _check_finite) is inside
         out = (c < mins[i] - tol[i]) | (c > maxs[i] + tol[i])
         if out.any():
             k = int(np.flatnonzero(out)[0])
