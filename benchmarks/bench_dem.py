@@ -123,7 +123,12 @@ _INPROC = textwrap.dedent("""
     for _ in range(repeat):
         t = time.perf_counter(); dem, grid = points_to_dem((x, y, z), workers=w)
         best = min(best, time.perf_counter() - t)
-    me = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss  # gisvis' peak, before Triangle
+    # gisvis' peak, before Triangle runs.  VmHWM, not ru_maxrss: after exec the latter
+    # still holds the peak of the (forked) bench process that started this one.
+    try:
+        me = next(int(l.split()[1]) for l in open("/proc/self/status") if l.startswith("VmHWM"))
+    except (OSError, StopIteration):
+        me = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     ch = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
     np.save(sys.argv[4], dem)
     ux, uy, _ = dedup_points(x, y, z)
@@ -290,7 +295,7 @@ def main(argv=None):
                   f"{os.getloadavg()[0]:>4.1f}", flush=True)
     print("cmd = whole `gisvis dem build` (fresh process: start-up, read LAS, build, write "
           "GeoTIFF), cold = its first run, else best of --repeat; in-proc = points_to_dem in a "
-          "warm process; peak MB = max RSS of that process or one of its workers; Triangle = "
+          "warm process; peak MB = peak RSS of that process or of one of its forked workers (shared pages counted in each); Triangle = "
           "its core call 'QzNBP' alone on the same deduplicated points; cmd/T, in/T = gisvis "
           "over Triangle; x = peer time / gisvis cmd time; nan = not run.")
     if not have_pdal:
