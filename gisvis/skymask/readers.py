@@ -42,6 +42,8 @@ def _gpkg_tables(path: Path) -> dict:
         return {n: [r[1] for r in con.execute(f'PRAGMA table_info("{n}")')] for n in names}
     except sqlite3.DatabaseError:
         return {}
+    except UnicodeDecodeError:  # a corrupt schema: its names are not text
+        raise InputFormatError(f"{path}: corrupt GeoPackage (table names are not UTF-8)") from None
     finally:
         con.close()
 
@@ -184,7 +186,7 @@ def _parquet_metadata(path) -> dict:
     import pyarrow.parquet as pq
     try:
         return pq.read_schema(path).metadata or {}
-    except (pa.ArrowException, OSError) as exc:
+    except (pa.ArrowException, OSError, UnicodeDecodeError) as exc:
         raise InputFormatError(f"{path}: not a Parquet file ({exc})") from None
 
 
