@@ -52,7 +52,7 @@ import numpy as np
 
 from gisvis._validate import one_of, positive, positive_int
 from gisvis.errors import DegenerateGeometryError, EmptyInputError, ParameterError
-from gisvis.grid import Grid, aligned_grid, to_crs
+from gisvis.grid import Grid, aligned_grid, crs_units, to_crs
 from gisvis.dem import _kernels as K
 from gisvis.dem.tin import TIN, _triangulate_local, _unpack, dedup_points, DEDUP_METHODS
 
@@ -739,7 +739,10 @@ def build_dem(input, output, *, res_m: float = 0.5, crs=None, method: str = "tin
     output : path-like
         Output GeoTIFF (tiled, deflate-compressed, nodata -9999).
     res_m : float
-        Cell size in metres (paper: 0.5).
+        Cell size in metres (paper: 0.5), whatever the CRS: in a CRS in feet the
+        cells are ``res_m / 0.3048`` ft (``max_edge_m`` and ``tile_size_m`` too),
+        heights stay in the cloud's unit, and the provenance records the metres
+        given and ``crs_unit``.  A geographic CRS is refused (``CRSError``).
     crs : optional
         CRS of the input when the file has none (e.g. ``"EPSG:28992"``).
     method : {"tin", "max"}
@@ -826,14 +829,24 @@ def build_dem(input, output, *, res_m: float = 0.5, crs=None, method: str = "tin
     if window is not None:  # checked there, and clipped to the file's extent
         window = bounds
     file_crs = to_crs(file_crs)
+    # _m parameters are metres whatever the CRS: the grid and the TIN work in the CRS's unit
+    units = crs_units(file_crs)
+    given_m = {"res_m": float(res_m), "max_edge_m": max_edge_m, "tile_size_m": tile_size_m}
+    f = units.horizontal_m
+    if f != 1.0:
+        res_m = float(res_m) / f
+        max_edge_m = None if max_edge_m is None else float(max_edge_m) / f
+        tile_size_m = None if tile_size_m is None else float(tile_size_m) / f
     grid = aligned_grid(*bounds, float(res_m), file_crs)
     if tile_size_m is None and n_points > AUTO_TILE_POINTS and method == "tin" \
             and tin_output is None and not filters.needs_whole_cloud:
         area = max((bounds[2] - bounds[0]) * (bounds[3] - bounds[1]), 1.0)
         tile_size_m = math.sqrt(area * _AUTO_TILE_TARGET / n_points)
-    params = {"step": "dem.build", "res_m": float(res_m), "crs": file_crs.to_string(),
-              "method": method, "classes": classes, "max_edge_m": max_edge_m, "dedup": dedup,
-              "tile_size_m": tile_size_m, "nodata": -9999.0,
+    params = {"step": "dem.build", "res_m": given_m["res_m"], "crs": file_crs.to_string(),
+              "method": method, "classes": classes, "max_edge_m": given_m["max_edge_m"],
+              "dedup": dedup, "tile_size_m": given_m["tile_size_m"] if given_m["tile_size_m"]
+              is not None or tile_size_m is None else tile_size_m * f,
+              "crs_unit": units.horizontal, "nodata": -9999.0,
               "bounds": None if window is None else [float(v) for v in window]}
 
     # The input's SHA-256 (for the provenance tag) is computed in a thread while the
