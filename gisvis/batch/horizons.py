@@ -430,19 +430,33 @@ def _partition_task(part, dsm_ref, kw, opts=None):
                                  _one_line(exc)))
         rest = stations[~bad]
         arrays = _compute_chunk(src, rest, kw, full, win) if len(rest) else None
-    data = _chunk_bytes(arrays, tol_m, full, failures)
+    data = _chunk_bytes(arrays, tol_m, full, failures, opts.get("compact", True))
     return data, {"n": 0 if arrays is None else len(arrays["station_id"]),
                   "window_cells": int(cells), "compute_s": time.perf_counter() - t0}
 
 
-def _chunk_bytes(arrays, tol_m, full, failures) -> bytes:
-    """The ``.npz`` bytes of a chunk: the compact columns (+ the full masks' arrays)."""
+def _chunk_bytes(arrays, tol_m, full, failures, compact=True) -> bytes:
+    """The ``.npz`` bytes of a chunk: the compact columns (+ the full masks' arrays).
+
+    ``compact=False`` (a full GeoParquet table, which has no compact rows): only
+    the full masks' arrays.
+    """
     from gisvis.skymask.compact import footprint_wkb, svf_and_shares
 
     payload = {"fail_id": np.array([f[0] for f in failures], dtype=str),
                "fail_type": np.array([f[1] for f in failures], dtype=str),
                "fail_msg": np.array([f[2] for f in failures], dtype=str)}
-    if arrays is not None and len(arrays["station_id"]):
+    if arrays is not None and len(arrays["station_id"]) and not compact:
+        masks = arrays["masks"]
+        payload.update({k: np.asarray(arrays[k]) for k in _FULL_ARRAYS})
+        payload.update(station_id=np.array(arrays["station_id"], dtype=str),
+                       az_deg=np.asarray(arrays["az_deg"], float),
+                       observer=np.asarray(arrays["observer"], float),
+                       params_json=np.array([json.dumps(m.params, sort_keys=True)
+                                             for m in masks]),
+                       crs_wkt=np.array(masks[0].crs.to_wkt("WKT2_2019")),
+                       run_params=np.array(json.dumps(_plain(arrays["params"]), sort_keys=True)))
+    elif arrays is not None and len(arrays["station_id"]):
         a = arrays
         obs = np.asarray(a["observer"], float)
         wkb, bounds = footprint_wkb(obs, a["x_m"], a["y_m"], a["dist_m"],
@@ -739,7 +753,9 @@ def horizon_batch(dsm, stations, output, *, crs=None, observer_height_m: float =
     dsm_id = src.identity()
     tol_m = footprint_tolerance_m(src.grid.res)
     key_src = {"params": kw, "dsm": dsm_id, "software": __version__, "v": _MANIFEST_VERSION,
-               "chunks": "full" if full else "compact", "on_error": on_error}
+               "chunks": ("full" if full else "compact") + (
+                   "-nocompact" if full and output.suffix.lower() == ".parquet" else ""),
+               "on_error": on_error}
     work = work_dir_for(output)
     ck = Checkpoint.open(work, key=run_key(key_src), meta={"params": kw, "dsm": dsm_id},
                          resume=resume, overwrite=overwrite, version=_MANIFEST_VERSION,
@@ -758,7 +774,9 @@ def horizon_batch(dsm, stations, output, *, crs=None, observer_height_m: float =
     summary.resumed_items = len(done)
 
     scale_m_ = None if scale_m is None else float(scale_m)
-    opts = {"full": full, "tol_m": tol_m, "on_error": on_error}
+    # a full GeoParquet table holds no compact rows: its chunks need none
+    opts = {"full": full, "tol_m": tol_m, "on_error": on_error,
+            "compact": not (full and output.suffix.lower() == ".parquet")}
     job = _Job(output=output, ck=ck, st=st, src=src, stations=stations, kw=kw,
                layers=layers, chunk_size=chunk_size, block_size_m=block_size_m,
                scale_m=scale_m_, dsm_id=dsm_id, overwrite=overwrite, progress=progress,
