@@ -295,22 +295,27 @@ def city(n=2000, res=0.5, seed=0):
 
 
 def _cli_batch(root, tif, csv, out, extra=()):
-    """Wall seconds of ``gisvis horizon batch`` in a fresh process run from ``root``."""
+    """(wall s, CPU s) of ``gisvis horizon batch`` in a fresh process run from ``root``."""
     import os
+    import resource
 
     env = dict(os.environ, PYTHONPATH=str(root))
     cmd = [sys.executable, "-c", "import sys; from gisvis.cli.main import cli; "
            "sys.argv[0] = 'gisvis'; cli()", "horizon", "batch", str(tif), str(csv),
            "--crs", "EPSG:28992", "-o", str(out), "--quiet", *extra]
+    if Path(out).exists():
+        Path(out).unlink()
+    c0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     t = time.perf_counter()
     r = subprocess.run(cmd, cwd=root, env=env, capture_output=True, text=True)
     dt = time.perf_counter() - t
+    c1 = resource.getrusage(resource.RUSAGE_CHILDREN)
     if r.returncode != 0:
         raise RuntimeError(f"{' '.join(cmd)} failed: {r.stderr[-2000:]}")
-    return dt
+    return dt, (c1.ru_utime + c1.ru_stime) - (c0.ru_utime + c0.ru_stime)
 
 
-def batch_table(quick=False, baseline=None):
+def batch_table(quick=False, baseline=None, reps=2):
     """``--batch``: horizon batch end to end on the city DSM (issue #20), ours beside today's.
 
     Compute-only: ``horizon_arrays`` on a held ``HorizonEngine`` of the whole DSM
@@ -321,7 +326,11 @@ def batch_table(quick=False, baseline=None):
     small and a large station list, so start-up and fixed costs cancel; bytes per
     station are the large run's file size / n2.  ``baseline``: the root of
     another checkout (e.g. ``git archive <rev>``) whose ``horizon batch`` (five
-    layers, no compact form) runs the same lists, interleaved with ours.
+    layers, no compact form) runs the same lists, interleaved with ours.  Every
+    run is repeated ``reps`` times, all configurations interleaved, and the
+    best wall time kept; the CPU time (all threads, from the child's rusage)
+    is far less sensitive to other load on a shared machine: ``CPU us/st`` is
+    its marginal per station, the same for the engine alone.
     """
     import os
     import tempfile
@@ -346,7 +355,13 @@ def batch_table(quick=False, baseline=None):
         horizon_arrays(eng, xs[:4], ys[:4])
         tc = {n: best_of(lambda n=n: horizon_arrays(eng, xs[:n], ys[:n]), reps=2)
               for n in (n1, n2)}
+        cc = {}
+        for n in (n1, n2):
+            c = time.process_time()
+            horizon_arrays(eng, xs[:n], ys[:n])
+            cc[n] = time.process_time() - c
         comp_rate = (n2 - n1) / (tc[n2] - tc[n1])
+        comp_cpu = (cc[n2] - cc[n1]) / (n2 - n1)
         runs = [("ours", ROOT, ext, layers) for layers in ("default", "all")
                 for ext in (".gpkg", ".parquet")]
         if baseline is not None:
@@ -354,36 +369,48 @@ def batch_table(quick=False, baseline=None):
         # warm-up: numba's on-disk cache of each checkout, GDAL/pyproj files
         for root in {r[1] for r in runs}:
             _cli_batch(root, tif, csvs[n1], tmp / "warm.gpkg", ("--overwrite",))
+        best = {}
+        for _ in range(reps):
+            for who, root, ext, layers in runs:
+                extra = ("--layers", "all") if (who == "ours" and layers == "all") else ()
+                for n in (n1, n2):
+                    out = tmp / f"{who}_{layers}_{n}{ext}"
+                    w, c = _cli_batch(root, tif, csvs[n], out, extra)
+                    k = (who, ext, layers, n)
+                    old = best.get(k, (np.inf, np.inf))
+                    best[k] = (min(old[0], w), min(old[1], c))
         rows = []
         for who, root, ext, layers in runs:
-            extra = ("--layers", "all") if (who == "ours" and layers == "all") else ()
-            t = {}
-            for n in (n1, n2):
-                out = tmp / f"{who}_{layers}_{n}{ext}"
-                t[n] = _cli_batch(root, tif, csvs[n], out, extra)
+            t = {n: best[(who, ext, layers, n)] for n in (n1, n2)}
             size = os.path.getsize(tmp / f"{who}_{layers}_{n2}{ext}")
-            rows.append((who, ext, layers, t[n1], t[n2], (n2 - n1) / (t[n2] - t[n1]),
-                         size / n2))
+            rows.append((who, ext, layers, t[n1][0], t[n2][0],
+                         (n2 - n1) / (t[n2][0] - t[n1][0]), size / n2,
+                         (t[n2][1] - t[n1][1]) / (n2 - n1)))
     print(f"horizon batch, synthetic city 1 km x 1 km at 0.5 m (2000 x 2000), 360 azimuths, "
           f"300 m; stations {n1} and {n2}; machine load {os.getloadavg()[0]:.1f}")
     print(f"compute only (HorizonEngine, in process): {n1} in {tc[n1]:.2f} s, {n2} in "
-          f"{tc[n2]:.2f} s: marginal {comp_rate:.0f} st/s")
+          f"{tc[n2]:.2f} s: marginal {comp_rate:.0f} st/s, CPU {comp_cpu * 1e6:.0f} us/st")
     hdr = (f"{'run':<8}{'format':<10}{'layers':<9}{f't {n1}':>9}{f't {n2}':>9}{'marginal':>10}"
-           f"{'x compute':>10}{'KB/st':>8}{'x today':>9}{'size x':>8}")
+           f"{'x compute':>10}{'CPU':>7}{'x comp':>8}{'KB/st':>8}{'x today':>9}{'CPU x':>7}"
+           f"{'size x':>8}")
     print(hdr)
-    print(f"{'':<27}{'s':>9}{'s':>9}{'st/s':>10}{'':>10}{'':>8}{'rate':>9}{'today':>8}")
+    print(f"{'':<27}{'s':>9}{'s':>9}{'st/s':>10}{'':>10}{'us/st':>7}{'CPU':>8}{'':>8}"
+          f"{'rate':>9}{'today':>7}{'today':>8}")
     print("-" * len(hdr))
     today = {r[1]: r for r in rows if r[0] == "today"}
-    for who, ext, layers, t1, t2, rate, bps in rows:
+    for who, ext, layers, t1, t2, rate, bps, cpu in rows:
         ref = today.get(ext)
-        tx = f"{rate / ref[5]:>9.2f}" if ref else f"{'-':>9}"
+        tx = f"{rate / ref[5]:>9.2f}{ref[7] / cpu:>7.2f}" if ref else f"{'-':>9}{'-':>7}"
         sx = f"{ref[6] / bps:>8.1f}" if ref else f"{'-':>8}"
         print(f"{who:<8}{ext[1:]:<10}{layers:<9}{t1:>9.2f}{t2:>9.2f}{rate:>10.0f}"
-              f"{rate / comp_rate:>10.2f}{bps / 1024:>8.2f}{tx}{sx}")
-    print("(t: whole command in a fresh process, warm numba cache; marginal: "
-          f"({n2} - {n1}) / (t {n2} - t {n1}); x compute: marginal / compute-only marginal; "
-          "x today: marginal / today's marginal, same format; size x today: today's bytes "
-          "per station / ours)")
+              f"{rate / comp_rate:>10.2f}{cpu * 1e6:>7.0f}{comp_cpu / cpu:>8.2f}"
+              f"{bps / 1024:>8.2f}{tx}{sx}")
+    print(f"(t: whole command in a fresh process, warm numba cache, best of {reps} interleaved; "
+          f"marginal: ({n2} - {n1}) / (t {n2} - t {n1}); x compute: marginal / compute-only "
+          "marginal; CPU: marginal CPU time per station, all threads; x comp CPU: the engine's "
+          "CPU per station / this one's; x today: marginal rate / today's, CPU x today: "
+          "today's CPU per station / ours, same format; size x today: today's bytes per "
+          "station / ours)")
     return rows
 
 
@@ -398,11 +425,13 @@ def main(argv=None):
     ap.add_argument("--baseline", default=None, metavar="ROOT",
                     help="with --batch: another checkout's root (e.g. `git archive REV | tar -x "
                          "-C ROOT`) run side by side as 'today'")
+    ap.add_argument("--reps", type=int, default=2,
+                    help="with --batch: runs of each configuration (best wall time kept)")
     args = ap.parse_args(argv)
     if args.grid:
         return grid_only()
     if args.batch:
-        return batch_table(args.quick, args.baseline)
+        return batch_table(args.quick, args.baseline, args.reps)
     n_batch = 500 if args.quick else 2000
     n_ref_az = 6 if args.quick else 18
 
