@@ -930,6 +930,10 @@ class _Job:
         fails = {f[0]: f for f in self.pre_failures}
         fails.update({f[0]: f for f in sink.failures if f[0] not in sink.seen})
         self.failures = list(fails.values())
+        if not sink.seen:  # on_error="skip" and every station failed: no output
+            raise EmptyInputError(
+                f"none of the {len(self.failures)} station(s) could be computed: "
+                + "; ".join(f"{f[0]}: {f[1]}: {f[2]}" for f in self.failures[:10]))
         missing = set(self.st["station_id"]) - sink.seen - set(fails)
         if missing:  # cannot happen unless the checkpoint was edited by hand
             raise CheckpointError(f"{len(missing)} station(s) missing from the checkpoint: "

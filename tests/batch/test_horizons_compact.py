@@ -316,3 +316,19 @@ def test_pieces_of_a_tile_share_one_window_read(tmp_path, dsm_path, stations_csv
     assert s.n_partitions > n_tiles  # tiles cut into pieces
     assert sorted(reads) == sorted(tile_reads)  # each tile's window read once
     assert by_id(s.output) == by_id(whole.output)
+
+
+@pytest.mark.parametrize("ext", [".gpkg", ".parquet"])
+def test_on_error_skip_with_every_station_failing_writes_nothing(tmp_path, monkeypatch, ext):
+    from gisvis.errors import EmptyInputError
+
+    def fails(*a, **k):
+        raise NodataError("the sweep met something odd")
+    monkeypatch.setattr(B, "_compute_chunk", fails)
+    g = Grid(0.0, 40.0, 1.0, 40, 40, to_crs(RD))
+    st = pd.DataFrame({"id": ["a", "b"], "x": [30.5, 10.5], "y": [30.5, 29.5]})
+    out = tmp_path / f"e{ext}"
+    with pytest.raises(EmptyInputError, match="none of the 2 station.*a: NodataError"):
+        horizon_batch((np.zeros((40, 40)), g), st, out, crs=RD, max_distance_m=10.0,
+                      progress=False, on_error="skip")
+    assert not out.exists() and not list(tmp_path.glob("*partial*"))
