@@ -110,6 +110,18 @@ _FRAME_COLUMNS = ("az_deg", "el_deg", "dist_m", "x_m", "y_m", "z_m", "edge")
 _FLOAT_PARAMS = ("step_deg", "max_distance_m", "observer_height_m", "refraction_coeff")
 _FORMAT = "gisvis-skymask"
 
+
+def _csv_text(mask) -> str:
+    """``mask.to_frame().to_csv(index=False, lineterminator="\\n")``, without pandas."""
+    def num(v):
+        return "" if v != v else repr(v)  # shortest round-trip text, as pandas writes float64
+
+    cols = [np.asarray(getattr(mask, k), float).tolist() for k in _FRAME_COLUMNS[:-1]]
+    edge = np.asarray(mask.edge, bool).tolist()
+    rows = (",".join(map(num, vals)) + ("," + str(e)) for *vals, e in zip(*cols, edge))
+    return ",".join(_FRAME_COLUMNS) + "\n" + "".join(r + "\n" for r in rows)
+
+
 #: Suffix of a CSV sky mask's JSON sidecar (``mask.csv`` -> ``mask.skymask.json``).
 SIDECAR_SUFFIX = ".skymask.json"
 
@@ -526,9 +538,11 @@ class SkyMask:
         """Write the table as CSV plus a JSON sidecar ``<stem>.skymask.json``.
 
         Floats are written with round-trip precision, so :func:`read_skymask`
-        restores an equal object.  Through :func:`gisvis.io.table.write_csv`.
+        restores an equal object.  The text is the bytes pandas' ``to_csv`` writes for
+        :meth:`to_frame` (``repr`` of each float, NaN empty, ``True``/``False``), formatted
+        here so that writing one mask does not import pandas (~0.3 s of a command).
         """
-        from gisvis.io.table import write_csv
+        from gisvis.io.table import write_text
 
         self._require_crs("CSV")
         path = Path(path)
@@ -539,7 +553,7 @@ class SkyMask:
         check_output(side, overwrite)
         with atomic_output(side, overwrite) as tmp:
             tmp.write_text(json.dumps(self._meta(), indent=1, sort_keys=True))
-        write_csv(self.to_frame(), path, overwrite=overwrite, float_format=None)
+        write_text(path, _csv_text(self), overwrite=overwrite)
         return path
 
     def to_geodataframes(self, *, scale_m: float = DEFAULT_GLYPH_SCALE_M) -> dict:

@@ -291,6 +291,22 @@ def test_csv_columns_and_sidecar(tmp_path):
     assert meta["provenance"]["software"].startswith("gisvis")
 
 
+def test_csv_bytes_equal_pandas_to_csv(tmp_path):
+    """The pandas-free CSV writer gives pandas' own bytes: NaN, tiny, huge, edges."""
+    rng = np.random.default_rng(7)
+    el = rng.uniform(-89.0, 89.0, 360) * 10.0 ** rng.integers(-17, 1, 360)
+    dist = rng.uniform(1.0, 9.0, 360) * 10.0 ** rng.integers(-9, 17, 360)
+    el[::37] = dist[::37] = np.nan
+    m = make_mask(el, dist)
+    m.edge[::3] = True
+    m.write_csv(tmp_path / "w.csv")
+    expected = m.to_frame().to_csv(None, index=False, lineterminator="\n")
+    assert (tmp_path / "w.csv").read_bytes() == expected.encode()
+    back = read_skymask(tmp_path / "w.csv")
+    for k in ("az_deg", "el_deg", "dist_m", "x_m", "y_m", "z_m", "edge"):
+        np.testing.assert_array_equal(getattr(back, k), getattr(m, k))
+
+
 def test_gpkg_layers_crs_counts_attributes(tmp_path):
     import pyogrio
     m = wall_mask()
