@@ -9,6 +9,7 @@ by side in one run:
   (file cache cold for the new input), ``warm`` the best of ``--repeat``;
 * **gisvis in-proc**: :func:`gisvis.dem.points_to_dem` on the points in memory (a
   warmed process), best of ``--repeat``; peak RSS of that process and its forked workers;
+  also its CPU seconds (workers included), which a loaded machine distorts less;
 * **Triangle**: Shewchuk's Triangle alone (the python package ``triangle``, its core call
   with switches ``QzNBP``: no copies back, the fastest) on the same deduplicated points
   in the same local frame: the floor of any linear-TIN DSM;
@@ -119,10 +120,13 @@ _INPROC = textwrap.dedent("""
     w = None if sys.argv[3] == "auto" else int(sys.argv[3])
     points_to_dem((x[:3000], y[:3000], z[:3000]))             # load the compiled kernels
     points_to_dem((x[:400000], y[:400000], z[:400000]), workers=w)
-    best = np.inf
+    def cpu():  # this process and its (joined) forked workers, seconds
+        s, c = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+        return s.ru_utime + s.ru_stime + c.ru_utime + c.ru_stime
+    best = best_cpu = np.inf
     for _ in range(repeat):
-        t = time.perf_counter(); dem, grid = points_to_dem((x, y, z), workers=w)
-        best = min(best, time.perf_counter() - t)
+        c0 = cpu(); t = time.perf_counter(); dem, grid = points_to_dem((x, y, z), workers=w)
+        best = min(best, time.perf_counter() - t); best_cpu = min(best_cpu, cpu() - c0)
     # gisvis' peak, before Triangle runs.  VmHWM, not ru_maxrss: after exec the latter
     # still holds the peak of the (forked) bench process that started this one.
     try:
@@ -134,11 +138,12 @@ _INPROC = textwrap.dedent("""
     ux, uy, _ = dedup_points(x, y, z)
     pts = np.column_stack((ux - grid.x0, uy - (grid.y_top - grid.height * grid.res)))
     from triangle.core import triang
-    tri = np.inf
+    tri = tri_cpu = np.inf
     for _ in range(repeat):
-        t = time.perf_counter(); triang({"pointlist": pts}, "QzNBP")
-        tri = min(tri, time.perf_counter() - t)
+        c0 = cpu(); t = time.perf_counter(); triang({"pointlist": pts}, "QzNBP")
+        tri = min(tri, time.perf_counter() - t); tri_cpu = min(tri_cpu, cpu() - c0)
     print(json.dumps({"inproc": best, "triangle": tri, "cells": int(dem.size),
+                      "inproc_cpu": best_cpu, "triangle_cpu": tri_cpu,
                       "rss_mb": max(me, ch) / 1024}))
 """)
 
@@ -255,7 +260,7 @@ def main(argv=None):
     head = (f"{'input':>5} {'points':>10} {'cells':>10} | {'cmd cold':>8} {'cmd':>7} "
             f"{'in-proc':>7} {'peak MB':>7} | {'Triangle':>8} {'cmd/T':>5} {'in/T':>5} | "
             f"{'gdal_grid':>9} {'x':>5} {'maxdiff':>7} | {'whitebox':>8} {'x':>5} | "
-            f"{'PDAL':>6} {'x':>5} | {'load':>4}")
+            f"{'PDAL':>6} {'x':>5} | {'in CPU':>6} {'T CPU':>6} {'/':>5} | {'load':>4}")
     print(head)
     print("-" * len(head), flush=True)
     skipped = []
@@ -292,12 +297,16 @@ def main(argv=None):
                   f"{r['inproc']:>6.2f}s {r['rss_mb']:>7.0f} | {tri:>7.2f}s {warm / tri:>5.2f} "
                   f"{r['inproc'] / tri:>5.2f} | {tg:>8.2f}s {tg / warm:>5.1f} {dg:>7.1e} | "
                   f"{tw:>7.2f}s {tw / warm:>5.1f} | {tp:>5.1f}s {tp / warm:>5.1f} | "
+                  f"{r['inproc_cpu']:>5.2f}s {r['triangle_cpu']:>5.2f}s "
+                  f"{r['inproc_cpu'] / r['triangle_cpu']:>5.2f} | "
                   f"{os.getloadavg()[0]:>4.1f}", flush=True)
     print("cmd = whole `gisvis dem build` (fresh process: start-up, read LAS, build, write "
           "GeoTIFF), cold = its first run, else best of --repeat; in-proc = points_to_dem in a "
           "warm process; peak MB = peak RSS of that process or of one of its forked workers (shared pages counted in each); Triangle = "
           "its core call 'QzNBP' alone on the same deduplicated points; cmd/T, in/T = gisvis "
-          "over Triangle; x = peer time / gisvis cmd time; nan = not run.")
+          "over Triangle; x = peer time / gisvis cmd time; in CPU / T CPU = CPU seconds of the "
+          "in-process build (with its workers) and of Triangle, steadier than wall time on a "
+          "loaded machine; nan = not run.")
     if not have_pdal:
         print("PDAL: not available here (no `pdal` on PATH, python module not importable).")
     if skipped:
