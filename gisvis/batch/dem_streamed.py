@@ -12,7 +12,8 @@
    :class:`gisvis.dem.build.TileEngine` (``method="tin"``) or
    :func:`gisvis.dem.build.points_to_dem` (``"max"``) on the tile's grid
    (same cell centres as the whole grid: the grid is aligned to multiples of
-   ``res_m``).  Tiles run on the ``executor=`` of every batch: in process,
+   ``res_m``).  Tiles run on the ``executor=`` of every batch: in process
+   (``"tin"`` tiles spread over forked workers, one per core up to 4),
    ``"processes:N"``, a dask ``Client`` or ``"tcp://HOST:PORT"`` (dask
    workers then need the work folder, which lies beside the output, under the
    same path).  Memory: one tile plus buffer.

@@ -9,7 +9,9 @@ courtyards without returns) are nodata.
 Tiling
 ------
 Large clouds are processed tile by tile (and tiles or vertical strips run in
-parallel processes: Triangle holds the GIL): for each tile of the output grid
+parallel processes: Triangle holds the GIL; by default every core, at most 4,
+gets strips of at most ~2.5e6 points from 3e5 points on, each strip removing
+its own duplicate points and writing into shared memory): for each tile of the output grid
 the points inside the tile plus a buffer are triangulated and only the tile's
 interior is kept.  The interior equals the untiled result exactly, because
 
