@@ -179,10 +179,16 @@ def _epoch(sv, pr, w, grp, n_groups, x0, sagnac, max_iter, tol_m, pos_out, clk_o
         e[:] = 0.0
         e[a] = 1.0
         _cholesky_backsolve(L, e, nu, qa, y)
-        Q[:, a] = qa
+        # An element loop, not ``Q[:, a] = qa``: numba's slice copy brings a shape check
+        # whose error message compiles numba's string formatting (~2.5 s of a first run).
+        for r in range(nu):
+            Q[r, a] = qa[r]
     lat, lon = _geodetic_lat_lon(x[0], x[1], x[2])
     sl, cl, sp, cp = math.sin(lon), math.cos(lon), math.sin(lat), math.cos(lat)
-    R = np.array([[-sl, cl, 0.0], [-sp * cl, -sp * sl, cp], [cp * cl, cp * sl, sp]])
+    R = np.empty((3, 3))  # not np.array of nested lists: that compiles numba's list code
+    R[0, 0], R[0, 1], R[0, 2] = -sl, cl, 0.0
+    R[1, 0], R[1, 1], R[1, 2] = -sp * cl, -sp * sl, cp
+    R[2, 0], R[2, 1], R[2, 2] = cp * cl, cp * sl, sp
     Qe = np.zeros((3, 3))
     for a in range(3):
         for c2 in range(3):

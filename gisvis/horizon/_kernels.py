@@ -31,7 +31,7 @@ LINE_NUDGE = 1e-9
 MIN_DIST_M = 1e-9
 
 
-@jit
+@jit(inline="always")  # a few lines: inlined, no compile of its own
 def _target(h, z0, d_in, d_out, a):
     """Best point of a flat cell top seen over distances [d_in, d_out].
 
@@ -53,7 +53,7 @@ def _target(h, z0, d_in, d_out, a):
     return dh - a * d * d, d
 
 
-@jit
+@jit(inline="always")  # a few lines: inlined, no compile of its own
 def _setup_axis(p0, dp, n):
     """Amanatides-Woo set-up along one axis.
 
@@ -83,7 +83,7 @@ def _dda_step(c, r, sc, sr, tmx, tmy, tdx, tdy, corner):
     return c, r + sr, tmx, tmy + tdy
 
 
-@jit
+@jit(inline="always")  # inlined: called with literal True/False (two compiles else)
 def _cell_slab(p0, dp, cell, strict):
     """Ray parameters ``(ta, tb)`` over which ``p0 + dp * t`` lies in
     ``[cell, cell + 1]`` (slab method).  For ``dp == 0`` all or nothing:
@@ -923,7 +923,9 @@ def _sector_eval(h, x_lo, x_hi, y_lo, y_hi, z0, res, az0, step, k, kk, rad, a, b
     px[3] = x_lo
     py[3] = y_hi
     # Clockwise of the sector's first edge: cos(a1)*x - sin(a1)*y >= 0.
-    m = _clip(px, py, 4, math.cos(a1), -math.sin(a1), CORNER_EPS * res, qx, qy)
+    # np.int64(4), not a literal 4: _clip compiles once, for int64 (numba types a literal
+    # argument as Literal[int](4) and compiles a second specialisation for it).
+    m = _clip(px, py, np.int64(4), math.cos(a1), -math.sin(a1), CORNER_EPS * res, qx, qy)
     if m == 0:
         return
     # Counter-clockwise of its second edge: -cos(a2)*x + sin(a2)*y >= 0.
@@ -1833,8 +1835,9 @@ def sector_station_fast(dsm, hmx, nanf, off, pnr, pnc, u0, v0, z0, res, az0, ste
         if lv <= LEAF_LEVEL:
             for r in range(r_lo, r_hi):
                 for c in range(c_lo, c_hi):
+                    # np.int64, not a literal -1: one compile of _fast_cell, not two
                     _fast_cell(dsm, r, c, r0, c0, u0, v0, z0, res, az0, step, n_az, rad, a,
-                               -1, best, bd, be, bn, bh, edge, px, py, qx, qy, bkey)
+                               np.int64(-1), best, bd, be, bn, bh, edge, px, py, qx, qy, bkey)
             continue
         # Children, nearest on top of the stack.
         n_ch = 0
