@@ -237,3 +237,45 @@ print(json.dumps({{"output": r.output, "code": r.exit_code,
     assert out["code"] == 0 and out["compiled"] == 1  # it did compile
     lines = out["output"].splitlines()
     assert len(lines) == 1 and lines[0].startswith(f"{tmp_path / 'm.csv'}: 360 azimuths")
+
+
+# -- fewest specialisations, no kernel or library the command does not use -----------------
+
+_ONE_STATION = """
+import json, sys
+from gisvis.cli.main import cli
+sys.argv = ["gisvis", "horizon", "point", sys.argv[1], "--x", "358770", "--y", "177665",
+            "--mode", sys.argv[2], "-o", sys.argv[3], "--quiet"]
+try:
+    cli()
+except SystemExit as exc:
+    assert not exc.code, exc.code
+from gisvis.horizon import _kernels as K
+sigs = {}
+for name, obj in vars(K).items():
+    for tag, d in (("", obj), ("_serial", getattr(obj, "_serial", None)),
+                   ("_parallel", getattr(obj, "_parallel", None))):
+        if hasattr(d, "signatures") and d.signatures:
+            sigs[name + tag] = [str(s) for s in d.signatures]
+print(json.dumps({"sigs": sigs, "modules": sorted(m for m in sys.modules
+                  if m.split(".")[0] in ("pandas", "geopandas", "shapely")
+                  or m.startswith("gisvis.gnss"))}))
+"""
+
+
+@pytest.mark.skipif(not SAMPLE_DSM.is_file(), reason="sample DSM missing")
+@pytest.mark.parametrize("mode", ["ray", "sector"])
+def test_cold_horizon_point_compiles_each_kernel_once_and_imports_no_tables(tmp_path, mode):
+    # A literal argument (-1, 4, True) makes numba compile a second specialisation of the
+    # callee; the kernels pass typed values instead.  Writing one mask to CSV needs neither
+    # pandas nor the GNSS code.
+    out = tmp_path / "m.csv"
+    p = subprocess.run([sys.executable, "-c", _ONE_STATION, str(SAMPLE_DSM), mode, str(out)],
+                       env={**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "c")},
+                       capture_output=True, text=True, cwd=ROOT, timeout=900, check=False)
+    assert p.returncode == 0, p.stderr
+    got = json.loads(p.stdout.splitlines()[-1])
+    assert got["sigs"], "nothing compiled: the cache was not cold"
+    assert {k: v for k, v in got["sigs"].items() if len(v) > 1} == {}
+    assert got["modules"] == []
+    assert out.is_file()
