@@ -893,8 +893,11 @@ class _Job:
                               FAILURES_KEY: [dict(zip(FAILURE_COLUMNS, f))
                                              for f in self.failures]})
             return
+        full = any(p != "footprint" for p in self.layers)
+        # large pages suit the compact rows, but slow the million small barrier-point rows
+        # (each transaction journals whole pages): the full layers keep SQLite's default
         with gpkg_writer(self.output, overwrite=self.overwrite, provenance_record=record,
-                         page_size=_GPKG_PAGE_SIZE) as w:
+                         page_size=None if full else _GPKG_PAGE_SIZE) as w:
             sink = _Sink(self, gpkg=w)
             self._feed(sink)
             record["skymask_format"] = sink.format_record()
