@@ -62,7 +62,7 @@ import struct
 
 import numpy as np
 
-from gisvis.errors import DegenerateGeometryError, InputFormatError
+from gisvis.errors import InputFormatError
 
 __all__ = ["COMPACT_LAYER", "FORMAT", "FORMAT_KEY", "FAILURES_KEY", "ATTR_COLUMNS",
            "encode_profiles", "decode_profile", "quantize_distances",
