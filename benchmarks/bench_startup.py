@@ -1,6 +1,7 @@
 """Start-up benchmark: whole ``gisvis`` commands on a cold and a warm numba cache, beside GRASS.
 
 Run:  python benchmarks/bench_startup.py [--baseline TREE] [--repeat N] [--no-grass]
+      python benchmarks/bench_startup.py --kernels   (what a cold run compiles, CPU s each)
 
 Every command runs as a fresh process (start-up, imports, reading, the work, writing),
 the way a user or a script runs it:
@@ -63,6 +64,45 @@ for _ in range(3):
     t0 = time.perf_counter(); run_position(log, **kw); p.append(time.perf_counter() - t0)
 print(statistics.median(t), statistics.median(p))
 """
+
+
+_KERNELS = """
+import sys, time
+from numba.core import event
+stack, own, n = [], {}, {}
+class L(event.Listener):  # numba's compile events nest: a caller's span holds its callees'
+    def on_start(self, ev):
+        f = ev.data["dispatcher"].py_func
+        stack.append([f.__module__ + "." + f.__name__, time.process_time(), 0.0])
+    def on_end(self, ev):
+        name, t0, inner = stack.pop()
+        dt = time.process_time() - t0
+        if stack:
+            stack[-1][2] += dt
+        own[name] = own.get(name, 0.0) + dt - inner
+        n[name] = n.get(name, 0) + 1
+event.register("numba:compile", L())
+from gisvis.cli.main import cli
+sys.argv = ["gisvis"] + sys.argv[1:]
+try:
+    cli()
+except SystemExit as exc:
+    assert not exc.code, exc.code
+print("%-58s %9s %6s" % ("compiled function (own CPU s, callees excluded)", "cpu s", "times"))
+for name, t in sorted(own.items(), key=lambda kv: -kv[1])[:25]:
+    print("%-58s %9.2f %6d" % (name, t, n[name]))
+print("%-58s %9.2f %6d" % ("all compiles", sum(own.values()), sum(n.values())))
+print("%-58s %9.2f" % ("process CPU", time.process_time()))
+"""
+
+
+def kernel_report(tree, tmp):
+    """Per-function compile CPU of a cold ``horizon point`` and ``position`` (``--kernels``)."""
+    x, y = points20()[0]
+    for name, args in (("horizon point", hp_args(tmp / "k.csv", x, y)),
+                       ("position", pos_args(tmp / "k.gpkg") + ["--quiet"])):
+        print(f"\n{tree.label}: cold {name}")
+        print(tree.run(args, _KERNELS)[2].stdout)
 
 
 def points20():
@@ -163,7 +203,14 @@ def main(argv=None):
                     help="Another source tree to run beside this checkout (before/after).")
     ap.add_argument("--repeat", type=int, default=3, help="Warm runs per command (median).")
     ap.add_argument("--no-grass", action="store_true", help="Skip GRASS r.horizon.")
+    ap.add_argument("--kernels", action="store_true",
+                    help="Only list what a cold horizon point and position compile, and the "
+                         "CPU seconds of each function (numba's compile events).")
     a = ap.parse_args(argv)
+    if a.kernels:
+        with tempfile.TemporaryDirectory(prefix="gisvis_bench_startup_") as tmp:
+            kernel_report(Tree("this tree", ROOT, Path(tmp) / "cache"), Path(tmp))
+        return
     with tempfile.TemporaryDirectory(prefix="gisvis_bench_startup_") as tmp:
         tmp = Path(tmp)
         trees = [Tree("after", ROOT, tmp / "cache_after")]
