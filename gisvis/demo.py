@@ -52,7 +52,8 @@ SHADOW_PARAMS = {"half_width_m": 20.0, "spacing_m": 1.0, "max_distance_m": 150.0
                  "mask_deg": 15.0}
 
 _DEM = {"res_m": 0.5, "method": "tin", "max_edge_m": 5.0}
-_HORIZON = {"max_distance_m": 300.0, "step_deg": 1.0, "mode": "sector"}
+# the demo's maps and QGIS project show glyphs, skylines and barrier points: every layer
+_HORIZON = {"max_distance_m": 300.0, "step_deg": 1.0, "mode": "sector", "layers": "all"}
 
 
 def demo_outputs(out_dir) -> dict:
