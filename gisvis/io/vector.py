@@ -370,7 +370,8 @@ def geojson_text(layers: dict, *, name: str | None = None, provenance_record: di
     provenance_record : dict, optional
         Stored as the collection's foreign member ``gisvis``.
     drop_columns : iterable of str
-        Attribute columns left out of every feature.
+        Attribute columns left out of every feature (binary columns always are:
+        GeoJSON has no binary type).
 
     Returns
     -------
@@ -385,6 +386,10 @@ def geojson_text(layers: dict, *, name: str | None = None, provenance_record: di
     for lname, gdf in layers.items():
         g, gj = _wgs84_geojson(gdf)
         props = pd.DataFrame(g.drop(columns=[g.geometry.name, *drop_columns], errors="ignore"))
+        # GeoJSON has no binary type: BLOB columns (e.g. a compact sky mask's profile) stay out
+        binary = [c for c in props.columns if props[c].dtype == object and any(
+            isinstance(v, (bytes, bytearray, memoryview)) for v in props[c].head(16))]
+        props = props.drop(columns=binary)
         cols = list(props.columns)
         data = [_column_values(props[c]) for c in cols]
         for i, geom in enumerate(gj):

@@ -254,3 +254,21 @@ def test_old_stem_json_sidecars_are_still_read(tmp_path):
     m.write(tmp_path / "old.csv")
     (tmp_path / "old.skymask.json").rename(tmp_path / "old.json")  # the name before 0.2
     assert read_skymask(tmp_path / "old.csv") == m
+
+
+def test_geojson_leaves_binary_columns_out():
+    """A compact sky mask's profile BLOB has no GeoJSON form: the column stays out."""
+    import json
+
+    import geopandas as gpd
+    from shapely import Point
+
+    from gisvis.io.vector import geojson_text
+
+    gdf = gpd.GeoDataFrame({"station_id": ["a", "b"], "profile": [b"\x00\x01", b"\x02"],
+                            "svf": [0.5, 0.25]}, geometry=[Point(0, 0), Point(1, 1)],
+                           crs="EPSG:4326")
+    fc = json.loads(geojson_text({"skymask_footprint": gdf}))
+    props = [f["properties"] for f in fc["features"]]
+    assert props == [{"layer": "skymask_footprint", "station_id": "a", "svf": 0.5},
+                     {"layer": "skymask_footprint", "station_id": "b", "svf": 0.25}]
