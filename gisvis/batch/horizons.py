@@ -29,7 +29,10 @@ every station of a table and writes them all into one file.
   chunk as soon as the checkpoint records it and streams its rows into the
   compact layer of the temporary output (one GDAL session for the whole
   layer, or one GeoParquet row group per chunk); the full layers, when asked
-  for, are added from the checkpoint at the end.
+  for, are added from the checkpoint at the end.  In process, a tile's
+  stations go in pieces of 1,024 that share the tile's window (read once), so
+  the writer has a piece to write while the next is computed; worker
+  processes take whole tiles.
 * **Checked first.**  Before any work every station is checked: stations
   outside the DSM or on a nodata cell fail the whole batch with one
   :class:`CoverageError` / :class:`NodataError` listing all offending ids
