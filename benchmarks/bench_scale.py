@@ -117,11 +117,11 @@ PHASES = (  # (module, attribute, label) timed by --profile
     ("gisvis.batch.horizons:_DSM", "identity", "DSM SHA-256 (run key)"),
     ("gisvis.batch.horizons:_DSM", "values_at", "nodata check (per-station reads)"),
     ("gisvis.io.raster", "read_raster", "window read + decode + float64/NaN"),
-    ("gisvis.horizon.sweep", "compute_horizons", "kernel (compute_horizons)"),
+    ("gisvis.horizon", "horizon_arrays", "kernel (horizon_arrays)"),
     ("gisvis.batch.horizons", "_chunk_bytes", "part bytes (npz)"),
     ("gisvis.batch.checkpoint", "write_part", "part write + fsync"),
     ("gisvis.batch.checkpoint:Checkpoint", "record", "journal line + fsync"),
-    ("gisvis.batch.horizons", "_assemble", "final merge (all parts -> output)"),
+    ("gisvis.batch.horizons:_Sink", "_run", "writer thread (chunks -> output)"),
 )
 
 
@@ -137,7 +137,10 @@ def _child_profile(dsm, stations, out, step_deg, max_distance_m, tiling):
         owner = importlib.import_module(mname)
         if cls:
             owner = getattr(owner, cls)
-        f = getattr(owner, attr)
+        f = getattr(owner, attr, None)
+        if f is None:  # renamed since: say so rather than fail the whole run
+            print(f"warning: --profile: {mod}.{attr} no longer exists; not timed", file=sys.stderr)
+            continue
 
         def timed(*a, _f=f, _label=label, **k):
             t0 = time.perf_counter()

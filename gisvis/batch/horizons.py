@@ -258,6 +258,13 @@ def read_stations(path, *, crs=None, dsm_crs=None):
     if bad.any():
         raise InputFormatError(f"{name}: non-finite coordinates for station(s) "
                                f"{_list_ids(out['station_id'][bad])}")
+    for col in ("z_m", "height_m"):  # empty (NaN) falls back to the DSM / the batch's height
+        if col in out:
+            v = np.asarray(out[col], float)
+            bad = np.isinf(v) | (np.abs(np.nan_to_num(v)) > 1e5)
+            if bad.any():
+                raise InputFormatError(f"{name}: station(s) {_list_ids(out['station_id'][bad])} "
+                                       f"have an infinite or impossible {col} (beyond 100 km)")
     dup = out["station_id"][out["station_id"].duplicated()].unique()
     if len(dup):
         raise InputFormatError(f"{name}: duplicate station ids {_list_ids(dup)}")
