@@ -301,3 +301,13 @@ def test_import_gisvis_imports_no_subpackage():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          check=True, cwd=ROOT).stdout.strip()
     assert out == "[]"
+
+
+def test_test_file_basenames_are_unique():
+    """pytest imports test modules by basename (no packages under tests/): two
+    ``test_x.py`` in different folders would stop the whole collection."""
+    from collections import Counter
+
+    root = Path(__file__).resolve().parent
+    names = Counter(p.name for p in root.rglob("test_*.py"))
+    assert not [n for n, c in names.items() if c > 1]

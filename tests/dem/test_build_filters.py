@@ -4,7 +4,7 @@ The inputs are the real AHN3 points (``../shared/data``), rewritten with laspy a
 point format 6 with injected ASPRS noise (class 7 below the surface, 18 above) and far
 outliers.  The reference for each filter is the DSM of a second file holding exactly the
 points the filter should keep (selected with plain numpy masks, or the O(N^2) brute force of
-tests/pointcloud/test_filters.py), so the check is independent of the filter code.
+tests/pointcloud/test_point_filters.py), so the check is independent of the filter code.
 """
 
 import json

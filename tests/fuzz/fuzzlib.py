@@ -1,6 +1,6 @@
 """Seeded mutation fuzzing of every public gisvis reader (issue 21).
 
-Used by ``tests/fuzz/test_readers.py`` (a short run in the normal test command, a long one
+Used by ``tests/fuzz/test_fuzz_readers.py`` (a short run in the normal test command, a long one
 under ``pytest -m fuzz``) and by ``benchmarks/fuzz_readers.py`` (the issue's table).
 
 Design
