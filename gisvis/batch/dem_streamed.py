@@ -302,52 +302,12 @@ class _ForkedTiles(InProcessExecutor):
         if self.n_workers <= 1 or len(items) <= 2:
             yield from super().map_unordered(fn, items, *args)
             return
-        import multiprocessing as mp
-        from multiprocessing.connection import wait
+        from gisvis.procs import fork_map
 
         yield items[0], fn(items[0], *args)
         rest = items[1:]
-        ctx = mp.get_context("fork")
-        procs = {}
-        try:
-            for i in range(min(self.n_workers, len(rest))):
-                rd, wr = ctx.Pipe(duplex=False)
-                p = ctx.Process(target=_forked_tiles_child,
-                                args=(fn, rest, range(i, len(rest), self.n_workers), args, wr),
-                                daemon=True)
-                p.start()
-                wr.close()
-                procs[rd] = p
-            pending = set(procs)
-            while pending:
-                for rd in wait(list(pending)):
-                    try:
-                        status, k, payload = rd.recv()
-                    except EOFError:
-                        raise RuntimeError("a DEM tile worker process died") from None
-                    if status == "item":
-                        yield rest[k], payload
-                    elif status == "done":
-                        pending.discard(rd)
-                    else:
-                        raise payload
-        finally:
-            for rd, p in procs.items():
-                rd.close()
-                if p.is_alive():
-                    p.terminate()
-                p.join()
-
-
-def _forked_tiles_child(fn, items, indices, args, conn):
-    try:
-        for k in indices:
-            conn.send(("item", k, fn(items[k], *args)))
-        conn.send(("done", -1, None))
-    except BaseException as exc:  # re-raised in the parent
-        conn.send(("error", -1, exc))
-    finally:
-        conn.close()
+        for k, payload in fork_map(fn, rest, self.n_workers, args=args, what="DEM tile worker"):
+            yield rest[k], payload
 
 
 def build_dem_streamed(input, output, *, res_m: float = 0.5, crs=None, method: str = "tin",

@@ -369,28 +369,34 @@ def _unseen_point_in_disks(x, y, seen, cx, cy, r):
     return False
 
 
+@jit(inline="always")
+def _ring_dist2(xi, yi, px, py):
+    """Squared distance of one point to the closed polyline (px, py)."""
+    k = px.size
+    best = np.inf
+    for e in range(k):
+        f = (e + 1) % k
+        ex, ey = px[f] - px[e], py[f] - py[e]
+        L2 = ex * ex + ey * ey
+        t = 0.0
+        if L2 > 0.0:
+            t = ((xi - px[e]) * ex + (yi - py[e]) * ey) / L2
+            t = min(max(t, 0.0), 1.0)
+        dx = px[e] + t * ex - xi
+        dy = py[e] + t * ey - yi
+        d = dx * dx + dy * dy
+        if d < best:
+            best = d
+    return best
+
+
 @jit
 def _dist_to_ring(x, y, px, py):
     """Distance of each point to the closed polyline (px, py) (e.g. the hull boundary)."""
     n = x.size
-    k = px.size
     out = np.empty(n)
     for i in range(n):
-        best = np.inf
-        for e in range(k):
-            f = (e + 1) % k
-            ex, ey = px[f] - px[e], py[f] - py[e]
-            L2 = ex * ex + ey * ey
-            t = 0.0
-            if L2 > 0.0:
-                t = ((x[i] - px[e]) * ex + (y[i] - py[e]) * ey) / L2
-                t = min(max(t, 0.0), 1.0)
-            dx = px[e] + t * ex - x[i]
-            dy = py[e] + t * ey - y[i]
-            d = dx * dx + dy * dy
-            if d < best:
-                best = d
-        out[i] = np.sqrt(best)
+        out[i] = np.sqrt(_ring_dist2(x[i], y[i], px, py))
     return out
 
 
@@ -404,7 +410,6 @@ def _dist_to_ring_capped(x, y, px, py, qx, qy, cap):
     loop over the ring's edges and get d instead: ``out <= cap`` is exact.
     """
     n = x.size
-    k = px.size
     kq = qx.size
     nx = np.zeros(kq)  # unit inward normals of the inner polygon's edges
     ny = np.zeros(kq)
@@ -424,19 +429,5 @@ def _dist_to_ring_capped(x, y, px, py, qx, qy, cap):
         if kq >= 3 and lb > cap:
             out[i] = lb
             continue
-        best = np.inf
-        for e in range(k):
-            f = (e + 1) % k
-            ex, ey = px[f] - px[e], py[f] - py[e]
-            L2 = ex * ex + ey * ey
-            t = 0.0
-            if L2 > 0.0:
-                t = ((x[i] - px[e]) * ex + (y[i] - py[e]) * ey) / L2
-                t = min(max(t, 0.0), 1.0)
-            dx = px[e] + t * ex - x[i]
-            dy = py[e] + t * ey - y[i]
-            d = dx * dx + dy * dy
-            if d < best:
-                best = d
-        out[i] = np.sqrt(best)
+        out[i] = np.sqrt(_ring_dist2(x[i], y[i], px, py))
     return out

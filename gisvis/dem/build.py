@@ -272,19 +272,13 @@ def _warm_serial_kernels():
         engine.run((0, 0, 8, 8), points_in)
 
 
-def _child(engine, windows, points_in, conn, out=None):
-    try:
-        for w in windows:
-            tile = engine.run(w, points_in)
-            if out is not None:  # shared memory: send only the window back
-                out[w[0]:w[0] + w[2], w[1]:w[1] + w[3]] = tile
-                tile = None
-            conn.send(("tile", (w, tile)))
-        conn.send(("done", None))
-    except BaseException as exc:  # re-raised in the parent
-        conn.send(("error", exc))
-    finally:
-        conn.close()
+def _window_task(w, engine, points_in, out):
+    """One window's raster (a child's task); with ``out`` (shared memory) written there."""
+    tile = engine.run(w, points_in)
+    if out is not None:  # shared memory: send only the window back
+        out[w[0]:w[0] + w[2], w[1]:w[1] + w[3]] = tile
+        tile = None
+    return w, tile
 
 
 def _run_windows(engine, windows, points_in, workers, start_method="fork", out=None):
@@ -294,52 +288,24 @@ def _run_windows(engine, windows, points_in, workers, start_method="fork", out=N
     workers write their windows into it and yield ``(window, None)``.
 
     Triangle holds the GIL, so threads do not help; forked processes share the
-    points without copying and send back one tile at a time (the pipe gives
-    back-pressure, so finished tiles never pile up).  Workers run the
-    single-threaded kernels (OpenMP is not fork-safe).  Workers that read files
-    are spawned instead (``start_method="spawn"``): the LAZ decompressor's
-    thread pool does not survive a fork.
+    points without copying and send back one tile at a time
+    (:func:`gisvis.procs.fork_map`).  Workers run the single-threaded kernels
+    (OpenMP is not fork-safe).  Workers that read files are spawned instead
+    (``start_method="spawn"``): the LAZ decompressor's thread pool does not
+    survive a fork.
     """
     if workers <= 1 or len(windows) <= 1:
         for w in windows:
             yield w, engine.run(w, points_in)
         return
-    import multiprocessing as mp
-    from multiprocessing.connection import wait
+    from gisvis.procs import fork_map
 
     if start_method == "fork":
         _warm_serial_kernels()  # else every forked child loads them again
-    ctx = mp.get_context(start_method)
-    procs = {}
-    try:
-        for i in range(min(workers, len(windows))):
-            rd, wr = ctx.Pipe(duplex=False)
-            shared = out if start_method == "fork" else None
-            p = ctx.Process(target=_child,
-                            args=(engine, windows[i::workers], points_in, wr, shared),
-                            daemon=True)
-            p.start()
-            wr.close()
-            procs[rd] = p
-        pending = set(procs)
-        while pending:
-            for rd in wait(list(pending)):
-                try:
-                    status, payload = rd.recv()
-                except EOFError:
-                    raise RuntimeError("a DEM worker process died") from None
-                if status == "tile":
-                    yield payload
-                elif status == "done":
-                    pending.discard(rd)
-                else:
-                    raise payload
-    finally:
-        for rd, p in procs.items():
-            rd.close()
-            if p.is_alive():
-                p.terminate()
-            p.join()
+    shared = out if start_method == "fork" else None
+    for _, payload in fork_map(_window_task, windows, workers, args=(engine, points_in, shared),
+                               start_method=start_method, what="DEM worker"):
+        yield payload
 
 
 # --------------------------------------------------------------------------- engine
