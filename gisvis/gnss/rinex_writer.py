@@ -42,26 +42,15 @@ import pandas as pd
 
 from gisvis.errors import EmptyInputError, ParameterError
 from gisvis.gnss.constants import C_MPS
-from gisvis.gnss.signals import carrier_frequency_hz, rinex_sv
+from gisvis.gnss.signals import carrier_frequency_hz, rinex_band, rinex_sv
 
 __all__ = [
     "DEFAULT_ATTRIBUTES",
-    "RINEX_BANDS",
     "RinexWriteResult",
     "rinex_obs_text",
     "write_rinex_obs",
 ]
 
-#: Signal -> RINEX 3 band digit, per system (the inverse of the reader's table).
-RINEX_BANDS = {
-    "G": {"L1": "1", "L2": "2", "L5": "5"},
-    "J": {"L1": "1", "L2": "2", "L5": "5", "L6": "6"},
-    "S": {"L1": "1", "L5": "5"},
-    "E": {"E1": "1", "E5a": "5", "E5b": "7", "E5": "8", "E6": "6"},
-    "C": {"B1I": "2", "B1C": "1", "B2a": "5", "B2I": "7", "B2b": "7", "B2": "8", "B3I": "6"},
-    "R": {"G1": "1", "G2": "2", "G3": "3", "G1a": "4", "G2a": "6"},
-    "I": {"L5": "5", "S": "9"},
-}
 #: Attribute of each signal when the log has no ``CodeType``: the code a phone tracks
 #: (GnssLogger writes ``1C``/``5Q`` for GPS and Galileo; BeiDou B1I is ``2I``).
 DEFAULT_ATTRIBUTES = {
@@ -69,7 +58,7 @@ DEFAULT_ATTRIBUTES = {
     "J": {"L1": "C", "L2": "L", "L5": "Q", "L6": "L"},
     "S": {"L1": "C", "L5": "I"},
     "E": {"E1": "C", "E5a": "Q", "E5b": "Q", "E5": "Q", "E6": "C"},
-    "C": {"B1I": "I", "B1C": "P", "B2a": "P", "B2I": "I", "B2b": "I", "B2": "P", "B3I": "I"},
+    "C": {"B1I": "I", "B1C": "P", "B2a": "P", "B2I": "I", "B2b": "P", "B2": "P", "B3I": "I"},
     "R": {"G1": "C", "G2": "C", "G3": "Q", "G1a": "P", "G2a": "P"},
     "I": {"L5": "A", "S": "A"},
 }
@@ -125,7 +114,7 @@ def _codes(raw):
     ct = raw["code_type"].astype(object).to_numpy() if "code_type" in raw else np.full(len(raw), None)
     out = np.empty(len(raw), dtype=object)
     for i, (c, s, a) in enumerate(zip(const, sig, ct)):
-        band = RINEX_BANDS.get(c, {}).get(s)
+        band = rinex_band(c, s)
         if band is None:
             out[i] = ""
             continue

@@ -42,6 +42,7 @@ __all__ = [
     "svid_from_rinex_prn",
     "signal_from_carrier",
     "signal_from_rinex_code",
+    "rinex_band",
     "carrier_frequency_hz",
 ]
 
@@ -276,6 +277,32 @@ def signal_from_carrier(constellation, carrier_hz):
         sig[hit] = name
         glo_k[hit] = k[hit]
     return sig, glo_k
+
+
+# signal -> RINEX 3 band digit: the inverse of _RINEX_BAND, plus BeiDou B2b (band 7 with
+# attribute D/P/Z, the special case of signal_from_rinex_code)
+_RINEX_DIGIT = {sys_: {sig: band for band, sig in m.items()} for sys_, m in _RINEX_BAND.items()}
+_RINEX_DIGIT["C"]["B2b"] = "7"
+
+
+def rinex_band(system, signal):
+    """The RINEX 3 band digit of a signal (``"G", "L5"`` -> ``"5"``), or None if it has none.
+
+    The inverse of :func:`signal_from_rinex_code` (which reads the attribute as well:
+    BeiDou band 7 is B2I with attribute I/Q/X and B2b with D/P/Z).
+
+    Parameters
+    ----------
+    system : str
+        System letter (``G R E C J S I``).
+    signal : str
+        Signal name as :func:`signal_from_carrier` gives it.
+
+    Returns
+    -------
+    str or None
+    """
+    return _RINEX_DIGIT.get(system, {}).get(signal)
 
 
 def signal_from_rinex_code(system, code):

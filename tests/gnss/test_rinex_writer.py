@@ -220,3 +220,18 @@ def test_filters_reach_the_reader_and_empty_is_an_error(shared_data, tmp_path):
     assert strong.n_records == strong_sats < all_rows
     with pytest.raises(EmptyInputError):
         rinex_obs_text(log, min_cn0_dbhz=99.0)
+
+
+def test_every_written_code_reads_back_as_its_signal():
+    """The band digit and default attribute of each signal name that signal in the reader
+    (``signal_from_rinex_code``, the independent side): e.g. BeiDou band 7 is B2I with I/Q/X
+    and B2b with D/P/Z, so a B2b row must not be written as ``7I``."""
+    from gisvis.gnss.rinex_writer import DEFAULT_ATTRIBUTES
+    from gisvis.gnss.signals import rinex_band, signal_from_rinex_code
+
+    for system, signals in DEFAULT_ATTRIBUTES.items():
+        for signal, attr in signals.items():
+            band = rinex_band(system, signal)
+            assert band is not None, (system, signal)
+            assert signal_from_rinex_code(system, band + attr) == signal, (system, signal)
+    assert rinex_band("G", "E1") is None and rinex_band("X", "L1") is None
