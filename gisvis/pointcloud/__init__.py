@@ -12,34 +12,14 @@ read clouds through it; it imports only the core.
 * :mod:`gisvis.pointcloud._copc` -- COPC window reads: only the octree nodes a window meets.
 """
 
-from gisvis.pointcloud.filters import (
-    NOISE_CLASSES,
-    FilterReport,
-    PointFilters,
-    filter_points,
-    outlier_mask,
-)
-from gisvis.pointcloud.readers import (
-    SUPPORTED_EXTENSIONS,
-    PointCloud,
-    iter_point_chunks,
-    read_header_bounds,
-    read_points,
-    write_las,
-    write_ply,
-)
+from gisvis._lazy import attach
 
-__all__ = [
-    "PointCloud",
-    "read_points",
-    "iter_point_chunks",
-    "read_header_bounds",
-    "write_las",
-    "write_ply",
-    "SUPPORTED_EXTENSIONS",
-    "PointFilters",
-    "FilterReport",
-    "filter_points",
-    "outlier_mask",
-    "NOISE_CLASSES",
-]
+# names load on first use, as in every package: `import gisvis.pointcloud` reads no
+# module of laspy, pyproj or scipy until a reader or filter is asked for
+__getattr__, __dir__, __all__ = attach(__name__, {
+    "PointCloud": "readers", "read_points": "readers", "iter_point_chunks": "readers",
+    "read_header_bounds": "readers", "write_las": "readers", "write_ply": "readers",
+    "SUPPORTED_EXTENSIONS": "readers",
+    "PointFilters": "filters", "FilterReport": "filters", "filter_points": "filters",
+    "outlier_mask": "filters", "NOISE_CLASSES": "filters",
+}, submodules=("readers", "filters"))
