@@ -53,7 +53,7 @@ CSV by :mod:`gisvis.io.table`.
 
 * ``.csv`` -- one row per azimuth (columns of :meth:`SkyMask.to_frame`) plus a
   JSON sidecar ``<stem>.skymask.json`` with observer, CRS (WKT), params, station id
-  and provenance; :func:`read_skymask` restores an equal object.  The sidecar has
+  and provenance; :func:`gisvis.skymask.read_skymask` restores an equal object.  The sidecar has
   its own suffix so it never meets ``gisvis position``'s ``<stem>.json`` summary;
   sidecars named ``<stem>.json`` (gisvis before 0.2) are still read.
 * ``.gpkg`` -- layers ``skymask_footprint`` and ``skymask_glyph`` (polygons),
@@ -84,7 +84,7 @@ from gisvis.errors import (CRSError, DegenerateGeometryError, EmptyInputError, I
 from gisvis.grid import to_crs
 from gisvis.provenance import atomic_output, check_output, provenance
 
-__all__ = ["SkyMask", "read_skymask", "read_skymasks", "write_skymasks_gpkg",
+__all__ = ["SkyMask", "read_full_skymask", "read_full_skymasks", "write_skymasks_gpkg",
            "write_skymasks_gpkg_streamed", "write_skymask_layers", "skymasks_to_geodataframes",
            "read_gpkg_provenance", "sidecar_path", "LAYERS", "GEOJSON_LAYERS", "PARAM_COLUMNS", "DEFAULT_GLYPH_SCALE_M",
            "SIDECAR_SUFFIX", "checked_read"]
@@ -537,7 +537,7 @@ class SkyMask:
     def write_csv(self, path, overwrite: bool = False) -> Path:
         """Write the table as CSV plus a JSON sidecar ``<stem>.skymask.json``.
 
-        Floats are written with round-trip precision, so :func:`read_skymask`
+        Floats are written with round-trip precision, so :func:`gisvis.skymask.read_skymask`
         restores an equal object.  The text is the bytes pandas' ``to_csv`` writes for
         :meth:`to_frame` (``repr`` of each float, NaN empty, ``True``/``False``), formatted
         here so that writing one mask does not import pandas (~0.3 s of a command).
@@ -1051,8 +1051,11 @@ def _read_gpkg(path: Path, layer_prefix: str, station_id) -> list:
     return out
 
 
-def read_skymasks(path, *, layer_prefix: str = "") -> list:
-    """Read every sky mask stored in a ``.csv`` (+ sidecar) or ``.gpkg`` file.
+def read_full_skymasks(path, *, layer_prefix: str = "") -> list:
+    """Read every sky mask stored in a ``.csv`` (+ sidecar) or full ``.gpkg`` file.
+
+    The CSV/GeoPackage back end of :func:`gisvis.skymask.read_skymasks`, which reads
+    every format (compact batch outputs and GeoParquet too) and is the one to call.
 
     Raises
     ------
@@ -1069,7 +1072,7 @@ def read_skymasks(path, *, layer_prefix: str = "") -> list:
     raise InputFormatError(f"{path}: cannot read a sky mask from {ext!r} (use .csv or .gpkg)")
 
 
-def read_skymask(path, station_id=None, *, layer_prefix: str = "") -> SkyMask:
+def read_full_skymask(path, station_id=None, *, layer_prefix: str = "") -> SkyMask:
     """Read one sky mask written by :meth:`SkyMask.write` (``.csv`` or ``.gpkg``).
 
     Parameters
@@ -1088,7 +1091,7 @@ def read_skymask(path, station_id=None, *, layer_prefix: str = "") -> SkyMask:
     if path.suffix.lower() == ".gpkg" and path.is_file():
         masks = _read_gpkg(path, layer_prefix, station_id)
     else:
-        masks = read_skymasks(path, layer_prefix=layer_prefix)
+        masks = read_full_skymasks(path, layer_prefix=layer_prefix)
         if station_id is not None:
             masks = [m for m in masks if m.station_id == str(station_id)]
     if not masks:

@@ -223,7 +223,7 @@ def read_skymasks(path, *, layer_prefix: str = "", lazy: bool = False):
         return table if lazy else list(table)
     if path.suffix.lower() == ".parquet":
         return read_skymasks_parquet(path)
-    return M.read_skymasks(path, layer_prefix=layer_prefix)
+    return M.read_full_skymasks(path, layer_prefix=layer_prefix)
 
 
 def read_skymask(path, station_id=None, *, layer_prefix: str = ""):
@@ -259,7 +259,7 @@ def read_skymask(path, station_id=None, *, layer_prefix: str = ""):
         if len(masks) > 1:
             raise ParameterError(f"{path} holds {len(masks)} stations; pass station_id")
         return masks[0]
-    return M.read_skymask(path, station_id, layer_prefix=layer_prefix)
+    return M.read_full_skymask(path, station_id, layer_prefix=layer_prefix)
 
 
 def read_failures(path):
