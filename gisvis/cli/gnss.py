@@ -107,7 +107,7 @@ def _print_reports(obs, output):
 
 
 @wraps_api("gisvis.method.predict:predict_visibility", "gisvis.method.predict:write_visibility",
-           "gisvis.skymask.mask:read_skymask")
+           "gisvis.skymask.readers:read_skymask")
 @gnss.command("predict")
 @click.argument("obs_table", metavar="OBS", type=click.Path(dir_okay=False))
 @click.option("--skymask", "skymask", required=True, type=click.Path(dir_okay=False),
